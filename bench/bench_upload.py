@@ -34,7 +34,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from missionplan.link import Link, mavlink  # noqa: E402
-from missionplan.mission import build_mission, compare_readback  # noqa: E402
+from missionplan.mission import build_mission  # noqa: E402
+from missionplan.readback import compare_readback  # noqa: E402
 from missionplan.types import VehiclePose  # noqa: E402
 from missionplan.upload import upload_fleet, upload_on_link  # noqa: E402
 from sitl.faults import FaultConfig  # noqa: E402

@@ -249,7 +249,8 @@ def cmd_upload(args) -> int:
 
 
 def cmd_download(args) -> int:
-    from .mission import describe_item, has_location, to_wpl
+    from .mission import describe_item, has_location
+    from .missionfiles import to_wpl
     from .types import Mission
     from .upload import detect_autopilot, download_mission
 

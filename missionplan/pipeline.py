@@ -223,7 +223,7 @@ def write_outputs(result: PlanResult, out_dir: str | Path, *, missions=None, pic
 
             render_plan(result, tmp / "plan.png")
         if missions:
-            from .mission import write_exports
+            from .missionfiles import write_exports
 
             write_exports(missions, tmp)
         out.mkdir(parents=True, exist_ok=True)

@@ -266,7 +266,7 @@ def export(path: str | Path, out_dir: str | Path, *, log: Log | None = None) -> 
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"{out}: cannot create folder: {exc.strerror or exc}") from exc
-    from .mission import write_exports
+    from .missionfiles import write_exports
 
     written = [Path(p) for p in (write_exports(missions, out) or [])]
     plan = log.plan

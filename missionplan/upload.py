@@ -49,7 +49,7 @@ class TransferSettings:
 
 def _compare(sent: Sequence[MissionItem], received: Sequence[MissionItem],
              autopilot: str) -> str | None:
-    from .mission import compare_readback
+    from .readback import compare_readback
     return compare_readback(sent, received, autopilot)
 
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from missionplan.mission import build_mission, compare_readback
+from missionplan.mission import build_mission
+from missionplan.readback import compare_readback
 from missionplan.types import VehiclePose
 from missionplan.upload import download_mission, upload_fleet
 

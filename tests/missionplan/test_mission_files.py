@@ -17,8 +17,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from missionplan import mission as M
+from missionplan import missionfiles as F
 from missionplan.errors import InputError, PlanFileError
-from missionplan.types import MissionItem, VehiclePose
+from missionplan.types import Mission, MissionItem, VehiclePose
 
 GOLDEN = Path(__file__).parent / "golden"
 REGEN = os.environ.get("MISSIONPLAN_REGEN_GOLDEN") == "1"
@@ -79,7 +80,7 @@ def wpl_structure(text: str) -> list:
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_exports_match_goldens(name, tmp_path):
     mission = case_mission(name)
-    written = M.write_exports([mission], tmp_path)
+    written = F.write_exports([mission], tmp_path)
     assert [p.name for p in written] == [f"{name}.waypoints", f"{name}.plan"]
     produced = {
         ".waypoints": wpl_structure(written[0].read_text()),
@@ -106,13 +107,13 @@ def test_exports_match_goldens(name, tmp_path):
 def test_goldens_read_back_to_the_mission(name):
     mission = case_mission(name)
     ap = mission.autopilot
-    assert keys(M.read_wpl((GOLDEN / f"{name}.waypoints").read_text(), autopilot=ap)) == keys(mission.items)
-    assert keys(M.read_qgc_plan((GOLDEN / f"{name}.plan").read_text())) == keys(mission.items)
+    assert keys(F.read_wpl((GOLDEN / f"{name}.waypoints").read_text(), autopilot=ap)) == keys(mission.items)
+    assert keys(F.read_qgc_plan((GOLDEN / f"{name}.plan").read_text())) == keys(mission.items)
     assert keys(M.mission_from_dict(json.loads((GOLDEN / f"{name}.json").read_text())).items) == keys(mission.items)
 
 
 def test_wpl_layout():
-    text = M.to_wpl(case_mission("cam-ardupilot"))
+    text = F.to_wpl(case_mission("cam-ardupilot"))
     lines = text.split("\n")
     assert lines[0] == "QGC WPL 110" and text.endswith("\n") and "\r" not in text
     row0 = lines[1].split("\t")
@@ -128,7 +129,7 @@ def test_wpl_layout():
 
 def test_px4_wpl_has_a_home_row_before_the_items():
     mission = case_mission("cam-px4")
-    rows = M.read_wpl(M.to_wpl(mission))
+    rows = F.read_wpl(F.to_wpl(mission))
     assert len(rows) == len(mission.items) + 1
     assert (rows[0].command, rows[0].frame, rows[0].x, rows[0].y, rows[0].z, rows[0].current) == (
         16, 0, 336400000, -1178450000, 12.5, 1)
@@ -139,7 +140,7 @@ def test_px4_wpl_has_a_home_row_before_the_items():
 def test_qgc_plan_layout():
     for name, firmware in (("cam-ardupilot", 3), ("cam-px4", 12)):
         mission = case_mission(name)
-        plan = M.to_qgc_plan(mission)
+        plan = F.to_qgc_plan(mission)
         json.dumps(plan, allow_nan=False)                           # NaN written as null
         assert (plan["fileType"], plan["version"]) == ("Plan", 1)
         assert plan["mission"]["firmwareType"] == firmware and plan["mission"]["vehicleType"] == 2
@@ -150,7 +151,7 @@ def test_qgc_plan_layout():
         # ArduPilot: the seq-0 home placeholder is the planned home, not an item
         expected = mission.items[1:] if firmware == 3 else mission.items
         assert [i["command"] for i in items] == [it.command for it in expected]
-    px4 = M.to_qgc_plan(case_mission("cam-px4"))["mission"]["items"]
+    px4 = F.to_qgc_plan(case_mission("cam-px4"))["mission"]["items"]
     assert px4[0]["params"][3] is None and px4[2]["params"][2:4] == [None, None]
     assert px4[2]["params"][4] == 12                                # gimbal flags, not degrees
 
@@ -170,10 +171,10 @@ holds = st.none() | st.floats(1.0, 3600.0)
 def test_round_trips_are_exact(p, hold, autopilot, home):
     m = M.build_mission(p, autopilot=autopilot, hold_s=hold, home_lat_deg=home[0], home_lon_deg=home[1],
                         home_alt_m=home[2])
-    assert keys(M.read_wpl(M.to_wpl(m), autopilot=autopilot)) == keys(m.items)
-    plan_text = json.dumps(M.to_qgc_plan(m), allow_nan=False)
-    assert keys(M.read_qgc_plan(json.loads(plan_text))) == keys(m.items)
-    assert keys(M.read_qgc_plan(plan_text)) == keys(m.items)
+    assert keys(F.read_wpl(F.to_wpl(m), autopilot=autopilot)) == keys(m.items)
+    plan_text = json.dumps(F.to_qgc_plan(m), allow_nan=False)
+    assert keys(F.read_qgc_plan(json.loads(plan_text))) == keys(m.items)
+    assert keys(F.read_qgc_plan(plan_text)) == keys(m.items)
     back = M.mission_from_dict(json.loads(json.dumps(M.mission_to_dict(m), allow_nan=False)))
     assert keys(back.items) == keys(m.items)
     assert (back.vehicle, back.sysid, back.autopilot, back.home_lat_deg, back.home_lon_deg, back.home_alt_m) == (
@@ -183,7 +184,7 @@ def test_round_trips_are_exact(p, hold, autopilot, home):
 @given(st.integers(-1_800_000_000, 1_800_000_000))
 @settings(max_examples=500, deadline=None)
 def test_written_coordinates_survive_rounding_and_truncating_readers(x):
-    text = M._fmt_deg_e7(x)
+    text = F._fmt_deg_e7(x)
     assert round(float(text) * 1e7) == x
     assert int(float(text) * 1e7) == x                # MAVProxy, C casts
     assert abs(float(text) - x / 1e7) <= 2.5e-8 + 1e-12
@@ -193,7 +194,7 @@ def test_write_exports_replaces_files_atomically_and_leaves_no_temp_files(tmp_pa
     missions = [case_mission("cam-ardupilot"), case_mission("cam-px4")]
     (tmp_path / "cam-px4.plan").write_text("old")
     before = (tmp_path / "cam-px4.plan").stat().st_ino
-    written = M.write_exports(missions, tmp_path)
+    written = F.write_exports(missions, tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in written)
     assert len(written) == 4
     assert (tmp_path / "cam-px4.plan").stat().st_ino != before      # a new file moved in
@@ -203,14 +204,14 @@ def test_write_exports_replaces_files_atomically_and_leaves_no_temp_files(tmp_pa
 def test_write_exports_rejects_bad_names_and_unwritable_dirs(tmp_path):
     m = case_mission("cam-px4")
     with pytest.raises(InputError, match="two missions"):
-        M.write_exports([m, m], tmp_path)
-    bad = M.Mission(vehicle="../evil", sysid=1, autopilot="px4", items=m.items, home_lat_deg=0, home_lon_deg=0)
+        F.write_exports([m, m], tmp_path)
+    bad = Mission(vehicle="../evil", sysid=1, autopilot="px4", items=m.items, home_lat_deg=0, home_lon_deg=0)
     with pytest.raises(InputError, match="file name"):
-        M.write_exports([bad], tmp_path)
+        F.write_exports([bad], tmp_path)
     blocker = tmp_path / "file"
     blocker.write_text("x")
     with pytest.raises(InputError, match="cannot write"):
-        M.write_exports([m], blocker / "sub")
+        F.write_exports([m], blocker / "sub")
     assert list(tmp_path.iterdir()) == [blocker]
 
 
@@ -233,7 +234,7 @@ GOOD_ROW = "1\t0\t3\t16\t0\t0\t0\t0\t33.6405123\t-117.8443456\t30\t1"
 ])
 def test_bad_wpl_names_file_and_line(text, needle):
     with pytest.raises(PlanFileError) as exc:
-        M.read_wpl(text, "plans/uav1.waypoints")
+        F.read_wpl(text, "plans/uav1.waypoints")
     msg = str(exc.value)
     assert msg.startswith("plans/uav1.waypoints, line ") and needle in msg, msg
     assert "\n" not in msg
@@ -241,12 +242,12 @@ def test_bad_wpl_names_file_and_line(text, needle):
 
 def test_wpl_reader_accepts_comments_blank_lines_and_spaces():
     text = "QGC WPL 110\r\n# home\r\n0 1 0 16 0 0 0 0 33.64 -117.845 12.5 1\r\n\r\n" + GOOD_ROW + "\n"
-    items = M.read_wpl(text)
+    items = F.read_wpl(text)
     assert [(i.seq, i.x, i.y) for i in items] == [(0, 336400000, -1178450000), (1, 336405123, -1178443456)]
 
 
 def _plan(**mission_over):
-    plan = M.to_qgc_plan(case_mission("cam-px4"))
+    plan = F.to_qgc_plan(case_mission("cam-px4"))
     plan["mission"].update(mission_over)
     return plan
 
@@ -268,7 +269,7 @@ def test_bad_plan_names_file_and_key(mutate, needle):
     plan = _plan()
     mutate(plan)
     with pytest.raises(PlanFileError) as exc:
-        M.read_qgc_plan(plan, "plans/uav1.plan")
+        F.read_qgc_plan(plan, "plans/uav1.plan")
     assert str(exc.value).startswith("plans/uav1.plan") and needle in str(exc.value), str(exc.value)
 
 
@@ -277,7 +278,7 @@ def test_bad_plan_text_names_the_line():
     broken = text.replace('"frame": 3,', '"frame": 3', 1)
     line = text[: text.index('"frame": 3,')].count("\n") + 2
     with pytest.raises(PlanFileError, match=rf"plans/x.plan, line {line}: not JSON"):
-        M.read_qgc_plan(broken, "plans/x.plan")
+        F.read_qgc_plan(broken, "plans/x.plan")
 
 
 def test_bad_mission_dict_names_the_field():

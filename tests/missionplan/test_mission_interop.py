@@ -24,6 +24,8 @@ import pytest
 from pymavlink import mavutil, mavwp
 
 from missionplan import mission as M
+from missionplan import missionfiles as F
+from missionplan import readback as R
 from missionplan.types import MissionItem, VehiclePose
 
 pytestmark = pytest.mark.interop
@@ -60,7 +62,7 @@ def trap_mission(autopilot: str, hold_s=None):
 
 def rows_of(mission) -> list[MissionItem]:
     """What the .waypoints file holds, row by row (PX4: a home row, then the items)."""
-    return M.read_wpl(M.to_wpl(mission))
+    return F.read_wpl(F.to_wpl(mission))
 
 
 def same(a: float, b: float) -> bool:
@@ -74,7 +76,7 @@ def same(a: float, b: float) -> bool:
 @pytest.mark.parametrize("hold_s", [None, 20.0])
 def test_mavwp_loads_our_waypoints_to_the_same_items(autopilot, hold_s, tmp_path):
     mission = trap_mission(autopilot, hold_s)
-    path = M.write_exports([mission], tmp_path)[0]
+    path = F.write_exports([mission], tmp_path)[0]
     loader = mavwp.MAVWPLoader()
     assert loader.load(str(path)) == len(rows_of(mission))
     expected = rows_of(mission)
@@ -98,17 +100,17 @@ def test_mavwp_loads_our_waypoints_to_the_same_items(autopilot, hold_s, tmp_path
 def test_we_read_waypoints_that_mavwp_saved(tmp_path):
     mission = trap_mission("ardupilot", 20.0)
     loader = mavwp.MAVWPLoader()
-    loader.load(str(M.write_exports([mission], tmp_path)[0]))
+    loader.load(str(F.write_exports([mission], tmp_path)[0]))
     saved = tmp_path / "saved.waypoints"
     loader.save(str(saved))                       # pymavlink writes "%f": 6 decimals
-    items = M.read_wpl(saved.read_text(), str(saved))
+    items = F.read_wpl(saved.read_text(), str(saved))
     assert len(items) == len(mission.items)
     for got, want in zip(items, mission.items):
         assert (got.seq, got.frame, got.command, got.current, got.autocontinue) == (
             want.seq, want.frame, want.command, want.current, want.autocontinue)
         assert abs(got.x - want.x) <= 5 and abs(got.y - want.y) <= 5      # 1e-6 deg text
         assert abs(got.z - want.z) <= 1e-6 and abs(got.param1 - want.param1) <= 1e-6
-    assert M.compare_readback(mission.items, items, "ardupilot") is not None   # 6 decimals lose the cm
+    assert R.compare_readback(mission.items, items, "ardupilot") is not None   # 6 decimals lose the cm
 
 
 # --------------------------------------------------------------------------- MAVProxy
@@ -173,7 +175,7 @@ def mavproxy_upload(path: Path, workdir: Path, timeout_s: float = 30.0) -> list:
 @pytest.mark.parametrize("autopilot", M.AUTOPILOTS)
 def test_mavproxy_uploads_our_waypoints_exactly(autopilot, tmp_path):
     mission = trap_mission(autopilot, 20.0)
-    path = M.write_exports([mission], tmp_path)[0]
+    path = F.write_exports([mission], tmp_path)[0]
     sent = mavproxy_upload(path, tmp_path)
     expected = rows_of(mission)
     assert len(sent) == len(expected)
@@ -188,14 +190,14 @@ def test_mavproxy_uploads_our_waypoints_exactly(autopilot, tmp_path):
     if autopilot == "px4":
         received = [MissionItem(**{**{f: getattr(it, f) for f in MissionItem.__dataclass_fields__},
                                    "seq": it.seq - 1}) for it in received[1:]]
-    assert M.compare_readback(mission.items, received, autopilot) is None
+    assert R.compare_readback(mission.items, received, autopilot) is None
 
 
 @pytest.mark.timeout(120)
 def test_mavproxy_truncates_plain_seven_decimal_coordinates(tmp_path):
     """Why the files carry a quarter-unit bias: without it MAVProxy lands 1e-7 deg off."""
     mission = trap_mission("ardupilot")
-    lines = M.to_wpl(mission).splitlines()
+    lines = F.to_wpl(mission).splitlines()
     for i, it in enumerate(mission.items, start=1):
         if M.has_location(it.command) and (it.x or it.y):
             f = lines[i].split("\t")
@@ -203,7 +205,7 @@ def test_mavproxy_truncates_plain_seven_decimal_coordinates(tmp_path):
             lines[i] = "\t".join(f)
     plain = tmp_path / "plain.waypoints"
     plain.write_text("\n".join(lines) + "\n")
-    assert M.read_wpl(plain.read_text())[2].x == TRAP_LAT_E7            # rounding readers are fine
+    assert F.read_wpl(plain.read_text())[2].x == TRAP_LAT_E7            # rounding readers are fine
     sent = mavproxy_upload(plain, tmp_path)
     assert sent[2].x == TRAP_LAT_E7 - 1 and sent[2].y == LON_E7
 
@@ -264,10 +266,10 @@ def assert_same_rows(got: list[MissionItem], want: list[MissionItem]):
 @pytest.mark.parametrize("autopilot", M.AUTOPILOTS)
 def test_mavsdk_qgc_importer_reads_our_plan_to_the_same_items(autopilot, tmp_path):
     mission = trap_mission(autopilot, 20.0)
-    plan_path = M.write_exports([mission], tmp_path)[1]
+    plan_path = F.write_exports([mission], tmp_path)[1]
     with mavsdk_mission_raw(autopilot) as mission_raw:
         imported = as_items(mission_raw.import_qgroundcontrol_mission(str(plan_path)).mission_items)
-    assert M.compare_readback(mission.items, imported, autopilot) is None
+    assert R.compare_readback(mission.items, imported, autopilot) is None
     if autopilot == "ardupilot":
         # MAVSDK rebuilds seq 0 from plannedHomePosition (frame GLOBAL_INT, not current)
         home = imported[0]
@@ -287,7 +289,7 @@ def test_mavsdk_mission_planner_importer_reads_our_waypoint_rows(autopilot, tmp_
     Planner, which take row 0 as home; for ArduPilot it then prepends a copy of row 0 as home.
     The rows themselves come through exactly."""
     mission = trap_mission(autopilot, 20.0)
-    wpl_path = M.write_exports([mission], tmp_path)[0]
+    wpl_path = F.write_exports([mission], tmp_path)[0]
     with mavsdk_mission_raw(autopilot) as mission_raw:
         imported = as_items(mission_raw.import_mission_planner_mission(str(wpl_path)).mission_items)
     rows = rows_of(mission)

@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import common
 
 from missionplan import mission as M
 from missionplan.errors import InputError
-from missionplan.types import Deployment, GeoOrigin, VehiclePose
+from missionplan.types import VehiclePose
 
 HOME = dict(home_lat_deg=33.6400000, home_lon_deg=-117.8450000, home_alt_m=12.5)
 
@@ -261,24 +261,6 @@ def test_bad_arguments_raise_input_error():
         M.build_mission(pose(), autopilot="px4", takeoff_alt_m=-1.0, **HOME)
     with pytest.raises(InputError, match="home_lat_deg"):
         M.build_mission(pose(), autopilot="px4", home_lat_deg=100.0, home_lon_deg=0.0)
-
-
-# --------------------------------------------------------------------------- fleet
-
-
-def test_build_missions_picks_the_profile_per_pose():
-    dep = Deployment(origin=GeoOrigin(33.64, -117.845, 7.0), home_lat_deg=33.64, home_lon_deg=-117.845,
-                     poses=(pose(name="a", sysid=1), pose(name="b", sysid=2, autopilot="px4"),
-                            pose(name="c", sysid=3, gimbal_pitch_deg=None, sensor_kind="acoustic")),
-                     idle=(), coverage_fraction=1.0, expected_detections=3.0, total_cost=4.5)
-    default = M.build_missions(dep)
-    assert [m.autopilot for m in default] == ["ardupilot", "px4", "ardupilot"]
-    assert [m.vehicle for m in default] == ["a", "b", "c"] and [m.sysid for m in default] == [1, 2, 3]
-    assert all(m.home_alt_m == 7.0 and m.items[0].z in (7.0, 30.0) for m in default)
-    forced = M.build_missions(dep, autopilot="px4", hold_s=10)
-    assert [m.autopilot for m in forced] == ["px4", "px4", "px4"]
-    assert all(m.items[-1].command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH for m in forced)
-    assert M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW not in commands(default[2])
 
 
 def test_describe_item():

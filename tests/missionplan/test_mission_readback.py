@@ -17,6 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from missionplan import mission as M
+from missionplan import readback as R
 from missionplan.errors import InputError
 from missionplan.types import MissionItem, VehiclePose
 
@@ -118,7 +119,7 @@ def test_accepts_what_ardupilot_returns(kw):
     sent = build("ardupilot", kw)
     received = ardupilot_download(sent)
     assert received[0].x != sent[0].x                  # home really was replaced
-    assert M.compare_readback(sent, received, "ardupilot") is None
+    assert R.compare_readback(sent, received, "ardupilot") is None
 
 
 @pytest.mark.parametrize("kw", MISSIONS)
@@ -126,32 +127,32 @@ def test_accepts_what_ardupilot_returns(kw):
 def test_accepts_what_px4_returns(kw, int_frames):
     sent = build("px4", kw)
     received = px4_download(sent, int_frames=int_frames)
-    assert M.compare_readback(sent, received, "px4") is None
+    assert R.compare_readback(sent, received, "px4") is None
 
 
 def test_px4_yaw_wrap_is_accepted_modulo_360():
     sent = build("px4", dict(yaw_deg=359.9999))
     received = replace(px4_download(sent), 1, param4=0.00005)
-    assert M.compare_readback(sent, received, "px4") is None
+    assert R.compare_readback(sent, received, "px4") is None
     received = replace(px4_download(sent), 1, param4=-0.00005 + 360.0)
-    assert M.compare_readback(sent, received, "px4") is None
+    assert R.compare_readback(sent, received, "px4") is None
 
 
 def test_autocontinue_raised_to_one_and_current_flags_are_accepted():
     sent = [dataclasses.replace(it, autocontinue=0) for it in build("px4", {})]
     received = [dataclasses.replace(it, autocontinue=1, current=0) for it in sent]
-    assert M.compare_readback(sent, received, "px4") is None
+    assert R.compare_readback(sent, received, "px4") is None
     received = replace(sent, 2, autocontinue=0)
     sent2 = build("px4", {})
-    assert "autocontinue" in M.compare_readback(sent2, replace(sent2, 2, autocontinue=0), "px4")
+    assert "autocontinue" in R.compare_readback(sent2, replace(sent2, 2, autocontinue=0), "px4")
 
 
 def test_ardupilot_unused_params_may_differ_but_used_ones_may_not():
     sent = build("ardupilot", {})
     received = ardupilot_download(sent)
     received = replace(received, 2, param4=123.0, param2=9.0)          # waypoint yaw / radius dropped
-    assert M.compare_readback(sent, received, "ardupilot") is None
-    assert M.compare_readback(sent, replace(received, 2, param1=3.0), "ardupilot") == \
+    assert R.compare_readback(sent, received, "ardupilot") is None
+    assert R.compare_readback(sent, replace(received, 2, param1=3.0), "ardupilot") == \
         "seq 2 NAV_WAYPOINT param1: sent 0, received 3"
 
 
@@ -160,7 +161,7 @@ def test_rejects_real_changes(autopilot):
     sent = build(autopilot, dict(hold_s=45.0))
     download = ardupilot_download if autopilot == "ardupilot" else px4_download
     good = download(sent)
-    assert M.compare_readback(sent, good, autopilot) is None
+    assert R.compare_readback(sent, good, autopilot) is None
     wp = next(it.seq for it in sent if it.command == M.MAV_CMD_NAV_WAYPOINT and it.seq > 0)
     yaw_seq, yaw_param = ((next(it.seq for it in sent if it.command == M.MAV_CMD_CONDITION_YAW), "param1")
                           if autopilot == "ardupilot" else (wp, "param4"))
@@ -182,34 +183,34 @@ def test_rejects_real_changes(autopilot):
         (good[:2] + good[3:], "seq 2"),
     ]
     for received, needle in cases:
-        msg = M.compare_readback(sent, received, autopilot)
+        msg = R.compare_readback(sent, received, autopilot)
         assert msg is not None and msg.startswith(needle) and "\n" not in msg, (needle, msg)
-    yaw_msg = M.compare_readback(sent, cases[3][0], autopilot)
+    yaw_msg = R.compare_readback(sent, cases[3][0], autopilot)
     assert yaw_param in yaw_msg
 
 
 def test_px4_nan_must_stay_nan_where_it_is_kept():
     sent = build("px4", {})
     received = replace(px4_download(sent), 0, param4=0.0)      # "keep heading" became "north"
-    assert M.compare_readback(sent, received, "px4") == "seq 0 NAV_TAKEOFF param4: sent NaN, received 0"
+    assert R.compare_readback(sent, received, "px4") == "seq 0 NAV_TAKEOFF param4: sent NaN, received 0"
 
 
 def test_altitude_tolerance_is_one_centimetre():
     sent = build("px4", {})
-    assert M.compare_readback(sent, replace(sent, 1, z=sent[1].z + 0.009), "px4") is None
-    assert M.compare_readback(sent, replace(sent, 1, z=sent[1].z + 0.011), "px4") is not None
+    assert R.compare_readback(sent, replace(sent, 1, z=sent[1].z + 0.009), "px4") is None
+    assert R.compare_readback(sent, replace(sent, 1, z=sent[1].z + 0.011), "px4") is not None
 
 
 def test_ardupilot_home_is_ignored_but_must_be_present():
     sent = build("ardupilot", {})
-    assert M.compare_readback(sent, replace(ardupilot_download(sent), 0, command=22, z=-5.0), "ardupilot") is None
-    assert "missing" in M.compare_readback(sent, [], "ardupilot")
-    assert M.compare_readback(sent, ardupilot_download(sent), "px4") is not None     # profile matters
+    assert R.compare_readback(sent, replace(ardupilot_download(sent), 0, command=22, z=-5.0), "ardupilot") is None
+    assert "missing" in R.compare_readback(sent, [], "ardupilot")
+    assert R.compare_readback(sent, ardupilot_download(sent), "px4") is not None     # profile matters
 
 
 def test_unknown_autopilot():
     with pytest.raises(InputError, match="unknown autopilot"):
-        M.compare_readback([], [], "inav")
+        R.compare_readback([], [], "inav")
 
 
 @given(lat=st.floats(-89.0, 89.0), lon=st.floats(-179.9, 179.9), alt=st.floats(1.0, 400.0),
@@ -220,4 +221,4 @@ def test_any_mission_survives_its_autopilot_model(lat, lon, alt, yaw, pitch, hol
     sent = M.build_mission(pose(lat_deg=lat, lon_deg=lon, alt_m=alt, yaw_deg=yaw, gimbal_pitch_deg=pitch),
                            autopilot=autopilot, hold_s=hold, **HOME).items
     received = ardupilot_download(sent) if autopilot == "ardupilot" else px4_download(sent)
-    assert M.compare_readback(sent, received, autopilot) is None
+    assert R.compare_readback(sent, received, autopilot) is None

@@ -136,7 +136,7 @@ def test_messages_lists_the_conversation_of_one_vehicle(fleet_log):
 
 
 def test_export_writes_the_recorded_missions_and_plan(fleet_log, tmp_path):
-    from missionplan.mission import write_exports
+    from missionplan.missionfiles import write_exports
 
     path, missions, plan = fleet_log
     out = tmp_path / "again"

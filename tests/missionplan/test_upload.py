@@ -7,7 +7,8 @@ import re
 import pytest
 
 from missionplan.errors import LinkError, TransferError
-from missionplan.mission import build_mission, compare_readback
+from missionplan.mission import build_mission
+from missionplan.readback import compare_readback
 from missionplan.types import VehiclePose
 from missionplan.upload import (TransferSettings, clear_mission, detect_autopilot,
                                 download_mission, format_result, upload_fleet)

@@ -7,7 +7,8 @@ import time
 
 import pytest
 
-from missionplan.mission import build_mission, compare_readback
+from missionplan.mission import build_mission
+from missionplan.readback import compare_readback
 from missionplan.types import VehiclePose
 from missionplan.upload import TransferSettings, format_result, upload_fleet
 

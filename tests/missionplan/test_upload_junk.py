@@ -11,7 +11,8 @@ import time
 import pytest
 
 from missionplan.link import Link, mavlink
-from missionplan.mission import build_mission, compare_readback
+from missionplan.mission import build_mission
+from missionplan.readback import compare_readback
 from missionplan.types import VehiclePose
 from missionplan.upload import TransferSettings, upload_on_link
 

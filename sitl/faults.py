@@ -33,7 +33,7 @@ import math
 import random
 from dataclasses import dataclass
 
-from missionplan.errors import InputError
+from .errors import SimConfigError
 
 #: The messages of the mission protocol (a handy value for ``FaultConfig.only_msgs``).
 MISSION_MESSAGES: frozenset[str] = frozenset({
@@ -62,19 +62,19 @@ class FaultConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.seed, int) or isinstance(self.seed, bool):
-            raise InputError(f"FaultConfig.seed: must be an integer, got {self.seed!r}")
+            raise SimConfigError(f"FaultConfig.seed: must be an integer, got {self.seed!r}")
         for name in ("drop_rx", "drop_tx", "duplicate", "reorder", "nack_item_prob"):
             p = getattr(self, name)
             if not (isinstance(p, (int, float)) and 0.0 <= float(p) <= 1.0):
-                raise InputError(f"FaultConfig.{name}: must be a probability in [0, 1], "
+                raise SimConfigError(f"FaultConfig.{name}: must be a probability in [0, 1], "
                                  f"got {p!r}")
         try:
             low_s, high_s = (float(v) for v in self.delay_s)
         except (TypeError, ValueError) as exc:
-            raise InputError(f"FaultConfig.delay_s: must be (low_s, high_s), "
+            raise SimConfigError(f"FaultConfig.delay_s: must be (low_s, high_s), "
                              f"got {self.delay_s!r}") from exc
         if not (math.isfinite(low_s) and math.isfinite(high_s) and 0.0 <= low_s <= high_s):
-            raise InputError(f"FaultConfig.delay_s: need 0 <= low_s <= high_s, "
+            raise SimConfigError(f"FaultConfig.delay_s: need 0 <= low_s <= high_s, "
                              f"got {self.delay_s!r}")
         object.__setattr__(self, "delay_s", (low_s, high_s))
         if self.only_msgs is not None:

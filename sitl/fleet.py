@@ -29,10 +29,10 @@ import sys
 import threading
 from typing import Any, TextIO
 
-from missionplan.errors import InputError
-
+from .endpoint import Endpoint, check_key
+from .errors import SimConfigError
 from .faults import FaultConfig
-from .mock_vehicle import PROFILES, MockVehicle, _check_key, _Endpoint
+from .mock_vehicle import PROFILES, MockVehicle
 
 
 class MockFleet:
@@ -44,26 +44,26 @@ class MockFleet:
                  bind: tuple[str, int] = ("127.0.0.1", 0), gcs: tuple[str, int] | None = None,
                  **vehicle_kw: Any) -> None:
         if not isinstance(n, int) or n < 1:
-            raise InputError(f"simulated fleet: need at least one vehicle, got {n!r}")
+            raise SimConfigError(f"simulated fleet: need at least one vehicle, got {n!r}")
         if not isinstance(base_sysid, int) or base_sysid < 1 or base_sysid + n - 1 > 255:
-            raise InputError(f"simulated fleet: sysids {base_sysid}..{base_sysid + n - 1} are "
+            raise SimConfigError(f"simulated fleet: sysids {base_sysid}..{base_sysid + n - 1} are "
                              f"not all in 1..255")
         if isinstance(autopilot, str):
             profiles = [autopilot] * n
         else:
             profiles = list(autopilot)
             if len(profiles) != n:
-                raise InputError(f"simulated fleet: {len(profiles)} autopilots given for "
+                raise SimConfigError(f"simulated fleet: {len(profiles)} autopilots given for "
                                  f"{n} vehicles")
         for p in profiles:
             if p not in PROFILES:
-                raise InputError(f"simulated fleet: autopilot must be one of "
+                raise SimConfigError(f"simulated fleet: autopilot must be one of "
                                  f"{', '.join(PROFILES)}, got {p!r}")
         self.shared_port = bool(shared_port)
-        self.signing_key = _check_key(signing_key, "simulated fleet")
+        self.signing_key = check_key(signing_key, "simulated fleet")
         self.bind = (str(bind[0]), int(bind[1]))
         self.gcs = gcs
-        self._endpoint: _Endpoint | None = None
+        self._endpoint: Endpoint | None = None
         self._running = False
         self.vehicles: list[MockVehicle] = []
         for i, profile in enumerate(profiles):
@@ -74,7 +74,7 @@ class MockFleet:
                 base_sysid + i, autopilot=profile, bind=vbind, gcs=gcs, faults=faults,
                 signing_key=self.signing_key, speedup=speedup, **vehicle_kw))
         if self.shared_port:
-            self._endpoint = _Endpoint(self.bind, gcs, self.signing_key)
+            self._endpoint = Endpoint(self.bind, gcs, self.signing_key)
             for v in self.vehicles:
                 self._endpoint.add(v)
 
@@ -108,7 +108,7 @@ class MockFleet:
         for v in self.vehicles:
             if v.sysid == sysid:
                 return v
-        raise InputError(f"simulated fleet: no vehicle with sysid {sysid}")
+        raise SimConfigError(f"simulated fleet: no vehicle with sysid {sysid}")
 
     def connection_strings(self) -> dict[int, str]:
         """sysid -> the ``udpout:`` connection string a ground station uses for it."""
@@ -147,14 +147,14 @@ class MockFleet:
 def _parse_hostport(text: str) -> tuple[str, int]:
     host, sep, port = str(text).rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise InputError(f"--gcs: expected HOST:PORT, got {text!r}")
+        raise SimConfigError(f"--gcs: expected HOST:PORT, got {text!r}")
     return host, int(port)
 
 
 def main(vehicles: int, port: int, autopilot: str, gcs: str | None, speedup: float) -> int:
     """``missionplan sim``: a shared-port fleet on 127.0.0.1:PORT until Ctrl-C. Returns 0."""
     if not isinstance(port, int) or not 0 <= port < 65536:
-        raise InputError(f"--port: expected a UDP port number, got {port!r}")
+        raise SimConfigError(f"--port: expected a UDP port number, got {port!r}")
     fleet = MockFleet(vehicles, shared_port=True, autopilot=autopilot, speedup=speedup,
                       bind=("127.0.0.1", port),
                       gcs=_parse_hostport(gcs) if gcs else None)

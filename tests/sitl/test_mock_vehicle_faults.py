@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from missionplan.errors import InputError, LinkError
+from sitl.errors import SimConfigError as InputError, SimLinkError as LinkError
 from sitl.faults import MISSION_MESSAGES, FaultConfig, FaultInjector
 from sitl.fleet import MockFleet
 from sitl.mock_vehicle import MockVehicle

@@ -1,0 +1,249 @@
+"""Commands and flight modes of the simulated vehicles (a mixin of ``MockVehicle``).
+
+COMMAND_LONG and COMMAND_INT ARM_DISARM (force-disarm with param2 21196), NAV_TAKEOFF
+(ArduPilot: GUIDED, param7 above home; PX4: param7 AMSL, NaN = 2.5 m), MISSION_START,
+DO_SET_MODE (ArduPilot: param2 = Copter mode; PX4: param2 main, param3 sub mode), SET_MODE
+(ArduPilot acks with command 11, PX4 with 176), NAV_RETURN_TO_LAUNCH, NAV_LAND, DO_REPOSITION
+(COMMAND_INT; PX4 also COMMAND_LONG), CONDITION_YAW (ArduPilot), DO_GIMBAL_MANAGER_PITCHYAW,
+DO_MOUNT_CONTROL, DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT, REQUEST_MESSAGE,
+REQUEST_AUTOPILOT_CAPABILITIES, GET_HOME_POSITION, SET_MESSAGE_INTERVAL; anything else is
+acked UNSUPPORTED. ArduPilot also takes a MISSION_ITEM with current=2 as a guided go-to.
+
+Modes: ArduCopter custom_mode STABILIZE 0, ALT_HOLD 2, AUTO 3, GUIDED 4, LOITER 5, RTL 6,
+LAND 9; PX4 custom_mode = main << 16 | sub << 24 with main MANUAL 1, ALTCTL 2, POSCTL 3,
+AUTO 4 (sub TAKEOFF 2, LOITER 3, MISSION 4, RTL 5, LAND 6), OFFBOARD 6, STABILIZED 7.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+#: ArduCopter's magic param2 of a forced disarm (MAV_CMD_COMPONENT_ARM_DISARM).
+FORCE_DISARM_MAGIC = 21196
+#: Frames whose altitude is relative to home (terrain frames: flat ground at home).
+RELATIVE_ALT_FRAMES = frozenset({
+    M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    M.MAV_FRAME_GLOBAL_TERRAIN_ALT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+})
+
+# ArduCopter flight modes (custom_mode numbers).
+COPTER_MODES = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5,
+                "RTL": 6, "CIRCLE": 7, "LAND": 9, "BRAKE": 17, "SMART_RTL": 21}
+# PX4 custom mode: main mode (bits 16-23) and sub mode (bits 24-31) of custom_mode.
+PX4_MAIN_MODES = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6,
+                  "STABILIZED": 7}
+PX4_AUTO_SUB_MODES = {"READY": 1, "TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6}
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    return (int(main) & 0xFF) << 16 | (int(sub) & 0xFF) << 24
+
+
+_REQUESTABLE = {"AUTOPILOT_VERSION", "HOME_POSITION", "HEARTBEAT", "MISSION_CURRENT",
+                "EKF_STATUS_REPORT"}
+
+
+def _msg_name(msg_id: int) -> str | None:
+    cls = M.mavlink_map.get(msg_id)
+    return None if cls is None else cls.msgname
+
+
+class CommandsMixin:
+    """COMMAND_LONG / COMMAND_INT / SET_MODE handling and the mode bits of the heartbeat."""
+
+    def _mode_bits(self) -> tuple[int, int]:
+        mode, armed = self._flight.state.mode, self._flight.armed
+        armed_bit = M.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+        if self.autopilot == "ardupilot":
+            base = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+                    | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | armed_bit)
+            if mode in ("AUTO", "RTL", "LOITER", "GUIDED", "CIRCLE", "POSHOLD", "BRAKE",
+                        "SMART_RTL"):
+                base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
+            return base, COPTER_MODES.get(mode, 0)
+        main, _, sub = mode.partition(".")
+        custom = px4_custom_mode(PX4_MAIN_MODES.get(main, 0), PX4_AUTO_SUB_MODES.get(sub, 0))
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | armed_bit
+        if main in ("AUTO", "OFFBOARD"):
+            base |= (M.MAV_MODE_FLAG_AUTO_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED
+                     | M.MAV_MODE_FLAG_STABILIZE_ENABLED)
+        else:
+            base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+            if main == "POSCTL":
+                base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
+        return base, custom
+
+    def _result_failed(self) -> int:
+        return M.MAV_RESULT_FAILED if self.autopilot == "ardupilot" else             M.MAV_RESULT_TEMPORARILY_REJECTED
+
+    def _ack(self, command: int, result: int, src: tuple[int, int]) -> None:
+        self._send(self._mav.command_ack_encode(command, result, 0, 0, src[0], src[1]))
+
+    def _mode_from_numbers(self, custom_main: int, custom_sub: int) -> str | None:
+        if self.autopilot == "ardupilot":
+            for name, num in COPTER_MODES.items():
+                if num == custom_main:
+                    return name
+            return None
+        mains = {v: k for k, v in PX4_MAIN_MODES.items()}
+        main = mains.get(custom_main)
+        if main is None:
+            return None
+        if main == "AUTO":
+            subs = {v: k for k, v in PX4_AUTO_SUB_MODES.items()}
+            sub = subs.get(custom_sub)
+            return None if sub is None or sub == "READY" else f"AUTO.{sub}"
+        return main
+
+    def _set_mode(self, mode: str | None) -> int:
+        if mode is None:                      # a mode number this autopilot does not have
+            return M.MAV_RESULT_FAILED if self.autopilot == "ardupilot" else \
+                M.MAV_RESULT_UNSUPPORTED
+        ok, reason = self._flight.set_mode(mode)
+        if not ok:
+            self._statustext(M.MAV_SEVERITY_WARNING, reason)
+            return self._result_failed()
+        return M.MAV_RESULT_ACCEPTED
+
+    def _on_set_mode_msg(self, msg, src) -> None:
+        custom = int(msg.custom_mode)
+        if self.autopilot == "ardupilot":
+            result = self._set_mode(self._mode_from_numbers(custom, 0))                 if int(msg.base_mode) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED                 else M.MAV_RESULT_UNSUPPORTED
+            self._ack(M.MAVLINK_MSG_ID_SET_MODE, result, src)   # ArduPilot acks with msg id 11
+        else:
+            result = self._set_mode(self._mode_from_numbers((custom >> 16) & 0xFF,
+                                                            (custom >> 24) & 0xFF))
+            self._ack(M.MAV_CMD_DO_SET_MODE, result, src)
+
+    def _on_command(self, msg, src) -> None:
+        cmd = int(msg.command)
+        fm = self._flight
+        ap = self.autopilot == "ardupilot"
+        p1, p2, p3, p4 = (float(msg.param1), float(msg.param2), float(msg.param3),
+                          float(msg.param4))
+        is_int = msg.get_type() == "COMMAND_INT"
+        if is_int:
+            frame = int(msg.frame)
+            lat = msg.x * 1e-7 if msg.x or msg.y else None
+            lon = msg.y * 1e-7 if msg.x or msg.y else None
+            z = float(msg.z)
+            rel_alt = z if frame in RELATIVE_ALT_FRAMES else z - self.home_alt_m
+        else:
+            frame = None
+            p5, p6, p7 = float(msg.param5), float(msg.param6), float(msg.param7)
+            ok_ll = math.isfinite(p5) and math.isfinite(p6) and (p5 != 0 or p6 != 0)
+            lat, lon = (p5, p6) if ok_ll else (None, None)
+            z = p7
+            rel_alt = p7 - self.home_alt_m if math.isfinite(p7) else None
+        fail = self._result_failed()
+        result = M.MAV_RESULT_UNSUPPORTED
+        extra: str | None = None
+        if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p1 >= 0.5:
+                ok, reason = fm.arm(refuse=self.refuse_arm)
+            else:
+                ok, reason = fm.disarm(force=int(round(p2)) == FORCE_DISARM_MAGIC)
+            result = M.MAV_RESULT_ACCEPTED if ok else fail
+            if not ok:
+                self._statustext(M.MAV_SEVERITY_CRITICAL, reason)
+        elif cmd == M.MAV_CMD_NAV_TAKEOFF:
+            # ArduCopter: param7 is metres above home; PX4: param7 is AMSL (NaN: default)
+            if ap:
+                alt = rel_alt if is_int else z
+            else:
+                alt = rel_alt + self.home_alt_m if is_int else z
+            ok, reason = fm.takeoff(alt if alt is not None and math.isfinite(alt) else None)
+            result = M.MAV_RESULT_ACCEPTED if ok else fail
+            if not ok:
+                self._statustext(M.MAV_SEVERITY_WARNING, reason)
+        elif cmd == M.MAV_CMD_MISSION_START:
+            first = int(p1) if math.isfinite(p1) and p1 > 0 else None
+            ok, reason = fm.mission_start(first)
+            result = M.MAV_RESULT_ACCEPTED if ok else (fail if ap else M.MAV_RESULT_DENIED)
+            if not ok:
+                self._statustext(M.MAV_SEVERITY_WARNING, reason)
+        elif cmd == M.MAV_CMD_DO_SET_MODE:
+            if ap and not int(p1) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                result = M.MAV_RESULT_UNSUPPORTED
+            else:
+                result = self._set_mode(self._mode_from_numbers(int(p2), int(p3)))
+        elif cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            result = self._set_mode("RTL" if ap else "AUTO.RTL")
+        elif cmd == M.MAV_CMD_NAV_LAND:
+            result = self._set_mode("LAND" if ap else "AUTO.LAND")
+        elif cmd == M.MAV_CMD_DO_REPOSITION:
+            if (ap and not is_int) or lat is None:
+                result = M.MAV_RESULT_UNSUPPORTED if ap and not is_int else M.MAV_RESULT_DENIED
+            else:
+                alt = rel_alt if rel_alt is not None and math.isfinite(rel_alt) else None
+                ok, reason = fm.goto(lat, lon, alt)
+                result = M.MAV_RESULT_ACCEPTED if ok else fail
+        elif cmd == M.MAV_CMD_CONDITION_YAW:
+            if ap:
+                ok, reason = fm.set_yaw(p1, p2, p3, bool(p4))
+                result = M.MAV_RESULT_ACCEPTED if ok else fail
+        elif cmd == M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW:
+            fm.set_gimbal(p1, p2)
+            result = M.MAV_RESULT_ACCEPTED
+        elif cmd == M.MAV_CMD_DO_MOUNT_CONTROL:
+            fm.set_gimbal(p1, p3)
+            result = M.MAV_RESULT_ACCEPTED
+        elif cmd == M.MAV_CMD_DO_CHANGE_SPEED:
+            if p2 > 0:
+                fm.speed_mps = p2
+            result = M.MAV_RESULT_ACCEPTED
+        elif cmd == M.MAV_CMD_DO_SET_MISSION_CURRENT:
+            seq = int(p1) if math.isfinite(p1) else -1
+            if 0 <= seq < self._server.count:
+                self._server.current_seq = seq
+                fm.set_current(seq)
+                result = M.MAV_RESULT_ACCEPTED
+                extra = "MISSION_CURRENT"
+            else:
+                result = fail if ap else M.MAV_RESULT_DENIED
+        elif cmd == M.MAV_CMD_REQUEST_MESSAGE:
+            name = _msg_name(int(p1)) if math.isfinite(p1) else None
+            if name in _REQUESTABLE or name in self._intervals:
+                result, extra = M.MAV_RESULT_ACCEPTED, name
+            else:
+                result = M.MAV_RESULT_UNSUPPORTED
+        elif cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            result, extra = M.MAV_RESULT_ACCEPTED, "AUTOPILOT_VERSION"
+        elif cmd == M.MAV_CMD_GET_HOME_POSITION:
+            result, extra = M.MAV_RESULT_ACCEPTED, "HOME_POSITION"
+        elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            name = _msg_name(int(p1)) if math.isfinite(p1) else None
+            if name in self._intervals or name == "HEARTBEAT":
+                if name != "HEARTBEAT":
+                    if p2 < 0:
+                        self._intervals[name] = 0.0
+                    elif p2 == 0:
+                        self._intervals[name] = self._intervals_default[name]
+                    else:
+                        self._intervals[name] = max(p2 * 1e-6, 0.01)
+                    self._next_due[name] = 0.0
+                result = M.MAV_RESULT_ACCEPTED
+            else:
+                result = M.MAV_RESULT_UNSUPPORTED
+        self._ack(cmd, result, src)
+        if extra is not None:
+            self._send_named(extra)
+
+    def _guided_mission_item(self, msg, src, is_int) -> None:
+        """ArduPilot: MISSION_ITEM with current=2 is a guided go-to, 3 an altitude change."""
+        fm = self._flight
+        if is_int:
+            lat, lon = msg.x * 1e-7, msg.y * 1e-7
+        else:
+            lat, lon = float(msg.x), float(msg.y)
+        z = float(msg.z)
+        rel = z if int(msg.frame) in RELATIVE_ALT_FRAMES else z - self.home_alt_m
+        if int(msg.current) == 2:
+            ok, _ = fm.goto(lat, lon, rel)
+        else:
+            ok = fm.armed and not fm.state.landed
+            if ok:
+                fm._nav.alt_m = rel
+        self._server.send_ack(src, M.MAV_MISSION_ACCEPTED if ok else M.MAV_MISSION_ERROR)

@@ -49,62 +49,32 @@ import math
 import struct
 from typing import Any
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from pymavlink.dialects.v20.ardupilotmega import (
+    GIMBAL_MANAGER_FLAGS_PITCH_LOCK, GIMBAL_MANAGER_FLAGS_ROLL_LOCK, MAV_AUTOPILOT_ARDUPILOTMEGA,
+    MAV_AUTOPILOT_PX4, MAV_CMD_CONDITION_YAW,
+    MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, MAV_CMD_NAV_LAND, MAV_CMD_NAV_LOITER_TIME,
+    MAV_CMD_NAV_LOITER_TO_ALT, MAV_CMD_NAV_LOITER_TURNS, MAV_CMD_NAV_LOITER_UNLIM,
+    MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL,
+    MAV_FRAME_GLOBAL_INT, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    MAV_FRAME_GLOBAL_TERRAIN_ALT, MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, MAV_FRAME_MISSION,
+    MAV_MISSION_TYPE_MISSION, MAV_TYPE_QUADROTOR)
+
 from .errors import InputError, PlanFileError
 from .types import Mission, MissionItem, VehiclePose
 
 AUTOPILOTS = ("ardupilot", "px4")
 
-# MAVLink numbers (common.xml), checked against pymavlink's generated dialect by the tests.
-MAV_CMD_NAV_WAYPOINT = 16
-MAV_CMD_NAV_LOITER_UNLIM = 17
-MAV_CMD_NAV_LOITER_TURNS = 18
-MAV_CMD_NAV_LOITER_TIME = 19
-MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
-MAV_CMD_NAV_LAND = 21
-MAV_CMD_NAV_TAKEOFF = 22
-MAV_CMD_NAV_LOITER_TO_ALT = 31
-MAV_CMD_CONDITION_YAW = 115
-MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW = 1000
-
-MAV_FRAME_GLOBAL = 0
-MAV_FRAME_MISSION = 2
-MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
-MAV_FRAME_GLOBAL_INT = 5
-MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
-MAV_FRAME_GLOBAL_TERRAIN_ALT = 10
-MAV_FRAME_GLOBAL_TERRAIN_ALT_INT = 11
-
-MAV_MISSION_TYPE_MISSION = 0
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-MAV_AUTOPILOT_PX4 = 12
-MAV_TYPE_QUADROTOR = 2
-
-GIMBAL_MANAGER_FLAGS_ROLL_LOCK = 4
-GIMBAL_MANAGER_FLAGS_PITCH_LOCK = 8
-GIMBAL_MANAGER_FLAGS_YAW_LOCK = 16
+# MAVLink numbers and names come from pymavlink's generated dialect. ardupilotmega includes
+# common.xml and is the dialect the link loads, so a command that talks to a vehicle pays for it
+# once; ``missionplan --help`` never imports this module.
 GIMBAL_FLAGS = GIMBAL_MANAGER_FLAGS_ROLL_LOCK | GIMBAL_MANAGER_FLAGS_PITCH_LOCK
 
-COMMAND_NAMES = {
-    MAV_CMD_NAV_WAYPOINT: "NAV_WAYPOINT",
-    MAV_CMD_NAV_LOITER_UNLIM: "NAV_LOITER_UNLIM",
-    MAV_CMD_NAV_LOITER_TURNS: "NAV_LOITER_TURNS",
-    MAV_CMD_NAV_LOITER_TIME: "NAV_LOITER_TIME",
-    MAV_CMD_NAV_RETURN_TO_LAUNCH: "NAV_RETURN_TO_LAUNCH",
-    MAV_CMD_NAV_LAND: "NAV_LAND",
-    MAV_CMD_NAV_TAKEOFF: "NAV_TAKEOFF",
-    MAV_CMD_NAV_LOITER_TO_ALT: "NAV_LOITER_TO_ALT",
-    MAV_CMD_CONDITION_YAW: "CONDITION_YAW",
-    MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW: "DO_GIMBAL_MANAGER_PITCHYAW",
-}
-
-# Commands whose x/y are a position (lat/lon); the others carry plain param5/param6 values.
-_LOCATION_COMMANDS = frozenset({
-    MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LOITER_UNLIM, MAV_CMD_NAV_LOITER_TURNS,
-    MAV_CMD_NAV_LOITER_TIME, MAV_CMD_NAV_LAND, MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_LOITER_TO_ALT,
-})
-_NO_LOCATION_COMMANDS = frozenset({
-    MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_CONDITION_YAW, MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
-})
+# The commands our missions use; their names as the dialect spells them, without "MAV_CMD_".
+COMMAND_NAMES = {command: mavlink.enums["MAV_CMD"][command].name.removeprefix("MAV_CMD_") for command in (
+    MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LOITER_UNLIM, MAV_CMD_NAV_LOITER_TURNS, MAV_CMD_NAV_LOITER_TIME,
+    MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_NAV_LAND, MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_LOITER_TO_ALT,
+    MAV_CMD_CONDITION_YAW, MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW)}
 
 # Frames that mean the same thing for comparison (the _INT variants are deprecated aliases).
 FRAME_ALIASES = {
@@ -128,18 +98,9 @@ def command_name(command: int) -> str:
 
 
 def has_location(command: int, frame: int | None = None) -> bool:
-    """True when x/y of this command are a latitude/longitude (MAVLink's hasLocation)."""
-    command = int(command)
-    if command in _LOCATION_COMMANDS:
-        return True
-    if command in _NO_LOCATION_COMMANDS:
-        return False
-    try:  # the generated dialect knows every command; imported only for commands we do not use
-        from pymavlink.dialects.v20 import common
-
-        entry = common.enums["MAV_CMD"].get(command)
-    except ImportError:  # pragma: no cover - pymavlink is a dependency
-        entry = None
+    """True when x/y of this command are a latitude/longitude (MAVLink's hasLocation, from the
+    dialect); for a command the dialect does not know, when its frame is not MAV_FRAME_MISSION."""
+    entry = mavlink.enums["MAV_CMD"].get(int(command))
     if entry is not None and getattr(entry, "has_location", None) is not None:
         return bool(entry.has_location)
     return frame is not None and int(frame) != MAV_FRAME_MISSION

@@ -39,26 +39,32 @@ def is_nav(cmd: int) -> bool:
 # --------------------------------------------------------------------------- constants
 
 
-def test_hard_coded_numbers_match_the_pymavlink_dialect():
-    for name in ("NAV_WAYPOINT", "NAV_LOITER_UNLIM", "NAV_LOITER_TIME", "NAV_RETURN_TO_LAUNCH",
-                 "NAV_TAKEOFF", "CONDITION_YAW", "DO_GIMBAL_MANAGER_PITCHYAW", "NAV_LAND",
-                 "NAV_LOITER_TURNS", "NAV_LOITER_TO_ALT"):
-        assert getattr(M, f"MAV_CMD_{name}") == getattr(common, f"MAV_CMD_{name}"), name
-        assert M.COMMAND_NAMES[getattr(common, f"MAV_CMD_{name}")] == name
-    for name in ("GLOBAL", "MISSION", "GLOBAL_RELATIVE_ALT", "GLOBAL_RELATIVE_ALT_INT", "GLOBAL_INT"):
-        assert getattr(M, f"MAV_FRAME_{name}") == getattr(common, f"MAV_FRAME_{name}"), name
-    assert M.GIMBAL_FLAGS == common.GIMBAL_MANAGER_FLAGS_ROLL_LOCK | common.GIMBAL_MANAGER_FLAGS_PITCH_LOCK
-    assert not M.GIMBAL_FLAGS & common.GIMBAL_MANAGER_FLAGS_YAW_LOCK
-    assert M.MAV_AUTOPILOT_ARDUPILOTMEGA == common.MAV_AUTOPILOT_ARDUPILOTMEGA
-    assert M.MAV_AUTOPILOT_PX4 == common.MAV_AUTOPILOT_PX4
-    for cmd in M.COMMAND_NAMES:
-        assert M.has_location(cmd) == common.enums["MAV_CMD"][cmd].has_location, cmd
+def test_constants_from_the_dialect_are_the_mavlink_numbers_the_profiles_rely_on():
+    # numbers and hasLocation as common.xml defines them (and the autopilots were measured with)
+    spec = {"NAV_WAYPOINT": (16, True), "NAV_LOITER_UNLIM": (17, True), "NAV_LOITER_TURNS": (18, True),
+            "NAV_LOITER_TIME": (19, True), "NAV_RETURN_TO_LAUNCH": (20, False), "NAV_LAND": (21, True),
+            "NAV_TAKEOFF": (22, True), "NAV_LOITER_TO_ALT": (31, True), "CONDITION_YAW": (115, False),
+            "DO_GIMBAL_MANAGER_PITCHYAW": (1000, False)}
+    assert M.COMMAND_NAMES == {number: name for name, (number, _) in spec.items()}
+    for name, (number, location) in spec.items():
+        assert getattr(M, f"MAV_CMD_{name}") == number, name
+        assert M.command_name(number) == name and M.has_location(number) is location, name
+    frames = {"GLOBAL": 0, "MISSION": 2, "GLOBAL_RELATIVE_ALT": 3, "GLOBAL_INT": 5,
+              "GLOBAL_RELATIVE_ALT_INT": 6, "GLOBAL_TERRAIN_ALT": 10, "GLOBAL_TERRAIN_ALT_INT": 11}
+    for name, number in frames.items():
+        assert getattr(M, f"MAV_FRAME_{name}") == number, name
+    assert M.GIMBAL_FLAGS == 12 and not M.GIMBAL_FLAGS & common.GIMBAL_MANAGER_FLAGS_YAW_LOCK
+    assert (M.MAV_AUTOPILOT_ARDUPILOTMEGA, M.MAV_AUTOPILOT_PX4, M.MAV_TYPE_QUADROTOR) == (3, 12, 2)
+    assert M.MAV_MISSION_TYPE_MISSION == 0
 
 
 def test_has_location_of_unlisted_commands_comes_from_the_dialect():
     assert M.has_location(common.MAV_CMD_DO_SET_ROI_LOCATION) is True
     assert M.has_location(common.MAV_CMD_DO_SET_SERVO) is False
     assert M.command_name(183) == "MAV_CMD 183"
+    # a command number no dialect knows: a position unless its frame says it is a plain item
+    assert M.has_location(60999, M.MAV_FRAME_GLOBAL_RELATIVE_ALT) is True
+    assert M.has_location(60999, M.MAV_FRAME_MISSION) is False and M.has_location(60999) is False
 
 
 # --------------------------------------------------------------------------- shape per profile

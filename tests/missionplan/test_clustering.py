@@ -63,3 +63,62 @@ def test_silhouette_equals_scikit_learn(seed):
     labels[0] = 4  # make sure the top label exists
     ours = _Silhouette(xy, seed).score(labels)
     assert ours == pytest.approx(silhouette_score(xy, labels), abs=1e-12)
+
+
+# --------------------------------------------------------------------------- swarm scale
+
+
+def test_neighbour_silhouette_equals_scikit_learn_on_its_rows():
+    from sklearn.metrics import silhouette_samples
+
+    from missionplan.clustering import _NeighbourSilhouette
+
+    rng = np.random.default_rng(3)
+    xy = rng.normal(0, 1, (2500, 2)) * [60, 25]
+    # 40 strips: most rows need only neighbouring strips, the far-apart ones fall back
+    labels = np.unique(np.digitize(xy[:, 0], np.linspace(-150, 150, 40)), return_inverse=True)[1]
+    rows = np.sort(rng.choice(len(xy), 400, replace=False))
+    ours = _NeighbourSilhouette(xy, rows).score(labels)
+    assert ours == pytest.approx(silhouette_samples(xy, labels)[rows].mean(), abs=1e-12)
+
+
+def grid_blobs(seed, side, n, sd=8.0):
+    centers = [(400.0 * (j % side), 400.0 * (j // side)) for j in range(side * side)]
+    return blobs(seed, centers, n=n, sd=sd), len(centers)
+
+
+def test_large_path_finds_grid_blobs_and_is_deterministic(monkeypatch):
+    import missionplan.clustering as c
+
+    monkeypatch.setattr(c, "LARGE_WORK", 1)
+    monkeypatch.setattr(c, "SEARCH_SAMPLE_MIN", 3000)
+    xy, k_true = grid_blobs(4, 7, 120)            # 49 blobs of 120
+    a = cluster_targets(local(xy), n_vehicles=45, seed=5)
+    b = cluster_targets(local(xy), n_vehicles=45, seed=5)
+    assert a.k == k_true
+    assert set(np.bincount(a.labels)) == {120}
+    assert np.array_equal(a.labels, b.labels) and np.array_equal(a.centers_enu_m, b.centers_enu_m)
+    assert min(a.silhouette_by_k) == 45 and a.silhouette == max(a.silhouette_by_k.values())
+
+
+def test_large_path_fixed_k_and_weights(monkeypatch):
+    import missionplan.clustering as c
+
+    monkeypatch.setattr(c, "LARGE_WORK", 1)
+    xy, k_true = grid_blobs(6, 4, 200)
+    w = np.random.default_rng(0).uniform(0.5, 2.0, len(xy))
+    cl = cluster_targets(local(xy, w), n_vehicles=3, k=k_true, seed=1)
+    assert cl.k == k_true and set(np.bincount(cl.labels)) == {200}
+    for j in range(cl.k):
+        sel = cl.labels == j
+        assert np.allclose(cl.centers_enu_m[j], np.average(xy[sel], axis=0, weights=w[sel]))
+    assert list(cl.silhouette_by_k) == [k_true]
+
+
+def test_lloyd_fills_empty_clusters():
+    from missionplan.clustering import _lloyd
+
+    xy = blobs(0, [(0, 0), (1000, 0)], n=50)
+    # two centres far from everything: both start empty and are moved onto data
+    labels, centers, _ = _lloyd(xy, np.ones(len(xy)), np.array([[0.0, 0.0], [1e6, 1e6], [-1e6, 0.0]]), 50)
+    assert len(np.unique(labels)) == 3

@@ -1,26 +1,46 @@
 """Launch real ArduPilot or PX4 SITL instances for a deployment, or attach to running ones.
 
-ArduPilot (``arducopter``): instance ``i`` is started as
+ArduPilot (``arducopter``, measured with ArduCopter 4.7): instance ``i`` of sysid ``N`` is
+started as
 
-    arducopter --model + --speedup 1 --instance i --home LAT,LON,ALT,0 --defaults PARMS
+    arducopter --model + --speedup S --instance i --sysid N \
+               --home LAT,LON,ALT_M,0 --defaults COPTER_PARM,OURS_PARM
 
-in its own working directory under a temporary folder, where ``PARMS`` is the copter default
-parameter file of the ArduPilot tree the binary was built in (when it can be found) plus a
-file of our own setting ``SYSID_THISMAV``. Its first serial port listens on TCP
-``5760 + 10 i``; missionplan connects with ``tcp:127.0.0.1:5760+10i``.
+in its own working directory ``<run dir>/ardupilot-<i>`` (it writes ``eeprom.bin``, its
+dataflash logs under ``logs/`` and our ``sitl.log`` of its console there). ``COPTER_PARM`` is
+the copter default parameter file of the ArduPilot tree the binary was built in (when found);
+``OURS_PARM`` is written per instance: the simulated servo mount (below) and any parameters
+the caller adds (e.g. ``SIM_GPS1_ENABLE 0`` for an instance that never gets a GPS fix).
+Defaults files are applied before the vehicle initialises, so the mount is active at boot
+without the reboot a parameter change at run time would need. The sysid comes from
+``--sysid`` (the parameter is MAV_SYSID since 4.7, SYSID_THISMAV before; the option works on
+both). Its first serial port listens on TCP ``5760 + 10 i``; connect with
+``tcp:127.0.0.1:5760+10i``. SITL binds every address: run it in a loopback-only network
+namespace where other programs could be disturbed (tests do, see ``tests/conformance``).
+
+Gimbal: as ArduPilot's own autotest sets up a servo mount — ``MNT1_TYPE 1`` (servo),
+``MNT1_PITCH_MIN -90`` / ``MNT1_PITCH_MAX 20`` degrees, ``MNT1_DEFLT_MODE 1`` (neutral: level
+until commanded), ``SERVO9_FUNCTION 6`` (pan), ``SERVO10_FUNCTION 7`` (tilt),
+``SERVO11_FUNCTION 8`` (roll); servos 1-4 are the motors. The mount then reports
+GIMBAL_DEVICE_ATTITUDE_STATUS and follows DO_GIMBAL_MANAGER_PITCHYAW (measured: -50 deg
+commanded, -50.1 deg reported 3 s later). ``gimbal=False`` leaves the mount out.
 
 PX4 (``px4``): instance ``i`` is started as ``px4 -i i -d ETC`` with
-``PX4_SYS_AUTOSTART=10040`` (SIH quadrotor, no external simulator) and ``PX4_HOME_LAT/LON/ALT``;
-its offboard MAVLink stream goes to UDP ``14540 + i`` on loopback and its sysid is ``i + 1``.
-missionplan listens with ``udpin:127.0.0.1:14540+i``.
+``PX4_SYS_AUTOSTART=10040`` (SIH quadrotor, no external simulator), ``PX4_HOME_LAT/LON/ALT``
+and ``PX4_SIM_SPEED_FACTOR``; its offboard MAVLink stream goes to UDP ``14540 + i`` on
+loopback and its sysid is ``i + 1``. missionplan listens with ``udpin:127.0.0.1:14540+i``.
+(No PX4 SITL binary was available to run this path.)
 
 Instances are stopped by their PIDs (SIGTERM, then SIGKILL after a grace period), and always
-on exit, even when launching fails half way. Readiness (EKF / GPS) is not waited for here:
-``missionplan.flight`` retries arming with a clear message until the autopilot accepts.
+on exit, even when launching fails half way. Readiness (EKF / GPS) is not waited for here;
+the flight code waits for it (about 45 s of vehicle time on ArduCopter, i.e. ~45/S s wall).
+Errors are :class:`sitl.errors.SitlError` (one line; ``exit_code`` 2 for a missing or
+unusable binary, 4 for an instance that failed).
 """
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import signal
@@ -29,15 +49,28 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Mapping
+
+from .errors import SitlError
 
 ARDUPILOT_BASE_PORT = 5760
 PX4_BASE_PORT = 14540
 PX4_SIH_AUTOSTART = "10040"
 
+#: The simulated servo mount of the SITL runs (see the module doc).
+ARDUPILOT_MOUNT_PARAMS: dict[str, float] = {
+    "MNT1_TYPE": 1, "MNT1_PITCH_MIN": -90, "MNT1_PITCH_MAX": 20, "MNT1_DEFLT_MODE": 1,
+    "SERVO9_FUNCTION": 6, "SERVO10_FUNCTION": 7, "SERVO11_FUNCTION": 8,
+}
+#: A parameter that keeps an ArduCopter 4.7 SITL from ever getting a GPS fix, so it never
+#: becomes ready to arm ("SIM_GPS_DISABLE" of older versions does not exist in 4.7).
+ARDUPILOT_NO_GPS_PARAMS: dict[str, float] = {"SIM_GPS1_ENABLE": 0}
 
-class SitlError(RuntimeError):
-    """A SITL binary is missing or an instance failed to start (one line)."""
+
+def _usage_error(text: str) -> SitlError:
+    err = SitlError(text)
+    err.exit_code = 2
+    return err
 
 
 @dataclass
@@ -50,6 +83,11 @@ class SitlInstance:
     connection_string: str
     env: dict[str, str] = field(default_factory=dict)
     process: subprocess.Popen | None = None
+    failed: str | None = None                # why, when the caller marks it failed
+
+    @property
+    def log_path(self) -> Path:
+        return self.workdir / "sitl.log"
 
     def start(self) -> "SitlInstance":
         self.workdir.mkdir(parents=True, exist_ok=True)
@@ -71,6 +109,10 @@ class SitlInstance:
     def alive(self) -> bool:
         return self.process is not None and self.process.poll() is None
 
+    def exited_on_its_own(self) -> bool:
+        """True once the process ended without us stopping it."""
+        return self.process is not None and self.process.poll() is not None
+
     def stop(self, grace_s: float = 5.0) -> None:
         p = self.process
         if p is None or p.poll() is not None:
@@ -91,14 +133,16 @@ class SitlInstance:
 
 def find_binary(kind: str, binary: str | None = None) -> str:
     """The SITL binary: the given path, else $MISSIONPLAN_<KIND>_BIN, else on PATH."""
+    if kind not in ("ardupilot", "px4"):
+        raise _usage_error(f"unknown SITL kind {kind!r} (ardupilot or px4)")
     name = {"ardupilot": "arducopter", "px4": "px4"}[kind]
     candidate = binary or os.environ.get(f"MISSIONPLAN_{kind.upper()}_BIN") or shutil.which(name)
     if not candidate:
-        raise SitlError(f"no {kind} SITL binary: give --sitl-bin PATH, set MISSIONPLAN_{kind.upper()}_BIN "
-                        f"or put {name} on PATH")
+        raise _usage_error(f"no {kind} SITL binary: give --sitl-bin PATH, set "
+                           f"MISSIONPLAN_{kind.upper()}_BIN or put {name} on PATH")
     path = Path(candidate).expanduser()
     if not path.is_file() or not os.access(path, os.X_OK):
-        raise SitlError(f"{path}: not an executable file")
+        raise _usage_error(f"{path}: not an executable file")
     return str(path)
 
 
@@ -112,54 +156,132 @@ def _ardupilot_defaults(binary: str) -> list[str]:
     return []
 
 
-def plan_instances(kind: str, binary: str, sysids: list[int], *, home_lat_deg: float, home_lon_deg: float,
-                   home_alt_m: float = 0.0, root: Path) -> list[SitlInstance]:
-    """The instances to launch, one per sysid (not started)."""
+def _check_number(name: str, value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise _usage_error(f"SITL: {name} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _parm_text(params: Mapping[str, float]) -> str:
+    lines = []
+    for name, value in params.items():
+        if not name or not all(c.isalnum() or c == "_" for c in name):
+            raise _usage_error(f"SITL parameter {name!r}: not a parameter name")
+        v = _check_number(f"parameter {name}", value)
+        lines.append(f"{name} {int(v) if v == int(v) else repr(v)}")
+    return "\n".join(lines) + "\n"
+
+
+def plan_instances(kind: str, binary: str, sysids: list[int], *, home_lat_deg: float,
+                   home_lon_deg: float, home_alt_m: float = 0.0, root: Path,
+                   speedup: float = 1.0, gimbal: bool = True,
+                   params: Mapping[str, float] | None = None,
+                   instance_params: Mapping[int, Mapping[str, float]] | None = None
+                   ) -> list[SitlInstance]:
+    """The instances to launch, one per sysid (not started); writes each instance's parm file.
+
+    ``params`` go to every ArduPilot instance, ``instance_params[sysid]`` to one (after the
+    mount parameters, so they can override them).
+    """
+    speedup = _check_number("speedup", speedup)
+    if speedup <= 0:
+        raise _usage_error(f"SITL: speedup must be positive, got {speedup:g}")
+    for name, v in (("home latitude", home_lat_deg), ("home longitude", home_lon_deg),
+                    ("home altitude", home_alt_m)):
+        _check_number(name, v)
+    if len(set(sysids)) != len(sysids):
+        raise _usage_error(f"SITL: sysids must be distinct, got {sysids}")
+    for sysid in sysids:
+        if not isinstance(sysid, int) or not 1 <= sysid <= 255:
+            raise _usage_error(f"SITL: sysid must be an integer in 1..255, got {sysid!r}")
+    extra = instance_params or {}
+    unknown = sorted(set(extra) - set(sysids))
+    if unknown:
+        raise _usage_error(f"SITL: parameters given for sysid(s) {unknown} not in the fleet")
     out = []
     for i, sysid in enumerate(sysids):
-        wd = root / f"{kind}-{i}"
+        wd = Path(root) / f"{kind}-{i}"
         if kind == "ardupilot":
             wd.mkdir(parents=True, exist_ok=True)
             ours = wd / "missionplan.parm"
-            ours.write_text(f"SYSID_THISMAV {sysid}\n")
+            merged = dict(ARDUPILOT_MOUNT_PARAMS) if gimbal else {}
+            merged.update(params or {})
+            merged.update(extra.get(sysid, {}))
+            ours.write_text(_parm_text(merged) if merged else "\n")
             defaults = ",".join(_ardupilot_defaults(binary) + [str(ours)])
-            argv = [binary, "--model", "+", "--speedup", "1", "--instance", str(i),
-                    "--home", f"{home_lat_deg:.7f},{home_lon_deg:.7f},{home_alt_m:.1f},0",
+            argv = [binary, "--model", "+", "--speedup", f"{speedup:g}", "--instance", str(i),
+                    "--sysid", str(sysid),
+                    "--home", f"{home_lat_deg:.7f},{home_lon_deg:.7f},{home_alt_m:.2f},0",
                     "--defaults", defaults]
             conn = f"tcp:127.0.0.1:{ARDUPILOT_BASE_PORT + 10 * i}"
             out.append(SitlInstance(kind, i, sysid, argv, wd, conn))
         elif kind == "px4":
             if sysid != i + 1:
-                raise SitlError(f"PX4 SITL instance {i} has sysid {i + 1}, the plan wants {sysid}: "
-                                "number the fleet's sysids 1..N for PX4 SITL")
+                raise _usage_error(f"PX4 SITL instance {i} has sysid {i + 1}, the plan wants "
+                                   f"{sysid}: number the fleet's sysids 1..N for PX4 SITL")
             etc = Path(binary).resolve().parent.parent / "etc"
             argv = [binary, "-i", str(i), "-d", str(etc)] if etc.is_dir() else [binary, "-i", str(i), "-d"]
             env = {"PX4_SYS_AUTOSTART": PX4_SIH_AUTOSTART, "PX4_HOME_LAT": f"{home_lat_deg:.7f}",
                    "PX4_HOME_LON": f"{home_lon_deg:.7f}", "PX4_HOME_ALT": f"{home_alt_m:.1f}",
-                   "PX4_SIMULATOR": "sihsim", "HEADLESS": "1"}
+                   "PX4_SIMULATOR": "sihsim", "HEADLESS": "1",
+                   "PX4_SIM_SPEED_FACTOR": f"{speedup:g}"}
             conn = f"udpin:127.0.0.1:{PX4_BASE_PORT + i}"
             out.append(SitlInstance(kind, i, sysid, argv, wd, conn, env=env))
         else:
-            raise SitlError(f"unknown SITL kind {kind!r} (ardupilot or px4)")
+            raise _usage_error(f"unknown SITL kind {kind!r} (ardupilot or px4)")
     return out
 
 
 class SitlFleet:
-    """Started instances; ``stop()`` ends them all and removes the temporary folder."""
+    """Started instances. ``stop()`` ends them all; the working directories of instances that
+    failed (exited on their own, or marked with :meth:`mark_failed`) are kept and reported,
+    the others removed (and the run folder too when the fleet made it and it is empty)."""
 
-    def __init__(self, instances: list[SitlInstance], root: Path, owns_root: bool):
+    def __init__(self, instances: list[SitlInstance], root: Path, owns_root: bool,
+                 progress: Callable[[str], None] | None = None):
         self.instances = instances
         self.root = root
         self._owns_root = owns_root
+        self._progress = progress
+        self.kept_logs: dict[int, Path] = {}
 
     def connection_strings(self) -> dict[int, str]:
         return {s.sysid: s.connection_string for s in self.instances}
 
-    def stop(self) -> None:
+    def instance(self, sysid: int) -> SitlInstance:
         for s in self.instances:
+            if s.sysid == sysid:
+                return s
+        raise KeyError(sysid)
+
+    def log_dir(self, sysid: int) -> Path:
+        """The working directory (console log ``sitl.log``, dataflash ``logs/``) of a sysid."""
+        return self.instance(sysid).workdir
+
+    def mark_failed(self, sysid: int, reason: str = "failed") -> Path:
+        """Keep this instance's logs at stop; returns where they are."""
+        s = self.instance(sysid)
+        s.failed = reason
+        return s.workdir
+
+    def stop(self) -> dict[int, Path]:
+        """Stop every instance; returns {sysid: kept log directory} of the failed ones."""
+        for s in self.instances:
+            if s.failed is None and s.exited_on_its_own():
+                s.failed = f"exited with code {s.process.returncode}"
             s.stop()
-        if self._owns_root:
+        for s in self.instances:
+            if s.failed is not None:
+                if s.sysid not in self.kept_logs:
+                    self.kept_logs[s.sysid] = s.workdir
+                    if self._progress:
+                        self._progress(f"{s.kind} SITL instance {s.instance} (sysid {s.sysid}) "
+                                       f"{s.failed}: its logs are kept in {s.workdir}")
+            else:
+                shutil.rmtree(s.workdir, ignore_errors=True)
+        if self._owns_root and not self.kept_logs:
             shutil.rmtree(self.root, ignore_errors=True)
+        return dict(self.kept_logs)
 
     def __enter__(self) -> "SitlFleet":
         return self
@@ -170,52 +292,82 @@ class SitlFleet:
 
 def start_fleet(kind: str, sysids: list[int], *, binary: str | None = None, home_lat_deg: float,
                 home_lon_deg: float, home_alt_m: float = 0.0, root: str | Path | None = None,
-                settle_s: float = 1.0, progress: Callable[[str], None] | None = None) -> SitlFleet:
+                settle_s: float = 1.0, speedup: float = 1.0, gimbal: bool = True,
+                params: Mapping[str, float] | None = None,
+                instance_params: Mapping[int, Mapping[str, float]] | None = None,
+                progress: Callable[[str], None] | None = None) -> SitlFleet:
+    """Plan and start the instances (see :func:`plan_instances`); checks none died within
+    ``settle_s`` wall seconds. Raises SitlError (stopping every instance started so far)."""
     exe = find_binary(kind, binary)
     owns = root is None
     base = Path(tempfile.mkdtemp(prefix=f"missionplan-{kind}-")) if owns else Path(root)
-    instances = plan_instances(kind, exe, sysids, home_lat_deg=home_lat_deg, home_lon_deg=home_lon_deg,
-                               home_alt_m=home_alt_m, root=base)
-    fleet = SitlFleet(instances, base, owns)
+    try:
+        instances = plan_instances(kind, exe, sysids, home_lat_deg=home_lat_deg,
+                                   home_lon_deg=home_lon_deg, home_alt_m=home_alt_m, root=base,
+                                   speedup=speedup, gimbal=gimbal, params=params,
+                                   instance_params=instance_params)
+    except BaseException:
+        if owns:
+            shutil.rmtree(base, ignore_errors=True)
+        raise
+    fleet = SitlFleet(instances, base, owns, progress)
     try:
         for s in instances:
             s.start()
             if progress:
-                progress(f"started {kind} SITL instance {s.instance} (sysid {s.sysid}, pid {s.pid}) "
-                         f"on {s.connection_string}")
+                progress(f"started {kind} SITL instance {s.instance} (sysid {s.sysid}, pid {s.pid}, "
+                         f"speed-up {speedup:g}) on {s.connection_string}")
         time.sleep(settle_s)
         dead = [s for s in instances if not s.alive()]
         if dead:
             s = dead[0]
-            tail = (s.workdir / "sitl.log").read_text(errors="replace").strip().splitlines()[-1:] or [""]
+            tail = s.log_path.read_text(errors="replace").strip().splitlines()[-1:] or [""]
             said = f": {tail[0][:200]}" if tail[0] else " (it printed nothing)"
-            raise SitlError(f"{kind} SITL instance {s.instance} exited with code {s.process.returncode}{said}")
+            raise SitlError(f"{kind} SITL instance {s.instance} exited with code "
+                            f"{s.process.returncode}{said} (logs in {s.workdir})")
     except BaseException:
         fleet.stop()
         raise
     return fleet
 
 
-class _Stopper:
-    def __init__(self, fleet: SitlFleet):
-        self.fleet = fleet
+def launch_sitl(deployment, *, kind: str, binary: str | None = None, speedup: float = 1.0,
+                run_dir: str | Path | None = None, home_alt_m: float | None = None,
+                gimbal: bool = True, params: Mapping[str, float] | None = None,
+                instance_params: Mapping[int, Mapping[str, float]] | None = None,
+                settle_s: float = 1.0, progress: Callable[[str], None] | None = print
+                ) -> tuple[list[SitlFleet], dict[int, str]]:
+    """Start one SITL instance per pose of ``deployment`` for ``missionplan fly --sitl``.
 
-    def stop(self) -> None:
-        self.fleet.stop()
+    Arguments:
+        deployment: a ``missionplan.types.Deployment``; each pose's ``sysid`` becomes an
+            instance's ``--sysid``, home is (``home_lat_deg``, ``home_lon_deg``) at
+            ``home_alt_m`` (default ``deployment.origin.alt_m``, metres AMSL).
+        kind: ``"ardupilot"`` or ``"px4"``.
+        binary: the SITL executable (else ``$MISSIONPLAN_<KIND>_BIN``, else on PATH).
+        speedup: SITL's ``--speedup`` (ArduCopter is armable ~45 s of vehicle time after boot:
+            ~4.5 s wall at 10 on an idle core).
+        run_dir: the run's folder; instance ``i`` works in ``run_dir/<kind>-<i>``. None: a
+            temporary folder, removed at stop unless an instance failed.
+        gimbal: configure the simulated servo mount (ArduPilot; see the module doc).
+        params / instance_params: extra ArduPilot parameters for every instance / by sysid
+            (e.g. ``{3: ARDUPILOT_NO_GPS_PARAMS}`` for a vehicle that never becomes ready).
+        settle_s: wall seconds to wait before checking that no instance died at start.
+        progress: called with one line per started instance and per kept log folder.
 
+    Returns ``([fleet], {sysid: connection string})``. ``fleet.stop()`` ends every instance
+    (always call it, e.g. in ``finally``); ``fleet.mark_failed(sysid, reason)`` before it keeps
+    that instance's logs, whose folder it reports through ``progress`` and returns
+    ({sysid: path}); an instance that exited on its own is kept the same way.
 
-def launch_sitl(deployment, *, kind: str, binary: str | None, progress=print):
-    """For ``missionplan fly --sitl``: ([handle with .stop()], {sysid: connection string})."""
-    from missionplan.errors import InputError, VehicleError
-
-    try:
-        binary = find_binary(kind, binary)
-    except SitlError as exc:
-        raise InputError(str(exc)) from exc          # a usage problem: exit 2
-    try:
-        fleet = start_fleet(kind, [p.sysid for p in deployment.poses], binary=binary,
-                            home_lat_deg=deployment.home_lat_deg, home_lon_deg=deployment.home_lon_deg,
-                            progress=progress)
-    except SitlError as exc:
-        raise VehicleError(str(exc)) from exc
-    return [_Stopper(fleet)], fleet.connection_strings()
+    Raises :class:`sitl.errors.SitlError`: ``exit_code`` 2 for a missing binary or a bad
+    argument, 4 for an instance that failed to start (its log folder named in the message).
+    """
+    binary = find_binary(kind, binary)
+    alt = float(deployment.origin.alt_m) if home_alt_m is None else home_alt_m
+    fleet = start_fleet(kind, [p.sysid for p in deployment.poses], binary=binary,
+                        home_lat_deg=deployment.home_lat_deg,
+                        home_lon_deg=deployment.home_lon_deg, home_alt_m=alt, root=run_dir,
+                        settle_s=settle_s, speedup=speedup, gimbal=gimbal, params=params,
+                        instance_params=instance_params, progress=progress)
+    return [fleet], fleet.connection_strings()

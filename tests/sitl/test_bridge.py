@@ -1,5 +1,5 @@
-"""The SITL bridge: instance plans, process lifecycle (with stand-in binaries), and real SITL
-flights that run only when a SITL binary is available."""
+"""The SITL bridge: instance plans and process lifecycle, with stand-in binaries (the real
+ArduCopter SITL runs in tests/conformance)."""
 
 import json
 import os
@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from sitl.bridge import SitlError, find_binary, plan_instances, start_fleet
+from sitl.bridge import (ARDUPILOT_MOUNT_PARAMS, ARDUPILOT_NO_GPS_PARAMS, SitlError, find_binary,
+                         launch_sitl, plan_instances, start_fleet)
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -25,15 +26,38 @@ def fake_binary(tmp_path, body):
 def test_ardupilot_instances(tmp_path):
     exe = fake_binary(tmp_path, "exit 0")
     inst = plan_instances("ardupilot", exe, [3, 7], home_lat_deg=33.659, home_lon_deg=-117.8495,
-                          root=tmp_path / "run")
+                          home_alt_m=12.5, speedup=10, root=tmp_path / "run",
+                          instance_params={7: ARDUPILOT_NO_GPS_PARAMS})
     assert [i.connection_string for i in inst] == ["tcp:127.0.0.1:5760", "tcp:127.0.0.1:5770"]
     assert [i.sysid for i in inst] == [3, 7]
     argv = inst[1].argv
     assert argv[argv.index("--instance") + 1] == "1"
-    assert argv[argv.index("--home") + 1] == "33.6590000,-117.8495000,0.0,0"
-    parm = Path(argv[argv.index("--defaults") + 1].split(",")[-1])
-    assert parm.read_text() == "SYSID_THISMAV 7\n"
+    assert argv[argv.index("--sysid") + 1] == "7"
+    assert argv[argv.index("--speedup") + 1] == "10"
+    assert argv[argv.index("--home") + 1] == "33.6590000,-117.8495000,12.50,0"
+    parms = [Path(argv[argv.index("--defaults") + 1].split(",")[-1]),
+             Path(inst[0].argv[inst[0].argv.index("--defaults") + 1].split(",")[-1])]
+    seven, three = (dict(line.split() for line in p.read_text().splitlines()) for p in parms)
+    assert "SYSID_THISMAV" not in seven and "MAV_SYSID" not in seven      # --sysid does it
+    for name, value in ARDUPILOT_MOUNT_PARAMS.items():
+        assert float(three[name]) == value and float(seven[name]) == value
+    assert seven["SIM_GPS1_ENABLE"] == "0" and "SIM_GPS1_ENABLE" not in three
     assert inst[0].workdir != inst[1].workdir
+    assert inst[0].workdir.parent == tmp_path / "run"
+
+
+def test_bad_arguments_are_usage_errors(tmp_path):
+    exe = fake_binary(tmp_path, "exit 0")
+    for kw, text in ((dict(speedup=0), "speedup must be positive"),
+                     (dict(home_alt_m=float("nan")), "home altitude must be a finite"),
+                     (dict(instance_params={9: {"X": 1}}), r"sysid\(s\) \[9\] not in the fleet"),
+                     (dict(params={"BAD NAME": 1}), "not a parameter name")):
+        with pytest.raises(SitlError, match=text) as e:
+            plan_instances("ardupilot", exe, [1], home_lat_deg=1.0, home_lon_deg=2.0,
+                           root=tmp_path / "r", **kw)
+        assert e.value.exit_code == 2
+    with pytest.raises(SitlError, match="sysids must be distinct"):
+        plan_instances("ardupilot", exe, [1, 1], home_lat_deg=1.0, home_lon_deg=2.0, root=tmp_path)
 
 
 def test_px4_instances_and_sysid_rule(tmp_path):
@@ -70,27 +94,49 @@ def test_lifecycle_stops_by_pid(tmp_path):
 
 def test_instance_that_dies_is_reported_and_others_stopped(tmp_path):
     exe = fake_binary(tmp_path, 'if [ "$5" = "--instance" ] && [ "$6" = "1" ]; then echo "bad frame" ; exit 3; fi\nexec sleep 60')
-    with pytest.raises(SitlError, match="instance 1 exited with code 3: bad frame"):
-        start_fleet("ardupilot", [1, 2], binary=exe, home_lat_deg=0, home_lon_deg=0, settle_s=0.5)
+    with pytest.raises(SitlError, match=r"instance 1 exited with code 3: bad frame \(logs in .*ardupilot-1\)") as e:
+        start_fleet("ardupilot", [1, 2], binary=exe, home_lat_deg=0, home_lon_deg=0, settle_s=0.5,
+                    root=tmp_path / "run")
+    assert e.value.exit_code == 4
+    assert (tmp_path / "run" / "ardupilot-1" / "sitl.log").read_text().strip() == "bad frame"
+    assert not (tmp_path / "run" / "ardupilot-0").exists()      # the healthy one is cleaned up
 
 
-def _real_bin(kind):
-    path = os.environ.get(f"MISSIONPLAN_{kind.upper()}_BIN")
-    if not path:
-        pytest.skip(f"MISSIONPLAN_{kind.upper()}_BIN is not set: no {kind} SITL binary on this machine")
-    return path
+class _Pose:
+    def __init__(self, sysid):
+        self.sysid = sysid
 
 
-@pytest.mark.sitl
-@pytest.mark.timeout(900)
-@pytest.mark.parametrize("kind", ["ardupilot", "px4"])
-def test_real_sitl_flies_the_demo_plan(kind, tmp_path):
-    binary = _real_bin(kind)
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    subprocess.run([sys.executable, "-m", "missionplan.cli", "plan", "--out", str(tmp_path / "p"), "--no-log",
-                    "--no-picture"], check=True, env=env, timeout=300)
-    r = subprocess.run([sys.executable, "-m", "missionplan.cli", "fly", str(tmp_path / "p" / "plan.json"),
-                        "--sitl", kind, "--sitl-bin", binary, "--log", str(tmp_path / "fly.mcap"),
-                        "--timeout-s", "600"], capture_output=True, text=True, env=env, timeout=900)
-    assert r.returncode == 0, r.stdout + r.stderr
-    assert r.stdout.count("holding pose") == len(json.loads((tmp_path / "p" / "plan.json").read_text())["vehicles"])
+class _Origin:
+    alt_m = 42.0
+
+
+class _Deployment:
+    home_lat_deg, home_lon_deg, origin = 33.6, -117.8, _Origin()
+    poses = (_Pose(2), _Pose(5))
+
+
+def test_launch_sitl_marks_failed_and_keeps_their_logs(tmp_path):
+    exe = fake_binary(tmp_path, 'echo "$@"; exec sleep 60')
+    lines = []
+    handles, conns = launch_sitl(_Deployment(), kind="ardupilot", binary=exe, speedup=5,
+                                 run_dir=tmp_path / "run", settle_s=0.2, progress=lines.append)
+    assert conns == {2: "tcp:127.0.0.1:5760", 5: "tcp:127.0.0.1:5770"}
+    (fleet,) = handles
+    log = fleet.log_dir(5) / "sitl.log"
+    argv = log.read_text().split()
+    assert argv[argv.index("--home") + 1] == "33.6000000,-117.8000000,42.00,0"
+    assert argv[argv.index("--speedup") + 1] == "5" and argv[argv.index("--sysid") + 1] == "5"
+    fleet.mark_failed(5, "never became ready")
+    kept = fleet.stop()
+    assert kept == {5: tmp_path / "run" / "ardupilot-1"} and log.is_file()
+    assert not (tmp_path / "run" / "ardupilot-0").exists()
+    assert any("sysid 5) never became ready: its logs are kept in" in line for line in lines)
+
+
+def test_launch_sitl_missing_binary_is_a_usage_error(tmp_path, monkeypatch):
+    monkeypatch.delenv("MISSIONPLAN_ARDUPILOT_BIN", raising=False)
+    monkeypatch.setenv("PATH", str(tmp_path))
+    with pytest.raises(SitlError, match="no ardupilot SITL binary") as e:
+        launch_sitl(_Deployment(), kind="ardupilot", binary=None, progress=None)
+    assert e.value.exit_code == 2

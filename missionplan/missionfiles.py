@@ -16,13 +16,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections.abc import Iterable
 from decimal import Decimal
 from pathlib import Path
 from typing import Any
 
 from .errors import InputError, PlanFileError
+from .files import write_atomic
 from .mission import (FRAME_ALIASES, MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4, MAV_CMD_NAV_WAYPOINT,
                       MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_MISSION_TYPE_MISSION,
                       MAV_TYPE_QUADROTOR, NAN, check_autopilot, deg_e7, get_key, has_location,
@@ -324,28 +324,11 @@ def _safe_name(name: str) -> str:
     return name
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)       # like any file the user writes (mkstemp makes 0600)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-
-
 def write_exports(missions: Iterable[Mission], out_dir: str | os.PathLike) -> list[Path]:
     """Write ``<vehicle>.waypoints`` (WPL 110) and ``<vehicle>.plan`` per mission, atomically.
 
-    Each file is written to a temporary file in ``out_dir`` and moved into place with
-    ``os.replace``. Returns the paths written, in mission order. InputError on a vehicle name
+    Each file is written with ``files.write_atomic`` (a temporary file moved into place, mode
+    0666 & ~umask). Returns the paths written, in mission order. InputError on a vehicle name
     that is not a file name, on two missions of the same vehicle, or when ``out_dir`` is not
     writable.
     """
@@ -361,10 +344,10 @@ def write_exports(missions: Iterable[Mission], out_dir: str | os.PathLike) -> li
         out.mkdir(parents=True, exist_ok=True)
         for m in missions:
             wpl = out / f"{m.vehicle}.waypoints"
-            _write_atomic(wpl, to_wpl(m))
+            write_atomic(wpl, to_wpl(m))
             written.append(wpl)
             plan = out / f"{m.vehicle}.plan"
-            _write_atomic(plan, json.dumps(to_qgc_plan(m), indent=4, sort_keys=True, allow_nan=False) + "\n")
+            write_atomic(plan, json.dumps(to_qgc_plan(m), indent=4, sort_keys=True, allow_nan=False) + "\n")
             written.append(plan)
     except OSError as exc:
         raise InputError(f"{exc.filename or out}: cannot write mission export: {exc.strerror or exc}") from exc

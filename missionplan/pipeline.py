@@ -209,6 +209,7 @@ def write_outputs(result: PlanResult, out_dir: str | Path, *, missions=None, pic
     Everything is written into a temporary folder next to ``out_dir`` first; only when every
     file is complete are they moved into place, so a failure never leaves a half-written plan.
     """
+    from .files import write_atomic
     from .planfile import dumps
 
     out = Path(out_dir)
@@ -216,8 +217,8 @@ def write_outputs(result: PlanResult, out_dir: str | Path, *, missions=None, pic
     parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
     try:
-        (tmp / "plan.json").write_text(dumps(result.plan), encoding="utf-8")
-        (tmp / "plan.geojson").write_text(dumps(plan_geojson(result)), encoding="utf-8")
+        write_atomic(tmp / "plan.json", dumps(result.plan))
+        write_atomic(tmp / "plan.geojson", dumps(plan_geojson(result)))
         if picture:
             from .plot import render_plan
 

@@ -2,6 +2,7 @@
 
 import json
 import os
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -64,6 +65,26 @@ def test_plan_outputs(demo_plan):
     gj = json.loads((out / "plan.geojson").read_text())
     kinds = [f["properties"]["kind"] for f in gj["features"]]
     assert kinds.count("footprint") == 4 and kinds.count("vehicle") == 4 and kinds.count("targets") == 5
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def test_plan_outputs_get_the_usual_mode(demo_plan):
+    _, out, _ = demo_plan
+    expected = 0o666 & ~_umask()
+    modes = {p.name: stat.S_IMODE(p.stat().st_mode) for p in out.iterdir()}
+    assert modes and all(m == expected for m in modes.values()), modes
+
+
+@pytest.mark.xfail(strict=True, reason="targets.write_targets_csv still writes through mkstemp (0600); "
+                   "it is to use files.write_atomic")
+def test_demo_targets_file_gets_the_usual_mode(demo_plan):
+    tmp, _, _ = demo_plan
+    assert stat.S_IMODE((tmp / "geo.csv").stat().st_mode) == 0o666 & ~_umask()
 
 
 def test_plan_vehicle_sits_on_its_footprint(demo_plan):

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import stat
 from pathlib import Path
 
 import pytest
@@ -199,6 +200,15 @@ def test_write_exports_replaces_files_atomically_and_leaves_no_temp_files(tmp_pa
     assert len(written) == 4
     assert (tmp_path / "cam-px4.plan").stat().st_ino != before      # a new file moved in
     assert json.loads((tmp_path / "cam-px4.plan").read_text())["fileType"] == "Plan"
+
+
+def test_exported_files_get_the_usual_mode(tmp_path):
+    old = os.umask(0o022)
+    try:
+        written = F.write_exports([case_mission("cam-px4")], tmp_path)
+    finally:
+        os.umask(old)
+    assert [stat.S_IMODE(p.stat().st_mode) for p in written] == [0o644, 0o644]
 
 
 def test_write_exports_rejects_bad_names_and_unwritable_dirs(tmp_path):

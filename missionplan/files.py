@@ -1,0 +1,127 @@
+"""Writing files: the one atomic writer, and the checks that an output path is writable.
+
+``write_atomic`` writes a whole file or nothing: the data goes to a temporary file in the same
+folder, is flushed to disk and then renamed over the target (``os.replace``), so a reader sees
+the old file or the new one, never half of one. The file gets the mode any program gets from
+``open()``: ``0o666`` masked by the process umask (0644 with the usual umask 022), unlike
+``tempfile.mkstemp``'s 0600.
+
+``check_writable_dir`` and ``check_writable_file`` turn an unusable output path into a one-line
+``InputError`` (exit 2) before any work is done. They probe by creating and removing a temporary
+file in the nearest folder that exists, and leave nothing behind.
+
+Light on purpose (no third-party imports): the CLI calls the checks before the first expensive
+step.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+from pathlib import Path
+
+from .errors import InputError
+
+_FLAGS = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_BINARY", 0)
+
+
+def _temp_name(path: Path) -> Path:
+    return path.with_name(f".{path.name}.{os.urandom(4).hex()}.tmp")
+
+
+def write_atomic(path: str | os.PathLike, data: str | bytes, *, mode: int = 0o666) -> Path:
+    """Write ``data`` to ``path`` atomically; return the path.
+
+    ``str`` is written as UTF-8 exactly as given (no newline translation), ``bytes`` as they are.
+    The new file's permissions are ``mode & ~umask`` (the kernel applies the umask, as for
+    ``open()``), also when it replaces an existing file. The folder must exist. Raises OSError
+    (the temporary file is removed first).
+    """
+    target = Path(path)
+    payload = data.encode("utf-8") if isinstance(data, str) else bytes(data)
+    for _ in range(100):
+        tmp = _temp_name(target)
+        try:
+            fd = os.open(tmp, _FLAGS, mode)
+            break
+        except FileExistsError:
+            continue
+    else:  # pragma: no cover - 100 collisions of 32 random bits
+        raise FileExistsError(errno.EEXIST, "no free temporary name", str(target))
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(payload)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return target
+
+
+# --------------------------------------------------------------------------- output path checks
+
+
+def _probe(folder: Path, what: str, path: str | os.PathLike) -> None:
+    """Create and remove a temporary file in ``folder``; InputError saying why that fails."""
+    probe = folder / f".missionplan-probe-{os.urandom(4).hex()}"
+    try:
+        fd = os.open(probe, _FLAGS, 0o600)
+    except OSError as exc:
+        if exc.errno == errno.EROFS:
+            why = f"{folder} is on a read-only file system"
+        elif exc.errno in (errno.EACCES, errno.EPERM):
+            why = f"no permission to create files in {folder}"
+        elif exc.errno == errno.ENOENT:          # /proc and the like: the folder exists but takes no files
+            why = f"cannot create files in {folder} (not a writable file system)"
+        else:
+            why = f"cannot create files in {folder} ({exc.strerror or exc})"
+        raise InputError(f"{what} {path}: {why}") from exc
+    os.close(fd)
+    try:
+        os.unlink(probe)
+    except OSError as exc:  # pragma: no cover - we just created it
+        raise InputError(f"{what} {path}: cannot remove the test file {probe} ({exc.strerror or exc})") from exc
+
+
+def _nearest_existing(p: Path) -> Path:
+    """``p`` or its closest ancestor that exists (as anything: a folder, or a file in the way)."""
+    p = Path(os.path.abspath(p))
+    while not os.path.lexists(p) and p.parent != p:
+        p = p.parent
+    return p
+
+
+def check_writable_dir(path: str | os.PathLike, what: str = "--out") -> None:
+    """InputError (one line naming ``what`` and ``path``) unless ``path`` is a folder we can
+    write files in, or a folder we could create: it exists and is not a folder, a parent is a
+    file, or the nearest existing folder is read-only, virtual (/proc) or not ours to write."""
+    p = Path(path)
+    if os.path.lexists(p) and not p.is_dir():
+        raise InputError(f"{what} {path}: exists and is not a folder")
+    anchor = _nearest_existing(p)
+    if not anchor.is_dir():
+        raise InputError(f"{what} {path}: {anchor} is a file, not a folder")
+    _probe(anchor, what, path)
+
+
+def check_writable_file(path: str | os.PathLike, what: str = "--out") -> None:
+    """InputError (one line naming ``what`` and ``path``) unless a file can be written at ``path``
+    (atomically, so its folder must take new files): it is a folder, its folder does not exist
+    or is a file, or that folder is read-only, virtual (/proc) or not ours to write."""
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{what} {path}: is a directory, expected a file name")
+    if os.path.lexists(p) and not p.is_file():
+        raise InputError(f"{what} {path}: exists and is not a regular file")
+    folder = Path(os.path.abspath(p)).parent
+    if not folder.is_dir():
+        anchor = _nearest_existing(folder)
+        if anchor.is_dir():
+            raise InputError(f"{what} {path}: folder {folder} does not exist")
+        raise InputError(f"{what} {path}: {anchor} is a file, not a folder")
+    _probe(folder, what, path)

@@ -28,9 +28,13 @@ thread; a flush closes the chunk, writes it and fsyncs, so whatever was flushed 
 SIGKILL. ``record_plan``/``record_inputs``/``record_mission`` flush before they return; after a
 ``mission_ack`` or ``upload_result`` event the writer thread flushes as soon as the link has been
 quiet for 20 ms (at most 0.2 s later), off the link's thread; everything is flushed at least every
-``flush_interval_s`` (1 s). :func:`read_log` reads complete files with their summary and CRCs
-checked, and recovers truncated ones (no summary, no footer) record by record up to the last
-complete record.
+``flush_interval_s`` (1 s).
+
+Reading: :func:`read_log` reads with ``mcap``'s stream reader (records, chunks, decompression,
+chunk and data-section CRCs) and adds what it leaves to the caller: the summary CRC, a file
+read past its end (a truncated log is read up to its last complete record, and says how many
+bytes that was), a record whose fields overrun its length, and one-line ``LogFormatError``s.
+Missions are stored with the codec of :mod:`missionplan.mission` (``mission_to_dict``).
 """
 
 from __future__ import annotations
@@ -38,7 +42,6 @@ from __future__ import annotations
 import atexit
 import base64
 import functools
-import io
 import itertools
 import json
 import math
@@ -54,8 +57,12 @@ from dataclasses import asdict, dataclass, field, is_dataclass
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
-from mcap.data_stream import ReadDataStream
-from mcap.exceptions import EndOfFile, McapError
+from mcap.exceptions import (
+    EndOfFile,
+    InvalidMagic,
+    McapError,
+    UnsupportedCompressionError,
+)
 from mcap.opcode import Opcode
 from mcap.records import (
     Channel,
@@ -68,11 +75,12 @@ from mcap.records import (
     Schema,
     Statistics,
 )
+from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
 from . import __version__
-from .errors import LogFormatError, RecordingError
-from .types import Mission, MissionItem
+from .errors import LogFormatError, PlanFileError, RecordingError
+from .types import Mission
 
 # Bump when a channel, a schema or a payload changes in a way an older reader would misread.
 LOG_SCHEMA_VERSION = 1
@@ -255,43 +263,6 @@ def location_fix(lat_deg: float, lon_deg: float, alt_m: float, time_ns: int,
     }
 
 
-def mission_payload(mission: Mission) -> dict[str, Any]:
-    return {
-        "vehicle": mission.vehicle,
-        "sysid": int(mission.sysid),
-        "autopilot": mission.autopilot,
-        "home_lat_deg": float(mission.home_lat_deg),
-        "home_lon_deg": float(mission.home_lon_deg),
-        "home_alt_m": float(mission.home_alt_m),
-        "items": [asdict(item) for item in mission.items],
-    }
-
-
-_ITEM_FLOATS = ("param1", "param2", "param3", "param4", "z")
-
-
-def mission_from_payload(d: dict[str, Any]) -> Mission:
-    """Inverse of :func:`mission_payload` (a null float, written for NaN, reads back as NaN)."""
-    items = []
-    for it in d["items"]:
-        values: dict[str, Any] = {}
-        for k in MissionItem.__dataclass_fields__:
-            if k not in it:
-                if k == "mission_type":
-                    continue
-                raise KeyError(k)
-            v = it[k]
-            if k in _ITEM_FLOATS:
-                values[k] = math.nan if v is None else float(v)
-            else:
-                values[k] = int(v)
-        items.append(MissionItem(**values))
-    return Mission(vehicle=str(d["vehicle"]), sysid=int(d["sysid"]), autopilot=str(d["autopilot"]),
-                   items=tuple(items), home_lat_deg=float(d["home_lat_deg"]),
-                   home_lon_deg=float(d["home_lon_deg"]),
-                   home_alt_m=float(d.get("home_alt_m") or 0.0))
-
-
 def _msg_id(raw: bytes) -> int | None:
     if len(raw) >= 10 and raw[0] == 0xFD:
         return raw[7] | (raw[8] << 8) | (raw[9] << 16)
@@ -464,8 +435,10 @@ class Recorder:
 
     def record_mission(self, mission: Mission) -> None:
         """The mission items as uploaded, on ``/vehicle/<sysid>/mission``; flushed."""
+        from .mission import mission_to_dict
+
         self._write(f"/vehicle/{int(mission.sysid)}/mission", "missionplan.Mission",
-                    encode_json(mission_payload(mission)), None)
+                    encode_json(mission_to_dict(mission)), None)
         self.flush()
 
     def frame(self, direction: str, sysid: int, raw: bytes, msg_name: str,
@@ -754,8 +727,8 @@ class LogMessage:
 
 
 @dataclass(frozen=True)
-class Frame:
-    """A recorded MAVLink frame."""
+class RecordedFrame:
+    """A MAVLink frame as the log holds it (the link's live frame is ``missionplan.link.Frame``)."""
 
     log_time_ns: int
     time_ns: int            # as the link stamped it
@@ -830,7 +803,7 @@ class Log:
                 out.add(int(m.group(1)))
         return sorted(out)
 
-    def frames(self, sysid: int | None = None, direction: str | None = None) -> list[Frame]:
+    def frames(self, sysid: int | None = None, direction: str | None = None) -> list[RecordedFrame]:
         """Recorded MAVLink frames in log-time order, optionally of one vehicle and direction."""
         topics = [t for t in self.messages
                   if re.match(r"^/vehicle/(\d+)/mavlink/(tx|rx)$", t)
@@ -847,21 +820,23 @@ class Log:
             except (ValueError, TypeError) as exc:
                 raise LogFormatError(f"{self.path}: frame on {m.topic} (sequence {m.sequence}) has "
                                      "invalid base64 in raw_b64") from exc
-            out.append(Frame(log_time_ns=m.log_time_ns, time_ns=int(d["time_ns"]),
+            out.append(RecordedFrame(log_time_ns=m.log_time_ns, time_ns=int(d["time_ns"]),
                              direction=d["direction"], sysid=int(d["sysid"]), msg_name=d["msg_name"],
                              msg_id=d.get("msg_id"), raw=raw, fields=d.get("fields") or {}))
         return out
 
     def missions(self) -> list[Mission]:
         """The last recorded mission of each vehicle, by sysid."""
+        from .mission import mission_from_dict
+
         out: dict[int, Mission] = {}
         for topic, msgs in self.messages.items():
             if self.schemas_by_topic.get(topic) != "missionplan.Mission" or not msgs:
                 continue
             try:
-                mission = mission_from_payload(msgs[-1].data)
-            except (KeyError, TypeError, ValueError) as exc:
-                raise LogFormatError(f"{self.path}: mission on {topic} is malformed: {exc}") from exc
+                mission = mission_from_dict(msgs[-1].data, where=topic)
+            except PlanFileError as exc:
+                raise LogFormatError(f"{self.path}: malformed mission: {exc}") from exc
             out[mission.sysid] = mission
         return [out[k] for k in sorted(out)]
 
@@ -882,95 +857,164 @@ class Log:
         return max(times) if times else None
 
 
-class _StrictStream(ReadDataStream):
-    """ReadDataStream that refuses short reads (the stock one only notices an empty read)."""
+class _File:
+    """The file as the stream reader's source: a read that the file cannot satisfy in full raises
+    EndOfFile (the stock stream only notices an empty read), so an incomplete last record is
+    never parsed; ``pos`` is the offset of the next byte."""
+
+    def __init__(self, fh, size: int):
+        self._fh = fh
+        self.size = size
+        self.pos = 0
+        self.hit_end = False
 
     def read(self, length: int) -> bytes:
-        data = super().read(length)
+        if length < 0:
+            raise ValueError(f"negative length {length}")
+        if length > self.size - self.pos:
+            self.hit_end = True
+            raise EndOfFile()
+        data = self._fh.read(length)
+        self.pos += len(data)
         if len(data) != length:
+            self.hit_end = True
             raise EndOfFile()
         return data
 
 
-def _stream(body: bytes | memoryview) -> _StrictStream:
-    return _StrictStream(io.BytesIO(body))
-
-
-class _Truncated(Exception):
+class _Overrun(McapError):
     pass
 
 
-def _records(buf: memoryview, start: int, end: int) -> Iterator[tuple[int, int, memoryview]]:
-    """(offset, opcode, body) of each record in buf[start:end]; _Truncated at an incomplete one."""
-    pos = start
-    while pos < end:
-        if pos + 9 > end:
-            raise _Truncated(pos)
-        opcode = buf[pos]
-        length = int.from_bytes(buf[pos + 1:pos + 9], "little")
-        body_end = pos + 9 + length
-        if body_end > end:
-            raise _Truncated(pos)
-        yield pos, opcode, buf[pos + 9:body_end]
-        pos = body_end
+class _Reader(StreamReader):
+    """mcap's StreamReader, refusing a record whose fields run past its declared length (the
+    stock reader only skips padding when they fall short, and would read on into the next
+    record)."""
+
+    def __init__(self, src: _File):
+        super().__init__(src, validate_crcs=True, record_size_limit=None)
+        self._src = src
+
+    def _read_record(self, opcode: int, length: int):
+        start = self._src.pos
+        record = super()._read_record(opcode, length)
+        if self._src.pos - start > length:
+            raise _Overrun(f"fields run past the record's length of {length} bytes")
+        return record
 
 
-def _decompress(path: Path, chunk: Chunk, offset: int) -> bytes:
+_FOOTER_BYTES = 9 + 20
+_KNOWN_COMPRESSIONS = ("", "zstd", "lz4")
+
+
+def _decoder_errors() -> tuple[type[BaseException], ...]:
+    """What the stream reader raises on a damaged file besides McapError and ValueError:
+    struct.error on short fields inside a chunk, the decompressors' own errors, MemoryError for
+    an absurd size, OverflowError/RuntimeError from lz4."""
+    errors: list[type[BaseException]] = [struct.error, MemoryError, OverflowError, RuntimeError]
     try:
-        if chunk.compression == "":
-            data = bytes(chunk.data)
-        elif chunk.compression == "zstd":
-            import zstandard
-            data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
-        elif chunk.compression == "lz4":
-            import lz4.frame
-            data = lz4.frame.decompress(chunk.data)
-        else:
-            raise LogFormatError(f"{path}: chunk at byte {offset} uses unknown compression "
-                                 f"{chunk.compression!r}")
-    except ImportError as exc:
-        raise LogFormatError(f"{path}: chunk at byte {offset} is {chunk.compression}-compressed and "
-                             f"the {exc.name} package is not installed") from exc
-    except LogFormatError:
-        raise
-    except Exception as exc:   # zstd/lz4 raise their own error types
-        raise LogFormatError(f"{path}: corrupt chunk at byte {offset}: cannot decompress ({exc})") from exc
-    if len(data) != chunk.uncompressed_size:
-        raise LogFormatError(f"{path}: corrupt chunk at byte {offset}: {len(data)} bytes after "
-                             f"decompression, expected {chunk.uncompressed_size}")
-    if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
-        raise LogFormatError(f"{path}: corrupt chunk at byte {offset}: CRC mismatch")
-    return data
+        import zstandard
+        errors.append(zstandard.ZstdError)
+    except ImportError:
+        pass
+    return tuple(errors)
+
+
+def _record_end(fh, at: int, size: int) -> int | None:
+    """Where the record starting at byte ``at`` says it ends (None if its length is cut off)."""
+    if at + 9 > size:
+        return None
+    fh.seek(at + 1)
+    return at + 9 + int.from_bytes(fh.read(8), "little")
+
+
+def _check_truncation(p: Path, fh, exc: BaseException, *, src: _File, good: int, header_seen: bool,
+                      footer_seen: bool, data_end_seen: bool, claims_complete: bool) -> None:
+    """Raise LogFormatError for a read that failed after byte ``good``, unless the failure is
+    the end of a truncated file: the record there runs past the end of a file that does not
+    claim to be complete, or only the summary or the closing magic is missing."""
+    if footer_seen:
+        return          # every record is there; the closing magic is missing or damaged
+    if data_end_seen and not claims_complete:
+        return          # the data section is whole (its CRC checked); the summary is cut off
+    if isinstance(exc, CRCValidationError):
+        if not isinstance(exc.record, Chunk):
+            raise LogFormatError(f"{p}: corrupt MCAP: data section CRC mismatch") from exc
+        if exc.record.compression not in _KNOWN_COMPRESSIONS:
+            raise LogFormatError(f"{p}: chunk at byte {good} uses unknown compression "
+                                 f"{exc.record.compression!r}") from exc
+        raise LogFormatError(f"{p}: corrupt chunk at byte {good}: CRC mismatch") from exc
+    if isinstance(exc, UnsupportedCompressionError):
+        raise LogFormatError(f"{p}: chunk at byte {good}: {exc} (install the zstandard and lz4 "
+                             "packages)") from exc
+    if isinstance(exc, EndOfFile):
+        if not src.hit_end:
+            raise LogFormatError(f"{p}: corrupt chunk at byte {good}: a record inside it is "
+                                 "incomplete") from exc
+        end = _record_end(fh, good, src.size)
+        if end is None or end > src.size:          # the record really is cut off
+            if claims_complete:
+                raise LogFormatError(f"{p}: corrupt MCAP: the record at byte {good} runs past "
+                                     "the end of the file") from exc
+            if not header_seen:
+                raise LogFormatError(f"{p}: truncated inside the MCAP header") from exc
+            return
+    what = "record" if header_seen else "header"
+    if isinstance(exc, EndOfFile):
+        why = "a length inside it points past the end of the file"
+    elif isinstance(exc, _Overrun):
+        why = str(exc)
+    else:
+        why = type(exc).__name__
+    raise LogFormatError(f"{p}: corrupt MCAP: malformed {what} at byte {good} ({why})") from exc
 
 
 def read_log(path: str | os.PathLike) -> Log:
     """Read a missionplan MCAP log, recovering a truncated one.
 
-    Raises LogFormatError (one line naming the file) when the file is not MCAP, is corrupt
-    (bad CRC, malformed record, bad JSON), is not a missionplan log, comes from a newer
-    missionplan, or has a channel with an unknown schema.
+    ``mcap``'s stream reader decodes the records and chunks and checks the chunk and data-section
+    CRCs; the summary CRC is checked here. A file that stops part-way (no footer) is read up to
+    its last complete record. Raises LogFormatError (one line naming the file) when the file is
+    not MCAP, is corrupt (bad CRC, malformed record, bad JSON), is not a missionplan log, comes
+    from a newer missionplan, or has a channel with an unknown schema.
     """
     p = Path(path)
     try:
-        data = p.read_bytes()
+        fh = open(p, "rb")
     except FileNotFoundError as exc:
         raise LogFormatError(f"{p}: no such file") from exc
     except IsADirectoryError as exc:
         raise LogFormatError(f"{p}: is a directory, not an MCAP log") from exc
     except OSError as exc:
         raise LogFormatError(f"{p}: cannot read: {exc.strerror or exc}") from exc
-    n = len(data)
-    if n < len(MCAP_MAGIC) or data[:8] != MCAP_MAGIC:
+    with fh:
+        try:
+            return _read_open_log(p, fh)
+        except OSError as exc:
+            raise LogFormatError(f"{p}: cannot read: {exc.strerror or exc}") from exc
+
+
+def _read_open_log(p: Path, fh) -> Log:
+    n = os.fstat(fh.fileno()).st_size
+    head = fh.read(9)
+    if len(head) < 8 or head[:8] != MCAP_MAGIC:
         what = "empty file" if n == 0 else "bad magic bytes"
         raise LogFormatError(f"{p}: not an MCAP file ({what})")
-    buf = memoryview(data)
-    # A file that ends with magic preceded by a plausible footer claims to be complete: then any
-    # incomplete record inside is corruption, not truncation.
-    footer_size = 9 + 20
-    claims_complete = (n >= 8 + footer_size + 8 and data[-8:] == MCAP_MAGIC
-                       and data[n - 8 - footer_size] == Opcode.FOOTER
-                       and int.from_bytes(data[n - 8 - footer_size + 1:n - 8 - footer_size + 9],
-                                          "little") == 20)
+    if len(head) == 8:
+        raise LogFormatError(f"{p}: truncated before the MCAP header")
+    if head[8] != Opcode.HEADER:
+        raise LogFormatError(f"{p}: corrupt MCAP: the first record is not a header "
+                             f"(opcode 0x{head[8]:02x})")
+    # A file that ends with a plausible footer and magic claims to be complete: then a record
+    # that runs past the end is corruption, not truncation.
+    claims_complete = False
+    if n >= 8 + _FOOTER_BYTES + 8:
+        fh.seek(n - 8 - _FOOTER_BYTES)
+        tail = fh.read(_FOOTER_BYTES + 8)
+        claims_complete = (tail[-8:] == MCAP_MAGIC and tail[0] == Opcode.FOOTER
+                           and int.from_bytes(tail[1:9], "little") == 20)
+    fh.seek(0)
+    src = _File(fh, n)
 
     header: Header | None = None
     schemas: dict[int, Schema] = {}
@@ -979,92 +1023,55 @@ def read_log(path: str | os.PathLike) -> Log:
     metadata: dict[str, dict[str, str]] = {}
     statistics: Statistics | None = None
     footer: Footer | None = None
-    footer_offset = -1
     data_end_seen = False
-    recovered = False
-    read_upto = n
-
-    def parse(kind, body, offset):
-        try:
-            stream = _stream(body)
-            record = kind.read(stream, len(body)) if kind is Message else kind.read(stream)
-        except (EndOfFile, struct.error, UnicodeDecodeError, ValueError) as exc:
-            raise LogFormatError(f"{p}: corrupt {kind.__name__} record at byte {offset}") from exc
-        return record
-
-    def take(record):
-        if isinstance(record, Schema):
-            schemas.setdefault(record.id, record)
-        elif isinstance(record, Channel):
-            channels.setdefault(record.id, record)
-        elif isinstance(record, Message):
-            raw_messages.append(record)
-
+    complete = False                # footer and closing magic read
+    good = 0                        # end of the last complete record
     try:
-        for offset, opcode, body in _records(buf, 8, n):
+        for record in _Reader(src).records:
+            good = src.pos
             if header is None:
-                if opcode != Opcode.HEADER:
-                    raise LogFormatError(f"{p}: corrupt MCAP: the first record is not a header "
-                                         f"(opcode 0x{opcode:02x})")
-                header = parse(Header, body, offset)
-                continue
-            if opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
+                if not isinstance(record, Header):
+                    raise LogFormatError(f"{p}: corrupt MCAP: the first record is not a header")
+                header = record
+            elif isinstance(record, Message):
                 if not data_end_seen:
-                    take(parse({Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel,
-                                Opcode.MESSAGE: Message}[opcode], body, offset))
-            elif opcode == Opcode.CHUNK:
-                chunk = parse(Chunk, body, offset)
-                inner = memoryview(_decompress(p, chunk, offset))
-                try:
-                    for ioff, iop, ibody in _records(inner, 0, len(inner)):
-                        kind = {Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel,
-                                Opcode.MESSAGE: Message}.get(iop)
-                        if kind is not None:
-                            take(parse(kind, ibody, offset))
-                except _Truncated as exc:
-                    raise LogFormatError(f"{p}: corrupt chunk at byte {offset}: incomplete record "
-                                         "inside") from exc
-            elif opcode == Opcode.METADATA:
-                record = parse(Metadata, body, offset)
+                    raw_messages.append(record)
+            elif isinstance(record, Channel):
+                if not data_end_seen:
+                    channels.setdefault(record.id, record)
+            elif isinstance(record, Schema):
+                if not data_end_seen:
+                    schemas.setdefault(record.id, record)
+            elif isinstance(record, Metadata):
                 metadata.setdefault(record.name, dict(record.metadata))
-            elif opcode == Opcode.DATA_END:
-                record = parse(DataEnd, body, offset)
-                if record.data_section_crc and zlib.crc32(buf[:offset]) != record.data_section_crc:
-                    raise LogFormatError(f"{p}: corrupt MCAP: data section CRC mismatch")
+            elif isinstance(record, DataEnd):
                 data_end_seen = True
-            elif opcode == Opcode.STATISTICS:
-                statistics = parse(Statistics, body, offset)
-            elif opcode == Opcode.FOOTER:
-                footer = parse(Footer, body, offset)
-                footer_offset = offset
-                read_upto = offset + 9 + len(body)
-                break
-            # other records (indexes, attachments, unknown opcodes) are skipped, as the spec asks
-    except _Truncated as exc:
-        if header is None:
-            raise LogFormatError(f"{p}: truncated inside the MCAP header") from None
-        if claims_complete:
-            raise LogFormatError(f"{p}: corrupt MCAP: record at byte {exc.args[0]} runs past the "
-                                 "end of the file") from None
-        recovered = True
-        read_upto = exc.args[0]
-    if header is None:
-        raise LogFormatError(f"{p}: truncated before the MCAP header")
+            elif isinstance(record, Statistics):
+                statistics = record
+            elif isinstance(record, Footer):
+                footer = record
+            # indexes, summary offsets, attachments: not needed
+        complete = True
+    except LogFormatError:
+        raise
+    except (McapError, ValueError, *_decoder_errors()) as exc:
+        # Raises unless the file simply stops there (then it is read up to `good`).
+        _check_truncation(p, fh, exc, src=src, good=good, header_seen=header is not None,
+                          footer_seen=footer is not None, data_end_seen=data_end_seen,
+                          claims_complete=claims_complete)
+    assert header is not None       # the first record read is a Header, or the read raised
 
-    complete = False
-    if footer is not None:
-        if footer.summary_crc:
-            start = footer.summary_start or footer_offset
-            crc = zlib.crc32(buf[start:footer_offset + 9 + 16])
-            if crc != footer.summary_crc:
-                raise LogFormatError(f"{p}: corrupt MCAP: summary CRC mismatch")
-        if data[read_upto:read_upto + 8] != MCAP_MAGIC:
-            recovered = True        # footer present, closing magic cut off: all data is there
-        else:
-            complete = True
-            read_upto += 8
-    else:
-        recovered = True
+    if footer is not None and footer.summary_crc:
+        footer_at = good - _FOOTER_BYTES
+        start = footer.summary_start or footer_at
+        if not 0 < start <= footer_at:
+            raise LogFormatError(f"{p}: corrupt MCAP: the footer's summary offset {start} is "
+                                 "outside the file")
+        fh.seek(start)
+        if zlib.crc32(fh.read(footer_at + 9 + 16 - start)) != footer.summary_crc:
+            raise LogFormatError(f"{p}: corrupt MCAP: summary CRC mismatch")
+    recovered = not complete
+    read_upto = good + 8 if complete else good
 
     # Version before schemas: a newer log may use schemas this version has never heard of.
     info = metadata.get(METADATA_NAME)
@@ -1132,5 +1139,5 @@ def read_log(path: str | os.PathLike) -> Log:
                schemas_by_topic=schemas_by_topic)
 
 
-__all__ = ["LOG_SCHEMA_VERSION", "SCHEMAS", "Frame", "Log", "LogMessage", "Recorder", "encode_json",
-           "location_fix", "mission_from_payload", "mission_payload", "read_log"]
+__all__ = ["LOG_SCHEMA_VERSION", "SCHEMAS", "Log", "LogMessage", "RecordedFrame", "Recorder",
+           "encode_json", "location_fix", "read_log"]

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator
 
 from .errors import InputError, LinkError, LogFormatError
-from .recording import Frame, Log, read_log
+from .recording import Log, RecordedFrame, read_log
 
 # --------------------------------------------------------------------------- formatting helpers
 
@@ -339,7 +339,7 @@ class _Endpoint:
         self.sock.close()
 
 
-def _select(log: Log, sysid: int | None, direction: str | None) -> list[Frame]:
+def _select(log: Log, sysid: int | None, direction: str | None) -> list[RecordedFrame]:
     if direction in (None, "both", "all"):
         return log.frames(sysid=sysid)
     if direction not in ("tx", "rx"):

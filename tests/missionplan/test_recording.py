@@ -415,6 +415,24 @@ def test_corrupt_chunk_summary_and_length_fail_in_one_line(tmp_path):
         assert "corrupt" in _one_line(info.value, bad_path), what
 
 
+def test_a_record_shorter_than_its_fields_is_corrupt_even_in_a_truncated_log(tmp_path):
+    """The metadata record's length made 4 bytes short: its fields run into the next record.
+    A cut file has no data-section CRC to notice, so the reader must check each record."""
+    path = tmp_path / "run.mcap"
+    _full_recording(path)
+    data = path.read_bytes()
+    header_end = 8 + 9 + int.from_bytes(data[9:17], "little")
+    assert data[header_end] == 0x0C                                    # Metadata
+    length = int.from_bytes(data[header_end + 1:header_end + 9], "little")
+    bad = bytearray(data[:_chunk_offsets(data)[-1]])                   # truncated: no footer
+    bad[header_end + 1:header_end + 9] = (length - 4).to_bytes(8, "little")
+    bad_path = tmp_path / "short-record.mcap"
+    bad_path.write_bytes(bytes(bad))
+    with pytest.raises(LogFormatError) as info:
+        read_log(bad_path)
+    assert f"malformed record at byte {header_end}" in _one_line(info.value, bad_path)
+
+
 def _foreign(path: Path, *, version: str = str(LOG_SCHEMA_VERSION), schema: str = "acme.Telemetry",
              metadata: bool = True):
     from mcap.writer import Writer

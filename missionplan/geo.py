@@ -9,6 +9,8 @@ and ground footprints are planar, as in the method.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .types import GeoOrigin
@@ -117,3 +119,53 @@ def heading_enu_rad_to_yaw_deg(heading_enu_rad):
 
 def yaw_deg_to_heading_enu_rad(yaw_deg):
     return np.radians(90.0 - np.asarray(yaw_deg, dtype=float))
+
+
+def horizontal_distance_m(lat1_deg: float, lon1_deg: float, lat2_deg: float, lon2_deg: float) -> float:
+    """Length of the WGS84 geodesic between two points, in metres (heights ignored).
+
+    Vincenty's inverse formula: within 0.1 mm of the exact geodesic wherever it converges, which
+    is everywhere except near-antipodal pairs (thousands of km apart, never within a deployment);
+    there it falls back to the great circle on the mean sphere (R = 6371008.8 m, < 0.5 % off).
+    Plain ``math`` on scalars: cheap enough for every telemetry message.
+    """
+    if (lat1_deg, lon1_deg) == (lat2_deg, lon2_deg):
+        return 0.0
+    f, b = WGS84_F, WGS84_B_M
+    u1 = math.atan((1.0 - f) * math.tan(math.radians(lat1_deg)))
+    u2 = math.atan((1.0 - f) * math.tan(math.radians(lat2_deg)))
+    dl = math.radians((lon2_deg - lon1_deg + 180.0) % 360.0 - 180.0)
+    su1, cu1, su2, cu2 = math.sin(u1), math.cos(u1), math.sin(u2), math.cos(u2)
+    lam = dl
+    for _ in range(200):
+        sl, cl = math.sin(lam), math.cos(lam)
+        sin_sigma = math.hypot(cu2 * sl, cu1 * su2 - su1 * cu2 * cl)
+        if sin_sigma == 0.0:
+            return 0.0                                   # coincident points
+        cos_sigma = su1 * su2 + cu1 * cu2 * cl
+        sigma = math.atan2(sin_sigma, cos_sigma)
+        sin_alpha = cu1 * cu2 * sl / sin_sigma
+        cos2_alpha = 1.0 - sin_alpha**2
+        cos_2sm = cos_sigma - 2.0 * su1 * su2 / cos2_alpha if cos2_alpha != 0.0 else 0.0  # equatorial line
+        c = f / 16.0 * cos2_alpha * (4.0 + f * (4.0 - 3.0 * cos2_alpha))
+        prev = lam
+        lam = dl + (1.0 - c) * f * sin_alpha * (
+            sigma + c * sin_sigma * (cos_2sm + c * cos_sigma * (-1.0 + 2.0 * cos_2sm**2)))
+        if abs(lam - prev) < 1e-12:
+            break
+    else:
+        return _great_circle_m(lat1_deg, lon1_deg, lat2_deg, lon2_deg)
+    u_sq = cos2_alpha * (WGS84_A_M**2 - b**2) / b**2
+    big_a = 1.0 + u_sq / 16384.0 * (4096.0 + u_sq * (-768.0 + u_sq * (320.0 - 175.0 * u_sq)))
+    big_b = u_sq / 1024.0 * (256.0 + u_sq * (-128.0 + u_sq * (74.0 - 47.0 * u_sq)))
+    d_sigma = big_b * sin_sigma * (cos_2sm + big_b / 4.0 * (
+        cos_sigma * (-1.0 + 2.0 * cos_2sm**2)
+        - big_b / 6.0 * cos_2sm * (-3.0 + 4.0 * sin_sigma**2) * (-3.0 + 4.0 * cos_2sm**2)))
+    return b * big_a * (sigma - d_sigma)
+
+
+def _great_circle_m(lat1_deg: float, lon1_deg: float, lat2_deg: float, lon2_deg: float) -> float:
+    p1, p2 = math.radians(lat1_deg), math.radians(lat2_deg)
+    dp, dl = p2 - p1, math.radians(lon2_deg - lon1_deg)
+    a = math.sin(dp / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(dl / 2) ** 2
+    return 2 * 6371008.8 * math.asin(min(1.0, math.sqrt(a)))

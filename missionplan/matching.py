@@ -125,6 +125,10 @@ PAPER_MAX_ITERATIONS = 50
 #: Exact solver: scipy's assignment below this size (one-to-one, equal weights), else POT.
 LSA_MAX_POINTS = 400
 EMD_MAX_ITERATIONS = 50_000_000
+#: Pair samples: each of the n = m_j samples is the centroid of this many QoS draws ...
+SAMPLE_STRATA = 16
+#: ... fewer when n is large (the draw stays below this many points; at least one per sample).
+SAMPLE_STRATA_MAX_POINTS = 16_000
 
 
 # --------------------------------------------------------------------------- geometry
@@ -857,13 +861,59 @@ def _init_worker(samplers, clusters, weights, method, seed) -> None:
                   seed=seed, prepared={})
 
 
-def _pair_samples(sampler: Callable, n: int, seed: int, i: int, j: int) -> np.ndarray:
+def stratify(points: np.ndarray, n: int) -> np.ndarray:
+    """``n`` equal-mass cell centroids of ``L * n`` equally weighted points (``L`` whole).
+
+    The points are cut, in their principal axes, into strips along the major axis and each
+    strip into cells along the minor axis, every cell holding exactly ``L`` points (strips
+    hold ``L`` times their number of cells; the strip count follows the aspect ratio). The
+    centroids are a quantisation of the sampled density: ``n`` points of mass ``1/n`` whose
+    optimal-transport cost to the targets changes with the pose much as the density's does,
+    where ``n`` independent draws add a draw-to-draw noise that moves the best pose.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    total = pts.shape[0]
+    if n < 1 or total % n:
+        raise InputError(f"stratify: {total} points do not split into {n} equal cells")
+    per = total // n
+    if per == 1:
+        return pts.copy()
+    c = pts - pts.mean(axis=0)
+    evals, evecs = np.linalg.eigh(c.T @ c)
+    major, minor = c @ evecs[:, 1], c @ evecs[:, 0]
+    aspect = math.sqrt(max(evals[1], 1e-300) / max(evals[0], 1e-300))
+    strips = max(1, min(n, int(round(math.sqrt(n * aspect)))))
+    counts = np.full(strips, n // strips)
+    counts[: n % strips] += 1
+    order = np.argsort(major, kind="stable")
+    # one sort per strip along the minor axis: key = strip index, then the minor coordinate
+    strip_of = np.repeat(np.arange(strips), counts * per)
+    ranked = order[np.lexsort((minor[order], strip_of))]
+    return pts[ranked].reshape(n, per, 2).mean(axis=1)
+
+
+def samples_per_target(n: int) -> int:
+    """How many QoS draws each of the ``n`` pair samples is the centroid of."""
+    return max(1, min(SAMPLE_STRATA, SAMPLE_STRATA_MAX_POINTS // max(n, 1)))
+
+
+def pair_samples(sampler: Callable, n: int, seed: int, i: int, j: int) -> np.ndarray:
+    """The ``n`` body-frame samples of vehicle ``i`` for cluster ``j``.
+
+    ``L = samples_per_target(n)`` times ``n`` draws from ``sampler`` with
+    ``numpy.random.default_rng([seed, i, j])``, stratified into ``n`` equal-mass centroids
+    (``stratify``); ``L = 1`` is the paper's single draw of ``n``.
+    """
+    per = samples_per_target(n)
     rng = np.random.default_rng([seed, i, j])
-    out = sampler(n, rng)
+    out = sampler(per * n, rng)
     s = _points(out, f"vehicle {i} samples for cluster {j}")
-    if s.shape[0] != n:
-        raise InputError(f"vehicle {i}: sampler returned {s.shape[0]} samples, {n} were asked")
-    return s
+    if s.shape[0] != per * n:
+        raise InputError(f"vehicle {i}: sampler returned {s.shape[0]} samples, {per * n} were asked")
+    return stratify(s, n)
+
+
+_pair_samples = pair_samples
 
 
 def _run_task(task: tuple[int, int, int]) -> tuple[int, int, list[Match]]:

@@ -429,8 +429,11 @@ def test_match_matrix_solves_every_pair_with_n_equal_m():
             m = mm.matches[i][j]
             assert m.n_samples == m.n_targets == cl[j].shape[0]
             assert mm.costs[i, j] == m.cost
-            # the documented sample stream: default_rng([seed, i, j]), n = m_j
-            s = samplers[i](cl[j].shape[0], np.random.default_rng([5, i, j]))
+            # the documented sample stream: L * m_j draws from default_rng([seed, i, j]),
+            # stratified into m_j centroids
+            per = matching.samples_per_target(cl[j].shape[0])
+            draws = samplers[i](per * cl[j].shape[0], np.random.default_rng([5, i, j]))
+            s = matching.stratify(draws, cl[j].shape[0])
             again = match_pair(s, cl[j], method="global")
             assert again.cost == m.cost and again.heading_enu_rad == m.heading_enu_rad
 
@@ -515,3 +518,38 @@ def test_match_matrix_bad_input():
         match_matrix([Sampler(20.0)], cl, workers=0)
     with pytest.raises(InputError, match="matcher 'best' is unknown"):
         match_matrix([Sampler(20.0)], cl, method="best")
+
+
+# --------------------------------------------------------------------------- stratified samples
+
+
+def test_stratify_cells_hold_equal_counts_and_keep_the_mean():
+    rng = np.random.default_rng(70)
+    pts = rng.normal(size=(16 * 37, 2)) * [40.0, 6.0] @ np.array([[0.8, -0.6], [0.6, 0.8]])
+    s = matching.stratify(pts, 37)
+    assert s.shape == (37, 2)
+    np.testing.assert_allclose(s.mean(axis=0), pts.mean(axis=0), atol=1e-9)
+    # every centroid is the mean of 16 distinct input points: the cells partition the input
+    assert len({tuple(np.round(p, 9)) for p in s}) == 37
+    # the spread is kept (a centroid quantisation only loses the within-cell variance)
+    assert 0.9 < np.trace(np.cov(s.T)) / np.trace(np.cov(pts.T)) < 1.0
+    assert np.array_equal(matching.stratify(pts[:37], 37), pts[:37])
+    with pytest.raises(InputError, match="do not split"):
+        matching.stratify(pts[:40], 37)
+
+
+def test_stratified_samples_fit_the_density_better_than_single_draws():
+    """Scored on an independent high-resolution draw, stratified poses cost less than the
+    poses fitted to one draw of n (the draw-to-draw noise moves the best pose)."""
+    rng = np.random.default_rng(71)
+    t = elongated(120, rng)
+    sampler = Sampler(30.0)
+    hires = sampler(8 * 120, np.random.default_rng(999))
+    single, strat = [], []
+    for seed in range(8):
+        for out, s in ((single, sampler(120, np.random.default_rng([seed, 0, 0]))),
+                       (strat, matching.pair_samples(sampler, 120, seed, 0, 0))):
+            m = match_pair(s, t, method="global")
+            out.append(exact_cost(hires, t, None, m.heading_enu_rad, m.translation_enu_m))
+    assert np.mean(strat) < np.mean(single)
+    assert np.std(strat) < np.std(single)

@@ -58,7 +58,7 @@ def deploy(fleet: FleetSpec, targets: LocalTargets, matrix: MatchMatrix, assignm
             x_enu_m=x, y_enu_m=y, heading_enu_rad=heading, lat_deg=float(lat[0]), lon_deg=float(lon[0]),
             alt_m=float(vehicle.altitude_m), yaw_deg=float(geo.heading_enu_rad_to_yaw_deg(heading)),
             gimbal_pitch_deg=vehicle.sensor.gimbal_pitch_deg, cost=float(match.cost),
-            autopilot=vehicle.autopilot))
+            autopilot=vehicle.autopilot, link=vehicle.link))
         used_sensors.append(vehicle.sensor)
         used_poses.append((x, y, heading))
     frac, expected, _ = coverage(targets, used_sensors, used_poses)

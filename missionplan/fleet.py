@@ -18,7 +18,7 @@ AUTOPILOTS = ("ardupilot", "px4")
 
 TOP_KEYS = {"vehicle", "home", "autopilot"}
 HOME_KEYS = {"lat", "lon", "lat_deg", "lon_deg", "alt_m"}
-VEHICLE_KEYS = {"name", "sysid", "altitude_m", "autopilot", "camera", "acoustic"}
+VEHICLE_KEYS = {"name", "sysid", "altitude_m", "autopilot", "link", "camera", "acoustic"}
 CAMERA_KEYS = {"image_width_px", "image_height_px", "focal_length_mm", "sensor_width_mm",
                "sensor_height_mm", "fx_px", "fy_px", "cx_px", "cy_px", "pitch_deg",
                "target_size_m", "n50_cycles", "max_range_m"}
@@ -133,7 +133,8 @@ def parse_fleet(data: dict, path: str = "<fleet>") -> FleetSpec:
         raise FleetError(path, "no [[vehicle]] tables", key="vehicle")
     vehicles: list[VehicleSpec] = []
     names: dict[str, int] = {}
-    sysids: dict[int, int] = {}
+    sysids: dict[tuple[str | None, int], int] = {}   # (link, sysid) -> vehicle: unique per link
+    links: dict[str, int] = {}                        # link name -> first vehicle on it
     for idx, v in enumerate(vehicles_raw, start=1):
         where = f"vehicle[{idx}]"
         if not isinstance(v, dict):
@@ -145,13 +146,22 @@ def parse_fleet(data: dict, path: str = "<fleet>") -> FleetSpec:
         if name in names:
             raise FleetError(path, f"name {name!r} already used by vehicle[{names[name]}]", key=f"{where}.name")
         names[name] = idx
+        link = v.get("link")
+        if link is not None:
+            if (not isinstance(link, str) or not link.strip() or link != link.strip()
+                    or any(c in link for c in "=/\\\t\n ")):
+                raise FleetError(path, f"must be a non-empty name without spaces, '=' or slashes, got {link!r}",
+                                 key=f"{where}.link")
+            links.setdefault(link, idx)
         sysid = v.get("sysid", idx)
         _number(path, f"{where}.sysid", sysid, integer=True)
         if not 1 <= sysid <= 254:
             raise FleetError(path, f"must be in 1..254, got {sysid}", key=f"{where}.sysid")
-        if sysid in sysids:
-            raise FleetError(path, f"sysid {sysid} already used by vehicle[{sysids[sysid]}]", key=f"{where}.sysid")
-        sysids[sysid] = idx
+        if (link, sysid) in sysids:
+            on = f" on link {link!r}" if link is not None else ""
+            raise FleetError(path, f"sysid {sysid} already used by vehicle[{sysids[(link, sysid)]}]{on}",
+                             key=f"{where}.sysid")
+        sysids[(link, sysid)] = idx
         if "altitude_m" not in v:
             raise FleetError(path, "missing", key=f"{where}.altitude_m")
         altitude_m = float(_number(path, f"{where}.altitude_m", v["altitude_m"]))
@@ -172,7 +182,12 @@ def parse_fleet(data: dict, path: str = "<fleet>") -> FleetSpec:
             raise FleetError(path, f"must be one of {', '.join(AUTOPILOTS)}, got {ap!r}", key=f"{where}.autopilot")
         sensor = build_sensor(path, f"{where}.{kind}", kind, table, altitude_m)
         vehicles.append(VehicleSpec(name=name, sysid=int(sysid), altitude_m=altitude_m, sensor=sensor,
-                                    sensor_config={"kind": kind, **table}, autopilot=ap))
+                                    sensor_config={"kind": kind, **table}, autopilot=ap, link=link))
+    for link, first in links.items():
+        if link in names:
+            # --connect NAME=CONN names a vehicle or a link: the two must not be confused.
+            raise FleetError(path, f"link {link!r} is also the name of vehicle[{names[link]}]",
+                             key=f"vehicle[{first}].link")
     return FleetSpec(vehicles=tuple(vehicles), home_lat_deg=home_lat, home_lon_deg=home_lon,
                      autopilot=autopilot, source=path)
 
@@ -209,7 +224,9 @@ def fleet_to_dict(fleet: FleetSpec) -> dict:
     if fleet.home_lat_deg is not None:
         out["home"] = {"lat": fleet.home_lat_deg, "lon": fleet.home_lon_deg}
     for v in fleet.vehicles:
-        out["vehicle"].append({"name": v.name, "sysid": v.sysid, "altitude_m": v.altitude_m,
-                               "autopilot": v.autopilot, v.sensor_config["kind"]:
-                                   {k: val for k, val in v.sensor_config.items() if k != "kind"}})
+        entry = {"name": v.name, "sysid": v.sysid, "altitude_m": v.altitude_m, "autopilot": v.autopilot}
+        if v.link is not None:
+            entry["link"] = v.link
+        entry[v.sensor_config["kind"]] = {k: val for k, val in v.sensor_config.items() if k != "kind"}
+        out["vehicle"].append(entry)
     return out

@@ -21,8 +21,13 @@ POSE_FIELDS = ("name", "sysid", "sensor_kind", "cluster", "x_enu_m", "y_enu_m", 
                "lat_deg", "lon_deg", "alt_m", "yaw_deg", "gimbal_pitch_deg", "cost", "autopilot")
 
 
+OPTIONAL_POSE_FIELDS = ("link",)   # written only when set; older plans lack them
+
+
 def pose_to_dict(p: VehiclePose) -> dict[str, Any]:
-    return {f: getattr(p, f) for f in POSE_FIELDS}
+    out = {f: getattr(p, f) for f in POSE_FIELDS}
+    out.update({f: getattr(p, f) for f in OPTIONAL_POSE_FIELDS if getattr(p, f) is not None})
+    return out
 
 
 def deployment_from_plan(plan: dict, path: str = "<plan>") -> Deployment:
@@ -45,7 +50,8 @@ def deployment_from_plan(plan: dict, path: str = "<plan>") -> Deployment:
             for f in ("lat_deg", "lon_deg", "alt_m", "yaw_deg"):
                 if not isinstance(v[f], (int, float)) or not math.isfinite(v[f]):
                     raise PlanFileError(f"{path}: {where}.{f} must be a finite number, got {v[f]!r}")
-            poses.append(VehiclePose(**{f: v[f] for f in POSE_FIELDS}))
+            poses.append(VehiclePose(**{f: v[f] for f in POSE_FIELDS},
+                                     **{f: v[f] for f in OPTIONAL_POSE_FIELDS if v.get(f) is not None}))
         cov = plan.get("coverage", {})
         return Deployment(origin=origin, home_lat_deg=float(home["lat_deg"]),
                           home_lon_deg=float(home["lon_deg"]), poses=tuple(poses),

@@ -86,6 +86,7 @@ class VehicleSpec:
     sensor: Any
     sensor_config: dict[str, Any]          # the sensor table as written, for the record
     autopilot: str | None = None           # 'ardupilot' | 'px4' | None (ask the HEARTBEAT)
+    link: str | None = None                # named link it flies on; sysids are unique per link
 
 
 @dataclass(frozen=True)
@@ -154,6 +155,7 @@ class VehiclePose:
     gimbal_pitch_deg: float | None
     cost: float
     autopilot: str | None = None
+    link: str | None = None      # the vehicle's named link (fleet.toml), None: the default link
 
 
 @dataclass(frozen=True)

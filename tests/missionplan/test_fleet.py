@@ -110,3 +110,70 @@ def test_readme_fleet_example_reads(tmp_path):
     f = read_fleet(write(tmp_path, toml))
     assert [v.sensor.kind for v in f.vehicles] == ["camera", "acoustic"]
     assert f.vehicles[0].autopilot == "px4" and f.vehicles[1].autopilot == "ardupilot"
+
+
+# --------------------------------------------------------------------------- links
+
+
+def linked(entries):
+    """A fleet of acoustic vehicles: (name, sysid, link or None) per vehicle."""
+    from missionplan.fleet import parse_fleet
+
+    vehicles = []
+    for name, sysid, link in entries:
+        v = {"name": name, "sysid": sysid, "altitude_m": 10, "acoustic": {"min_range_m": 5, "max_range_m": 60}}
+        if link is not None:
+            v["link"] = link
+        vehicles.append(v)
+    return parse_fleet({"vehicle": vehicles}, "fleet.toml")
+
+
+def test_sysids_are_unique_per_link_not_across_links():
+    f = linked([("a1", 1, "north"), ("b1", 1, "south"), ("c1", 1, None), ("a2", 2, "north")])
+    assert [(v.name, v.sysid, v.link) for v in f.vehicles] == [
+        ("a1", 1, "north"), ("b1", 1, "south"), ("c1", 1, None), ("a2", 2, "north")]
+    from missionplan.fleet import fleet_to_dict
+
+    rec = fleet_to_dict(f)["vehicle"]
+    assert [r.get("link") for r in rec] == ["north", "south", None, "north"]
+    assert "link" not in rec[2]            # unset links leave the record as before
+
+
+def test_duplicate_sysid_on_one_link_names_the_link():
+    with pytest.raises(FleetError, match=r"vehicle\[3\].sysid.*sysid 7 already used by vehicle\[1\] on link 'north'"):
+        linked([("a", 7, "north"), ("b", 7, "south"), ("c", 7, "north")])
+    with pytest.raises(FleetError, match=r"vehicle\[2\].sysid.*already used by vehicle\[1\]$"):
+        linked([("a", 7, None), ("b", 7, None)])
+
+
+@pytest.mark.parametrize("bad", ["", " n", "a=b", "a/b", "two words", 5])
+def test_bad_link_names(bad):
+    with pytest.raises(FleetError, match=r"vehicle\[1\].link"):
+        linked([("a", 1, bad)])
+
+
+def test_names_stay_unique_across_links_and_links_are_not_vehicle_names():
+    with pytest.raises(FleetError, match=r"vehicle\[2\].name.*already used"):
+        linked([("a", 1, "north"), ("a", 1, "south")])
+    with pytest.raises(FleetError, match=r"vehicle\[2\].link.*link 'a' is also the name of vehicle\[1\]"):
+        linked([("a", 1, None), ("b", 1, "a")])
+
+
+def test_link_reaches_the_plan_and_back():
+    import numpy as np
+
+    from missionplan import geo
+    from missionplan.demo import DEMO_ORIGIN
+    from missionplan.pipeline import plan
+    from missionplan.planfile import deployment_from_plan
+    from missionplan.types import Targets
+
+    f = linked([("a", 1, "north"), ("b", 1, "south")])
+    xy = np.random.default_rng(0).normal(0, 20, (120, 2)) + np.repeat([[0, 0], [300, 0]], 60, axis=0)
+    lat, lon = geo.from_enu_ground(DEMO_ORIGIN, xy)
+    t = Targets(lat, lon, np.ones(len(lat)), tuple(map(str, range(len(lat)))), "t.csv")
+    res = plan(t, f, seed=0, clusters=2, workers=1)
+    assert {v["name"]: v["link"] for v in res.plan["vehicles"]} == {"a": "north", "b": "south"}
+    assert [v["link"] for v in res.plan["inputs"]["fleet"]["vehicle"]] == ["north", "south"]
+    back = deployment_from_plan(res.plan)
+    assert {p.name: p.link for p in back.poses} == {"a": "north", "b": "south"}

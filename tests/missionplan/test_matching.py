@@ -506,7 +506,7 @@ def test_match_matrix_bad_input():
         bad = cl[1].copy()
         bad[3, 0] = np.nan
         match_matrix([Sampler(20.0)], [cl[0], bad])
-    with pytest.raises(InputError, match="vehicle 0: sampler returned 2 samples, 10 were asked"):
+    with pytest.raises(InputError, match="vehicle 0: sampler returned 2 samples, 160 were asked"):
         match_matrix([lambda n, rng: np.zeros((2, 2))], cl, workers=1)
     with pytest.raises(InputError, match="vehicle 0 samples for cluster 0: row 0 is not finite"):
         match_matrix([lambda n, rng: np.full((n, 2), np.nan)], cl, workers=1)

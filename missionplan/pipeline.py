@@ -203,19 +203,91 @@ def plan_geojson(result: PlanResult) -> dict[str, Any]:
     return {"type": "FeatureCollection", "features": feats}
 
 
-def write_outputs(result: PlanResult, out_dir: str | Path, *, missions=None, picture: bool = True) -> list[Path]:
-    """Write plan.json, plan.geojson, plan.png and per-vehicle exports, all or nothing.
+OUTPUTS_MANIFEST = ".missionplan-outputs"     # in --out: the names the last plan wrote there
+_OUTPUTS_FORMAT = "missionplan.outputs"
+_PLAN_OUTPUT_NAMES = frozenset({"plan.json", "plan.geojson", "plan.png"})
 
-    Everything is written into a temporary folder next to ``out_dir`` first; only when every
-    file is complete are they moved into place, so a failure never leaves a half-written plan.
+
+class OutputFiles(list):
+    """The files ``write_outputs`` wrote (a list of paths, by name), and in ``removed`` the files
+    the previous plan in that folder had written and this one did not write again."""
+
+    def __init__(self, written=(), removed=()):
+        super().__init__(written)
+        self.removed: list[Path] = list(removed)
+
+
+def _is_plan_output(name: object) -> bool:
+    """A name ``write_outputs`` can have written: a plain file name, plan.* or a mission export."""
+    return (isinstance(name, str) and bool(name) and not name.startswith(".") and "/" not in name
+            and "\\" not in name and "\0" not in name
+            and (name in _PLAN_OUTPUT_NAMES or name.endswith((".waypoints", ".plan"))))
+
+
+def _previous_outputs(out: Path) -> set[str]:
+    """Names the previous plan wrote into ``out``: its manifest, or for a folder written before
+    there were manifests, what that plan.json implies (plan.*, ``<vehicle>.waypoints/.plan``)."""
+    import json
+
+    from .planfile import PLAN_FORMAT
+
+    def load(name):
+        try:
+            return json.loads((out / name).read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError):
+            return None
+
+    manifest = load(OUTPUTS_MANIFEST)
+    if isinstance(manifest, dict) and manifest.get("format") == _OUTPUTS_FORMAT \
+            and isinstance(manifest.get("files"), list):
+        return {n for n in manifest["files"] if _is_plan_output(n)}
+    plan = load("plan.json")
+    if not isinstance(plan, dict) or plan.get("format") != PLAN_FORMAT:
+        return set()
+    names = set(_PLAN_OUTPUT_NAMES)
+    for v in plan.get("vehicles") or ():
+        if isinstance(v, dict) and isinstance(v.get("name"), str):
+            names |= {f"{v['name']}.waypoints", f"{v['name']}.plan"}
+    return {n for n in names if _is_plan_output(n)}
+
+
+def _write_manifest(out: Path, names) -> None:
+    import json
+
+    from .files import write_atomic
+
+    write_atomic(out / OUTPUTS_MANIFEST, json.dumps(
+        {"format": _OUTPUTS_FORMAT, "version": 1, "files": sorted(names)}, indent=2) + "\n")
+
+
+def write_outputs(result: PlanResult, out_dir: str | Path, *, missions=None, picture: bool = True) -> OutputFiles:
+    """Write plan.json, plan.geojson, plan.png and per-vehicle exports, all or nothing, and
+    remove what the previous plan in that folder wrote that this one does not.
+
+    Everything is written into a temporary folder first (inside ``out_dir`` when it exists, else
+    beside it); only when every file is complete are they moved into place, so a failure never
+    leaves a half-written plan. ``out_dir/.missionplan-outputs`` lists the files written; the next
+    plan into the folder removes those of them it does not write again (a folder from before the
+    manifest: the files its plan.json implies), and never touches any other file. Returns the
+    written paths (``.removed``: the removed ones). InputError when the folder cannot be written.
     """
+    from .errors import InputError
     from .files import write_atomic
     from .planfile import dumps
 
     out = Path(out_dir)
-    parent = out.resolve().parent
-    parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
+    if os.path.lexists(out) and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder")
+    try:
+        previous = _previous_outputs(out) if out.is_dir() else set()
+        if out.is_dir():
+            stage_in = out
+        else:
+            stage_in = Path(os.path.abspath(out)).parent
+            stage_in.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=".missionplan-", suffix=".tmp", dir=stage_in))
+    except OSError as exc:
+        raise InputError(f"{exc.filename or out}: cannot write the plan: {exc.strerror or exc}") from exc
     try:
         write_atomic(tmp / "plan.json", dumps(result.plan))
         write_atomic(tmp / "plan.geojson", dumps(plan_geojson(result)))
@@ -227,12 +299,24 @@ def write_outputs(result: PlanResult, out_dir: str | Path, *, missions=None, pic
             from .missionfiles import write_exports
 
             write_exports(missions, tmp)
+        names = sorted(f.name for f in tmp.iterdir())
         out.mkdir(parents=True, exist_ok=True)
+        # Until the stale files are gone, the manifest names both plans' files, so that a run cut
+        # short here leaves the next one a complete list.
+        _write_manifest(out, previous | set(names))
         written = []
-        for f in sorted(tmp.iterdir()):
-            dest = out / f.name
-            os.replace(f, dest)
-            written.append(dest)
-        return written
+        for name in names:
+            os.replace(tmp / name, out / name)
+            written.append(out / name)
+        removed = []
+        for name in sorted(previous - set(names)):
+            stale = out / name
+            if stale.is_file() and not stale.is_symlink():
+                stale.unlink()
+                removed.append(stale)
+        _write_manifest(out, names)
+        return OutputFiles(written, removed)
+    except OSError as exc:
+        raise InputError(f"{exc.filename or out}: cannot write the plan: {exc.strerror or exc}") from exc
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

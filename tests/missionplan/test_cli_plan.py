@@ -216,3 +216,95 @@ def test_help_imports_nothing_heavy():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        env=dict(os.environ, PYTHONPATH=str(REPO)), timeout=60)
     assert r.returncode == 0 and r.stdout.strip() == "", r.stdout
+
+
+# --------------------------------------------------------------------------- re-planning into one --out
+
+
+def _small_plan(tmp_path, names):
+    """A plan of two target clusters for a fleet of cameras called ``names`` (fast)."""
+    from missionplan import geo as g
+    from missionplan.fleet import read_fleet
+    from missionplan.mission import build_mission
+    from missionplan.pipeline import plan
+    from missionplan.targets import parse_targets
+    from missionplan.types import GeoOrigin
+
+    rng = np.random.default_rng(0)
+    xy = np.vstack([rng.normal([0, 0], 20, (60, 2)), rng.normal([300, 0], 20, (60, 2))])
+    lat, lon = g.from_enu_ground(GeoOrigin(47.0, 8.0), xy)
+    text = "lat,lon\n" + "".join(f"{a:.8f},{b:.8f}\n" for a, b in zip(lat, lon))
+    fleet_toml = tmp_path / f"fleet-{'-'.join(names)}.toml"
+    fleet_toml.write_text("\n".join(f"""[[vehicle]]
+name = "{n}"
+sysid = {10 + i}
+altitude_m = {20 + 10 * i}
+[vehicle.camera]
+image_width_px = 4000
+image_height_px = 3000
+focal_length_mm = 4.5
+sensor_width_mm = 6.17
+sensor_height_mm = 4.55
+pitch_deg = -50
+""" for i, n in enumerate(names)))
+    result = plan(parse_targets(text, "geo.csv"), read_fleet(fleet_toml), clusters=2)
+    missions = [build_mission(p, autopilot="ardupilot", home_lat_deg=result.deployment.home_lat_deg,
+                              home_lon_deg=result.deployment.home_lon_deg) for p in result.deployment.poses]
+    return result, missions
+
+
+def test_replanning_removes_the_previous_plans_files_and_only_those(tmp_path):
+    from missionplan.pipeline import OUTPUTS_MANIFEST, write_outputs
+
+    out = tmp_path / "plans"
+    first, first_missions = _small_plan(tmp_path, ["ear1", "ear2"])
+    written = write_outputs(first, out, missions=first_missions, picture=True)
+    assert sorted(p.name for p in written) == ["ear1.plan", "ear1.waypoints", "ear2.plan", "ear2.waypoints",
+                                               "plan.geojson", "plan.json", "plan.png"]
+    assert written.removed == []
+    # the operator's own files, some with names a plan could have written
+    for name in ("notes.txt", "mine.plan", "uav9.waypoints"):
+        (out / name).write_text("mine")
+    (out / "sub").mkdir()
+
+    second, second_missions = _small_plan(tmp_path, ["cam1", "cam2"])
+    written = write_outputs(second, out, missions=second_missions, picture=False)
+    new = ["cam1.plan", "cam1.waypoints", "cam2.plan", "cam2.waypoints", "plan.geojson", "plan.json"]
+    assert sorted(p.name for p in written) == new
+    assert sorted(p.name for p in written.removed) == ["ear1.plan", "ear1.waypoints", "ear2.plan",
+                                                       "ear2.waypoints", "plan.png"]
+    on_disk = sorted(p.name for p in out.iterdir())
+    assert on_disk == sorted(new + ["notes.txt", "mine.plan", "uav9.waypoints", "sub", OUTPUTS_MANIFEST])
+    assert all((out / n).read_text() == "mine" for n in ("notes.txt", "mine.plan", "uav9.waypoints"))
+    assert json.loads((out / OUTPUTS_MANIFEST).read_text())["files"] == new
+    assert not [p for p in tmp_path.rglob(".missionplan-*.tmp")]
+
+
+def test_replanning_a_folder_from_before_the_manifest_uses_its_plan_json(tmp_path):
+    from missionplan.pipeline import OUTPUTS_MANIFEST, write_outputs
+
+    out = tmp_path / "plans"
+    first, first_missions = _small_plan(tmp_path, ["ear1", "ear2"])
+    write_outputs(first, out, missions=first_missions, picture=False)
+    (out / OUTPUTS_MANIFEST).unlink()                # as an older missionplan left it
+    (out / "ear3.plan").write_text("not in that plan")
+    second, second_missions = _small_plan(tmp_path, ["cam1", "cam2"])
+    written = write_outputs(second, out, missions=second_missions, picture=False)
+    assert sorted(p.name for p in written.removed) == ["ear1.plan", "ear1.waypoints", "ear2.plan", "ear2.waypoints"]
+    assert (out / "ear3.plan").read_text() == "not in that plan"
+
+
+def test_a_manifest_never_removes_what_a_plan_cannot_have_written(tmp_path):
+    from missionplan.pipeline import OUTPUTS_MANIFEST, write_outputs
+
+    out = tmp_path / "plans"
+    out.mkdir()
+    (tmp_path / "outside.plan").write_text("keep")
+    for name in ("thesis.docx", ".hidden.plan"):
+        (out / name).write_text("keep")
+    (out / OUTPUTS_MANIFEST).write_text(json.dumps({"format": "missionplan.outputs", "version": 1, "files": [
+        "thesis.docx", "../outside.plan", ".hidden.plan", "/etc/passwd", 7, None]}))
+    result, missions = _small_plan(tmp_path, ["cam1"])
+    written = write_outputs(result, out, missions=missions, picture=False)
+    assert written.removed == []
+    assert (out / "thesis.docx").exists() and (out / ".hidden.plan").exists() and (tmp_path / "outside.plan").exists()

@@ -322,11 +322,18 @@ def cmd_replay(args) -> int:
         _info(f"sent {n} recorded frames to {args.to}")
     elif args.reupload:
         from .link import check_connection_string
+        from .recording import Recorder, check_log_path, read_log
 
         check_connection_string(args.reupload, "--reupload")
-        recorder = _open_recorder(args, "reupload")
+        if args.log and not args.no_log:
+            check_log_path(args.log, [args.log_file])     # the log being read is an input
+        log = read_log(args.log_file)
+        recorder = None
+        if not args.no_log:
+            path = Path(args.log) if args.log else Recorder.default_path("logs", "reupload")
+            recorder = Recorder(path, command_line=[PROG] + list(args.argv))
         try:
-            results = replay.reupload(args.log_file, args.reupload, sink=recorder,
+            results = replay.reupload(args.log_file, args.reupload, log=log, sink=recorder,
                                       sysids=[args.vehicle] if args.vehicle is not None else None)
         finally:
             if recorder is not None:

@@ -55,7 +55,7 @@ import weakref
 import zlib
 from dataclasses import asdict, dataclass, field, is_dataclass
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any, Iterable, Iterator, Sequence
 
 from mcap.exceptions import (
     EndOfFile,
@@ -79,7 +79,7 @@ from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
 from . import __version__
-from .errors import LogFormatError, PlanFileError, RecordingError
+from .errors import InputError, LogFormatError, PlanFileError, RecordingError
 from .types import Mission
 
 # Bump when a channel, a schema or a payload changes in a way an older reader would misread.
@@ -283,6 +283,79 @@ def _versions() -> dict[str, str]:
     return out
 
 
+# --------------------------------------------------------------------------- log paths
+
+
+def _samefile(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:                     # one of them does not exist (yet)
+        return os.path.abspath(os.path.realpath(a)) == os.path.abspath(os.path.realpath(b))
+
+
+def _is_missionplan_log(fh, size: int) -> bool:
+    """True for an MCAP file with a 'missionplan' metadata record (ours are right after the
+    header; a truncated log of ours still has it). Chunks are not decompressed."""
+    src = _File(fh, size)
+    try:
+        for record in StreamReader(src, emit_chunks=True, record_size_limit=None).records:
+            if isinstance(record, Metadata) and record.name == METADATA_NAME:
+                return True
+            if isinstance(record, DataEnd):
+                return False            # metadata records are in the data section only
+    except (McapError, ValueError, struct.error, MemoryError, OverflowError):
+        pass
+    return False
+
+
+def _check_existing(p: Path, what: str) -> bool:
+    """InputError unless ``p`` is missing, empty or a missionplan log; True if it exists."""
+    if p.is_dir():
+        raise InputError(f"{what} {p}: is a directory, expected a file name")
+    if os.path.lexists(p):
+        if not p.is_file():
+            raise InputError(f"{what} {p}: exists and is not a regular file")
+        try:
+            with open(p, "rb") as fh:
+                size = os.fstat(fh.fileno()).st_size
+                if size == 0:
+                    return True
+                if fh.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+                    raise InputError(f"{what} {p}: exists and is not a missionplan log (not an "
+                                     "MCAP file); a log never replaces other files (give another "
+                                     "path, or remove the file)")
+                fh.seek(0)
+                if not _is_missionplan_log(fh, size):
+                    raise InputError(f"{what} {p}: exists and is an MCAP file that missionplan "
+                                     "did not write; a log never replaces other files (give "
+                                     "another path, or remove the file)")
+        except OSError as exc:
+            raise InputError(f"{what} {p}: exists and cannot be read "
+                             f"({exc.strerror or exc})") from exc
+        return True
+    return False
+
+
+def check_log_path(path: str | os.PathLike, inputs: Sequence[str | os.PathLike | None] = (), *,
+                   what: str = "--log") -> None:
+    """Refuse (InputError, one line, exit 2) to write a log at ``path`` when that would replace
+    an input of the same run (``inputs``: same file by resolved path or inode) or an existing
+    file that is not a missionplan log (not MCAP, or MCAP without a 'missionplan' metadata
+    record), or when no file can be created there. An empty file, a missing file and an
+    existing missionplan log may be (re)written. Reads at most the first records of an
+    existing file, so call it before any work."""
+    p = Path(path)
+    for inp in inputs:
+        if inp is not None and str(inp) != "" and _samefile(p, Path(inp)):
+            raise InputError(f"{what} {path}: is {inp}, an input of this run; a log never replaces "
+                             "an input (give another log path)")
+    if _check_existing(p, what):
+        return
+    from .files import check_writable_dir
+
+    check_writable_dir(Path(os.path.abspath(p)).parent, f"{what} {path}: folder")
+
+
 # --------------------------------------------------------------------------- writer
 
 
@@ -301,6 +374,9 @@ class Recorder:
     ``close`` writes the summary and footer. Frames and events that arrive after ``close`` (a
     link's receive thread may outlive the recording) are dropped and counted in
     ``dropped_after_close``; the other methods raise RecordingError then.
+
+    The path may be new, an empty file or a missionplan log; anything else is refused with an
+    InputError and left as it was (:func:`check_log_path` also refuses the run's inputs).
     """
 
     QUEUE_MAX = 4096        # queued messages that wake the writer at once
@@ -330,6 +406,7 @@ class Recorder:
         self.dropped_after_close = 0
         # Frames may carry a monotonic clock (a link timing its protocol); log times are epoch.
         self._mono_to_epoch_ns = time.time_ns() - time.monotonic_ns()
+        _check_existing(self.path, "log")       # never replace a file that is not a log of ours
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file = open(self.path, "wb")
@@ -1140,4 +1217,4 @@ def _read_open_log(p: Path, fh) -> Log:
 
 
 __all__ = ["LOG_SCHEMA_VERSION", "SCHEMAS", "Log", "LogMessage", "RecordedFrame", "Recorder",
-           "encode_json", "location_fix", "read_log"]
+           "check_log_path", "encode_json", "location_fix", "read_log"]

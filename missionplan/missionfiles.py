@@ -8,6 +8,11 @@ C casts) then recover the same integer. The bare 7-decimal value makes truncatin
 1e-7 deg off for about 6 % of coordinates drawn uniformly over the globe (8 % near 33.6 N,
 none near 117.8 W: the error depends on the magnitude).
 
+Parameters and altitudes travel as float32 in MISSION_ITEM_INT. A value that is a float32 (as
+everything downloaded from a vehicle is) is written as the shortest decimal that reads back to
+that float32 (``38.544``, not ``38.54399871826172``); any other value as the shortest decimal
+that reads back to it exactly.
+
 ``write_exports`` writes ``<vehicle>.waypoints`` and ``<vehicle>.plan`` per mission.
 """
 
@@ -16,6 +21,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import struct
 from collections.abc import Iterable
 from decimal import Decimal
 from pathlib import Path
@@ -33,9 +39,41 @@ from .types import Mission, MissionItem
 # --------------------------------------------------------------------------- number formatting
 
 
-def _fmt_float(value: float) -> str:
-    """Shortest exact decimal, never an exponent, at least 8 decimals; 'nan' for NaN."""
+def _f32(value: float) -> float:
+    try:
+        return struct.unpack("<f", struct.pack("<f", value))[0]
+    except OverflowError:                             # beyond the float32 range
+        return math.copysign(math.inf, value)
+
+
+def _short(value: float) -> float:
+    """A float32 value (a parameter received from the wire) as the float of the shortest decimal
+    that rounds to that same float32: 38.54399871826172 -> 38.544. Other values as they are.
+
+    MISSION_ITEM_INT carries params and z as float32, so a downloaded mission holds them exactly;
+    written in full they show float32 noise. The short form reads back to the very float32 the
+    vehicle holds. A planned (float64) value is a float32 only when it needs no more digits than
+    a float32 has, so its text does not change.
+    """
     v = float(value)
+    if not math.isfinite(v) or abs(v) > 3.4028234663852886e38 or _f32(v) != v:
+        return v
+    for digits in range(1, 10):                       # 9 significant digits identify any float32
+        short = float(f"{v:.{digits}g}")
+        if _f32(short) == v:
+            return short
+    return v                                          # pragma: no cover - 9 digits always suffice
+
+
+def _plan_number(value: float) -> float | None:
+    """A parameter for .plan JSON: float32 values in their short form, NaN as null."""
+    return json_number(_short(value))
+
+
+def _fmt_float(value: float) -> str:
+    """Shortest decimal, never an exponent, at least 8 decimals; 'nan' for NaN. A float32 value
+    is written in the shortest form that reads back as that float32 (``_short``)."""
+    v = _short(float(value))
     if math.isnan(v):
         return "nan"
     if math.isinf(v):
@@ -224,13 +262,13 @@ def to_qgc_plan(mission: Mission) -> dict:
             "command": it.command,
             "doJumpId": jump_id,
             "frame": it.frame,
-            "params": [json_number(it.param1), json_number(it.param2), json_number(it.param3),
-                       json_number(it.param4), x5, y6, json_number(it.z)],
+            "params": [_plan_number(it.param1), _plan_number(it.param2), _plan_number(it.param3),
+                       _plan_number(it.param4), x5, y6, _plan_number(it.z)],
             "type": "SimpleItem",
         }
         if has_location(it.command, it.frame):
             entry["AMSLAltAboveTerrain"] = None
-            entry["Altitude"] = json_number(it.z)
+            entry["Altitude"] = _plan_number(it.z)
             entry["AltitudeMode"] = _ALTITUDE_MODE.get(FRAME_ALIASES.get(it.frame, it.frame), 1)
         out_items.append(entry)
     return {
@@ -257,8 +295,8 @@ def read_qgc_plan(data: dict | str | bytes, path: str = "<plan>") -> list[Missio
     """Items of a QGroundControl .plan (a parsed dict, or its JSON text).
 
     For an ArduPilot plan (firmwareType 3) the home placeholder is rebuilt at seq 0 from
-    ``plannedHomePosition``, so ``read_qgc_plan(to_qgc_plan(m)) == m.items`` for both profiles.
-    Raises PlanFileError naming the path and the JSON line (text) or key path (dict).
+    ``plannedHomePosition``, so ``read_qgc_plan(to_qgc_plan(m)) == m.items`` for both profiles
+    (a value that is a float32 comes back as the same float32, see ``_short``). Raises PlanFileError naming the path and the JSON line (text) or key path (dict).
     """
     if isinstance(data, (str, bytes)):
         try:

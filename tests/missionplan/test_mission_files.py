@@ -7,10 +7,12 @@ and review the diff.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
 import stat
+import struct
 from pathlib import Path
 
 import pytest
@@ -61,6 +63,22 @@ def key(item: MissionItem) -> tuple:
 
 def keys(items) -> list[tuple]:
     return [key(it) for it in items]
+
+
+def f32(v: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", v))[0]
+
+
+def assert_same_items(got, want):
+    """Field for field equal; a value that is a float32 may come back as another float64 of the
+    same float32 (the files write float32 values in their short form: same on the wire)."""
+    assert len(got) == len(want)
+    for g, w in zip(got, want):
+        for name in MissionItem.__dataclass_fields__:
+            a, b = getattr(g, name), getattr(w, name)
+            if a == b or (isinstance(a, float) and math.isnan(a) and math.isnan(b)):
+                continue
+            assert isinstance(b, float) and f32(b) == b and f32(a) == b, (w.seq, name, a, b)
 
 
 def wpl_structure(text: str) -> list:
@@ -172,10 +190,10 @@ holds = st.none() | st.floats(1.0, 3600.0)
 def test_round_trips_are_exact(p, hold, autopilot, home):
     m = M.build_mission(p, autopilot=autopilot, hold_s=hold, home_lat_deg=home[0], home_lon_deg=home[1],
                         home_alt_m=home[2])
-    assert keys(F.read_wpl(F.to_wpl(m), autopilot=autopilot)) == keys(m.items)
+    assert_same_items(F.read_wpl(F.to_wpl(m), autopilot=autopilot), m.items)
     plan_text = json.dumps(F.to_qgc_plan(m), allow_nan=False)
-    assert keys(F.read_qgc_plan(json.loads(plan_text))) == keys(m.items)
-    assert keys(F.read_qgc_plan(plan_text)) == keys(m.items)
+    assert_same_items(F.read_qgc_plan(json.loads(plan_text)), m.items)
+    assert_same_items(F.read_qgc_plan(plan_text), m.items)
     back = M.mission_from_dict(json.loads(json.dumps(M.mission_to_dict(m), allow_nan=False)))
     assert keys(back.items) == keys(m.items)
     assert (back.vehicle, back.sysid, back.autopilot, back.home_lat_deg, back.home_lon_deg, back.home_alt_m) == (
@@ -223,6 +241,53 @@ def test_write_exports_rejects_bad_names_and_unwritable_dirs(tmp_path):
     with pytest.raises(InputError, match="cannot write"):
         F.write_exports([m], blocker / "sub")
     assert list(tmp_path.iterdir()) == [blocker]
+
+
+# --------------------------------------------------------------------------- float32 values
+
+
+def as_downloaded(mission):
+    """The mission as MISSION_ITEM_INT brings it back: params and z rounded to float32."""
+    items = tuple(dataclasses.replace(it, **{k: f32(getattr(it, k)) for k in
+                                             ("param1", "param2", "param3", "param4", "z")})
+                  for it in mission.items)
+    return dataclasses.replace(mission, items=items)
+
+
+def test_a_float32_yaw_is_written_as_its_short_decimal():
+    m = case_mission("cam-ardupilot")
+    yaw = next(it for it in m.items if it.command == M.MAV_CMD_CONDITION_YAW)
+    noisy = f32(38.544)
+    assert noisy == 38.54399871826172
+    m = dataclasses.replace(m, items=tuple(dataclasses.replace(it, param1=noisy) if it is yaw else it
+                                           for it in m.items))
+    text = F.to_wpl(m)
+    row = text.splitlines()[1 + yaw.seq].split("\t")
+    assert row[4] == "38.54400000" and "38.543998" not in text
+    plan = F.to_qgc_plan(m)
+    assert plan["mission"]["items"][yaw.seq - 1]["params"][0] == 38.544        # seq 0 is plannedHome
+    assert '38.544,' in json.dumps(plan) and "38.543998" not in json.dumps(plan)
+    back = F.read_wpl(text)[yaw.seq].param1
+    assert back == 38.544 and f32(back) == noisy                                 # the same float32
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_a_downloaded_mission_writes_the_same_files_as_the_planned_one(name):
+    planned = case_mission(name)
+    downloaded = as_downloaded(planned)
+    if name.startswith("cam"):                   # yaw 72.8112 and pitch -45.3 carry float32 noise
+        assert keys(downloaded.items) != keys(planned.items)
+    assert F.to_wpl(downloaded) == F.to_wpl(planned)
+    assert F.to_qgc_plan(downloaded) == F.to_qgc_plan(planned)
+
+
+@given(st.floats(width=32, allow_nan=False, allow_infinity=False))
+@settings(max_examples=500, deadline=None)
+def test_every_float32_is_written_in_at_most_9_digits_that_read_back_to_it(v):
+    text = F._fmt_float(v)
+    assert f32(float(text)) == v
+    digits = text.lstrip("-").replace(".", "").lstrip("0").rstrip("0")
+    assert len(digits) <= 9, text
 
 
 # --------------------------------------------------------------------------- malformed input

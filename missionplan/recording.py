@@ -263,6 +263,52 @@ def location_fix(lat_deg: float, lon_deg: float, alt_m: float, time_ns: int,
     }
 
 
+def _number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def plan_document_geojson(plan: dict[str, Any]) -> dict[str, Any]:
+    """The map layers a plan.json document holds, as a GeoJSON FeatureCollection: cluster
+    centres, each vehicle's footprint and position, with the same properties as
+    ``pipeline.plan_geojson``. plan.json does not hold the targets, so there are no target
+    points; entries without the fields a feature needs are left out."""
+    feats: list[dict[str, Any]] = []
+    clusters = plan.get("clusters")
+    items = clusters.get("items") if isinstance(clusters, dict) else None
+    for entry in items if isinstance(items, list) else ():
+        if not (isinstance(entry, dict) and _number(entry.get("lat_deg"))
+                and _number(entry.get("lon_deg"))):
+            continue
+        feats.append({"type": "Feature",
+                      "geometry": {"type": "Point", "coordinates": [entry["lon_deg"], entry["lat_deg"]]},
+                      "properties": {"kind": "cluster_center", "cluster": entry.get("index"),
+                                     "size": entry.get("size"),
+                                     "name": f"cluster {entry.get('index')} centre "
+                                             f"({entry.get('size')} targets)"}})
+    vehicles = plan.get("vehicles")
+    for v in vehicles if isinstance(vehicles, list) else ():
+        if not isinstance(v, dict):
+            continue
+        ring = v.get("footprint_lonlat_deg")
+        if isinstance(ring, list) and len(ring) >= 4:
+            feats.append({"type": "Feature",
+                          "geometry": {"type": "Polygon", "coordinates": [ring]},
+                          "properties": {"kind": "footprint", "vehicle": v.get("name"),
+                                         "sysid": v.get("sysid"), "cluster": v.get("cluster"),
+                                         "name": f"{v.get('name')} footprint",
+                                         "style": {"color": "#000000", "weight": 2, "fill": False}}})
+        if _number(v.get("lat_deg")) and _number(v.get("lon_deg")):
+            yaw = v.get("yaw_deg")
+            feats.append({"type": "Feature",
+                          "geometry": {"type": "Point", "coordinates": [v["lon_deg"], v["lat_deg"]]},
+                          "properties": {"kind": "vehicle", "vehicle": v.get("name"), "sysid": v.get("sysid"),
+                                         "name": f"{v.get('name')} (sysid {v.get('sysid')})"
+                                                 + (f" yaw {yaw:.0f} deg" if _number(yaw) else ""),
+                                         "yaw_deg": yaw, "alt_m": v.get("alt_m"),
+                                         "gimbal_pitch_deg": v.get("gimbal_pitch_deg")}})
+    return {"type": "FeatureCollection", "features": feats}
+
+
 def _msg_id(raw: bytes) -> int | None:
     if len(raw) >= 10 and raw[0] == 0xFD:
         return raw[7] | (raw[8] << 8) | (raw[9] << 16)
@@ -491,6 +537,20 @@ class Recorder:
     def record_plan(self, plan: dict[str, Any]) -> None:
         """The plan.json dict; flushed."""
         self._write("/plan", "missionplan.Plan", encode_json(plan), None)
+        self.flush()
+
+    def record_plan_document(self, plan: dict[str, Any]) -> None:
+        """A plan.json document with its map channels: ``/plan``, ``/plan/geo`` (cluster centres,
+        footprints, vehicles: :func:`plan_document_geojson`; plan.json holds no targets) and a
+        ``/plan/poses`` fix per planned vehicle; flushed. For logs of runs that start from a
+        plan.json (upload, fly); a fresh plan records its targets too (``pipeline.plan_geojson``)."""
+        self.record_plan(plan)
+        self.record_geo(plan_document_geojson(plan))
+        vehicles = plan.get("vehicles")
+        for v in vehicles if isinstance(vehicles, list) else ():
+            if isinstance(v, dict) and type(v.get("sysid")) is int and all(
+                    _number(v.get(k)) for k in ("lat_deg", "lon_deg", "alt_m")):
+                self.record_pose(v["sysid"], v["lat_deg"], v["lon_deg"], v["alt_m"])
         self.flush()
 
     def record_geo(self, geojson: dict[str, Any] | str, topic: str = "/plan/geo") -> None:
@@ -1217,4 +1277,4 @@ def _read_open_log(p: Path, fh) -> Log:
 
 
 __all__ = ["LOG_SCHEMA_VERSION", "SCHEMAS", "Log", "LogMessage", "RecordedFrame", "Recorder",
-           "check_log_path", "encode_json", "location_fix", "read_log"]
+           "check_log_path", "encode_json", "location_fix", "plan_document_geojson", "read_log"]

@@ -1,5 +1,7 @@
-"""Command line. Start-up imports only the standard library: every command imports what it
-needs when it runs, so ``missionplan --help`` stays fast.
+"""Command line: parses arguments, calls the pipeline or the operations API, prints.
+
+Start-up imports only the standard library: every command imports what it needs when it
+runs, so ``missionplan --help`` stays fast. Nothing imports this module.
 
 Exit codes: 0 ok, 1 internal bug, 2 usage or input error, 3 planning infeasible,
 4 vehicle or link failure, 5 recording failure, 130 interrupted.
@@ -16,6 +18,18 @@ from .errors import InputError, MissionPlanError
 
 PROG = "missionplan"
 
+EXIT_CODES = """exit codes:
+  0    ok
+  1    internal error (a bug: run with --debug for the traceback)
+  2    usage or input error (bad argument, file, row or key)
+  3    planning infeasible (e.g. fewer targets than vehicles)
+  4    vehicle or link failure (some vehicle failed; the others carried on)
+  5    recording failure (the MCAP log could not be written)
+  130  interrupted (Ctrl-C)
+
+guarantees: a log never replaces an input of the run or a file that is not a missionplan
+log; a silent or failing vehicle fails alone; a failed upload is never reported as success."""
+
 
 def _err(msg: str) -> None:
     print(f"{PROG}: error: {msg}", file=sys.stderr)
@@ -25,14 +39,49 @@ def _info(msg: str) -> None:
     print(msg, flush=True)
 
 
-# --------------------------------------------------------------------------- helpers
+# --------------------------------------------------------------------------- checks and helpers
 
 
-def _load_fleet(args):
-    from .fleet import default_fleet, read_fleet
+def _check_out_dir(path: str) -> None:
+    from .files import check_writable_dir
 
-    fleet = read_fleet(args.fleet) if args.fleet else default_fleet()
-    return fleet
+    check_writable_dir(path, "--out")
+
+
+def _check_out_file(path: str) -> None:
+    from .files import check_writable_file
+
+    check_writable_file(path, "--out")
+
+
+def _log_path(args, kind: str, inputs=()) -> Path | None:
+    """The MCAP log this run will write (None with --no-log), checked before any work: it
+    never replaces an input of the run nor a file that is not a missionplan log."""
+    if getattr(args, "no_log", False):
+        return None
+    from .recording import Recorder, check_log_path
+
+    path = Path(args.log) if getattr(args, "log", None) else Recorder.default_path("logs", kind)
+    check_log_path(path, [p for p in inputs if p])
+    return path
+
+
+def _open_recorder(args, path: Path | str | None, inputs=()):
+    """The recorder for this run: ``path`` from ``_log_path``, or a command name (the log path
+    is then chosen and checked here)."""
+    if isinstance(path, str):
+        path = _log_path(args, path, inputs)
+    if path is None:
+        return None
+    from .recording import Recorder
+
+    return Recorder(path, command_line=[PROG] + list(args.argv))
+
+
+def _close_recorder(recorder) -> None:
+    if recorder is not None:
+        recorder.close()
+        _info(f"log: {recorder.path}")
 
 
 def _targets_path(args) -> str:
@@ -43,84 +92,15 @@ def _targets_path(args) -> str:
     return str(bundled_targets_path())
 
 
-def _open_recorder(args, kind: str):
-    """The MCAP recorder for this run, or None with --no-log."""
-    if getattr(args, "no_log", False):
-        return None
-    from .recording import Recorder
+def _link_options(args):
+    from .operations import LinkOptions
 
-    path = Path(args.log) if getattr(args, "log", None) else Recorder.default_path("logs", kind)
-    return Recorder(path, command_line=[PROG] + list(args.argv))
+    key = None
+    if getattr(args, "signing_key", None):
+        from .link import load_signing_key
 
-
-def _parse_connect(values: list[str], deployment) -> str | dict[int, str]:
-    """``--connect CONN`` (one link, vehicles by sysid) or ``--connect NAME=CONN`` / ``SYSID=CONN``."""
-    from .link import check_connection_string
-
-    if len(values) == 1 and "=" not in values[0].split(":", 1)[0]:
-        check_connection_string(values[0])
-        return values[0]
-    by_name = {p.name: p.sysid for p in deployment.poses}
-    by_sysid = {p.sysid for p in deployment.poses}
-    out: dict[int, str] = {}
-    for v in values:
-        key, sep, conn = v.partition("=")
-        if not sep or not conn or ":" not in conn:
-            raise InputError(f"--connect {v!r}: expected CONN or NAME=CONN (e.g. uav1=udpout:127.0.0.1:14550)")
-        if key in by_name:
-            sysid = by_name[key]
-        elif key.isdigit() and int(key) in by_sysid:
-            sysid = int(key)
-        else:
-            raise InputError(f"--connect {v!r}: no vehicle named or with sysid {key!r} in the plan")
-        check_connection_string(conn, f"--connect {v}")
-        out[sysid] = conn
-    missing = [p.name for p in deployment.poses if p.sysid not in out]
-    if missing:
-        raise InputError(f"--connect: no connection given for vehicle(s) {', '.join(missing)}")
-    return out
-
-
-def record_plan_result(recorder, result) -> None:
-    """Inputs, plan, GeoJSON and planned poses of a fresh plan, to the MCAP log."""
-    from .pipeline import plan_geojson
-
-    recorder.record_inputs(result.plan["inputs"])
-    recorder.record_plan(result.plan)
-    recorder.record_geo(plan_geojson(result))
-    for p in result.deployment.poses:
-        recorder.record_pose(p.sysid, p.lat_deg, p.lon_deg, p.alt_m)
-
-
-def _signing_key(args):
-    if not getattr(args, "signing_key", None):
-        return None
-    from .link import load_signing_key
-
-    return load_signing_key(args.signing_key)
-
-
-def _build_missions(deployment, args, connections, signing_key):
-    """Missions per vehicle; the autopilot profile from --autopilot, else fleet, else HEARTBEAT."""
-    from .mission import build_mission
-
-    missions = []
-    saved = getattr(args, "plan_missions", None) or {}
-    hold_s = getattr(args, "hold_s", None)
-    if hold_s is None:
-        hold_s = saved.get("hold_s")
-    for pose in deployment.poses:
-        ap = getattr(args, "autopilot", None) or saved.get("autopilot") or pose.autopilot
-        if ap is None and connections is not None:
-            from .upload import detect_autopilot
-
-            conn = connections if isinstance(connections, str) else connections[pose.sysid]
-            ap = detect_autopilot(conn, pose.sysid, signing_key=signing_key,
-                                  heartbeat_timeout_s=args.heartbeat_timeout_s)
-        missions.append(build_mission(pose, autopilot=ap or "ardupilot", home_lat_deg=deployment.home_lat_deg,
-                                      home_lon_deg=deployment.home_lon_deg,
-                                      hold_s=hold_s))
-    return missions
+        key = load_signing_key(args.signing_key)
+    return LinkOptions(signing_key=key, heartbeat_timeout_s=getattr(args, "heartbeat_timeout_s", 10.0))
 
 
 def _failed(results, what: str) -> int:
@@ -140,84 +120,137 @@ def _print_results(results) -> bool:
     return all(r.ok for r in results)
 
 
-def _upload(deployment, missions, connections, args, recorder, signing_key) -> int:
-    from .upload import upload_fleet
+def _interrupted_upload(exc) -> int:
+    """Ctrl-C during an upload: say what each vehicle was left with."""
+    _print_results(exc.results)
+    partial = [r for r in exc.results if r.error and "may now be partial" in r.error]
+    done = [r for r in exc.results if r.ok]
+    _info(f"{len(done)} of {len(exc.results)} vehicle(s) uploaded and verified before the interrupt")
+    for r in partial:
+        _err(f"warning: {r.vehicle} sysid {r.sysid}: its mission may be partial: upload it again "
+             "before flying")
+    _err("interrupted")
+    return 130
 
-    def progress(sysid: int, text: str) -> None:
-        _info(f"  sysid {sysid}: {text}")
 
-    if recorder is not None:
-        for m in missions:
-            recorder.record_mission(m)
+def _progress(args):
+    """Per-vehicle progress lines with -v, else None."""
+    if not args.verbose:
+        return None
+    return lambda sysid, text: _info(f"  sysid {sysid}: {text}")
+
+
+def record_plan_result(recorder, result) -> None:
+    """Inputs, plan, GeoJSON and planned poses of a fresh plan, to the MCAP log."""
+    from .pipeline import plan_geojson
+
+    recorder.record_inputs(result.plan["inputs"])
+    recorder.record_plan(result.plan)
+    recorder.record_geo(plan_geojson(result))
+    for p in result.deployment.poses:
+        recorder.record_pose(p.sysid, p.lat_deg, p.lon_deg, p.alt_m)
+
+
+def _summary_lines(result) -> list[str]:
+    from . import pipeline
+
+    if hasattr(pipeline, "summary_lines"):  # TEMP until the planner summary lands
+        return pipeline.summary_lines(result)
+    dep = result.deployment
+    out = [f"planned {len(dep.poses)} vehicle(s) over {len(result.targets)} targets in K = {result.clusters.k} "
+           f"clusters ({result.timings_s['total']:.2f} s)"]
+    for p in dep.poses:
+        out.append(f"  {p.name} sysid {p.sysid}: cluster {p.cluster}, {p.lat_deg:.7f} {p.lon_deg:.7f}, "
+                   f"alt {p.alt_m:g} m, yaw {p.yaw_deg:.1f} deg, cost {p.cost:.4g} m2")
+    for name in dep.idle:
+        out.append(f"  {name}: idle (more vehicles than clusters)")
+    for j in result.assignment.uncovered:
+        out.append(f"  cluster {j} ({int((result.clusters.labels == j).sum())} targets): no vehicle "
+                   "(more clusters than vehicles)")
+    out.append(f"coverage: {100 * dep.coverage_fraction:.1f}% of targets inside a footprint, "
+               f"{dep.expected_detections:.1f} expected detections")
+    return out
+
+
+def _record_plan_document(recorder, plan) -> None:
+    if hasattr(recorder, "record_plan_document"):  # TEMP until the recorder method lands
+        recorder.record_plan_document(plan)
+    else:
+        recorder.record_plan(plan)
+
+
+def _upload_and_report(gs, missions, silent) -> int:
+    from .upload import UploadInterrupted
+
     _info(f"uploading {len(missions)} mission(s)")
-    results = upload_fleet(missions, connections, signing_key=signing_key, sink=recorder,
-                           heartbeat_timeout_s=args.heartbeat_timeout_s,
-                           progress=progress if args.verbose else None)
-    ok = _print_results(results)
-    return 0 if ok else _failed(results, "upload")
+    try:
+        results = gs.upload(missions, failed=silent)
+    except UploadInterrupted as exc:
+        return _interrupted_upload(exc)
+    return 0 if _print_results(results) else _failed(results, "upload")
 
 
 # --------------------------------------------------------------------------- commands
 
 
 def cmd_plan(args) -> int:
+    # every argument is checked before the first expensive step
+    _check_out_dir(args.out)
+    targets_path = _targets_path(args)
+    log_path = _log_path(args, "plan", inputs=[targets_path, args.fleet])
+    link_options = _link_options(args)
+    connect = None
+    if args.upload:
+        from .link import check_connection_string
+
+        check_connection_string(args.upload, "--upload")
+    from .operations import GroundStation, MissionPolicy, build_missions, parse_connections
     from .pipeline import plan, write_outputs
     from .targets import read_targets
+    from .fleet import default_fleet, read_fleet
 
-    _check_out_dir(args.out)
-    targets = read_targets(_targets_path(args))
-    fleet = _load_fleet(args)
+    targets = read_targets(targets_path)
+    fleet = read_fleet(args.fleet) if args.fleet else default_fleet()
+    plan_kw = {}
+    if getattr(args, "objective", None):
+        plan_kw["objective"] = args.objective
+    if getattr(args, "dask", None):
+        plan_kw["dask"] = args.dask
     result = plan(targets, fleet, seed=args.seed, clusters=args.clusters, matcher=args.matcher,
-                  workers=args.workers)
+                  workers=args.workers, **plan_kw)
     dep = result.deployment
-    connections = _parse_connect([args.upload], dep) if args.upload else None
-    signing_key = _signing_key(args)
-    # With --upload the profile may come from the vehicles' HEARTBEAT: ask first, so that the
-    # exported files are exactly the missions that get uploaded.
-    missions = _build_missions(dep, args, connections, signing_key)
-    result.plan["missions"] = {"autopilot": args.autopilot, "hold_s": args.hold_s,
-                               "autopilot_by_vehicle": {m.vehicle: m.autopilot for m in missions}}
-    written = write_outputs(result, args.out, missions=missions, picture=not args.no_picture)
-    _info(f"planned {len(dep.poses)} vehicle(s) over {len(targets)} targets in K = {result.clusters.k} "
-          f"clusters ({result.timings_s['total']:.2f} s)")
-    for p in dep.poses:
-        _info(f"  {p.name} sysid {p.sysid}: cluster {p.cluster}, {p.lat_deg:.7f} {p.lon_deg:.7f}, "
-              f"alt {p.alt_m:g} m, yaw {p.yaw_deg:.1f} deg, cost {p.cost:.4g} m2")
-    for name in dep.idle:
-        _info(f"  {name}: idle (more vehicles than clusters)")
-    for j in result.assignment.uncovered:
-        _info(f"  cluster {j} ({int((result.clusters.labels == j).sum())} targets): no vehicle "
-              "(more clusters than vehicles)")
-    _info(f"coverage: {100 * dep.coverage_fraction:.1f}% of targets inside a footprint, "
-          f"{dep.expected_detections:.1f} expected detections")
-    _info(f"wrote {len(written)} files to {args.out}/ (plan.json, plan.geojson"
-          f"{', plan.png' if not args.no_picture else ''}, per-vehicle .waypoints and .plan)")
-    recorder = _open_recorder(args, "plan")
-    code = 0
+    policy = MissionPolicy(autopilot=args.autopilot, hold_s=args.hold_s)
+    gs = None
+    silent: dict[int, str] = {}
     try:
-        if recorder is not None:
-            record_plan_result(recorder, result)
-        if connections is not None:
-            code = _upload(dep, missions, connections, args, recorder, signing_key)
+        if args.upload:
+            connect = parse_connections([args.upload], dep)
+            # the profile may come from the vehicles' HEARTBEAT: ask first (all at once), so
+            # the exported files are exactly the missions that get uploaded
+            gs = GroundStation(connect, options=link_options, progress=_progress(args))
+            missions, silent = gs.missions_for(dep, policy)
+        else:
+            missions = build_missions(dep, policy)
+        result.plan["missions"] = {"autopilot": args.autopilot, "hold_s": args.hold_s,
+                                   "autopilot_by_vehicle": {m.vehicle: m.autopilot for m in missions}}
+        written = write_outputs(result, args.out, missions=missions, picture=not args.no_picture)
+        for line in _summary_lines(result):
+            _info(line)
+        _info(f"wrote {len(written)} files to {args.out}/ (plan.json, plan.geojson"
+              f"{', plan.png' if not args.no_picture else ''}, per-vehicle .waypoints and .plan)")
+        recorder = _open_recorder(args, log_path)
+        try:
+            if recorder is not None:
+                record_plan_result(recorder, result)
+            if gs is None:
+                return 0
+            gs.attach_recorder(recorder)
+            return _upload_and_report(gs, missions, silent)
+        finally:
+            _close_recorder(recorder)
     finally:
-        if recorder is not None:
-            recorder.close()
-            _info(f"log: {recorder.path}")
-    return code
-
-
-def _check_out_file(path: str) -> None:
-    p = Path(path)
-    if p.is_dir():
-        raise InputError(f"--out {path}: is a directory, expected a file name")
-    if not p.resolve().parent.is_dir():
-        raise InputError(f"--out {path}: folder {p.resolve().parent} does not exist")
-
-
-def _check_out_dir(path: str) -> None:
-    p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise InputError(f"--out {path}: exists and is not a folder")
+        if gs is not None:
+            gs.close()
 
 
 def cmd_demo_targets(args) -> int:
@@ -229,135 +262,264 @@ def cmd_demo_targets(args) -> int:
     return 0
 
 
-def cmd_upload(args) -> int:
+def _read_plan(args):
     from .planfile import read_plan
 
-    plan, dep = read_plan(args.plan)
-    args.plan_missions = plan.get("missions")
-    connections = _parse_connect(args.connect, dep)
-    signing_key = _signing_key(args)
-    missions = _build_missions(dep, args, connections, signing_key)
-    recorder = _open_recorder(args, "upload")
+    return read_plan(args.plan)
+
+
+def cmd_upload(args) -> int:
+    from .operations import GroundStation, MissionPolicy, parse_connections
+
+    log_path = _log_path(args, "upload", inputs=[args.plan])
+    options = _link_options(args)
+    plan, dep = _read_plan(args)
+    connections = parse_connections(args.connect, dep)
+    policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s)
+    recorder = _open_recorder(args, log_path)
     try:
         if recorder is not None:
-            recorder.record_plan(plan)
-        return _upload(dep, missions, connections, args, recorder, signing_key)
+            _record_plan_document(recorder, plan)
+        with GroundStation(connections, options=options, recorder=recorder, progress=_progress(args)) as gs:
+            missions, silent = gs.missions_for(dep, policy)
+            return _upload_and_report(gs, missions, silent)
     finally:
-        if recorder is not None:
-            recorder.close()
-            _info(f"log: {recorder.path}")
+        _close_recorder(recorder)
 
 
 def cmd_download(args) -> int:
-    from .mission import describe_item, has_location
-    from .missionfiles import to_wpl
-    from .types import Mission
-    from .upload import detect_autopilot, download_mission
-
     from .link import check_connection_string
+    from .operations import download
 
     check_connection_string(args.connect)
-    key = _signing_key(args)
-    autopilot = detect_autopilot(args.connect, args.sysid, signing_key=key,
-                                 heartbeat_timeout_s=args.heartbeat_timeout_s)
-    items = download_mission(args.connect, args.sysid, signing_key=key,
-                             heartbeat_timeout_s=args.heartbeat_timeout_s)
+    if args.out:
+        _check_out_file(args.out)
+    got = download(args.connect, args.sysid, options=_link_options(args))
     if not args.out:
-        if not items:
-            _info(f"sysid {args.sysid} ({autopilot}) has no mission items")
-        for it in items:
-            _info(describe_item(it) + (f" yaw {it.param4:g} deg" if autopilot == "px4" and it.command in (16, 17, 18, 19)
-                                       else ""))
-        return 0
-    _check_out_file(args.out)
-    import os
-    import tempfile
+        from .mission import describe_item
 
-    if autopilot == "ardupilot" and items:
-        home = items[0]                 # ArduPilot returns its home at seq 0
-    else:
-        autopilot = "px4" if autopilot != "ardupilot" else autopilot
-        home = next((it for it in items if has_location(it.command, it.frame) and (it.x or it.y)), None)
-    mission = Mission(vehicle=f"sysid{args.sysid}", sysid=args.sysid, autopilot=autopilot,
-                      items=tuple(items), home_lat_deg=(home.x / 1e7) if home else 0.0,
-                      home_lon_deg=(home.y / 1e7) if home else 0.0)
-    out = Path(args.out)
-    fd, tmp = tempfile.mkstemp(dir=out.resolve().parent, prefix=f".{out.name}.")
-    with os.fdopen(fd, "w") as fh:
-        fh.write(to_wpl(mission))
-    os.replace(tmp, out)
-    _info(f"downloaded {len(items)} items from sysid {args.sysid} ({autopilot}) to {out}")
+        if not got.items:
+            _info(f"sysid {args.sysid} ({got.autopilot}) has no mission items")
+        for it in got.items:
+            _info(describe_item(it) + (f" yaw {it.param4:g} deg"
+                                       if got.autopilot == "px4" and it.command in (16, 17, 18, 19) else ""))
+        return 0
+    from .files import write_atomic
+    from .missionfiles import to_wpl
+
+    mission = got.as_mission()
+    write_atomic(args.out, to_wpl(mission))
+    _info(f"downloaded {len(got.items)} items from sysid {args.sysid} ({mission.autopilot}) to {args.out}")
     return 0
 
 
 def cmd_clear(args) -> int:
     from .link import check_connection_string
-    from .upload import clear_mission
+    from .operations import clear
 
     check_connection_string(args.connect)
-    clear_mission(args.connect, args.sysid, signing_key=_signing_key(args),
-                  heartbeat_timeout_s=args.heartbeat_timeout_s)
+    clear(args.connect, args.sysid, options=_link_options(args))
     _info(f"cleared the mission of sysid {args.sysid}")
     return 0
 
 
+def _parse_latlon(text: str, what: str) -> tuple[float, float]:
+    import math
+
+    parts = text.split(",")
+    try:
+        lat, lon = (float(p) for p in parts)
+    except ValueError:
+        raise InputError(f"{what} {text!r}: expected LAT,LON in degrees (e.g. 33.659,-117.8495)") from None
+    if not (math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90 and -180 <= lon <= 180):
+        raise InputError(f"{what} {text!r}: latitude must be in -90..90 and longitude in -180..180")
+    return lat, lon
+
+
 def cmd_sim(args) -> int:
+    home = None
+    if args.home and args.plan:
+        raise InputError("sim: give --home or --plan, not both")
+    if args.home:
+        home = _parse_latlon(args.home, "--home")
+    elif args.plan:
+        _, dep = _read_plan(args)
+        home = (dep.home_lat_deg, dep.home_lon_deg)
     from sitl.fleet import main as sim_main
 
+    kw = {} if home is None else {"home_lat_deg": home[0], "home_lon_deg": home[1]}
+    where = f" at {home[0]:.7f},{home[1]:.7f}" if home else ""
+    _info(f"{args.vehicles} simulated vehicle(s){where} on udp 127.0.0.1:{args.port} "
+          f"(connect with udpout:127.0.0.1:{args.port}); Ctrl-C to stop")
     return sim_main(vehicles=args.vehicles, port=args.port, autopilot=args.autopilot, gcs=args.gcs,
-                    speedup=args.speedup)
+                    speedup=args.speedup, **kw)
 
 
 def cmd_replay(args) -> int:
     from . import replay
+    from .recording import read_log
 
-    if args.export:
-        paths = replay.export(args.log_file, args.export)
-        _info(f"exported {len(paths)} files to {args.export}/")
-    elif args.to:
+    # every option applies to the mode it belongs to, or is refused, before any work
+    if args.speed is not None and not args.to:
+        raise InputError("--speed applies only to --to (the time scale of the re-sent frames)")
+    if (args.log or args.no_log) and not args.reupload:
+        raise InputError("--log and --no-log apply only to --reupload (the other modes write no log)")
+    if args.to or args.reupload:
         from .link import check_connection_string
 
-        check_connection_string(args.to, "--to")
-        n = replay.send_to(args.log_file, args.to, speed=args.speed, sysid=args.vehicle)
+        check_connection_string(args.to or args.reupload, "--to" if args.to else "--reupload")
+    if args.reupload and args.log and not args.no_log:
+        from .recording import check_log_path
+
+        check_log_path(args.log, [args.log_file])     # the log being read is an input
+    log = read_log(args.log_file)
+    replay.check_vehicle(log, args.vehicle)
+    if args.export:
+        paths = replay.export(args.log_file, args.export, sysid=args.vehicle, log=log)
+        only = (f" (sysid {args.vehicle} only; plan.json is the whole fleet's and was not written)"
+                if args.vehicle is not None else "")
+        _info(f"exported {len(paths)} files to {args.export}/{only}")
+    elif args.to:
+        n = replay.send_to(args.log_file, args.to, speed=args.speed or 1.0, sysid=args.vehicle,
+                           log=log)
         _info(f"sent {n} recorded frames to {args.to}")
     elif args.reupload:
-        from .link import check_connection_string
-        from .recording import Recorder, check_log_path, read_log
+        from .recording import Recorder
 
-        check_connection_string(args.reupload, "--reupload")
-        if args.log and not args.no_log:
-            check_log_path(args.log, [args.log_file])     # the log being read is an input
-        log = read_log(args.log_file)
+        sysids = [args.vehicle] if args.vehicle is not None else None
+        replay.recorded_missions(log, sysids)           # nothing to upload: say so before the log
         recorder = None
         if not args.no_log:
             path = Path(args.log) if args.log else Recorder.default_path("logs", "reupload")
             recorder = Recorder(path, command_line=[PROG] + list(args.argv))
         try:
             results = replay.reupload(args.log_file, args.reupload, log=log, sink=recorder,
-                                      sysids=[args.vehicle] if args.vehicle is not None else None)
+                                      sysids=sysids)
         finally:
             if recorder is not None:
                 recorder.close()
                 _info(f"log: {recorder.path}")
         return 0 if _print_results(results) else _failed(results, "re-upload")
     elif args.messages:
-        for line in replay.messages(args.log_file, sysid=args.vehicle):
+        for line in replay.messages(args.log_file, sysid=args.vehicle, log=log):
             _info(line)
     else:
-        _info(replay.summary(args.log_file))
+        _info(replay.summary(args.log_file, sysid=args.vehicle, log=log))
+    return 0
+
+
+def _flight_settings(args, speedup: float | None):
+    from .flight import FlightSettings
+
+    kw = {"timeout_s": args.timeout_s}
+    if getattr(args, "ready_timeout_s", None) is not None:
+        kw["ready_timeout_s"] = args.ready_timeout_s
+    return FlightSettings(**kw)
+
+
+def _fly_and_report(args, dep, *, policy, options, recorder, mode: str, connections=None) -> int:
+    from . import operations as ops
+    from .console import VehicleProgress
+    from .flight import arrival_table, format_flight
+    from .upload import UploadInterrupted
+
+    names = {p.sysid: p.name for p in dep.poses}
+    live = VehicleProgress(names) if not args.verbose else None
+    progress = _progress(args) or live
+    settings = _flight_settings(args, args.speedup)
+
+    def uploaded(rep) -> None:
+        if live is not None and live.tty:
+            live.finish()
+        _print_results(rep.results)
+        _info(f"flying {sum(r.ok for r in rep.results)} vehicle(s)")
+
+    common = dict(policy=policy, options=options, settings=settings, recorder=recorder,
+                  progress=progress, on_uploaded=uploaded)
+    try:
+        if mode == "sim":
+            report = ops.fly_simulated(dep, speedup=args.speedup, on_started=_info, **common)
+        elif mode == "sitl":
+            run_dir = Path(recorder.path).with_suffix("") if recorder is not None else None
+            report = ops.fly_sitl(dep, kind=args.sitl, binary=args.sitl_bin, speedup=args.speedup,
+                                  on_started=_info, run_dir=run_dir, **common)
+        else:
+            report = ops.fly(dep, connections, **common)
+    except UploadInterrupted as exc:
+        return _interrupted_upload(exc)
+    if live is not None:
+        live.finish()
+    for r in report.flights:
+        if not r.ok:
+            _info(format_flight(r))
+    _info("")
+    _info(arrival_table(report.missions, report.uploads, report.flights))
+    if not all(r.ok for r in report.uploads):
+        return _failed(report.uploads, "upload")
+    if not all(r.ok for r in report.flights):
+        return _failed(report.flights, "flight")
     return 0
 
 
 def cmd_fly(args) -> int:
-    from .flight import fly_command
+    from .operations import MissionPolicy, parse_connections
 
-    return fly_command(args)
+    log_path = _log_path(args, "fly", inputs=[args.plan])
+    options = _link_options(args)
+    plan, dep = _read_plan(args)
+    connections = parse_connections(args.connect, dep) if args.connect else None
+    if args.sitl:
+        from sitl.bridge import find_binary, SitlError
+
+        try:
+            find_binary(args.sitl, args.sitl_bin)
+        except SitlError as exc:
+            raise InputError(str(exc)) from exc
+    policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s)
+    recorder = _open_recorder(args, log_path)
+    try:
+        if recorder is not None:
+            _record_plan_document(recorder, plan)
+        mode = "sim" if args.sim else "sitl" if args.sitl else "connect"
+        return _fly_and_report(args, dep, policy=policy, options=options, recorder=recorder, mode=mode,
+                               connections=connections)
+    finally:
+        _close_recorder(recorder)
 
 
 def cmd_demo(args) -> int:
-    from .flight import demo_command
+    """Bundled targets -> plan -> simulated fleet on loopback -> upload -> fly -> MCAP + PNG."""
+    import time
 
-    return demo_command(args)
+    from .demo import bundled_targets_path
+    from .fleet import default_fleet
+    from .operations import MissionPolicy, build_missions
+    from .pipeline import plan, write_outputs
+    from .targets import read_targets
+
+    t0 = time.monotonic()
+    _check_out_dir(args.out)
+    log_path = _log_path(args, "demo")
+    targets = read_targets(str(bundled_targets_path()))
+    result = plan(targets, default_fleet(), seed=args.seed)
+    dep = result.deployment
+    policy = MissionPolicy(autopilot=args.autopilot)
+    missions = build_missions(dep, policy)
+    written = write_outputs(result, args.out, missions=missions)
+    _info(f"planned {len(dep.poses)} vehicles over {len(targets)} demo targets, K = {result.clusters.k}; "
+          f"{100 * dep.coverage_fraction:.1f}% of targets inside a footprint")
+    _info(f"picture: {args.out}/plan.png ({len(written)} files in {args.out}/)")
+    recorder = _open_recorder(args, log_path)
+    from .operations import LinkOptions
+
+    try:
+        if recorder is not None:
+            record_plan_result(recorder, result)
+        code = _fly_and_report(args, dep, policy=policy, options=LinkOptions(), recorder=recorder, mode="sim")
+    finally:
+        _close_recorder(recorder)
+    _info(f"demo finished in {time.monotonic() - t0:.1f} s")
+    return code
 
 
 # --------------------------------------------------------------------------- parser
@@ -413,17 +575,36 @@ def _add_link_flags(p) -> None:
                    help="how long to wait for a vehicle's HEARTBEAT (default 10)")
 
 
+def _add_flight_flags(p, *, speedup_default: float) -> None:
+    p.add_argument("--speedup", type=_positive, default=speedup_default,
+                   help=f"simulation speed-up for --sim and --sitl (default {speedup_default:g})")
+    p.add_argument("--timeout-s", type=_positive, default=300.0,
+                   help="per vehicle: seconds from arming to holding the pose (default 300)")
+    p.add_argument("--ready-timeout-s", type=_positive, default=120.0, metavar="S",
+                   help="per vehicle: vehicle seconds to wait for the autopilot to be ready to arm "
+                        "(default 120)")
+
+
 def build_parser() -> argparse.ArgumentParser:
+    # --debug and -v work before and after the command
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
+    common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
+                        help="show per-vehicle progress")
     parser = argparse.ArgumentParser(
-        prog=PROG,
+        prog=PROG, epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Plan where sensor drones stand and look, turn the plan into MAVLink missions, "
-                    "upload them over UDP/TCP, and record everything to MCAP.")
+                    "upload them over UDP/TCP, fly them, and record everything to MCAP.")
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     parser.add_argument("-v", "--verbose", action="store_true", help="show per-vehicle progress")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    p = sub.add_parser("plan", help="plan a deployment from a targets CSV and a fleet")
+    def add(name: str, help_text: str):
+        return sub.add_parser(name, help=help_text, parents=[common], epilog=EXIT_CODES,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+
+    p = add("plan", "plan a deployment from a targets CSV and a fleet")
     p.add_argument("--targets", metavar="CSV", help="targets CSV (lat, lon[, weight, id]); default: bundled demo")
     p.add_argument("--fleet", metavar="TOML", help="fleet file; default: 4 camera drones at 15/30/45/60 m")
     p.add_argument("--out", default="plans", metavar="DIR", help="output folder (default plans/)")
@@ -441,12 +622,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_log_flags(p)
     p.set_defaults(func=cmd_plan)
 
-    p = sub.add_parser("demo-targets", help="write the bundled demo targets (1000 targets, 5 clusters)")
+    p = add("demo-targets", "write the bundled demo targets (1000 targets, 5 clusters)")
     p.add_argument("--out", default="geo.csv", metavar="CSV", help="file to write (default geo.csv)")
     p.add_argument("--seed", type=_seed, default=0, help="scenario seed (default 0: the bundled targets)")
     p.set_defaults(func=cmd_demo_targets)
 
-    p = sub.add_parser("upload", help="upload a plan's missions to vehicles")
+    p = add("upload", "upload a plan's missions to vehicles")
     p.add_argument("plan", metavar="PLAN_JSON")
     p.add_argument("--connect", action="append", required=True, metavar="[NAME=]CONN",
                    help="udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT; repeat NAME=CONN per vehicle")
@@ -457,50 +638,52 @@ def build_parser() -> argparse.ArgumentParser:
     _add_log_flags(p)
     p.set_defaults(func=cmd_upload)
 
-    p = sub.add_parser("download", help="download a vehicle's mission")
+    p = add("download", "download a vehicle's mission")
     p.add_argument("--connect", required=True, metavar="CONN", help="udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT")
     p.add_argument("--sysid", type=_sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
     p.add_argument("--out", metavar="FILE", help="write QGC WPL 110 (.waypoints); default: print")
     _add_link_flags(p)
     p.set_defaults(func=cmd_download)
 
-    p = sub.add_parser("clear", help="clear a vehicle's mission")
+    p = add("clear", "clear a vehicle's mission")
     p.add_argument("--connect", required=True, metavar="CONN", help="udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT")
     p.add_argument("--sysid", type=_sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
     _add_link_flags(p)
     p.set_defaults(func=cmd_clear)
 
-    p = sub.add_parser("sim", help="run simulated MAVLink vehicles until Ctrl-C")
+    p = add("sim", "run simulated MAVLink vehicles until Ctrl-C")
     p.add_argument("--vehicles", type=_count, default=4, help="how many (sysids 1..N, default 4)")
     p.add_argument("--port", type=int, default=14550,
                    help="UDP port the vehicles listen on (default 14550; GCS: udpout:127.0.0.1:PORT)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot", help="profile (default ardupilot)")
     p.add_argument("--gcs", metavar="HOST:PORT", help="also send to a GCS listening there (GCS: udpin:)")
     p.add_argument("--speedup", type=_positive, default=1.0, help="simulation speed-up (default 1)")
+    p.add_argument("--home", metavar="LAT,LON", help="where the vehicles stand at start (degrees)")
+    p.add_argument("--plan", metavar="PLAN_JSON", help="start at this plan's home")
     p.set_defaults(func=cmd_sim)
 
-    p = sub.add_parser("replay", help="read an MCAP log back")
+    p = add("replay", "read an MCAP log back")
     p.add_argument("log_file", metavar="LOG")
     p.add_argument("--vehicle", type=_sysid, metavar="SYSID",
-                   help="only this vehicle (with --messages, --to and --reupload)")
+                   help="only this vehicle (the summary, --messages, --export, --to, --reupload)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--messages", action="store_true", help="print the MAVLink conversation")
     g.add_argument("--export", metavar="DIR", help="re-export the recorded missions and plan")
     g.add_argument("--to", metavar="CONN", help="re-send the recorded vehicle stream to an endpoint")
     g.add_argument("--reupload", metavar="CONN", help="upload the recorded missions again (recorded to a new log)")
-    p.add_argument("--speed", type=_positive, default=1.0, help="time scale for --to (default 1)")
+    p.add_argument("--speed", type=_positive, metavar="X",
+                   help="time scale for --to: recorded spacing / X (default 1)")
     _add_log_flags(p)
     p.set_defaults(func=cmd_replay)
 
-    p = sub.add_parser("fly", help="upload, arm, take off and fly a plan; report pose errors")
+    p = add("fly", "upload, arm, take off and fly a plan; report pose errors")
     p.add_argument("plan", metavar="PLAN_JSON")
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--sim", action="store_true", help="fly on our own simulated fleet")
     g.add_argument("--sitl", choices=["ardupilot", "px4"], help="launch real SITL instances")
     g.add_argument("--connect", action="append", metavar="[NAME=]CONN", help="vehicles already running")
     p.add_argument("--sitl-bin", metavar="PATH", help="SITL binary for --sitl (default: $MISSIONPLAN_<KIND>_BIN or PATH)")
-    p.add_argument("--speedup", type=_positive, default=20.0, help="simulation speed-up for --sim (default 20)")
-    p.add_argument("--timeout-s", type=_positive, default=300.0, help="arrival timeout per vehicle (default 300)")
+    _add_flight_flags(p, speedup_default=20.0)
     p.add_argument("--autopilot", choices=["ardupilot", "px4"],
                    help="mission profile (default: as planned, else the fleet file, else the HEARTBEAT)")
     p.add_argument("--hold-s", type=_positive, metavar="S", help="hold S seconds, then return (default: as planned)")
@@ -508,15 +691,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_log_flags(p)
     p.set_defaults(func=cmd_fly)
 
-    p = sub.add_parser("demo", help="bundled targets -> plan -> simulated fleet -> upload -> fly -> log")
+    p = add("demo", "bundled targets -> plan -> simulated fleet -> upload -> fly -> log")
     p.add_argument("--out", default="plans", metavar="DIR", help="output folder (default plans/)")
-    p.add_argument("--speedup", type=_positive, default=20.0, help="simulation speed-up (default 20)")
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot",
                    help="profile of the simulated fleet (default ardupilot)")
-    p.add_argument("--timeout-s", type=_positive, default=300.0, help="arrival timeout per vehicle (default 300)")
+    _add_flight_flags(p, speedup_default=20.0)
     _add_log_flags(p)
-    p.set_defaults(func=cmd_demo, heartbeat_timeout_s=10.0, hold_s=None, signing_key=None)
+    p.set_defaults(func=cmd_demo)
     return parser
 
 

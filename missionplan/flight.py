@@ -1,50 +1,91 @@
-"""Fly a deployment: upload (verified), arm, start the mission, follow each vehicle until it
-holds its planned pose, and report the position and heading error per vehicle.
+"""Flying one vehicle to its planned pose, as a step machine fed messages and a clock.
 
-Per vehicle the ground station runs a small state machine over the shared links:
+Like ``missionplan.transfer``, a ``Flyer`` has no socket and no clock of its own: the driver
+(``missionplan.driver``) feeds it the frames of its sysid with ``handle(msg_name, fields)``
+and the passing of time with ``tick()``; it reads time from an injected ``now()`` (wall
+seconds) and talks through an injected ``send(msg_name, fields)``. Tests drive it with a fake
+clock and hand-made messages.
 
-    wait heartbeat -> (ArduPilot: GUIDED) -> arm, retried every 2 s while the autopilot says
-    "not ready" (ArduCopter refuses to arm until its EKF has a GPS position) -> MISSION_START
-    -> flying: follow GLOBAL_POSITION_INT / ATTITUDE / MISSION_CURRENT -> holding the pose
-    (within the arrival tolerances for ``hold_window_s``) -> arrived
+The way through, per vehicle::
 
-A vehicle fails when it refuses to arm, rejects the mission start, stops talking for
-``link_timeout_s``, or does not hold its pose within ``timeout_s``; the others carry on.
+    wait_heartbeat -> ready_wait -> (ArduPilot) GUIDED -> arm -> takeoff (GUIDED) -> AUTO
+                                    (PX4)       arm -> MISSION_START
+                   -> flying -> arrived
+
+* **Readiness.** A real autopilot refuses to arm until its EKF has a GPS position (ArduCopter
+  SITL: about 45 s of vehicle time after boot). The flyer tries GUIDED / arming every
+  ``arm_retry_s`` while the autopilot refuses, and shows what it is waiting for in the
+  autopilot's own words: the latest ``PreArm:`` / ``Arm:`` STATUSTEXT (PX4: ``Preflight Fail``
+  / ``Arming denied``), the GPS fix from GPS_RAW_INT, the EKF state from EKF_STATUS_REPORT and
+  the pre-arm health bit of SYS_STATUS, where sent. It gives up after ``ready_timeout_s`` of
+  *vehicle* time (from the ``time_boot_ms`` of its telemetry; wall time where none is sent)
+  and the error quotes the autopilot's last reason.
+* **ArduCopter sequence** (measured on ArduCopter 4.7 SITL): GUIDED, arm, NAV_TAKEOFF in
+  GUIDED straight after the arm is accepted (an armed copter left on the ground disarms
+  itself), then AUTO, which runs the mission from its takeoff item. A vehicle that disarms
+  before it is airborne goes back to waiting for readiness.
+* **Arrival** is the pose held: within ``arrive_radius_m`` horizontally, ``arrive_alt_m``
+  vertically, ``arrive_heading_deg`` of heading and, when the vehicle reports its gimbal
+  (GIMBAL_DEVICE_ATTITUDE_STATUS), ``arrive_gimbal_deg`` of the planned pitch, for
+  ``hold_window_s`` of vehicle time. A vehicle that reports no gimbal within
+  ``gimbal_grace_s`` of holding its pose arrives with the note "no gimbal telemetry": the
+  pitch is not claimed.
+* **Failures** (one line naming the vehicle): refused to become ready (with the reason), mode
+  or arm refused for good, disarmed in flight, nothing heard for ``link_timeout_s``, or the
+  pose not held within ``timeout_s`` of arming.
+
+Conventions: yaw in degrees clockwise from north, [0, 360) (ATTITUDE.yaw is radians, -pi..pi);
+gimbal pitch in degrees, negative down (the quaternion of GIMBAL_DEVICE_ATTITUDE_STATUS,
+ZYX Euler angles); altitude relative to home (GLOBAL_POSITION_INT.relative_alt, mm).
 """
 
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping
 
-from .errors import InputError, LinkError
-from .types import Deployment, EventSink, Mission, NullSink, VehiclePose
+from .geo import horizontal_distance_m
+from .types import EventSink, Mission, NullSink, VehiclePose
 
-# MAVLink numbers used here (common.xml)
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_CMD_MISSION_START = 300
-MAV_CMD_DO_SET_MODE = 176
+__all__ = ["FlightSettings", "FlightResult", "Flyer", "angle_error_deg", "gimbal_pitch_from_quaternion_deg",
+           "format_flight", "arrival_table"]
+
+# MAVLink numbers (common.xml / ardupilotmega.xml). This module needs no pymavlink: it is a
+# pure state machine, and a test checks these against the dialect.
+MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_MISSION_START = 300
+MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAVLINK_MSG_ID_ATTITUDE = 30
-MAVLINK_MSG_ID_GLOBAL_POSITION_INT = 33
-TELEMETRY_HZ = 20.0
+MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW = 1000
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_PX4 = 12
+MAV_SYS_STATUS_PREARM_CHECK = 0x10000000
+GPS_FIX_TYPE_3D_FIX = 3
+EKF_POS_HORIZ_ABS = 16
+EKF_PRED_POS_HORIZ_ABS = 512
 MAV_RESULT = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
               5: "IN_PROGRESS", 6: "CANCELLED"}
+RESULT_NOT_NOW = (1, 2, 4)          # the autopilot may accept later: keep waiting
+COPTER_MODE_AUTO = 3
 COPTER_MODE_GUIDED = 4
-COPTER_MODES = {0: "STABILIZE", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND"}
+COPTER_MODES = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND"}
 
-
-def horizontal_distance_m(lat1_deg, lon1_deg, lat2_deg, lon2_deg) -> float:
-    """Great-circle distance on the WGS84 mean sphere (R = 6371008.8 m); fine at metre scale."""
-    p1, p2 = math.radians(lat1_deg), math.radians(lat2_deg)
-    dp, dl = p2 - p1, math.radians(lon2_deg - lon1_deg)
-    a = math.sin(dp / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(dl / 2) ** 2
-    return 2 * 6371008.8 * math.asin(min(1.0, math.sqrt(a)))
+# message ids asked for with SET_MESSAGE_INTERVAL, and at what rate (Hz)
+TELEMETRY_RATES_HZ = {
+    33: 20.0,    # GLOBAL_POSITION_INT
+    30: 20.0,    # ATTITUDE
+    285: 10.0,   # GIMBAL_DEVICE_ATTITUDE_STATUS
+    42: 2.0,     # MISSION_CURRENT
+    1: 2.0,      # SYS_STATUS
+    24: 2.0,     # GPS_RAW_INT
+    193: 2.0,    # EKF_STATUS_REPORT (ArduPilot)
+}
+_READY_PREFIXES = ("PreArm:", "Arm:", "Preflight Fail", "Arming denied", "Preflight", "Mode change")
 
 
 def angle_error_deg(a_deg: float, b_deg: float) -> float:
@@ -53,286 +94,466 @@ def angle_error_deg(a_deg: float, b_deg: float) -> float:
     return 180.0 if d == -180.0 else d
 
 
-@dataclass
+def gimbal_pitch_from_quaternion_deg(q: tuple[float, float, float, float] | list[float]) -> float | None:
+    """Pitch (deg, negative down) of a [w, x, y, z] attitude quaternion; None if it is not a rotation."""
+    try:
+        w, x, y, z = (float(v) for v in q)
+    except (TypeError, ValueError):
+        return None
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not math.isfinite(n) or n < 1e-6:
+        return None
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return math.degrees(math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x)))))
+
+
+@dataclass(frozen=True)
 class FlightSettings:
-    timeout_s: float = 300.0          # per vehicle, from start of flight to holding the pose
+    timeout_s: float = 300.0          # wall s from arming to holding the pose
+    ready_timeout_s: float = 120.0    # vehicle s to wait for the autopilot to accept arming
     arrive_radius_m: float = 1.0
     arrive_alt_m: float = 1.0
     arrive_heading_deg: float = 2.0
-    hold_window_s: float = 1.0        # must stay within tolerance this long (wall clock)
-    arm_retry_s: float = 2.0
-    arm_attempts: int = 15
-    link_timeout_s: float = 5.0
+    arrive_gimbal_deg: float = 2.0
+    hold_window_s: float = 1.0        # vehicle s within tolerance
+    gimbal_grace_s: float = 3.0       # vehicle s to wait for gimbal telemetry once the pose holds
+    arm_retry_s: float = 2.0          # wall s between GUIDED / arm attempts while refused
+    command_timeout_s: float = 1.5    # wall s without a COMMAND_ACK before a command is re-sent
+    link_timeout_s: float = 5.0       # wall s of silence = lost link
+    rearm_attempts: int = 3           # times a vehicle may disarm on the ground and be re-armed
 
 
-@dataclass
+@dataclass(frozen=True)
 class FlightResult:
     vehicle: str
     sysid: int
     ok: bool
-    state: str
+    state: str                        # 'arrived' or the state it failed in
     position_error_m: float | None = None
     alt_error_m: float | None = None
     heading_error_deg: float | None = None
+    gimbal_pitch_deg: float | None = None     # as the vehicle reported it
+    gimbal_error_deg: float | None = None     # reported - planned
     elapsed_s: float = 0.0
+    ready_after_s: float | None = None        # vehicle s waited for readiness
     error: str | None = None
+    note: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
 @dataclass
-class _Flyer:
-    pose: VehiclePose
-    mission: Mission
-    link: Any
-    settings: FlightSettings
-    sink: EventSink
-    recorder: Any
-    progress: Callable[[int, str], None] | None
-    state: str = "wait_heartbeat"
-    autopilot: str = "ardupilot"
-    started: float = field(default_factory=time.monotonic)
-    last_heard: float = field(default_factory=time.monotonic)
-    last_cmd: float = -1e9
-    arm_tries: int = 0
-    mode_tries: int = 0
+class _Telemetry:
     armed: bool = False
-    mode: int | None = None
+    custom_mode: int | None = None
     lat_deg: float | None = None
     lon_deg: float | None = None
     rel_alt_m: float | None = None
     yaw_deg: float | None = None
+    gimbal_pitch_deg: float | None = None
     mission_seq: int | None = None
-    in_tolerance_since: float | None = None
-    held_at: tuple | None = None
-    result: FlightResult | None = None
-    last_status: str = ""
+    ground_speed_mps: float | None = None
+    boot_s: float | None = None               # vehicle clock, from time_boot_ms
+    prearm_text: str | None = None            # the latest PreArm:/Arm: STATUSTEXT
+    gps: str | None = None
+    ekf: str | None = None
+    prearm_ok: bool | None = None             # SYS_STATUS pre-arm health bit, where sent
 
+
+Send = Callable[[str, dict[str, Any]], None]
+Now = Callable[[], float]
+
+
+@dataclass
+class Flyer:
+    """One vehicle's flight to its pose (see the module doc). ``done`` once ``result`` is set."""
+
+    pose: VehiclePose
+    mission: Mission
+    now: Now
+    send: Send
+    settings: FlightSettings = field(default_factory=FlightSettings)
+    sink: EventSink = field(default_factory=NullSink)
+    progress: Callable[[int, str], None] | None = None
+    on_position: Callable[[int, float, float, float], None] | None = None
+    own_sysid: int = 255
+    state: str = "wait_heartbeat"
+    autopilot: str | None = None
+    result: FlightResult | None = None
+    t: _Telemetry = field(default_factory=_Telemetry)
+
+    def __post_init__(self) -> None:
+        t0 = self.now()
+        self._started = t0
+        self._last_heard = t0
+        self._sent_at = -math.inf          # when the pending command was sent
+        self._pending: int | None = None   # command waiting for its COMMAND_ACK
+        self._last_try = -math.inf         # last GUIDED/arm attempt (ready_wait)
+        self._ready_since_wall = None
+        self._ready_since_boot = None
+        self._ready_after_s = None
+        self._armed_at = None
+        self._rearms = 0
+        self._hold_since = None            # vehicle/wall time the pose started to hold
+        self._pose_held_at = None          # errors when the hold window was first met
+        self._held_errors = None
+        self._last_status = ""
+        self._last_ready_reason = None
+        self._gimbal_planned = self._planned_gimbal_pitch()
+
+    # ------------------------------------------------------------------ basics
     @property
     def sysid(self) -> int:
         return self.pose.sysid
 
+    @property
+    def done(self) -> bool:
+        return self.result is not None
+
+    def deadline(self) -> float:
+        """The next time ``tick`` has work to do (the driver never sleeps past it)."""
+        return self.now() + 0.05
+
+    def _planned_gimbal_pitch(self) -> float | None:
+        for it in self.mission.items:
+            if it.command == MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW:
+                return float(it.param1)
+        return None
+
+    def _vehicle_now(self) -> float:
+        """Vehicle seconds where the vehicle sends its clock, else wall seconds."""
+        return self.t.boot_s if self.t.boot_s is not None else self.now()
+
     def say(self, text: str) -> None:
-        if text != self.last_status:
-            self.last_status = text
-            self.sink.event("flight_status", {"vehicle": self.pose.name, "sysid": self.sysid,
-                                              "state": self.state, "text": text})
-            if self.progress:
+        if text == self._last_status:
+            return
+        self._last_status = text
+        self.sink.event("flight_status", {"vehicle": self.pose.name, "sysid": self.sysid,
+                                          "state": self.state, "text": text})
+        if self.progress is not None:
+            try:
                 self.progress(self.sysid, text)
+            except Exception:  # noqa: BLE001 - a display must never stop a flight
+                pass
 
-    def command(self, command: int, *params: float) -> None:
-        p = list(params) + [0.0] * (7 - len(params))
-        self.link.send(self.sysid, "COMMAND_LONG", target_system=self.sysid, target_component=1,
-                       command=command, confirmation=0, param1=p[0], param2=p[1], param3=p[2],
-                       param4=p[3], param5=p[4], param6=p[5], param7=p[6])
-        self.last_cmd = time.monotonic()
+    def _command(self, command: int, *params: float) -> None:
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        self.send("COMMAND_LONG", dict(target_system=self.sysid, target_component=1, command=command,
+                                       confirmation=0, param1=p[0], param2=p[1], param3=p[2],
+                                       param4=p[3], param5=p[4], param6=p[5], param7=p[6]))
+        self._pending = command
+        self._sent_at = self.now()
 
-    def errors(self) -> tuple[float | None, float | None, float | None]:
-        """(horizontal m, altitude m, heading deg) from the pose, now."""
-        pos = alt = hdg = None
-        if self.lat_deg is not None:
-            pos = horizontal_distance_m(self.lat_deg, self.lon_deg, self.pose.lat_deg, self.pose.lon_deg)
-            alt = (self.rel_alt_m or 0.0) - self.pose.alt_m
-        if self.yaw_deg is not None:
-            hdg = angle_error_deg(self.yaw_deg, self.pose.yaw_deg)
-        return pos, alt, hdg
+    def _request_telemetry(self) -> None:
+        for msg_id, hz in TELEMETRY_RATES_HZ.items():
+            self.send("COMMAND_LONG", dict(target_system=self.sysid, target_component=1,
+                                           command=MAV_CMD_SET_MESSAGE_INTERVAL, confirmation=0,
+                                           param1=float(msg_id), param2=1e6 / hz, param3=0.0, param4=0.0,
+                                           param5=0.0, param6=0.0, param7=0.0))
 
-    def finish(self, ok: bool, error: str | None = None, at=None) -> None:
+    def errors(self) -> tuple[float | None, float | None, float | None, float | None]:
+        """(horizontal m, altitude m, heading deg, gimbal pitch deg) off the plan, now."""
+        pos = alt = hdg = gim = None
+        if self.t.lat_deg is not None:
+            pos = horizontal_distance_m(self.t.lat_deg, self.t.lon_deg, self.pose.lat_deg, self.pose.lon_deg)
+            alt = (self.t.rel_alt_m or 0.0) - self.pose.alt_m
+        if self.t.yaw_deg is not None:
+            hdg = angle_error_deg(self.t.yaw_deg, self.pose.yaw_deg)
+        if self.t.gimbal_pitch_deg is not None and self._gimbal_planned is not None:
+            gim = self.t.gimbal_pitch_deg - self._gimbal_planned
+        return pos, alt, hdg, gim
+
+    def _finish(self, ok: bool, error: str | None = None, *, at=None, note: str | None = None) -> None:
         if self.result is not None:
             return
-        pos, alt, hdg = at if at is not None else self.errors()
-        self.result = FlightResult(self.pose.name, self.sysid, ok, "arrived" if ok else self.state,
-                                   pos, alt, hdg, time.monotonic() - self.started, error)
+        pos, alt, hdg, gim = at if at is not None else self.errors()
+        state = "arrived" if ok else self.state
+        self.result = FlightResult(
+            vehicle=self.pose.name, sysid=self.sysid, ok=ok, state=state, position_error_m=pos,
+            alt_error_m=alt, heading_error_deg=hdg,
+            gimbal_pitch_deg=(self._gimbal_planned + gim) if gim is not None else None,
+            gimbal_error_deg=gim, elapsed_s=self.now() - self._started, ready_after_s=self._ready_after_s,
+            error=None if ok else " ".join(str(error).split()), note=note)
         self.state = "arrived" if ok else "failed"
-        self.sink.event("flight_result", {k: getattr(self.result, k) for k in
-                                          ("vehicle", "sysid", "ok", "state", "position_error_m",
-                                           "alt_error_m", "heading_error_deg", "elapsed_s", "error")})
+        self.sink.event("flight_result", self.result.to_dict())
 
-    # -------------------------------------------------------------- messages
-    def handle(self, name: str, f: dict[str, Any]) -> None:
-        self.last_heard = time.monotonic()
-        if name == "HEARTBEAT":
-            self.armed = bool(f.get("base_mode", 0) & MAV_MODE_FLAG_SAFETY_ARMED)
-            self.mode = f.get("custom_mode")
+    def fail(self, message: str) -> None:
+        """End this flight as failed (the driver's link broke, or the run was interrupted)."""
+        self._finish(False, f"{self.pose.name} sysid {self.sysid}: {message}")
+
+    # ------------------------------------------------------------------ messages
+    def handle(self, msg_name: str, f: Mapping[str, Any]) -> None:
+        if self.done:
+            return
+        self._last_heard = self.now()
+        t = self.t
+        if "time_boot_ms" in f:
+            try:
+                boot_s = float(f["time_boot_ms"]) / 1000.0
+                if t.boot_s is None or boot_s >= t.boot_s:
+                    t.boot_s = boot_s
+            except (KeyError, TypeError, ValueError):
+                pass
+        if msg_name == "HEARTBEAT":
+            t.armed = bool(int(f.get("base_mode", 0)) & MAV_MODE_FLAG_SAFETY_ARMED)
+            t.custom_mode = f.get("custom_mode")
             if self.state == "wait_heartbeat":
-                from .link import autopilot_name
+                ap = {MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot", MAV_AUTOPILOT_PX4: "px4"}.get(f.get("autopilot"))
+                self.autopilot = ap or self.mission.autopilot
+                self._request_telemetry()
+                self._enter_ready_wait()
+            elif self.state in ("takeoff", "auto", "flying") and not t.armed:
+                self._disarmed()
+        elif msg_name == "GLOBAL_POSITION_INT":
+            t.lat_deg, t.lon_deg = f["lat"] / 1e7, f["lon"] / 1e7
+            t.rel_alt_m = f["relative_alt"] / 1000.0
+            if "vx" in f and "vy" in f:
+                t.ground_speed_mps = math.hypot(f["vx"], f["vy"]) / 100.0
+            if f.get("hdg", 65535) != 65535 and t.yaw_deg is None:
+                t.yaw_deg = f["hdg"] / 100.0
+            if self.on_position is not None:
+                self.on_position(self.sysid, t.lat_deg, t.lon_deg, t.rel_alt_m)
+        elif msg_name == "ATTITUDE":
+            t.yaw_deg = math.degrees(f["yaw"]) % 360.0
+        elif msg_name == "GIMBAL_DEVICE_ATTITUDE_STATUS":
+            pitch = gimbal_pitch_from_quaternion_deg(f.get("q", ()))
+            if pitch is not None:
+                t.gimbal_pitch_deg = pitch
+        elif msg_name == "MISSION_CURRENT":
+            t.mission_seq = f.get("seq")
+        elif msg_name == "STATUSTEXT":
+            text = str(f.get("text", "")).strip().rstrip("\x00")
+            if text.startswith(_READY_PREFIXES):
+                t.prearm_text = text
+        elif msg_name == "GPS_RAW_INT":
+            fix, sats = int(f.get("fix_type", 0)), int(f.get("satellites_visible", 255))
+            names = {0: "no GPS", 1: "no fix", 2: "2D fix", 3: "3D fix", 4: "DGPS", 5: "RTK float",
+                     6: "RTK fixed"}
+            t.gps = f"GPS {names.get(fix, f'fix type {fix}')}" + (f", {sats} satellites" if sats != 255 else "")
+        elif msg_name == "EKF_STATUS_REPORT":
+            flags = int(f.get("flags", 0))
+            t.ekf = ("EKF has a position" if flags & (EKF_POS_HORIZ_ABS | EKF_PRED_POS_HORIZ_ABS)
+                     else "EKF has no absolute position yet")
+        elif msg_name == "SYS_STATUS":
+            bit = MAV_SYS_STATUS_PREARM_CHECK
+            if int(f.get("onboard_control_sensors_present", 0)) & bit:
+                t.prearm_ok = bool(int(f.get("onboard_control_sensors_health", 0)) & bit)
+        elif msg_name == "COMMAND_ACK":
+            self._on_ack(int(f.get("command", -1)), int(f.get("result", -1)))
 
-                ap = autopilot_name(f.get("autopilot", 0))
-                self.autopilot = ap if ap in ("ardupilot", "px4") else self.mission.autopilot
-                self.state = "set_mode" if self.autopilot == "ardupilot" else "arm"
-                # Ask for position and attitude at TELEMETRY_HZ, so a short hold is seen.
-                for msg_id in (MAVLINK_MSG_ID_GLOBAL_POSITION_INT, MAVLINK_MSG_ID_ATTITUDE):
-                    self.command(MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / TELEMETRY_HZ)
-                self.last_cmd = -1e9
-        elif name == "GLOBAL_POSITION_INT":
-            self.lat_deg, self.lon_deg = f["lat"] / 1e7, f["lon"] / 1e7
-            self.rel_alt_m = f["relative_alt"] / 1000.0
-            if f.get("hdg", 65535) != 65535 and self.yaw_deg is None:
-                self.yaw_deg = f["hdg"] / 100.0
-            if self.recorder is not None:
-                self.recorder.record_telemetry(self.sysid, self.lat_deg, self.lon_deg, self.rel_alt_m)
-        elif name == "ATTITUDE":
-            self.yaw_deg = math.degrees(f["yaw"]) % 360.0
-        elif name == "MISSION_CURRENT":
-            self.mission_seq = f.get("seq")
-        elif name == "COMMAND_ACK":
-            self._on_ack(f.get("command"), f.get("result"))
+    def _ready_reason(self) -> str:
+        """What the vehicle is waiting for, in its own words where it said any."""
+        parts = []
+        if self.t.prearm_text:
+            parts.append(self.t.prearm_text)
+        elif self.t.prearm_ok is False:
+            parts.append("pre-arm checks failing")
+        for extra in (self.t.gps, self.t.ekf):
+            if extra:
+                parts.append(extra)
+        return "; ".join(parts) if parts else "no reason given by the autopilot"
+
+    def _enter_ready_wait(self) -> None:
+        self.state = "ready_wait"
+        self._pending = None
+        self._last_try = -math.inf
+        if self._ready_since_wall is None:
+            self._ready_since_wall = self.now()
+
+    def _ready_elapsed_s(self) -> float:
+        """Vehicle seconds spent waiting for readiness (wall seconds without a vehicle clock)."""
+        if self.t.boot_s is not None:
+            if self._ready_since_boot is None:
+                self._ready_since_boot = self.t.boot_s
+            return self.t.boot_s - self._ready_since_boot
+        return self.now() - self._ready_since_wall
+
+    def _refused(self, what: str, result: int) -> None:
+        text = MAV_RESULT.get(result, str(result))
+        self._pending = None
+        if result in RESULT_NOT_NOW:
+            self.state = "ready_wait"
+            self._last_ready_reason = f"{what} {text}"
+            return
+        self._finish(False, f"{self.pose.name} sysid {self.sysid}: {what} {text} ({self._ready_reason()})")
 
     def _on_ack(self, command: int, result: int) -> None:
-        text = MAV_RESULT.get(result, str(result))
-        if command == MAV_CMD_DO_SET_MODE and self.state == "set_mode":
+        if command != self._pending:
+            return
+        if command == MAV_CMD_DO_SET_MODE and self.state == "guided":
             if result == 0:
-                self.state = "arm"
-                self.last_cmd = -1e9
-            elif result in (1, 4) and self.mode_tries < self.settings.arm_attempts:
-                # ArduCopter refuses GUIDED until its EKF has a position: try again later.
-                self.say(f"waiting for the vehicle to accept GUIDED ({text}; EKF/GPS not ready?)")
+                self._arm()
             else:
-                self.finish(False, f"{self.pose.name} sysid {self.sysid}: mode change to GUIDED {text}"
-                                   f" ({self.mode_tries} attempts)")
+                self._refused("GUIDED mode", result)
         elif command == MAV_CMD_COMPONENT_ARM_DISARM and self.state == "arming":
             if result == 0:
-                self.state = "start"
-                self.last_cmd = -1e9
-            elif result in (1, 4, 2):
-                # Not ready yet (EKF / GPS): try again after arm_retry_s, up to arm_attempts.
-                if self.arm_tries >= self.settings.arm_attempts:
-                    self.finish(False, f"{self.pose.name} sysid {self.sysid}: refused to arm "
-                                       f"({text}, {self.arm_tries} attempts)")
-                else:
-                    self.state = "arm"
-                    self.say(f"waiting for the vehicle to accept arming ({text}; EKF/GPS not ready?)")
+                self._on_armed()
             else:
-                self.finish(False, f"{self.pose.name} sysid {self.sysid}: refused to arm ({text})")
+                self._refused("arming", result)
+        elif command == MAV_CMD_NAV_TAKEOFF and self.state == "takeoff":
+            if result == 0:
+                self.state = "auto"
+                self.say("taking off; starting the mission (AUTO)")
+                self._command(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_MODE_AUTO)
+            else:
+                self._finish(False, f"{self.pose.name} sysid {self.sysid}: takeoff "
+                                    f"{MAV_RESULT.get(result, result)}")
+        elif command == MAV_CMD_DO_SET_MODE and self.state == "auto":
+            if result == 0:
+                self._start_flying()
+            else:
+                self._finish(False, f"{self.pose.name} sysid {self.sysid}: AUTO mode "
+                                    f"{MAV_RESULT.get(result, result)}")
         elif command == MAV_CMD_MISSION_START and self.state == "starting":
             if result == 0:
-                self.state = "flying"
-                self.say("mission started")
+                self._start_flying()
             else:
-                self.finish(False, f"{self.pose.name} sysid {self.sysid}: mission start {text}")
+                self._finish(False, f"{self.pose.name} sysid {self.sysid}: mission start "
+                                    f"{MAV_RESULT.get(result, result)}")
 
-    # -------------------------------------------------------------- clock
-    def tick(self) -> None:
-        if self.result is not None:
-            return
-        now = time.monotonic()
-        s = self.settings
-        if now - self.last_heard > s.link_timeout_s:
-            self.finish(False, f"{self.pose.name} sysid {self.sysid}: lost link (nothing heard for "
-                               f"{s.link_timeout_s:g} s, state {self.state})")
-            return
-        if now - self.started > s.timeout_s:
-            self.finish(False, f"{self.pose.name} sysid {self.sysid}: did not hold its pose within "
-                               f"{s.timeout_s:g} s (state {self.state})")
-            return
-        retry_due = now - self.last_cmd > s.arm_retry_s
-        if self.state == "set_mode" and retry_due:
-            self.mode_tries += 1
-            self.say("setting GUIDED")
-            self.command(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_MODE_GUIDED)
-        elif self.state in ("arm", "arming") and retry_due:
-            self.arm_tries += 1
-            if self.arm_tries > s.arm_attempts:
-                self.finish(False, f"{self.pose.name} sysid {self.sysid}: no answer to arming after "
-                                   f"{s.arm_attempts} attempts")
-                return
-            self.state = "arming"
-            self.say("arming")
-            self.command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-        elif self.state == "starting" and retry_due or self.state == "start":
-            self.state = "starting"
-            self.say("starting the mission")
-            self.command(MAV_CMD_MISSION_START, 0.0, 0.0)
-        elif self.state == "flying":
-            self._check_arrival(now)
+    def _arm(self) -> None:
+        self.state = "arming"
+        self._command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
 
-    def _check_arrival(self, now: float) -> None:
-        if self.lat_deg is None or self.yaw_deg is None:
-            return
-        s = self.settings
-        dist = horizontal_distance_m(self.lat_deg, self.lon_deg, self.pose.lat_deg, self.pose.lon_deg)
-        dalt = abs((self.rel_alt_m or 0.0) - self.pose.alt_m)
-        dyaw = abs(angle_error_deg(self.yaw_deg, self.pose.yaw_deg))
-        last_seq = len(self.mission.items) - 1
-        at_end = self.mission_seq is None or self.mission_seq >= max(0, last_seq - 1)
-        if dist <= s.arrive_radius_m and dalt <= s.arrive_alt_m and dyaw <= s.arrive_heading_deg and at_end:
-            if self.in_tolerance_since is None:
-                self.in_tolerance_since = now
-                self.held_at = self.errors()
-            elif now - self.in_tolerance_since >= s.hold_window_s:
-                self.finish(True)
+    def _on_armed(self) -> None:
+        if self._ready_after_s is None:
+            self._ready_after_s = self._ready_elapsed_s()
+        self._armed_at = self.now() if self._armed_at is None else self._armed_at
+        if self.autopilot == "ardupilot":
+            self.state = "takeoff"
+            self.say(f"armed after {self._ready_after_s:.0f} s; taking off (GUIDED)")
+            self._command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, self._takeoff_alt_m())
         else:
-            returning = (self.mission.items[-1].command == MAV_CMD_NAV_RETURN_TO_LAUNCH
-                         and self.mission_seq == last_seq)
-            if returning and self.held_at is not None:
-                # A hold shorter than the window: it held its pose, then the mission went on
-                # to return home as planned. Report the errors measured while it held.
-                self.finish(True, at=self.held_at)
-                return
-            self.in_tolerance_since = None
-            self.say(f"flying: item {self.mission_seq}, {dist:.1f} m from the pose, "
-                     f"alt {self.rel_alt_m or 0:.1f} m, heading off {dyaw:.1f} deg")
+            self.state = "starting"
+            self.say(f"armed after {self._ready_after_s:.0f} s; starting the mission")
+            self._command(MAV_CMD_MISSION_START, 0.0, 0.0)
+
+    def _takeoff_alt_m(self) -> float:
+        for it in self.mission.items:
+            if it.command == MAV_CMD_NAV_TAKEOFF:
+                return float(it.z)
+        return float(self.pose.alt_m)
+
+    def _start_flying(self) -> None:
+        self.state = "flying"
+        self._pending = None
+        self.say("mission started")
+
+    def _disarmed(self) -> None:
+        airborne = (self.t.rel_alt_m or 0.0) > 1.0
+        if self.state == "flying" and airborne:
+            self._finish(False, f"{self.pose.name} sysid {self.sysid}: disarmed in flight "
+                                f"({self._ready_reason()})")
+        elif self._rearms < self.settings.rearm_attempts:
+            self._rearms += 1
+            self.say("disarmed on the ground before taking off; arming again")
+            self._enter_ready_wait()
+        else:
+            self._finish(False, f"{self.pose.name} sysid {self.sysid}: disarmed on the ground "
+                                f"{self._rearms} times before taking off")
+
+    # ------------------------------------------------------------------ clock
+    def tick(self) -> None:
+        if self.done:
+            return
+        now = self.now()
+        s = self.settings
+        if now - self._last_heard > s.link_timeout_s:
+            self._finish(False, f"{self.pose.name} sysid {self.sysid}: lost link (nothing heard for "
+                                f"{s.link_timeout_s:g} s, state {self.state})")
+            return
+        if self.state == "wait_heartbeat":
+            return
+        if self.state in ("ready_wait", "guided", "arming"):
+            self._tick_ready(now)
+            return
+        if self._pending is not None and now - self._sent_at > s.command_timeout_s:
+            # no COMMAND_ACK: send the same command again
+            cmd = self._pending
+            if cmd == MAV_CMD_NAV_TAKEOFF:
+                self._command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, self._takeoff_alt_m())
+            elif cmd == MAV_CMD_DO_SET_MODE:
+                self._command(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_MODE_AUTO)
+            elif cmd == MAV_CMD_MISSION_START:
+                self._command(MAV_CMD_MISSION_START, 0.0, 0.0)
+        if self._armed_at is not None and now - self._armed_at > s.timeout_s:
+            self._finish(False, f"{self.pose.name} sysid {self.sysid}: did not hold its pose within "
+                                f"{s.timeout_s:g} s of arming (state {self.state})")
+            return
+        if self.state == "flying":
+            self._check_arrival()
+
+    def _tick_ready(self, now: float) -> None:
+        s = self.settings
+        waited = self._ready_elapsed_s()
+        if waited > s.ready_timeout_s:
+            self._finish(False, f"{self.pose.name} sysid {self.sysid}: not ready to arm after "
+                                f"{s.ready_timeout_s:g} s: {self._ready_reason()}")
+            return
+        if self._pending is not None and now - self._sent_at <= s.command_timeout_s:
+            return                                   # waiting for an ACK
+        if now - self._last_try < s.arm_retry_s:
+            return
+        self._last_try = now
+        if waited > 0 or self._last_ready_reason:
+            self.say(f"waiting to be ready ({waited:.0f} s): {self._ready_reason()}")
+        if self.autopilot == "ardupilot" and self.t.custom_mode != COPTER_MODE_GUIDED:
+            self.state = "guided"
+            self._command(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_MODE_GUIDED)
+        else:
+            self._arm()
+
+    def _check_arrival(self) -> None:
+        t, s = self.t, self.settings
+        if t.lat_deg is None or t.yaw_deg is None:
+            return
+        pos, alt, hdg, gim = self.errors()
+        last_seq = len(self.mission.items) - 1
+        at_end = t.mission_seq is None or t.mission_seq >= max(0, last_seq - 1)
+        pose_ok = (pos <= s.arrive_radius_m and abs(alt) <= s.arrive_alt_m
+                   and abs(hdg) <= s.arrive_heading_deg and at_end)
+        gimbal_ok = self._gimbal_planned is None or gim is None or abs(gim) <= s.arrive_gimbal_deg
+        vnow = self._vehicle_now()
+        if pose_ok and gimbal_ok:
+            if self._hold_since is None:
+                self._hold_since = vnow
+                self._held_errors = (pos, alt, hdg, gim)
+            held_s = vnow - self._hold_since
+            if held_s >= s.hold_window_s:
+                if self._gimbal_planned is not None and gim is None:
+                    # the pose holds, the gimbal has not reported: give it a moment, then say so
+                    if held_s >= s.hold_window_s + s.gimbal_grace_s:
+                        self._finish(True, note="no gimbal telemetry (GIMBAL_DEVICE_ATTITUDE_STATUS): "
+                                                "the camera pitch is not confirmed")
+                    return
+                self._finish(True)
+            return
+        returning = (self.mission.items[-1].command == MAV_CMD_NAV_RETURN_TO_LAUNCH
+                     and t.mission_seq == last_seq)
+        if returning and self._held_errors is not None:
+            # A hold shorter than the window: it held its pose, then went home as planned.
+            self._finish(True, at=self._held_errors, note="held its pose, then returned as planned")
+            return
+        self._hold_since = None
+        self._held_errors = None
+        gim_text = f", gimbal off {gim:+.1f} deg" if gim is not None and not gimbal_ok else ""
+        speed = t.ground_speed_mps or 0.0
+        eta = f", ETA {pos / speed:.0f} s" if speed > 0.5 and pos > s.arrive_radius_m else ""
+        self.say(f"flying: item {t.mission_seq}, {pos:.1f} m from the pose, alt {t.rel_alt_m or 0:.1f} m, "
+                 f"heading off {abs(hdg):.1f} deg{gim_text}{eta}")
 
 
-def fly_fleet(deployment: Deployment, missions: Sequence[Mission], connections: str | Mapping[int, str], *,
-              signing_key: bytes | None = None, sink: EventSink | None = None, recorder: Any = None,
-              settings: FlightSettings | None = None,
-              progress: Callable[[int, str], None] | None = None) -> list[FlightResult]:
-    """Arm, start and follow every vehicle whose mission is already uploaded."""
-    from .link import Link
-
-    sink = sink or NullSink()
-    settings = settings or FlightSettings()
-    pose_of = {p.sysid: p for p in deployment.poses}
-    links: dict[str, Any] = {}
-    flyers: list[_Flyer] = []
-    results: dict[int, FlightResult] = {}
-    try:
-        for m in missions:
-            conn = connections if isinstance(connections, str) else connections.get(m.sysid)
-            if conn is None:
-                raise InputError(f"no connection given for sysid {m.sysid}")
-            if conn not in links:
-                try:
-                    links[conn] = Link.open(conn, signing_key=signing_key, sink=sink)
-                except LinkError as exc:
-                    results[m.sysid] = FlightResult(m.vehicle, m.sysid, False, "link", error=str(exc))
-                    continue
-            flyers.append(_Flyer(pose_of[m.sysid], m, links[conn], settings, sink, recorder, progress))
-        by_link: dict[int, dict[int, _Flyer]] = {}
-        for fl in flyers:
-            by_link.setdefault(id(fl.link), {})[fl.sysid] = fl
-        while any(f.result is None for f in flyers):
-            for link in links.values():
-                group = by_link.get(id(link), {})
-                if not group:
-                    continue
-                try:
-                    frames = link.recv(0.02)
-                except LinkError as exc:
-                    for fl in group.values():
-                        fl.finish(False, f"{fl.pose.name} sysid {fl.sysid}: {exc}")
-                    continue
-                for fr in frames:
-                    fl = group.get(fr.sysid)
-                    if fl is not None and fl.result is None:
-                        fl.handle(fr.msg_name, fr.fields)
-            for fl in flyers:
-                try:
-                    fl.tick()
-                except LinkError as exc:
-                    fl.finish(False, f"{fl.pose.name} sysid {fl.sysid}: {exc}")
-    finally:
-        for link in links.values():
-            link.close()
-    for fl in flyers:
-        results[fl.sysid] = fl.result
-    return [results[m.sysid] for m in missions]
+# --------------------------------------------------------------------------- reporting
 
 
 def format_flight(r: FlightResult) -> str:
     if r.ok:
+        gim = (f", gimbal error {r.gimbal_error_deg:+.2f} deg" if r.gimbal_error_deg is not None else "")
+        note = f" ({r.note})" if r.note else ""
         return (f"  {r.vehicle} sysid {r.sysid}: holding pose after {r.elapsed_s:.1f} s, position error "
                 f"{r.position_error_m:.2f} m, altitude error {r.alt_error_m:+.2f} m, heading error "
-                f"{r.heading_error_deg:+.2f} deg")
+                f"{r.heading_error_deg:+.2f} deg{gim}{note}")
     return f"  FAILED: {r.error}"
 
 
@@ -340,146 +561,22 @@ def arrival_table(missions, uploads, flights) -> str:
     """One row per vehicle: profile, upload outcome, flight outcome and the pose errors."""
     flown = {r.sysid: r for r in flights}
     rows = [("vehicle", "sysid", "autopilot", "upload", "flight", "pos err m", "alt err m", "yaw err deg",
-             "time s")]
+             "gimbal err deg", "ready s", "time s")]
     for m, u in zip(missions, uploads):
         f = flown.get(m.sysid)
         up = f"ok, {u.items} items{'' if u.verified else ', unverified'}" if u.ok else "FAILED"
         if f is None:
-            fl, pos, alt, yaw, t = "not flown", "-", "-", "-", "-"
+            fl, pos, alt, yaw, gim, rdy, t = "not flown", "-", "-", "-", "-", "-", "-"
         else:
             fl = "holding pose" if f.ok else f"FAILED ({f.state})"
             pos = f"{f.position_error_m:.2f}" if f.position_error_m is not None else "-"
             alt = f"{f.alt_error_m:+.2f}" if f.alt_error_m is not None else "-"
             yaw = f"{f.heading_error_deg:+.2f}" if f.heading_error_deg is not None else "-"
+            gim = (f"{f.gimbal_error_deg:+.2f}" if f.gimbal_error_deg is not None
+                   else ("no telemetry" if f.ok and f.note and "gimbal" in f.note else "-"))
+            rdy = f"{f.ready_after_s:.0f}" if f.ready_after_s is not None else "-"
             t = f"{f.elapsed_s:.1f}"
-        rows.append((m.vehicle, str(m.sysid), m.autopilot, up, fl, pos, alt, yaw, t))
+        rows.append((m.vehicle, str(m.sysid), m.autopilot, up, fl, pos, alt, yaw, gim, rdy, t))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     return "\n".join("  ".join(c.ljust(w) if i < 5 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
                      .rstrip() for r in rows)
-
-
-# --------------------------------------------------------------------------- commands
-
-
-def start_sim_fleet(deployment: Deployment, *, autopilot: str | None, speedup: float,
-                    signing_key: bytes | None = None):
-    """One simulated vehicle per pose (its sysid, its profile) on loopback; returns (vehicles, connections)."""
-    from sitl.mock_vehicle import MockVehicle
-
-    vehicles, connections = [], {}
-    try:
-        for p in deployment.poses:
-            v = MockVehicle(p.sysid, autopilot=autopilot or p.autopilot or "ardupilot", speedup=speedup,
-                            home_lat_deg=deployment.home_lat_deg, home_lon_deg=deployment.home_lon_deg,
-                            signing_key=signing_key)
-            v.start()
-            vehicles.append(v)
-            connections[p.sysid] = v.connection_string
-    except BaseException:
-        for v in vehicles:
-            v.stop()
-        raise
-    return vehicles, connections
-
-
-def _fly(args, deployment: Deployment, recorder, out=print) -> int:
-    from .cli import _build_missions, _parse_connect, _print_results, _signing_key
-    from .upload import upload_fleet
-
-    signing_key = _signing_key(args)
-    vehicles = []
-    try:
-        saved = getattr(args, "plan_missions", None) or {}
-        if getattr(args, "sim", False):
-            vehicles, connections = start_sim_fleet(deployment, autopilot=args.autopilot or saved.get("autopilot"),
-                                                    speedup=args.speedup, signing_key=signing_key)
-            out(f"simulated fleet: {len(vehicles)} vehicles on loopback at {args.speedup:g}x speed")
-        elif getattr(args, "sitl", None):
-            from sitl.bridge import launch_sitl
-
-            vehicles, connections = launch_sitl(deployment, kind=args.sitl, binary=args.sitl_bin,
-                                                progress=out)
-        else:
-            connections = _parse_connect(args.connect, deployment)
-        missions = _build_missions(deployment, args, connections, signing_key)
-        if recorder is not None:
-            for m in missions:
-                recorder.record_mission(m)
-        out(f"uploading {len(missions)} mission(s)")
-        uploads = upload_fleet(missions, connections, signing_key=signing_key, sink=recorder,
-                               heartbeat_timeout_s=args.heartbeat_timeout_s)
-        up_ok = _print_results(uploads)
-        flyable = [m for m, r in zip(missions, uploads) if r.ok]
-        out(f"flying {len(flyable)} vehicle(s)")
-        settings = FlightSettings(timeout_s=args.timeout_s)
-        if getattr(args, "sim", False):
-            settings.hold_window_s /= args.speedup      # one simulated second
-        flights = fly_fleet(deployment, flyable, connections, signing_key=signing_key, sink=recorder,
-                            recorder=recorder, settings=settings,
-                            progress=(lambda s, t: out(f"  sysid {s}: {t}")) if args.verbose else None)
-        for r in flights:
-            if not r.ok:
-                out(format_flight(r))
-        out("")
-        out(arrival_table(missions, uploads, flights))
-        if not up_ok:
-            from .cli import _failed
-
-            return _failed(uploads, "upload")
-        if not all(r.ok for r in flights):
-            from .cli import _failed
-
-            return _failed(flights, "flight")
-        return 0
-    finally:
-        for v in vehicles:
-            v.stop()
-
-
-def fly_command(args) -> int:
-    from .cli import _open_recorder
-    from .planfile import read_plan
-
-    plan, dep = read_plan(args.plan)
-    args.plan_missions = plan.get("missions")
-    recorder = _open_recorder(args, "fly")
-    try:
-        if recorder is not None:
-            recorder.record_plan(plan)
-        return _fly(args, dep, recorder)
-    finally:
-        if recorder is not None:
-            recorder.close()
-            print(f"log: {recorder.path}")
-
-
-def demo_command(args) -> int:
-    """Bundled targets -> plan -> simulated fleet on loopback -> upload -> fly -> MCAP + PNG."""
-    from .cli import _build_missions, _open_recorder, record_plan_result
-    from .demo import bundled_targets_path
-    from .fleet import default_fleet
-    from .pipeline import plan, write_outputs
-    from .targets import read_targets
-
-    t0 = time.monotonic()
-    targets = read_targets(str(bundled_targets_path()))
-    fleet = default_fleet()
-    result = plan(targets, fleet, seed=args.seed)
-    dep = result.deployment
-    missions = _build_missions(dep, args, None, None)
-    written = write_outputs(result, args.out, missions=missions)
-    print(f"planned {len(dep.poses)} vehicles over {len(targets)} demo targets, K = {result.clusters.k}; "
-          f"{100 * dep.coverage_fraction:.1f}% of targets inside a footprint")
-    print(f"picture: {args.out}/plan.png ({len(written)} files in {args.out}/)")
-    args.sim, args.sitl, args.connect = True, None, None
-    recorder = _open_recorder(args, "demo")
-    try:
-        if recorder is not None:
-            record_plan_result(recorder, result)
-        code = _fly(args, dep, recorder)
-    finally:
-        if recorder is not None:
-            recorder.close()
-            print(f"log: {recorder.path}")
-    print(f"demo finished in {time.monotonic() - t0:.1f} s")
-    return code

@@ -48,7 +48,7 @@ if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "1.0") != "2.0":
 
 mavlink = mavutil.mavlink
 
-__all__ = ["Frame", "Link", "load_signing_key", "autopilot_name", "SCHEMES", "mavlink"]
+__all__ = ["Frame", "Link", "LinkPool", "load_signing_key", "autopilot_name", "SCHEMES", "mavlink"]
 
 SCHEMES = ("udpin", "udpout", "tcp")
 
@@ -167,6 +167,9 @@ class Link:
         self._last_hb_sent = -1e18
         self._closed = False
         self.heartbeats: dict[int, tuple[str, float]] = {}   # sysid -> (autopilot, monotonic s)
+        self.heartbeat_fields: dict[int, dict[str, Any]] = {}  # sysid -> the latest HEARTBEAT
+        # sysid -> why its HEARTBEATs were dropped ('unsigned' / 'signed with another key')
+        self._refused_heartbeats: dict[int, str] = {}
         self.stats = collections.Counter()
 
     # ------------------------------------------------------------------ opening
@@ -373,6 +376,7 @@ class Link:
             if name == "HEARTBEAT" and fields.get("autopilot") != mavlink.MAV_AUTOPILOT_INVALID:
                 self.heartbeats[sysid] = (autopilot_name(fields.get("autopilot", 0)),
                                           time.monotonic())
+                self.heartbeat_fields[sysid] = fields
             self.stats["rx"] += 1
             self.sink.frame("rx", sysid, raw, name, fields, now_ns)
             frames.append(Frame(sysid, compid, name, fields, raw, now_ns, signed))
@@ -380,8 +384,29 @@ class Link:
 
     def _reject(self, reason: str, data: bytes) -> None:
         self.stats["rejected"] += 1
+        if self.signing and "signature" in str(reason).lower():
+            self._note_refused_heartbeat(data)
         self.sink.event("link_rejected", {"connection": self.connection, "reason": str(reason),
                                           "bytes": len(data), "hex": data[:64].hex()})
+
+    def _note_refused_heartbeat(self, data: bytes) -> None:
+        """Remember a HEARTBEAT dropped by the signature check, to say why a vehicle seems silent."""
+        # MAVLink 2 header: magic 0xFD, len, incompat_flags, compat_flags, seq, sysid, compid, msgid[3]
+        if len(data) < 10 or data[0] != 0xFD:
+            return
+        msg_id = data[7] | data[8] << 8 | data[9] << 16
+        if msg_id != mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            return
+        signed = bool(data[2] & mavlink.MAVLINK_IFLAG_SIGNED)
+        self._refused_heartbeats[data[5]] = "signed with another key" if signed else "unsigned"
+
+    def silence_reason(self, sysid: int) -> str | None:
+        """Why no valid HEARTBEAT of ``sysid`` got through, when the link saw some it refused."""
+        how = self._refused_heartbeats.get(sysid)
+        if how is None or sysid in self.heartbeats:
+            return None
+        return (f"its heartbeats arrive {how} and are refused (check --signing-key: both ends "
+                "need the same key)")
 
     # ------------------------------------------------------------------ heartbeats
     def wait_heartbeat(self, sysid: int, timeout_s: float = 10.0) -> str:
@@ -399,8 +424,9 @@ class Link:
                     return hb
                 left = deadline - time.monotonic()
                 if left <= 0:
+                    why = self.silence_reason(sysid)
                     raise LinkError(f"no heartbeat from sysid {sysid} on {self.connection} "
-                                    f"within {timeout_s:g} s")
+                                    f"within {timeout_s:g} s" + (f": {why}" if why else ""))
                 for fr in self.recv(min(left, self.heartbeat_interval_s / 2)):
                     if not (fr.msg_name == "HEARTBEAT" and fr.sysid == sysid):
                         kept.append(fr)
@@ -418,6 +444,47 @@ class Link:
         if host in ("0.0.0.0", ""):
             host = "127.0.0.1"
         return f"udpout:{host}:{port}"
+
+
+class LinkPool:
+    """Links opened once per connection string and shared by every phase of a run
+    (autopilot detection, upload, flight), closed together."""
+
+    def __init__(self, *, signing_key: bytes | None = None, sink: EventSink | None = None):
+        self.signing_key = signing_key
+        self.sink = sink if sink is not None else NullSink()
+        self._links: dict[str, Link] = {}
+        self._failed: dict[str, LinkError] = {}
+
+    def get(self, conn: str) -> Link:
+        """The open link for ``conn`` (raises the LinkError it failed to open with, every time)."""
+        if conn in self._failed:
+            raise self._failed[conn]
+        link = self._links.get(conn)
+        if link is None:
+            try:
+                link = Link.open(conn, signing_key=self.signing_key, sink=self.sink)
+            except LinkError as exc:
+                self._failed[conn] = exc
+                raise
+            self._links[conn] = link
+        return link
+
+    def set_sink(self, sink: EventSink) -> None:
+        self.sink = sink
+        for link in self._links.values():
+            link.sink = sink
+
+    def close(self) -> None:
+        for link in self._links.values():
+            link.close()
+        self._links.clear()
+
+    def __enter__(self) -> "LinkPool":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def check_connection_string(conn: str, what: str = "--connect") -> None:

@@ -1,10 +1,16 @@
 """Mission transfer over real links: a whole fleet at once, plus download and clear.
 
 ``upload_fleet`` opens one ``Link`` per distinct connection string and runs one select loop
-over all of them in the calling thread. Every vehicle is a ``_Job`` -- a small state machine
-(heartbeat -> upload -> read-back -> done) around the pure transfers of
-``missionplan.transfer`` -- and the loop feeds each job the frames of its sysid and ticks its
-timers, so a slow or dead vehicle never holds the others up.
+over all of them in the calling thread (``missionplan.driver``). Every vehicle is an
+``UploadJob`` -- a step machine (heartbeat -> upload -> read-back -> done) around the pure
+transfers of ``missionplan.transfer``, fed messages and an injected clock, so tests drive it
+with a fake clock -- and the loop feeds each job the frames of its sysid and ticks its
+timers, so a slow or dead vehicle never holds the others up. ``detect_autopilots`` reads every
+vehicle's HEARTBEAT the same way, all at once, each with its own timeout.
+
+Ctrl-C during an upload ends every unfinished job with what it left on the vehicle
+(unchanged, possibly partial, or sent but not verified) and raises ``UploadInterrupted``
+carrying every vehicle's result.
 
 Every upload is verified by downloading the mission back and comparing it with
 ``mission.compare_readback`` (per autopilot profile). A vehicle is reported ``ok`` only
@@ -20,20 +26,20 @@ vehicle, ``transfer`` when a transfer ends; frames go through the link.
 
 from __future__ import annotations
 
-import select
-import threading
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Any, Callable, Mapping, Sequence
 
 from .errors import LinkError, TransferError
-from .link import Frame, Link
+from .driver import drive
+from .link import Link, autopilot_name
 from .transfer import (TRANSIENT_CODES, ClearTransfer, DownloadTransfer, TransferOutcome,
                        UploadTransfer)
 from .types import EventSink, Mission, MissionItem, NullSink, UploadResult
 
-__all__ = ["upload_fleet", "upload_on_link", "download_mission", "clear_mission", "detect_autopilot",
-           "format_result", "TransferSettings"]
+__all__ = ["upload_fleet", "upload_on_link", "upload_with_pool", "download_mission", "clear_mission",
+           "detect_autopilot", "detect_autopilots", "format_result", "TransferSettings", "UploadJob",
+           "HeartbeatWait", "UploadInterrupted"]
 
 Progress = Callable[[int, str], None]
 
@@ -62,35 +68,107 @@ def format_result(r: UploadResult) -> str:
     return head + f"FAILED, {stats}: {r.error}"
 
 
-def _ack_payload(fr: Frame, vehicle: str, phase: str) -> dict[str, Any]:
+def _ack_payload(fields: Mapping[str, Any], sysid: int, vehicle: str, phase: str) -> dict[str, Any]:
     from .transfer import ack_message
-    code, text = ack_message(int(fr.fields.get("type", 1)))
-    return {"vehicle": vehicle, "sysid": fr.sysid, "compid": fr.compid, "phase": phase,
-            "type": int(fr.fields.get("type", 1)), "result": code, "text": text,
-            "mission_type": int(fr.fields.get("mission_type", 0) or 0)}
+    code, text = ack_message(int(fields.get("type", 1)))
+    return {"vehicle": vehicle, "sysid": sysid, "phase": phase,
+            "type": int(fields.get("type", 1)), "result": code, "text": text,
+            "mission_type": int(fields.get("mission_type", 0) or 0)}
 
 
-@dataclass
-class _Job:
-    """One vehicle's way through heartbeat -> upload -> verify -> done."""
+Now = Callable[[], float]
+Send = Callable[[str, dict[str, Any]], None]
+_INVALID_AUTOPILOT = 8            # MAV_AUTOPILOT_INVALID: a ground station's HEARTBEAT
 
-    mission: Mission
-    link: Link
-    settings: TransferSettings
-    verify: bool
-    heartbeat_timeout_s: float
-    sink: EventSink
-    progress: Progress | None
-    phase: str = "heartbeat"
-    transfer: Any = None
-    attempt: int = 0
-    verify_attempt: int = 0
-    retries: int = 0
-    started: float = field(default_factory=time.monotonic)
-    autopilot: str | None = None
-    upload_outcome: TransferOutcome | None = None
-    result: UploadResult | None = None
-    _last_progress: str = ""
+
+def _heartbeat_autopilot(fields: Mapping[str, Any]) -> str | None:
+    ap = int(fields.get("autopilot", _INVALID_AUTOPILOT))
+    return None if ap == _INVALID_AUTOPILOT else autopilot_name(ap)
+
+
+class HeartbeatWait:
+    """Wait for one vehicle's HEARTBEAT (a step machine for ``driver.drive``).
+
+    ``autopilot`` is 'ardupilot' | 'px4' | 'generic' | 'unknown(N)' once heard; ``error`` the
+    one line when nothing valid came within ``timeout_s`` (``why_silent`` adds what the link
+    saw instead, e.g. heartbeats that fail the signature check).
+    """
+
+    def __init__(self, sysid: int, *, now: Now, timeout_s: float, connection: str = "",
+                 why_silent: Callable[[int], str | None] | None = None):
+        self.sysid = sysid
+        self.now = now
+        self.timeout_s = timeout_s
+        self.connection = connection
+        self.why_silent = why_silent
+        self.started = now()
+        self.autopilot: str | None = None
+        self.error: str | None = None
+
+    @property
+    def done(self) -> bool:
+        return self.autopilot is not None or self.error is not None
+
+    def deadline(self) -> float:
+        return self.started + self.timeout_s
+
+    def handle(self, msg_name: str, fields: Mapping[str, Any]) -> None:
+        if msg_name == "HEARTBEAT" and not self.done:
+            self.autopilot = _heartbeat_autopilot(fields)
+
+    def tick(self) -> None:
+        if not self.done and self.now() >= self.started + self.timeout_s:
+            self.error = no_heartbeat_message(self.sysid, self.connection, self.timeout_s,
+                                              self.why_silent)
+
+    def fail(self, message: str) -> None:
+        if not self.done:
+            self.error = message
+
+
+def no_heartbeat_message(sysid: int, connection: str, timeout_s: float,
+                         why_silent: Callable[[int], str | None] | None = None) -> str:
+    why = why_silent(sysid) if why_silent is not None else None
+    base = f"no heartbeat from sysid {sysid} on {connection} within {timeout_s:g} s"
+    return f"{base}: {why}" if why else base
+
+
+class UploadJob:
+    """One vehicle's way through heartbeat -> upload -> verify -> done, as a step machine.
+
+    No socket and no clock: ``handle(msg_name, fields)`` feeds it the vehicle's frames,
+    ``tick()`` the passing of time read from ``now()``; it talks through ``send``. ``result``
+    is set exactly once. ``interrupt()`` ends it when the run is stopped, saying whether the
+    vehicle's mission may now be partial.
+    """
+
+    def __init__(self, mission: Mission, *, now: Now, send: Send, own_sysid: int = 255,
+                 settings: TransferSettings | None = None, verify: bool = True,
+                 heartbeat_timeout_s: float = 10.0, sink: EventSink | None = None,
+                 progress: Progress | None = None, connection: str = "",
+                 why_silent: Callable[[int], str | None] | None = None):
+        self.mission = mission
+        self.now = now
+        self._send_fn = send
+        self.own_sysid = own_sysid
+        self.settings = settings or TransferSettings()
+        self.verify = verify
+        self.heartbeat_timeout_s = heartbeat_timeout_s
+        self.sink = sink or NullSink()
+        self.progress = progress
+        self.connection = connection
+        self.why_silent = why_silent
+        self.phase = "heartbeat"
+        self.transfer: Any = None
+        self.attempt = 0
+        self.verify_attempt = 0
+        self.retries = 0
+        self.started = now()
+        self.autopilot: str | None = None
+        self.upload_outcome: TransferOutcome | None = None
+        self.result: UploadResult | None = None
+        self.items_sent_ever = False      # something of the new mission reached the vehicle
+        self._last_progress = ""
 
     @property
     def sysid(self) -> int:
@@ -104,7 +182,7 @@ class _Job:
         if self.phase == "heartbeat":
             return self.started + self.heartbeat_timeout_s
         d = self.transfer.deadline if self.transfer is not None else None
-        return d if d is not None else time.monotonic()
+        return d if d is not None else self.now()
 
     def _say(self, text: str) -> None:
         if self.progress is not None and text != self._last_progress:
@@ -116,13 +194,15 @@ class _Job:
 
     # -- transitions
     def _send(self, name: str, fields: dict[str, Any]) -> None:
-        self.link.send(self.sysid, name, **fields)
+        if name == "MISSION_COUNT" and self.phase == "upload":
+            self.items_sent_ever = True
+        self._send_fn(name, fields)
 
     def _new(self, cls: type, **kw: Any) -> Any:
         s = self.settings
-        t = cls(target_sysid=self.sysid, now=time.monotonic, send=self._send,
+        t = cls(target_sysid=self.sysid, now=self.now, send=self._send,
                 timeout_s=s.timeout_s, item_timeout_s=s.item_timeout_s, retries=s.retries,
-                own_sysid=self.link.source_system, **kw)
+                own_sysid=self.own_sysid, **kw)
         t.start()
         return t
 
@@ -142,7 +222,7 @@ class _Job:
         self._say("reading back")
         self._after_step()
 
-    def _finish(self, ok: bool, error: str | None, verified: bool) -> None:
+    def _finish(self, ok: bool, error: str | None, verified: bool, *, interrupted: bool = False) -> None:
         if self.done:
             return
         t = self.transfer
@@ -153,49 +233,63 @@ class _Job:
         self.result = UploadResult(
             vehicle=self.mission.vehicle, sysid=self.sysid, ok=ok,
             items=len(self.mission.items), retries=self.retries,
-            elapsed_s=time.monotonic() - self.started, verified=verified,
+            elapsed_s=self.now() - self.started, verified=verified,
             error=None if ok else " ".join(str(error).split()))
         payload = asdict(self.result)
         payload["autopilot"] = self.autopilot
-        payload["connection"] = self.link.connection
+        payload["connection"] = self.connection
         payload["transfer_code"] = self.upload_outcome.code if self.upload_outcome else None
+        payload["interrupted"] = interrupted
         self.sink.event("upload_result", payload)
         self._say(format_result(self.result))
 
-    def fail_link(self, message: str) -> None:
-        self._finish(False, message, False)
+    def fail(self, message: str) -> None:
+        self._finish(False, f"{self.mission.vehicle} (sysid {self.sysid}): {message}", False)
 
-    # -- driving
-    def handle(self, fr: Frame) -> None:
+    def interrupt(self) -> None:
+        """The run was stopped (Ctrl-C): end now, saying what state the vehicle is left in."""
         if self.done:
             return
-        if fr.msg_name == "MISSION_ACK":
-            self.sink.event("mission_ack", _ack_payload(fr, self.mission.vehicle, self.phase))
-        if self.phase == "heartbeat":
-            self.tick()
+        if self.items_sent_ever and self.phase == "upload":
+            why = "interrupted during upload: the vehicle's mission may now be partial"
+        elif self.phase == "verify":
+            why = "interrupted while reading back: the mission was sent but is not verified"
+        else:
+            why = "interrupted before upload: the vehicle's mission is unchanged"
+        self._finish(False, f"{self.mission.vehicle} (sysid {self.sysid}): {why}", False, interrupted=True)
+
+    # -- driving
+    def handle(self, msg_name: str, fields: Mapping[str, Any]) -> None:
+        if self.done:
             return
-        self.transfer.handle(fr.msg_name, fr.fields)
+        if msg_name == "MISSION_ACK":
+            self.sink.event("mission_ack", _ack_payload(fields, self.sysid, self.mission.vehicle, self.phase))
+        if self.phase == "heartbeat":
+            if msg_name == "HEARTBEAT":
+                ap = _heartbeat_autopilot(fields)
+                if ap is not None:
+                    self._on_heartbeat(ap)
+            return
+        self.transfer.handle(msg_name, fields)
         self._after_step()
+
+    def _on_heartbeat(self, autopilot: str) -> None:
+        self.autopilot = autopilot
+        want = self.mission.autopilot
+        if autopilot in ("ardupilot", "px4") and want in ("ardupilot", "px4") and want != autopilot:
+            self._finish(False, f"{self.mission.vehicle} (sysid {self.sysid}) reports a "
+                         f"{autopilot} autopilot but its mission was built for "
+                         f"{want} (use --autopilot {autopilot})", False)
+            return
+        self._start_upload()
 
     def tick(self) -> None:
         if self.done:
             return
         if self.phase == "heartbeat":
-            hb = self.link.heartbeats.get(self.sysid)
-            if hb is not None:
-                self.autopilot = hb[0]
-                want = self.mission.autopilot
-                if self.autopilot in ("ardupilot", "px4") and want in ("ardupilot", "px4") \
-                        and want != self.autopilot:
-                    self._finish(False, f"{self.mission.vehicle} (sysid {self.sysid}) reports a "
-                                 f"{self.autopilot} autopilot but its mission was built for "
-                                 f"{want} (use --autopilot {self.autopilot})", False)
-                    return
-                self._start_upload()
-            elif time.monotonic() >= self.started + self.heartbeat_timeout_s:
-                self._finish(False, f"no heartbeat from sysid {self.sysid} on "
-                             f"{self.link.connection} within {self.heartbeat_timeout_s:g} s",
-                             False)
+            if self.now() >= self.started + self.heartbeat_timeout_s:
+                self._finish(False, no_heartbeat_message(self.sysid, self.connection,
+                                                         self.heartbeat_timeout_s, self.why_silent), False)
             return
         self.transfer.tick()
         self._after_step()
@@ -255,51 +349,35 @@ class _Job:
                          False)
 
 
-def _run_links(groups: list[tuple[Link, list[_Job]]], stop: threading.Event) -> None:
-    """One select loop over every link: feed each job its frames, tick its timers."""
-    routes = [(link, {j.sysid: j for j in jobs}, jobs) for link, jobs in groups]
-    live_groups = list(routes)
-    while live_groups and not stop.is_set():
-        waits = []
-        for entry in list(live_groups):
-            link, by_sysid, jobs = entry
-            try:
-                for j in jobs:
-                    j.tick()
-                live = [j for j in jobs if not j.done]
-                if not live:
-                    live_groups.remove(entry)
-                    continue
-                waits.append(min(j.deadline() for j in live))
-            except LinkError as exc:
-                _fail_group(jobs, exc)
-                live_groups.remove(entry)
-        if not live_groups:
-            break
-        wait = min(max(min(waits) - time.monotonic(), 0.0), 0.05)
-        try:
-            select.select([g[0] for g in live_groups], [], [], wait)
-        except (OSError, ValueError):
-            pass                          # a closed socket: its recv below says why
-        for entry in list(live_groups):
-            link, by_sysid, jobs = entry
-            try:
-                # recv(0) on every link also keeps its GCS heartbeat going.
-                for fr in link.recv(0.0):
-                    job = by_sysid.get(fr.sysid)
-                    if job is not None:
-                        job.handle(fr)
-            except LinkError as exc:
-                _fail_group(jobs, exc)
-                live_groups.remove(entry)
-    for _, _, jobs in routes:
-        for j in jobs:
-            j.fail_link(f"{j.mission.vehicle} (sysid {j.sysid}): upload stopped")
+def job_on_link(mission: Mission, link: Link, *, settings: TransferSettings | None = None,
+                verify: bool = True, heartbeat_timeout_s: float = 10.0, sink: EventSink | None = None,
+                progress: Progress | None = None) -> UploadJob:
+    """An ``UploadJob`` wired to a real link and the monotonic clock."""
+    sysid = mission.sysid
+    return UploadJob(mission, now=time.monotonic, send=lambda n, f: link.send(sysid, n, **f),
+                     own_sysid=link.source_system, settings=settings, verify=verify,
+                     heartbeat_timeout_s=heartbeat_timeout_s,
+                     sink=sink if sink is not None else link.sink, progress=progress,
+                     connection=link.connection, why_silent=link.silence_reason)
 
 
-def _fail_group(jobs: list[_Job], exc: Exception) -> None:
-    for j in jobs:
-        j.fail_link(f"{j.mission.vehicle} (sysid {j.sysid}): {exc}")
+def _unfinished(j: UploadJob) -> UploadResult:
+    return j.result or UploadResult(j.mission.vehicle, j.sysid, False, len(j.mission.items), j.retries,
+                                    time.monotonic() - j.started, False,
+                                    f"{j.mission.vehicle}: upload did not finish")
+
+
+def run_jobs(groups: Sequence[tuple[Link, Sequence[Any]]]) -> None:
+    """Drive step machines over their links; on Ctrl-C end the unfinished upload jobs with what
+    they left on the vehicle, then let the interrupt go on."""
+    try:
+        drive(groups)
+    except KeyboardInterrupt:
+        for _, steps in groups:
+            for s in steps:
+                if isinstance(s, UploadJob):
+                    s.interrupt()
+        raise
 
 
 def upload_fleet(missions: Sequence[Mission], connections: str | Mapping[int, str], *,
@@ -314,55 +392,59 @@ def upload_fleet(missions: Sequence[Mission], connections: str | Mapping[int, st
     ``progress(sysid, text)`` is called from the calling thread, as things happen.
     Never raises for a vehicle's failure: it is in that vehicle's result.
     """
-    sink = sink or NullSink()
+    from .link import LinkPool
+
+    with LinkPool(signing_key=signing_key, sink=sink) as pool:
+        return upload_with_pool(pool, missions, connections, heartbeat_timeout_s=heartbeat_timeout_s,
+                                verify=verify, progress=progress, settings=settings)
+
+
+def upload_with_pool(pool: Any, missions: Sequence[Mission], connections: str | Mapping[int, str], *,
+                     heartbeat_timeout_s: float = 10.0, verify: bool = True,
+                     progress: Progress | None = None,
+                     settings: TransferSettings | None = None) -> list[UploadResult]:
+    """``upload_fleet`` over the links of a ``links.LinkPool`` (kept open for what follows)."""
     settings = settings or TransferSettings()
     sysids = [m.sysid for m in missions]
     dup = {s for s in sysids if sysids.count(s) > 1}
     if dup:
         raise TransferError(f"two missions for sysid {min(dup)}: one mission per vehicle")
-    conn_of: dict[int, str | None] = {}
-    for m in missions:
-        if isinstance(connections, str):
-            conn_of[m.sysid] = connections
-        else:
-            conn_of[m.sysid] = connections.get(m.sysid)
     results: dict[int, UploadResult] = {}
-    groups: dict[str, list[Mission]] = {}
+    groups: dict[int, tuple[Link, list[UploadJob]]] = {}
+    jobs: list[UploadJob] = []
     for m in missions:
-        c = conn_of[m.sysid]
-        if c is None:
-            results[m.sysid] = UploadResult(m.vehicle, m.sysid, False, len(m.items), 0, 0.0,
-                                            False, f"{m.vehicle}: no connection given for "
-                                            f"sysid {m.sysid}")
+        conn = connections if isinstance(connections, str) else connections.get(m.sysid)
+        if conn is None:
+            results[m.sysid] = UploadResult(m.vehicle, m.sysid, False, len(m.items), 0, 0.0, False,
+                                            f"{m.vehicle}: no connection given for sysid {m.sysid}")
             continue
-        groups.setdefault(c, []).append(m)
-
-    links: list[Link] = []
-    all_jobs: list[_Job] = []
-    groups_jobs: list[tuple[Link, list[_Job]]] = []
+        try:
+            link = pool.get(conn)
+        except LinkError as exc:
+            results[m.sysid] = UploadResult(m.vehicle, m.sysid, False, len(m.items), 0, 0.0, False,
+                                            f"{m.vehicle}: {exc}")
+            continue
+        job = job_on_link(m, link, settings=settings, verify=verify,
+                          heartbeat_timeout_s=heartbeat_timeout_s, progress=progress)
+        groups.setdefault(id(link), (link, []))[1].append(job)
+        jobs.append(job)
     try:
-        for conn, ms in groups.items():
-            try:
-                link = Link.open(conn, signing_key=signing_key, sink=sink)
-            except LinkError as exc:
-                for m in ms:
-                    results[m.sysid] = UploadResult(m.vehicle, m.sysid, False, len(m.items), 0,
-                                                    0.0, False, f"{m.vehicle}: {exc}")
-                continue
-            links.append(link)
-            jobs = [_Job(m, link, settings, verify, heartbeat_timeout_s, sink, progress)
-                    for m in ms]
-            all_jobs.extend(jobs)
-            groups_jobs.append((link, jobs))
-        _run_links(groups_jobs, threading.Event())
-    finally:
-        for link in links:
-            link.close()
-    for j in all_jobs:
-        results[j.sysid] = j.result or UploadResult(
-            j.mission.vehicle, j.sysid, False, len(j.mission.items), j.retries,
-            time.monotonic() - j.started, False, f"{j.mission.vehicle}: upload did not finish")
+        run_jobs(list(groups.values()))
+    except KeyboardInterrupt as exc:
+        for j in jobs:
+            results[j.sysid] = _unfinished(j)
+        raise UploadInterrupted([results[m.sysid] for m in missions if m.sysid in results]) from exc
+    for j in jobs:
+        results[j.sysid] = _unfinished(j)
     return [results[m.sysid] for m in missions]
+
+
+class UploadInterrupted(KeyboardInterrupt):
+    """Ctrl-C during an upload; ``results`` says per vehicle what was done and what may be partial."""
+
+    def __init__(self, results: list[UploadResult]):
+        super().__init__("interrupted")
+        self.results = results
 
 
 def upload_on_link(link: Link | Mapping[int, Link], missions: Sequence[Mission], *,
@@ -374,19 +456,43 @@ def upload_on_link(link: Link | Mapping[int, Link], missions: Sequence[Mission],
     ``link`` is one link for every vehicle, or a mapping sysid -> link. Same contract as
     ``upload_fleet``; the links stay open. Events go to each link's sink.
     """
-    settings = settings or TransferSettings()
-    by_link: dict[int, tuple[Link, list[_Job]]] = {}
-    jobs: list[_Job] = []
+    by_link: dict[int, tuple[Link, list[UploadJob]]] = {}
+    jobs: list[UploadJob] = []
     for m in missions:
         lk = link if isinstance(link, Link) else link[m.sysid]
-        job = _Job(m, lk, settings, verify, heartbeat_timeout_s, lk.sink, progress)
+        job = job_on_link(m, lk, settings=settings, verify=verify,
+                          heartbeat_timeout_s=heartbeat_timeout_s, progress=progress)
         by_link.setdefault(id(lk), (lk, []))[1].append(job)
         jobs.append(job)
-    _run_links(list(by_link.values()), threading.Event())
-    return [j.result or UploadResult(j.mission.vehicle, j.sysid, False, len(j.mission.items),
-                                     j.retries, time.monotonic() - j.started, False,
-                                     f"{j.mission.vehicle}: upload did not finish")
-            for j in jobs]
+    run_jobs(list(by_link.values()))
+    return [_unfinished(j) for j in jobs]
+
+
+def detect_autopilots(pool: Any, connections: str | Mapping[int, str], sysids: Sequence[int], *,
+                      heartbeat_timeout_s: float = 10.0) -> dict[int, str | LinkError]:
+    """Every vehicle's autopilot from its HEARTBEAT, all at once: sysid -> name, or the
+    LinkError saying why not (a silent vehicle fails alone, after its own timeout)."""
+    out: dict[int, str | LinkError] = {}
+    groups: dict[int, tuple[Link, list[HeartbeatWait]]] = {}
+    waits: list[HeartbeatWait] = []
+    for sysid in sysids:
+        conn = connections if isinstance(connections, str) else connections.get(sysid)
+        if conn is None:
+            out[sysid] = LinkError(f"no connection given for sysid {sysid}")
+            continue
+        try:
+            link = pool.get(conn)
+        except LinkError as exc:
+            out[sysid] = exc
+            continue
+        w = HeartbeatWait(sysid, now=time.monotonic, timeout_s=heartbeat_timeout_s,
+                          connection=link.connection, why_silent=link.silence_reason)
+        groups.setdefault(id(link), (link, []))[1].append(w)
+        waits.append(w)
+    drive(list(groups.values()))
+    for w in waits:
+        out[w.sysid] = w.autopilot if w.autopilot is not None else LinkError(w.error or "no heartbeat")
+    return out
 
 
 # ---------------------------------------------------------------------- single vehicle
@@ -401,7 +507,7 @@ def _run_one(link: Link, transfer: Any, sysid: int, sink: EventSink, phase: str)
             if fr.sysid != sysid:
                 continue
             if fr.msg_name == "MISSION_ACK":
-                sink.event("mission_ack", _ack_payload(fr, f"sysid {sysid}", phase))
+                sink.event("mission_ack", _ack_payload(fr.fields, sysid, f"sysid {sysid}", phase))
             transfer.handle(fr.msg_name, fr.fields)
         transfer.tick()
     assert transfer.result is not None
@@ -431,10 +537,11 @@ def detect_autopilot(connection: str, sysid: int, *, signing_key: bytes | None =
 
 def _transfer_with_retries(connection: str, sysid: int, kind: type, phase: str, *,
                            signing_key: bytes | None, sink: EventSink | None, heartbeat_timeout_s: float,
-                           settings: TransferSettings | None) -> Any:
-    """Run one download or clear on its own link, again while the failure is transient."""
+                           settings: TransferSettings | None) -> tuple[Any, str]:
+    """Run one download or clear on its own link, again while the failure is transient;
+    returns the finished transfer and the autopilot named by the vehicle's HEARTBEAT."""
     s = settings or TransferSettings()
-    link, _, sink = _one_vehicle(connection, sysid, signing_key, sink, heartbeat_timeout_s)
+    link, autopilot, sink = _one_vehicle(connection, sysid, signing_key, sink, heartbeat_timeout_s)
     try:
         last: TransferOutcome | None = None
         for _ in range(s.attempts):
@@ -444,7 +551,7 @@ def _transfer_with_retries(connection: str, sysid: int, kind: type, phase: str, 
                      retries=s.retries, own_sysid=link.source_system)
             last = _run_one(link, t, sysid, sink, phase)
             if last.ok:
-                return t
+                return t, autopilot
             if last.code not in TRANSIENT_CODES:
                 break
         assert last is not None
@@ -457,10 +564,19 @@ def download_mission(connection: str, sysid: int, *, signing_key: bytes | None =
                      sink: EventSink | None = None, heartbeat_timeout_s: float = 10.0,
                      settings: TransferSettings | None = None) -> list[MissionItem]:
     """The mission stored on vehicle ``sysid`` (raises LinkError / TransferError)."""
-    t = _transfer_with_retries(connection, sysid, DownloadTransfer, "download", signing_key=signing_key,
-                               sink=sink, heartbeat_timeout_s=heartbeat_timeout_s, settings=settings)
+    return download_with_autopilot(connection, sysid, signing_key=signing_key, sink=sink,
+                                   heartbeat_timeout_s=heartbeat_timeout_s, settings=settings)[1]
+
+
+def download_with_autopilot(connection: str, sysid: int, *, signing_key: bytes | None = None,
+                            sink: EventSink | None = None, heartbeat_timeout_s: float = 10.0,
+                            settings: TransferSettings | None = None) -> tuple[str, list[MissionItem]]:
+    """(autopilot from the HEARTBEAT, mission items) of vehicle ``sysid``, over one link."""
+    t, autopilot = _transfer_with_retries(connection, sysid, DownloadTransfer, "download",
+                                          signing_key=signing_key, sink=sink,
+                                          heartbeat_timeout_s=heartbeat_timeout_s, settings=settings)
     assert t.items is not None
-    return t.items
+    return autopilot, t.items
 
 
 def clear_mission(connection: str, sysid: int, *, signing_key: bytes | None = None,

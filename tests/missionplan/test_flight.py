@@ -8,8 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from missionplan.flight import FlightSettings, angle_error_deg, fly_fleet, horizontal_distance_m
+from missionplan.flight import FlightSettings, angle_error_deg
+from missionplan.geo import horizontal_distance_m
 from missionplan.mission import build_mission
+from missionplan.operations import GroundStation
 from missionplan.planfile import read_plan
 from missionplan.recording import read_log
 from missionplan.upload import upload_fleet
@@ -89,12 +91,15 @@ def test_refused_arm_and_lost_link_are_reported_and_others_finish(demo_plan):
         missions = [build_mission(p, autopilot="ardupilot", home_lat_deg=dep.home_lat_deg,
                                   home_lon_deg=dep.home_lon_deg) for p in dep.poses]
         assert all(r.ok for r in upload_fleet(missions, conns))
-        settings = FlightSettings(timeout_s=120, arm_attempts=3, arm_retry_s=0.5, link_timeout_s=3.0)
-        results = {r.sysid: r for r in fly_fleet(dep, missions, conns, settings=settings)}
+        settings = FlightSettings(timeout_s=120, ready_timeout_s=30.0, arm_retry_s=0.5, link_timeout_s=3.0)
+        with GroundStation(conns) as gs:
+            results = {r.sysid: r for r in gs.fly(dep, missions, settings)}
     finally:
         for v in vehicles:
             v.stop()
-    assert not results[sysids[0]].ok and "refused to arm" in results[sysids[0]].error
+    # the refusal is reported with the vehicle's own words, after the readiness wait
+    assert not results[sysids[0]].ok and "not ready to arm after 30 s" in results[sysids[0]].error
+    assert "Arm:" in results[sysids[0]].error or "PreArm:" in results[sysids[0]].error
     assert not results[sysids[1]].ok and "lost link" in results[sysids[1]].error
     for s in sysids[2:]:
         assert results[s].ok, results[s].error
@@ -119,7 +124,8 @@ def test_wrong_mission_shows_as_wrong_heading(demo_plan):
     (v,) = _vehicles(dep1)
     try:
         assert upload_fleet([m], {v.sysid: v.connection_string})[0].ok
-        (r,) = fly_fleet(dep1, [m], {v.sysid: v.connection_string}, settings=FlightSettings(timeout_s=8))
+        with GroundStation({v.sysid: v.connection_string}) as gs:
+            (r,) = gs.fly(dep1, [m], FlightSettings(timeout_s=8))
     finally:
         v.stop()
     assert not r.ok and "did not hold its pose" in r.error

@@ -129,7 +129,9 @@ def test_signing_end_to_end_and_refusals(vehicles, tmp_path):
     u = vehicles(2, "px4")
     (r,) = upload_fleet([mission_for(2, "px4")], u.connection_string, signing_key=key,
                         heartbeat_timeout_s=1.5)
-    assert r.error == f"no heartbeat from sysid 2 on {u.connection_string} within 1.5 s"
+    assert r.error == (f"no heartbeat from sysid 2 on {u.connection_string} within 1.5 s: its "
+                       "heartbeats arrive unsigned and are refused (check --signing-key: both ends "
+                       "need the same key)")
 
 
 def test_download_clear_and_detect(vehicles):

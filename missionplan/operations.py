@@ -1,0 +1,417 @@
+"""The operations API: build missions, upload, download, clear and fly, from Python.
+
+In the manner of MAVSDK-Python's ``System``: a ``GroundStation`` holds the links of a run
+(opened once per connection string, shared by autopilot detection, upload and flight) and
+offers the operations; each takes frozen options and returns result objects, never a
+command line. ``cli.py`` only parses arguments, calls this module and prints::
+
+    from missionplan import operations as ops
+    from missionplan.planfile import read_plan
+
+    plan, deployment = read_plan("plans/plan.json")
+    policy = ops.MissionPolicy.from_plan(plan)
+    report = ops.fly(deployment, "udpout:127.0.0.1:14550", policy=policy)
+    print(report.ok, [f.position_error_m for f in report.flights])
+
+**Mission policy** (one, here): a vehicle's autopilot profile is, in this order, the one
+forced for the run (``--autopilot``, or what ``plan`` was told and recorded in plan.json), the
+one its fleet entry names, the one its HEARTBEAT reports, else ArduPilot. Home is the
+deployment's home at the origin's altitude; ``hold_s`` as given, else as planned.
+
+A vehicle that fails (silent, refuses, breaks its link) fails alone: every result list has
+one entry per vehicle, in the order of the deployment.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, replace
+from typing import Any, Callable, Mapping, Sequence
+
+from .errors import InputError, LinkError
+from .flight import FlightResult, FlightSettings, Flyer
+from .types import Deployment, Mission, MissionItem, NullSink, UploadResult, VehiclePose
+
+__all__ = ["MissionPolicy", "LinkOptions", "UploadReport", "FlightReport", "DownloadResult",
+           "GroundStation", "build_missions", "upload", "download", "clear", "fly", "fly_simulated",
+           "fly_sitl", "parse_connections"]
+
+AUTOPILOTS = ("ardupilot", "px4")
+Progress = Callable[[int, str], None]
+
+
+# --------------------------------------------------------------------------- options
+
+
+@dataclass(frozen=True)
+class MissionPolicy:
+    """How poses become missions (see the module doc for which profile wins)."""
+
+    autopilot: str | None = None          # forced for every vehicle
+    hold_s: float | None = None           # hold the pose, then return; None: loiter
+    fallback_autopilot: str = "ardupilot"
+
+    def __post_init__(self) -> None:
+        for name in ("autopilot", "fallback_autopilot"):
+            v = getattr(self, name)
+            if v is not None and v not in AUTOPILOTS:
+                raise InputError(f"{name} must be one of {', '.join(AUTOPILOTS)}, got {v!r}")
+
+    @classmethod
+    def from_plan(cls, plan: Mapping[str, Any] | None, *, autopilot: str | None = None,
+                  hold_s: float | None = None) -> "MissionPolicy":
+        """The policy of a plan.json's ``missions`` block, with explicit choices on top."""
+        saved = (plan or {}).get("missions") or {}
+        return cls(autopilot=autopilot or saved.get("autopilot"),
+                   hold_s=hold_s if hold_s is not None else saved.get("hold_s"))
+
+    def profile_for(self, pose: VehiclePose) -> str | None:
+        """The profile decided without asking the vehicle, or None (ask its HEARTBEAT)."""
+        return self.autopilot or pose.autopilot
+
+
+@dataclass(frozen=True)
+class LinkOptions:
+    signing_key: bytes | None = None
+    heartbeat_timeout_s: float = 10.0
+    verify: bool = True
+    transfer: Any = None                  # upload.TransferSettings, default when None
+
+
+@dataclass(frozen=True)
+class UploadReport:
+    missions: tuple[Mission, ...]
+    results: tuple[UploadResult, ...]
+
+    @property
+    def ok(self) -> bool:
+        return all(r.ok for r in self.results)
+
+
+@dataclass(frozen=True)
+class FlightReport:
+    missions: tuple[Mission, ...]
+    uploads: tuple[UploadResult, ...]
+    flights: tuple[FlightResult, ...]
+
+    @property
+    def ok(self) -> bool:
+        return all(r.ok for r in self.uploads) and all(r.ok for r in self.flights)
+
+
+@dataclass(frozen=True)
+class DownloadResult:
+    sysid: int
+    autopilot: str
+    items: tuple[MissionItem, ...]
+
+    def as_mission(self) -> Mission:
+        """The items as a Mission (home from ArduPilot's seq 0, else the first located item)."""
+        from .mission import has_location
+
+        autopilot = self.autopilot if self.autopilot in AUTOPILOTS else "px4"
+        if autopilot == "ardupilot" and self.items:
+            home = self.items[0]                 # ArduPilot returns its home at seq 0
+        else:
+            home = next((it for it in self.items if has_location(it.command, it.frame) and (it.x or it.y)), None)
+        return Mission(vehicle=f"sysid{self.sysid}", sysid=self.sysid, autopilot=autopilot,
+                       items=self.items, home_lat_deg=(home.x / 1e7) if home else 0.0,
+                       home_lon_deg=(home.y / 1e7) if home else 0.0)
+
+
+# --------------------------------------------------------------------------- missions
+
+
+def build_missions(deployment: Deployment, policy: MissionPolicy,
+                   detected: Mapping[int, str] | None = None) -> list[Mission]:
+    """One mission per deployed vehicle, by the one mission policy. ``detected`` maps sysid to
+    the autopilot its HEARTBEAT named (used where the policy leaves the profile open)."""
+    from .mission import build_mission
+
+    detected = detected or {}
+    out = []
+    for pose in deployment.poses:
+        profile = policy.profile_for(pose)
+        if profile is None:
+            seen = detected.get(pose.sysid)
+            profile = seen if seen in AUTOPILOTS else policy.fallback_autopilot
+        out.append(build_mission(pose, autopilot=profile, home_lat_deg=deployment.home_lat_deg,
+                                 home_lon_deg=deployment.home_lon_deg,
+                                 home_alt_m=float(deployment.origin.alt_m), hold_s=policy.hold_s))
+    return out
+
+
+def parse_connections(values: Sequence[str], deployment: Deployment) -> str | dict[int, str]:
+    """``[CONN]`` (one link, vehicles by sysid) or ``[NAME=CONN | SYSID=CONN, ...]`` -> what the
+    operations take. Raises InputError (exit 2) naming the bad value."""
+    from .link import check_connection_string
+
+    if len(values) == 1 and "=" not in values[0].split(":", 1)[0]:
+        check_connection_string(values[0])
+        return values[0]
+    by_name = {p.name: p.sysid for p in deployment.poses}
+    sysids = {p.sysid for p in deployment.poses}
+    name_of = {p.sysid: p.name for p in deployment.poses}
+    out: dict[int, str] = {}
+    given: dict[int, str] = {}
+    for v in values:
+        key, sep, conn = v.partition("=")
+        if not sep or not conn or ":" not in conn:
+            raise InputError(f"--connect {v!r}: expected CONN or NAME=CONN (e.g. uav1=udpout:127.0.0.1:14550)")
+        if key in by_name:
+            sysid = by_name[key]
+        elif key.isdigit() and int(key) in sysids:
+            sysid = int(key)
+        else:
+            raise InputError(f"--connect {v!r}: no vehicle named or with sysid {key!r} in the plan")
+        if sysid in out:
+            raise InputError(f"--connect {v!r}: vehicle {name_of[sysid]} (sysid {sysid}) already has "
+                             f"a connection ({given[sysid]!r}); give each vehicle one")
+        check_connection_string(conn, f"--connect {v}")
+        out[sysid] = conn
+        given[sysid] = v
+    missing = [p.name for p in deployment.poses if p.sysid not in out]
+    if missing:
+        raise InputError(f"--connect: no connection given for vehicle(s) {', '.join(missing)}")
+    return out
+
+
+# --------------------------------------------------------------------------- the façade
+
+
+class GroundStation:
+    """The links of one run and the operations over them. Use as a context manager."""
+
+    def __init__(self, connections: str | Mapping[int, str], *, options: LinkOptions | None = None,
+                 recorder: Any = None, progress: Progress | None = None):
+        from .link import LinkPool
+
+        self.connections = connections
+        self.options = options or LinkOptions()
+        self.recorder = recorder
+        self.progress = progress
+        self.pool = LinkPool(signing_key=self.options.signing_key,
+                             sink=recorder if recorder is not None else NullSink())
+
+    def __enter__(self) -> "GroundStation":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.pool.close()
+
+    def attach_recorder(self, recorder: Any) -> None:
+        """Record from now on (frames of the open links included) to ``recorder``."""
+        self.recorder = recorder
+        self.pool.set_sink(recorder if recorder is not None else NullSink())
+
+    def _conn(self, sysid: int) -> str | None:
+        c = self.connections
+        return c if isinstance(c, str) else c.get(sysid)
+
+    # ---------------------------------------------------------------- missions
+    def detect_autopilots(self, sysids: Sequence[int]) -> dict[int, str | LinkError]:
+        """sysid -> autopilot name, or the LinkError of a vehicle that stayed silent; all at once."""
+        from .upload import detect_autopilots
+
+        return detect_autopilots(self.pool, self.connections, sysids,
+                                 heartbeat_timeout_s=self.options.heartbeat_timeout_s)
+
+    def missions_for(self, deployment: Deployment, policy: MissionPolicy
+                     ) -> tuple[list[Mission], dict[int, str]]:
+        """Missions by the policy, asking the HEARTBEAT of the vehicles whose profile it leaves
+        open (concurrently). Returns (missions, {sysid: why no heartbeat}) for silent vehicles,
+        whose missions use the fallback profile and which ``upload`` reports as failed."""
+        open_ = [p.sysid for p in deployment.poses if policy.profile_for(p) is None]
+        detected: dict[int, str] = {}
+        silent: dict[int, str] = {}
+        if open_:
+            for sysid, ap in self.detect_autopilots(open_).items():
+                if isinstance(ap, LinkError):
+                    silent[sysid] = str(ap)
+                else:
+                    detected[sysid] = ap
+        return build_missions(deployment, policy, detected), silent
+
+    # ---------------------------------------------------------------- upload
+    def upload(self, missions: Sequence[Mission], *, failed: Mapping[int, str] | None = None
+               ) -> list[UploadResult]:
+        """Upload and verify every mission at once; ``failed`` are vehicles already known to be
+        unreachable (reported with that reason, not tried again). Ctrl-C raises
+        ``upload.UploadInterrupted`` with every vehicle's result."""
+        from .upload import UploadInterrupted, upload_with_pool
+
+        failed = dict(failed or {})
+        if self.recorder is not None:
+            for m in missions:
+                self.recorder.record_mission(m)
+        todo = [m for m in missions if m.sysid not in failed]
+        kw = {} if self.options.transfer is None else {"settings": self.options.transfer}
+        try:
+            done = upload_with_pool(self.pool, todo, self.connections,
+                                    heartbeat_timeout_s=self.options.heartbeat_timeout_s,
+                                    verify=self.options.verify, progress=self.progress, **kw)
+        except UploadInterrupted as exc:
+            by_sysid = {r.sysid: r for r in exc.results}
+            exc.results = [by_sysid.get(m.sysid) or _not_tried(m, failed.get(m.sysid, "not uploaded"))
+                           for m in missions]
+            raise
+        by_sysid = {r.sysid: r for r in done}
+        results = []
+        for m in missions:
+            r = by_sysid.get(m.sysid)
+            if r is None:
+                r = _not_tried(m, failed[m.sysid])
+                if self.recorder is not None:
+                    self.recorder.event("upload_result", {**asdict(r), "autopilot": None,
+                                                          "connection": self._conn(m.sysid)})
+            results.append(r)
+        return results
+
+    # ---------------------------------------------------------------- flight
+    def fly(self, deployment: Deployment, missions: Sequence[Mission],
+            settings: FlightSettings | None = None) -> list[FlightResult]:
+        """Arm, take off and follow every vehicle (missions already uploaded) until it holds
+        its pose or fails; vehicles that are ready fly while others still wait."""
+        from .driver import drive
+
+        settings = settings or FlightSettings()
+        pose_of = {p.sysid: p for p in deployment.poses}
+        recorder = self.recorder
+        results: dict[int, FlightResult] = {}
+        groups: dict[int, tuple[Any, list[Flyer]]] = {}
+        flyers: list[Flyer] = []
+        for m in missions:
+            conn = self._conn(m.sysid)
+            try:
+                if conn is None:
+                    raise LinkError(f"no connection given for sysid {m.sysid}")
+                link = self.pool.get(conn)
+            except LinkError as exc:
+                results[m.sysid] = FlightResult(m.vehicle, m.sysid, False, "link", error=str(exc))
+                continue
+            fl = Flyer(pose_of[m.sysid], m, now=time.monotonic,
+                       send=(lambda n, f, _l=link, _s=m.sysid: _l.send(_s, n, **f)),
+                       settings=settings, sink=recorder if recorder is not None else NullSink(),
+                       progress=self.progress, own_sysid=link.source_system,
+                       on_position=recorder.record_telemetry if recorder is not None else None)
+            groups.setdefault(id(link), (link, []))[1].append(fl)
+            flyers.append(fl)
+        try:
+            drive(list(groups.values()))
+        except KeyboardInterrupt:
+            for fl in flyers:
+                if not fl.done:
+                    fl.fail("interrupted: the vehicle is left as it is (it may be flying)")
+            raise
+        for fl in flyers:
+            results[fl.sysid] = fl.result
+        return [results[m.sysid] for m in missions]
+
+
+def _not_tried(m: Mission, why: str) -> UploadResult:
+    return UploadResult(m.vehicle, m.sysid, False, len(m.items), 0, 0.0, False, " ".join(str(why).split()))
+
+
+# --------------------------------------------------------------------------- one-call API
+
+
+def upload(deployment: Deployment, connections: str | Mapping[int, str], *,
+           policy: MissionPolicy | None = None, options: LinkOptions | None = None,
+           recorder: Any = None, progress: Progress | None = None) -> UploadReport:
+    """Build the missions by the policy (asking HEARTBEATs where needed) and upload them all."""
+    policy = policy or MissionPolicy()
+    with GroundStation(connections, options=options, recorder=recorder, progress=progress) as gs:
+        missions, silent = gs.missions_for(deployment, policy)
+        results = gs.upload(missions, failed=silent)
+    return UploadReport(tuple(missions), tuple(results))
+
+
+def fly(deployment: Deployment, connections: str | Mapping[int, str], *,
+        policy: MissionPolicy | None = None, options: LinkOptions | None = None,
+        settings: FlightSettings | None = None, recorder: Any = None,
+        progress: Progress | None = None, on_uploaded: Callable[[UploadReport], None] | None = None
+        ) -> FlightReport:
+    """Upload (verified), then fly every vehicle whose upload succeeded to its pose."""
+    policy = policy or MissionPolicy()
+    with GroundStation(connections, options=options, recorder=recorder, progress=progress) as gs:
+        missions, silent = gs.missions_for(deployment, policy)
+        uploads = gs.upload(missions, failed=silent)
+        if on_uploaded is not None:
+            on_uploaded(UploadReport(tuple(missions), tuple(uploads)))
+        flyable = [m for m, r in zip(missions, uploads) if r.ok]
+        flights = gs.fly(deployment, flyable, settings) if flyable else []
+    return FlightReport(tuple(missions), tuple(uploads), tuple(flights))
+
+
+def fly_simulated(deployment: Deployment, *, policy: MissionPolicy | None = None, speedup: float = 20.0,
+                  options: LinkOptions | None = None, settings: FlightSettings | None = None,
+                  recorder: Any = None, progress: Progress | None = None,
+                  on_started: Callable[[str], None] | None = None,
+                  on_uploaded: Callable[[UploadReport], None] | None = None) -> FlightReport:
+    """``fly`` on simulated vehicles (one per pose, its sysid and profile) on loopback."""
+    from sitl.mock_vehicle import MockVehicle
+
+    policy = policy or MissionPolicy()
+    options = options or LinkOptions()
+    vehicles, connections = [], {}
+    try:
+        for p in deployment.poses:
+            v = MockVehicle(p.sysid, autopilot=policy.profile_for(p) or policy.fallback_autopilot,
+                            speedup=speedup, home_lat_deg=deployment.home_lat_deg,
+                            home_lon_deg=deployment.home_lon_deg, signing_key=options.signing_key)
+            v.start()
+            vehicles.append(v)
+            connections[p.sysid] = v.connection_string
+        if on_started is not None:
+            on_started(f"simulated fleet: {len(vehicles)} vehicles on loopback at {speedup:g}x speed")
+        return fly(deployment, connections, policy=policy, options=options, settings=settings,
+                   recorder=recorder, progress=progress, on_uploaded=on_uploaded)
+    finally:
+        for v in vehicles:
+            v.stop()
+
+
+def fly_sitl(deployment: Deployment, *, kind: str, binary: str | None = None, speedup: float = 1.0,
+             policy: MissionPolicy | None = None, options: LinkOptions | None = None,
+             settings: FlightSettings | None = None, recorder: Any = None,
+             progress: Progress | None = None, on_started: Callable[[str], None] | None = None,
+             on_uploaded: Callable[[UploadReport], None] | None = None, **sitl_options: Any) -> FlightReport:
+    """``fly`` on real SITL instances launched for the deployment (``sitl.bridge``)."""
+    from sitl.bridge import launch_sitl
+
+    policy = policy or MissionPolicy()
+    if policy.autopilot is None:
+        policy = replace(policy, autopilot=kind)
+    handles, connections = launch_sitl(deployment, kind=kind, binary=binary, speedup=speedup,
+                                       progress=on_started or (lambda _t: None), **sitl_options)
+    try:
+        return fly(deployment, connections, policy=policy, options=options, settings=settings,
+                   recorder=recorder, progress=progress, on_uploaded=on_uploaded)
+    finally:
+        for h in handles:
+            h.stop()
+
+
+def download(connection: str, sysid: int, *, options: LinkOptions | None = None,
+             recorder: Any = None) -> DownloadResult:
+    """The mission stored on vehicle ``sysid`` and its autopilot (raises LinkError / TransferError)."""
+    from .upload import download_with_autopilot
+
+    o = options or LinkOptions()
+    kw = {} if o.transfer is None else {"settings": o.transfer}
+    autopilot, items = download_with_autopilot(connection, sysid, signing_key=o.signing_key, sink=recorder,
+                                               heartbeat_timeout_s=o.heartbeat_timeout_s, **kw)
+    return DownloadResult(sysid, autopilot, tuple(items))
+
+
+def clear(connection: str, sysid: int, *, options: LinkOptions | None = None, recorder: Any = None) -> None:
+    """Empty vehicle ``sysid``'s mission (raises LinkError / TransferError)."""
+    from .upload import clear_mission
+
+    o = options or LinkOptions()
+    kw = {} if o.transfer is None else {"settings": o.transfer}
+    clear_mission(connection, sysid, signing_key=o.signing_key, sink=recorder,
+                  heartbeat_timeout_s=o.heartbeat_timeout_s, **kw)

@@ -1,0 +1,272 @@
+"""The flight step machine on a fake clock: readiness, the ArduCopter sequence, arrival with the
+gimbal, timeouts. No sockets: messages are handed in and commands read back from ``send``."""
+
+import math
+
+import pytest
+
+from missionplan import flight
+from missionplan.flight import FlightSettings, Flyer, gimbal_pitch_from_quaternion_deg
+from missionplan.mission import build_mission
+from missionplan.types import VehiclePose
+
+POSE = VehiclePose(name="uav1", sysid=1, sensor_kind="camera", cluster=0, x_enu_m=0.0, y_enu_m=0.0,
+                   heading_enu_rad=0.0, lat_deg=33.66, lon_deg=-117.85, alt_m=30.0, yaw_deg=90.0,
+                   gimbal_pitch_deg=-40.0, cost=1.0)
+
+
+class Clock:
+    def __init__(self):
+        self.t = 1000.0
+
+    def __call__(self):
+        return self.t
+
+
+class Harness:
+    """A flyer, its fake clock, and the vehicle side played by the test."""
+
+    def __init__(self, autopilot="ardupilot", speedup=1.0, **settings):
+        self.clock = Clock()
+        self.sent = []
+        self.status = []
+        self.mission = build_mission(POSE, autopilot=autopilot, home_lat_deg=33.659, home_lon_deg=-117.849)
+        self.fl = Flyer(POSE, self.mission, now=self.clock, send=lambda n, f: self.sent.append((n, dict(f))),
+                        settings=FlightSettings(**settings), progress=lambda s, t: self.status.append(t))
+        self.autopilot = autopilot
+        self.speedup = speedup
+        self.boot_s = 10.0
+        self.custom_mode = 0
+        self.armed = False
+
+    def commands(self, command=None):
+        cmds = [f["command"] for n, f in self.sent if n == "COMMAND_LONG" and f["command"] != 511]
+        return cmds if command is None else [c for c in cmds if c == command]
+
+    def last_command(self):
+        return [f for n, f in self.sent if n == "COMMAND_LONG" and f["command"] != 511][-1]
+
+    def heartbeat(self):
+        ap = 3 if self.autopilot == "ardupilot" else 12
+        self.fl.handle("HEARTBEAT", {"autopilot": ap, "base_mode": 1 | (128 if self.armed else 0),
+                                     "custom_mode": self.custom_mode, "type": 2})
+
+    def advance(self, wall_s, step_s=0.1, telemetry=None):
+        """Let wall time pass; the vehicle clock runs at speedup; telemetry each step."""
+        n = int(round(wall_s / step_s))
+        for _ in range(n):
+            self.clock.t += step_s
+            self.boot_s += step_s * self.speedup
+            self.fl.handle("SYSTEM_TIME", {"time_boot_ms": int(self.boot_s * 1000), "time_unix_usec": 0})
+            if telemetry:
+                telemetry()
+            self.fl.tick()
+            if self.fl.done:
+                return
+
+    def ack(self, command, result=0):
+        self.fl.handle("COMMAND_ACK", {"command": command, "result": result})
+
+    def at_pose(self, gimbal_deg=None, off_m=0.0):
+        lat = POSE.lat_deg + off_m / 111_000.0
+        self.fl.handle("GLOBAL_POSITION_INT", {"time_boot_ms": int(self.boot_s * 1000), "lat": round(lat * 1e7),
+                                               "lon": round(POSE.lon_deg * 1e7), "relative_alt": 30_000,
+                                               "alt": 30_000, "vx": 0, "vy": 0, "vz": 0, "hdg": 9000})
+        self.fl.handle("ATTITUDE", {"time_boot_ms": int(self.boot_s * 1000), "yaw": math.radians(90.0),
+                                    "roll": 0.0, "pitch": 0.0})
+        self.fl.handle("MISSION_CURRENT", {"seq": len(self.mission.items) - 1})
+        if gimbal_deg is not None:
+            p = math.radians(gimbal_deg) / 2
+            self.fl.handle("GIMBAL_DEVICE_ATTITUDE_STATUS", {"q": [math.cos(p), 0.0, math.sin(p), 0.0]})
+
+
+def _to_flying(h: Harness):
+    h.heartbeat()
+    h.advance(h.fl.settings.arm_retry_s + 0.1)
+    if h.commands()[-1] == flight.MAV_CMD_DO_SET_MODE:
+        h.ack(flight.MAV_CMD_DO_SET_MODE)
+        h.custom_mode = flight.COPTER_MODE_GUIDED
+        h.heartbeat()
+    assert h.commands()[-1] == flight.MAV_CMD_COMPONENT_ARM_DISARM
+    h.ack(flight.MAV_CMD_COMPONENT_ARM_DISARM)
+    h.armed = True
+    assert h.commands()[-1] == flight.MAV_CMD_NAV_TAKEOFF
+    assert h.last_command()["param7"] == pytest.approx(30.0)
+    h.ack(flight.MAV_CMD_NAV_TAKEOFF)
+    assert h.commands()[-1] == flight.MAV_CMD_DO_SET_MODE and h.last_command()["param2"] == flight.COPTER_MODE_AUTO
+    h.ack(flight.MAV_CMD_DO_SET_MODE)
+    assert h.fl.state == "flying"
+
+
+def test_constants_match_the_dialect():
+    from pymavlink.dialects.v20 import ardupilotmega as m
+
+    assert flight.MAV_CMD_NAV_TAKEOFF == m.MAV_CMD_NAV_TAKEOFF
+    assert flight.MAV_CMD_DO_SET_MODE == m.MAV_CMD_DO_SET_MODE
+    assert flight.MAV_CMD_MISSION_START == m.MAV_CMD_MISSION_START
+    assert flight.MAV_CMD_COMPONENT_ARM_DISARM == m.MAV_CMD_COMPONENT_ARM_DISARM
+    assert flight.MAV_CMD_SET_MESSAGE_INTERVAL == m.MAV_CMD_SET_MESSAGE_INTERVAL
+    assert flight.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW == m.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW
+    assert flight.MAV_SYS_STATUS_PREARM_CHECK == m.MAV_SYS_STATUS_PREARM_CHECK
+    assert flight.EKF_POS_HORIZ_ABS == m.EKF_POS_HORIZ_ABS
+    assert flight.EKF_PRED_POS_HORIZ_ABS == m.EKF_PRED_POS_HORIZ_ABS
+    assert flight.MAV_AUTOPILOT_ARDUPILOTMEGA == m.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert flight.MAV_AUTOPILOT_PX4 == m.MAV_AUTOPILOT_PX4
+    ids = {m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, m.MAVLINK_MSG_ID_ATTITUDE,
+           m.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS, m.MAVLINK_MSG_ID_MISSION_CURRENT,
+           m.MAVLINK_MSG_ID_SYS_STATUS, m.MAVLINK_MSG_ID_GPS_RAW_INT, m.MAVLINK_MSG_ID_EKF_STATUS_REPORT}
+    assert set(flight.TELEMETRY_RATES_HZ) == ids
+
+
+def test_gimbal_pitch_from_quaternion():
+    for deg in (-90.0, -40.0, 0.0, 20.0):
+        p = math.radians(deg) / 2
+        assert gimbal_pitch_from_quaternion_deg([math.cos(p), 0.0, math.sin(p), 0.0]) == pytest.approx(deg)
+    assert gimbal_pitch_from_quaternion_deg([0, 0, 0, 0]) is None
+
+
+def test_waits_out_readiness_quoting_the_autopilot_then_flies_the_ardupilot_sequence():
+    h = Harness(arm_retry_s=2.0)
+    h.heartbeat()
+    assert h.fl.state == "ready_wait"
+    # 40 s of refusals: GUIDED refused first, then arming refused, with the autopilot's words
+    h.fl.handle("STATUSTEXT", {"severity": 2, "text": "PreArm: Need Position Estimate"})
+    h.fl.handle("GPS_RAW_INT", {"fix_type": 1, "satellites_visible": 4})
+    h.fl.handle("EKF_STATUS_REPORT", {"flags": 0})
+    for i in range(20):
+        h.advance(2.0)
+        cmd = h.commands()[-1]
+        if cmd == flight.MAV_CMD_DO_SET_MODE and i >= 5:
+            h.ack(cmd, 0)                    # GUIDED accepted after 10 s; arming still refused
+            h.custom_mode = flight.COPTER_MODE_GUIDED
+            h.heartbeat()
+            cmd = h.commands()[-1]
+            assert cmd == flight.MAV_CMD_COMPONENT_ARM_DISARM
+        h.ack(cmd, 4)        # FAILED
+    assert not h.fl.done
+    assert any("PreArm: Need Position Estimate" in s and "GPS no fix, 4 satellites" in s for s in h.status)
+    assert h.commands(flight.MAV_CMD_DO_SET_MODE), "asked for GUIDED"
+    n_tries = len(h.commands())
+    assert 15 <= n_tries <= 25, n_tries           # one try per arm_retry_s, not a flood
+    _to_flying(h)
+    assert h.fl.result is None
+    h.advance(0.5, telemetry=lambda: h.at_pose(gimbal_deg=-40.0))
+    h.advance(1.0, telemetry=lambda: h.at_pose(gimbal_deg=-40.0))
+    r = h.fl.result
+    assert r is not None and r.ok, r
+    assert r.ready_after_s == pytest.approx(40.0, abs=2.5)
+    assert abs(r.gimbal_error_deg) < 1e-6 and r.position_error_m < 0.01
+
+
+def test_never_ready_fails_after_the_ready_timeout_in_vehicle_time_with_the_reason():
+    # speed-up 10: 120 vehicle seconds pass in 12 wall seconds
+    h = Harness(speedup=10.0, ready_timeout_s=120.0, arm_retry_s=1.0)
+    h.heartbeat()
+    h.fl.handle("STATUSTEXT", {"severity": 2, "text": "PreArm: GPS 1: Bad fix"})
+    for _ in range(30):
+        h.advance(1.0)
+        if h.fl.done:
+            break
+        h.ack(h.commands()[-1], 4)
+    r = h.fl.result
+    assert r is not None and not r.ok
+    assert "not ready to arm after 120 s" in r.error and "PreArm: GPS 1: Bad fix" in r.error
+    assert 11.0 <= r.elapsed_s <= 13.5
+
+
+def test_wall_clock_stands_in_when_the_vehicle_sends_no_clock():
+    h = Harness(ready_timeout_s=10.0, arm_retry_s=1.0)
+    h.heartbeat()
+    for _ in range(15):
+        h.clock.t += 1.0
+        h.fl.tick()
+        if h.fl.done:
+            break
+        h.fl.handle("HEARTBEAT", {"autopilot": 3, "base_mode": 1, "custom_mode": 0})
+        h.ack(h.commands()[-1], 1)
+    assert h.fl.result is not None and "not ready to arm after 10 s" in h.fl.result.error
+
+
+def test_gimbal_off_pitch_is_not_arrival_and_missing_gimbal_telemetry_is_said():
+    h = Harness()
+    _to_flying(h)
+    h.advance(3.0, telemetry=lambda: h.at_pose(gimbal_deg=0.0))     # level camera: not there yet
+    assert h.fl.result is None
+    assert any("gimbal off +40.0 deg" in s for s in h.status)
+    h.advance(1.5, telemetry=lambda: h.at_pose(gimbal_deg=-39.0))   # within 2 deg
+    assert h.fl.result is not None and h.fl.result.ok
+    assert h.fl.result.gimbal_error_deg == pytest.approx(1.0, abs=1e-6)
+
+    h2 = Harness(gimbal_grace_s=3.0)
+    _to_flying(h2)
+    h2.advance(2.0, telemetry=lambda: h2.at_pose(gimbal_deg=None))
+    assert h2.fl.result is None                                      # waits for the gimbal a moment
+    h2.advance(3.0, telemetry=lambda: h2.at_pose(gimbal_deg=None))
+    r = h2.fl.result
+    assert r is not None and r.ok and r.gimbal_error_deg is None and "no gimbal telemetry" in r.note
+
+
+def test_hold_window_counts_vehicle_time():
+    h = Harness(speedup=10.0, hold_window_s=5.0)
+    _to_flying(h)
+    h.advance(0.3, telemetry=lambda: h.at_pose(gimbal_deg=-40.0))    # 3 vehicle s
+    assert h.fl.result is None
+    h.advance(0.3, telemetry=lambda: h.at_pose(gimbal_deg=-40.0))    # 6 vehicle s
+    assert h.fl.result is not None and h.fl.result.ok
+
+
+def test_lost_link_and_arrival_timeout():
+    h = Harness(link_timeout_s=5.0)
+    h.heartbeat()
+    h.clock.t += 5.5
+    h.fl.tick()
+    assert h.fl.result is not None and "lost link" in h.fl.result.error
+
+    h = Harness(timeout_s=30.0)
+    _to_flying(h)
+    h.advance(31.0, telemetry=lambda: h.at_pose(gimbal_deg=-40.0, off_m=50.0))
+    assert h.fl.result is not None and "did not hold its pose within 30 s of arming" in h.fl.result.error
+
+
+def test_disarm_on_the_ground_rearms_and_unsupported_is_final():
+    h = Harness()
+    h.heartbeat()
+    h.advance(0.1)
+    h.ack(flight.MAV_CMD_DO_SET_MODE)
+    h.custom_mode = flight.COPTER_MODE_GUIDED
+    h.ack(flight.MAV_CMD_COMPONENT_ARM_DISARM)
+    assert h.fl.state == "takeoff"
+    h.armed = False
+    h.heartbeat()                          # disarmed itself before the takeoff got through
+    assert h.fl.state == "ready_wait"
+    h.advance(2.5)
+    assert h.commands()[-1] == flight.MAV_CMD_COMPONENT_ARM_DISARM   # already in GUIDED
+
+    h = Harness()
+    h.heartbeat()
+    h.advance(0.1)
+    h.ack(flight.MAV_CMD_DO_SET_MODE, 3)   # UNSUPPORTED: never going to work
+    assert h.fl.result is not None and "GUIDED mode UNSUPPORTED" in h.fl.result.error
+
+
+def test_px4_arms_and_starts_the_mission():
+    h = Harness(autopilot="px4")
+    h.heartbeat()
+    h.advance(0.1)
+    assert h.commands() == [flight.MAV_CMD_COMPONENT_ARM_DISARM]
+    h.ack(flight.MAV_CMD_COMPONENT_ARM_DISARM)
+    assert h.commands()[-1] == flight.MAV_CMD_MISSION_START
+    h.ack(flight.MAV_CMD_MISSION_START)
+    assert h.fl.state == "flying"
+
+
+def test_unanswered_command_is_sent_again():
+    h = Harness(command_timeout_s=1.5)
+    h.heartbeat()
+    h.advance(0.1)
+    h.ack(flight.MAV_CMD_DO_SET_MODE)
+    h.custom_mode = flight.COPTER_MODE_GUIDED
+    h.ack(flight.MAV_CMD_COMPONENT_ARM_DISARM)
+    n = len(h.commands(flight.MAV_CMD_NAV_TAKEOFF))
+    h.advance(2.0)
+    assert len(h.commands(flight.MAV_CMD_NAV_TAKEOFF)) == n + 1

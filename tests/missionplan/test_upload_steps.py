@@ -1,0 +1,106 @@
+"""The upload job and the heartbeat wait as step machines on a fake clock (no sockets)."""
+
+from missionplan.mission import build_mission
+from missionplan.types import VehiclePose
+from missionplan.upload import HeartbeatWait, TransferSettings, UploadJob
+
+POSE = VehiclePose(name="uav1", sysid=3, sensor_kind="camera", cluster=0, x_enu_m=0.0, y_enu_m=0.0,
+                   heading_enu_rad=0.0, lat_deg=33.66, lon_deg=-117.85, alt_m=30.0, yaw_deg=90.0,
+                   gimbal_pitch_deg=-40.0, cost=1.0)
+HB_ARDUPILOT = {"autopilot": 3, "type": 2, "base_mode": 0, "custom_mode": 0}
+HB_PX4 = {"autopilot": 12, "type": 2, "base_mode": 0, "custom_mode": 0}
+HB_GCS = {"autopilot": 8, "type": 6, "base_mode": 0, "custom_mode": 0}
+
+
+class Clock:
+    t = 50.0
+
+    def __call__(self):
+        return self.t
+
+
+def _job(autopilot="ardupilot", **kw):
+    clock, sent = Clock(), []
+    m = build_mission(POSE, autopilot=autopilot, home_lat_deg=33.659, home_lon_deg=-117.849)
+    job = UploadJob(m, now=clock, send=lambda n, f: sent.append((n, f)), connection="udpout:127.0.0.1:1",
+                    settings=TransferSettings(), **kw)
+    return job, clock, sent, m
+
+
+def test_heartbeat_timeout_on_the_fake_clock_names_the_vehicle_and_the_signing_problem():
+    job, clock, sent, _ = _job(heartbeat_timeout_s=10.0,
+                               why_silent=lambda s: "its heartbeats arrive unsigned and are refused")
+    clock.t += 9.9
+    job.tick()
+    assert not job.done
+    job.handle("HEARTBEAT", HB_GCS)          # another ground station: not the vehicle
+    clock.t += 0.2
+    job.tick()
+    assert job.done and not job.result.ok and not sent
+    assert job.result.error == ("no heartbeat from sysid 3 on udpout:127.0.0.1:1 within 10 s: its "
+                                "heartbeats arrive unsigned and are refused")
+
+
+def test_profile_mismatch_is_refused_before_anything_is_sent():
+    job, clock, sent, _ = _job(autopilot="ardupilot")
+    job.handle("HEARTBEAT", HB_PX4)
+    assert job.done and not job.result.ok and "use --autopilot px4" in job.result.error and not sent
+
+
+def test_full_upload_and_verify_on_the_fake_clock():
+    job, clock, sent, m = _job()
+    job.handle("HEARTBEAT", HB_ARDUPILOT)
+    assert sent[-1][0] == "MISSION_COUNT" and sent[-1][1]["count"] == len(m.items)
+    for it in m.items:
+        job.handle("MISSION_REQUEST", {"seq": it.seq, "target_system": 255, "target_component": 190,
+                                       "mission_type": 0})
+        assert sent[-1][0] == "MISSION_ITEM_INT" and sent[-1][1]["seq"] == it.seq
+    job.handle("MISSION_ACK", {"type": 0, "target_system": 255, "target_component": 190, "mission_type": 0})
+    assert sent[-1][0] == "MISSION_REQUEST_LIST"                 # read-back
+    job.handle("MISSION_COUNT", {"count": len(m.items), "target_system": 255, "target_component": 190,
+                                 "mission_type": 0})
+    for it in m.items:
+        assert sent[-1][0] == "MISSION_REQUEST_INT" and sent[-1][1]["seq"] == it.seq
+        f = {k: getattr(it, k) for k in ("seq", "frame", "command", "current", "autocontinue", "param1",
+                                         "param2", "param3", "param4", "x", "y", "z", "mission_type")}
+        job.handle("MISSION_ITEM_INT", {**f, "target_system": 255, "target_component": 190})
+    assert job.done and job.result.ok and job.result.verified, job.result
+
+
+def test_timeouts_and_retries_run_on_the_fake_clock():
+    job, clock, sent, _ = _job()
+    job.handle("HEARTBEAT", HB_ARDUPILOT)
+    n_counts = 0
+    for _ in range(200):                     # the vehicle never answers
+        clock.t += 0.5
+        job.tick()
+        n_counts = sum(1 for n, _ in sent if n == "MISSION_COUNT")
+        if job.done:
+            break
+    assert job.done and not job.result.ok
+    s = TransferSettings()
+    assert n_counts == s.attempts * (s.retries + 1)              # every resend, every attempt
+    assert job.result.elapsed_s < 3 * 6 * 1.5 + 2
+
+
+def test_interrupt_says_what_the_vehicle_is_left_with():
+    job, clock, sent, _ = _job()
+    job.interrupt()
+    assert "mission is unchanged" in job.result.error
+
+    job, clock, sent, m = _job()
+    job.handle("HEARTBEAT", HB_ARDUPILOT)
+    job.handle("MISSION_REQUEST", {"seq": 0, "target_system": 255, "target_component": 190, "mission_type": 0})
+    job.interrupt()
+    assert "may now be partial" in job.result.error and not job.result.ok
+
+
+def test_heartbeat_waits_are_independent():
+    clock = Clock()
+    a = HeartbeatWait(1, now=clock, timeout_s=2.0, connection="c")
+    b = HeartbeatWait(2, now=clock, timeout_s=2.0, connection="c")
+    a.handle("HEARTBEAT", HB_PX4)
+    assert a.done and a.autopilot == "px4" and not b.done
+    clock.t += 2.5
+    b.tick()
+    assert b.done and b.autopilot is None and b.error == "no heartbeat from sysid 2 on c within 2 s"

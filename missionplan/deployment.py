@@ -41,7 +41,10 @@ def coverage(targets: LocalTargets, sensors, poses: list[tuple[float, float, flo
 
 
 def deploy(fleet: FleetSpec, targets: LocalTargets, matrix: MatchMatrix, assignment: Assignment,
-           *, home_lat_deg: float, home_lon_deg: float) -> Deployment:
+           *, home_lat_deg: float, home_lon_deg: float,
+           poses_enu: dict[int, tuple[float, float, float]] | None = None) -> Deployment:
+    """A pose per assigned vehicle: its match's (the earth-mover pose), or ``poses_enu[i]``
+    ((x_enu_m, y_enu_m, heading_enu_rad), e.g. from the detections objective) when given."""
     origin: GeoOrigin = targets.origin
     poses: list[VehiclePose] = []
     used_sensors, used_poses = [], []
@@ -50,8 +53,12 @@ def deploy(fleet: FleetSpec, targets: LocalTargets, matrix: MatchMatrix, assignm
             continue
         j = assignment.cluster_of[i]
         match = matrix.matches[i][j]
-        x, y = (float(v) for v in match.translation_enu_m)
-        heading = float(np.arctan2(np.sin(match.heading_enu_rad), np.cos(match.heading_enu_rad)))
+        if poses_enu is not None and i in poses_enu:
+            x, y, heading = (float(v) for v in poses_enu[i])
+        else:
+            x, y = (float(v) for v in match.translation_enu_m)
+            heading = float(match.heading_enu_rad)
+        heading = float(np.arctan2(np.sin(heading), np.cos(heading)))
         lat, lon = geo.from_enu_ground(origin, [[x, y]])
         poses.append(VehiclePose(
             name=vehicle.name, sysid=vehicle.sysid, sensor_kind=vehicle.sensor.kind, cluster=j,
@@ -66,3 +73,43 @@ def deploy(fleet: FleetSpec, targets: LocalTargets, matrix: MatchMatrix, assignm
     return Deployment(origin=origin, home_lat_deg=home_lat_deg, home_lon_deg=home_lon_deg,
                       poses=tuple(poses), idle=idle, coverage_fraction=frac,
                       expected_detections=expected, total_cost=assignment.total_cost)
+
+
+def vehicle_coverage(fleet: FleetSpec, targets: LocalTargets, deployment: Deployment,
+                     clusters_labels: np.ndarray | None = None, k: int | None = None) -> dict:
+    """Per deployed vehicle and fleet-wide: expected detections (plain and weighted), the
+    fraction of targets inside the footprint, and what the fleet loses without the vehicle.
+
+    Returns ``{"vehicles": {name: {...}}, "fleet": {...}}``; with ``clusters_labels`` the
+    fleet entry also lists, per cluster, its weighted expected detections.
+    """
+    by_name = {v.name: v for v in fleet.vehicles}
+    m = len(targets)
+    w = np.asarray(targets.weight, dtype=float)
+    p = np.zeros((len(deployment.poses), m))
+    inside = np.zeros((len(deployment.poses), m), dtype=bool)
+    for r, pose in enumerate(deployment.poses):
+        sensor = by_name[pose.name].sensor
+        body = enu_to_body(targets.xy_enu_m, pose.heading_enu_rad, (pose.x_enu_m, pose.y_enu_m))
+        inside[r] = sensor.contains(body)
+        p[r] = np.clip(sensor.qos(body), 0.0, 1.0)
+    miss = np.prod(1.0 - p, axis=0) if len(p) else np.ones(m)
+    fleet_p = 1.0 - miss
+    vehicles = {}
+    for r, pose in enumerate(deployment.poses):
+        without = 1.0 - np.prod(np.delete(1.0 - p, r, axis=0), axis=0) if len(p) > 1 else np.zeros(m)
+        vehicles[pose.name] = {
+            "expected_detections": float(p[r].sum()),
+            "weighted_expected_detections": float(w @ p[r]),
+            "fraction_inside": float(inside[r].mean()) if m else 0.0,
+            "marginal_detections": float(w @ (fleet_p - without)),
+        }
+    fleet_entry = {
+        "expected_detections": float(fleet_p.sum()),
+        "weighted_expected_detections": float(w @ fleet_p),
+        "fraction_inside": float(inside.any(axis=0).mean()) if m else 0.0,
+    }
+    if clusters_labels is not None and k is not None:
+        fleet_entry["weighted_expected_detections_by_cluster"] = [
+            float(x) for x in np.bincount(clusters_labels, weights=w * fleet_p, minlength=k)]
+    return {"vehicles": vehicles, "fleet": fleet_entry}

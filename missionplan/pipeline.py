@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from . import __version__, geo
-from .errors import InfeasibleError
+from .errors import InfeasibleError, InputError
 from .types import (Assignment, Clusters, Deployment, FleetSpec, GeoOrigin, LocalTargets,
                     MatchMatrix, Targets)
 
@@ -35,6 +35,9 @@ class PlanResult:
     matcher: str
     timings_s: dict[str, float] = field(default_factory=dict)
     plan: dict[str, Any] = field(default_factory=dict)
+    objective: str = "emd"                 # 'detections' | 'emd' (see missionplan.objective)
+    detections: Any = None                 # objective.DetectionResult with 'detections'
+    swarm: Any = None                      # swarm.SwarmReport of the match stage
 
 
 def localise(targets: Targets, fleet: FleetSpec) -> tuple[LocalTargets, float, float]:
@@ -59,12 +62,20 @@ def localise(targets: Targets, fleet: FleetSpec) -> tuple[LocalTargets, float, f
 
 
 def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | None = None,
-         matcher: str = "auto", workers: int | None = None) -> PlanResult:
+         matcher: str = "auto", workers: int | None = None,
+         objective: str = "detections", dask: str | None = None) -> PlanResult:
+    """Plan a deployment. ``objective``: 'detections' (maximise the fleet's expected
+    detections, starting from the earth-mover poses) or 'emd' (the paper's: assignment on
+    the earth-mover costs, poses from the matches)."""
     from .assignment import assign
     from .clustering import cluster_targets
     from .deployment import deploy
     from .matching import match_matrix
 
+    from .objective import OBJECTIVES
+
+    if objective not in OBJECTIVES:
+        raise InputError(f"objective '{objective}' is unknown; choose one of {', '.join(OBJECTIVES)}")
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     n = len(fleet.vehicles)
@@ -82,22 +93,36 @@ def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | N
     timings["cluster"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    members = [cl.members(j) for j in range(cl.k)]
+    # Members of every cluster in ascending target order (as cl.members(j)), in one pass.
+    order = np.argsort(cl.labels, kind="stable")
+    bounds = np.concatenate(([0], np.cumsum(np.bincount(cl.labels, minlength=cl.k))))
+    members = [order[bounds[j]:bounds[j + 1]] for j in range(cl.k)]
     clusters_xy = [local.xy_enu_m[idx] for idx in members]
     weights_equal = bool(np.all(local.weight == local.weight[0]))
     clusters_w = None if weights_equal else [local.weight[idx] for idx in members]
-    samplers = [v.sensor.sample for v in fleet.vehicles]
-    matrix = match_matrix(samplers, clusters_xy, clusters_w, method=matcher, seed=seed, workers=workers)
+    # One match per distinct sensor model and cluster, screened at swarm scale, on the local
+    # pool or a Dask cluster (``dask``); a fleet without duplicates gets match_matrix's matrix.
+    from .swarm import match_fleet
+
+    matrix, swarm_report = match_fleet([v.sensor for v in fleet.vehicles], clusters_xy, clusters_w,
+                                       method=matcher, seed=seed, workers=workers, dask=dask)
     timings["match"] = time.perf_counter() - t
 
     t = time.perf_counter()
     assignment = assign(matrix.costs)
-    deployment = deploy(fleet, local, matrix, assignment, home_lat_deg=home_lat, home_lon_deg=home_lon)
+    poses_enu, detections = None, None
+    if objective == "detections":
+        from .objective import detections_assignment
+
+        assignment, poses_enu, detections = detections_assignment(
+            [v.sensor for v in fleet.vehicles], local, cl, matrix, assignment)
+    deployment = deploy(fleet, local, matrix, assignment, home_lat_deg=home_lat, home_lon_deg=home_lon,
+                        poses_enu=poses_enu)
     timings["assign_deploy"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0
     result = PlanResult(targets=targets, local=local, fleet=fleet, clusters=cl, matrix=matrix,
                         assignment=assignment, deployment=deployment, seed=seed, matcher=matcher,
-                        timings_s=timings)
+                        timings_s=timings, objective=objective, detections=detections, swarm=swarm_report)
     result.plan = plan_dict(result, clusters_requested=clusters)
     return result
 
@@ -123,11 +148,15 @@ def plan_dict(result: PlanResult, *, clusters_requested: int | None) -> dict[str
     c_lat, c_lon = geo.from_enu_ground(result.local.origin, cl.centers_enu_m)
     sizes = np.bincount(cl.labels, minlength=cl.k)
     index_of = {v.name: i for i, v in enumerate(result.fleet.vehicles)}
+    from .deployment import vehicle_coverage
+
+    stats = vehicle_coverage(result.fleet, result.local, d, cl.labels, cl.k)
     vehicles = []
     for pose in d.poses:
         i = index_of[pose.name]
         m = result.matrix.matches[i][pose.cluster]
         entry = pose_to_dict(pose)
+        entry["coverage"] = stats["vehicles"][pose.name]
         entry["match"] = {"method": m.method, "iterations": m.iterations, "converged": m.converged,
                           "starts": m.starts, "n_samples": m.n_samples, "n_targets": m.n_targets}
         entry["sensor"] = result.fleet.vehicles[i].sensor.describe()
@@ -145,6 +174,7 @@ def plan_dict(result: PlanResult, *, clusters_requested: int | None) -> dict[str
             "seed": result.seed,
             "clusters_requested": clusters_requested,
             "matcher": result.matcher,
+            "objective": result.objective,
         },
         "origin": {"lat_deg": d.origin.lat_deg, "lon_deg": d.origin.lon_deg, "alt_m": d.origin.alt_m},
         "home": {"lat_deg": d.home_lat_deg, "lon_deg": d.home_lon_deg},
@@ -161,7 +191,11 @@ def plan_dict(result: PlanResult, *, clusters_requested: int | None) -> dict[str
         "vehicles": vehicles,
         "idle": list(d.idle),
         "coverage": {"targets": len(result.targets), "fraction_inside": d.coverage_fraction,
-                     "expected_detections": d.expected_detections},
+                     "expected_detections": d.expected_detections,
+                     "weighted_expected_detections": stats["fleet"]["weighted_expected_detections"],
+                     "weighted_expected_detections_by_cluster":
+                         stats["fleet"]["weighted_expected_detections_by_cluster"],
+                     "clusters_without_drone": list(result.assignment.uncovered)},
         "total_cost": d.total_cost,
         "timings_s": {k: round(v, 4) for k, v in result.timings_s.items()},
     }
@@ -320,3 +354,32 @@ def write_outputs(result: PlanResult, out_dir: str | Path, *, missions=None, pic
         raise InputError(f"{exc.filename or out}: cannot write the plan: {exc.strerror or exc}") from exc
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def summary_lines(result: PlanResult) -> list[str]:
+    """The console summary of a plan: one line per vehicle (cluster, position, yaw, C* of its
+    cluster, expected detections), idle vehicles, clusters without a drone, fleet coverage."""
+    dep = result.deployment
+    cov = result.plan.get("coverage", {})
+    by_name = {v["name"]: v for v in result.plan.get("vehicles", [])}
+    sizes = np.bincount(result.clusters.labels, minlength=result.clusters.k)
+    out = [f"planned {len(dep.poses)} vehicle(s) over {len(result.targets)} targets in K = "
+           f"{result.clusters.k} clusters, objective {result.objective} "
+           f"({result.timings_s.get('total', 0.0):.2f} s)"]
+    for p in dep.poses:
+        vc = by_name.get(p.name, {}).get("coverage", {})
+        out.append(f"  {p.name} sysid {p.sysid}: cluster {p.cluster}, {p.lat_deg:.7f} {p.lon_deg:.7f}, "
+                   f"alt {p.alt_m:g} m, yaw {p.yaw_deg:.1f} deg, cost {p.cost:.4g} m2, "
+                   f"{vc.get('expected_detections', float('nan')):.1f} expected detections "
+                   f"({100 * vc.get('fraction_inside', float('nan')):.1f}% of targets inside)")
+    for name in dep.idle:
+        out.append(f"  {name}: idle (more vehicles than clusters)")
+    for j in result.assignment.uncovered:
+        out.append(f"  cluster {j} ({int(sizes[j])} targets): no drone")
+    line = (f"coverage: {100 * dep.coverage_fraction:.1f}% of targets inside a footprint, "
+            f"{dep.expected_detections:.1f} expected detections")
+    weighted = cov.get("weighted_expected_detections")
+    if weighted is not None and bool(np.any(result.local.weight != 1.0)):
+        line += f" ({weighted:.1f} weighted)"
+    out.append(line)
+    return out

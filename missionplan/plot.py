@@ -27,6 +27,7 @@ def render_plan(result, path: str | Path, *, max_samples: int = 400) -> Path:
         ax.scatter(pts[:, 0], pts[:, 1], s=6, color=cmap(j % cmap.N), alpha=0.75, linewidths=0,
                    label=f"cluster {j} ({len(pts)})" if result.clusters.k <= 12 else None)
     index_of = {v.name: i for i, v in enumerate(result.fleet.vehicles)}
+    per_vehicle = {v["name"]: v.get("coverage", {}) for v in result.plan.get("vehicles", [])}
     span = float(np.ptp(xy, axis=0).max()) if len(xy) > 1 else 100.0
     for pose in result.deployment.poses:
         i = index_of[pose.name]
@@ -42,12 +43,17 @@ def render_plan(result, path: str | Path, *, max_samples: int = 400) -> Path:
         arrow = 0.06 * span
         ax.annotate("", xy=(d[0] + arrow * np.cos(heading), d[1] + arrow * np.sin(heading)), xytext=d,
                     arrowprops={"arrowstyle": "->", "color": "red", "linewidth": 1.6})
-        ax.text(d[0], d[1], f"  {pose.name} ({pose.alt_m:g} m, {pose.yaw_deg:.0f}°)", fontsize=8,
-                color="darkred", va="bottom")
+        det = per_vehicle.get(pose.name, {}).get("expected_detections")
+        label = f"  {pose.name} ({pose.alt_m:g} m, {pose.yaw_deg:.0f}°"
+        label += f", E[det] {det:.0f})" if det is not None else ")"
+        ax.text(d[0], d[1], label, fontsize=8, color="darkred", va="bottom")
     d = result.deployment
-    ax.set_title(f"{len(xy)} targets, K = {result.clusters.k}, {len(d.poses)} vehicles — "
-                 f"{100 * d.coverage_fraction:.1f}% inside a footprint, "
-                 f"{d.expected_detections:.0f} expected detections", fontsize=10)
+    title = (f"{len(xy)} targets, K = {result.clusters.k}, {len(d.poses)} vehicles, objective "
+             f"{getattr(result, 'objective', 'emd')} — {100 * d.coverage_fraction:.1f}% inside a "
+             f"footprint, {d.expected_detections:.0f} expected detections")
+    if result.assignment.uncovered:
+        title += "\nno drone on cluster " + ", ".join(str(j) for j in result.assignment.uncovered)
+    ax.set_title(title, fontsize=10)
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     ax.set_aspect("equal", adjustable="datalim")

@@ -90,7 +90,7 @@ def _fmt_fields(name: str, fields: dict[str, Any]) -> str:
     return text if len(text) <= 160 else text[:159] + "…"
 
 
-def _plan_lines(plan: dict[str, Any]) -> list[str]:
+def _plan_lines(plan: dict[str, Any], sysid: int | None = None) -> list[str]:
     lines = []
     vehicles = plan.get("vehicles") if isinstance(plan.get("vehicles"), list) else []
     idle = plan.get("idle") if isinstance(plan.get("idle"), list) else []
@@ -106,7 +106,7 @@ def _plan_lines(plan: dict[str, Any]) -> list[str]:
         head += f", {100.0 * frac:.1f} % of targets inside a footprint"
     lines.append(head)
     for v in vehicles:
-        if not isinstance(v, dict):
+        if not isinstance(v, dict) or (sysid is not None and v.get("sysid") != sysid):
             continue
         try:
             lines.append(f"  {v.get('name', '?')} (sysid {v.get('sysid', '?')}): cluster {v.get('cluster', '?')}, "
@@ -159,12 +159,34 @@ def _inputs_text(inputs: dict[str, Any]) -> str:
     return ", ".join(parts) if parts else json.dumps(inputs)[:160]
 
 
+# --------------------------------------------------------------------------- vehicles
+
+
+def vehicle_sysids(log: Log) -> list[int]:
+    """The vehicles a log has anything of (traffic, mission, events), by sysid."""
+    return sorted(set(log.sysids()) | {m.sysid for m in log.missions()})
+
+
+def check_vehicle(log: Log, sysid: int | None) -> None:
+    """InputError (one line) unless ``sysid`` is None or a vehicle of the log."""
+    if sysid is None:
+        return
+    known = [s for s in vehicle_sysids(log) if s != 0]
+    if int(sysid) not in known:
+        have = ", ".join(map(str, known)) if known else "none"
+        raise InputError(f"{log.path}: no vehicle with sysid {sysid} in this log "
+                         f"(vehicles recorded: {have})")
+
+
 # --------------------------------------------------------------------------- summary
 
 
-def summary(path: str | Path, *, log: Log | None = None) -> str:
-    """A timeline of the run: when, what, and per vehicle frames tx/rx, ACKs and upload result."""
+def summary(path: str | Path, *, sysid: int | None = None, log: Log | None = None) -> str:
+    """A timeline of the run: when, what, and per vehicle frames tx/rx, ACKs and upload result.
+    With ``sysid``, only that vehicle's plan line, row and flight result (InputError if the log
+    has no such vehicle)."""
     log = log or read_log(path)
+    check_vehicle(log, sysid)
     lines = []
     state = "complete" if log.complete else "truncated"
     lines.append(f"log: {log.path} ({state}, {_size(log.file_bytes)}, {log.message_count} messages, "
@@ -184,11 +206,11 @@ def summary(path: str | Path, *, log: Log | None = None) -> str:
         lines.append("inputs: " + _inputs_text(inputs))
     plan = log.plan
     if plan:
-        lines.extend(_plan_lines(plan))
+        lines.extend(_plan_lines(plan, sysid))
 
     missions = {m.sysid: m for m in log.missions()}
-    frames = log.frames()
-    sysids = sorted(set(log.sysids()) | set(missions))
+    frames = log.frames(sysid=sysid)
+    sysids = vehicle_sysids(log) if sysid is None else [sysid]
     if sysids:
         lines.append("")
         lines.append(f"{'sysid':>5}  {'vehicle':<12} {'items':>5} {'tx':>5} {'rx':>5}  {'first':>8} "
@@ -244,6 +266,7 @@ def summary(path: str | Path, *, log: Log | None = None) -> str:
 def messages(path: str | Path, sysid: int | None = None, *, log: Log | None = None) -> Iterator[str]:
     """One line per recorded frame: time since start, direction, sysid, message, key fields."""
     log = log or read_log(path)
+    check_vehicle(log, sysid)
     frames = log.frames(sysid=sysid)
     t0 = log.start_ns or (frames[0].log_time_ns if frames else 0)
     for f in frames:
@@ -255,10 +278,18 @@ def messages(path: str | Path, sysid: int | None = None, *, log: Log | None = No
 # --------------------------------------------------------------------------- export
 
 
-def export(path: str | Path, out_dir: str | Path, *, log: Log | None = None) -> list[Path]:
-    """Write the recorded missions (.waypoints and .plan per vehicle) and plan.json to out_dir."""
+def export(path: str | Path, out_dir: str | Path, *, sysid: int | None = None,
+           log: Log | None = None) -> list[Path]:
+    """Write the recorded missions (.waypoints and .plan per vehicle) and plan.json to out_dir.
+    With ``sysid``, only that vehicle's mission files: plan.json is the whole fleet's plan (an
+    upload of it would reach every vehicle), so it is not written then."""
     log = log or read_log(path)
+    check_vehicle(log, sysid)
     missions = log.missions()
+    if sysid is not None:
+        missions = [m for m in missions if m.sysid == sysid]
+        if not missions:
+            raise InputError(f"{log.path}: no mission recorded for sysid {sysid} (nothing to export)")
     if not missions:
         raise LogFormatError(f"{log.path}: no missions recorded (nothing to export)")
     out = Path(out_dir)
@@ -266,19 +297,16 @@ def export(path: str | Path, out_dir: str | Path, *, log: Log | None = None) -> 
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"{out}: cannot create folder: {exc.strerror or exc}") from exc
+    from .files import write_atomic
     from .missionfiles import write_exports
+    from .planfile import dumps
 
     written = [Path(p) for p in (write_exports(missions, out) or [])]
     plan = log.plan
-    if plan is not None:
+    if plan is not None and sysid is None:
         target = out / "plan.json"
         try:
-            from .planfile import dumps
-        except ImportError:   # pragma: no cover - planfile is part of the package
-            def dumps(obj):
-                return json.dumps(obj, indent=2) + "\n"
-        try:
-            target.write_text(dumps(plan), encoding="utf-8")
+            write_atomic(target, dumps(plan))
         except OSError as exc:
             raise InputError(f"{target}: cannot write: {exc.strerror or exc}") from exc
         written.append(target)
@@ -361,6 +389,7 @@ def send_to(path: str | Path, connection: str, *, speed: float = 1.0, sysid: int
     if not speed > 0 or math.isnan(speed):
         raise InputError(f"speed {speed!r}: must be > 0")
     log = log or read_log(path)
+    check_vehicle(log, sysid)
     frames = _select(log, sysid, direction)
     if not frames:
         return 0
@@ -385,13 +414,9 @@ def send_to(path: str | Path, connection: str, *, speed: float = 1.0, sysid: int
 # --------------------------------------------------------------------------- reupload
 
 
-def reupload(path: str | Path, connections: Any, *, log: Log | None = None, sysids: Iterable[int] | None = None,
-             **kw: Any):
-    """Upload the recorded missions again through :func:`missionplan.upload.upload_fleet`.
-
-    ``connections`` and ``**kw`` are passed on unchanged (a recorder as ``sink=`` records the
-    new upload). ``sysids`` picks some of the recorded vehicles."""
-    log = log or read_log(path)
+def recorded_missions(log: Log, sysids: Iterable[int] | None = None) -> list:
+    """The log's missions (of ``sysids`` only, when given) for a re-upload; InputError for a
+    sysid without one, LogFormatError when there are none."""
     missions = log.missions()
     if sysids is not None:
         wanted = set(int(s) for s in sysids)
@@ -401,6 +426,17 @@ def reupload(path: str | Path, connections: Any, *, log: Log | None = None, sysi
         missions = [m for m in missions if m.sysid in wanted]
     if not missions:
         raise LogFormatError(f"{log.path}: no missions recorded (nothing to upload)")
+    return missions
+
+
+def reupload(path: str | Path, connections: Any, *, log: Log | None = None, sysids: Iterable[int] | None = None,
+             **kw: Any):
+    """Upload the recorded missions again through :func:`missionplan.upload.upload_fleet`.
+
+    ``connections`` and ``**kw`` are passed on unchanged (a recorder as ``sink=`` records the
+    new upload). ``sysids`` picks some of the recorded vehicles."""
+    log = log or read_log(path)
+    missions = recorded_missions(log, sysids)
     from .upload import upload_fleet
 
     sink = kw.get("sink")
@@ -411,4 +447,5 @@ def reupload(path: str | Path, connections: Any, *, log: Log | None = None, sysi
     return upload_fleet(missions, connections, **kw)
 
 
-__all__ = ["export", "messages", "reupload", "send_to", "summary"]
+__all__ = ["check_vehicle", "export", "messages", "recorded_missions", "reupload", "send_to", "summary",
+           "vehicle_sysids"]

@@ -343,3 +343,71 @@ def test_send_to_rejects_bad_arguments(fleet_log):
     probe.close()
     with pytest.raises(LinkError, match="no peer"):
         replay.send_to(path, f"udpin:127.0.0.1:{port}", peer_timeout_s=0.2)
+
+
+# --------------------------------------------------------------------------- CLI options
+
+
+def _replay_cli(capsys, *args) -> tuple[int, str, str]:
+    from missionplan.cli import main
+
+    code = main(["replay", *map(str, args)])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _one_error_line(err: str, *expect: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("missionplan: error: "), err
+    for text in expect:
+        assert text in lines[0], lines[0]
+    return lines[0]
+
+
+def test_an_unknown_vehicle_is_reported_in_every_mode(fleet_log, tmp_path, capsys):
+    path, _, _ = fleet_log
+    for mode in ([], ["--messages"], ["--export", tmp_path / "out"], ["--to", "udpout:127.0.0.1:9"],
+                 ["--reupload", "udpout:127.0.0.1:9", "--no-log"]):
+        code, out, err = _replay_cli(capsys, path, "--vehicle", 9, *mode)
+        assert code == 2, (mode, out, err)
+        _one_error_line(err, str(path), "no vehicle with sysid 9", "vehicles recorded: 1, 2")
+        assert out == ""
+    assert not (tmp_path / "out").exists()
+
+
+def test_vehicle_narrows_the_summary(fleet_log, capsys):
+    path, _, _ = fleet_log
+    code, out, _ = _replay_cli(capsys, path, "--vehicle", 2)
+    assert code == 0
+    rows = [line.split()[0] for line in out.splitlines() if line.strip() and line.split()[0].isdigit()]
+    assert rows == ["2"]
+    assert "  uav2 (sysid 2)" in out and "uav1" not in out
+    code, out, _ = _replay_cli(capsys, path)
+    rows = [line.split()[0] for line in out.splitlines() if line.strip() and line.split()[0].isdigit()]
+    assert rows == ["1", "2"]
+
+
+def test_vehicle_narrows_the_export_and_leaves_out_the_fleet_plan(fleet_log, tmp_path, capsys):
+    path, missions, _ = fleet_log
+    code, out, _ = _replay_cli(capsys, path, "--export", tmp_path / "one", "--vehicle", 2)
+    assert code == 0 and "sysid 2 only" in out
+    assert sorted(p.name for p in (tmp_path / "one").iterdir()) == ["uav2.plan", "uav2.waypoints"]
+    written = replay.export(path, tmp_path / "all")
+    assert (tmp_path / "one" / "uav2.waypoints").read_bytes() == (tmp_path / "all" / "uav2.waypoints").read_bytes()
+    assert len(written) == 5
+
+
+def test_options_of_another_mode_are_refused_before_any_work(fleet_log, tmp_path, capsys):
+    path, _, _ = fleet_log
+    cases = [
+        ([path, "--speed", 4], "--speed applies only to --to"),
+        ([path, "--export", tmp_path / "out", "--speed", 2], "--speed applies only to --to"),
+        ([path, "--messages", "--speed", 2], "--speed applies only to --to"),
+        ([path, "--log", tmp_path / "new.mcap"], "--log and --no-log apply only to --reupload"),
+        ([path, "--export", tmp_path / "out", "--no-log"], "apply only to --reupload"),
+    ]
+    for args, expect in cases:
+        code, out, err = _replay_cli(capsys, *args)
+        assert code == 2, (args, out, err)
+        _one_error_line(err, expect)
+    assert not (tmp_path / "out").exists() and not (tmp_path / "new.mcap").exists()

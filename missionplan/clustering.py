@@ -118,7 +118,8 @@ LARGE_WORK = 10_000_000
 SEARCH_SAMPLE_MIN = 20_000
 SEARCH_SAMPLE_PER_K = 50
 INIT_SAMPLE_PER_K = 10            # k-means++ runs on this many subsample points per cluster
-SILHOUETTE_ROWS = 10_000          # points of the subsample whose silhouette is averaged
+SILHOUETTE_ROWS_MIN = 2000        # points of the subsample whose silhouette is averaged ...
+SILHOUETTE_ROWS_PER_K = 10        # ... or this many per cluster, whichever is more
 SILHOUETTE_NEIGHBOURS = 8         # nearest other clusters tried first for b(i)
 SEARCH_MAX_ITER = 30
 FULL_MAX_ITER = 25
@@ -261,7 +262,8 @@ def _cluster_large(targets: LocalTargets, *, n_vehicles: int, k: int | None, k_m
     with threadpool_limits(1):
         seeds, _ = kmeans_plusplus(sxy[init_idx], k_hi, sample_weight=sw[init_idx],
                                    random_state=int(rng.integers(2**31 - 1)))
-    rows = np.sort(rng.choice(size, min(size, SILHOUETTE_ROWS), replace=False))
+    rows = np.sort(rng.choice(size, min(size, max(SILHOUETTE_ROWS_MIN, SILHOUETTE_ROWS_PER_K * k_hi)),
+                              replace=False))
     sil = _NeighbourSilhouette(sxy, rows)
     scores: dict[int, float] = {}
     best = None

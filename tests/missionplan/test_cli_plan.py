@@ -162,7 +162,7 @@ def test_bad_targets_exit_2_no_output(tmp_path, content, expect):
     assert r.stderr.startswith("missionplan: error: ") and expect in r.stderr
     assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr
     assert not (tmp_path / "out").exists()
-    assert not list(tmp_path.glob(".out.*"))
+    assert not list(tmp_path.glob(".out.*")) and not list(tmp_path.glob(".missionplan-*"))
 
 
 def test_bad_fleet_exit_2(tmp_path):
@@ -308,3 +308,21 @@ def test_a_manifest_never_removes_what_a_plan_cannot_have_written(tmp_path):
     written = write_outputs(result, out, missions=missions, picture=False)
     assert written.removed == []
     assert (out / "thesis.docx").exists() and (out / ".hidden.plan").exists() and (tmp_path / "outside.plan").exists()
+
+
+def test_a_failed_replan_leaves_the_previous_plan_as_it_was(tmp_path):
+    import dataclasses
+
+    from missionplan.errors import InputError
+    from missionplan.pipeline import write_outputs
+
+    out = tmp_path / "plans"
+    first, first_missions = _small_plan(tmp_path, ["ear1", "ear2"])
+    write_outputs(first, out, missions=first_missions, picture=False)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    second, second_missions = _small_plan(tmp_path, ["cam1", "cam2"])
+    bad = [second_missions[0], dataclasses.replace(second_missions[1], vehicle="../evil")]
+    with pytest.raises(InputError, match="cannot be used as a file name"):
+        write_outputs(second, out, missions=bad, picture=False)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert not list(tmp_path.rglob(".missionplan-*.tmp"))

@@ -74,6 +74,10 @@ def parse_targets(text: str, source: str = "<targets>", sha256: str = "") -> Tar
             col = header[idx]
             raw = row[idx].strip()
             try:
+                # float() also takes Python literal syntax ('1_0' is 10) and non-ASCII digits
+                # ('١٢'); a CSV number is plain ASCII (nan and inf are refused below)
+                if not raw.isascii() or "_" in raw:
+                    raise ValueError(raw)
                 value = float(raw)
             except ValueError:
                 raise TargetsError(source, f"'{raw}' is not a number", row=rownum, column=col) from None

@@ -12,6 +12,12 @@ def test_column_names_any_case_and_weight_id():
     assert np.allclose(t.weight, [2, 0.5])
 
 
+def test_plain_number_forms_are_read():
+    t = parse_targets("lat,lon,weight\n+1.5,-2.,1e1\n.5, 2E-1 ,3\n", "x.csv")
+    assert t.lat_deg.tolist() == [1.5, 0.5] and t.lon_deg.tolist() == [-2.0, 0.2]
+    assert t.weight.tolist() == [10.0, 3.0]
+
+
 def test_defaults_and_blank_lines():
     t = parse_targets("lat,lon\n1,2\n\n3,4\n", "x.csv")
     assert t.ids == ("1", "2") and np.allclose(t.weight, 1.0)
@@ -32,6 +38,14 @@ def test_semicolon_and_bom(tmp_path):
     ("lat,lon\n1,abc\n", "row 2, column 'lon': 'abc' is not a number"),
     ("lat,lon\n1,2\nnan,2\n", "row 3, column 'lat': 'nan' is not a finite number"),
     ("lat,lon\n1,inf\n", "row 2, column 'lon': 'inf' is not a finite"),
+    # float() accepts these, a CSV number is plain: Python literal syntax, other scripts' digits
+    ("lat,lon,weight\n1,2,1_0\n", "row 2, column 'weight': '1_0' is not a number"),
+    ("lat,lon\n1_5.5,2\n", "row 2, column 'lat': '1_5.5' is not a number"),
+    ("lat,lon\n1,\u0661\u0662\n", "row 2, column 'lon': '\u0661\u0662' is not a number"),
+    ("lat,lon\n\uff11,2\n", "row 2, column 'lat': '\uff11' is not a number"),
+    ("lat,lon,weight\n1,2,0x10\n", "row 2, column 'weight': '0x10' is not a number"),
+    ("lat,lon,weight\n1,2,Infinity\n", "row 2, column 'weight': 'Infinity' is not a finite number"),
+    ("lat,lon,weight\n1,2,-NaN\n", "row 2, column 'weight': '-NaN' is not a finite number"),
     ("lat,lon\n91,2\n", "row 2, column 'lat': 91 is outside [-90, 90]"),
     ("lat,lon\n1,-180.5\n", "row 2, column 'lon': -180.5 is outside [-180, 180]"),
     ("lat,lon,weight\n1,2,0\n", "row 2, column 'weight': weight must be > 0"),

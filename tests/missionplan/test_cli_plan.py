@@ -326,3 +326,20 @@ def test_a_failed_replan_leaves_the_previous_plan_as_it_was(tmp_path):
         write_outputs(second, out, missions=bad, picture=False)
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert not list(tmp_path.rglob(".missionplan-*.tmp"))
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["plan", "--out", "/proc/plans", "--no-log"], "--out /proc/plans: cannot create files in /proc"),
+    (["plan", "--out", "{tmp}/somefile/sub", "--no-log"], "--out {tmp}/somefile/sub: {tmp}/somefile is a file"),
+    (["demo-targets", "--out", "/proc/x.csv"], "--out /proc/x.csv: cannot create files in /proc"),
+    # checked before connecting: port 9 (discard) never answers, so a late check would wait out a timeout
+    (["download", "--connect", "udpout:127.0.0.1:9", "--sysid", "1", "--out", "/proc/x.wp"],
+     "--out /proc/x.wp: cannot create files in /proc"),
+])
+def test_unwritable_out_is_a_usage_error_before_any_work(tmp_path, args, needle):
+    (tmp_path / "somefile").write_text("x")
+    r = run_cli(*[a.format(tmp=tmp_path) for a in args], cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.startswith(f"missionplan: error: {needle.format(tmp=tmp_path)}"), r.stderr
+    assert r.stderr.count("\n") == 1 and "internal error" not in r.stderr and "Traceback" not in r.stderr
+    assert r.stdout == "" and sorted(p.name for p in tmp_path.iterdir()) == ["somefile"]

@@ -1,0 +1,93 @@
+"""The match work on a Dask distributed cluster gives the same plan as the local pool."""
+
+import numpy as np
+import pytest
+
+distributed = pytest.importorskip("distributed")
+
+from missionplan import swarm  # noqa: E402
+from missionplan.errors import InputError  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as c:
+        yield c
+
+
+def targets_for(seed, k, n):
+    from missionplan import geo
+    from missionplan.demo import DEMO_ORIGIN
+    from missionplan.types import Targets
+
+    rng = np.random.default_rng(seed)
+    xy = np.vstack([rng.normal(0, 1, (n, 2)) * rng.uniform(8, 25, 2) + [350.0 * (j % 5), 350.0 * (j // 5)]
+                    for j in range(k)])
+    lat, lon = geo.from_enu_ground(DEMO_ORIGIN, xy)
+    return Targets(lat, lon, np.ones(len(lat)), tuple(map(str, range(len(lat)))), "t.csv")
+
+
+def fleet_of(n):
+    from missionplan.fleet import DEFAULT_CAMERA, parse_fleet
+
+    models = [(15, -40), (30, -40), (45, -50), ("ear", 60)]
+    vehicles = []
+    for i in range(n):
+        a, b = models[i % len(models)]
+        v = {"name": f"d{i}", "sysid": i + 1}
+        if a == "ear":
+            v.update(altitude_m=5.0, acoustic={"min_range_m": 5.0, "max_range_m": b})
+        else:
+            v.update(altitude_m=a, camera=dict(DEFAULT_CAMERA, pitch_deg=b))
+        vehicles.append(v)
+    return parse_fleet({"vehicle": vehicles}, "<fleet>")
+
+
+def comparable(plan):
+    return {k: v for k, v in plan.items() if k != "timings_s"}
+
+
+def test_plan_on_dask_equals_local_plan(cluster):
+    from missionplan.pipeline import plan
+
+    t = targets_for(0, 10, 150)
+    f = fleet_of(4)                     # no duplicates: the pool path is match_matrix
+    local = plan(t, f, seed=5, workers=2, objective="emd")
+    remote = plan(t, f, seed=5, workers=2, objective="emd", dask=cluster.scheduler_address)
+    assert remote.swarm.executor == "dask" and remote.swarm.workers == 2
+    assert local.swarm.executor == "local"
+    assert np.array_equal(local.matrix.costs, remote.matrix.costs)
+    assert comparable(local.plan) == comparable(remote.plan)
+
+
+def test_screened_duplicates_on_dask_equal_the_pool(cluster):
+    from distributed import Client
+
+    f = fleet_of(12)
+    rng = np.random.default_rng(1)
+    clusters = [rng.normal(0, 1, (int(rng.integers(750, 1000)), 2)) * rng.uniform(8, 25, 2) for _ in range(14)]
+    sensors = [v.sensor for v in f.vehicles]
+    pool, rp = swarm.match_fleet(sensors, clusters, seed=2, workers=2, screen=True)
+    with Client(cluster.scheduler_address, set_as_default=False) as client:
+        remote, rd = swarm.match_fleet(sensors, clusters, seed=2, dask=client, screen=True)
+        assert client.status == "running"        # a client we were given is left open
+    assert rp.executor == "pool" and rd.executor == "dask"
+    assert rd.solved == rp.solved and rd.rounds == rp.rounds
+    assert np.array_equal(pool.costs, remote.costs)
+    assert [m.method for row in pool.matches for m in row] == [m.method for row in remote.matches for m in row]
+    assert rd.task_bytes and all(b > 0 for b in rd.task_bytes)
+
+
+def test_unreachable_scheduler_is_one_line_input_error(monkeypatch):
+    import socket
+
+    monkeypatch.setattr(swarm, "DASK_CONNECT_TIMEOUT_S", 2)
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()                                   # nothing listens there now
+    f = fleet_of(2)
+    with pytest.raises(InputError, match=rf"dask scheduler tcp://127.0.0.1:{port}: cannot connect"):
+        swarm.match_fleet([v.sensor for v in f.vehicles], [np.zeros((3, 2)) + [[0, 0], [1, 0], [0, 1]]],
+                          dask=f"tcp://127.0.0.1:{port}")

@@ -343,3 +343,30 @@ def test_unwritable_out_is_a_usage_error_before_any_work(tmp_path, args, needle)
     assert r.stderr.startswith(f"missionplan: error: {needle.format(tmp=tmp_path)}"), r.stderr
     assert r.stderr.count("\n") == 1 and "internal error" not in r.stderr and "Traceback" not in r.stderr
     assert r.stdout == "" and sorted(p.name for p in tmp_path.iterdir()) == ["somefile"]
+
+
+def test_download_out_over_udp_writes_short_float32_numbers_with_the_usual_mode(tmp_path):
+    """A real download (mock ArduPilot on loopback): the yaw comes back as float32 38.54399871826172."""
+    from sitl.mock_vehicle import MockVehicle
+
+    from missionplan.mission import build_mission
+    from missionplan.types import VehiclePose
+    from missionplan.upload import upload_fleet
+
+    pose = VehiclePose("uav4", 4, "camera", 0, 0.0, 0.0, 0.0, 47.3979, 8.5456, 30.0, 38.544, -45.0, 1.0)
+    mission = build_mission(pose, autopilot="ardupilot", home_lat_deg=47.397, home_lon_deg=8.545)
+    v = MockVehicle(4, autopilot="ardupilot")
+    v.start()
+    try:
+        (r,) = upload_fleet([mission], v.connection_string)
+        assert r.ok
+        out = tmp_path / "uav4.waypoints"
+        assert main(["download", "--connect", v.connection_string, "--sysid", "4", "--out", str(out)]) == 0
+    finally:
+        v.stop()
+    rows = [ln.split("\t") for ln in out.read_text().splitlines()[1:]]
+    yaw = next(r for r in rows if r[3] == "115")
+    assert yaw[4] == "38.54400000", yaw
+    assert "38.543998" not in out.read_text()
+    assert stat.S_IMODE(out.stat().st_mode) == 0o666 & ~_umask()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["uav4.waypoints"]

@@ -8,6 +8,7 @@ long wait is never silent and a log is never flooded.
 
 from __future__ import annotations
 
+import re
 import sys
 import time
 from typing import Callable, TextIO
@@ -30,10 +31,12 @@ class VehicleProgress:
 
     @staticmethod
     def _state_of(text: str) -> str:
-        """The part of a status text that names the state (before the first ':' or '(')."""
-        for sep in (":", "("):
-            text = text.split(sep, 1)[0]
-        return text.strip()
+        """What makes a status new for the plain display: the text without its numbers (so a
+        new reason from the autopilot is shown, a new count of seconds is not), and only the
+        word 'flying' while the vehicle flies (its distance changes all the time)."""
+        if text.startswith("flying"):
+            return "flying"
+        return re.sub(r"[-+]?\d+(\.\d+)?", "#", text)
 
     def __call__(self, sysid: int, text: str) -> None:
         self.update(sysid, text)

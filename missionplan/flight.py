@@ -352,7 +352,10 @@ class Flyer:
         for extra in (self.t.gps, self.t.ekf):
             if extra:
                 parts.append(extra)
-        return "; ".join(parts) if parts else "no reason given by the autopilot"
+        if not parts:
+            return ("asking to arm" if self._last_ready_reason is None
+                    else f"{self._last_ready_reason}, no reason given by the autopilot")
+        return "; ".join(parts)
 
     def _enter_ready_wait(self) -> None:
         self.state = "ready_wait"

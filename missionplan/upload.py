@@ -241,7 +241,7 @@ class UploadJob:
         payload["transfer_code"] = self.upload_outcome.code if self.upload_outcome else None
         payload["interrupted"] = interrupted
         self.sink.event("upload_result", payload)
-        self._say(format_result(self.result))
+        self._say("uploaded and verified" if ok and verified else "uploaded" if ok else "upload FAILED")
 
     def fail(self, message: str) -> None:
         self._finish(False, f"{self.mission.vehicle} (sysid {self.sysid}): {message}", False)

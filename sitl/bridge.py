@@ -367,7 +367,8 @@ def launch_sitl(deployment, *, kind: str, binary: str | None = None, speedup: fl
     alt = float(deployment.origin.alt_m) if home_alt_m is None else home_alt_m
     fleet = start_fleet(kind, [p.sysid for p in deployment.poses], binary=binary,
                         home_lat_deg=deployment.home_lat_deg,
-                        home_lon_deg=deployment.home_lon_deg, home_alt_m=alt, root=run_dir,
+                        home_lon_deg=deployment.home_lon_deg, home_alt_m=alt,
+                        root=Path(run_dir).resolve() if run_dir is not None else None,
                         settle_s=settle_s, speedup=speedup, gimbal=gimbal, params=params,
                         instance_params=instance_params, progress=progress)
     return [fleet], fleet.connection_strings()

@@ -1,0 +1,46 @@
+"""The live progress display: plain lines off a terminal, an in-place block on one."""
+
+import io
+
+from missionplan.console import VehicleProgress
+
+
+class Clock:
+    t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def test_plain_lines_show_new_reasons_not_every_count_and_flying_at_most_every_period():
+    buf, clock = io.StringIO(), Clock()
+    vp = VehicleProgress({1: "uav1", 2: "uav2"}, stream=buf, tty=False, clock=clock, plain_every_s=10.0)
+    for i in range(5):
+        clock.t += 1
+        vp(1, f"waiting to be ready ({i} s): PreArm: Need Position Estimate")
+    vp(1, "waiting to be ready (6 s): PreArm: Gyros inconsistent")
+    vp(2, "waiting to be ready (6 s): PreArm: Gyros inconsistent")
+    for i in range(30):
+        clock.t += 1
+        vp(1, f"flying: item 2, {100 - i} m from the pose")
+    lines = buf.getvalue().splitlines()
+    assert lines[:3] == ["  uav1 sysid 1: waiting to be ready (0 s): PreArm: Need Position Estimate",
+                         "  uav1 sysid 1: waiting to be ready (6 s): PreArm: Gyros inconsistent",
+                         "  uav2 sysid 2: waiting to be ready (6 s): PreArm: Gyros inconsistent"]
+    flying = [x for x in lines if "flying" in x]
+    assert flying[0].endswith("100 m from the pose") and 3 <= len(flying) <= 4
+
+
+def test_terminal_block_is_redrawn_in_place():
+    buf, clock = io.StringIO(), Clock()
+    vp = VehicleProgress({1: "uav1", 2: "uav2"}, stream=buf, tty=True, clock=clock, refresh_s=0.2)
+    vp(1, "arming")
+    clock.t += 0.1
+    vp(2, "arming")                      # within the refresh period: not drawn yet
+    clock.t += 0.2
+    vp(2, "flying: item 2, 5.0 m from the pose")
+    vp.finish()
+    out = buf.getvalue()
+    assert out.count("\x1b[2F") == 2                 # moved back over the two lines, twice
+    last = out.rsplit("\x1b[2F", 1)[1]
+    assert "uav1 sysid 1  arming" in last and "uav2 sysid 2  flying: item 2, 5.0 m" in last

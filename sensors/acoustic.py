@@ -104,8 +104,12 @@ class AcousticModel(SensorModel):
         """Left-hand unit normals of the directed segments p -> q (zero for empty ones)."""
         e = q - p
         length = np.hypot(e[:, 0], e[:, 1])
-        inv = np.divide(1.0, length, out=np.zeros_like(length), where=length > 0)
-        a, b = -e[:, 1] * inv, e[:, 0] * inv
+        # e / length, not e * (1 / length): for a sub-normal chord (min_range_m ~ 1e-311) the
+        # reciprocal overflows to inf and the normal becomes NaN; the quotient stays <= 1
+        nonzero = length > 0
+        safe = np.where(nonzero, length, 1.0)
+        a = np.where(nonzero, -e[:, 1] / safe, 0.0)
+        b = np.where(nonzero, e[:, 0] / safe, 0.0)
         return a, b, -(a * p[:, 0] + b * p[:, 1])
 
     # ------------------------------------------------------------------ model

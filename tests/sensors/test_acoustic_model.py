@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy import integrate
 
@@ -112,6 +112,10 @@ def test_describe_and_notes():
 
 @settings(max_examples=100, deadline=None, derandomize=True)
 @given(d_max=st.floats(1.0, 5000.0), frac=st.floats(0.0, 0.98), m=st.integers(8, 300))
+# sub-normal minimum ranges: the inner chords' 1/length overflowed (inf lengths, NaN normals)
+@example(d_max=1.0, frac=2.2e-311, m=8)
+@example(d_max=1.0, frac=2.2250738585e-313, m=8)
+@example(d_max=5000.0, frac=1e-320, m=300)
 def test_random_acoustic_footprints_are_simple_ccw(d_max, frac, m):
     a = AcousticModel(min_range_m=frac * d_max, max_range_m=d_max, arc_segments=m)
     poly = a.footprint_body_m()
@@ -122,3 +126,19 @@ def test_random_acoustic_footprints_are_simple_ccw(d_max, frac, m):
     s = a.sample(100, np.random.default_rng(0))
     assert a.contains(s).all() and np.all(a.qos(s) > 0)
     assert np.hypot(s[:, 0], s[:, 1]).max() <= d_max * (1 + 1e-9)
+
+
+@pytest.mark.parametrize("d_min", [2.2e-311, 5e-324, 2.2250738585072014e-308, 1e-300])
+def test_tiny_and_subnormal_minimum_ranges_are_the_full_cardioid(d_min):
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                       # no overflow / invalid value
+        tiny = AcousticModel(min_range_m=d_min, max_range_m=20, arc_segments=64)
+        full = AcousticModel(min_range_m=0, max_range_m=20, arc_segments=64)
+        for lines in (tiny._outer_lines, tiny._inner_lines):
+            assert all(np.isfinite(v).all() for v in lines)
+        assert tiny.area_m2 == pytest.approx(full.area_m2, rel=1e-12)
+        pts = np.random.default_rng(5).uniform([-25, -25], [25, 25], size=(20000, 2))
+        assert (tiny.contains(pts) != full.contains(pts)).sum() <= 2, "seed 5"
+        assert np.allclose(tiny.qos(pts), full.qos(pts), atol=1e-12)

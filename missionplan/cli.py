@@ -296,13 +296,13 @@ def cmd_download(args) -> int:
         _check_out_file(args.out)
     got = download(args.connect, args.sysid, options=_link_options(args))
     if not args.out:
-        from .mission import describe_item
+        from .mission import YAW_PARAM4_COMMANDS, describe_item
 
         if not got.items:
             _info(f"sysid {args.sysid} ({got.autopilot}) has no mission items")
         for it in got.items:
             _info(describe_item(it) + (f" yaw {it.param4:g} deg"
-                                       if got.autopilot == "px4" and it.command in (16, 17, 18, 19) else ""))
+                                       if got.autopilot == "px4" and it.command in YAW_PARAM4_COMMANDS else ""))
         return 0
     from .files import write_atomic
     from .missionfiles import to_wpl

@@ -13,7 +13,7 @@ Ctrl-C during an upload ends every unfinished job with what it left on the vehic
 carrying every vehicle's result.
 
 Every upload is verified by downloading the mission back and comparing it with
-``mission.compare_readback`` (per autopilot profile). A vehicle is reported ``ok`` only
+``readback.compare_readback`` (per autopilot profile). A vehicle is reported ``ok`` only
 when its read-back matches (or, with ``verify=False``, when it acknowledged with
 ACCEPTED). A lost final ACK is never taken as success: the read-back decides.
 

@@ -1,0 +1,146 @@
+"""What a new operator hits at the command line: every argument checked before the work, logs
+that never replace inputs, one silent vehicle failing alone, flags in either place."""
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from missionplan.cli import main
+from sitl.fleet import MockFleet
+from sitl.mock_vehicle import MockVehicle
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def run_cli(*args, cwd, timeout=300):
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    return subprocess.run([sys.executable, "-m", "missionplan.cli", *map(str, args)], cwd=cwd,
+                          capture_output=True, text=True, env=env, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def plan_json(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("op")
+    assert main(["plan", "--out", str(tmp / "plans"), "--no-log", "--no-picture"]) == 0
+    return tmp / "plans" / "plan.json"
+
+
+def _free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def test_log_never_replaces_an_input_and_nothing_is_planned(tmp_path, capsys):
+    geo = tmp_path / "geo.csv"
+    assert main(["demo-targets", "--out", str(geo)]) == 0
+    before = geo.read_bytes()
+    capsys.readouterr()
+    code = main(["plan", "--targets", str(geo), "--log", str(geo), "--out", str(tmp_path / "p")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "--log" in err and "geo.csv" in err
+    assert geo.read_bytes() == before and not (tmp_path / "p").exists()
+
+
+def test_log_never_replaces_the_plan_it_uploads(plan_json, tmp_path, capsys):
+    before = plan_json.read_bytes()
+    code = main(["upload", str(plan_json), "--connect", "udpout:127.0.0.1:9", "--log", str(plan_json)])
+    err = capsys.readouterr().err
+    assert code == 2 and "--log" in err and plan_json.read_bytes() == before
+    other = tmp_path / "notes.txt"
+    other.write_text("my notes\n")
+    code = main(["fly", str(plan_json), "--sim", "--log", str(other)])
+    assert code == 2 and other.read_text() == "my notes\n"
+
+
+def test_bad_upload_connection_is_refused_before_planning(tmp_path, capsys):
+    t0 = time.monotonic()
+    code = main(["plan", "--out", str(tmp_path / "p"), "--no-log", "--upload", "foo:bar"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--upload" in err and err.count("\n") == 1
+    assert not (tmp_path / "p").exists()
+
+
+@pytest.mark.parametrize("argv", [
+    ["plan", "--out", "/proc/plans", "--no-log"],
+    ["demo-targets", "--out", "/proc/x.csv"],
+    ["download", "--connect", "udpout:127.0.0.1:9", "--out", "/proc/x.wp"],
+])
+def test_unwritable_outputs_are_usage_errors(argv, capsys):
+    code = main(argv)
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("missionplan: error: --out") and "internal error" not in err
+
+
+def test_plan_out_below_a_file_is_a_usage_error(tmp_path, capsys):
+    f = tmp_path / "somefile"
+    f.write_text("x")
+    assert main(["plan", "--out", str(f / "sub"), "--no-log"]) == 2
+    assert "--out" in capsys.readouterr().err
+
+
+def test_same_vehicle_connected_twice_is_refused(plan_json, capsys):
+    code = main(["upload", str(plan_json), "--no-log", "--connect", "uav1=udpout:127.0.0.1:9",
+                 "--connect", "uav1=udpout:127.0.0.1:10"])
+    err = capsys.readouterr().err
+    assert code == 2 and "already has a connection" in err and "uav1" in err
+
+
+def test_debug_and_verbose_after_the_command(tmp_path, capsys):
+    assert main(["plan", "--out", str(tmp_path / "p"), "--no-log", "--no-picture", "-v", "--debug"]) == 0
+    with pytest.raises(Exception):
+        # --debug after the command shows the traceback instead of the one line
+        main(["upload", str(tmp_path / "missing.json"), "--connect", "udpout:127.0.0.1:9", "--debug"])
+
+
+def test_exit_codes_are_in_help(tmp_path):
+    r = run_cli("--help", cwd=tmp_path)
+    assert r.returncode == 0 and "exit codes:" in r.stdout and "130" in r.stdout
+    assert "a log never replaces an input" in r.stdout
+    r = run_cli("fly", "--help", cwd=tmp_path)
+    assert "exit codes:" in r.stdout and "--ready-timeout-s" in r.stdout
+
+
+def test_one_silent_vehicle_fails_alone_when_autopilots_are_detected(plan_json, capsys):
+    """Default fleet, no --autopilot: profiles come from each HEARTBEAT, all at once; the silent
+    vehicle fails after its own timeout and the others are uploaded and verified."""
+    vs = [MockVehicle(s, autopilot="px4").start() for s in (1, 2, 3)]
+    try:
+        conns = [f"uav{v.sysid}={v.connection_string}" for v in vs]
+        conns.append(f"uav4=udpout:127.0.0.1:{_free_udp_port()}")
+        argv = ["upload", str(plan_json), "--no-log", "--heartbeat-timeout-s", "1.5"]
+        for c in conns:
+            argv += ["--connect", c]
+        t0 = time.monotonic()
+        code = main(argv)
+        elapsed = time.monotonic() - t0
+    finally:
+        for v in vs:
+            v.stop()
+    out, err = capsys.readouterr()
+    assert code == 4
+    assert sum("ok, 4 items" in line and "verified" in line for line in out.splitlines()) == 3, out
+    assert "uav4 sysid 4: FAILED" in out and "no heartbeat from sysid 4" in out
+    assert "upload failed for 1 of 4 vehicle(s): uav4" in err
+    assert elapsed < 3 * 1.5          # one timeout, not one per vehicle in turn
+
+
+def test_udpin_detection_is_concurrent_and_a_silent_vehicle_fails_alone(plan_json, capsys):
+    port = _free_udp_port()
+    fleet = MockFleet(3, autopilot="ardupilot", gcs=("127.0.0.1", port)).start()
+    try:
+        code = main(["upload", str(plan_json), "--no-log", "--heartbeat-timeout-s", "1.5",
+                     "--connect", f"udpin:127.0.0.1:{port}"])
+    finally:
+        fleet.stop()
+    out, err = capsys.readouterr()
+    assert code == 4
+    assert sum("ok, 6 items" in line for line in out.splitlines()) == 3, out
+    assert "no heartbeat from sysid 4" in out

@@ -32,7 +32,7 @@ from .errors import InputError, LinkError
 from .flight import FlightResult, FlightSettings, Flyer
 from .types import Deployment, Mission, MissionItem, NullSink, UploadResult, VehiclePose
 
-__all__ = ["MissionPolicy", "LinkOptions", "UploadReport", "FlightReport", "DownloadResult",
+__all__ = ["MissionPolicy", "LinkOptions", "FlightSettings", "UploadReport", "FlightReport", "DownloadResult",
            "GroundStation", "build_missions", "upload", "download", "clear", "fly", "fly_simulated",
            "fly_sitl", "parse_connections"]
 

@@ -50,11 +50,12 @@ SCREEN_HEADINGS = 24
 SCREEN_CELLS = 10            # screening cells across a footprint's diameter ...
 SCREEN_MAX_SIDE = 384        # ... coarser when the area would need more cells than this a side
 SCREEN_PEAKS = 3
-SEARCH_STARTS = 3            # candidates refined by the compass search (plus the current pose)
-MIN_STEP_M = 0.25
-MIN_STEP_RAD = math.radians(0.25)
-MAX_ROUNDS = 4
-RTOL = 1e-4
+SEARCH_STARTS = 2            # candidates refined by the compass search (plus the current pose) ...
+SEARCH_WITHIN = 0.9          # ... when they score at least this fraction of the best one
+MIN_STEP_M = 0.5
+MIN_STEP_RAD = math.radians(0.5)
+MAX_ROUNDS = 3
+RTOL = 1e-3
 
 Pose = tuple[float, float, float]      # x_enu_m, y_enu_m, heading_enu_rad
 
@@ -185,15 +186,9 @@ class _Problem:
         hist = np.bincount(gi[:, 0] * shape[1] + gi[:, 1], weights=u,
                            minlength=shape[0] * shape[1]).reshape(shape)
         spec = fft.rfft2(hist)
-        best = np.full(shape, -np.inf)
-        best_h = np.zeros(shape, dtype=np.int64)
-        for k in range(SCREEN_HEADINGS):
-            heading = 2.0 * math.pi * k / SCREEN_HEADINGS
-            kspec = self._kernel(v, heading, cell, reach, shape)
-            corr = fft.irfft2(spec * kspec, shape)
-            better = corr > best
-            best[better] = corr[better]
-            best_h[better] = k
+        corr = fft.irfft2(spec[None] * self._kernels(v, cell, reach, shape), shape, axes=(1, 2))
+        best_h = np.argmax(corr, axis=0)
+        best = np.take_along_axis(corr, best_h[None], axis=0)[0]
         # non-maximum suppression: distinct positions at least a footprint radius apart
         out: list[Pose] = []
         flat = best.ravel().copy()
@@ -209,9 +204,9 @@ class _Problem:
             grid[max(0, a - sup):a + sup + 1, max(0, b - sup):b + sup + 1] = -np.inf
         return out, cell
 
-    def _kernel(self, v: _Vehicle, heading: float, cell: float, reach: int, shape) -> np.ndarray:
-        """conj(rfft2) of the QoS kernel at ``heading``, wrapped onto the grid."""
-        key = (round(heading, 12), cell, reach, shape)
+    def _kernels(self, v: _Vehicle, cell: float, reach: int, shape) -> np.ndarray:
+        """conj(rfft2) of the QoS kernel at every screening heading, wrapped onto the grid."""
+        key = (cell, reach, shape)
         hit = v.kernels.get(key)
         if hit is not None:
             return hit
@@ -220,10 +215,13 @@ class _Problem:
         off = np.arange(-reach, reach + 1)
         dx, dy = np.meshgrid(off, off, indexing="ij")
         delta = np.column_stack([dx.ravel(), dy.ravel()]) * cell
-        values = v.sensor.qos(_rot_t(delta, heading))
-        kern = np.zeros(shape)
-        np.add.at(kern, (dx.ravel() % shape[0], dy.ravel() % shape[1]), values)
-        out = np.conj(fft.rfft2(kern))
+        kern = np.zeros((SCREEN_HEADINGS,) + tuple(shape))
+        ix, iy = dx.ravel() % shape[0], dy.ravel() % shape[1]
+        turned = np.concatenate([_rot_t(delta, 2.0 * math.pi * k / SCREEN_HEADINGS)
+                                 for k in range(SCREEN_HEADINGS)])
+        kern[:, ix, iy] = v.sensor.qos(turned).reshape(SCREEN_HEADINGS, -1)
+        out = np.conj(fft.rfft2(kern, axes=(1, 2)))
+        v.kernels.clear()
         v.kernels[key] = out
         return out
 
@@ -259,8 +257,9 @@ def _ascent(problem: _Problem, poses: list[Pose | None], candidates, *, screen: 
             if options:
                 scores = problem.gains(i, options, u)
                 order = np.argsort(-scores, kind="stable")
+                floor = SEARCH_WITHIN * max(float(scores[order[0]]), cur_gain)
                 for k in order[:SEARCH_STARTS]:
-                    if scores[k] > 0.0:
+                    if scores[k] > 0.0 and scores[k] >= floor:
                         starts.append(options[int(k)])
             if current is not None:
                 starts.insert(0, current)

@@ -3,6 +3,10 @@
 Start-up imports only the standard library: every command imports what it needs when it
 runs, so ``missionplan --help`` stays fast. Nothing imports this module.
 
+Why it is over 600 lines, kept whole: one short function per command plus the argparse
+parser (about a third of the file); splitting the parser from its commands would spread each
+command's flags and behaviour over two files.
+
 Exit codes: 0 ok, 1 internal bug, 2 usage or input error, 3 planning infeasible,
 4 vehicle or link failure, 5 recording failure, 130 interrupted.
 """

@@ -1,5 +1,9 @@
 """The MAVLink mission protocol, ground-station side, as pure state machines.
 
+Why it is over 600 lines, kept whole: upload, download and clear share one ``_Transfer``
+base (timers, retries, ACK handling) and read best side by side; a third of the file is the
+protocol's rules written out below.
+
 No sockets and no clock of its own: a transfer is fed the messages of one vehicle with
 ``handle(msg_name, fields)`` and the passing of time with ``tick()``; it reads the time
 from an injected ``now()`` (seconds) and talks through an injected ``send(msg_name,

@@ -1,0 +1,104 @@
+"""The import graph stays the one in docs/ARCHITECTURE.md."""
+
+import ast
+import re
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+PACKAGES = ("missionplan", "sensors", "sitl")
+# the planning and mission stages: each a function from one artefact to the next
+STAGES = {"missionplan." + m for m in ("targets", "clustering", "matching", "assignment", "deployment",
+                                       "objective", "mission", "transfer")}
+STAGE_MAY_USE = {"missionplan." + m for m in ("types", "errors", "geo", "files")}
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(REPO).with_suffix("")
+    parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
+    return ".".join(parts)
+
+
+def _imports(path: Path) -> set[str]:
+    """Modules imported anywhere in the file (functions included), but not under TYPE_CHECKING."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    skip = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            skip.update(id(n) for n in ast.walk(node))
+    pkg = _module_name(path).rsplit(".", 1)[0] if path.name != "__init__.py" else _module_name(path)
+    out = set()
+    for node in ast.walk(tree):
+        if id(node) in skip:
+            continue
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = pkg
+                if node.module:
+                    out.add(f"{base}.{node.module}")
+                else:
+                    out.update(f"{base}.{a.name}" for a in node.names)
+            elif node.module:
+                out.add(node.module)
+                out.update(f"{node.module}.{a.name}" for a in node.names)
+        elif isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+    return out
+
+
+def _graph() -> dict[str, set[str]]:
+    mods = {_module_name(p): p for pkg in PACKAGES for p in (REPO / pkg).glob("*.py")}
+    return {m: {d for d in _imports(p) if d in mods and d != m} for m, p in mods.items()}, mods
+
+
+def test_no_import_cycles():
+    graph, _ = _graph()
+    state: dict[str, int] = {}
+    cycles = []
+
+    def visit(m, path):
+        state[m] = 1
+        for d in sorted(graph[m]):
+            if state.get(d) == 1:
+                cycles.append(path[path.index(d):] + [d] if d in path else [m, d])
+            elif d not in state:
+                visit(d, path + [d])
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [m])
+    assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles)
+
+
+def test_stages_never_import_each_other():
+    graph, _ = _graph()
+    bad = {m: sorted(d for d in deps if d.startswith("missionplan.") and d not in STAGE_MAY_USE)
+           for m, deps in graph.items() if m in STAGES}
+    assert not {m: d for m, d in bad.items() if d}, bad
+
+
+def test_only_link_imports_mavutil_and_nothing_imports_cli():
+    _, mods = _graph()
+    for m, p in mods.items():
+        imps = _imports(p)
+        if m.startswith("missionplan.") and m != "missionplan.link":
+            assert not any(i == "pymavlink.mavutil" or i.startswith("pymavlink.mavutil") for i in imps), m
+        assert "missionplan.cli" not in imps, f"{m} imports missionplan.cli"
+
+
+def test_the_picture_names_every_module():
+    text = (REPO / "docs" / "ARCHITECTURE.md").read_text(encoding="utf-8")
+    boxes = set(re.findall(r"\[([a-z0-9_]+)\]", text))
+    _, mods = _graph()
+    missing = sorted(m for m in mods if "." in m and m.rsplit(".", 1)[1] not in boxes)
+    assert not missing, f"docs/ARCHITECTURE.md does not show {missing}"
+
+
+def test_big_modules_say_why():
+    for pkg in PACKAGES:
+        for p in (REPO / pkg).glob("*.py"):
+            lines = p.read_text(encoding="utf-8").splitlines()
+            if len(lines) > 650:
+                head = "\n".join(lines[:60]).lower()
+                assert "lines" in head and ("why" in head or "reason" in head or "kept whole" in head), \
+                    f"{p.relative_to(REPO)} has {len(lines)} lines and no reason at its top"

@@ -155,34 +155,6 @@ def record_plan_result(recorder, result) -> None:
         recorder.record_pose(p.sysid, p.lat_deg, p.lon_deg, p.alt_m)
 
 
-def _summary_lines(result) -> list[str]:
-    from . import pipeline
-
-    if hasattr(pipeline, "summary_lines"):  # TEMP until the planner summary lands
-        return pipeline.summary_lines(result)
-    dep = result.deployment
-    out = [f"planned {len(dep.poses)} vehicle(s) over {len(result.targets)} targets in K = {result.clusters.k} "
-           f"clusters ({result.timings_s['total']:.2f} s)"]
-    for p in dep.poses:
-        out.append(f"  {p.name} sysid {p.sysid}: cluster {p.cluster}, {p.lat_deg:.7f} {p.lon_deg:.7f}, "
-                   f"alt {p.alt_m:g} m, yaw {p.yaw_deg:.1f} deg, cost {p.cost:.4g} m2")
-    for name in dep.idle:
-        out.append(f"  {name}: idle (more vehicles than clusters)")
-    for j in result.assignment.uncovered:
-        out.append(f"  cluster {j} ({int((result.clusters.labels == j).sum())} targets): no vehicle "
-                   "(more clusters than vehicles)")
-    out.append(f"coverage: {100 * dep.coverage_fraction:.1f}% of targets inside a footprint, "
-               f"{dep.expected_detections:.1f} expected detections")
-    return out
-
-
-def _record_plan_document(recorder, plan) -> None:
-    if hasattr(recorder, "record_plan_document"):  # TEMP until the recorder method lands
-        recorder.record_plan_document(plan)
-    else:
-        recorder.record_plan(plan)
-
-
 def _upload_and_report(gs, missions, silent) -> int:
     from .upload import UploadInterrupted
 
@@ -209,19 +181,14 @@ def cmd_plan(args) -> int:
 
         check_connection_string(args.upload, "--upload")
     from .operations import GroundStation, MissionPolicy, build_missions, parse_connections
-    from .pipeline import plan, write_outputs
-    from .targets import read_targets
     from .fleet import default_fleet, read_fleet
+    from .pipeline import plan, summary_lines, write_outputs
+    from .targets import read_targets
 
     targets = read_targets(targets_path)
     fleet = read_fleet(args.fleet) if args.fleet else default_fleet()
-    plan_kw = {}
-    if getattr(args, "objective", None):
-        plan_kw["objective"] = args.objective
-    if getattr(args, "dask", None):
-        plan_kw["dask"] = args.dask
     result = plan(targets, fleet, seed=args.seed, clusters=args.clusters, matcher=args.matcher,
-                  workers=args.workers, **plan_kw)
+                  workers=args.workers, objective=args.objective, dask=args.dask)
     dep = result.deployment
     policy = MissionPolicy(autopilot=args.autopilot, hold_s=args.hold_s)
     gs = None
@@ -238,7 +205,7 @@ def cmd_plan(args) -> int:
         result.plan["missions"] = {"autopilot": args.autopilot, "hold_s": args.hold_s,
                                    "autopilot_by_vehicle": {m.vehicle: m.autopilot for m in missions}}
         written = write_outputs(result, args.out, missions=missions, picture=not args.no_picture)
-        for line in _summary_lines(result):
+        for line in summary_lines(result):
             _info(line)
         _info(f"wrote {len(written)} files to {args.out}/ (plan.json, plan.geojson"
               f"{', plan.png' if not args.no_picture else ''}, per-vehicle .waypoints and .plan)")
@@ -283,7 +250,7 @@ def cmd_upload(args) -> int:
     recorder = _open_recorder(args, log_path)
     try:
         if recorder is not None:
-            _record_plan_document(recorder, plan)
+            recorder.record_plan_document(plan)
         with GroundStation(connections, options=options, recorder=recorder, progress=_progress(args)) as gs:
             missions, silent = gs.missions_for(dep, policy)
             return _upload_and_report(gs, missions, silent)
@@ -483,7 +450,7 @@ def cmd_fly(args) -> int:
     recorder = _open_recorder(args, log_path)
     try:
         if recorder is not None:
-            _record_plan_document(recorder, plan)
+            recorder.record_plan_document(plan)
         mode = "sim" if args.sim else "sitl" if args.sitl else "connect"
         return _fly_and_report(args, dep, policy=policy, options=options, recorder=recorder, mode=mode,
                                connections=connections)
@@ -617,6 +584,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--matcher", default="auto", choices=["auto", "global", "fast", "paper", "exhaustive"],
                    help="matching method (default auto; 'paper' is the paper's single-start ICP)")
     p.add_argument("--workers", type=_count, metavar="N", help="processes for matching (default: all cores)")
+    p.add_argument("--objective", choices=["detections", "emd"], default="detections",
+                   help="what the plan maximises: the fleet's expected detections (default), or the "
+                        "paper's earth-mover objective exactly as published ('emd')")
+    p.add_argument("--dask", metavar="SCHEDULER", help="send the match work to a Dask cluster, e.g. "
+                   "tcp://scheduler.example:8786 (default: a local process pool)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], help="mission profile (default: fleet, else HEARTBEAT)")
     p.add_argument("--hold-s", type=_positive, metavar="S",
                    help="hold the pose S seconds, then return to launch (default: loiter until told otherwise)")

@@ -105,21 +105,23 @@ def pose_table(quick: bool, seeds: list[int]) -> None:
         targets, fleet = targets_fn(), fleet_fn()
         plan(targets, fleet, seed=0, clusters=k, objective="emd", workers=workers)   # warm up
         ref = Reference()
-        per_mode = {}
-        for mode, strata in (("single draw (L=1)", 1), (f"stratified (L={matching.SAMPLE_STRATA})",
-                                                         matching.SAMPLE_STRATA)):
-            saved = matching.SAMPLE_STRATA
-            matching.SAMPLE_STRATA = strata
-            try:
-                runs = []
-                for seed in seeds:
+        modes = (("single draw (L=1)", 1), (f"stratified (L={matching.SAMPLE_STRATA})",
+                                             matching.SAMPLE_STRATA))
+        runs = {mode: [] for mode, _ in modes}
+        saved = matching.SAMPLE_STRATA
+        try:
+            for seed in seeds:                   # the two modes back to back, alternating order
+                for mode, strata in (modes if seed % 2 == 0 else modes[::-1]):
+                    matching.SAMPLE_STRATA = strata
                     t0 = time.perf_counter()
                     r = plan(targets, fleet, seed=seed, clusters=k, objective="emd", workers=workers)
-                    runs.append((time.perf_counter() - t0, r))
-            finally:
-                matching.SAMPLE_STRATA = saved
+                    runs[mode].append((time.perf_counter() - t0, r))
+        finally:
+            matching.SAMPLE_STRATA = saved
+        per_mode = {}
+        for mode, _ in modes:
             scored = []
-            for dt, r in runs:
+            for dt, r in runs[mode]:
                 index_of = {v.name: i for i, v in enumerate(r.fleet.vehicles)}
                 pairs = []
                 for p in r.deployment.poses:

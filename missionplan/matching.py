@@ -1,5 +1,9 @@
 """Rigid earth-mover matching of one sensor's QoS samples onto one cluster (problem (2)).
 
+Why it is over 600 lines, kept whole: the solvers (global multi-start, coreset fast path,
+exhaustive reference, the paper's ICP) share the cloud, coreset, screening and refinement
+helpers; apart they would import each other's internals.
+
 Problem (2) of the paper: move the ``n`` body-frame QoS samples ``s`` of a sensor by a
 rotation ``R`` and a translation ``d`` onto the ``m`` targets ``t`` of a cluster so that
 the one-to-one assignment of moved samples to targets has the least sum of squared
@@ -885,10 +889,12 @@ def stratify(points: np.ndarray, n: int) -> np.ndarray:
     strips = max(1, min(n, int(round(math.sqrt(n * aspect)))))
     counts = np.full(strips, n // strips)
     counts[: n % strips] += 1
-    order = np.argsort(major, kind="stable")
-    # one sort per strip along the minor axis: key = strip index, then the minor coordinate
-    strip_of = np.repeat(np.arange(strips), counts * per)
-    ranked = order[np.lexsort((minor[order], strip_of))]
+    order = np.argsort(major)
+    # one sort for all strips along the minor axis: key = strip index + minor scaled to [0, 1/2]
+    strip_of = np.repeat(np.arange(strips, dtype=np.float64), counts * per)
+    lo, span = float(minor.min()), float(np.ptp(minor))
+    key = strip_of + (minor[order] - lo) / (2.0 * span + 1e-300)
+    ranked = order[np.argsort(key)]
     return pts[ranked].reshape(n, per, 2).mean(axis=1)
 
 

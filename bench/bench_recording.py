@@ -2,8 +2,10 @@
 
 Part 1, always: for the frames of an upload (pymavlink-encoded MISSION_ITEM_INT /
 MISSION_REQUEST_INT / HEARTBEAT), the cost of ``Recorder.frame`` in the calling thread, the cost
-of encoding and writing a frame (done by the recorder's writer thread), and of a flush (chunk
-closed, written, fsynced), medians over repeats.
+of encoding and writing a frame (done by the recorder's writer thread), of a flush (chunk
+closed, written, fsynced), the time from a mission_ack event to its flush by the writer thread
+(the README promises <= 0.2 s), and of reading a log back, complete and truncated; medians
+over repeats.
 
 Part 2, when ``sitl.fleet`` is available: a fleet upload (with read-back verification) to N
 mock vehicles sharing one loopback port and one link, with and without a Recorder as the sink,
@@ -74,6 +76,48 @@ def per_frame_cost(tmp: Path, n_frames: int, repeats: int) -> tuple[float, float
                 rec.flush()
                 per_flush.append((time.perf_counter() - t0) * 1e3)
     return statistics.median(caller), statistics.median(drain), statistics.median(per_flush)
+
+
+def ack_to_disk_ms(tmp: Path, repeats: int) -> float:
+    """Median ms from a mission_ack event to the end of the flush it causes (chunk written and
+    fsynced by the writer thread; the periodic flush is an hour away)."""
+    frames = _frames()
+    out = []
+    with Recorder(tmp / "ack.mcap", command_line=["bench"], flush_interval_s=3600.0) as rec:
+        for _ in range(repeats):
+            d, raw, name, fields = frames[1]
+            rec.frame(d, 1, raw, name, fields, time.time_ns())
+            before = rec.flushes
+            t0 = time.perf_counter()
+            rec.event("mission_ack", {"sysid": 1, "type": 0})
+            while rec.flushes == before:
+                time.sleep(0.0005)
+            out.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(out)
+
+
+def read_cost_ms(tmp: Path, n_frames: int, repeats: int) -> tuple[float, float]:
+    """Median ms to read back a log of n_frames frames: complete, and cut to two thirds."""
+    frames = _frames()
+    path = tmp / "read.mcap"
+    with Recorder(path, command_line=["bench"], flush_interval_s=None, fsync=False) as rec:
+        for i in range(n_frames):
+            d, raw, name, fields = frames[i % 3]
+            rec.frame(d, 1, raw, name, fields, time.time_ns())
+            if i % 500 == 499:
+                rec.flush()
+    cut = tmp / "read-cut.mcap"
+    data = path.read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    out = []
+    for p in (path, cut):
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            read_log(p)
+            times.append((time.perf_counter() - t0) * 1e3)
+        out.append(statistics.median(times))
+    return out[0], out[1]
 
 
 class Stopwatch:
@@ -207,12 +251,18 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench-recording-") as d:
         tmp = Path(d)
         us_caller, us_drain, ms_flush = per_frame_cost(tmp, args.frames, args.repeats)
+        ms_ack = ack_to_disk_ms(tmp, args.repeats)
+        ms_read, ms_read_cut = read_cost_ms(tmp, 10 * args.frames, args.repeats)
         print(f"Part 1: recorder cost ({args.frames} frames, median of {args.repeats} runs)")
         print(f"| {'measure':<50} | {'median':>10} |")
         print(f"|{'-' * 52}|{'-' * 12}|")
         print(f"| {'Recorder.frame in the calling (link) thread':<50} | {us_caller:>7.1f} µs |")
         print(f"| {'encode + write one frame (writer thread)':<50} | {us_drain:>7.1f} µs |")
         print(f"| {'flush after one new frame (chunk + fsync)':<50} | {ms_flush:>7.3f} ms |")
+        print(f"| {'mission_ack event to on disk (writer thread)':<50} | {ms_ack:>7.1f} ms |")
+        print(f"| {f'read_log, {10 * args.frames} frames, complete':<50} | {ms_read:>7.1f} ms |")
+        print(f"| {f'read_log, {10 * args.frames} frames, cut to 2/3 (recovery)':<50} | "
+              f"{ms_read_cut:>7.1f} ms |")
         try:
             import sitl.fleet  # noqa: F401
         except ImportError as exc:

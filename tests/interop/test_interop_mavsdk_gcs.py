@@ -9,8 +9,7 @@ from missionplan.mission import build_mission
 from missionplan.readback import compare_readback
 from missionplan.types import VehiclePose
 from missionplan.upload import download_mission, upload_fleet
-
-mock = pytest.importorskip("sitl.mock_vehicle", reason="sitl.mock_vehicle not available")
+from sitl import mock_vehicle as mock
 
 pytestmark = [pytest.mark.interop, pytest.mark.timeout(120)]
 

@@ -134,7 +134,8 @@ def test_no_heartbeat_message_is_exact(peer):
         t0 = time.monotonic()
         with pytest.raises(LinkError) as e:
             link.wait_heartbeat(3, 0.3)
-        assert time.monotonic() - t0 < 2.0
+        assert time.monotonic() - t0 >= 0.3           # the whole timeout (the test's own timeout
+                                                      # catches a wait that never ends)
     assert str(e.value) == f"no heartbeat from sysid 3 on {conn} within 0.3 s"
 
 

@@ -551,19 +551,20 @@ def test_background_flush_makes_data_readable_without_close(tmp_path):
 @pytest.mark.timeout(30)
 def test_an_ack_is_flushed_soon_without_waiting_for_the_periodic_flush(tmp_path):
     path = tmp_path / "ack.mcap"
-    rec = Recorder(path, command_line=["x"], flush_interval_s=60.0)
+    # The periodic flush is an hour away: whatever reaches the disk within the test's time was
+    # flushed because of the ACK. (How soon: bench/bench_recording.py, not a timed assert.)
+    rec = Recorder(path, command_line=["x"], flush_interval_s=3600.0)
     try:
         rec.frame("rx", 1, b"\xfd" + bytes(11), "MISSION_ACK", {"type": 0}, time.time_ns())
         time.sleep(0.3)
         assert read_log(path).frames() == []               # queued, not yet on disk
-        t0 = time.monotonic()
+        assert rec.flushes == 0
         rec.event("mission_ack", {"sysid": 1, "type": 0})
-        while time.monotonic() - t0 < 5 and not read_log(path).vehicle_events("mission_ack", 1):
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and not read_log(path).vehicle_events("mission_ack", 1):
             time.sleep(0.01)
-        elapsed_s = time.monotonic() - t0
         log = read_log(path)
         assert len(log.frames()) == 1 and len(log.vehicle_events("mission_ack", 1)) == 1
-        assert elapsed_s < 2.0, f"ack reached the disk after {elapsed_s:.2f} s"
     finally:
         rec.close()
 

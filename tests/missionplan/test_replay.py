@@ -230,45 +230,84 @@ def _spaced_log(path: Path, seed: int) -> tuple[list[bytes], list[int]]:
     return raws, gaps
 
 
+class _FakeTime:
+    """A clock that only moves when send_to sleeps; records the clock at every send."""
+
+    def __init__(self):
+        self.t = 100.0
+        self.sleeps: list[float] = []
+
+    def clock(self) -> float:
+        return self.t
+
+    def sleep(self, s: float) -> None:
+        assert s > 0
+        self.sleeps.append(s)
+        self.t += s
+
+
+@pytest.mark.parametrize("speed", [1.0, 4.0, math.inf])
+def test_send_to_schedules_each_frame_at_its_recorded_time_over_speed(tmp_path, speed, monkeypatch):
+    """The schedule on a fake clock: frame k is sent when (t_k - t_0) / speed has passed."""
+    seed = 20261213
+    raws, gaps = _spaced_log(tmp_path / "spaced.mcap", seed)
+    fake = _FakeTime()
+    sent_at: list[tuple[float, bytes]] = []
+
+    class Endpoint:
+        def __init__(self, connection, **kw):
+            pass
+
+        def send(self, raw):
+            sent_at.append((fake.t, raw))
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(replay, "_Endpoint", Endpoint)
+    n = replay.send_to(tmp_path / "spaced.mcap", "udpout:127.0.0.1:9", speed=speed,
+                       sleep=fake.sleep, clock=fake.clock)
+    assert n == len(raws) and [r for _, r in sent_at] == raws, f"seed {seed}"
+    due = 100.0 + np.concatenate([[0.0], np.cumsum(gaps)]) / 1e9 / speed
+    assert np.allclose([t for t, _ in sent_at], due, rtol=0, atol=1e-9), f"seed {seed}"
+    if math.isinf(speed):
+        assert fake.sleeps == []                              # back to back, never waits
+
+
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize("speed", [1.0, 4.0])
-def test_send_to_delivers_frames_in_order_at_recorded_spacing(tmp_path, speed):
+@pytest.mark.parametrize("speed", [4.0, math.inf])
+def test_send_to_delivers_frames_in_order_over_udp_and_never_early(tmp_path, speed):
+    """Real sockets: every frame arrives, in order, byte for byte; and since sleeps never return
+    early, the run takes at least the recorded span / speed (no upper bound: the machine may be
+    busy; the schedule itself is checked on a fake clock above)."""
     seed = 20261213
     raws, gaps = _spaced_log(tmp_path / "spaced.mcap", seed)
     sink = _UdpSink()
     try:
+        t0 = time.perf_counter()
         sent = replay.send_to(tmp_path / "spaced.mcap", f"udpout:127.0.0.1:{sink.port}", speed=speed)
+        took_s = time.perf_counter() - t0
         sink.wait_for(len(raws))
     finally:
         sink.close()
     assert sent == len(raws)
     assert [d for _, d in sink.got] == raws, f"seed {seed}: order or content differs"
-    arrival = [t for t, _ in sink.got]
-    measured = np.diff(arrival)
-    expected = np.array(gaps) / 1e9 / speed
-    # generous: a shared 2-core machine; each gap within 50 ms, the whole run within 15 % + 50 ms
-    # (the whole run is 4x shorter at speed 4, so this also tells the speeds apart)
-    assert np.all(np.abs(measured - expected) < 0.050), f"seed {seed}: {measured} vs {expected}"
-    total, want = arrival[-1] - arrival[0], expected.sum()
-    assert abs(total - want) < 0.15 * want + 0.050, f"seed {seed}: {total:.3f} s vs {want:.3f} s"
+    assert took_s >= sum(gaps) / 1e9 / speed - 1e-3, f"seed {seed}: {took_s:.3f} s"
 
 
 @pytest.mark.timeout(30)
-def test_send_to_filters_direction_and_vehicle_and_runs_unthrottled(fleet_log):
+def test_send_to_filters_direction_and_vehicle(fleet_log):
     path, missions, _ = fleet_log
     log = read_log(path)
     sink = _UdpSink()
     try:
-        t0 = time.perf_counter()
         n = replay.send_to(path, f"udpout:127.0.0.1:{sink.port}", speed=math.inf, sysid=2, direction="tx")
-        elapsed = time.perf_counter() - t0
         sink.wait_for(n)
     finally:
         sink.close()
     want = [f.raw for f in log.frames(sysid=2, direction="tx")]
     assert n == len(want) == 1 + len(missions[1].items)
     assert [d for _, d in sink.got] == want
-    assert elapsed < 2.0
     # the replayed bytes are real MAVLink: pymavlink parses every one back
     parser = mavlink2.MAVLink(None)
     names = [parser.parse_char(d).get_type() for _, d in sink.got]

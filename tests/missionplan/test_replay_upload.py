@@ -21,9 +21,7 @@ from missionplan.mission import build_mission
 from missionplan.recording import Recorder, read_log
 from missionplan.types import VehiclePose
 from missionplan.upload import upload_fleet
-
-mock_vehicle = pytest.importorskip("sitl.mock_vehicle", reason="sitl.mock_vehicle not available")
-MockVehicle = mock_vehicle.MockVehicle
+from sitl.mock_vehicle import MockVehicle
 
 REPO = Path(__file__).resolve().parents[2]
 HOME = (33.6405, -117.8443, 10.0)          # the mock's default home

@@ -12,13 +12,8 @@ from missionplan.readback import compare_readback
 from missionplan.types import VehiclePose
 from missionplan.upload import (TransferSettings, clear_mission, detect_autopilot,
                                 download_mission, format_result, upload_fleet)
-
-mock = pytest.importorskip("sitl.mock_vehicle", reason="sitl.mock_vehicle not available")
-from sitl.mock_vehicle import MockVehicle  # noqa: E402
-
-
-def MockFleet(*a, **kw):  # noqa: N802 - the class, imported when a test needs it
-    return pytest.importorskip("sitl.fleet").MockFleet(*a, **kw)
+from sitl.fleet import MockFleet
+from sitl.mock_vehicle import MockVehicle
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -11,14 +11,9 @@ from missionplan.mission import build_mission
 from missionplan.readback import compare_readback
 from missionplan.types import VehiclePose
 from missionplan.upload import TransferSettings, format_result, upload_fleet
-
-mock = pytest.importorskip("sitl.mock_vehicle", reason="sitl.mock_vehicle not available")
-from sitl.faults import FaultConfig  # noqa: E402
-from sitl.mock_vehicle import MockVehicle  # noqa: E402
-
-
-def MockFleet(*a, **kw):  # noqa: N802 - the class, imported when a test needs it
-    return pytest.importorskip("sitl.fleet").MockFleet(*a, **kw)
+from sitl.faults import FaultConfig
+from sitl.fleet import MockFleet
+from sitl.mock_vehicle import MockVehicle
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -123,15 +118,18 @@ def test_dead_vehicle_fails_with_exact_message_and_does_not_hold_others_up():
         results = upload_fleet(
             missions, conn,
             progress=lambda s, t: done_at.setdefault(s, time.monotonic() - t0)
-            if "sysid" in t and ("ok" in t or "FAILED" in t) else None)
+            if t.startswith("uploaded") or "FAILED" in t else None)
         wall = time.monotonic() - t0
     ok, dead = results[:2], results[2]
     assert all(r.ok and r.verified for r in ok), [format_result(r) for r in ok]
     # The default heartbeat timeout, and the message word for word.
     assert not dead.ok and dead.error == f"no heartbeat from sysid 3 on {conn} within 10 s"
-    # The live vehicles finished (and said so) long before the dead one was given up.
-    assert max(done_at[1], done_at[2]) < 5.0 and 10.0 <= done_at[3] < 12.0, done_at
-    assert max(r.elapsed_s for r in ok) < 5.0 and wall < 12.0
+    # The live vehicles finished (and said so) before the dead one was given up, and that one
+    # only after the whole timeout. Order and lower bounds only: an upper bound on wall time
+    # fails on a busy machine.
+    assert max(done_at[1], done_at[2]) < done_at[3] and done_at[3] >= 10.0, done_at
+    assert max(r.elapsed_s for r in ok) < dead.elapsed_s and dead.elapsed_s >= 10.0
+    assert wall >= done_at[3]
 
 
 def test_slow_vehicle_does_not_hold_up_a_fast_one(vehicles):

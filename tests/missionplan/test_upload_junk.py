@@ -15,8 +15,7 @@ from missionplan.mission import build_mission
 from missionplan.readback import compare_readback
 from missionplan.types import VehiclePose
 from missionplan.upload import TransferSettings, upload_on_link
-
-mock = pytest.importorskip("sitl.mock_vehicle", reason="sitl.mock_vehicle not available")
+from sitl import mock_vehicle as mock
 
 pytestmark = pytest.mark.timeout(120)
 

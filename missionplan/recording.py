@@ -1,5 +1,10 @@
 """MCAP recording of a run, and reading it back (the only module that imports ``mcap``).
 
+Why it is over 600 lines, kept whole: it is the one module that knows the log format, writer
+and reader together (about 120 lines of channel schemas, 120 of JSON and map-layer helpers and
+log-path checks, 450 of Recorder, 430 of reading and recovery); split, the schemas, topic names
+and the crash-safety rules the reader relies on would live in two places.
+
 A :class:`Recorder` is an :class:`~missionplan.types.EventSink`: the link hands it every
 MAVLink frame, the uploader every MISSION_ACK and result, the pipeline the inputs, the plan,
 the GeoJSON layers and the planned poses. Everything goes to one MCAP file with JSON-encoded

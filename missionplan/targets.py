@@ -128,9 +128,8 @@ def read_targets(path: str | Path) -> Targets:
 
 
 def write_targets_csv(path: str | Path, lat_deg, lon_deg, weight=None, ids=None) -> None:
-    """Write a targets CSV (8 decimals, ~1 mm) atomically."""
-    import os
-    import tempfile
+    """Write a targets CSV (8 decimals, ~1 mm) atomically, with the usual file mode."""
+    from .files import write_atomic
 
     p = Path(path)
     lines = ["id,lat,lon" + (",weight" if weight is not None else "")]
@@ -141,7 +140,4 @@ def write_targets_csv(path: str | Path, lat_deg, lon_deg, weight=None, ids=None)
             line += f",{weight[k]:g}"
         lines.append(line)
     p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w", newline="") as fh:
-        fh.write("\n".join(lines) + "\n")
-    os.replace(tmp, p)
+    write_atomic(p, "\n".join(lines) + "\n")

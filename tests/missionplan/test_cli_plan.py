@@ -50,7 +50,10 @@ def test_plan_outputs(demo_plan):
     assert plan["clusters"]["k"] == 5
     assert len(plan["vehicles"]) == 4 and plan["idle"] == []
     clusters = [v["cluster"] for v in plan["vehicles"]]
-    assert len(set(clusters)) == 4
+    # the default objective (detections) may send two drones to one cluster; every cluster is
+    # either covered or reported uncovered
+    assert set(clusters) | set(plan["clusters"]["uncovered"]) == set(range(5))
+    assert not set(clusters) & set(plan["clusters"]["uncovered"])
     for v in plan["vehicles"]:
         for key in ("name", "sysid", "cluster", "lat_deg", "lon_deg", "alt_m", "yaw_deg",
                     "gimbal_pitch_deg", "cost"):
@@ -80,8 +83,6 @@ def test_plan_outputs_get_the_usual_mode(demo_plan):
     assert modes and all(m == expected for m in modes.values()), modes
 
 
-@pytest.mark.xfail(strict=True, reason="targets.write_targets_csv still writes through mkstemp (0600); "
-                   "it is to use files.write_atomic")
 def test_demo_targets_file_gets_the_usual_mode(demo_plan):
     tmp, _, _ = demo_plan
     assert stat.S_IMODE((tmp / "geo.csv").stat().st_mode) == 0o666 & ~_umask()
@@ -141,11 +142,17 @@ pitch_deg = -50
     lat, lon = g.from_enu_ground(GeoOrigin(47.0, 8.0), pts)
     write_targets_csv(geo_csv, lat, lon)
     out = tmp_path / "p"
+    # the paper's objective: one drone per cluster, the others reported idle
     assert main(["plan", "--targets", str(geo_csv), "--fleet", str(fleet), "--out", str(out), "--no-log",
-                 "--clusters", "2", "--no-picture"]) == 0
+                 "--clusters", "2", "--no-picture", "--objective", "emd"]) == 0
     plan = json.loads((out / "plan.json").read_text())
     assert len(plan["vehicles"]) == 2 and len(plan["idle"]) == 2
     assert {v["sysid"] for v in plan["vehicles"]} | {int(n[1:]) + 10 for n in plan["idle"]} == {10, 11, 12, 13}
+    # detections: the spare drones help too
+    assert main(["plan", "--targets", str(geo_csv), "--fleet", str(fleet), "--out", str(out), "--no-log",
+                 "--clusters", "2", "--no-picture"]) == 0
+    plan = json.loads((out / "plan.json").read_text())
+    assert len(plan["vehicles"]) == 4 and plan["idle"] == []
 
 
 @pytest.mark.parametrize("content, expect", [

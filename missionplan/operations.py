@@ -124,8 +124,8 @@ class DownloadResult:
 
 def build_missions(deployment: Deployment, policy: MissionPolicy,
                    detected: Mapping[int, str] | None = None) -> list[Mission]:
-    """One mission per deployed vehicle, by the one mission policy. ``detected`` maps sysid to
-    the autopilot its HEARTBEAT named (used where the policy leaves the profile open)."""
+    """One mission per deployed vehicle, by the one mission policy. ``detected`` maps vehicle
+    name to the autopilot its HEARTBEAT named (used where the policy leaves the profile open)."""
     from .mission import build_mission
 
     detected = detected or {}
@@ -133,7 +133,7 @@ def build_missions(deployment: Deployment, policy: MissionPolicy,
     for pose in deployment.poses:
         profile = policy.profile_for(pose)
         if profile is None:
-            seen = detected.get(pose.sysid)
+            seen = detected.get(pose.name)
             profile = seen if seen in AUTOPILOTS else policy.fallback_autopilot
         out.append(build_mission(pose, autopilot=profile, home_lat_deg=deployment.home_lat_deg,
                                  home_lon_deg=deployment.home_lon_deg,
@@ -141,38 +141,60 @@ def build_missions(deployment: Deployment, policy: MissionPolicy,
     return out
 
 
-def parse_connections(values: Sequence[str], deployment: Deployment) -> str | dict[int, str]:
-    """``[CONN]`` (one link, vehicles by sysid) or ``[NAME=CONN | SYSID=CONN, ...]`` -> what the
-    operations take. Raises InputError (exit 2) naming the bad value."""
+def parse_connections(values: Sequence[str], deployment: Deployment) -> str | dict[str, str]:
+    """``--connect`` values -> what the operations take: one ``CONN`` for every vehicle (routed by
+    sysid), or ``KEY=CONN`` entries where KEY names a vehicle, a link of the fleet (``link =`` in
+    fleet.toml: every vehicle on it) or a sysid that only one vehicle has. Returns the one string,
+    or vehicle name -> connection string. Raises InputError (exit 2) naming the bad value."""
     from .link import check_connection_string
 
+    poses = deployment.poses
+    links = sorted({p.link for p in poses if p.link})
     if len(values) == 1 and "=" not in values[0].split(":", 1)[0]:
         check_connection_string(values[0])
+        sysids = [p.sysid for p in poses]
+        if len(set(sysids)) != len(sysids):
+            raise InputError(f"--connect {values[0]!r}: the fleet's sysids repeat across its links "
+                             f"({', '.join(links)}): give --connect LINK=CONN for each link")
         return values[0]
-    by_name = {p.name: p.sysid for p in deployment.poses}
-    sysids = {p.sysid for p in deployment.poses}
-    name_of = {p.sysid: p.name for p in deployment.poses}
-    out: dict[int, str] = {}
-    given: dict[int, str] = {}
+    by_name = {p.name: p for p in poses}
+    by_sysid: dict[int, list] = {}
+    for p in poses:
+        by_sysid.setdefault(p.sysid, []).append(p)
+    out: dict[str, str] = {}
+    given: dict[str, str] = {}
     for v in values:
         key, sep, conn = v.partition("=")
         if not sep or not conn or ":" not in conn:
             raise InputError(f"--connect {v!r}: expected CONN or NAME=CONN (e.g. uav1=udpout:127.0.0.1:14550)")
         if key in by_name:
-            sysid = by_name[key]
-        elif key.isdigit() and int(key) in sysids:
-            sysid = int(key)
+            targets = [by_name[key]]
+        elif key in links:
+            targets = [p for p in poses if p.link == key]
+        elif key.isdigit() and int(key) in by_sysid:
+            targets = by_sysid[int(key)]
+            if len(targets) > 1:
+                raise InputError(f"--connect {v!r}: sysid {key} is used on several links "
+                                 f"({', '.join(p.name for p in targets)}): name the vehicle or the link")
         else:
-            raise InputError(f"--connect {v!r}: no vehicle named or with sysid {key!r} in the plan")
-        if sysid in out:
-            raise InputError(f"--connect {v!r}: vehicle {name_of[sysid]} (sysid {sysid}) already has "
-                             f"a connection ({given[sysid]!r}); give each vehicle one")
+            raise InputError(f"--connect {v!r}: no vehicle, link or sysid {key!r} in the plan")
         check_connection_string(conn, f"--connect {v}")
-        out[sysid] = conn
-        given[sysid] = v
-    missing = [p.name for p in deployment.poses if p.sysid not in out]
+        for p in targets:
+            if p.name in out:
+                raise InputError(f"--connect {v!r}: vehicle {p.name} (sysid {p.sysid}) already has "
+                                 f"a connection ({given[p.name]!r}); give each vehicle one")
+            out[p.name] = conn
+            given[p.name] = v
+    missing = [p.name for p in poses if p.name not in out]
     if missing:
-        raise InputError(f"--connect: no connection given for vehicle(s) {', '.join(missing)}")
+        shown = ", ".join(missing[:8]) + (f" and {len(missing) - 8} more" if len(missing) > 8 else "")
+        raise InputError(f"--connect: no connection given for vehicle(s) {shown}")
+    seen: dict[tuple[str, int], str] = {}
+    for p in poses:
+        other = seen.setdefault((out[p.name], p.sysid), p.name)
+        if other != p.name:
+            raise InputError(f"--connect: {other} and {p.name} both have sysid {p.sysid} on {out[p.name]}: "
+                             "a sysid must be unique on a link")
     return out
 
 
@@ -207,32 +229,34 @@ class GroundStation:
         self.recorder = recorder
         self.pool.set_sink(recorder if recorder is not None else NullSink())
 
-    def _conn(self, sysid: int) -> str | None:
-        c = self.connections
-        return c if isinstance(c, str) else c.get(sysid)
+    def _conn(self, vehicle: str, sysid: int) -> str | None:
+        from .upload import connection_for
+
+        return connection_for(self.connections, vehicle, sysid)
 
     # ---------------------------------------------------------------- missions
-    def detect_autopilots(self, sysids: Sequence[int]) -> dict[int, str | LinkError]:
-        """sysid -> autopilot name, or the LinkError of a vehicle that stayed silent; all at once."""
+    def detect_autopilots(self, vehicles: Sequence[tuple[str, int]]) -> dict[str, str | LinkError]:
+        """For (name, sysid) pairs: name -> autopilot name, or the LinkError of a vehicle that
+        stayed silent; all at once."""
         from .upload import detect_autopilots
 
-        return detect_autopilots(self.pool, self.connections, sysids,
+        return detect_autopilots(self.pool, self.connections, vehicles,
                                  heartbeat_timeout_s=self.options.heartbeat_timeout_s)
 
     def missions_for(self, deployment: Deployment, policy: MissionPolicy
                      ) -> tuple[list[Mission], dict[int, str]]:
         """Missions by the policy, asking the HEARTBEAT of the vehicles whose profile it leaves
-        open (concurrently). Returns (missions, {sysid: why no heartbeat}) for silent vehicles,
+        open (concurrently). Returns (missions, {name: why no heartbeat}) for silent vehicles,
         whose missions use the fallback profile and which ``upload`` reports as failed."""
-        open_ = [p.sysid for p in deployment.poses if policy.profile_for(p) is None]
+        open_ = [(p.name, p.sysid) for p in deployment.poses if policy.profile_for(p) is None]
         detected: dict[int, str] = {}
         silent: dict[int, str] = {}
         if open_:
-            for sysid, ap in self.detect_autopilots(open_).items():
+            for name, ap in self.detect_autopilots(open_).items():
                 if isinstance(ap, LinkError):
-                    silent[sysid] = str(ap)
+                    silent[name] = str(ap)
                 else:
-                    detected[sysid] = ap
+                    detected[name] = ap
         return build_missions(deployment, policy, detected), silent
 
     # ---------------------------------------------------------------- upload
@@ -247,26 +271,26 @@ class GroundStation:
         if self.recorder is not None:
             for m in missions:
                 self.recorder.record_mission(m)
-        todo = [m for m in missions if m.sysid not in failed]
+        todo = [m for m in missions if m.vehicle not in failed]
         kw = {} if self.options.transfer is None else {"settings": self.options.transfer}
         try:
             done = upload_with_pool(self.pool, todo, self.connections,
                                     heartbeat_timeout_s=self.options.heartbeat_timeout_s,
                                     verify=self.options.verify, progress=self.progress, **kw)
         except UploadInterrupted as exc:
-            by_sysid = {r.sysid: r for r in exc.results}
-            exc.results = [by_sysid.get(m.sysid) or _not_tried(m, failed.get(m.sysid, "not uploaded"))
+            by_name = {r.vehicle: r for r in exc.results}
+            exc.results = [by_name.get(m.vehicle) or _not_tried(m, failed.get(m.vehicle, "not uploaded"))
                            for m in missions]
             raise
-        by_sysid = {r.sysid: r for r in done}
+        by_name = {r.vehicle: r for r in done}
         results = []
         for m in missions:
-            r = by_sysid.get(m.sysid)
+            r = by_name.get(m.vehicle)
             if r is None:
-                r = _not_tried(m, failed[m.sysid])
+                r = _not_tried(m, failed[m.vehicle])
                 if self.recorder is not None:
                     self.recorder.event("upload_result", {**asdict(r), "autopilot": None,
-                                                          "connection": self._conn(m.sysid)})
+                                                          "connection": self._conn(m.vehicle, m.sysid)})
             results.append(r)
         return results
 
@@ -278,21 +302,21 @@ class GroundStation:
         from .driver import drive
 
         settings = settings or FlightSettings()
-        pose_of = {p.sysid: p for p in deployment.poses}
+        pose_of = {p.name: p for p in deployment.poses}
         recorder = self.recorder
-        results: dict[int, FlightResult] = {}
+        results: dict[str, FlightResult] = {}
         groups: dict[int, tuple[Any, list[Flyer]]] = {}
         flyers: list[Flyer] = []
         for m in missions:
-            conn = self._conn(m.sysid)
+            conn = self._conn(m.vehicle, m.sysid)
             try:
                 if conn is None:
                     raise LinkError(f"no connection given for sysid {m.sysid}")
                 link = self.pool.get(conn)
             except LinkError as exc:
-                results[m.sysid] = FlightResult(m.vehicle, m.sysid, False, "link", error=str(exc))
+                results[m.vehicle] = FlightResult(m.vehicle, m.sysid, False, "link", error=str(exc))
                 continue
-            fl = Flyer(pose_of[m.sysid], m, now=time.monotonic,
+            fl = Flyer(pose_of[m.vehicle], m, now=time.monotonic,
                        send=(lambda n, f, _l=link, _s=m.sysid: _l.send(_s, n, **f)),
                        settings=settings, sink=recorder if recorder is not None else NullSink(),
                        progress=self.progress, own_sysid=link.source_system,
@@ -307,8 +331,8 @@ class GroundStation:
                     fl.fail("interrupted: the vehicle is left as it is (it may be flying)")
             raise
         for fl in flyers:
-            results[fl.sysid] = fl.result
-        return [results[m.sysid] for m in missions]
+            results[fl.pose.name] = fl.result
+        return [results[m.vehicle] for m in missions]
 
 
 def _not_tried(m: Mission, why: str) -> UploadResult:
@@ -364,7 +388,7 @@ def fly_simulated(deployment: Deployment, *, policy: MissionPolicy | None = None
                             home_lon_deg=deployment.home_lon_deg, signing_key=options.signing_key)
             v.start()
             vehicles.append(v)
-            connections[p.sysid] = v.connection_string
+            connections[p.name] = v.connection_string
         if on_started is not None:
             on_started(f"simulated fleet: {len(vehicles)} vehicles on loopback at {speedup:g}x speed")
         return fly(deployment, connections, policy=policy, options=options, settings=settings,

@@ -388,7 +388,8 @@ def upload_fleet(missions: Sequence[Mission], connections: str | Mapping[int, st
     """Upload every mission at once; one ``UploadResult`` per mission, in the same order.
 
     ``connections`` is one connection string for all vehicles (routed by sysid) or a
-    mapping sysid -> connection string (vehicles with equal strings share one link).
+    mapping vehicle name (or sysid) -> connection string (vehicles with equal strings share one
+    link; a sysid is unique within its link).
     ``progress(sysid, text)`` is called from the calling thread, as things happen.
     Never raises for a vehicle's failure: it is in that vehicle's result.
     """
@@ -399,44 +400,55 @@ def upload_fleet(missions: Sequence[Mission], connections: str | Mapping[int, st
                                 verify=verify, progress=progress, settings=settings)
 
 
-def upload_with_pool(pool: Any, missions: Sequence[Mission], connections: str | Mapping[int, str], *,
+def connection_for(connections: str | Mapping[Any, str], vehicle: str, sysid: int) -> str | None:
+    """The connection string of one vehicle: the one string for all, else the mapping's entry
+    for its name, else for its sysid (sysids are unique only within a link; names always are)."""
+    if isinstance(connections, str):
+        return connections
+    conn = connections.get(vehicle)
+    return conn if conn is not None else connections.get(sysid)
+
+
+def upload_with_pool(pool: Any, missions: Sequence[Mission], connections: str | Mapping[Any, str], *,
                      heartbeat_timeout_s: float = 10.0, verify: bool = True,
                      progress: Progress | None = None,
                      settings: TransferSettings | None = None) -> list[UploadResult]:
-    """``upload_fleet`` over the links of a ``links.LinkPool`` (kept open for what follows)."""
+    """``upload_fleet`` over the links of a ``link.LinkPool`` (kept open for what follows).
+    ``connections`` maps vehicle names (or sysids) to connection strings."""
     settings = settings or TransferSettings()
-    sysids = [m.sysid for m in missions]
-    dup = {s for s in sysids if sysids.count(s) > 1}
-    if dup:
-        raise TransferError(f"two missions for sysid {min(dup)}: one mission per vehicle")
-    results: dict[int, UploadResult] = {}
-    groups: dict[int, tuple[Link, list[UploadJob]]] = {}
+    results: dict[str, UploadResult] = {}
+    groups: dict[int, tuple[Link, dict[int, UploadJob]]] = {}
     jobs: list[UploadJob] = []
     for m in missions:
-        conn = connections if isinstance(connections, str) else connections.get(m.sysid)
+        conn = connection_for(connections, m.vehicle, m.sysid)
         if conn is None:
-            results[m.sysid] = UploadResult(m.vehicle, m.sysid, False, len(m.items), 0, 0.0, False,
-                                            f"{m.vehicle}: no connection given for sysid {m.sysid}")
+            results[m.vehicle] = UploadResult(m.vehicle, m.sysid, False, len(m.items), 0, 0.0, False,
+                                              f"{m.vehicle}: no connection given for sysid {m.sysid}")
             continue
         try:
             link = pool.get(conn)
         except LinkError as exc:
-            results[m.sysid] = UploadResult(m.vehicle, m.sysid, False, len(m.items), 0, 0.0, False,
-                                            f"{m.vehicle}: {exc}")
+            results[m.vehicle] = UploadResult(m.vehicle, m.sysid, False, len(m.items), 0, 0.0, False,
+                                              f"{m.vehicle}: {exc}")
             continue
+        on_link = groups.setdefault(id(link), (link, {}))[1]
+        if m.sysid in on_link:
+            raise TransferError(f"two missions for sysid {m.sysid} on {conn} ({on_link[m.sysid].mission.vehicle}"
+                                f" and {m.vehicle}): one mission per vehicle, sysids unique per link")
         job = job_on_link(m, link, settings=settings, verify=verify,
                           heartbeat_timeout_s=heartbeat_timeout_s, progress=progress)
-        groups.setdefault(id(link), (link, []))[1].append(job)
+        on_link[m.sysid] = job
         jobs.append(job)
+    run_groups = [(link, list(by_sysid.values())) for link, by_sysid in groups.values()]
     try:
-        run_jobs(list(groups.values()))
+        run_jobs(run_groups)
     except KeyboardInterrupt as exc:
         for j in jobs:
-            results[j.sysid] = _unfinished(j)
-        raise UploadInterrupted([results[m.sysid] for m in missions if m.sysid in results]) from exc
+            results[j.mission.vehicle] = _unfinished(j)
+        raise UploadInterrupted([results[m.vehicle] for m in missions if m.vehicle in results]) from exc
     for j in jobs:
-        results[j.sysid] = _unfinished(j)
-    return [results[m.sysid] for m in missions]
+        results[j.mission.vehicle] = _unfinished(j)
+    return [results[m.vehicle] for m in missions]
 
 
 class UploadInterrupted(KeyboardInterrupt):
@@ -459,7 +471,7 @@ def upload_on_link(link: Link | Mapping[int, Link], missions: Sequence[Mission],
     by_link: dict[int, tuple[Link, list[UploadJob]]] = {}
     jobs: list[UploadJob] = []
     for m in missions:
-        lk = link if isinstance(link, Link) else link[m.sysid]
+        lk = link if isinstance(link, Link) else link.get(m.vehicle) or link[m.sysid]
         job = job_on_link(m, lk, settings=settings, verify=verify,
                           heartbeat_timeout_s=heartbeat_timeout_s, progress=progress)
         by_link.setdefault(id(lk), (lk, []))[1].append(job)
@@ -468,30 +480,31 @@ def upload_on_link(link: Link | Mapping[int, Link], missions: Sequence[Mission],
     return [_unfinished(j) for j in jobs]
 
 
-def detect_autopilots(pool: Any, connections: str | Mapping[int, str], sysids: Sequence[int], *,
-                      heartbeat_timeout_s: float = 10.0) -> dict[int, str | LinkError]:
-    """Every vehicle's autopilot from its HEARTBEAT, all at once: sysid -> name, or the
-    LinkError saying why not (a silent vehicle fails alone, after its own timeout)."""
-    out: dict[int, str | LinkError] = {}
+def detect_autopilots(pool: Any, connections: str | Mapping[Any, str], vehicles: Sequence[tuple[str, int]], *,
+                      heartbeat_timeout_s: float = 10.0) -> dict[str, str | LinkError]:
+    """Every vehicle's autopilot from its HEARTBEAT, all at once: for each (name, sysid), name ->
+    autopilot name, or the LinkError saying why not (a silent vehicle fails alone, after its own
+    timeout)."""
+    out: dict[str, str | LinkError] = {}
     groups: dict[int, tuple[Link, list[HeartbeatWait]]] = {}
-    waits: list[HeartbeatWait] = []
-    for sysid in sysids:
-        conn = connections if isinstance(connections, str) else connections.get(sysid)
+    waits: list[tuple[str, HeartbeatWait]] = []
+    for name, sysid in vehicles:
+        conn = connection_for(connections, name, sysid)
         if conn is None:
-            out[sysid] = LinkError(f"no connection given for sysid {sysid}")
+            out[name] = LinkError(f"no connection given for {name} (sysid {sysid})")
             continue
         try:
             link = pool.get(conn)
         except LinkError as exc:
-            out[sysid] = exc
+            out[name] = exc
             continue
         w = HeartbeatWait(sysid, now=time.monotonic, timeout_s=heartbeat_timeout_s,
                           connection=link.connection, why_silent=link.silence_reason)
         groups.setdefault(id(link), (link, []))[1].append(w)
-        waits.append(w)
+        waits.append((name, w))
     drive(list(groups.values()))
-    for w in waits:
-        out[w.sysid] = w.autopilot if w.autopilot is not None else LinkError(w.error or "no heartbeat")
+    for name, w in waits:
+        out[name] = w.autopilot if w.autopilot is not None else LinkError(w.error or "no heartbeat")
     return out
 
 

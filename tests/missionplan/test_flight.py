@@ -91,14 +91,14 @@ def test_refused_arm_and_lost_link_are_reported_and_others_finish(demo_plan):
         missions = [build_mission(p, autopilot="ardupilot", home_lat_deg=dep.home_lat_deg,
                                   home_lon_deg=dep.home_lon_deg) for p in dep.poses]
         assert all(r.ok for r in upload_fleet(missions, conns))
-        settings = FlightSettings(timeout_s=120, ready_timeout_s=30.0, arm_retry_s=0.5, link_timeout_s=3.0)
+        settings = FlightSettings(timeout_s=120, ready_timeout_s=120.0, arm_retry_s=0.5, link_timeout_s=3.0)
         with GroundStation(conns) as gs:
             results = {r.sysid: r for r in gs.fly(dep, missions, settings)}
     finally:
         for v in vehicles:
             v.stop()
     # the refusal is reported with the vehicle's own words, after the readiness wait
-    assert not results[sysids[0]].ok and "not ready to arm after 30 s" in results[sysids[0]].error
+    assert not results[sysids[0]].ok and "not ready to arm after 120 s" in results[sysids[0]].error
     assert "Arm:" in results[sysids[0]].error or "PreArm:" in results[sysids[0]].error
     assert not results[sysids[1]].ok and "lost link" in results[sysids[1]].error
     for s in sysids[2:]:

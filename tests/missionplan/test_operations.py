@@ -23,10 +23,11 @@ def _dep(*poses, alt_m=12.5):
 def test_which_profile_wins():
     dep = _dep(_pose(1), _pose(2, autopilot="px4"), _pose(3))
     # nothing forced: the fleet entry, else the HEARTBEAT, else ArduPilot
-    ms = ops.build_missions(dep, ops.MissionPolicy(), detected={1: "px4", 2: "ardupilot", 3: "generic"})
+    ms = ops.build_missions(dep, ops.MissionPolicy(), detected={"uav1": "px4", "uav2": "ardupilot",
+                                                                "uav3": "generic"})
     assert [m.autopilot for m in ms] == ["px4", "px4", "ardupilot"]
     # forced for the run: it wins over the fleet entry and the HEARTBEAT
-    ms = ops.build_missions(dep, ops.MissionPolicy(autopilot="ardupilot"), detected={1: "px4"})
+    ms = ops.build_missions(dep, ops.MissionPolicy(autopilot="ardupilot"), detected={"uav1": "px4"})
     assert [m.autopilot for m in ms] == ["ardupilot"] * 3
     assert all(any(it.command == MAV_CMD_CONDITION_YAW for it in m.items) for m in ms)
 
@@ -51,9 +52,9 @@ def test_parse_connections():
     dep = _dep(_pose(1), _pose(2))
     assert ops.parse_connections(["udpout:127.0.0.1:14550"], dep) == "udpout:127.0.0.1:14550"
     assert ops.parse_connections(["uav1=tcp:127.0.0.1:5760", "2=tcp:127.0.0.1:5770"], dep) == \
-        {1: "tcp:127.0.0.1:5760", 2: "tcp:127.0.0.1:5770"}
+        {"uav1": "tcp:127.0.0.1:5760", "uav2": "tcp:127.0.0.1:5770"}
     for bad, why in ((["uav1=tcp:127.0.0.1:5760"], r"no connection given for vehicle\(s\) uav2"),
-                     (["uav9=tcp:127.0.0.1:1", "uav2=tcp:127.0.0.1:2"], "no vehicle named"),
+                     (["uav9=tcp:127.0.0.1:1", "uav2=tcp:127.0.0.1:2"], "no vehicle, link or sysid"),
                      (["uav1=tcp:h:1", "1=tcp:h:2", "uav2=tcp:h:3"], "already has a connection"),
                      (["foo:bar"], "bad connection string")):
         with pytest.raises(InputError, match=why):
@@ -81,3 +82,44 @@ def test_upload_and_fly_from_python_on_simulated_vehicles():
     finally:
         for v in vs:
             v.stop()
+
+
+def _linked(name, sysid, link):
+    from dataclasses import replace
+    return replace(_pose(sysid, name=name), link=link)
+
+
+def test_links_name_groups_of_vehicles_and_sysids_repeat_across_links():
+    dep = _dep(_linked("a1", 1, "north"), _linked("a2", 2, "north"), _linked("b1", 1, "south"))
+    assert ops.parse_connections(["north=udpin:0.0.0.0:14550", "south=udpin:0.0.0.0:14560"], dep) == \
+        {"a1": "udpin:0.0.0.0:14550", "a2": "udpin:0.0.0.0:14550", "b1": "udpin:0.0.0.0:14560"}
+    # a vehicle named on its own beside its link: refused, one connection per vehicle
+    with pytest.raises(InputError, match="already has a connection"):
+        ops.parse_connections(["north=udpin:0.0.0.0:1", "a1=udpin:0.0.0.0:2", "south=udpin:0.0.0.0:3"], dep)
+    with pytest.raises(InputError, match="repeat across its links"):
+        ops.parse_connections(["udpin:0.0.0.0:14550"], dep)
+    with pytest.raises(InputError, match="sysid 1 is used on several links"):
+        ops.parse_connections(["1=udpin:0.0.0.0:1", "a2=udpin:0.0.0.0:1", "b1=udpin:0.0.0.0:2"], dep)
+    with pytest.raises(InputError, match="both have sysid 1 on udpin:0.0.0.0:1"):
+        ops.parse_connections(["north=udpin:0.0.0.0:1", "south=udpin:0.0.0.0:1"], dep)
+
+
+def test_two_links_with_the_same_sysids_upload_and_verify():
+    dep = _dep(_linked("a1", 1, "north"), _linked("a2", 2, "north"), _linked("b1", 1, "south"),
+               _linked("b2", 2, "south"))
+    from sitl.fleet import MockFleet
+
+    north, south = MockFleet(2, autopilot="px4").start(), MockFleet(2, autopilot="px4").start()
+    try:
+        n_conn, s_conn = north.connection_strings()[1], south.connection_strings()[1]
+        conns = ops.parse_connections([f"north={n_conn}", f"south={s_conn}"], dep)
+        rep = ops.upload(dep, conns, policy=ops.MissionPolicy(autopilot="px4"))
+        assert rep.ok, rep.results
+        assert [r.vehicle for r in rep.results] == ["a1", "a2", "b1", "b2"]
+        # each fleet holds its own vehicles' missions: same sysids, different poses
+        got_n = ops.download(n_conn, 1).items
+        got_s = ops.download(s_conn, 1).items
+        assert got_n != got_s
+    finally:
+        north.stop()
+        south.stop()

@@ -6,10 +6,12 @@ Three tables (medians; ratios against a baseline measured in the same run):
    4 cameras), seeds 0..4: the plan's total objective (sum of C* over the assignment) per
    matcher relative to the exhaustive reference, and the planning time after imports on one
    core (``workers=1``: projection, silhouette K search, matching, assignment, coverage) with
-   its ratio to the paper baseline.
+   its ratio to the paper baseline; ``objective='emd'`` (the paper's objective).
 2. Scale: 1k / 10k / 100k targets (5 / 20 / 50 clusters, 4 / 10 / 20 vehicles, K fixed for
-   10k and 100k) with all cores: whole-plan time and its stages; for 10k and 100k the exact
-   objective at the plan's poses on the assigned pairs against ``global`` solved at full size.
+   10k and 100k) with all cores: whole-plan time and its stages with ``objective='emd'``; for
+   10k and 100k the exact objective at the plan's poses on the assigned pairs against
+   ``global`` solved at full size; the time of the ``detections`` plan and its expected
+   detections against the earth-mover plan's.
 3. CLI start-up: ``python -m missionplan.cli --help`` against ``python -c pass``.
 
     python3 bench/bench_plan.py [--quick]
@@ -35,7 +37,7 @@ from bench.bench_matching import print_table, scale_scenario  # noqa: E402
 from missionplan import geo  # noqa: E402
 from missionplan.demo import DEMO_ORIGIN, bundled_targets_path  # noqa: E402
 from missionplan.fleet import DEFAULT_CAMERA, default_fleet, parse_fleet  # noqa: E402
-from missionplan.matching import exact_cost, match_pair  # noqa: E402
+from missionplan.matching import exact_cost, match_pair, pair_samples  # noqa: E402
 from missionplan.pipeline import plan  # noqa: E402
 from missionplan.targets import read_targets  # noqa: E402
 from missionplan.types import Targets  # noqa: E402
@@ -53,14 +55,15 @@ def median_time(fn, repeats: int):
 def paper_table(seeds, repeats: int) -> None:
     targets = read_targets(str(bundled_targets_path()))
     fleet = default_fleet()
-    plan(targets, fleet, seed=0, workers=1)        # warm caches and lazy imports
+    plan(targets, fleet, seed=0, workers=1, objective="emd")        # warm caches and lazy imports
     rows, rel = [], {"auto": [], "paper": []}
     times = {"auto": [], "paper": [], "exhaustive": []}
     for seed in seeds:
         res = {}
         for method in ("exhaustive", "auto", "paper"):
             reps = 1 if method == "exhaustive" else repeats
-            t, r = median_time(lambda: plan(targets, fleet, seed=seed, matcher=method, workers=1), reps)
+            t, r = median_time(lambda: plan(targets, fleet, seed=seed, matcher=method, workers=1,
+                                            objective="emd"), reps)
             times[method].append(t)
             res[method] = r
         ref = res["exhaustive"].deployment.total_cost
@@ -113,7 +116,7 @@ def exactness(result, pairs: int | None):
     for p in poses:
         i = index_of[p.name]
         t = local.xy_enu_m[cl.labels == p.cluster]
-        s = result.fleet.vehicles[i].sensor.sample(len(t), np.random.default_rng([result.seed, i, p.cluster]))
+        s = pair_samples(result.fleet.vehicles[i].sensor.sample, len(t), result.seed, i, p.cluster)
         ours += exact_cost(s, t, None, p.heading_enu_rad, (p.x_enu_m, p.y_enu_m))
         best += match_pair(s, t, None, method="global").cost
     return ours / best, len(poses), time.perf_counter() - t0
@@ -127,7 +130,9 @@ def scale_table(quick: bool) -> None:
     for n, k, nv in cases:
         targets = (read_targets(str(bundled_targets_path())) if n == 1000 else scale_targets(0, n, k))
         fleet = default_fleet() if n == 1000 else scale_fleet(nv)
-        t, res = median_time(lambda: plan(targets, fleet, seed=0, clusters=k), 1 if n >= 100_000 else 3)
+        reps = 1 if n >= 100_000 else 3
+        t, res = median_time(lambda: plan(targets, fleet, seed=0, clusters=k, objective="emd"), reps)
+        t_det, det = median_time(lambda: plan(targets, fleet, seed=0, clusters=k, objective="detections"), reps)
         ts = res.timings_s
         if n >= 10_000:
             ratio, npairs, _ = exactness(res, None if not quick else 5)
@@ -135,10 +140,11 @@ def scale_table(quick: bool) -> None:
         else:
             exact = "(global = exact)"
         rows.append([f"{n:,}", str(res.clusters.k), str(nv), f"{t:.2f}", f"{ts['cluster']:.2f}",
-                     f"{ts['match']:.2f}", f"{ts['assign_deploy']:.2f}", exact])
+                     f"{ts['match']:.2f}", f"{ts['assign_deploy']:.2f}", exact, f"{t_det:.2f}",
+                     f"{det.deployment.expected_detections / res.deployment.expected_detections:.2f}"])
     print_table(f"Plan at scale, {os.cpu_count()} cores",
-                ["targets", "K", "vehicles", "plan s", "cluster s", "match s", "assign+cover s",
-                 "exact at our poses / global"], rows)
+                ["targets", "K", "vehicles", "emd plan s", "cluster s", "match s", "assign+cover s",
+                 "exact at our poses / global", "detections plan s", "E[det] detections / emd"], rows)
 
 
 def startup_table(repeats: int) -> None:

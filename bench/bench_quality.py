@@ -6,8 +6,9 @@ Two tables (medians over planner seeds; ratios against baselines measured in the
    plan, the high-resolution cost: ``6 m_j`` QoS samples of mass 1/6 (targets repeated six
    times, exact assignment; the same scale as the paper's cost), drawn with
    ``default_rng([REFERENCE_SEED, i, j])``, independent of the planner's seed. The reference
-   is the best pose found for that cost: ``global`` run on the high-resolution problem, and
-   exact refinement from the best of the planned poses, whichever is lower. The plan's score
+   is the best pose found for that cost: ``global`` run on the high-resolution problem, exact
+   refinement from 24 evenly spaced headings and from the best planned pose, whichever is
+   lowest. The plan's score
    is the sum over its assigned pairs of the high-resolution cost at its poses over the sum of
    the references. Compared: today's pair samples (each of the ``m_j`` samples the centroid of
    ``L`` QoS draws, ``L = SAMPLE_STRATA``) against the paper's single draw of ``m_j``
@@ -45,12 +46,13 @@ from bench.bench_plan import scale_fleet, scale_targets  # noqa: E402
 from missionplan import matching, objective  # noqa: E402
 from missionplan.demo import bundled_targets_path  # noqa: E402
 from missionplan.fleet import default_fleet  # noqa: E402
-from missionplan.matching import _cloud, _refine, exact_cost, match_pair  # noqa: E402
+from missionplan.matching import _cloud, _guide, _refine, exact_cost, match_pair  # noqa: E402
 from missionplan.pipeline import plan  # noqa: E402
 from missionplan.targets import read_targets  # noqa: E402
 
 REFERENCE_SEED = 0x5EED_0F_DE
 REFERENCE_L = 6
+REFERENCE_STARTS = 24
 
 
 def scenarios(quick: bool):
@@ -87,15 +89,19 @@ class Reference:
         return exact_cost(entry["s"], entry["t"], entry["w"], heading, d)
 
     def best(self, entry):
+        """Least high-resolution cost found: ``global`` on the high-resolution problem, exact
+        refinement from ``REFERENCE_STARTS`` evenly spaced headings and from the best planned
+        pose, and the planned poses themselves."""
         if entry["best"] is None:
             s, t, w = entry["s"], entry["t"], entry["w"]
-            ref = match_pair(s, t, w, method="global").cost
-            # refine from the best planned pose too: the reference is the best pose found
-            heading, _ = min(entry["poses"], key=lambda p: p[1])
+            values = [match_pair(s, t, w, method="global").cost]
             a, b = _cloud(s, None), _cloud(t, w)
-            r = _refine(a, b, heading, rtol=1e-6)
-            ref = min(ref, len(t) * r.plan.value, min(c for _, c in entry["poses"]))
-            entry["best"] = ref
+            guide = _guide(a, b, 48)
+            heading, _ = min(entry["poses"], key=lambda p: p[1])
+            starts = [heading] + [2.0 * math.pi * h / REFERENCE_STARTS for h in range(REFERENCE_STARTS)]
+            values += [len(t) * _refine(a, b, th, rtol=1e-6, guide=guide).plan.value for th in starts]
+            values += [c for _, c in entry["poses"]]
+            entry["best"] = min(values)
         return entry["best"]
 
 

@@ -141,13 +141,16 @@ class CommandsMixin:
         result = M.MAV_RESULT_UNSUPPORTED
         extra: str | None = None
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
-            if p1 >= 0.5:
+            if p1 >= 0.5 and ap and self._booting:
+                ok, reason = False, "Arm: System not initialised"
+            elif p1 >= 0.5:
                 ok, reason = fm.arm(refuse=self.refuse_arm)
             else:
                 ok, reason = fm.disarm(force=int(round(p2)) == FORCE_DISARM_MAGIC)
             result = M.MAV_RESULT_ACCEPTED if ok else fail
             if not ok:
-                self._statustext(M.MAV_SEVERITY_CRITICAL, reason)
+                for line in reason.splitlines():      # one STATUSTEXT per failing check
+                    self._statustext(M.MAV_SEVERITY_CRITICAL, line)
         elif cmd == M.MAV_CMD_NAV_TAKEOFF:
             # ArduCopter: param7 is metres above home; PX4: param7 is AMSL (NaN: default)
             if ap:

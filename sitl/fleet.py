@@ -15,7 +15,8 @@ Public API (kept stable)::
     .vehicles -> list[MockVehicle]            sysids base_sysid .. base_sysid + n - 1
     .connection_strings() -> dict[int, str]   sysid -> "udpout:127.0.0.1:PORT"
     .run_forever(out=sys.stdout) -> None      print one line per vehicle, serve until Ctrl-C
-    main(vehicles, port, autopilot, gcs, speedup) -> int    the ``missionplan sim`` command
+    main(vehicles, port, autopilot, gcs, speedup, home_lat_deg=, home_lon_deg=) -> int
+                                              the ``missionplan sim`` command (254 per port)
 
 With ``shared_port`` one socket serves every vehicle, routed by ``target_system``; otherwise
 each vehicle binds its own port (``bind``'s port must then be 0, or it is the first of
@@ -151,12 +152,53 @@ def _parse_hostport(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
-def main(vehicles: int, port: int, autopilot: str, gcs: str | None, speedup: float) -> int:
-    """``missionplan sim``: a shared-port fleet on 127.0.0.1:PORT until Ctrl-C. Returns 0."""
+MAX_SYSIDS_PER_LINK = 254          # MAVLink sysids 1..254 (255 is the ground station's)
+
+
+def main(vehicles: int, port: int, autopilot: str, gcs: str | None, speedup: float, *,
+         home_lat_deg: float | None = None, home_lon_deg: float | None = None,
+         out: TextIO | None = None, stop_event: threading.Event | None = None) -> int:
+    """``missionplan sim``: simulated vehicles on 127.0.0.1 until Ctrl-C. Returns 0.
+
+    Up to 254 vehicles share UDP ``port`` (sysids 1..N); a larger swarm lives on several links,
+    one port each: link k (k = 0, 1, ...) on ``port + k`` with sysids 1..254, as a real swarm
+    spreads over several radios. ``home_lat_deg``/``home_lon_deg``: where they stand at start.
+    """
+    out = out if out is not None else sys.stdout
     if not isinstance(port, int) or not 0 <= port < 65536:
         raise SimConfigError(f"--port: expected a UDP port number, got {port!r}")
-    fleet = MockFleet(vehicles, shared_port=True, autopilot=autopilot, speedup=speedup,
-                      bind=("127.0.0.1", port),
-                      gcs=_parse_hostport(gcs) if gcs else None)
-    fleet.run_forever()
+    n_links = -(-vehicles // MAX_SYSIDS_PER_LINK)
+    if n_links > 1 and (port == 0 or port + n_links - 1 > 65535):
+        raise SimConfigError(f"--port {port}: {n_links} links need ports {port}..{port + n_links - 1}")
+    home = {}
+    if home_lat_deg is not None:
+        home = {"home_lat_deg": float(home_lat_deg), "home_lon_deg": float(home_lon_deg)}
+    gcs_addr = _parse_hostport(gcs) if gcs else None
+    fleets = []
+    stop_event = stop_event or threading.Event()
+    try:
+        left = vehicles
+        for k in range(n_links):
+            n = min(left, MAX_SYSIDS_PER_LINK)
+            left -= n
+            fleets.append(MockFleet(n, shared_port=True, autopilot=autopilot, speedup=speedup,
+                                    bind=("127.0.0.1", port + k), gcs=gcs_addr, **home).start())
+        if n_links == 1 and vehicles <= 20:
+            for line in fleets[0].describe():
+                print(line, file=out, flush=True)
+        else:
+            for k, f in enumerate(fleets):
+                conn = f.vehicles[0].connection_string
+                print(f"link {k}: sysids 1..{len(f.vehicles)} ({f.vehicles[0].autopilot}), connect "
+                      f"{conn}", file=out, flush=True)
+        print(f"simulated fleet running ({vehicles} vehicles on {n_links} link(s)); Ctrl-C to stop",
+              file=out, flush=True)
+        while not stop_event.wait(0.2):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for f in fleets:
+            f.stop()
+        print("simulated fleet stopped", file=out, flush=True)
     return 0

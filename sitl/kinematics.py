@@ -1,6 +1,9 @@
 """The flight model of the simulated vehicles: a point-mass quadrotor that flies a mission
 the way its autopilot profile would.
 
+Why it is over 600 lines, kept whole: mission sequencing, modes, arming, takeoff, RTL and the
+motion integrator act on one vehicle state; split, each part would reach into the others.
+
 No MAVLink here: ``sitl.mock_vehicle`` turns commands into calls on :class:`FlightModel`
 and its state into telemetry. Everything runs on the simulation clock (``step(dt_s)``).
 
@@ -51,6 +54,8 @@ from dataclasses import dataclass, field
 from typing import Any, Sequence
 
 from pymavlink.dialects.v20 import ardupilotmega as M
+
+from .readiness import Readiness
 
 EARTH_RADIUS_M = 6378137.0
 
@@ -152,6 +157,7 @@ class _Yaw:
     target_deg: float | None = None
     rate_dps: float | None = None
     condition_pending: bool = False         # ArduPilot CONDITION_YAW not yet reached
+    condition_seq: int | None = None        # its mission item
 
 
 class FlightModel:
@@ -163,13 +169,16 @@ class FlightModel:
 
     def __init__(self, autopilot: str, home_lat_deg: float, home_lon_deg: float,
                  home_alt_m: float, *, limits: KinematicLimits | None = None,
-                 ready_after_s: float = 2.0) -> None:
+                 ready_after_s: float | None = None, gps_enabled: bool = True) -> None:
         self.autopilot = autopilot
         self.home_lat_deg = home_lat_deg
         self.home_lon_deg = home_lon_deg
         self.home_alt_m = home_alt_m
         self.limits = limits or KinematicLimits.for_profile(autopilot)
-        self.ready_after_s = ready_after_s
+        self.readiness = Readiness(autopilot, ready_after_s, gps_enabled)
+        self.ready_after_s = self.readiness.ready_after_s
+        self.gimbal_neutral = True           # mount at its default (neutral) target
+        self._after_condition: list[tuple[int, int]] = []   # DO items held by a CONDITION
         self.time_s = 0.0
         self.state = VehicleState(mode="STABILIZE" if autopilot == "ardupilot" else "AUTO.LOITER")
         self.state.lat_deg, self.state.lon_deg = home_lat_deg, home_lon_deg
@@ -215,8 +224,12 @@ class FlightModel:
     # ------------------------------------------------------------------ status
     @property
     def ready(self) -> bool:
-        """GPS fix and EKF position estimate (after ``ready_after_s`` of simulated time)."""
-        return self.time_s >= self.ready_after_s
+        """GPS fix and EKF position estimate (see ``sitl.readiness``)."""
+        return self.readiness.position_ok(self.time_s)
+
+    def arm_reasons(self) -> list[str]:
+        """What the autopilot says when refusing to arm now (empty: it would arm)."""
+        return self.readiness.arm_reasons(self.time_s, self.state.mode)
 
     @property
     def armed(self) -> bool:
@@ -298,13 +311,38 @@ class FlightModel:
                 return
             if self.autopilot == "ardupilot" and not self._next_nav_exists(seq + 1) \
                     and it.command != DO_JUMP:
-                # AP_Mission only starts DO items while looking for the next navigation
-                # item; with none left the mission completes and they have no effect.
+                # No navigation item left: ArduCopter still runs the DO items (measured: a
+                # trailing DO_GIMBAL_MANAGER_PITCHYAW moves the mount) but the mission then
+                # completes, so a trailing CONDITION_YAW never turns the vehicle.
+                for rest in range(seq, len(self.items)):
+                    if self.items[rest].command not in (CONDITION_YAW, DO_JUMP):
+                        self._do_item(self.items[rest], rest)
                 self._complete()
                 return
+            if self.autopilot == "ardupilot" and it.command == CONDITION_YAW:
+                # AP_Mission starts the next navigation item at once but holds the DO items
+                # after a CONDITION until it is verified (measured: the gimbal item after
+                # CONDITION_YAW runs when the yaw is reached).
+                self._do_item(it, seq)
+                nav = seq + 1
+                while nav < len(self.items) and self.items[nav].command not in _NAV_CMDS:
+                    nav += 1
+                self._after_condition = [(seq, i) for i in range(seq + 1, nav)
+                                         if self.items[i].command != DO_JUMP]
+                seq = nav
+                continue
             jump = self._do_item(it, seq)
             seq = jump if jump is not None else seq + 1
         self._complete()
+
+    def _condition_verified(self) -> None:
+        """The CONDITION_YAW was reached: report it and run the DO items held behind it."""
+        waiting, self._after_condition = self._after_condition, []
+        if self._yaw.condition_seq is not None:
+            self._emit("MISSION_ITEM_REACHED", self._yaw.condition_seq)
+        for _, i in waiting:
+            if i < len(self.items):
+                self._do_item(self.items[i], i)
 
     def _set_current(self, seq: int) -> None:
         if seq != self.current_seq:
@@ -322,6 +360,7 @@ class FlightModel:
                              hold_s=None, reached=True,
                              yaw_deg=self._nav.yaw_deg if self.autopilot == "px4" else None)
         self._yaw.condition_pending = False
+        self._after_condition = []
         if self.autopilot == "ardupilot" and self._yaw.mode != "fixed":
             self._yaw = _Yaw("hold")
         self._say("Mission complete" if self.autopilot == "ardupilot" else "Mission finished")
@@ -335,13 +374,16 @@ class FlightModel:
                 target = wrap360(self.state.yaw_deg + sign * angle)
             else:
                 target = wrap360(angle)
-            self._yaw = _Yaw("fixed", target, rate if rate > 0 else None, condition_pending=True)
+            self._yaw = _Yaw("fixed", target, rate if rate > 0 else None, condition_pending=True,
+                             condition_seq=seq)
         elif c == DO_GIMBAL_MANAGER_PITCHYAW:
             pitch = it.param1 if math.isfinite(it.param1) else self._gimbal_target[0]
             yaw = it.param2 if math.isfinite(it.param2) else self._gimbal_target[1]
             self._gimbal_target = (max(-90.0, min(30.0, pitch)), wrap180(yaw))
+            self.gimbal_neutral = False
         elif c == DO_MOUNT_CONTROL:
             self._gimbal_target = (max(-90.0, min(30.0, it.param1)), wrap180(it.param3))
+            self.gimbal_neutral = False
         elif c == DO_CHANGE_SPEED:
             if it.param2 > 0:
                 self.speed_mps = float(it.param2)
@@ -436,11 +478,11 @@ class FlightModel:
         if refuse:
             return False, ("PreArm: Hardware safety switch" if self.autopilot == "ardupilot"
                            else "Arming denied: Resolve system health failures first")
-        if not self.ready:
-            return False, ("PreArm: Need Position Estimate" if self.autopilot == "ardupilot"
-                           else "Arming denied: system not ready (GPS/EKF)")
         if self.autopilot == "ardupilot" and s.mode not in self._AP_ARMABLE:
-            return False, f"Arm: Mode not armable ({s.mode})"
+            return False, "Arm: Mode not armable"
+        reasons = self.arm_reasons()
+        if reasons:
+            return False, "\n".join(reasons)      # one STATUSTEXT per line
         s.armed = True
         s.landed = s.alt_m <= LANDED_ALT_M
         self._disarm_at = None
@@ -509,10 +551,16 @@ class FlightModel:
         s = self.state
         if mode == s.mode:
             return True, ""
+        self._after_condition = []
         needs_position = {"GUIDED", "AUTO", "LOITER", "RTL", "LAND", "POSHOLD", "BRAKE",
                           "AUTO.MISSION", "AUTO.LOITER", "AUTO.RTL", "AUTO.TAKEOFF", "POSCTL"}
-        if mode in needs_position and not self.ready:
+        # ArduCopter lets a disarmed vehicle enter any mode (the arming checks catch a
+        # missing position); armed, a position mode needs one.
+        disarmed_ok = self.autopilot == "ardupilot" and not s.armed
+        if mode in needs_position and not self.ready and not disarmed_ok:
             return False, f"Mode change to {mode} failed: requires position"
+        if self.autopilot == "ardupilot":
+            self._mount_to_default()            # ArduCopter: a mode change resets the mount
         if mode in ("AUTO", "AUTO.MISSION"):
             if not self._has_mission():
                 return False, f"Mode change to {mode} failed: no mission"
@@ -570,10 +618,15 @@ class FlightModel:
         self._yaw = _Yaw("fixed", target, rate_dps if rate_dps > 0 else None)
         return True, ""
 
+    def _mount_to_default(self) -> None:
+        self._gimbal_target = (0.0, 0.0)
+        self.gimbal_neutral = True
+
     def set_gimbal(self, pitch_deg: float, yaw_deg: float) -> None:
         pitch = pitch_deg if math.isfinite(pitch_deg) else self._gimbal_target[0]
         yaw = yaw_deg if math.isfinite(yaw_deg) else self._gimbal_target[1]
         self._gimbal_target = (max(-90.0, min(30.0, pitch)), wrap180(yaw))
+        self.gimbal_neutral = False
 
     # ------------------------------------------------------------------ physics
     def step(self, dt_s: float) -> None:
@@ -680,8 +733,11 @@ class FlightModel:
                 self._nav_done()
             else:
                 nav.kind = "hold"
-        elif nav.hold_s is None and nav.seq is not None and not nav.announced:
-            nav.announced = True                   # LOITER_UNLIM: reached, holds for ever
+        elif nav.hold_s is None and nav.seq is not None and not nav.announced \
+                and self.autopilot == "px4":
+            # PX4 reports a LOITER_UNLIM reached on arrival; ArduCopter never does (it is
+            # never verified complete; measured on SITL)
+            nav.announced = True
             self._emit("MISSION_ITEM_REACHED", nav.seq)
 
     def _move(self, te: float, tn: float, talt: float, dt_s: float) -> None:
@@ -734,6 +790,7 @@ class FlightModel:
             s.yaw_deg = wrap360(target)
             if self._yaw.condition_pending and self._yaw.mode == "fixed":
                 self._yaw.condition_pending = False    # CONDITION_YAW verified
+                self._condition_verified()
         else:
             s.yaw_rate_dps = math.copysign(rate, diff)
             s.yaw_deg = wrap360(s.yaw_deg + math.copysign(step, diff))

@@ -18,7 +18,7 @@ Public API (kept stable)::
                 faults=None, signing_key=None, max_items=700, boot_no_space_s=0.0,
                 truncate_on_count=None, speedup=1.0, home_lat_deg=33.6405,
                 home_lon_deg=-117.8443, home_alt_m=10.0, refuse_arm=False,
-                link_loss_at_s=None, ready_after_s=2.0, limits=None)
+                link_loss_at_s=None, ready_after_s=None, limits=None, gps_enabled=True)
     .start() -> MockVehicle     .stop()     context manager
     .address -> (host, port)    .connection_string -> "udpout:127.0.0.1:PORT"
     .mission -> list[MissionItem]            stored items as received (seq 0 included)
@@ -30,9 +30,16 @@ Public API (kept stable)::
 ``refuse_arm`` makes every arming attempt fail (ArduPilot: COMMAND_ACK FAILED, PX4:
 TEMPORARILY_REJECTED, with a STATUSTEXT); ``link_loss_at_s`` (simulated seconds after
 start) makes the vehicle go silent: it sends nothing and ignores everything, but keeps
-flying. ``ready_after_s`` (simulated) is when GPS and EKF become healthy (SYS_STATUS,
-GPS_RAW_INT, EKF_STATUS_REPORT); arming is refused before. ``limits`` overrides the
-profile's ``sitl.kinematics.KinematicLimits``.
+flying. ``ready_after_s`` (vehicle seconds; None = the profile's measured value, 42 s for
+ArduCopter) is when the position estimate is ready; the whole boot timeline of ArduCopter
+(GPS detected, EKF aligned, home set, IMUs consistent) scales with it, as do the
+``Arm: ...`` refusals and periodic ``PreArm: ...`` STATUSTEXTs (see ``sitl.readiness``).
+``gps_enabled=False`` makes a vehicle that never gets a fix (as SITL's ``SIM_GPS1_ENABLE 0``).
+``boot_no_space_s`` (wall seconds, default 0) is ArduPilot's start-up before "ArduPilot
+Ready": MISSION_COUNT gets NO_SPACE with "Only 0 items are supported", arming says
+"Arm: System not initialised", and a mode set then is lost at its end (measured: about
+``sitl.readiness.ARDUPILOT_BOOT_S`` vehicle seconds; pass that divided by the speed-up to
+emulate it). ``limits`` overrides the profile's ``sitl.kinematics.KinematicLimits``.
 
 Where things live (the vehicle side, split along its jobs):
 
@@ -99,8 +106,8 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
                  truncate_on_count: bool | None = None, speedup: float = 1.0,
                  home_lat_deg: float = 33.6405, home_lon_deg: float = -117.8443,
                  home_alt_m: float = 10.0, refuse_arm: bool = False,
-                 link_loss_at_s: float | None = None, ready_after_s: float = 2.0,
-                 limits: KinematicLimits | None = None) -> None:
+                 link_loss_at_s: float | None = None, ready_after_s: float | None = None,
+                 limits: KinematicLimits | None = None, gps_enabled: bool = True) -> None:
         where = f"simulated vehicle sysid {sysid}"
         if not isinstance(sysid, int) or not 1 <= sysid <= 255:
             raise SimConfigError(f"{where}: sysid must be an integer in 1..255")
@@ -115,7 +122,7 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
             raise SimConfigError(f"{where}: speedup must be a positive number, got {speedup!r}")
         for name, val in (("home_lat_deg", home_lat_deg), ("home_lon_deg", home_lon_deg),
                           ("home_alt_m", home_alt_m), ("boot_no_space_s", boot_no_space_s),
-                          ("ready_after_s", ready_after_s)):
+                          ("ready_after_s", 0.0 if ready_after_s is None else ready_after_s)):
             if not (isinstance(val, (int, float)) and math.isfinite(val)):
                 raise SimConfigError(f"{where}: {name} must be a finite number, got {val!r}")
         if not -90 <= home_lat_deg <= 90 or not -180 <= home_lon_deg <= 180:
@@ -140,7 +147,7 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
         self.home_alt_m = float(home_alt_m)
         self.refuse_arm = bool(refuse_arm)
         self.link_loss_at_s = None if link_loss_at_s is None else float(link_loss_at_s)
-        self.ready_after_s = float(ready_after_s)
+        self.gps_enabled = bool(gps_enabled)
         self.limits = limits
         self.last_error: str | None = None
 
@@ -163,7 +170,10 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
         self._sim_done_s = 0.0
         self._server: MissionServer = (ArduPilotMissionServer(self) if autopilot == "ardupilot"
                                        else PX4MissionServer(self))
-        self._flight = self._make_flight()
+        self._flight = self._make_flight(ready_after_s)
+        self.ready_after_s = self._flight.ready_after_s
+        self._booting = False
+        self._home_sent = False
 
     # ------------------------------------------------------------------ public API
     def start(self) -> "MockVehicle":
@@ -266,6 +276,7 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
         self._start_wall = now_wall
         self._next_heartbeat = 0.0
         self._started = True
+        self._booting = self.boot_no_space_s > 0
         self._flight_start()
 
     def _send(self, msg: Any) -> None:
@@ -363,19 +374,23 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
         if self.link_loss_at_s is not None and not self._silent and sim_s >= self.link_loss_at_s:
             self._silent = True
         self._flight_tick(now_s, sim_s)
+        if self._booting and not self._in_boot_no_space(now_s):
+            self._boot_done()
         if self._silent:
             return
         self._server.tick(now_s)
         if now_s >= self._next_heartbeat:
-            self._next_heartbeat = now_s + 1.0
+            # 1 Hz of vehicle time, as the autopilots send it (at most 20 Hz of wall time)
+            self._next_heartbeat = now_s + max(0.05, 1.0 / self.speedup)
             self._send_heartbeat()
         self._send_streams(now_s, sim_s)
 
     # ------------------------------------------------------------------ heartbeat & modes
     # ------------------------------------------------------------------ flight model
-    def _make_flight(self) -> FlightModel:
+    def _make_flight(self, ready_after_s: float | None) -> FlightModel:
         return FlightModel(self.autopilot, self.home_lat_deg, self.home_lon_deg,
-                           self.home_alt_m, limits=self.limits, ready_after_s=self.ready_after_s)
+                           self.home_alt_m, limits=self.limits, ready_after_s=ready_after_s,
+                           gps_enabled=self.gps_enabled)
 
     def _flight_items(self) -> list[MissionItem]:
         """The mission as the autopilot stores it: what it will fly."""
@@ -383,7 +398,18 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
             return self._server.stored_views()
         return [s.raw for s in self._server.committed]
 
+    def _boot_done(self) -> None:
+        """End of ArduPilot's start-up: a mode set during it is lost (measured on SITL)."""
+        self._booting = False
+        if self.autopilot == "ardupilot":
+            fm = self._flight
+            if not fm.armed and fm.state.mode != "STABILIZE":
+                fm.state.mode = "STABILIZE"
+                fm.mission_active = False
+            self._statustext(M.MAV_SEVERITY_INFO, "ArduPilot Ready")
+
     def _flight_start(self) -> None:
+        self._home_sent = False
         self._sim_done_s = 0.0
         self._next_due = {name: 0.0 for name in self._intervals}
 
@@ -406,6 +432,12 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
                     self._send(self._mav.mission_item_reached_encode(int(value)))
                 elif kind == "STATUSTEXT":
                     self._statustext(M.MAV_SEVERITY_INFO, str(value))
+        if not self._home_sent and fm.readiness.home_set(fm.time_s):
+            self._home_sent = True                   # sent when home is set, then every 5 s
+            self._send_named("HOME_POSITION", sim_s)
+        prearm = fm.readiness.prearm_due(fm.time_s, fm.state.mode, fm.armed)
+        if prearm is not None:
+            self._statustext(M.MAV_SEVERITY_CRITICAL, prearm)
 
     @property
     def state(self) -> VehicleState:

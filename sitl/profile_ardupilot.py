@@ -170,6 +170,7 @@ class ArduPilotMissionServer(MissionServer):
                           M.MAV_MISSION_UNSUPPORTED, mt)
             return
         if self.v._in_boot_no_space(now_s):
+            self.v._statustext(M.MAV_SEVERITY_WARNING, "Only 0 items are supported")
             self.send_ack(src, M.MAV_MISSION_NO_SPACE)
             return
         if self.receiving:
@@ -180,6 +181,8 @@ class ArduPilotMissionServer(MissionServer):
             self.staging = None
         count = int(msg.count)
         if count > self.v.max_items:
+            self.v._statustext(M.MAV_SEVERITY_WARNING,
+                               f"Only {self.v.max_items} items are supported")
             self.send_ack(src, M.MAV_MISSION_NO_SPACE)
             return
         if self.truncate_on_count:

@@ -57,7 +57,10 @@ def test_model_flies_the_deployment_mission_to_pose_and_heading(autopilot, helpe
     assert s.gimbal_pitch_deg == pytest.approx(-45.0)
     assert s.armed and not s.landed and fm.current_seq == len(items) - 1
     reached = [v for k, v in fm.events if k == "MISSION_ITEM_REACHED"]
-    assert reached[-1] == len(items) - 1
+    if autopilot == "px4":
+        assert reached[-1] == len(items) - 1
+    else:   # as ArduCopter SITL: takeoff, waypoint, then the CONDITION_YAW once the heading is
+        assert reached == [1, 2, 3]          # reached; a LOITER_UNLIM is never "reached"
 
 
 def test_model_ardupilot_ignores_waypoint_yaw_and_faces_the_track(helpers):
@@ -147,7 +150,7 @@ def test_model_rtl_lands_at_home_and_disarms(autopilot, helpers):
 def test_model_arming_rules():
     fm = FlightModel("ardupilot", *HOME, ready_after_s=3.0)
     ok, why = fm.arm()
-    assert not ok and "PreArm" in why
+    assert not ok and why.startswith("Arm: ")
     run_until(fm, lambda: fm.ready)
     fm.set_mission([])
     assert fm.set_mode("AUTO")[0] is False                       # no mission
@@ -198,9 +201,12 @@ def test_mission_flown_at_speedup_ends_on_pose_and_heading(autopilot, gcs_factor
         start_flight(g, v, autopilot, 3)
         deadline = time.monotonic() + 20
         done = False
+        # PX4 reports its last item (LOITER_UNLIM) reached; ArduCopter never reports a
+        # LOITER_UNLIM, only the CONDITION_YAW (seq 3) once the heading is reached
+        last = len(items) - 1 if autopilot == "px4" else 3
         while time.monotonic() < deadline and not done:
             g.drain(0.3)
-            done = any(m.get_type() == "MISSION_ITEM_REACHED" and m.seq == len(items) - 1
+            done = any(m.get_type() == "MISSION_ITEM_REACHED" and m.seq == last
                        for m in g.received)
         assert done, "the vehicle never reached its last item"
         g.drain(0.6)                                   # fresh telemetry after arrival
@@ -281,9 +287,9 @@ def test_arming_waits_for_gps_and_ekf(gcs_factory):
         ack = g.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         assert ack.result == M.MAV_RESULT_FAILED
         ekf = g.wait("EKF_STATUS_REPORT", 2.0)
-        assert ekf is not None and ekf.flags == 0
+        assert ekf is not None and not ekf.flags & M.EKF_POS_HORIZ_ABS
         time.sleep(1.6)                                 # 30 s of simulated time
-        ekf = g.wait("EKF_STATUS_REPORT", 2.0, cond=lambda m: m.flags != 0)
+        ekf = g.wait("EKF_STATUS_REPORT", 2.0, cond=lambda m: m.flags & M.EKF_POS_HORIZ_ABS)
         assert ekf is not None
         assert g.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
 
@@ -315,7 +321,7 @@ def test_link_loss_at_a_given_time_and_restore(gcs_factory, helpers):
 
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
 def test_modes_by_command_and_set_mode_message(autopilot, gcs_factory, helpers):
-    with MockVehicle(1, autopilot=autopilot, speedup=20.0) as v:
+    with MockVehicle(1, autopilot=autopilot, speedup=20.0, ready_after_s=2.0) as v:
         g = gcs_factory(v.address)
         time.sleep(0.2)
         if autopilot == "ardupilot":

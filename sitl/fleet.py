@@ -10,7 +10,7 @@ Public API (kept stable)::
 
     MockFleet(n, *, shared_port=True, base_sysid=1, autopilot="ardupilot" | list[str],
               faults=None, signing_key=None, speedup=1.0, bind=("127.0.0.1", 0), gcs=None,
-              **vehicle_kw)                  # vehicle_kw go to every MockVehicle
+              sysids=None, **vehicle_kw)     # vehicle_kw go to every MockVehicle
     .start() -> MockFleet   .stop()   context manager
     .vehicles -> list[MockVehicle]            sysids base_sysid .. base_sysid + n - 1
     .connection_strings() -> dict[int, str]   sysid -> "udpout:127.0.0.1:PORT"
@@ -18,6 +18,7 @@ Public API (kept stable)::
     main(vehicles, port, autopilot, gcs, speedup, home_lat_deg=, home_lon_deg=) -> int
                                               the ``missionplan sim`` command (254 per port)
 
+``sysids`` gives the vehicles' sysids (e.g. a plan's) instead of ``base_sysid`` onwards.
 With ``shared_port`` one socket serves every vehicle, routed by ``target_system``; otherwise
 each vehicle binds its own port (``bind``'s port must then be 0, or it is the first of
 consecutive ports). ``faults`` is one ``FaultConfig`` for all: each vehicle draws its own
@@ -26,12 +27,13 @@ seeded streams (salted by its sysid), so the fleet is deterministic for a seed.
 
 from __future__ import annotations
 
+import math
 import sys
 import threading
-from typing import Any, TextIO
+from typing import Any, Sequence, TextIO
 
 from .endpoint import Endpoint, check_key
-from .errors import SimConfigError
+from .errors import SimConfigError, SimError
 from .faults import FaultConfig
 from .mock_vehicle import PROFILES, MockVehicle
 
@@ -43,10 +45,17 @@ class MockFleet:
                  autopilot: str | list[str] = "ardupilot", faults: FaultConfig | None = None,
                  signing_key: bytes | None = None, speedup: float = 1.0,
                  bind: tuple[str, int] = ("127.0.0.1", 0), gcs: tuple[str, int] | None = None,
-                 **vehicle_kw: Any) -> None:
+                 sysids: list[int] | None = None, **vehicle_kw: Any) -> None:
         if not isinstance(n, int) or n < 1:
             raise SimConfigError(f"simulated fleet: need at least one vehicle, got {n!r}")
-        if not isinstance(base_sysid, int) or base_sysid < 1 or base_sysid + n - 1 > 255:
+        if sysids is not None:
+            if len(sysids) != n or len(set(sysids)) != n:
+                raise SimConfigError(f"simulated fleet: {n} distinct sysids needed, got "
+                                     f"{list(sysids)}")
+            for sid in sysids:
+                if isinstance(sid, bool) or not isinstance(sid, int) or not 1 <= sid <= 255:
+                    raise SimConfigError(f"simulated fleet: sysid {sid!r} is not in 1..255")
+        elif not isinstance(base_sysid, int) or base_sysid < 1 or base_sysid + n - 1 > 255:
             raise SimConfigError(f"simulated fleet: sysids {base_sysid}..{base_sysid + n - 1} are "
                              f"not all in 1..255")
         if isinstance(autopilot, str):
@@ -72,7 +81,7 @@ class MockFleet:
             if not self.shared_port and self.bind[1] != 0:
                 vbind = (self.bind[0], self.bind[1] + i)
             self.vehicles.append(MockVehicle(
-                base_sysid + i, autopilot=profile, bind=vbind, gcs=gcs, faults=faults,
+                sysids[i] if sysids is not None else base_sysid + i, autopilot=profile, bind=vbind, gcs=gcs, faults=faults,
                 signing_key=self.signing_key, speedup=speedup, **vehicle_kw))
         if self.shared_port:
             self._endpoint = Endpoint(self.bind, gcs, self.signing_key)
@@ -152,53 +161,47 @@ def _parse_hostport(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
-MAX_SYSIDS_PER_LINK = 254          # MAVLink sysids 1..254 (255 is the ground station's)
+def main(vehicles: int, port: int, autopilot: str, gcs: str | None, speedup: float,
+         home: tuple[float, float] | None = None, home_alt_m: float | None = None,
+         sysids: Sequence[int] | None = None, autopilots: Sequence[str] | None = None,
+         err: TextIO | None = None) -> int:
+    """``missionplan sim``: a shared-port fleet on 127.0.0.1:PORT until Ctrl-C.
 
-
-def main(vehicles: int, port: int, autopilot: str, gcs: str | None, speedup: float, *,
-         home_lat_deg: float | None = None, home_lon_deg: float | None = None,
-         out: TextIO | None = None, stop_event: threading.Event | None = None) -> int:
-    """``missionplan sim``: simulated vehicles on 127.0.0.1 until Ctrl-C. Returns 0.
-
-    Up to 254 vehicles share UDP ``port`` (sysids 1..N); a larger swarm lives on several links,
-    one port each: link k (k = 0, 1, ...) on ``port + k`` with sysids 1..254, as a real swarm
-    spreads over several radios. ``home_lat_deg``/``home_lon_deg``: where they stand at start.
+    ``home`` (lat, lon degrees) and ``home_alt_m`` (AMSL) place every vehicle's home, e.g. at
+    a plan's home; ``sysids`` (default 1..vehicles) and ``autopilots`` (one per vehicle,
+    default ``autopilot`` for all) let ``sim --plan`` match a plan's fleet. Returns the exit
+    code: 0 after Ctrl-C; on a bad value or a port that cannot be bound, one line
+    ``missionplan: error: ...`` on ``err`` (stderr) and 2 (usage) or 4 (link).
     """
-    out = out if out is not None else sys.stdout
-    if not isinstance(port, int) or not 0 <= port < 65536:
-        raise SimConfigError(f"--port: expected a UDP port number, got {port!r}")
-    n_links = -(-vehicles // MAX_SYSIDS_PER_LINK)
-    if n_links > 1 and (port == 0 or port + n_links - 1 > 65535):
-        raise SimConfigError(f"--port {port}: {n_links} links need ports {port}..{port + n_links - 1}")
-    home = {}
-    if home_lat_deg is not None:
-        home = {"home_lat_deg": float(home_lat_deg), "home_lon_deg": float(home_lon_deg)}
-    gcs_addr = _parse_hostport(gcs) if gcs else None
-    fleets = []
-    stop_event = stop_event or threading.Event()
+    err = err if err is not None else sys.stderr
     try:
-        left = vehicles
-        for k in range(n_links):
-            n = min(left, MAX_SYSIDS_PER_LINK)
-            left -= n
-            fleets.append(MockFleet(n, shared_port=True, autopilot=autopilot, speedup=speedup,
-                                    bind=("127.0.0.1", port + k), gcs=gcs_addr, **home).start())
-        if n_links == 1 and vehicles <= 20:
-            for line in fleets[0].describe():
-                print(line, file=out, flush=True)
+        if not isinstance(port, int) or not 0 <= port < 65536:
+            raise SimConfigError(f"--port: expected a UDP port number, got {port!r}")
+        kw: dict[str, Any] = {}
+        if home is not None:
+            try:
+                lat, lon = (float(v) for v in home)
+            except (TypeError, ValueError):
+                raise SimConfigError(f"--home: expected LAT,LON in degrees, got {home!r}") from None
+            if not (math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90
+                    and -180 <= lon <= 180):
+                raise SimConfigError(f"--home: ({lat}, {lon}) is not a latitude/longitude in "
+                                     f"degrees")
+            kw.update(home_lat_deg=lat, home_lon_deg=lon)
+        if home_alt_m is not None:
+            kw["home_alt_m"] = home_alt_m
+        profiles: str | list[str] = autopilot if autopilots is None else list(autopilots)
+        if sysids is None:
+            fleet = MockFleet(vehicles, shared_port=True, autopilot=profiles, speedup=speedup,
+                              bind=("127.0.0.1", port),
+                              gcs=_parse_hostport(gcs) if gcs else None, **kw)
         else:
-            for k, f in enumerate(fleets):
-                conn = f.vehicles[0].connection_string
-                print(f"link {k}: sysids 1..{len(f.vehicles)} ({f.vehicles[0].autopilot}), connect "
-                      f"{conn}", file=out, flush=True)
-        print(f"simulated fleet running ({vehicles} vehicles on {n_links} link(s)); Ctrl-C to stop",
-              file=out, flush=True)
-        while not stop_event.wait(0.2):
-            pass
-    except KeyboardInterrupt:
-        pass
-    finally:
-        for f in fleets:
-            f.stop()
-        print("simulated fleet stopped", file=out, flush=True)
+            fleet = MockFleet(len(sysids), sysids=list(sysids), shared_port=True,
+                              autopilot=profiles, speedup=speedup, bind=("127.0.0.1", port),
+                              gcs=_parse_hostport(gcs) if gcs else None, **kw)
+        fleet.start()
+    except SimError as exc:
+        print(f"missionplan: error: {exc}", file=err)
+        return exc.exit_code
+    fleet.run_forever()
     return 0

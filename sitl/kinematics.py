@@ -1,6 +1,10 @@
 """The flight model of the simulated vehicles: a point-mass quadrotor that flies a mission
 the way its autopilot profile would.
 
+(Over 600 lines on purpose: it is one state machine — navigation target, yaw mode, gimbal,
+mission pointer — over one state, and each mission item's effect is read in one place; the
+readiness timeline lives in ``sitl.readiness``.)
+
 Why it is over 600 lines, kept whole: mission sequencing, modes, arming, takeoff, RTL and the
 motion integrator act on one vehicle state; split, each part would reach into the others.
 

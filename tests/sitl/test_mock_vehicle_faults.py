@@ -258,3 +258,69 @@ def test_sim_main_runs_until_ctrl_c():
     assert lines[0].startswith("sysid   1  px4") and "udpout:127.0.0.1:" in lines[0]
     assert lines[1].startswith("sysid   2  px4")
     assert "stopped" in rest
+
+
+def test_sim_main_puts_the_fleet_at_a_given_home_with_a_plans_sysids(tmp_path):
+    """``missionplan sim`` backend: home (lat, lon) and sysids reach every vehicle, seen over UDP."""
+    import socket
+    import threading
+
+    from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+    from sitl import fleet as fleet_mod
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    started = []
+    real_run = fleet_mod.MockFleet.run_forever
+
+    def run_briefly(self, out=None, stop_event=None):
+        started.append(self)
+        ev = threading.Event()
+        threading.Timer(3.0, ev.set).start()
+        real_run(self, out=open(tmp_path / "out.txt", "w"), stop_event=ev)
+
+    fleet_mod.MockFleet.run_forever = run_briefly
+    try:
+        t = threading.Thread(target=fleet_mod.main, args=(2, port, "ardupilot", None, 40.0),
+                             kwargs=dict(home=(47.3977, 8.5456), home_alt_m=488.0, sysids=[7, 9],
+                                         autopilots=["ardupilot", "px4"]))
+        t.start()
+        for _ in range(100):
+            if started:
+                break
+            time.sleep(0.02)
+        g = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        g.settimeout(0.2)
+        mav = mav2.MAVLink(None, 255, 190)
+        g.sendto(mav.heartbeat_encode(6, 8, 0, 0, 0).pack(mav), ("127.0.0.1", port))
+        seen = {}
+        end = time.monotonic() + 2.5
+        while time.monotonic() < end and len(seen) < 2:
+            try:
+                data, _ = g.recvfrom(65535)
+            except socket.timeout:
+                continue
+            for m in mav2.MAVLink(None, 0, 0).parse_buffer(data) or []:
+                if m.get_type() == "GLOBAL_POSITION_INT" and m.lat != 0:
+                    seen[m.get_srcSystem()] = (m.lat * 1e-7, m.lon * 1e-7, m.alt / 1000.0)
+        g.close()
+        t.join(timeout=5)
+    finally:
+        fleet_mod.MockFleet.run_forever = real_run
+    assert sorted(seen) == [7, 9]
+    for lat, lon, alt in seen.values():
+        assert abs(lat - 47.3977) < 1e-6 and abs(lon - 8.5456) < 1e-6 and abs(alt - 488.0) < 0.01
+    assert [v.autopilot for v in started[0].vehicles] == ["ardupilot", "px4"]
+
+
+def test_sim_main_bad_values_are_one_line_and_exit_2(capsys):
+    from sitl.fleet import main
+    import io
+    err = io.StringIO()
+    assert main(2, 0, "ardupilot", None, 1.0, home=(95.0, 0.0), err=err) == 2
+    assert err.getvalue().strip() == "missionplan: error: --home: (95.0, 0.0) is not a latitude/longitude in degrees"
+    err = io.StringIO()
+    assert main(2, 0, "ardupilot", None, 1.0, sysids=[3, 3], err=err) == 2
+    assert "2 distinct sysids needed" in err.getvalue() and err.getvalue().count("\n") == 1

@@ -161,19 +161,65 @@ def _parse_hostport(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
+MAX_SYSIDS_PER_LINK = 254          # MAVLink sysids 1..254 (255 is the ground station's)
+
+
+def _swarm(vehicles: int, port: int, autopilot: str, gcs: str | None, speedup: float,
+           kw: dict[str, Any], err: TextIO, stop_event: threading.Event | None = None) -> int:
+    """More than 254 vehicles: several links, as a real swarm spreads over several radios. Link k
+    (k = 0, 1, ...) is UDP ``port + k`` with sysids 1..254; one line per link, not per vehicle."""
+    n_links = -(-vehicles // MAX_SYSIDS_PER_LINK)
+    fleets: list[MockFleet] = []
+    stop_event = stop_event or threading.Event()
+    try:
+        if port == 0 or port + n_links - 1 > 65535:
+            raise SimConfigError(f"--port {port}: {vehicles} vehicles need {n_links} links on ports "
+                                 f"{port}..{port + n_links - 1}")
+        left = vehicles
+        for k in range(n_links):
+            n = min(left, MAX_SYSIDS_PER_LINK)
+            left -= n
+            fleets.append(MockFleet(n, shared_port=True, autopilot=autopilot, speedup=speedup,
+                                    bind=("127.0.0.1", port + k),
+                                    gcs=_parse_hostport(gcs) if gcs else None, **kw).start())
+    except SimError as exc:
+        for f in fleets:
+            f.stop()
+        print(f"missionplan: error: {exc}", file=err)
+        return exc.exit_code
+    try:
+        for k, f in enumerate(fleets):
+            print(f"link {k}: sysids 1..{len(f.vehicles)} ({autopilot}), connect "
+                  f"{f.vehicles[0].connection_string}", flush=True)
+        print(f"simulated fleet running ({vehicles} vehicles on {n_links} links); Ctrl-C to stop", flush=True)
+        while not stop_event.wait(0.2):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for f in fleets:
+            f.stop()
+        print("simulated fleet stopped", flush=True)
+    return 0
+
+
 def main(vehicles: int, port: int, autopilot: str, gcs: str | None, speedup: float,
          home: tuple[float, float] | None = None, home_alt_m: float | None = None,
          sysids: Sequence[int] | None = None, autopilots: Sequence[str] | None = None,
-         err: TextIO | None = None) -> int:
+         err: TextIO | None = None, home_lat_deg: float | None = None,
+         home_lon_deg: float | None = None) -> int:
     """``missionplan sim``: a shared-port fleet on 127.0.0.1:PORT until Ctrl-C.
 
-    ``home`` (lat, lon degrees) and ``home_alt_m`` (AMSL) place every vehicle's home, e.g. at
+    ``home`` (lat, lon degrees; or ``home_lat_deg`` and ``home_lon_deg``) and ``home_alt_m``
+    (AMSL) place every vehicle's home, e.g. at
     a plan's home; ``sysids`` (default 1..vehicles) and ``autopilots`` (one per vehicle,
     default ``autopilot`` for all) let ``sim --plan`` match a plan's fleet. Returns the exit
     code: 0 after Ctrl-C; on a bad value or a port that cannot be bound, one line
     ``missionplan: error: ...`` on ``err`` (stderr) and 2 (usage) or 4 (link).
     """
     err = err if err is not None else sys.stderr
+    if home is None and (home_lat_deg is not None or home_lon_deg is not None):
+        home = (home_lat_deg, home_lon_deg)
     try:
         if not isinstance(port, int) or not 0 <= port < 65536:
             raise SimConfigError(f"--port: expected a UDP port number, got {port!r}")
@@ -191,6 +237,8 @@ def main(vehicles: int, port: int, autopilot: str, gcs: str | None, speedup: flo
         if home_alt_m is not None:
             kw["home_alt_m"] = home_alt_m
         profiles: str | list[str] = autopilot if autopilots is None else list(autopilots)
+        if sysids is None and vehicles > MAX_SYSIDS_PER_LINK:
+            return _swarm(vehicles, port, autopilot, gcs, speedup, kw, err)
         if sysids is None:
             fleet = MockFleet(vehicles, shared_port=True, autopilot=profiles, speedup=speedup,
                               bind=("127.0.0.1", port),

@@ -308,20 +308,27 @@ def _parse_latlon(text: str, what: str) -> tuple[float, float]:
 
 
 def cmd_sim(args) -> int:
-    home = None
+    from sitl.fleet import main as sim_main
+
+    kw = {}
     if args.home and args.plan:
         raise InputError("sim: give --home or --plan, not both")
     if args.home:
-        home = _parse_latlon(args.home, "--home")
+        kw["home"] = _parse_latlon(args.home, "--home")
     elif args.plan:
-        _, dep = _read_plan(args)
-        home = (dep.home_lat_deg, dep.home_lon_deg)
-    from sitl.fleet import main as sim_main
+        # the plan's vehicles, at the plan's home, in the profiles their missions are built for
+        from .operations import MissionPolicy
 
-    kw = {} if home is None else {"home_lat_deg": home[0], "home_lon_deg": home[1]}
-    where = f" at {home[0]:.7f},{home[1]:.7f}" if home else ""
-    _info(f"{args.vehicles} simulated vehicle(s){where} on udp 127.0.0.1:{args.port} "
-          f"(connect with udpout:127.0.0.1:{args.port}); Ctrl-C to stop")
+        plan, dep = _read_plan(args)
+        sysids = [p.sysid for p in dep.poses]
+        if len(set(sysids)) != len(sysids):
+            raise InputError(f"sim --plan {args.plan}: the plan's sysids repeat across links; run one "
+                             "sim per link")
+        policy = MissionPolicy.from_plan(plan)
+        kw.update(home=(dep.home_lat_deg, dep.home_lon_deg), home_alt_m=float(dep.origin.alt_m),
+                  sysids=sysids, autopilots=[policy.profile_for(p) or args.autopilot for p in dep.poses])
+        _info(f"{len(sysids)} vehicle(s) of {args.plan} at its home {dep.home_lat_deg:.7f},"
+              f"{dep.home_lon_deg:.7f}")
     return sim_main(vehicles=args.vehicles, port=args.port, autopilot=args.autopilot, gcs=args.gcs,
                     speedup=args.speedup, **kw)
 
@@ -628,7 +635,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_clear)
 
     p = add("sim", "run simulated MAVLink vehicles until Ctrl-C")
-    p.add_argument("--vehicles", type=_count, default=4, help="how many (sysids 1..N, default 4)")
+    p.add_argument("--vehicles", type=_count, default=4,
+                   help="how many (default 4): sysids 1..N on PORT, 254 per port, further links on PORT+1, ...")
     p.add_argument("--port", type=int, default=14550,
                    help="UDP port the vehicles listen on (default 14550; GCS: udpout:127.0.0.1:PORT)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot", help="profile (default ardupilot)")

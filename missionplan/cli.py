@@ -173,7 +173,7 @@ def cmd_plan(args) -> int:
     # every argument is checked before the first expensive step
     _check_out_dir(args.out)
     targets_path = _targets_path(args)
-    log_path = _log_path(args, "plan", inputs=[targets_path, args.fleet])
+    log_path = _log_path(args, "plan", inputs=[targets_path, args.fleet, args.signing_key])
     link_options = _link_options(args)
     connect = None
     if args.upload:
@@ -242,7 +242,7 @@ def _read_plan(args):
 def cmd_upload(args) -> int:
     from .operations import GroundStation, MissionPolicy, parse_connections
 
-    log_path = _log_path(args, "upload", inputs=[args.plan])
+    log_path = _log_path(args, "upload", inputs=[args.plan, args.signing_key])
     options = _link_options(args)
     plan, dep = _read_plan(args)
     connections = parse_connections(args.connect, dep)
@@ -442,7 +442,7 @@ def _fly_and_report(args, dep, *, policy, options, recorder, mode: str, connecti
 def cmd_fly(args) -> int:
     from .operations import MissionPolicy, parse_connections
 
-    log_path = _log_path(args, "fly", inputs=[args.plan])
+    log_path = _log_path(args, "fly", inputs=[args.plan, args.signing_key, args.sitl_bin])
     options = _link_options(args)
     plan, dep = _read_plan(args)
     connections = parse_connections(args.connect, dep) if args.connect else None

@@ -12,7 +12,8 @@ sequential, so its first K centres are a k-means++ start for K); each K is refin
 iterations on the subsample with a k-d tree over the centres, and scored by the silhouette
 of a seeded subset of it, computed exactly against the neighbouring clusters only (a
 cluster whose sampled mean is farther than the best one found cannot be nearer on average,
-by Jensen). The chosen K is then refitted on every target (Lloyd, k-d tree) from the
+by Jensen; ``SILHOUETTE_COLS_PER_K`` points per cluster are the columns, ``SILHOUETTE_ROWS_PER_K``
+of them the rows). The chosen K is then refitted on every target (Lloyd, k-d tree) from the
 subsample's centres. Smaller problems keep the full scikit-learn fits below.
 """
 
@@ -120,6 +121,8 @@ SEARCH_SAMPLE_PER_K = 50
 INIT_SAMPLE_PER_K = 10            # k-means++ runs on this many subsample points per cluster
 SILHOUETTE_ROWS_MIN = 2000        # points of the subsample whose silhouette is averaged ...
 SILHOUETTE_ROWS_PER_K = 10        # ... or this many per cluster, whichever is more
+SILHOUETTE_COLS_MIN = 5000        # points of the subsample the distances are taken to ...
+SILHOUETTE_COLS_PER_K = 50        # ... or this many per cluster
 SILHOUETTE_NEIGHBOURS = 8         # nearest other clusters tried first for b(i)
 SEARCH_MAX_ITER = 30
 FULL_MAX_ITER = 25
@@ -262,16 +265,18 @@ def _cluster_large(targets: LocalTargets, *, n_vehicles: int, k: int | None, k_m
     with threadpool_limits(1):
         seeds, _ = kmeans_plusplus(sxy[init_idx], k_hi, sample_weight=sw[init_idx],
                                    random_state=int(rng.integers(2**31 - 1)))
-    rows = np.sort(rng.choice(size, min(size, max(SILHOUETTE_ROWS_MIN, SILHOUETTE_ROWS_PER_K * k_hi)),
-                              replace=False))
-    sil = _NeighbourSilhouette(sxy, rows)
+    perm = rng.permutation(size)
+    cols = np.sort(perm[:min(size, max(SILHOUETTE_COLS_MIN, SILHOUETTE_COLS_PER_K * k_hi))])
+    n_rows = min(len(cols), max(SILHOUETTE_ROWS_MIN, SILHOUETTE_ROWS_PER_K * k_hi))
+    rows = np.sort(rng.permutation(len(cols))[:n_rows])
+    sil = _NeighbourSilhouette(sxy[cols], rows)
     scores: dict[int, float] = {}
     best = None
     for kk in range(k_lo, k_hi + 1):
         labels, centers, _ = _lloyd(sxy, sw, seeds[:kk], SEARCH_MAX_ITER)
         if len(np.unique(labels)) < kk:
             continue
-        score = sil.score(labels) if kk > 1 else None
+        score = sil.score(labels[cols]) if kk > 1 else None
         if score is None:
             best = (0.0, kk, centers)
             break
@@ -285,7 +290,7 @@ def _cluster_large(targets: LocalTargets, *, n_vehicles: int, k: int | None, k_m
     labels, centers, _ = _lloyd(xy, w, centers, FULL_MAX_ITER)
     score = None
     if kk > 1:
-        score = scores[kk] = sil.score(labels[sub])
+        score = scores[kk] = sil.score(labels[sub][cols])
     if k is not None:
         scores = {kk: score} if score is not None else {}
     return _finish(labels, centers, kk, score, scores, xy, w)

@@ -11,8 +11,9 @@ the first vehicle of its model, whatever its position in the fleet.
 
 Screening (``SCREEN_MIN_PAIRS`` or more model x cluster pairs): every pair is first solved
 on ``SCREEN_CELLS``-cell equal-mass coresets of the model's density (``SCREEN_SAMPLES``
-seeded samples, stream ``[seed, rep[p], SCREEN_STREAM]``) and of the cluster: a few
-milliseconds less than a full solve, within about 5 % of it (median 0.5 %). The assignment
+seeded samples, stream ``[seed, rep[p], SCREEN_STREAM]``) and of the cluster: about 0.3 ms
+against 10 ms for a full solve of a thousand targets, and within -9 % / +14 % of the
+matcher's cost for 90 % of the pairs (median 0.998; measured at 1M targets). The assignment
 of this estimate is solved as a transportation problem (models with as many vehicles as
 carry them, clusters of one) whose dual prices give each pair's reduced cost; only pairs
 whose reduced cost is within ``SCREEN_MARGIN`` of their estimate can enter the assignment
@@ -48,15 +49,15 @@ from .errors import InfeasibleError, InputError, MissionPlanError
 from .types import Match, MatchMatrix
 
 #: Screen when distinct models x clusters reaches this many pairs (below: solve every pair).
-SCREEN_MIN_PAIRS = 2000
-SCREEN_CELLS = 48
-SCREEN_STARTS = 3
+SCREEN_MIN_PAIRS = 1000
+SCREEN_CELLS = 32
+SCREEN_STARTS = 2
 SCREEN_RTOL = 1e-3
 SCREEN_SAMPLES = 4096
 #: rng stream of the screening samples: ``[seed, rep, SCREEN_STREAM]`` (never a cluster index).
 SCREEN_STREAM = 2**40
 #: A pair is solved when its reduced cost is at most this fraction of its estimate.
-SCREEN_MARGIN = 0.2
+SCREEN_MARGIN = 0.05
 #: The assignment of the screened matrix switches to a sparse solve above this many entries.
 DENSE_MAX_ENTRIES = 4_000_000
 TASKS_PER_WORKER = 4
@@ -112,8 +113,10 @@ class SwarmReport:
     task_bytes: list[int] = field(default_factory=list)     # pickled arguments per task
     task_s: list[float] = field(default_factory=list)       # time inside each solve task
     screen_task_s: list[float] = field(default_factory=list)
+    screen_task_bytes: list[int] = field(default_factory=list)
     screen_s: float = 0.0
     solve_s: float = 0.0
+    estimates: np.ndarray | None = field(default=None, repr=False)   # (models, clusters) screen costs
 
     def to_dict(self) -> dict[str, Any]:
         return {"vehicles": self.vehicles, "sensor_models": self.models, "clusters": self.clusters,
@@ -427,6 +430,7 @@ def match_fleet(sensors: Sequence, clusters_xy: Sequence, clusters_w=None, *, me
             n_tasks = 1 if runner.workers == 1 else TASKS_PER_WORKER * runner.workers
             tasks = [([(j, clusters[j], weights[j]) for j in chunk],)
                      for chunk in _chunks(sizes.astype(np.float64), n_tasks)]
+            report.screen_task_bytes = [len(pickle.dumps(t, protocol=pickle.HIGHEST_PROTOCOL)) for t in tasks]
             est = np.empty((n_models, n_clu))
             heading = np.empty((n_models, n_clu))
             shift = np.empty((n_models, n_clu, 2))
@@ -435,6 +439,7 @@ def match_fleet(sensors: Sequence, clusters_xy: Sequence, clusters_w=None, *, me
                 for j, c, h, d in out:
                     est[:, j], heading[:, j], shift[:, j] = c, h, d
             report.screen_s = time.perf_counter() - t0
+            report.estimates = est
             u, v = transport_duals(est, models.counts)
             reduced = est - u[:, None] - v[None, :]
             wanted = reduced <= SCREEN_MARGIN * np.abs(est) + 1e-9 * np.abs(est).max()

@@ -187,8 +187,15 @@ def cmd_plan(args) -> int:
 
     targets = read_targets(targets_path)
     fleet = read_fleet(args.fleet) if args.fleet else default_fleet()
-    result = plan(targets, fleet, seed=args.seed, clusters=args.clusters, matcher=args.matcher,
-                  workers=args.workers, objective=args.objective, dask=args.dask)
+    from .console import StageProgress
+
+    stages = StageProgress.for_terminal()
+    try:
+        result = plan(targets, fleet, seed=args.seed, clusters=args.clusters, matcher=args.matcher,
+                      workers=args.workers, objective=args.objective, dask=args.dask, progress=stages)
+    finally:
+        if stages is not None:
+            stages.done()
     dep = result.deployment
     policy = MissionPolicy(autopilot=args.autopilot, hold_s=args.hold_s)
     gs = None

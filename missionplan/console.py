@@ -74,3 +74,26 @@ class VehicleProgress:
         """Draw the last state of every vehicle (terminal) so the block ends complete."""
         if self.tty and self.lines:
             self._draw(self.clock())
+
+
+class StageProgress:
+    """One status line, rewritten in place, for the stages of a long computation (terminal only:
+    ``for_terminal`` returns None elsewhere, so pipes and logs keep just the results)."""
+
+    def __init__(self, stream: TextIO, clock: Callable[[], float] = time.monotonic):
+        self.stream = stream
+        self.clock = clock
+        self.t0 = clock()
+
+    @classmethod
+    def for_terminal(cls, stream: TextIO | None = None) -> "StageProgress | None":
+        stream = stream or sys.stdout
+        return cls(stream) if stream.isatty() else None
+
+    def __call__(self, text: str) -> None:
+        self.stream.write(f"\r\x1b[2K  {text} ... ({self.clock() - self.t0:.1f} s)")
+        self.stream.flush()
+
+    def done(self) -> None:
+        self.stream.write("\r\x1b[2K")
+        self.stream.flush()

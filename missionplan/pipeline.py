@@ -12,7 +12,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -63,10 +63,13 @@ def localise(targets: Targets, fleet: FleetSpec) -> tuple[LocalTargets, float, f
 
 def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | None = None,
          matcher: str = "auto", workers: int | None = None,
-         objective: str = "detections", dask: str | None = None) -> PlanResult:
+         objective: str = "detections", dask: str | None = None,
+         progress: Callable[[str], None] | None = None) -> PlanResult:
     """Plan a deployment. ``objective``: 'detections' (maximise the fleet's expected
     detections, starting from the earth-mover poses) or 'emd' (the paper's: assignment on
-    the earth-mover costs, poses from the matches)."""
+    the earth-mover costs, poses from the matches). ``progress(text)`` hears each stage as it
+    starts (the CLI shows it on a terminal)."""
+    say = progress or (lambda _text: None)
     from .assignment import assign
     from .clustering import cluster_targets
     from .deployment import deploy
@@ -86,6 +89,7 @@ def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | N
     timings["project"] = time.perf_counter() - t0
 
     t = time.perf_counter()
+    say(f"clustering {len(targets):,} targets")
     try:
         cl = cluster_targets(local, n_vehicles=n, k=clusters, seed=seed)
     except InfeasibleError as exc:
@@ -104,11 +108,14 @@ def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | N
     # pool or a Dask cluster (``dask``); a fleet without duplicates gets match_matrix's matrix.
     from .swarm import match_fleet
 
+    say(f"matching {n} vehicle(s) to {cl.k} clusters")
     matrix, swarm_report = match_fleet([v.sensor for v in fleet.vehicles], clusters_xy, clusters_w,
                                        method=matcher, seed=seed, workers=workers, dask=dask)
     timings["match"] = time.perf_counter() - t
 
     t = time.perf_counter()
+    say("assigning vehicles to clusters" + (" and refining poses for detections"
+                                            if objective == "detections" else ""))
     assignment = assign(matrix.costs)
     poses_enu, detections = None, None
     if objective == "detections":

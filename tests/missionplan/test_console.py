@@ -44,3 +44,25 @@ def test_terminal_block_is_redrawn_in_place():
     assert out.count("\x1b[2F") == 2                 # moved back over the two lines, twice
     last = out.rsplit("\x1b[2F", 1)[1]
     assert "uav1 sysid 1  arming" in last and "uav2 sysid 2  flying: item 2, 5.0 m" in last
+
+
+def test_stage_progress_rewrites_one_line_and_only_on_a_terminal():
+    import missionplan.console as c
+    from missionplan.fleet import default_fleet
+    from missionplan.pipeline import plan
+    from missionplan.targets import read_targets
+    from missionplan.demo import bundled_targets_path
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    assert c.StageProgress.for_terminal(io.StringIO()) is None
+    buf = Tty()
+    sp = c.StageProgress.for_terminal(buf)
+    plan(read_targets(str(bundled_targets_path())), default_fleet(), progress=sp)
+    sp.done()
+    out = buf.getvalue()
+    stages = [s for s in out.split("\r\x1b[2K") if s]
+    assert [s.split(" ... ")[0].strip().split()[0] for s in stages] == ["clustering", "matching", "assigning"]
+    assert "clustering 1,000 targets" in out and out.endswith("\r\x1b[2K")

@@ -480,3 +480,13 @@ def run_on(target, tmp_path):
                               {k: v for k, v in options.items() if k == "never_ready"}, root)
 
     return run
+
+
+@pytest.fixture
+def sitl_tools():
+    """For end-to-end tests that drive the CLI: ``.ardupilot_binary()`` (skips without the
+    binary or a namespace) and ``.in_fresh_netns(fn, *args, timeout_s=...)``."""
+    import types
+
+    return types.SimpleNamespace(ardupilot_binary=ardupilot_binary_or_skip,
+                                 in_fresh_netns=in_fresh_netns)

@@ -485,8 +485,10 @@ def run_on(target, tmp_path):
 @pytest.fixture
 def sitl_tools():
     """For end-to-end tests that drive the CLI: ``.ardupilot_binary()`` (skips without the
-    binary or a namespace) and ``.in_fresh_netns(fn, *args, timeout_s=...)``."""
+    binary or a namespace), ``.in_fresh_netns(fn, *args, timeout_s=...)`` and
+    ``.netns_unavailable_reason()``."""
     import types
 
     return types.SimpleNamespace(ardupilot_binary=ardupilot_binary_or_skip,
-                                 in_fresh_netns=in_fresh_netns)
+                                 in_fresh_netns=in_fresh_netns,
+                                 netns_unavailable_reason=netns_unavailable_reason)

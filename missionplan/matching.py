@@ -36,7 +36,7 @@ Methods (``METHODS``):
 
 ``global``
     Screen a 3-degree grid of angles (its local minima and flat stretches) plus the two
-    principal-axis alignments (both senses) with the sliced proxy; refine the best four
+    principal-axis alignments (both senses) with the sliced proxy; refine the best six
     distinct starts on equal-mass coresets of both clouds (48 cells; exact assignment +
     Kabsch to convergence); rank the coreset optima within 2% of the best (at most two, 15
     degrees apart) by one exact full-size solve each, and refine the winner at full size
@@ -98,7 +98,7 @@ SCREEN_GAP_RAD = math.radians(12.0)
 #: Starts refined on the coreset, and the finishing passes at full size.
 GLOBAL_CORESET_CELLS = 48
 CORESET_MIN_POINTS = 2.5          # per cell: below this the clouds are refined at full size
-GLOBAL_STARTS = 4
+GLOBAL_STARTS = 6                 # 4 missed the best basin of stratified samples (bench_quality)
 SMALL_STARTS = 6                  # starts refined at full size when there is no coreset ...
 SMALL_REFINE_WITHIN = 0.02        # ... when one Kabsch step from each is this close to the best
 GLOBAL_FINISH = 2                 # distinct coreset optima ranked by an exact solve ...

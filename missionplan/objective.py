@@ -17,16 +17,20 @@ fixed, what vehicle ``i`` adds at a pose is ``sum_t u_t P_i(t)`` with the residu
 histogram with the QoS kernel turned to a heading. Its best response:
 
 1. screening: the correlation at ``SCREEN_HEADINGS`` headings by FFT on a grid of about
-   ``SCREEN_CELLS`` cells per footprint diameter over the whole area; the best
+   ``SCREEN_CELLS`` cells per footprint diameter over the whole area (coarser on wide areas,
+   down to ``SCREEN_MIN_CELLS``; past that, swarms, a window of ``SCREEN_MAX_SIDE`` cells
+   about the vehicle); the best
    ``SCREEN_PEAKS`` distinct positions (with their best heading) are candidates, with the
-   vehicle's current pose and its earth-mover pose on every cluster;
+   vehicle's current pose and its earth-mover pose on every cluster (in the window);
 2. every candidate scored exactly on the targets; the best few refined by a compass search
    over (x, y, heading) (all six moves scored at once; steps halve down to
    ``MIN_STEP_M`` / ``MIN_STEP_RAD``);
 3. the best is kept only if it beats the current pose, so E never falls.
 
 Rounds over the vehicles (in index order) repeat until a round gains less than ``RTOL`` of
-E, at most ``MAX_ROUNDS``. Vehicles without an earth-mover cluster (more drones than
+E, at most ``MAX_ROUNDS``. The fleet's state is sparse: each vehicle's detection
+probabilities on the targets its footprint reaches, and ``sum_i log(1 - P_i)`` per target, so
+memory grows with targets plus footprint members, not vehicles x targets. Vehicles without an earth-mover cluster (more drones than
 clusters) start undeployed and go where they add the most. Everything is deterministic:
 no random choice is made.
 
@@ -48,7 +52,8 @@ OBJECTIVES = ("detections", "emd")
 
 SCREEN_HEADINGS = 24
 SCREEN_CELLS = 10            # screening cells across a footprint's diameter ...
-SCREEN_MAX_SIDE = 384        # ... coarser when the area would need more cells than this a side
+SCREEN_MAX_SIDE = 384        # ... coarser when the area would need more cells a side than this,
+SCREEN_MIN_CELLS = 4         # ... down to this many; past that a window of SCREEN_MAX_SIDE cells
 SCREEN_PEAKS = 3
 SEARCH_STARTS = 2            # candidates refined by the compass search (plus the current pose) ...
 SEARCH_WITHIN = 0.9          # ... when they score at least this fraction of the best one
@@ -114,16 +119,6 @@ class _Problem:
     def near(self, centre: np.ndarray, radius: float) -> np.ndarray:
         return np.asarray(self.tree.query_ball_point(centre, radius), dtype=np.int64)
 
-    def p_full(self, i: int, pose: Pose | None) -> np.ndarray:
-        out = np.zeros(len(self.xy))
-        if pose is None:
-            return out
-        v = self.vehicles[i]
-        idx = self.near(v.centre_enu(pose), v.radius)
-        if idx.size:
-            out[idx] = v.qos_at(self.xy[idx], pose)
-        return out
-
     def gains(self, i: int, poses: Sequence[Pose], u: np.ndarray) -> np.ndarray:
         """``sum_t u_t P_i(t)`` for each pose."""
         v = self.vehicles[i]
@@ -170,20 +165,39 @@ class _Problem:
 
     # ---------------------------------------------------------------- screening
 
-    def screen(self, i: int, u: np.ndarray) -> tuple[list[Pose], float]:
-        """Best distinct poses of vehicle ``i`` against weights ``u`` on a grid, and the cell."""
+    def screen(self, i: int, u: np.ndarray, centre: np.ndarray | None = None):
+        """Best distinct poses of vehicle ``i`` against weights ``u`` on a grid, the cell, and
+        the window screened ((lo, hi) of footprint centres, None for the whole area).
+
+        The grid has ``SCREEN_CELLS`` cells per footprint diameter, fewer (down to
+        ``SCREEN_MIN_CELLS``) when the area would need more than ``SCREEN_MAX_SIDE`` cells a
+        side; past that (a swarm over a wide area) a window of ``SCREEN_MAX_SIDE`` cells about
+        ``centre`` (the vehicle's footprint centre) is screened instead.
+        """
         from scipy import fft
 
         v = self.vehicles[i]
         span = float(max(self.hi - self.lo))
         cell = max(2.0 * v.radius / SCREEN_CELLS, span / SCREEN_MAX_SIDE, 1e-3)
+        lo, hi = self.lo, self.hi
+        xy, uu = self.xy, u
+        window = None
+        if cell > 2.0 * v.radius / SCREEN_MIN_CELLS:
+            # too coarse for this footprint over the whole area: a window about the vehicle
+            # (always the same size, so the kernels are reused from round to round)
+            cell = 2.0 * v.radius / SCREEN_MIN_CELLS
+            half = 0.5 * SCREEN_MAX_SIDE * cell
+            c = (self.lo + self.hi) / 2.0 if centre is None else np.asarray(centre, dtype=float)
+            lo, hi = c - half, c + half
+            window = (lo, hi)
+            inside = np.all((self.xy >= lo) & (self.xy < hi), axis=1)
+            xy, uu = self.xy[inside], u[inside]
         reach = int(math.ceil((v.radius + float(np.hypot(*v.centre_body))) / cell)) + 1
-        origin = self.lo - reach * cell
-        shape = tuple(int(math.ceil((self.hi[k] - self.lo[k]) / cell)) + 2 * reach + 1
-                      for k in range(2))
+        origin = lo - reach * cell
+        shape = tuple(int(math.ceil((hi[k] - lo[k]) / cell)) + 2 * reach + 1 for k in range(2))
         shape = tuple(fft.next_fast_len(s, real=True) for s in shape)
-        gi = np.floor((self.xy - origin) / cell).astype(np.int64)
-        hist = np.bincount(gi[:, 0] * shape[1] + gi[:, 1], weights=u,
+        gi = np.floor((xy - origin) / cell).astype(np.int64)
+        hist = np.bincount(gi[:, 0] * shape[1] + gi[:, 1], weights=uu,
                            minlength=shape[0] * shape[1]).reshape(shape)
         spec = fft.rfft2(hist)
         corr = fft.irfft2(spec[None] * self._kernels(v, cell, reach, shape), shape, axes=(1, 2))
@@ -202,7 +216,7 @@ class _Problem:
                         2.0 * math.pi * int(best_h[a, b]) / SCREEN_HEADINGS))
             grid = flat.reshape(shape)
             grid[max(0, a - sup):a + sup + 1, max(0, b - sup):b + sup + 1] = -np.inf
-        return out, cell
+        return out, cell, window
 
     def _kernels(self, v: _Vehicle, cell: float, reach: int, shape) -> np.ndarray:
         """conj(rfft2) of the QoS kernel at every screening heading, wrapped onto the grid."""
@@ -226,30 +240,74 @@ class _Problem:
         return out
 
 
-def _objective(p: np.ndarray, w: np.ndarray) -> float:
-    return float(w @ (1.0 - np.prod(1.0 - p, axis=0))) if p.size else 0.0
+_P_MAX = 1.0 - 1e-12        # detection probabilities are clipped here before log(1 - p)
+
+
+class _State:
+    """The fleet's detections, sparse: per vehicle the targets it sees and their P_i, and
+    ``log_miss = sum_i log(1 - P_i)`` per target (memory O(targets + footprint members))."""
+
+    def __init__(self, problem: _Problem, poses: Sequence[Pose | None]):
+        self.problem = problem
+        self.log_miss = np.zeros(len(problem.xy))
+        self.seen: list[tuple[np.ndarray, np.ndarray]] = [(np.zeros(0, np.int64), np.zeros(0))
+                                                          for _ in poses]
+        for i, pose in enumerate(poses):
+            self.set(i, pose)
+
+    def set(self, i: int, pose: Pose | None) -> None:
+        idx, p = self.seen[i]
+        if idx.size:
+            self.log_miss[idx] -= np.log1p(-p)
+        if pose is None:
+            self.seen[i] = (np.zeros(0, np.int64), np.zeros(0))
+            return
+        v = self.problem.vehicles[i]
+        idx = self.problem.near(v.centre_enu(pose), v.radius)
+        p = np.minimum(v.qos_at(self.problem.xy[idx], pose), _P_MAX) if idx.size else np.zeros(0)
+        keep = p > 0.0
+        idx, p = idx[keep], p[keep]
+        self.log_miss[idx] += np.log1p(-p)
+        self.seen[i] = (idx, p)
+
+    def residual(self, i: int) -> np.ndarray:
+        """``u_t = w_t prod_{k != i} (1 - P_k(t))``."""
+        u = self.problem.w * np.exp(self.log_miss)
+        idx, p = self.seen[i]
+        if idx.size:
+            u[idx] = self.problem.w[idx] * np.exp(self.log_miss[idx] - np.log1p(-p))
+        return u
+
+    def gain(self, i: int, u: np.ndarray) -> float:
+        idx, p = self.seen[i]
+        return float(u[idx] @ p) if idx.size else 0.0
+
+    def objective(self) -> float:
+        return float(self.problem.w @ -np.expm1(self.log_miss))
 
 
 def _ascent(problem: _Problem, poses: list[Pose | None], candidates, *, screen: bool,
-            max_rounds: int) -> tuple[list[Pose | None], int]:
+            max_rounds: int) -> tuple[list[Pose | None], int, _State]:
     n = len(problem.vehicles)
-    w = problem.w
-    p = np.stack([problem.p_full(i, poses[i]) for i in range(n)]) if n else np.zeros((0, len(w)))
+    state = _State(problem, poses)
     rounds = 0
     for rounds in range(1, max_rounds + 1):
-        before = _objective(p, w)
+        before = state.objective()
         for i in range(n):
-            others = np.delete(p, i, axis=0)
-            u = w * (np.prod(1.0 - others, axis=0) if others.size else 1.0)
+            u = state.residual(i)
             current = poses[i]
-            cur_gain = float(u @ p[i])
+            cur_gain = state.gain(i, u)
             options: list[Pose] = []
             step_m = None
             if screen:
-                peaks, cell = problem.screen(i, u)
+                centre = problem.vehicles[i].centre_enu(current) if current is not None else None
+                peaks, cell, window = problem.screen(i, u, centre)
                 options += peaks
                 step_m = cell
-                options += list(candidates[i]) if candidates is not None else []
+                for pose in (candidates[i] if candidates is not None else ()):
+                    c = problem.vehicles[i].centre_enu(pose)
+                    if window is None or np.all((c >= window[0]) & (c <= window[1])):
+                        options.append(pose)
             if step_m is None:
                 step_m = 2.0 * problem.vehicles[i].radius / SCREEN_CELLS
             step_rad = math.pi / SCREEN_HEADINGS
@@ -270,21 +328,21 @@ def _ascent(problem: _Problem, poses: list[Pose | None], candidates, *, screen: 
                     best_pose, best_gain = pose, gain
             if best_pose is not current:
                 poses[i] = best_pose
-                p[i] = problem.p_full(i, best_pose)
-        after = _objective(p, w)
+                state.set(i, best_pose)
+        after = state.objective()
         if after - before <= RTOL * max(after, 1e-12):
             break
-    return poses, rounds
+    return poses, rounds, state
 
 
-def _clusters_of(problem: _Problem, poses: list[Pose | None], labels: np.ndarray, k: int,
-                 centres: np.ndarray) -> dict[int, int]:
+def _clusters_of(problem: _Problem, state: _State, poses: list[Pose | None], labels: np.ndarray,
+                 k: int, centres: np.ndarray) -> dict[int, int]:
     out = {}
     for i, pose in enumerate(poses):
         if pose is None:
             continue
-        seen = problem.w * problem.p_full(i, pose)
-        per = np.bincount(labels, weights=seen, minlength=k)
+        idx, p = state.seen[i]
+        per = np.bincount(labels[idx], weights=problem.w[idx] * p, minlength=k)
         if per.max() > 0.0:
             out[i] = int(np.argmax(per))
         else:
@@ -320,19 +378,18 @@ def maximise_detections(sensors: Sequence, xy_enu_m, weights, start: dict[int, P
     xy, w = _check(sensors, xy_enu_m, weights)
     problem = _Problem(sensors, xy, w)
     poses: list[Pose | None] = [start.get(i) for i in range(len(sensors))]
-    p0 = np.stack([problem.p_full(i, poses[i]) for i in range(len(sensors))])
-    start_value = _objective(p0, w)
-    poses, rounds = _ascent(problem, poses, candidates, screen=True, max_rounds=max_rounds)
+    start_value = _State(problem, poses).objective()
+    poses, rounds, state = _ascent(problem, poses, candidates, screen=True, max_rounds=max_rounds)
     for i, pose in enumerate(poses):     # a vehicle that adds nothing anywhere keeps its start
         if pose is None:
             fallback = (list(candidates[i]) if candidates is not None else []) or [(0.0, 0.0, 0.0)]
             poses[i] = fallback[0]
-    p = np.stack([problem.p_full(i, poses[i]) for i in range(len(sensors))])
-    cluster_of = _clusters_of(problem, poses, np.asarray(labels), k, np.asarray(centres_enu_m))
+            state.set(i, poses[i])
+    cluster_of = _clusters_of(problem, state, poses, np.asarray(labels), k, np.asarray(centres_enu_m))
     uncovered = tuple(j for j in range(k) if j not in set(cluster_of.values()))
     return DetectionResult(poses={i: tuple(map(float, pz)) for i, pz in enumerate(poses)},
                            cluster_of=cluster_of, uncovered=uncovered,
-                           objective=_objective(p, w), start_objective=start_value,
+                           objective=state.objective(), start_objective=start_value,
                            rounds=rounds, evaluations=problem.evaluations)
 
 
@@ -345,17 +402,15 @@ def local_search(sensors: Sequence, xy_enu_m, weights, start: dict[int, Pose], *
     xy, w = _check(sensors, xy_enu_m, weights)
     problem = _Problem(sensors, xy, w)
     poses: list[Pose | None] = [start.get(i) for i in range(len(sensors))]
-    poses, _ = _ascent(problem, poses, None, screen=False, max_rounds=max_rounds)
-    p = np.stack([problem.p_full(i, poses[i]) for i in range(len(sensors))])
-    return {i: pz for i, pz in enumerate(poses) if pz is not None}, _objective(p, w)
+    poses, _, state = _ascent(problem, poses, None, screen=False, max_rounds=max_rounds)
+    return {i: pz for i, pz in enumerate(poses) if pz is not None}, state.objective()
 
 
 def expected_detections(sensors: Sequence, xy_enu_m, weights, poses: dict[int, Pose]) -> float:
     """Weighted expected detections of vehicles ``poses`` (index -> pose)."""
     xy, w = _check(sensors, xy_enu_m, weights)
     problem = _Problem(sensors, xy, w)
-    p = np.stack([problem.p_full(i, poses.get(i)) for i in range(len(sensors))])
-    return _objective(p, w)
+    return _State(problem, [poses.get(i) for i in range(len(sensors))]).objective()
 
 
 def detections_assignment(sensors: Sequence, targets, clusters, matrix, emd_assignment):

@@ -149,7 +149,7 @@ def test_screening_finds_the_dense_spot_and_search_does_not_lose():
     xy = np.vstack([dense, sparse])
     sensor = fleet_of([30.0]).vehicles[0].sensor
     pb = objective._Problem([sensor], xy, np.ones(len(xy)))
-    peaks, cell = pb.screen(0, pb.w)
+    peaks, cell, _ = pb.screen(0, pb.w)
     best = max(pb.gains(0, peaks, pb.w))
     assert best > 150.0
     start = (0.0, 0.0, 0.3)

@@ -183,3 +183,20 @@ def test_summary_lines_name_vehicles_and_clusters_without_a_drone():
     assert any(line.startswith("  v1 sysid 1: cluster") and "expected detections" in line for line in lines)
     assert any("(40 targets): no drone" in line for line in lines)
     assert lines[-1].startswith("coverage: ") and "expected detections" in lines[-1]
+
+
+def test_wide_area_screens_a_window_about_each_vehicle():
+    """Clusters 15 km apart: the grid over the whole area would be too coarse for a 15 m
+    camera's footprint, so each vehicle screens a window about itself and still improves."""
+    rng = np.random.default_rng(8)
+    xy = np.vstack([rng.uniform(-60, 60, (150, 2)), rng.uniform(-60, 60, (150, 2)) + [15_000.0, 0.0]])
+    fleet = fleet_of([15.0, 15.0])
+    sensors = [v.sensor for v in fleet.vehicles]
+    pb = objective._Problem(sensors, xy, np.ones(len(xy)))
+    peaks, cell, window = pb.screen(0, pb.w, np.array([15_000.0, 0.0]))
+    assert window is not None and window[0][0] > 10_000.0
+    assert all(p[0] > 10_000.0 for p in peaks)
+    emd = plan(targets_of(xy), fleet, seed=0, clusters=2, objective="emd", workers=1)
+    det = plan(targets_of(xy), fleet, seed=0, clusters=2, objective="detections", workers=1)
+    assert det.deployment.expected_detections > emd.deployment.expected_detections
+    assert sorted(p.cluster for p in det.deployment.poses) == [0, 1]

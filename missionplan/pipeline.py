@@ -240,8 +240,7 @@ def plan_geojson(result: PlanResult) -> dict[str, Any]:
                       "properties": {"kind": "vehicle", "vehicle": v["name"], "sysid": v["sysid"],
                                      "name": f"{v['name']} (sysid {v['sysid']}) yaw {v['yaw_deg']:.0f} deg",
                                      "yaw_deg": v["yaw_deg"], "alt_m": v["alt_m"],
-                                     "gimbal_pitch_deg": v["gimbal_pitch_deg"],
-                                     "expected_detections": v.get("coverage", {}).get("expected_detections")}})
+                                     "gimbal_pitch_deg": v["gimbal_pitch_deg"]}})
     return {"type": "FeatureCollection", "features": feats}
 
 

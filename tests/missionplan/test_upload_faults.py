@@ -116,19 +116,21 @@ def test_dead_vehicle_fails_with_exact_message_and_does_not_hold_others_up():
         done_at = {}
         t0 = time.monotonic()
         results = upload_fleet(
-            missions, conn,
+            missions, conn, heartbeat_timeout_s=2.0,
             progress=lambda s, t: done_at.setdefault(s, time.monotonic() - t0)
             if t.startswith("uploaded") or "FAILED" in t else None)
         wall = time.monotonic() - t0
     ok, dead = results[:2], results[2]
     assert all(r.ok and r.verified for r in ok), [format_result(r) for r in ok]
-    # The default heartbeat timeout, and the message word for word.
-    assert not dead.ok and dead.error == f"no heartbeat from sysid 3 on {conn} within 10 s"
+    # The message word for word (a short timeout here; the default is checked below).
+    assert not dead.ok and dead.error == f"no heartbeat from sysid 3 on {conn} within 2 s"
+    import inspect
+    assert inspect.signature(upload_fleet).parameters["heartbeat_timeout_s"].default == 10.0
     # The live vehicles finished (and said so) before the dead one was given up, and that one
     # only after the whole timeout. Order and lower bounds only: an upper bound on wall time
     # fails on a busy machine.
-    assert max(done_at[1], done_at[2]) < done_at[3] and done_at[3] >= 10.0, done_at
-    assert max(r.elapsed_s for r in ok) < dead.elapsed_s and dead.elapsed_s >= 10.0
+    assert max(done_at[1], done_at[2]) < done_at[3] and done_at[3] >= 2.0, done_at
+    assert max(r.elapsed_s for r in ok) < dead.elapsed_s and dead.elapsed_s >= 2.0
     assert wall >= done_at[3]
 
 

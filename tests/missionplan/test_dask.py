@@ -91,3 +91,31 @@ def test_unreachable_scheduler_is_one_line_input_error(monkeypatch):
     with pytest.raises(InputError, match=rf"dask scheduler tcp://127.0.0.1:{port}: cannot connect"):
         swarm.match_fleet([v.sensor for v in f.vehicles], [np.zeros((3, 2)) + [[0, 0], [1, 0], [0, 1]]],
                           dask=f"tcp://127.0.0.1:{port}")
+
+
+def test_cli_start_up_imports_no_dask():
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[2]
+    code = ("import sys; from missionplan import cli; p = cli.build_parser(); p.format_help(); "
+            "p.parse_args(['plan', '--dask', 'tcp://127.0.0.1:8786']); "
+            "import missionplan.pipeline, missionplan.swarm; "
+            "print(','.join(m for m in ('dask', 'distributed') if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(repo)), timeout=60)
+    assert r.returncode == 0 and r.stdout.strip() == "", (r.stdout, r.stderr)
+
+
+def test_weighted_targets_screened_on_dask_equal_the_pool(cluster):
+    f = fleet_of(8)
+    rng = np.random.default_rng(7)
+    clusters = [rng.normal(0, 1, (int(rng.integers(900, 1200)), 2)) * rng.uniform(8, 25, 2) for _ in range(12)]
+    weights = [rng.uniform(0.5, 3.0, len(c)) for c in clusters]
+    sensors = [v.sensor for v in f.vehicles]
+    pool, rp = swarm.match_fleet(sensors, clusters, weights, seed=4, workers=2, screen=True)
+    remote, rd = swarm.match_fleet(sensors, clusters, weights, seed=4, dask=cluster.scheduler_address, screen=True)
+    assert rp.executor == "pool" and rd.executor == "dask" and rp.solved == rd.solved
+    assert np.array_equal(pool.costs, remote.costs)

@@ -175,20 +175,18 @@ def cmd_plan(args) -> int:
     targets_path = _targets_path(args)
     log_path = _log_path(args, "plan", inputs=[targets_path, args.fleet, args.signing_key])
     link_options = _link_options(args)
-    connect = None
     if args.upload:
         from .link import check_connection_string
 
         check_connection_string(args.upload, "--upload")
-    from .operations import GroundStation, MissionPolicy, build_missions, parse_connections
+    from .console import StageProgress
     from .fleet import default_fleet, read_fleet
+    from .operations import GroundStation, MissionPolicy, build_missions, parse_connections
     from .pipeline import plan, summary_lines, write_outputs
     from .targets import read_targets
 
     targets = read_targets(targets_path)
     fleet = read_fleet(args.fleet) if args.fleet else default_fleet()
-    from .console import StageProgress
-
     stages = StageProgress.for_terminal()
     try:
         result = plan(targets, fleet, seed=args.seed, clusters=args.clusters, matcher=args.matcher,
@@ -199,13 +197,13 @@ def cmd_plan(args) -> int:
     dep = result.deployment
     policy = MissionPolicy(autopilot=args.autopilot, hold_s=args.hold_s)
     gs = None
-    silent: dict[int, str] = {}
+    silent: dict[str, str] = {}
     try:
         if args.upload:
-            connect = parse_connections([args.upload], dep)
             # the profile may come from the vehicles' HEARTBEAT: ask first (all at once), so
             # the exported files are exactly the missions that get uploaded
-            gs = GroundStation(connect, options=link_options, progress=_progress(args))
+            gs = GroundStation(parse_connections([args.upload], dep), options=link_options,
+                               progress=_progress(args))
             missions, silent = gs.missions_for(dep, policy)
         else:
             missions = build_missions(dep, policy)
@@ -393,7 +391,7 @@ def cmd_replay(args) -> int:
     return 0
 
 
-def _flight_settings(args, speedup: float | None):
+def _flight_settings(args):
     from .flight import FlightSettings
 
     kw = {"timeout_s": args.timeout_s}
@@ -411,7 +409,7 @@ def _fly_and_report(args, dep, *, policy, options, recorder, mode: str, connecti
     names = {p.sysid: p.name for p in dep.poses}
     live = VehicleProgress(names) if not args.verbose else None
     progress = _progress(args) or live
-    settings = _flight_settings(args, args.speedup)
+    settings = _flight_settings(args)
 
     def uploaded(rep) -> None:
         if live is not None and live.tty:
@@ -478,7 +476,7 @@ def cmd_demo(args) -> int:
 
     from .demo import bundled_targets_path
     from .fleet import default_fleet
-    from .operations import MissionPolicy, build_missions
+    from .operations import LinkOptions, MissionPolicy, build_missions
     from .pipeline import plan, write_outputs
     from .targets import read_targets
 
@@ -495,8 +493,6 @@ def cmd_demo(args) -> int:
           f"{100 * dep.coverage_fraction:.1f}% of targets inside a footprint")
     _info(f"picture: {args.out}/plan.png ({len(written)} files in {args.out}/)")
     recorder = _open_recorder(args, log_path)
-    from .operations import LinkOptions
-
     try:
         if recorder is not None:
             record_plan_result(recorder, result)

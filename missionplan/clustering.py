@@ -125,8 +125,8 @@ SILHOUETTE_COLS_MIN = 5000        # points of the subsample the distances are ta
 SILHOUETTE_COLS_PER_K = 50        # ... or this many per cluster
 SILHOUETTE_NEIGHBOURS = 8         # nearest other clusters tried first for b(i)
 SEARCH_MAX_ITER = 30
-FULL_MAX_ITER = 25
-LLOYD_RTOL = 1e-6
+FULL_MAX_ITER = 10
+LLOYD_RTOL = 1e-4
 
 
 def _lloyd(xy: np.ndarray, w: np.ndarray, centers: np.ndarray, max_iter: int):

@@ -117,6 +117,7 @@ class SwarmReport:
     screen_s: float = 0.0
     solve_s: float = 0.0
     estimates: np.ndarray | None = field(default=None, repr=False)   # (models, clusters) screen costs
+    pairs_assigned: list[tuple[int, int]] = field(default_factory=list)  # screened: (model, cluster) used
 
     def to_dict(self) -> dict[str, Any]:
         return {"vehicles": self.vehicles, "sensor_models": self.models, "clusters": self.clusters,
@@ -294,6 +295,25 @@ def transport_duals(costs: np.ndarray, counts: Sequence[int]) -> tuple[np.ndarra
     return log["u"][:p] * scale, log["v"][:k] * scale
 
 
+def transport_pairs(costs: np.ndarray, counts: Sequence[int]) -> set[tuple[int, int]]:
+    """(model, cluster) pairs of the optimal model-level assignment (as ``transport_duals``)."""
+    import ot
+
+    p, k = costs.shape
+    a = np.asarray(counts, dtype=np.float64)
+    b = np.ones(k)
+    c = costs
+    n = a.sum()
+    if n < k:
+        a, c = np.append(a, k - n), np.vstack([costs, np.zeros((1, k))])
+    elif n > k:
+        b, c = np.append(b, n - k), np.hstack([costs, np.zeros((p, 1))])
+    scale = float(np.abs(costs).max()) or 1.0
+    plan = ot.emd(a, b, np.ascontiguousarray(c / scale), numItermax=10_000_000)
+    rows, cols = np.nonzero(plan[:p, :k] > 0.5)
+    return {(int(r), int(q)) for r, q in zip(rows, cols)}
+
+
 def assign_sparse(rows: np.ndarray, cols: np.ndarray, costs: np.ndarray,
                   shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """Min-cost assignment over the given (row, col, cost) entries only (absent = forbidden).
@@ -444,20 +464,27 @@ def match_fleet(sensors: Sequence, clusters_xy: Sequence, clusters_w=None, *, me
             reduced = est - u[:, None] - v[None, :]
             wanted = reduced <= SCREEN_MARGIN * np.abs(est) + 1e-9 * np.abs(est).max()
             solve({(int(p), int(j)) for p, j in zip(*np.nonzero(wanted))})
-            # Repeat the assignment until it uses solved pairs only.
+            # Repeat the assignment until it uses solved pairs only: the model-level
+            # transportation problem while it finds unsolved pairs, then the vehicle-level
+            # assignment the plan runs (dense), or the sparse one over solved pairs only.
             sparse = len(sensors) * n_clu > DENSE_MAX_ENTRIES
             while True:
                 report.rounds += 1
                 mixed = est.copy()
-                allowed = np.zeros_like(wanted)
+                allowed = np.zeros(est.shape, dtype=bool)
                 for (p, j), match in solved.items():
                     mixed[p, j] = match.cost
                     allowed[p, j] = True
                 if sparse:
-                    break          # the sparse assignment uses solved pairs only
-                missing = {pj for pj in _assign_pairs(mixed, models, None) if pj not in solved}
-                if not missing:
+                    report.pairs_assigned = sorted(_assign_pairs(mixed, models, allowed))
                     break
+                missing = transport_pairs(mixed, models.counts) - solved.keys()
+                if not missing:
+                    used = _assign_pairs(mixed, models, None)
+                    missing = used - solved.keys()
+                    if not missing:
+                        report.pairs_assigned = sorted(used)
+                        break
                 solve(missing)
     finally:
         runner.close()

@@ -135,3 +135,31 @@ def test_plan_with_duplicate_vehicles_deploys_every_one():
     assert len({p.cluster for p in a.deployment.poses}) == 4
     assert [(p.name, p.cluster, p.x_enu_m) for p in a.deployment.poses] == \
         [(p.name, p.cluster, p.x_enu_m) for p in b.deployment.poses]
+
+
+def test_transport_pairs_solve_the_vehicle_assignment():
+    rng = np.random.default_rng(5)
+    for counts, k in (([3, 1, 2, 2], 11), ([4, 4], 6)):
+        costs = rng.uniform(1, 10, (len(counts), k))
+        pairs = swarm.transport_pairs(costs, counts)
+        r, c = linear_sum_assignment(np.repeat(costs, counts, axis=0))
+        assert sum(costs[p, j] for p, j in pairs) == pytest.approx(np.repeat(costs, counts, axis=0)[r, c].sum())
+        per_model = np.bincount([p for p, _ in pairs], minlength=len(counts))
+        assert np.all(per_model == (np.array(counts) if sum(counts) <= k else per_model))
+
+
+def test_sparse_rounds_assign_solved_pairs_only(monkeypatch):
+    models = [(15, -40), (30, -40), (45, -40), (60, -40), (15, -60), ("ear", 50)]
+    f = fleet_of([models[i % len(models)] for i in range(18)])
+    cl = clusters_of(3, 20, n=70)
+    sensors = [v.sensor for v in f.vehicles]
+    dense, rd = swarm.match_fleet(sensors, cl, seed=0, workers=1, screen=True)
+    monkeypatch.setattr(swarm, "DENSE_MAX_ENTRIES", 0)
+    sparse, rs = swarm.match_fleet(sensors, cl, seed=0, workers=1, screen=True)
+    assert rs.rounds == 1 and rs.solved <= rd.solved
+    assert all(sparse.matches[rs_p][j].method != "screened"
+               for rs_p, j in ((swarm.distinct_models(sensors).reps[p], j) for p, j in rs.pairs_assigned))
+    counts = swarm.distinct_models(sensors).counts
+    total = lambda mm, rep: sum(mm.costs[swarm.distinct_models(sensors).reps[p], j] for p, j in rep.pairs_assigned)
+    assert len(rs.pairs_assigned) == sum(counts)
+    assert total(dense, rd) <= total(sparse, rs) * (1 + 1e-12) <= total(dense, rd) * 1.02

@@ -133,6 +133,10 @@ class ArduPilotMissionServer(MissionServer):
 
     def home_item(self) -> MissionItem:
         v = self.v
+        fm = v._flight
+        if not fm.readiness.home_set(fm.time_s):
+            # before home is set, ArduCopter's seq 0 is all zeros (measured on SITL)
+            return make_item(0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT)
         return make_item(0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT,
                      x=round(v.home_lat_deg * 1e7), y=round(v.home_lon_deg * 1e7),
                      z=f32(c_int(f32(v.home_alt_m * 100.0), -(2 ** 31), 2 ** 31 - 1) * f32(0.01)))

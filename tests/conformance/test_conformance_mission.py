@@ -32,11 +32,12 @@ def scenario_download_after_upload(link, vehicle):
     acks = link.upload_retrying(items, vehicle)
     assert acks[-1] == M.MAV_MISSION_ACCEPTED, acks
     early = link.download()
+    home_known_early = "HOME_POSITION" in link.last
     home_msg = link.wait("HOME_POSITION", vehicle.wall_s(60.0))
     late = link.download()
     summary = lambda got: [(m.seq, m.frame, m.command, m.param1, m.param4, m.x, m.y,  # noqa: E731
                             round(m.z, 2), m.autocontinue) for m in got]
-    return {"early": summary(early), "late": summary(late),
+    return {"early": summary(early), "late": summary(late), "home_known_early": home_known_early,
             "home": None if home_msg is None else (home_msg.latitude, home_msg.longitude,
                                                    home_msg.altitude)}
 
@@ -83,8 +84,10 @@ def test_download_gives_home_at_seq0_and_stored_fields(run_on):
     assert wp[3] == 3 and wp[4] == 0, f"waypoint keeps its hold time and drops param4 yaw: {wp}"
     assert late[3][3] == 120 and late[4][3] == -50
     assert all(r[8] == 1 for r in late)
-    # before home is known, seq 0 is whatever the vehicle has (never the uploaded placeholder)
+    # before home is set, seq 0 is all zeros (never the uploaded placeholder)
     assert len(got["early"]) == 6 and got["early"][1:] == late[1:]
+    if not got["home_known_early"]:
+        assert got["early"][0][5:8] == (0, 0, 0.0), got["early"][0]
 
 
 def test_clear_empties_the_mission(run_on):

@@ -82,9 +82,12 @@ def test_ardupilot_seq0_is_home_and_fields_rewritten(gcs_factory, helpers):
              h.wp(5, 33.6406, -117.8442, 20.0, command=19, p1=30.0, p3=0.0, frame=3),
              h.wp(6, 33.6406, -117.8442, 20.0, command=17, p3=-5.0, p1=9.0, frame=3)]
     with MockVehicle(1, autopilot="ardupilot", home_lat_deg=33.6405, home_lon_deg=-117.8443,
-                     home_alt_m=11.5) as v:
+                     home_alt_m=11.5, speedup=5.0, ready_after_s=8.0) as v:
         g = gcs_factory(v.address)
         assert g.upload(items)["ack"] == M.MAV_MISSION_ACCEPTED
+        early = g.download()                       # before home is set: seq 0 is all zeros
+        assert (early[0].x, early[0].y, early[0].z) == (0, 0, 0.0)
+        assert g.wait("HOME_POSITION", 3.0) is not None
         down = g.download()
         assert down is not None and len(down) == 7
         home = down[0]

@@ -226,10 +226,12 @@ def projection(r: dict, dask_run: dict, pool_run: dict) -> None:
           f"{work_screen:.1f} s screening + {work_solve:.1f} s solving in {n_tasks} tasks "
           f"(median solve task {statistics.median(r['task_s']):.2f} s, "
           f"{shipped / max(n_tasks, 1) / 1e3:.0f} kB shipped per task, {shipped / 1e6:.1f} MB in all); "
-          f"serial part (targets to clusters, screening assignment, assignment, deployment) {serial:.1f} s; "
-          f"per-task overhead {per_task * 1e3:.1f} ms (Dask minus pool per task, at least "
+          f"serial part (targets to clusters, screening inputs, assignment rounds) {serial:.1f} s; "
+          f"Dask overhead {per_task * 1e3:.1f} ms per task (Dask minus pool match time per task, "
+          f"connection and scatter included, at least "
           f"{PROJECT_TASK_OVERHEAD_S * 1e3:.0f} ms); at {PROJECT_BANDWIDTH_B_S * 8 / 1e9:.0f} Gbit/s: "
-          f"about {t64:.0f} s, of which {serial:.0f} s serial.")
+          f"{4 * w} tasks per round over {1 + r['rounds']} rounds: about {t64:.0f} s, of which "
+          f"{serial:.0f} s serial.")
 
 
 if __name__ == "__main__":

@@ -68,12 +68,11 @@ def scenario_readiness(link, vehicle):
     assert link.wait_booted(vehicle), "no 'ArduPilot Ready'"
     link.request_streams(5.0)
     guided_ok = link.set_mode(GUIDED, vehicle)
-    link.pump_for(0.3)
-    at_boot = status(link, first=True)
     n = len(link.texts)
-    first = link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    first = link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)    # at once: home is not set yet
     link.pump_for(0.2)
     first_texts = refusals(link.texts[n:])
+    at_boot = status(link, first=True)
     wall_s, texts = link.arm_until_accepted(vehicle, within_vehicle_s=150.0)
     ready_vehicle_s = link.vehicle_time_s() if wall_s is not None else None
     link.pump_for(vehicle.wall_s(2.0) - 1.5)

@@ -73,6 +73,9 @@ MAV_RESULT = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPO
 RESULT_NOT_NOW = (1, 2, 4)          # the autopilot may accept later: keep waiting
 COPTER_MODE_AUTO = 3
 COPTER_MODE_GUIDED = 4
+# after arming, a refusal of these is final: (command, state) -> what was refused
+_AFTER_ARMING = {(MAV_CMD_NAV_TAKEOFF, "takeoff"): "takeoff", (MAV_CMD_DO_SET_MODE, "auto"): "AUTO mode",
+                 (MAV_CMD_MISSION_START, "starting"): "mission start"}
 COPTER_MODES = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND"}
 
 # message ids asked for with SET_MESSAGE_INTERVAL, and at what rate (Hz)
@@ -189,6 +192,7 @@ class Flyer:
         self._last_heard = t0
         self._sent_at = -math.inf          # when the pending command was sent
         self._pending: int | None = None   # command waiting for its COMMAND_ACK
+        self._pending_params: tuple = ()
         self._last_try = -math.inf         # last GUIDED/arm attempt (ready_wait)
         self._ready_since_wall = None
         self._ready_since_boot = None
@@ -243,6 +247,7 @@ class Flyer:
                                        confirmation=0, param1=p[0], param2=p[1], param3=p[2],
                                        param4=p[3], param5=p[4], param6=p[5], param7=p[6]))
         self._pending = command
+        self._pending_params = tuple(params)
         self._sent_at = self.now()
 
     def _request_telemetry(self) -> None:
@@ -394,26 +399,15 @@ class Flyer:
                 self._on_armed()
             else:
                 self._refused("arming", result)
+        elif result != 0 and (command, self.state) in _AFTER_ARMING:
+            self._finish(False, f"{self.pose.name} sysid {self.sysid}: {_AFTER_ARMING[command, self.state]} "
+                                f"{MAV_RESULT.get(result, result)}")
         elif command == MAV_CMD_NAV_TAKEOFF and self.state == "takeoff":
-            if result == 0:
-                self.state = "auto"
-                self.say("taking off; starting the mission (AUTO)")
-                self._command(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_MODE_AUTO)
-            else:
-                self._finish(False, f"{self.pose.name} sysid {self.sysid}: takeoff "
-                                    f"{MAV_RESULT.get(result, result)}")
-        elif command == MAV_CMD_DO_SET_MODE and self.state == "auto":
-            if result == 0:
-                self._start_flying()
-            else:
-                self._finish(False, f"{self.pose.name} sysid {self.sysid}: AUTO mode "
-                                    f"{MAV_RESULT.get(result, result)}")
-        elif command == MAV_CMD_MISSION_START and self.state == "starting":
-            if result == 0:
-                self._start_flying()
-            else:
-                self._finish(False, f"{self.pose.name} sysid {self.sysid}: mission start "
-                                    f"{MAV_RESULT.get(result, result)}")
+            self.state = "auto"
+            self.say("taking off; starting the mission (AUTO)")
+            self._command(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_MODE_AUTO)
+        elif (command, self.state) in ((MAV_CMD_DO_SET_MODE, "auto"), (MAV_CMD_MISSION_START, "starting")):
+            self._start_flying()
 
     def _arm(self) -> None:
         self.state = "arming"
@@ -472,14 +466,7 @@ class Flyer:
             self._tick_ready(now)
             return
         if self._pending is not None and now - self._sent_at > s.command_timeout_s:
-            # no COMMAND_ACK: send the same command again
-            cmd = self._pending
-            if cmd == MAV_CMD_NAV_TAKEOFF:
-                self._command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, self._takeoff_alt_m())
-            elif cmd == MAV_CMD_DO_SET_MODE:
-                self._command(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_MODE_AUTO)
-            elif cmd == MAV_CMD_MISSION_START:
-                self._command(MAV_CMD_MISSION_START, 0.0, 0.0)
+            self._command(self._pending, *self._pending_params)     # no COMMAND_ACK: again
         if self._armed_at is not None and now - self._armed_at > s.timeout_s:
             self._finish(False, f"{self.pose.name} sysid {self.sysid}: did not hold its pose within "
                                 f"{s.timeout_s:g} s of arming (state {self.state})")

@@ -270,3 +270,14 @@ def test_unanswered_command_is_sent_again():
     n = len(h.commands(flight.MAV_CMD_NAV_TAKEOFF))
     h.advance(2.0)
     assert len(h.commands(flight.MAV_CMD_NAV_TAKEOFF)) == n + 1
+
+
+def test_takeoff_refused_after_arming_is_final():
+    h = Harness()
+    h.heartbeat()
+    h.advance(2.1)
+    h.ack(flight.MAV_CMD_DO_SET_MODE)
+    h.custom_mode = flight.COPTER_MODE_GUIDED
+    h.ack(flight.MAV_CMD_COMPONENT_ARM_DISARM)
+    h.ack(flight.MAV_CMD_NAV_TAKEOFF, 4)
+    assert h.fl.result is not None and h.fl.result.error == "uav1 sysid 1: takeoff FAILED"

@@ -9,7 +9,8 @@ drones of 10 sensor models (cameras at 15-60 m and three pitches, one acoustic),
 link; targets of ``N`` mixed-shape clusters on a 400 m grid; K by silhouette over N..N+8.
 
 Then the match stage on a Dask ``LocalCluster`` (2 worker processes, 1 thread each) against
-the local pool (2 processes) on the 100k / 100-drone case: same plan, time ratio; and a
+the local pool (2 processes) on the 100k / 100-drone case (workers without the statistical
+profiler, as README recommends): same plan, time ratio; and a
 projection for 64 workers from the measured per-task times and bytes per task.
 
     python bench/bench_swarm.py [--quick] [--no-reference]
@@ -37,6 +38,7 @@ DASK_CASE = (100_000, 100)
 #: Whole plan() (deployment coverage and plan.json) only up to this many targets: past it the
 #: per-vehicle coverage of plan.json holds a dense vehicles x targets array.
 FULL_PLAN_MAX = 100_000
+DASK_REPEATS = 3
 LINK_SIZE = 250
 #: For the projection: bandwidth from the client to the workers, and the scheduler's cost per task.
 PROJECT_BANDWIDTH_B_S = 125e6        # 1 Gbit/s
@@ -91,26 +93,38 @@ def child(spec: dict) -> dict:
     if mode == "dask":
         from distributed import LocalCluster
 
+        import dask.config
+
+        # The worker setting README recommends: no statistical profiler sampling the solver
+        # threads every 10 ms (it costs the single-threaded solvers about a tenth).
+        dask.config.set({"distributed.worker.profile.enabled": False})
+
         cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                dashboard_address=None)
         dask = cluster.scheduler_address
-    timings = {}
+    first_match_s = None
     try:
-        t0 = time.perf_counter()
-        local, _, _ = localise(targets, fleet)
-        cl = cluster_targets(local, n_vehicles=len(fleet.vehicles), seed=0)
-        timings["cluster"] = time.perf_counter() - t0
-        t = time.perf_counter()
-        order = np.argsort(cl.labels, kind="stable")
-        bounds = np.concatenate(([0], np.cumsum(np.bincount(cl.labels, minlength=cl.k))))
-        clusters_xy = [local.xy_enu_m[order[bounds[j]:bounds[j + 1]]] for j in range(cl.k)]
-        matrix, rep = swarm.match_fleet([v.sensor for v in fleet.vehicles], clusters_xy, None,
-                                        seed=0, workers=2, dask=dask)
-        timings["match"] = time.perf_counter() - t
-        t = time.perf_counter()
-        assignment = assign(matrix.costs)
-        timings["assign"] = time.perf_counter() - t
-        wall = time.perf_counter() - t0
+        # With "repeat": 2 the figures are those of the second run in this process (on Dask:
+        # workers that have imported the solvers, as on a cluster that has planned before).
+        for _ in range(int(spec.get("repeat", 1))):
+            timings = {}
+            t0 = time.perf_counter()
+            local, _, _ = localise(targets, fleet)
+            cl = cluster_targets(local, n_vehicles=len(fleet.vehicles), seed=0)
+            timings["cluster"] = time.perf_counter() - t0
+            t = time.perf_counter()
+            order = np.argsort(cl.labels, kind="stable")
+            bounds = np.concatenate(([0], np.cumsum(np.bincount(cl.labels, minlength=cl.k))))
+            clusters_xy = [local.xy_enu_m[order[bounds[j]:bounds[j + 1]]] for j in range(cl.k)]
+            matrix, rep = swarm.match_fleet([v.sensor for v in fleet.vehicles], clusters_xy, None,
+                                            seed=0, workers=2, dask=dask)
+            timings["match"] = time.perf_counter() - t
+            t = time.perf_counter()
+            assignment = assign(matrix.costs)
+            timings["assign"] = time.perf_counter() - t
+            wall = time.perf_counter() - t0
+            if first_match_s is None:
+                first_match_s = timings["match"]
         full_s = None
         if spec.get("full"):
             t = time.perf_counter()
@@ -128,7 +142,8 @@ def child(spec: dict) -> dict:
     self_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     kids_kib = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     return {
-        "wall_s": wall, "full_s": full_s, "timings": timings, "k": cl.k, "models": rep.models,
+        "wall_s": wall, "full_s": full_s, "timings": timings, "first_match_s": first_match_s,
+        "k": cl.k, "models": rep.models,
         "assigned_screened": used.count("screened"),
         "pairs": rep.pairs, "solved": rep.solved, "screened": rep.screened, "rounds": rep.rounds,
         "executor": rep.executor, "tasks": rep.tasks, "task_s": rep.task_s,
@@ -159,12 +174,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="only the cases up to 100k targets")
     ap.add_argument("--no-reference", action="store_true", help="skip the unscreened 1M reference")
+    ap.add_argument("--dask-only", action="store_true", help="only the Dask against pool table")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
         print(json.dumps(child(json.loads(args.child))))
         return 0
-    cases = CASES[:3] if args.quick else CASES
+    cases = [] if args.dask_only else CASES[:3] if args.quick else CASES
     rows, results = [], {}
     for n_t, n_d in cases:
         r = run_child({"targets": n_t, "drones": n_d, "mode": "pool", "full": n_t <= FULL_PLAN_MAX})
@@ -183,40 +199,45 @@ def main(argv=None) -> int:
                      f"{r['self_mib']:.0f} / {r['child_mib']:.0f}", obj,
                      f"{r['full_s']:.1f}" if r["full_s"] is not None else "not run"])
         print(f"  done {n_t} x {n_d}: {r['wall_s']:.1f} s", file=sys.stderr)
-    print_table(f"Swarm plans up to the assignment (objective emd), {os.cpu_count()} cores, local pool of 2",
-                ["targets", "drones", "models", "K", "pairs solved / models x K", "to assignment s",
-                 "cluster s", "match s", "assign s", "peak MiB (plan / worker)", "objective / unscreened",
-                 "whole plan() s"], rows)
+    if rows:
+        print_table(f"Swarm plans up to the assignment (objective emd), {os.cpu_count()} cores, local pool of 2",
+                    ["targets", "drones", "models", "K", "pairs solved / models x K", "to assignment s",
+                     "cluster s", "match s", "assign s", "peak MiB (plan / worker)", "objective / unscreened",
+                     "whole plan() s"], rows)
 
     # Dask against the pool on the same case.
     n_t, n_d = DASK_CASE
-    pools = [run_child({"targets": n_t, "drones": n_d, "mode": "pool"}) for _ in range(2)]
+    pools, dasks = [], []
+    for _ in range(DASK_REPEATS):          # interleaved, so a busy spell hits both
+        pools.append(run_child({"targets": n_t, "drones": n_d, "mode": "pool", "repeat": 2}))
+        dasks.append(run_child({"targets": n_t, "drones": n_d, "mode": "dask", "repeat": 2}))
     pool = pools[0]
-    dasks = [run_child({"targets": n_t, "drones": n_d, "mode": "dask"}) for _ in range(2)]
     pm = statistics.median(p["timings"]["match"] for p in pools)
     dm = statistics.median(d["timings"]["match"] for d in dasks)
     same = all(d["digest"] == pool["digest"] for d in dasks + pools)
+    pf = statistics.median(p["first_match_s"] for p in pools)
+    df = statistics.median(d["first_match_s"] for d in dasks)
     print_table(f"Match stage on {n_t:,} targets / {n_d} drones: Dask LocalCluster (2 worker processes) "
-                "vs local pool (2 processes), median of 2",
-                ["executor", "match s", "to assignment s", "tasks", "match ratio to pool", "same plan"],
+                f"vs local pool (2 processes); second plan in a process, median of {DASK_REPEATS} processes each",
+                ["executor", "match s", "to assignment s", "tasks", "match ratio to pool", "same plan",
+                 "first plan: match s (fresh workers)"],
                 [["pool", f"{pm:.2f}", f"{statistics.median(p['wall_s'] for p in pools):.2f}",
-                  str(pool["tasks"]), "1.00", "-"],
+                  str(pool["tasks"]), "1.00", "-", f"{pf:.2f}"],
                  ["dask", f"{dm:.2f}", f"{statistics.median(d['wall_s'] for d in dasks):.2f}",
-                  str(dasks[0]["tasks"]), f"{dm / pm:.2f}", "yes" if same else "NO"]])
+                  str(dasks[0]["tasks"]), f"{dm / pm:.2f}", "yes" if same else "NO", f"{df:.2f}"]])
 
     big = results.get(CASES[-1]) or pool
-    projection(big, dasks[0], pools[0])
+    projection(big, (dm - pm) / max(dasks[0]["tasks"], 1))
     return 0
 
 
-def projection(r: dict, dask_run: dict, pool_run: dict) -> None:
+def projection(r: dict, overhead_measured: float) -> None:
     """Time on 64 workers from the measured task times and bytes (printed as a note)."""
     work_screen = sum(r["screen_task_s"])
     work_solve = sum(r["task_s"])
     n_tasks = len(r["task_s"]) + len(r["screen_task_s"])
     shipped = sum(r["task_bytes"]) + sum(r["screen_task_bytes"])
     serial = r["wall_s"] - r["screen_s"] - r["solve_s"]
-    overhead_measured = (dask_run["timings"]["match"] - pool_run["timings"]["match"]) / max(dask_run["tasks"], 1)
     per_task = max(PROJECT_TASK_OVERHEAD_S, overhead_measured)
     w = 64
     # 64 workers want more tasks: 4 per worker, so the per-task figure is for that many.
@@ -227,7 +248,7 @@ def projection(r: dict, dask_run: dict, pool_run: dict) -> None:
           f"(median solve task {statistics.median(r['task_s']):.2f} s, "
           f"{shipped / max(n_tasks, 1) / 1e3:.0f} kB shipped per task, {shipped / 1e6:.1f} MB in all); "
           f"serial part (targets to clusters, screening inputs, assignment rounds) {serial:.1f} s; "
-          f"Dask overhead {per_task * 1e3:.1f} ms per task (Dask minus pool match time per task, "
+          f"Dask overhead {per_task * 1e3:.1f} ms per task (median Dask minus pool match time per task, "
           f"connection and scatter included, at least "
           f"{PROJECT_TASK_OVERHEAD_S * 1e3:.0f} ms); at {PROJECT_BANDWIDTH_B_S * 8 / 1e9:.0f} Gbit/s: "
           f"{4 * w} tasks per round over {1 + r['rounds']} rounds: about {t64:.0f} s, of which "

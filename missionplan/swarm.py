@@ -131,7 +131,7 @@ class SwarmReport:
 def _screen_task(cores, items):
     """Coreset estimate of every model on each cluster: [(j, cost (P,), heading (P,),
     translation (P, 2))], and the seconds spent."""
-    from .matching import _cloud, _coreset, _refine, _rotation, _starts
+    from .matching import _cloud, _coreset, _refine, _rotation, _starts, _wrap
 
     t0 = time.perf_counter()
     out = []
@@ -147,7 +147,7 @@ def _screen_task(cores, items):
             best = min((_refine(ca, cb, th, rtol=SCREEN_RTOL) for th in starts),
                        key=lambda r: r.plan.value)
             cost[p] = m * best.plan.value
-            heading[p] = best.theta
+            heading[p] = _wrap(best.theta)
             shift[p] = b.mean - _rotation(best.theta) @ ca.mean
         out.append((j, cost, heading, shift))
     return out, time.perf_counter() - t0

@@ -88,6 +88,7 @@ TELEMETRY_RATES_HZ = {
     24: 2.0,     # GPS_RAW_INT
     193: 2.0,    # EKF_STATUS_REPORT (ArduPilot)
 }
+MIN_RETRY_WALL_S = 0.2
 _READY_PREFIXES = ("PreArm:", "Arm:", "Preflight Fail", "Arming denied", "Preflight", "Mode change")
 
 
@@ -120,7 +121,7 @@ class FlightSettings:
     arrive_gimbal_deg: float = 2.0
     hold_window_s: float = 1.0        # vehicle s within tolerance
     gimbal_grace_s: float = 3.0       # vehicle s to wait for gimbal telemetry once the pose holds
-    arm_retry_s: float = 2.0          # wall s between GUIDED / arm attempts while refused
+    arm_retry_s: float = 2.0          # vehicle s between GUIDED / arm attempts while refused
     command_timeout_s: float = 1.5    # wall s without a COMMAND_ACK before a command is re-sent
     link_timeout_s: float = 5.0       # wall s of silence = lost link
     rearm_attempts: int = 3           # times a vehicle may disarm on the ground and be re-armed
@@ -193,7 +194,8 @@ class Flyer:
         self._sent_at = -math.inf          # when the pending command was sent
         self._pending: int | None = None   # command waiting for its COMMAND_ACK
         self._pending_params: tuple = ()
-        self._last_try = -math.inf         # last GUIDED/arm attempt (ready_wait)
+        self._last_try = -math.inf         # last GUIDED/arm attempt (ready_wait), wall s
+        self._last_try_vehicle = -math.inf # the same, vehicle s
         self._ready_since_wall = None
         self._ready_since_boot = None
         self._ready_after_s = None
@@ -296,10 +298,14 @@ class Flyer:
         if "time_boot_ms" in f:
             try:
                 boot_s = float(f["time_boot_ms"]) / 1000.0
-                if t.boot_s is None or boot_s >= t.boot_s:
-                    t.boot_s = boot_s
             except (KeyError, TypeError, ValueError):
-                pass
+                boot_s = None
+            if boot_s is not None and t.boot_s is None:
+                # vehicle time from now on: what was timed on the wall clock starts again
+                self._last_try_vehicle = -math.inf
+                self._hold_since = None
+            if boot_s is not None and (t.boot_s is None or boot_s >= t.boot_s):
+                t.boot_s = boot_s
         if msg_name == "HEARTBEAT":
             t.armed = bool(int(f.get("base_mode", 0)) & MAV_MODE_FLAG_SAFETY_ARMED)
             t.custom_mode = f.get("custom_mode")
@@ -366,6 +372,7 @@ class Flyer:
         self.state = "ready_wait"
         self._pending = None
         self._last_try = -math.inf
+        self._last_try_vehicle = -math.inf
         if self._ready_since_wall is None:
             self._ready_since_wall = self.now()
 
@@ -483,9 +490,12 @@ class Flyer:
             return
         if self._pending is not None and now - self._sent_at <= s.command_timeout_s:
             return                                   # waiting for an ACK
-        if now - self._last_try < s.arm_retry_s:
+        # one attempt per arm_retry_s of vehicle time (a sped-up vehicle is asked as often in its
+        # own time as a real one), never more than every MIN_RETRY_WALL_S of wall time
+        vnow = self._vehicle_now()
+        if vnow - self._last_try_vehicle < s.arm_retry_s or now - self._last_try < MIN_RETRY_WALL_S:
             return
-        self._last_try = now
+        self._last_try, self._last_try_vehicle = now, vnow
         if waited > 0 or self._last_ready_reason:
             self.say(f"waiting to be ready ({waited:.0f} s): {self._ready_reason()}")
         if self.autopilot == "ardupilot" and self.t.custom_mode != COPTER_MODE_GUIDED:

@@ -403,20 +403,36 @@ def fly_sitl(deployment: Deployment, *, kind: str, binary: str | None = None, sp
              settings: FlightSettings | None = None, recorder: Any = None,
              progress: Progress | None = None, on_started: Callable[[str], None] | None = None,
              on_uploaded: Callable[[UploadReport], None] | None = None, **sitl_options: Any) -> FlightReport:
-    """``fly`` on real SITL instances launched for the deployment (``sitl.bridge``)."""
+    """``fly`` on real SITL instances launched for the deployment (``sitl.bridge``; options such
+    as ``run_dir``, ``params``, ``instance_params`` go to ``launch_sitl``). The logs of every
+    instance whose vehicle failed are kept in the run folder and their paths reported."""
     from sitl.bridge import launch_sitl
+    from sitl.errors import SitlError
+
+    from .errors import VehicleError
 
     policy = policy or MissionPolicy()
     if policy.autopilot is None:
         policy = replace(policy, autopilot=kind)
-    handles, connections = launch_sitl(deployment, kind=kind, binary=binary, speedup=speedup,
-                                       progress=on_started or (lambda _t: None), **sitl_options)
+    say = on_started or (lambda _t: None)
     try:
-        return fly(deployment, connections, policy=policy, options=options, settings=settings,
-                   recorder=recorder, progress=progress, on_uploaded=on_uploaded)
+        fleets, connections = launch_sitl(deployment, kind=kind, binary=binary, speedup=speedup,
+                                          progress=say, **sitl_options)
+    except SitlError as exc:
+        raise (InputError if exc.exit_code == 2 else VehicleError)(str(exc)) from exc
+    report = None
+    try:
+        report = fly(deployment, connections, policy=policy, options=options, settings=settings,
+                     recorder=recorder, progress=progress, on_uploaded=on_uploaded)
+        return report
     finally:
-        for h in handles:
-            h.stop()
+        failed = {}
+        if report is not None:
+            failed = {r.sysid: r.error for r in (*report.uploads, *report.flights) if not r.ok}
+        for fleet in fleets:
+            for sysid, why in failed.items():
+                fleet.mark_failed(sysid, f"failed ({why})")
+            fleet.stop()
 
 
 def download(connection: str, sysid: int, *, options: LinkOptions | None = None,

@@ -281,3 +281,27 @@ def test_takeoff_refused_after_arming_is_final():
     h.ack(flight.MAV_CMD_COMPONENT_ARM_DISARM)
     h.ack(flight.MAV_CMD_NAV_TAKEOFF, 4)
     assert h.fl.result is not None and h.fl.result.error == "uav1 sysid 1: takeoff FAILED"
+
+
+def test_arm_attempts_follow_vehicle_time_with_a_wall_clock_floor():
+    # speed-up 20: 2 vehicle seconds are 0.1 wall seconds, but attempts are >= 0.2 wall s apart
+    h = Harness(speedup=20.0, arm_retry_s=2.0, ready_timeout_s=1000.0)
+    h.heartbeat()
+    h.custom_mode = flight.COPTER_MODE_GUIDED
+    h.heartbeat()
+    for _ in range(50):
+        h.advance(0.1)
+        if h.fl._pending is not None:
+            h.ack(h.fl._pending, 4)
+    n = len(h.commands(flight.MAV_CMD_COMPONENT_ARM_DISARM))
+    assert 20 <= n <= 26, n           # 5 wall s / 0.2 s; at speed-up 1 it would be 2 or 3
+
+
+def test_a_vehicle_clock_heard_after_the_first_attempt_does_not_stall_the_retries():
+    h = Harness(arm_retry_s=2.0)
+    h.heartbeat()                      # first attempt timed on the wall clock (no vehicle clock yet)
+    h.fl.tick()
+    assert h.commands() == [flight.MAV_CMD_DO_SET_MODE]
+    h.ack(flight.MAV_CMD_DO_SET_MODE, 4)
+    h.advance(5.0)                     # now the vehicle's time_boot_ms arrives with every step
+    assert len(h.commands()) >= 2

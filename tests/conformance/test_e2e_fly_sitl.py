@@ -124,3 +124,7 @@ def test_a_vehicle_that_never_gets_ready_is_reported_with_the_autopilots_reason(
     ok, _, err = by[sysids[-1]]
     assert not ok and err and "GPS 1: Bad fix" in err, by[sysids[-1]]
     assert all(by[s][0] for s in sysids[:-1]), by
+    # the failed vehicle's instance keeps its logs in the run folder; the others are cleaned up
+    kept = sorted(p.name for p in (tmp_path / "run").iterdir())
+    assert kept == [f"ardupilot-{len(sysids) - 1}"], kept
+    assert (tmp_path / "run" / kept[0] / "sitl.log").stat().st_size > 0

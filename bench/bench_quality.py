@@ -7,14 +7,17 @@ Two tables (medians over planner seeds; ratios against baselines measured in the
    times, exact assignment; the same scale as the paper's cost), drawn with
    ``default_rng([REFERENCE_SEED, i, j])``, independent of the planner's seed. The reference
    is the best pose found for that cost: ``global`` run on the high-resolution problem, exact
-   refinement from 24 evenly spaced headings and from the best planned pose, whichever is
-   lowest. The plan's score
+   refinement from 24 evenly spaced headings (8 above 400 targets) and from the best planned
+   pose, whichever is lowest. The plan's score
    is the sum over its assigned pairs of the high-resolution cost at its poses over the sum of
    the references. Compared: today's pair samples (each of the ``m_j`` samples the centroid of
    ``L`` QoS draws, ``L = SAMPLE_STRATA``) against the paper's single draw of ``m_j``
    (``L = 1``), with the plan time of each, and the draw-to-draw spread of the planned pose
    over the planner seeds (RMS distance of a vehicle's position from its mean over the seeds
    that sent it to the same cluster, and the circular standard deviation of its heading).
+   A floor row (the demo; 10k with ``--floor-10k``): the best pose of an independent draw of
+   ``6 m_j`` samples, scored on the reference draw. The reference is one random draw too, so
+   a pose that is optimal for the density itself scores about this much above it.
 2. Expected detections: ``E = sum_t w_t (1 - prod_i (1 - P_i(t)))`` and the fraction of
    targets inside a footprint for the earth-mover plan (``emd``), the ``detections`` plan,
    the paper baseline (its ICP matcher with the earth-mover assignment), and a plain local
@@ -24,6 +27,7 @@ Scenarios: the bundled demo (1000 targets, the default fleet of 4 cameras, K by 
 one core) and the 10k scale scenario of ``bench_plan`` (K = 20, 10 vehicles, all cores).
 
     python3 bench/bench_quality.py [--quick] [--seeds N] [--only poses|detections]
+                                   [--scenarios demo,10k] [--floor-10k]
 """
 
 from __future__ import annotations
@@ -53,11 +57,18 @@ from missionplan.targets import read_targets  # noqa: E402
 REFERENCE_SEED = 0x5EED_0F_DE
 REFERENCE_L = 6
 REFERENCE_STARTS = 24
+REFERENCE_STARTS_LARGE = 8        # clusters above 400 targets (each start costs seconds)
 
 
-def scenarios(quick: bool):
-    out = [("demo 1k", lambda: read_targets(str(bundled_targets_path())), default_fleet, None, 1)]
-    out.append(("10k", lambda: scale_targets(0, 10_000, 20), lambda: scale_fleet(10), 20, None))
+SCENARIOS = ("demo", "10k")
+
+
+def scenarios(quick: bool, only=SCENARIOS):
+    out = []
+    if "demo" in only:
+        out.append(("demo 1k", lambda: read_targets(str(bundled_targets_path())), default_fleet, None, 1))
+    if "10k" in only:
+        out.append(("10k", lambda: scale_targets(0, 10_000, 20), lambda: scale_fleet(10), 20, None))
     return out
 
 
@@ -98,16 +109,38 @@ class Reference:
             a, b = _cloud(s, None), _cloud(t, w)
             guide = _guide(a, b, 48)
             heading, _ = min(entry["poses"], key=lambda p: p[1])
-            starts = [heading] + [2.0 * math.pi * h / REFERENCE_STARTS for h in range(REFERENCE_STARTS)]
+            count = REFERENCE_STARTS if len(t) <= 400 else REFERENCE_STARTS_LARGE
+            starts = [heading] + [2.0 * math.pi * h / count for h in range(count)]
             values += [len(t) * _refine(a, b, th, rtol=1e-6, guide=guide).plan.value for th in starts]
             values += [c for _, c in entry["poses"]]
             entry["best"] = min(values)
         return entry["best"]
 
 
-def pose_table(quick: bool, seeds: list[int]) -> None:
+    def floor(self, entry, sensor, i, j):
+        """High-resolution cost at the best pose of an independent draw of the same size: how
+        far the density-optimal pose can be from the optimum of the reference's own draw."""
+        if "floor" not in entry:
+            s2 = sensor.sample(len(entry["s"]), np.random.default_rng([REFERENCE_SEED + 1, i, j]))
+            t, w = entry["t"], entry["w"]
+            a, b = _cloud(s2, None), _cloud(t, w)
+            guide = _guide(a, b, 48)
+            rs = [_refine(a, b, 2.0 * math.pi * h / REFERENCE_STARTS, rtol=1e-6, guide=guide)
+                  for h in range(REFERENCE_STARTS)]
+            g = match_pair(s2, t, w, method="global")
+            best = min(rs, key=lambda r: r.plan.value)
+            theta = g.heading_enu_rad if g.cost < len(t) * best.plan.value else best.theta
+            d = b.mean - np.array([[math.cos(theta), -math.sin(theta)],
+                                   [math.sin(theta), math.cos(theta)]]) @ a.mean
+            c = self.cost(entry, theta, d)
+            entry["poses"].append((theta, c))
+            entry["floor"] = c
+        return entry["floor"]
+
+
+def pose_table(quick: bool, seeds: list[int], floor_scenarios: tuple[str, ...], only=SCENARIOS) -> None:
     rows = []
-    for name, targets_fn, fleet_fn, k, workers in scenarios(quick):
+    for name, targets_fn, fleet_fn, k, workers in scenarios(quick, only):
         targets, fleet = targets_fn(), fleet_fn()
         plan(targets, fleet, seed=0, clusters=k, objective="emd", workers=workers)   # warm up
         ref = Reference()
@@ -138,6 +171,14 @@ def pose_table(quick: bool, seeds: list[int]) -> None:
                     pairs.append((key, c, i, p))
                 scored.append((dt, pairs))
             per_mode[mode] = scored
+        floors = []
+        if name in floor_scenarios:
+            for _, pairs in per_mode[modes[-1][0]]:
+                for key, _, i, p in pairs:
+                    ref.floor(ref.cache[key], fleet.vehicles[i].sensor, i, p.cluster)
+            for _, pairs in per_mode[modes[-1][0]]:
+                floors.append(sum(ref.cache[key]["floor"] for key, _, _, _ in pairs)
+                              / sum(ref.best(ref.cache[key]) for key, _, _, _ in pairs))
         for mode, scored in per_mode.items():
             ratios, times, spread_m, spread_deg = [], [], {}, {}
             for dt, pairs in scored:
@@ -159,6 +200,9 @@ def pose_table(quick: bool, seeds: list[int]) -> None:
         base = statistics.median(t for t, _ in per_mode["single draw (L=1)"])
         rows[-1].append(f"{statistics.median(t for t, _ in scored) / base:.2f}")
         rows[-2].append("1.00")
+        if floors:
+            rows.append([name, "floor: best pose of another 6 m_j draw", f"{statistics.median(floors):.4f}",
+                         f"{max(floors):.4f}", "-", "-", "-", "-"])
     print_table(f"Pose quality under the QoS density (high-resolution cost, {REFERENCE_L} m_j samples "
                 f"of mass 1/{REFERENCE_L}; objective emd; planner seeds {seeds[0]}..{seeds[-1]})",
                 ["scenario", "pair samples", "plan / reference, median", "worst seed", "plan s",
@@ -174,9 +218,9 @@ def _poses(result):
     return {index_of[p.name]: (p.x_enu_m, p.y_enu_m, p.heading_enu_rad) for p in result.deployment.poses}
 
 
-def detections_table(quick: bool, seeds: list[int]) -> None:
+def detections_table(quick: bool, seeds: list[int], only=SCENARIOS) -> None:
     rows = []
-    for name, targets_fn, fleet_fn, k, workers in scenarios(quick):
+    for name, targets_fn, fleet_fn, k, workers in scenarios(quick, only):
         targets, fleet = targets_fn(), fleet_fn()
         plan(targets, fleet, seed=0, clusters=k, objective="emd", workers=workers)   # warm up
         sensors = [v.sensor for v in fleet.vehicles]
@@ -223,13 +267,18 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="3 seeds")
     ap.add_argument("--seeds", type=int, default=None, help="planner seeds 0..N-1 (default 10, detections 5)")
     ap.add_argument("--only", choices=("poses", "detections"), default=None)
+    ap.add_argument("--scenarios", type=lambda v: tuple(v.split(",")), default=SCENARIOS,
+                    help="comma-separated: demo,10k (default both)")
+    ap.add_argument("--floor-10k", action="store_true",
+                    help="also the noise-floor row on the 10k scenario (slow: minutes per pair)")
     args = ap.parse_args(argv)
     n_pose = args.seeds or (3 if args.quick else 10)
     n_det = args.seeds or (3 if args.quick else 5)
     if args.only in (None, "detections"):
-        detections_table(args.quick, list(range(n_det)))
+        detections_table(args.quick, list(range(n_det)), args.scenarios)
     if args.only in (None, "poses"):
-        pose_table(args.quick, list(range(n_pose)))
+        pose_table(args.quick, list(range(n_pose)), ("demo 1k",) + (("10k",) if args.floor_10k else ()),
+                   args.scenarios)
     return 0
 
 

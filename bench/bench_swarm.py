@@ -9,8 +9,8 @@ drones of 10 sensor models (cameras at 15-60 m and three pitches, one acoustic),
 link; targets of ``N`` mixed-shape clusters on a 400 m grid; K by silhouette over N..N+8.
 
 Then the match stage on a Dask ``LocalCluster`` (2 worker processes, 1 thread each) against
-the local pool (2 processes) on the 100k / 100-drone case (workers without the statistical
-profiler, as README recommends): same plan, time ratio; and a
+the local pool (2 processes) on the 100k / 100-drone case (default worker settings): same
+plan, time ratio; and a
 projection for 64 workers from the measured per-task times and bytes per task.
 
     python bench/bench_swarm.py [--quick] [--no-reference]
@@ -93,11 +93,6 @@ def child(spec: dict) -> dict:
     if mode == "dask":
         from distributed import LocalCluster
 
-        import dask.config
-
-        # The worker setting README recommends: no statistical profiler sampling the solver
-        # threads every 10 ms (it costs the single-threaded solvers about a tenth).
-        dask.config.set({"distributed.worker.profile.enabled": False})
 
         cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                dashboard_address=None)

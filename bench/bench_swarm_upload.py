@@ -3,9 +3,15 @@ process) receive and verify their missions over loopback, and how the time grows
 
     python bench/bench_swarm_upload.py [--vehicles 100 250 500 1000] [--repeats 3]
 
-Prints, per N: links, median wall time of the verified upload, per-vehicle time, retries,
-failures, and the time ratio against the smallest N scaled linearly (1.00 = linear).
-The recorder's cost rides along: the same upload with an MCAP log, ratio against without.
+The simulated vehicles stream telemetry at a fifth of the default rates (``sim
+--telemetry-scale 5``: position at 1 Hz), as a swarm sharing radio links would; at full rate
+1,000 vehicles send ~20,000 frames/s that the ground receives (and records) while it uploads.
+
+Prints, per N: links, median wall time of the verified upload, per-vehicle time, the ground
+process's CPU time per vehicle (what the uploader itself costs: constant per vehicle when it is
+linear; the simulator in the other process is what saturates first), retries, failures, and
+the time ratio against the smallest N scaled linearly (1.00 = linear). The recorder's cost
+rides along: the same upload with an MCAP log, CPU per vehicle and wall ratio against without.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ from missionplan import operations as ops  # noqa: E402
 from missionplan.types import Deployment, GeoOrigin, VehiclePose  # noqa: E402
 
 PER_LINK = 254
+TELEMETRY_SCALE = 5.0     # position and attitude at 1 Hz per vehicle: 254 vehicles share a radio
 
 
 def _free_base_port(n_links: int) -> int:
@@ -65,35 +72,40 @@ def run(n: int, repeats: int, log: bool) -> dict:
     dep, n_links = swarm(n)
     base = _free_base_port(n_links)
     sim = subprocess.Popen([sys.executable, "-m", "missionplan.cli", "sim", "--vehicles", str(n), "--port",
-                            str(base)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            str(base), "--telemetry-scale", str(TELEMETRY_SCALE)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                            env=dict(os.environ, PYTHONPATH=str(REPO)))
     try:
         for line in sim.stdout:
             if "simulated fleet running" in line:
                 break
         conns = ops.parse_connections([f"link{k}=udpout:127.0.0.1:{base + k}" for k in range(n_links)], dep)
-        times, retries, failed, log_ratio = [], [], [], None
+        times, retries, failed, log_ratio, log_cpu_ms = [], [], [], None, None
         policy = ops.MissionPolicy(autopilot="ardupilot")
+        cpu = []
         for r in range(repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             rep = ops.upload(dep, conns, policy=policy)
             times.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
             retries.append(sum(x.retries for x in rep.results))
             failed.append(sum(not x.ok for x in rep.results))
         if log:
             from missionplan.recording import Recorder
 
             with tempfile.TemporaryDirectory() as d:
-                logged = []
+                logged, logged_cpu = [], []
                 for r in range(repeats):
                     rec = Recorder(Path(d) / f"u{r}.mcap", command_line=["bench"])
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     ops.upload(dep, conns, policy=policy, recorder=rec)
                     rec.close()
                     logged.append(time.perf_counter() - t0)
+                    logged_cpu.append(time.process_time() - c0)
                 log_ratio = statistics.median(logged) / statistics.median(times)
+                log_cpu_ms = 1000 * statistics.median(logged_cpu) / n
         return {"n": n, "links": n_links, "median_s": statistics.median(times), "retries": max(retries),
-                "failed": max(failed), "log_ratio": log_ratio}
+                "failed": max(failed), "log_ratio": log_ratio, "cpu_ms": 1000 * statistics.median(cpu) / n,
+                "log_cpu_ms": log_cpu_ms}
     finally:
         sim.terminate()
         sim.wait(10)
@@ -107,14 +119,16 @@ def main() -> None:
     a = ap.parse_args()
     rows = [run(n, a.repeats, not a.no_log) for n in a.vehicles]
     base = rows[0]
-    print(f"| vehicles | links | verified upload, median s | ms per vehicle | ratio to linear from {base['n']} "
-          f"| retries (worst run) | failed | with MCAP log / without |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(f"| vehicles | links | verified upload, median s | wall ms per vehicle | ratio to linear from "
+          f"{base['n']} | ground CPU ms per vehicle (with log) | retries (worst run) | failed | wall with "
+          f"log / without |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         lin = (r["median_s"] / r["n"]) / (base["median_s"] / base["n"])
         lr = f"{r['log_ratio']:.2f}" if r["log_ratio"] is not None else "-"
+        lc = f" ({r['log_cpu_ms']:.2f})" if r["log_cpu_ms"] is not None else ""
         print(f"| {r['n']:,} | {r['links']} | {r['median_s']:.2f} | {1000 * r['median_s'] / r['n']:.1f} | "
-              f"{lin:.2f} | {r['retries']} | {r['failed']} | {lr} |")
+              f"{lin:.2f} | {r['cpu_ms']:.2f}{lc} | {r['retries']} | {r['failed']} | {lr} |")
 
 
 if __name__ == "__main__":

@@ -335,7 +335,7 @@ def cmd_sim(args) -> int:
         _info(f"{len(sysids)} vehicle(s) of {args.plan} at its home {dep.home_lat_deg:.7f},"
               f"{dep.home_lon_deg:.7f}")
     return sim_main(vehicles=args.vehicles, port=args.port, autopilot=args.autopilot, gcs=args.gcs,
-                    speedup=args.speedup, **kw)
+                    speedup=args.speedup, telemetry_period_scale=args.telemetry_scale, **kw)
 
 
 def cmd_replay(args) -> int:
@@ -645,6 +645,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot", help="profile (default ardupilot)")
     p.add_argument("--gcs", metavar="HOST:PORT", help="also send to a GCS listening there (GCS: udpin:)")
     p.add_argument("--speedup", type=_positive, default=1.0, help="simulation speed-up (default 1)")
+    p.add_argument("--telemetry-scale", type=_positive, default=1.0, metavar="S",
+                   help="multiply every telemetry period by S (5: position at 1 Hz), e.g. for swarms")
     p.add_argument("--home", metavar="LAT,LON", help="where the vehicles stand at start (degrees)")
     p.add_argument("--plan", metavar="PLAN_JSON", help="start at this plan's home")
     p.set_defaults(func=cmd_sim)

@@ -269,8 +269,7 @@ class GroundStation:
 
         failed = dict(failed or {})
         if self.recorder is not None:
-            for m in missions:
-                self.recorder.record_mission(m)
+            self.recorder.record_missions(missions)
         todo = [m for m in missions if m.vehicle not in failed]
         kw = {} if self.options.transfer is None else {"settings": self.options.transfer}
         try:

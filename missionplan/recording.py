@@ -577,10 +577,16 @@ class Recorder:
 
     def record_mission(self, mission: Mission) -> None:
         """The mission items as uploaded, on ``/vehicle/<sysid>/mission``; flushed."""
+        self.record_missions([mission])
+
+    def record_missions(self, missions: Sequence[Mission]) -> None:
+        """Every mission of a fleet (as ``record_mission``), then one flush: a swarm's thousand
+        missions cost one fsync, not a thousand."""
         from .mission import mission_to_dict
 
-        self._write(f"/vehicle/{int(mission.sysid)}/mission", "missionplan.Mission",
-                    encode_json(mission_to_dict(mission)), None)
+        for mission in missions:
+            self._write(f"/vehicle/{int(mission.sysid)}/mission", "missionplan.Mission",
+                        encode_json(mission_to_dict(mission)), None)
         self.flush()
 
     def frame(self, direction: str, sysid: int, raw: bytes, msg_name: str,

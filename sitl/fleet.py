@@ -207,8 +207,11 @@ def main(vehicles: int, port: int, autopilot: str, gcs: str | None, speedup: flo
          home: tuple[float, float] | None = None, home_alt_m: float | None = None,
          sysids: Sequence[int] | None = None, autopilots: Sequence[str] | None = None,
          err: TextIO | None = None, home_lat_deg: float | None = None,
-         home_lon_deg: float | None = None) -> int:
+         home_lon_deg: float | None = None, telemetry_period_scale: float = 1.0) -> int:
     """``missionplan sim``: a shared-port fleet on 127.0.0.1:PORT until Ctrl-C.
+
+    ``telemetry_period_scale`` multiplies every telemetry stream's period (5: position at 1 Hz),
+    e.g. for a swarm whose vehicles share a radio link. Past 254 vehicles: one link per 254.
 
     ``home`` (lat, lon degrees; or ``home_lat_deg`` and ``home_lon_deg``) and ``home_alt_m``
     (AMSL) place every vehicle's home, e.g. at
@@ -224,6 +227,8 @@ def main(vehicles: int, port: int, autopilot: str, gcs: str | None, speedup: flo
         if not isinstance(port, int) or not 0 <= port < 65536:
             raise SimConfigError(f"--port: expected a UDP port number, got {port!r}")
         kw: dict[str, Any] = {}
+        if telemetry_period_scale != 1.0:
+            kw["telemetry_period_scale"] = telemetry_period_scale
         if home is not None:
             try:
                 lat, lon = (float(v) for v in home)

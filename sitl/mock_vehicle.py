@@ -107,7 +107,8 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
                  home_lat_deg: float = 33.6405, home_lon_deg: float = -117.8443,
                  home_alt_m: float = 10.0, refuse_arm: bool = False,
                  link_loss_at_s: float | None = None, ready_after_s: float | None = None,
-                 limits: KinematicLimits | None = None, gps_enabled: bool = True) -> None:
+                 limits: KinematicLimits | None = None, gps_enabled: bool = True,
+                 telemetry_period_scale: float = 1.0) -> None:
         where = f"simulated vehicle sysid {sysid}"
         if not isinstance(sysid, int) or not 1 <= sysid <= 255:
             raise SimConfigError(f"{where}: sysid must be an integer in 1..255")
@@ -128,6 +129,10 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
         if not -90 <= home_lat_deg <= 90 or not -180 <= home_lon_deg <= 180:
             raise SimConfigError(f"{where}: home ({home_lat_deg}, {home_lon_deg}) is not a "
                              f"latitude/longitude in degrees")
+        if not (isinstance(telemetry_period_scale, (int, float)) and math.isfinite(telemetry_period_scale)
+                and telemetry_period_scale > 0):
+            raise SimConfigError(f"{where}: telemetry_period_scale must be a positive number, "
+                                 f"got {telemetry_period_scale!r}")
         if faults is not None and not isinstance(faults, FaultConfig):
             raise SimConfigError(f"{where}: faults must be a sitl.faults.FaultConfig")
         self.sysid = sysid
@@ -165,7 +170,9 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
         self._silent = False
         self._next_heartbeat = 0.0
         self._started = False
-        self._intervals: dict[str, float] = dict(self._intervals_default)
+        # every stream's period times the scale (a swarm on one radio link streams less)
+        self._intervals: dict[str, float] = {k: v * float(telemetry_period_scale)
+                                             for k, v in self._intervals_default.items()}
         self._next_due: dict[str, float] = {}
         self._sim_done_s = 0.0
         self._server: MissionServer = (ArduPilotMissionServer(self) if autopilot == "ardupilot"

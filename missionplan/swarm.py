@@ -63,7 +63,7 @@ DENSE_MAX_ENTRIES = 4_000_000
 TASKS_PER_WORKER = 4
 #: Run in a process pool only from this much work (pairs x targets), as ``match_matrix`` does.
 POOL_MIN_WORK = 40_000
-DASK_CONNECT_TIMEOUT_S = 30
+DASK_CONNECT_TIMEOUT_S = 10
 
 
 def sensor_key(sensor) -> str:
@@ -231,6 +231,9 @@ class _Dask:
                 self.client = Client(address, timeout=DASK_CONNECT_TIMEOUT_S, set_as_default=False)
             except (OSError, TimeoutError) as exc:
                 raise InputError(f"dask scheduler {address}: cannot connect ({exc})") from exc
+            except ValueError as exc:     # not an address distributed understands
+                raise InputError(f"dask scheduler {address!r}: not a scheduler address, e.g. "
+                                 f"tcp://scheduler.example:8786 ({exc})") from exc
             self._own = True
         else:
             self.client, self._own = address, False

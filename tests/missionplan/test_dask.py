@@ -119,3 +119,10 @@ def test_weighted_targets_screened_on_dask_equal_the_pool(cluster):
     remote, rd = swarm.match_fleet(sensors, clusters, weights, seed=4, dask=cluster.scheduler_address, screen=True)
     assert rp.executor == "pool" and rd.executor == "dask" and rp.solved == rd.solved
     assert np.array_equal(pool.costs, remote.costs)
+
+
+def test_malformed_scheduler_address_is_one_line_input_error():
+    f = fleet_of(2)
+    with pytest.raises(InputError, match=r"dask scheduler 'http://x:1': not a scheduler address"):
+        swarm.match_fleet([v.sensor for v in f.vehicles], [np.zeros((3, 2)) + [[0, 0], [1, 0], [0, 1]]],
+                          dask="http://x:1")

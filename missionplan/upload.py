@@ -32,7 +32,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 from .errors import LinkError, TransferError
 from .driver import drive
-from .link import Link, autopilot_name
+from .link import Link, autopilot_name, mavlink
 from .transfer import (TRANSIENT_CODES, ClearTransfer, DownloadTransfer, TransferOutcome,
                        UploadTransfer)
 from .types import EventSink, Mission, MissionItem, NullSink, UploadResult
@@ -78,7 +78,7 @@ def _ack_payload(fields: Mapping[str, Any], sysid: int, vehicle: str, phase: str
 
 Now = Callable[[], float]
 Send = Callable[[str, dict[str, Any]], None]
-_INVALID_AUTOPILOT = 8            # MAV_AUTOPILOT_INVALID: a ground station's HEARTBEAT
+_INVALID_AUTOPILOT = mavlink.MAV_AUTOPILOT_INVALID   # a ground station's HEARTBEAT
 
 
 def _heartbeat_autopilot(fields: Mapping[str, Any]) -> str | None:

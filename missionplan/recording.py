@@ -64,7 +64,6 @@ from typing import Any, Iterable, Iterator, Sequence
 
 from mcap.exceptions import (
     EndOfFile,
-    InvalidMagic,
     McapError,
     UnsupportedCompressionError,
 )

@@ -27,7 +27,7 @@ vehicle, ``transfer`` when a transfer ends; frames go through the link.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any, Callable, Mapping, Sequence
 
 from .errors import LinkError, TransferError

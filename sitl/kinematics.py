@@ -54,7 +54,7 @@ holds there for ever); RTL and LAND land and disarm.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 from pymavlink.dialects.v20 import ardupilotmega as M

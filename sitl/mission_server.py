@@ -167,7 +167,6 @@ class MissionServer:
         self.v._send(self.v._mav.mission_ack_encode(to[0], to[1], result, mission_type))
 
     def send_current(self) -> None:
-        n = self.count
         self.v._send(self.v._mav.mission_current_encode(
             self.current_seq, self.mission_total(), self.v._mission_state(), 0))
 

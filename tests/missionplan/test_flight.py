@@ -1,6 +1,5 @@
 """Flying deployments on our simulated vehicles over real loopback UDP."""
 
-import json
 import os
 import subprocess
 import sys

@@ -1,11 +1,8 @@
 """The SITL bridge: instance plans and process lifecycle, with stand-in binaries (the real
 ArduCopter SITL runs in tests/conformance)."""
 
-import json
 import os
 import stat
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest

@@ -174,3 +174,26 @@ def test_ctrl_c_during_upload_says_what_each_vehicle_was_left_with(plan_json, tm
     assert "1 of 4 vehicle(s) uploaded and verified before the interrupt" in out
     assert "warning: uav3 sysid 3: its mission may be partial" in err
     assert "Traceback" not in err
+
+
+def test_an_upload_log_holds_the_plans_map_channels(plan_json, tmp_path, capsys):
+    from missionplan.recording import read_log
+
+    vs = [MockVehicle(s, autopilot="ardupilot").start() for s in (1, 2, 3, 4)]
+    log = tmp_path / "upload.mcap"
+    try:
+        argv = ["upload", str(plan_json), "--log", str(log)]
+        for v in vs:
+            argv += ["--connect", f"uav{v.sysid}={v.connection_string}"]
+        assert main(argv) == 0, capsys.readouterr()
+    finally:
+        for v in vs:
+            v.stop()
+    rec = read_log(log)
+    import json
+
+    geo = json.loads(rec.messages["/plan/geo"][-1].data["geojson"])     # foxglove.GeoJSON
+    kinds = {f["properties"]["kind"] for f in geo["features"]}
+    assert {"footprint", "vehicle", "cluster_center"} <= kinds
+    poses = rec.messages["/plan/poses"]
+    assert len(poses) == 4 and {p.data["frame_id"] for p in poses} == {f"vehicle/{s}" for s in (1, 2, 3, 4)}

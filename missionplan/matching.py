@@ -946,8 +946,9 @@ def match_matrix(samplers: Sequence[Callable], clusters_xy: Sequence, clusters_w
 
     ``samplers[i](n, rng)`` returns ``(n, 2)`` body-frame QoS samples of vehicle ``i``;
     ``clusters_xy[j]`` is the ``(m_j, 2)`` ENU targets of cluster ``j`` and ``clusters_w[j]``
-    its weights or None. Each pair draws ``n = m_j`` samples (the paper's ``n_i = m_j``) with
-    ``rng = numpy.random.default_rng([seed, i, j])``, so results depend only on the seed,
+    its weights or None. Each pair gets ``n = m_j`` samples (the paper's ``n_i = m_j``) from
+    ``pair_samples``: ``L * m_j`` draws with ``rng = numpy.random.default_rng([seed, i, j])``
+    stratified into ``m_j`` centroids, so results depend only on the seed,
     never on the worker count or the order pairs are solved in. With ``workers`` > 1
     (None: ``os.cpu_count()``) the pairs run in a process pool when the problem is big
     enough to pay for it (``vehicles * targets >= POOL_MIN_WORK``).

@@ -193,7 +193,7 @@ def test_wide_area_screens_a_window_about_each_vehicle():
     fleet = fleet_of([15.0, 15.0])
     sensors = [v.sensor for v in fleet.vehicles]
     pb = objective._Problem(sensors, xy, np.ones(len(xy)))
-    peaks, cell, window = pb.screen(0, pb.w, np.array([15_000.0, 0.0]))
+    peaks, _cell, window = pb.screen(0, pb.w, np.array([15_000.0, 0.0]))
     assert window is not None and window[0][0] > 10_000.0
     assert all(p[0] > 10_000.0 for p in peaks)
     emd = plan(targets_of(xy), fleet, seed=0, clusters=2, objective="emd", workers=1)

@@ -27,17 +27,66 @@ def enu_to_body(points_enu_m: np.ndarray, heading_enu_rad: float, translation_en
     return (np.asarray(points_enu_m, dtype=float) - np.asarray(translation_enu_m, dtype=float)) @ rot
 
 
+class _Footprints:
+    """Each vehicle's targets (those within its footprint's radius, found with a k-d tree, so a
+    swarm over a million targets costs what its footprints cover, not vehicles x targets), the
+    detection probability and inside flag on each, and per target the product of the misses
+    (kept as the product of the factors below 1 and the count of certain detections, so a
+    vehicle's own factor can be taken back out exactly)."""
+
+    def __init__(self, targets: LocalTargets, sensors, poses: list[tuple[float, float, float]]):
+        m = len(targets)
+        self.m = m
+        self.idx: list[np.ndarray] = []
+        self.p: list[np.ndarray] = []
+        self.inside: list[np.ndarray] = []
+        self.miss_nz = np.ones(m)                  # product of (1 - p) over factors with p < 1
+        self.certain = np.zeros(m, dtype=np.int32)  # how many vehicles see the target with p = 1
+        tree = None
+        if poses and m:
+            from scipy.spatial import cKDTree
+
+            tree = cKDTree(targets.xy_enu_m)
+        for sensor, (x, y, heading) in zip(sensors, poses):
+            radius_m = float(np.hypot(*np.asarray(sensor.footprint_body_m(), dtype=float).T).max())
+            idx = np.asarray(tree.query_ball_point((x, y), r=radius_m * (1 + 1e-9) + 1e-6),
+                             dtype=np.intp) if tree is not None else np.zeros(0, dtype=np.intp)
+            idx.sort()
+            body = enu_to_body(targets.xy_enu_m[idx], heading, (x, y))
+            inside = sensor.contains(body) if len(idx) else np.zeros(0, dtype=bool)
+            p = np.clip(sensor.qos(body), 0.0, 1.0) if len(idx) else np.zeros(0)
+            self.idx.append(idx)
+            self.p.append(p)
+            self.inside.append(inside)
+            one = p >= 1.0
+            self.certain[idx[one]] += 1
+            self.miss_nz[idx[~one]] *= 1.0 - p[~one]
+
+    def fleet_p(self) -> np.ndarray:
+        """(m,) probability that at least one vehicle detects each target."""
+        return 1.0 - np.where(self.certain > 0, 0.0, self.miss_nz)
+
+    def fleet_p_without(self, r: int) -> tuple[np.ndarray, np.ndarray]:
+        """(indices, fleet probability there) with vehicle ``r`` taken out, on its own targets."""
+        idx, p = self.idx[r], self.p[r]
+        one = p >= 1.0
+        certain = self.certain[idx] - one
+        with np.errstate(divide="ignore", invalid="ignore"):
+            miss_nz = np.where(one, self.miss_nz[idx], self.miss_nz[idx] / (1.0 - p))
+        return idx, 1.0 - np.where(certain > 0, 0.0, miss_nz)
+
+    def inside_any(self) -> np.ndarray:
+        out = np.zeros(self.m, dtype=bool)
+        for idx, inside in zip(self.idx, self.inside):
+            out[idx[inside]] = True
+        return out
+
+
 def coverage(targets: LocalTargets, sensors, poses: list[tuple[float, float, float]]) -> tuple[float, float, np.ndarray]:
     """(fraction inside >= 1 footprint, expected detections, per-target detection probability)."""
-    m = len(targets)
-    miss = np.ones(m)
-    inside = np.zeros(m, dtype=bool)
-    for sensor, (x, y, heading) in zip(sensors, poses):
-        body = enu_to_body(targets.xy_enu_m, heading, (x, y))
-        inside |= sensor.contains(body)
-        miss *= 1.0 - np.clip(sensor.qos(body), 0.0, 1.0)
-    p = 1.0 - miss
-    return float(inside.mean()) if m else 0.0, float(p.sum()), p
+    fp = _Footprints(targets, sensors, poses)
+    p = fp.fleet_p()
+    return float(fp.inside_any().mean()) if fp.m else 0.0, float(p.sum()), p
 
 
 def deploy(fleet: FleetSpec, targets: LocalTargets, matrix: MatchMatrix, assignment: Assignment,
@@ -86,28 +135,24 @@ def vehicle_coverage(fleet: FleetSpec, targets: LocalTargets, deployment: Deploy
     by_name = {v.name: v for v in fleet.vehicles}
     m = len(targets)
     w = np.asarray(targets.weight, dtype=float)
-    p = np.zeros((len(deployment.poses), m))
-    inside = np.zeros((len(deployment.poses), m), dtype=bool)
-    for r, pose in enumerate(deployment.poses):
-        sensor = by_name[pose.name].sensor
-        body = enu_to_body(targets.xy_enu_m, pose.heading_enu_rad, (pose.x_enu_m, pose.y_enu_m))
-        inside[r] = sensor.contains(body)
-        p[r] = np.clip(sensor.qos(body), 0.0, 1.0)
-    miss = np.prod(1.0 - p, axis=0) if len(p) else np.ones(m)
-    fleet_p = 1.0 - miss
+    fp = _Footprints(targets, [by_name[p.name].sensor for p in deployment.poses],
+                     [(p.x_enu_m, p.y_enu_m, p.heading_enu_rad) for p in deployment.poses])
+    fleet_p = fp.fleet_p()
     vehicles = {}
     for r, pose in enumerate(deployment.poses):
-        without = 1.0 - np.prod(np.delete(1.0 - p, r, axis=0), axis=0) if len(p) > 1 else np.zeros(m)
+        idx, p_r = fp.idx[r], fp.p[r]
+        _, without = fp.fleet_p_without(r)
         vehicles[pose.name] = {
-            "expected_detections": float(p[r].sum()),
-            "weighted_expected_detections": float(w @ p[r]),
-            "fraction_inside": float(inside[r].mean()) if m else 0.0,
-            "marginal_detections": float(w @ (fleet_p - without)),
+            "expected_detections": float(p_r.sum()),
+            "weighted_expected_detections": float(w[idx] @ p_r),
+            "fraction_inside": float(fp.inside[r].sum() / m) if m else 0.0,
+            "marginal_detections": float(w[idx] @ (fleet_p[idx] - without)),
         }
+    inside_any = fp.inside_any()
     fleet_entry = {
         "expected_detections": float(fleet_p.sum()),
         "weighted_expected_detections": float(w @ fleet_p),
-        "fraction_inside": float(inside.any(axis=0).mean()) if m else 0.0,
+        "fraction_inside": float(inside_any.mean()) if m else 0.0,
     }
     if clusters_labels is not None and k is not None:
         fleet_entry["weighted_expected_detections_by_cluster"] = [

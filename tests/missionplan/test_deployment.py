@@ -60,3 +60,45 @@ def test_plan_file_errors(tmp_path):
 
 def test_dumps_writes_nan_as_null():
     assert json.loads(dumps({"a": float("nan"), "b": [float("inf"), 1.5]})) == {"a": None, "b": [None, 1.5]}
+
+
+def test_per_vehicle_coverage_equals_the_dense_computation_with_overlaps_and_certain_detections():
+    """The k-d tree prefilter and the exact take-out of one vehicle's factor give what the dense
+    vehicles x targets arrays give, including a target one vehicle detects with p = 1."""
+    from missionplan.deployment import vehicle_coverage
+    from missionplan.types import Deployment, FleetSpec, VehiclePose, VehicleSpec
+    from sensors.acoustic import AcousticModel
+
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(-120, 120, (3000, 2))
+    xy[0] = (60.0 + 5.0, 0.0)                 # at the acoustic receiver's minimum range: p = 1
+    w = rng.uniform(0.5, 2.0, len(xy))
+    t = LocalTargets(xy_enu_m=xy, weight=w, ids=tuple(map(str, range(len(xy)))), origin=GeoOrigin(33.0, -117.0))
+    ear = AcousticModel(min_range_m=5.0, max_range_m=80.0, altitude_m=10.0)
+    sensors = [cam(), cam(), ear]
+    poses_xyh = [(0.0, 0.0, 0.3), (10.0, 5.0, 1.0), (60.0, 0.0, 0.0)]
+    vehicles = tuple(VehicleSpec(name=f"v{i}", sysid=i + 1, altitude_m=30.0, sensor=s, sensor_config={})
+                     for i, s in enumerate(sensors))
+    poses = tuple(VehiclePose(name=f"v{i}", sysid=i + 1, sensor_kind=s.kind, cluster=0, x_enu_m=x, y_enu_m=y,
+                              heading_enu_rad=h, lat_deg=33.0, lon_deg=-117.0, alt_m=30.0, yaw_deg=0.0,
+                              gimbal_pitch_deg=None, cost=0.0)
+                  for i, (s, (x, y, h)) in enumerate(zip(sensors, poses_xyh)))
+    dep = Deployment(origin=t.origin, home_lat_deg=33.0, home_lon_deg=-117.0, poses=poses, idle=(),
+                     coverage_fraction=0.0, expected_detections=0.0, total_cost=0.0)
+    got = vehicle_coverage(FleetSpec(vehicles=vehicles), t, dep)
+
+    p = np.array([s.qos(enu_to_body(xy, h, (x, y))) for s, (x, y, h) in zip(sensors, poses_xyh)])
+    inside = np.array([s.contains(enu_to_body(xy, h, (x, y))) for s, (x, y, h) in zip(sensors, poses_xyh)])
+    assert p[2, 0] == pytest.approx(1.0)
+    fleet_p = 1 - np.prod(1 - p, axis=0)
+    for r in range(3):
+        without = 1 - np.prod(np.delete(1 - p, r, axis=0), axis=0)
+        v = got["vehicles"][f"v{r}"]
+        assert v["expected_detections"] == pytest.approx(p[r].sum())
+        assert v["weighted_expected_detections"] == pytest.approx(w @ p[r])
+        assert v["fraction_inside"] == pytest.approx(inside[r].mean())
+        assert v["marginal_detections"] == pytest.approx(w @ (fleet_p - without), abs=1e-9)
+    assert got["fleet"]["weighted_expected_detections"] == pytest.approx(w @ fleet_p)
+    assert got["fleet"]["fraction_inside"] == pytest.approx(inside.any(axis=0).mean())
+    frac, expected, pp = coverage(t, sensors, poses_xyh)
+    assert np.allclose(pp, fleet_p) and expected == pytest.approx(fleet_p.sum())

@@ -594,9 +594,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--matcher", default="auto", choices=["auto", "global", "fast", "paper", "exhaustive"],
                    help="matching method (default auto; 'paper' is the paper's single-start ICP)")
     p.add_argument("--workers", type=_count, metavar="N", help="processes for matching (default: all cores)")
-    p.add_argument("--objective", choices=["detections", "emd"], default="detections",
-                   help="what the plan maximises: the fleet's expected detections (default), or the "
-                        "paper's earth-mover objective exactly as published ('emd')")
+    p.add_argument("--objective", choices=["auto", "detections", "emd"], default="auto",
+                   help="what the plan maximises: the fleet's expected detections ('detections'), the "
+                        "paper's earth-mover objective exactly as published ('emd'), or 'auto' (default): "
+                        "detections up to 200 vehicles, emd for larger swarms")
     p.add_argument("--dask", metavar="SCHEDULER", help="send the match work to a Dask cluster, e.g. "
                    "tcp://scheduler.example:8786 (default: a local process pool)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], help="mission profile (default: fleet, else HEARTBEAT)")

@@ -40,6 +40,7 @@ compass search only, from given poses.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -48,7 +49,18 @@ import numpy as np
 
 from .errors import InputError
 
-OBJECTIVES = ("detections", "emd")
+OBJECTIVES = ("auto", "detections", "emd")
+#: 'auto' plans for detections up to this many vehicles and with the paper's earth-mover
+#: objective above (the detections search screens every vehicle every round: at 1,000 drones
+#: over 10^6 targets that is hours, where the earth-mover plan takes about 20 s)
+AUTO_DETECTIONS_MAX_VEHICLES = 200
+
+
+def resolve_objective(objective: str, n_vehicles: int) -> str:
+    """The objective a plan runs: 'detections' or 'emd' ('auto' chosen by fleet size)."""
+    if objective == "auto":
+        return "detections" if n_vehicles <= AUTO_DETECTIONS_MAX_VEHICLES else "emd"
+    return objective
 
 SCREEN_HEADINGS = 24
 SCREEN_CELLS = 10            # screening cells across a footprint's diameter ...
@@ -111,7 +123,15 @@ class _Problem:
         self.xy = np.asarray(xy, dtype=float)
         self.w = np.asarray(weights, dtype=float)
         self.tree = cKDTree(self.xy)
-        self.vehicles = [_Vehicle(s) for s in sensors]
+        # vehicles with the same sensor model share one _Vehicle (and so its screening kernels,
+        # ~SCREEN_HEADINGS FFTs of the grid each: per vehicle they filled 24 GB at 1,000 drones)
+        shared: dict[str, _Vehicle] = {}
+        self.vehicles = []
+        for s in sensors:
+            key = json.dumps(s.describe(), sort_keys=True, default=str)
+            if key not in shared:
+                shared[key] = _Vehicle(s)
+            self.vehicles.append(shared[key])
         self.evaluations = 0
         lo, hi = self.xy.min(axis=0), self.xy.max(axis=0)
         self.lo, self.hi = lo, hi

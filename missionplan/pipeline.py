@@ -36,6 +36,7 @@ class PlanResult:
     timings_s: dict[str, float] = field(default_factory=dict)
     plan: dict[str, Any] = field(default_factory=dict)
     objective: str = "emd"                 # 'detections' | 'emd' (see missionplan.objective)
+    objective_requested: str = "emd"       # as asked: 'auto' | 'detections' | 'emd'
     detections: Any = None                 # objective.DetectionResult with 'detections'
     swarm: Any = None                      # swarm.SwarmReport of the match stage
 
@@ -63,22 +64,22 @@ def localise(targets: Targets, fleet: FleetSpec) -> tuple[LocalTargets, float, f
 
 def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | None = None,
          matcher: str = "auto", workers: int | None = None,
-         objective: str = "detections", dask: str | None = None,
+         objective: str = "auto", dask: str | None = None,
          progress: Callable[[str], None] | None = None) -> PlanResult:
     """Plan a deployment. ``objective``: 'detections' (maximise the fleet's expected
-    detections, starting from the earth-mover poses) or 'emd' (the paper's: assignment on
-    the earth-mover costs, poses from the matches). ``progress(text)`` hears each stage as it
-    starts (the CLI shows it on a terminal)."""
+    detections, starting from the earth-mover poses), 'emd' (the paper's: assignment on the
+    earth-mover costs, poses from the matches) or 'auto' (detections up to
+    ``objective.AUTO_DETECTIONS_MAX_VEHICLES`` vehicles, emd above; the plan records which ran).
+    ``progress(text)`` hears each stage as it starts (the CLI shows it on a terminal)."""
     say = progress or (lambda _text: None)
     from .assignment import assign
     from .clustering import cluster_targets
     from .deployment import deploy
-    from .matching import match_matrix
-
-    from .objective import OBJECTIVES
+    from .objective import OBJECTIVES, resolve_objective
 
     if objective not in OBJECTIVES:
         raise InputError(f"objective '{objective}' is unknown; choose one of {', '.join(OBJECTIVES)}")
+    requested, objective = objective, resolve_objective(objective, len(fleet.vehicles))
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     n = len(fleet.vehicles)
@@ -129,7 +130,8 @@ def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | N
     timings["total"] = time.perf_counter() - t0
     result = PlanResult(targets=targets, local=local, fleet=fleet, clusters=cl, matrix=matrix,
                         assignment=assignment, deployment=deployment, seed=seed, matcher=matcher,
-                        timings_s=timings, objective=objective, detections=detections, swarm=swarm_report)
+                        timings_s=timings, objective=objective, objective_requested=requested,
+                        detections=detections, swarm=swarm_report)
     result.plan = plan_dict(result, clusters_requested=clusters)
     return result
 
@@ -182,6 +184,7 @@ def plan_dict(result: PlanResult, *, clusters_requested: int | None) -> dict[str
             "clusters_requested": clusters_requested,
             "matcher": result.matcher,
             "objective": result.objective,
+            "objective_requested": result.objective_requested,
         },
         "origin": {"lat_deg": d.origin.lat_deg, "lon_deg": d.origin.lon_deg, "alt_m": d.origin.alt_m},
         "home": {"lat_deg": d.home_lat_deg, "lon_deg": d.home_lon_deg},
@@ -371,7 +374,8 @@ def summary_lines(result: PlanResult) -> list[str]:
     by_name = {v["name"]: v for v in result.plan.get("vehicles", [])}
     sizes = np.bincount(result.clusters.labels, minlength=result.clusters.k)
     out = [f"planned {len(dep.poses)} vehicle(s) over {len(result.targets)} targets in K = "
-           f"{result.clusters.k} clusters, objective {result.objective} "
+           f"{result.clusters.k} clusters, objective {result.objective}"
+           f"{' (auto)' if result.objective_requested == 'auto' else ''} "
            f"({result.timings_s.get('total', 0.0):.2f} s)"]
     for p in dep.poses:
         vc = by_name.get(p.name, {}).get("coverage", {})

@@ -171,7 +171,7 @@ def test_local_search_and_expected_detections_agree():
 
 def test_unknown_objective_is_an_input_error():
     t = targets_of(big_and_small())
-    with pytest.raises(InputError, match="objective 'coverage' is unknown; choose one of detections, emd"):
+    with pytest.raises(InputError, match="objective .coverage. is unknown; choose one of auto, detections, emd"):
         plan(t, fleet_of([30.0]), objective="coverage", workers=1)
 
 
@@ -200,3 +200,23 @@ def test_wide_area_screens_a_window_about_each_vehicle():
     det = plan(targets_of(xy), fleet, seed=0, clusters=2, objective="detections", workers=1)
     assert det.deployment.expected_detections > emd.deployment.expected_detections
     assert sorted(p.cluster for p in det.deployment.poses) == [0, 1]
+
+
+def test_auto_objective_is_detections_for_fleets_and_emd_for_swarms():
+    from missionplan.objective import AUTO_DETECTIONS_MAX_VEHICLES, resolve_objective
+
+    assert resolve_objective("auto", 4) == "detections"
+    assert resolve_objective("auto", AUTO_DETECTIONS_MAX_VEHICLES) == "detections"
+    assert resolve_objective("auto", AUTO_DETECTIONS_MAX_VEHICLES + 1) == "emd"
+    assert resolve_objective("detections", 10_000) == "detections"
+    assert resolve_objective("emd", 4) == "emd"
+
+
+def test_vehicles_with_one_sensor_model_share_their_screening_kernels():
+    from missionplan.objective import _Problem
+    from missionplan.fleet import default_fleet
+
+    sensors = [v.sensor for v in default_fleet().vehicles]
+    xy = np.random.default_rng(0).uniform(0, 300, (500, 2))
+    prob = _Problem([sensors[0], sensors[0], sensors[1]], xy, np.ones(len(xy)))
+    assert prob.vehicles[0] is prob.vehicles[1] and prob.vehicles[1] is not prob.vehicles[2]

@@ -35,9 +35,9 @@ if str(ROOT) not in sys.path:
 
 CASES = [(1_000, 4), (10_000, 20), (100_000, 100), (1_000_000, 1_000)]
 DASK_CASE = (100_000, 100)
-#: Whole plan() (deployment coverage and plan.json) only up to this many targets: past it the
-#: per-vehicle coverage of plan.json holds a dense vehicles x targets array.
-FULL_PLAN_MAX = 100_000
+#: Whole plan() (deployment coverage and plan.json) up to this many targets (every case: the
+#: coverage figures look at each vehicle's own targets through a k-d tree).
+FULL_PLAN_MAX = 1_000_000
 DASK_REPEATS = 3
 LINK_SIZE = 250
 #: For the projection: bandwidth from the client to the workers, and the scheduler's cost per task.
@@ -170,12 +170,16 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="only the cases up to 100k targets")
     ap.add_argument("--no-reference", action="store_true", help="skip the unscreened 1M reference")
     ap.add_argument("--dask-only", action="store_true", help="only the Dask against pool table")
+    ap.add_argument("--case", type=int, nargs=2, metavar=("TARGETS", "DRONES"),
+                    help="only this case (with its unscreened reference unless --no-reference), no Dask table")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
         print(json.dumps(child(json.loads(args.child))))
         return 0
     cases = [] if args.dask_only else CASES[:3] if args.quick else CASES
+    if args.case:
+        cases = [tuple(args.case)]
     rows, results = [], {}
     for n_t, n_d in cases:
         r = run_child({"targets": n_t, "drones": n_d, "mode": "pool", "full": n_t <= FULL_PLAN_MAX})
@@ -199,6 +203,8 @@ def main(argv=None) -> int:
                     ["targets", "drones", "models", "K", "pairs solved / models x K", "to assignment s",
                      "cluster s", "match s", "assign s", "peak MiB (plan / worker)", "objective / unscreened",
                      "whole plan() s"], rows)
+    if args.case:
+        return 0
 
     # Dask against the pool on the same case.
     n_t, n_d = DASK_CASE

@@ -128,3 +128,39 @@ def test_a_vehicle_that_never_gets_ready_is_reported_with_the_autopilots_reason(
     kept = sorted(p.name for p in (tmp_path / "run").iterdir())
     assert kept == [f"ardupilot-{len(sysids) - 1}"], kept
     assert (tmp_path / "run" / kept[0] / "sitl.log").stat().st_size > 0
+
+
+def _fly_connect_to_running_instances(plan_json: str, binary: str, run_dir: str) -> tuple[int, str]:
+    """In the namespace: four instances started a second before ``fly --connect`` attaches."""
+    from missionplan.planfile import read_plan
+    from sitl.bridge import launch_sitl
+
+    _, dep = read_plan(plan_json)
+    fleets, conns = launch_sitl(dep, kind="ardupilot", binary=binary, speedup=10.0, run_dir=run_dir,
+                                settle_s=1.0, progress=None)
+    try:
+        argv = [sys.executable, "-m", "missionplan.cli", "fly", plan_json, "--no-log", "--timeout-s", "300"]
+        for p in dep.poses:
+            argv += ["--connect", f"{p.name}={conns[p.sysid]}"]
+        return _run(argv, dict(os.environ, PYTHONPATH=str(REPO)), 600)
+    finally:
+        for f in fleets:
+            f.stop()
+
+
+@pytest.mark.sitl
+@pytest.mark.timeout(900)
+def test_fly_connect_waits_out_the_readiness_of_instances_started_a_second_earlier(tmp_path, sitl_tools,
+                                                                                  demo_plan):
+    binary = sitl_tools.ardupilot_binary()
+    code, out = sitl_tools.in_fresh_netns(_fly_connect_to_running_instances, str(demo_plan), binary,
+                                          str(tmp_path / "run"), timeout_s=700)
+    assert code == 0, out
+    # it said what it waited for, in the autopilot's words, while it waited
+    waits = [line for line in out.splitlines() if "waiting to be ready" in line]
+    assert any("Arm:" in w or "PreArm:" in w for w in waits), out
+    rows = [line.split() for line in out.splitlines() if "holding pose" in line and "ardupilot" in line]
+    assert len(rows) == 4, out
+    for row in rows:      # vehicle sysid autopilot ok, N items holding pose pos alt yaw gimbal ready time
+        assert float(row[8]) <= 1.0 and abs(float(row[9])) <= 1.0 and abs(float(row[10])) <= 2.0
+        assert abs(float(row[11])) <= 2.0 and float(row[12]) >= 20.0        # it waited for readiness

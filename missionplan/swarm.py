@@ -35,7 +35,6 @@ the plan is the same on any executor and any number of workers.
 from __future__ import annotations
 
 import json
-import math
 import os
 import pickle
 import time

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from missionplan.clustering import cluster_targets
-from missionplan.demo import DEMO_ORIGIN, demo_targets_enu
+from missionplan.demo import demo_targets_enu
 from missionplan.errors import InfeasibleError, InputError
 from missionplan.types import GeoOrigin, LocalTargets
 

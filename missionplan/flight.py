@@ -181,7 +181,6 @@ class Flyer:
     sink: EventSink = field(default_factory=NullSink)
     progress: Callable[[int, str], None] | None = None
     on_position: Callable[[int, float, float, float], None] | None = None
-    own_sysid: int = 255
     state: str = "wait_heartbeat"
     autopilot: str | None = None
     result: FlightResult | None = None

@@ -123,7 +123,7 @@ class DownloadResult:
 
 
 def build_missions(deployment: Deployment, policy: MissionPolicy,
-                   detected: Mapping[int, str] | None = None) -> list[Mission]:
+                   detected: Mapping[str, str] | None = None) -> list[Mission]:
     """One mission per deployed vehicle, by the one mission policy. ``detected`` maps vehicle
     name to the autopilot its HEARTBEAT named (used where the policy leaves the profile open)."""
     from .mission import build_mission
@@ -204,7 +204,7 @@ def parse_connections(values: Sequence[str], deployment: Deployment) -> str | di
 class GroundStation:
     """The links of one run and the operations over them. Use as a context manager."""
 
-    def __init__(self, connections: str | Mapping[int, str], *, options: LinkOptions | None = None,
+    def __init__(self, connections: str | Mapping[str | int, str], *, options: LinkOptions | None = None,
                  recorder: Any = None, progress: Progress | None = None):
         from .link import LinkPool
 
@@ -244,13 +244,13 @@ class GroundStation:
                                  heartbeat_timeout_s=self.options.heartbeat_timeout_s)
 
     def missions_for(self, deployment: Deployment, policy: MissionPolicy
-                     ) -> tuple[list[Mission], dict[int, str]]:
+                     ) -> tuple[list[Mission], dict[str, str]]:
         """Missions by the policy, asking the HEARTBEAT of the vehicles whose profile it leaves
         open (concurrently). Returns (missions, {name: why no heartbeat}) for silent vehicles,
         whose missions use the fallback profile and which ``upload`` reports as failed."""
         open_ = [(p.name, p.sysid) for p in deployment.poses if policy.profile_for(p) is None]
-        detected: dict[int, str] = {}
-        silent: dict[int, str] = {}
+        detected: dict[str, str] = {}
+        silent: dict[str, str] = {}
         if open_:
             for name, ap in self.detect_autopilots(open_).items():
                 if isinstance(ap, LinkError):
@@ -260,10 +260,10 @@ class GroundStation:
         return build_missions(deployment, policy, detected), silent
 
     # ---------------------------------------------------------------- upload
-    def upload(self, missions: Sequence[Mission], *, failed: Mapping[int, str] | None = None
+    def upload(self, missions: Sequence[Mission], *, failed: Mapping[str, str] | None = None
                ) -> list[UploadResult]:
-        """Upload and verify every mission at once; ``failed`` are vehicles already known to be
-        unreachable (reported with that reason, not tried again). Ctrl-C raises
+        """Upload and verify every mission at once; ``failed`` maps the names of vehicles already
+        known to be unreachable to the reason (reported as it is, not tried again). Ctrl-C raises
         ``upload.UploadInterrupted`` with every vehicle's result."""
         from .upload import UploadInterrupted, upload_with_pool
 
@@ -318,7 +318,7 @@ class GroundStation:
             fl = Flyer(pose_of[m.vehicle], m, now=time.monotonic,
                        send=(lambda n, f, _l=link, _s=m.sysid: _l.send(_s, n, **f)),
                        settings=settings, sink=recorder if recorder is not None else NullSink(),
-                       progress=self.progress, own_sysid=link.source_system,
+                       progress=self.progress,
                        on_position=recorder.record_telemetry if recorder is not None else None)
             groups.setdefault(id(link), (link, []))[1].append(fl)
             flyers.append(fl)
@@ -341,7 +341,7 @@ def _not_tried(m: Mission, why: str) -> UploadResult:
 # --------------------------------------------------------------------------- one-call API
 
 
-def upload(deployment: Deployment, connections: str | Mapping[int, str], *,
+def upload(deployment: Deployment, connections: str | Mapping[str | int, str], *,
            policy: MissionPolicy | None = None, options: LinkOptions | None = None,
            recorder: Any = None, progress: Progress | None = None) -> UploadReport:
     """Build the missions by the policy (asking HEARTBEATs where needed) and upload them all."""
@@ -352,7 +352,7 @@ def upload(deployment: Deployment, connections: str | Mapping[int, str], *,
     return UploadReport(tuple(missions), tuple(results))
 
 
-def fly(deployment: Deployment, connections: str | Mapping[int, str], *,
+def fly(deployment: Deployment, connections: str | Mapping[str | int, str], *,
         policy: MissionPolicy | None = None, options: LinkOptions | None = None,
         settings: FlightSettings | None = None, recorder: Any = None,
         progress: Progress | None = None, on_uploaded: Callable[[UploadReport], None] | None = None

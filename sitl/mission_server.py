@@ -34,14 +34,9 @@ MISSION_REQUEST        answered any time (seq 0 always)        only inside a dow
 partial write          supported                               ignored (not implemented by PX4)
 =====================  =====================================  ====================================
 
-Both profiles answer MISSION_REQUEST with MISSION_ITEM and MISSION_REQUEST_INT with
-MISSION_ITEM_INT (as the real autopilots do), answer MISSION_COUNT with NO_SPACE when
-``count > max_items`` and for ``boot_no_space_s`` seconds after ``start()`` (as ArduPilot
-does right after boot), and accept MISSION_COUNT 0 as a clear.
-
-Clocks: the mission protocol, heartbeats and telemetry run on the wall clock (what a ground
-station sees); the flight model and its timers (hold times, GPS/EKF ready delay,
-``link_loss_at_s``) run on a simulation clock ``speedup`` times faster.
+What both profiles share (MISSION_REQUEST answered with MISSION_ITEM, NO_SPACE above
+``max_items`` and at boot, COUNT 0 as a clear) and the clocks are described in
+``sitl.mock_vehicle``.
 '''
 
 from __future__ import annotations

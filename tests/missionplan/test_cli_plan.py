@@ -115,12 +115,10 @@ def test_same_seed_same_plan(demo_plan, tmp_path):
     assert (out2 / "uav1.waypoints").read_text() == (out / "uav1.waypoints").read_text()
 
 
-def test_more_vehicles_than_clusters_reports_idle(tmp_path):
-    fleet = tmp_path / "fleet.toml"
-    parts = []
-    for i in range(4):
-        parts.append(f"""[[vehicle]]
-name = "d{i}"
+def _camera_fleet_toml(names) -> str:
+    """One camera drone per name (sysids 10, 11, ..., altitudes 20, 30, ... m)."""
+    return "\n".join(f"""[[vehicle]]
+name = "{n}"
 sysid = {10 + i}
 altitude_m = {20 + 10 * i}
 [vehicle.camera]
@@ -130,8 +128,12 @@ focal_length_mm = 4.5
 sensor_width_mm = 6.17
 sensor_height_mm = 4.55
 pitch_deg = -50
-""")
-    fleet.write_text("\n".join(parts))
+""" for i, n in enumerate(names))
+
+
+def test_more_vehicles_than_clusters_reports_idle(tmp_path):
+    fleet = tmp_path / "fleet.toml"
+    fleet.write_text(_camera_fleet_toml([f"d{i}" for i in range(4)]))
     geo_csv = tmp_path / "geo.csv"
     rng = np.random.default_rng(0)
     pts = np.vstack([rng.normal([0, 0], 20, (60, 2)), rng.normal([300, 0], 20, (60, 2))])
@@ -242,18 +244,7 @@ def _small_plan(tmp_path, names):
     lat, lon = g.from_enu_ground(GeoOrigin(47.0, 8.0), xy)
     text = "lat,lon\n" + "".join(f"{a:.8f},{b:.8f}\n" for a, b in zip(lat, lon))
     fleet_toml = tmp_path / f"fleet-{'-'.join(names)}.toml"
-    fleet_toml.write_text("\n".join(f"""[[vehicle]]
-name = "{n}"
-sysid = {10 + i}
-altitude_m = {20 + 10 * i}
-[vehicle.camera]
-image_width_px = 4000
-image_height_px = 3000
-focal_length_mm = 4.5
-sensor_width_mm = 6.17
-sensor_height_mm = 4.55
-pitch_deg = -50
-""" for i, n in enumerate(names)))
+    fleet_toml.write_text(_camera_fleet_toml(names))
     result = plan(parse_targets(text, "geo.csv"), read_fleet(fleet_toml), clusters=2)
     missions = [build_mission(p, autopilot="ardupilot", home_lat_deg=result.deployment.home_lat_deg,
                               home_lon_deg=result.deployment.home_lon_deg) for p in result.deployment.poses]

@@ -228,14 +228,19 @@ def test_lost_link_and_arrival_timeout():
     assert h.fl.result is not None and "did not hold its pose within 30 s of arming" in h.fl.result.error
 
 
-def test_disarm_on_the_ground_rearms_and_unsupported_is_final():
-    h = Harness()
+def _armed(h: Harness) -> None:
+    """GUIDED and arming accepted at the first attempt: the flyer is at its takeoff."""
     h.heartbeat()
-    h.advance(0.1)
+    h.advance(2.1)
     h.ack(flight.MAV_CMD_DO_SET_MODE)
     h.custom_mode = flight.COPTER_MODE_GUIDED
     h.ack(flight.MAV_CMD_COMPONENT_ARM_DISARM)
     assert h.fl.state == "takeoff"
+
+
+def test_disarm_on_the_ground_rearms_and_unsupported_is_final():
+    h = Harness()
+    _armed(h)
     h.armed = False
     h.heartbeat()                          # disarmed itself before the takeoff got through
     assert h.fl.state == "ready_wait"
@@ -262,11 +267,7 @@ def test_px4_arms_and_starts_the_mission():
 
 def test_unanswered_command_is_sent_again():
     h = Harness(command_timeout_s=1.5)
-    h.heartbeat()
-    h.advance(0.1)
-    h.ack(flight.MAV_CMD_DO_SET_MODE)
-    h.custom_mode = flight.COPTER_MODE_GUIDED
-    h.ack(flight.MAV_CMD_COMPONENT_ARM_DISARM)
+    _armed(h)
     n = len(h.commands(flight.MAV_CMD_NAV_TAKEOFF))
     h.advance(2.0)
     assert len(h.commands(flight.MAV_CMD_NAV_TAKEOFF)) == n + 1
@@ -274,11 +275,7 @@ def test_unanswered_command_is_sent_again():
 
 def test_takeoff_refused_after_arming_is_final():
     h = Harness()
-    h.heartbeat()
-    h.advance(2.1)
-    h.ack(flight.MAV_CMD_DO_SET_MODE)
-    h.custom_mode = flight.COPTER_MODE_GUIDED
-    h.ack(flight.MAV_CMD_COMPONENT_ARM_DISARM)
+    _armed(h)
     h.ack(flight.MAV_CMD_NAV_TAKEOFF, 4)
     assert h.fl.result is not None and h.fl.result.error == "uav1 sysid 1: takeoff FAILED"
 

@@ -465,19 +465,24 @@ def upload_on_link(link: Link | Mapping[int, Link], missions: Sequence[Mission],
                    settings: TransferSettings | None = None) -> list[UploadResult]:
     """Upload ``missions`` over links that are already open, in the calling thread.
 
-    ``link`` is one link for every vehicle, or a mapping sysid -> link. Same contract as
-    ``upload_fleet``; the links stay open. Events go to each link's sink.
+    ``link`` is one link for every vehicle, or a mapping vehicle name (or sysid) -> link. Same
+    contract as ``upload_fleet``; the links stay open. Events go to each link's sink.
     """
-    by_link: dict[int, tuple[Link, list[UploadJob]]] = {}
-    jobs: list[UploadJob] = []
-    for m in missions:
-        lk = link if isinstance(link, Link) else link.get(m.vehicle) or link[m.sysid]
-        job = job_on_link(m, lk, settings=settings, verify=verify,
-                          heartbeat_timeout_s=heartbeat_timeout_s, progress=progress)
-        by_link.setdefault(id(lk), (lk, []))[1].append(job)
-        jobs.append(job)
-    run_jobs(list(by_link.values()))
-    return [_unfinished(j) for j in jobs]
+    links = {m.vehicle: link if isinstance(link, Link) else link.get(m.vehicle) or link[m.sysid]
+             for m in missions}
+    return upload_with_pool(_OpenLinks(links), missions, {name: name for name in links},
+                            heartbeat_timeout_s=heartbeat_timeout_s, verify=verify, progress=progress,
+                            settings=settings)
+
+
+class _OpenLinks:
+    """Links already open, by vehicle name, in the shape of a ``LinkPool`` (``get``)."""
+
+    def __init__(self, links: Mapping[str, Link]):
+        self._links = links
+
+    def get(self, name: str) -> Link:
+        return self._links[name]
 
 
 def detect_autopilots(pool: Any, connections: str | Mapping[Any, str], vehicles: Sequence[tuple[str, int]], *,

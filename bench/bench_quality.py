@@ -3,21 +3,30 @@
 Two tables (medians over planner seeds; ratios against baselines measured in the same run):
 
 1. Pose quality under the QoS density (``objective='emd'``). For every assigned pair of a
-   plan, the high-resolution cost: ``6 m_j`` QoS samples of mass 1/6 (targets repeated six
-   times, exact assignment; the same scale as the paper's cost), drawn with
-   ``default_rng([REFERENCE_SEED, i, j])``, independent of the planner's seed. The reference
-   is the best pose found for that cost: ``global`` run on the high-resolution problem, exact
-   refinement from 24 evenly spaced headings (8 above 400 targets) and from the best planned
-   pose, whichever is lowest. The plan's score
-   is the sum over its assigned pairs of the high-resolution cost at its poses over the sum of
-   the references. Compared: today's pair samples (each of the ``m_j`` samples the centroid of
-   ``L`` QoS draws, ``L = SAMPLE_STRATA``) against the paper's single draw of ``m_j``
-   (``L = 1``), with the plan time of each, and the draw-to-draw spread of the planned pose
-   over the planner seeds (RMS distance of a vehicle's position from its mean over the seeds
-   that sent it to the same cluster, and the circular standard deviation of its heading).
-   A floor row (the demo; 10k with ``--floor-10k``): the best pose of an independent draw of
-   ``6 m_j`` samples, scored on the reference draw. The reference is one random draw too, so
-   a pose that is optimal for the density itself scores about this much above it.
+   plan, two high-resolution costs on the same scale as the paper's cost, each from a draw
+   independent of the planner's seed: ``L m_j`` QoS samples of mass ``1/L`` against the
+   ``m_j`` targets, with ``L = 6`` (the issue's reference, ``default_rng([REFERENCE_SEED, i,
+   j])``) and ``L = FINE_L = 48`` (``default_rng([REFERENCE_SEED + 2, i, j])``). Both are
+   solved in transport form (targets of mass 1 against samples of mass ``1/L``, POT's network
+   simplex), which has the same optimum as the assignment of the samples to the targets
+   repeated ``L`` times (checked on a small case at every run, ``check_transport_form``).
+   Each reference is the best pose found for its cost. ``L = 6``: ``global`` run on the
+   problem, exact refinement from 24 evenly spaced headings (8 above 400 targets) and from
+   the best planned pose. ``L = 48``: secant refinement over the heading
+   (``Transport.refine``) from the distinct ``L = 6`` optima within 3 % of the best and from
+   the planned heading that is best at ``L = 48``. Planned and floor poses count too: the
+   reference is the least cost found. The plan's score is the sum over its assigned pairs of
+   the high-resolution cost at its poses over the sum of the references. Compared: today's
+   pair samples (each of the ``m_j`` samples the centroid of ``L`` QoS draws, ``L =
+   SAMPLE_STRATA``) against the paper's single draw of ``m_j`` (``L = 1``), with the plan
+   time of each, and the draw-to-draw spread of the planned pose over the planner seeds (RMS
+   distance of a vehicle's position from its mean over the seeds that sent it to the same
+   cluster, and the circular standard deviation of its heading).
+   Floor rows (``--no-floors`` skips them): per reference, the best pose of an independent
+   draw of the same size (found by the same secant refinement from the same starts), scored
+   on the reference draw. A reference is one random draw too, so a pose that is optimal for
+   the density itself scores about this much above it; a plan/reference ratio below the
+   floor cannot be told from the density's optimum.
 2. Expected detections: ``E = sum_t w_t (1 - prod_i (1 - P_i(t)))`` and the fraction of
    targets inside a footprint for the earth-mover plan (``emd``), the ``detections`` plan,
    the paper baseline (its ICP matcher with the earth-mover assignment), and a plain local
@@ -27,7 +36,7 @@ Scenarios: the bundled demo (1000 targets, the default fleet of 4 cameras, K by 
 one core) and the 10k scale scenario of ``bench_plan`` (K = 20, 10 vehicles, all cores).
 
     python3 bench/bench_quality.py [--quick] [--seeds N] [--only poses|detections]
-                                   [--scenarios demo,10k] [--floor-10k]
+                                   [--scenarios demo,10k] [--no-floors] [--fine-l L]
 """
 
 from __future__ import annotations
@@ -40,6 +49,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.distance import cdist
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
@@ -50,15 +60,22 @@ from bench.bench_plan import scale_fleet, scale_targets  # noqa: E402
 from missionplan import matching, objective  # noqa: E402
 from missionplan.demo import bundled_targets_path  # noqa: E402
 from missionplan.fleet import default_fleet  # noqa: E402
-from missionplan.matching import _cloud, _guide, _refine, exact_cost, match_pair  # noqa: E402
+from missionplan.matching import (_cloud, _emd, _guide, _refine, _rotation, _wrap, exact_cost,  # noqa: E402
+                                  match_pair)
 from missionplan.pipeline import plan  # noqa: E402
 from missionplan.targets import read_targets  # noqa: E402
 
 REFERENCE_SEED = 0x5EED_0F_DE
 REFERENCE_L = 6
+FINE_L = 48                       # the high-resolution reference (mass 1/FINE_L per sample)
 REFERENCE_STARTS = 24
 REFERENCE_STARTS_LARGE = 8        # clusters above 400 targets (each start costs seconds)
-
+CANDIDATES_WITHIN = 0.03          # fine starts: the L=6 optima this close to the L=6 best ...
+CANDIDATES_GAP_RAD = math.radians(5.0)   # ... this far apart ...
+CANDIDATES_MAX = 4                # ... at most this many, with the best planned heading
+SECANT_TOL_RAD = 1e-5
+SECANT_MAX_SOLVES = 16
+SECANT_PROBE_RAD = math.radians(0.25)
 
 SCENARIOS = ("demo", "10k")
 
@@ -75,10 +92,134 @@ def scenarios(quick: bool, only=SCENARIOS):
 # --------------------------------------------------------------------------- table 1
 
 
-class Reference:
-    """High-resolution cost of a pair and the best pose found for it, cached per cluster."""
+def _log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
-    def __init__(self):
+
+class Transport:
+    """One draw's high-resolution cost in transport form.
+
+    The ``m_j`` targets (mass ``w_j``, 1 each when unweighted) against ``L m_j`` samples of
+    mass ``1/L``, solved exactly by POT's network simplex: the same optimum as the
+    assignment of the samples to the targets repeated ``L`` times (``check_transport_form``)
+    on a problem ``L`` times smaller, and the same scale as the paper's cost
+    (``m * W2^2``, as ``exact_cost``). Only the heading is searched: for any coupling the
+    best translation aligns the means. Each solve is warm-started with the c-transform of
+    the target duals of the nearest heading solved before (exact whatever they are).
+    """
+
+    def __init__(self, s, t, w):
+        self.a, self.b = _cloud(s, None), _cloud(t, w)
+        self.m = len(t)
+        self.solved: dict[float, tuple[float, float, float]] = {}
+        self.duals: list[tuple[float, np.ndarray]] = []
+
+    def centred(self, theta: float) -> tuple[float, float, float]:
+        """Cost per unit mass of the centred clouds at ``theta``, and the coupling's Kabsch sums."""
+        theta = _wrap(theta)
+        hit = self.solved.get(theta)
+        if hit is not None:
+            return hit
+        cost = cdist(self.a.pts @ _rotation(theta).T, self.b.pts, "sqeuclidean")
+        potentials = None
+        if self.duals:
+            _, v = min(self.duals, key=lambda e: abs(_wrap(e[0] - theta)))
+            potentials = (np.min(cost - v[None, :], axis=1), v)
+        plan, _, v = _emd(self.a.mass, self.b.mass, cost, potentials)
+        rows, cols = np.nonzero(plan > 0.0)
+        mass = plan[rows, cols]
+        p, q = self.a.pts[rows], self.b.pts[cols]
+        dot = float(mass @ (p[:, 0] * q[:, 0] + p[:, 1] * q[:, 1]))
+        cross = float(mass @ (p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]))
+        hit = self.solved[theta] = (float(mass @ cost[rows, cols]), dot, cross)
+        self.duals = (self.duals + [(theta, np.asarray(v, dtype=np.float64))])[-6:]
+        return hit
+
+    def cost(self, theta: float, d) -> float:
+        value, _, _ = self.centred(theta)
+        offset = _rotation(theta) @ self.a.mean + np.asarray(d, dtype=np.float64) - self.b.mean
+        return float(self.m * (value + offset @ offset))
+
+    def translation(self, theta: float) -> np.ndarray:
+        return self.b.mean - _rotation(theta) @ self.a.mean
+
+    def refine(self, theta: float) -> tuple[float, float]:
+        """A local minimum of the cost over the heading from ``theta``: ``descend``, then
+        probes ``SECANT_PROBE_RAD`` either side of the result, descending again from a probe
+        that is lower (at most three times). Returns (heading, cost) of the least exact solve."""
+        th, v = self.descend(theta)
+        for _ in range(3):
+            vb, tb = min((self.centred(th + s)[0], th + s) for s in (SECANT_PROBE_RAD, -SECANT_PROBE_RAD))
+            if vb >= v:
+                break
+            th, v = self.descend(tb)
+        return _wrap(th), self.m * v
+
+    def descend(self, theta: float) -> tuple[float, float]:
+        """Secant steps on the derivative of the exact cost (the optimal coupling's sinusoid,
+        by the envelope theorem) from ``theta``, a Kabsch step whenever the secant step is not
+        downhill or not safely bounded. Returns (heading, cost per unit mass) of the least
+        exact solve."""
+        def slope(th):
+            value, dot, cross = self.centred(th)
+            return value, 2.0 * (dot * math.sin(th) - cross * math.cos(th)), math.atan2(cross, dot)
+
+        th0 = theta
+        v0, g0, phi = slope(th0)
+        best = (v0, th0)
+        th1 = th0 + _wrap(phi - th0)
+        for _ in range(SECANT_MAX_SOLVES):
+            if abs(th1 - th0) < SECANT_TOL_RAD:
+                break
+            v1, g1, phi = slope(th1)
+            best = min(best, (v1, th1))
+            kabsch = _wrap(phi - th1)
+            step = kabsch
+            if g1 != g0:
+                secant = -g1 * (th1 - th0) / (g1 - g0)
+                if secant * kabsch > 0.0 and abs(secant) <= 10.0 * abs(kabsch) + 1e-3:
+                    step = secant
+            th0, g0 = th1, g1
+            th1 = th1 + step
+        return best[1], best[0]
+
+
+def check_transport_form() -> float:
+    """The transport form against the assignment form on a small case: ``L m`` samples of
+    mass ``1/L`` assigned one-to-one to the targets repeated ``L`` times. Returns the
+    relative difference of the two optima (should be round-off)."""
+    from scipy.optimize import linear_sum_assignment
+
+    rng = np.random.default_rng(7)
+    m, L = 30, 8
+    t = rng.normal(size=(m, 2)) * 20.0
+    s = default_fleet().vehicles[0].sensor.sample(L * m, rng)
+    worst = 0.0
+    for theta, d in ((0.3, (1.0, -2.0)), (2.0, (0.0, 0.0))):
+        moved = s @ _rotation(theta).T + np.asarray(d)
+        cost = cdist(moved, np.repeat(t, L, axis=0), "sqeuclidean")
+        rows, cols = linear_sum_assignment(cost)
+        assignment = float(cost[rows, cols].sum()) / L
+        transport = Transport(s, t, None).cost(theta, d)
+        worst = max(worst, abs(transport - assignment) / assignment,
+                    abs(exact_cost(s, t, None, theta, d) - assignment) / assignment)
+    if worst > 1e-9:
+        raise AssertionError(f"transport form differs from the assignment form by {worst:.2e}")
+    return worst
+
+
+class Reference:
+    """High-resolution costs of a pair and the best poses found for them, cached per pair.
+
+    ``L = 6`` (the issue's reference): ``global`` on the problem, exact refinement from
+    ``REFERENCE_STARTS`` headings and from the best planned pose. ``L = fine_l``: secant
+    refinement (``Transport.refine``) from the distinct ``L = 6`` optima within
+    ``CANDIDATES_WITHIN`` of the best and from the best planned heading. Either reference is
+    the least cost found, planned and floor poses included.
+    """
+
+    def __init__(self, fine_l: int = FINE_L):
+        self.fine_l = fine_l
         self.cache: dict = {}
 
     def key(self, i, members):
@@ -91,59 +232,116 @@ class Reference:
         if hit is None:
             t = result.local.xy_enu_m[members]
             w = None if np.all(result.local.weight == 1.0) else result.local.weight[members]
-            s = result.fleet.vehicles[i].sensor.sample(
-                REFERENCE_L * len(t), np.random.default_rng([REFERENCE_SEED, i, j]))
-            hit = self.cache[k] = {"s": s, "t": t, "w": w, "best": None, "poses": []}
+            sensor = result.fleet.vehicles[i].sensor
+            s = sensor.sample(REFERENCE_L * len(t), np.random.default_rng([REFERENCE_SEED, i, j]))
+            fine = sensor.sample(self.fine_l * len(t), np.random.default_rng([REFERENCE_SEED + 2, i, j]))
+            hit = self.cache[k] = {"s": s, "t": t, "w": w, "i": i, "j": j, "sensor": sensor,
+                                   "search": None, "optima": [], "poses": [],
+                                   "fine": Transport(fine, t, w), "fine_search": None, "fine_poses": []}
         return k, hit
 
     def cost(self, entry, heading, d):
         return exact_cost(entry["s"], entry["t"], entry["w"], heading, d)
 
-    def best(self, entry):
-        """Least high-resolution cost found: ``global`` on the high-resolution problem, exact
-        refinement from ``REFERENCE_STARTS`` evenly spaced headings and from the best planned
-        pose, and the planned poses themselves."""
-        if entry["best"] is None:
-            s, t, w = entry["s"], entry["t"], entry["w"]
-            values = [match_pair(s, t, w, method="global").cost]
-            a, b = _cloud(s, None), _cloud(t, w)
-            guide = _guide(a, b, 48)
-            heading, _ = min(entry["poses"], key=lambda p: p[1])
-            count = REFERENCE_STARTS if len(t) <= 400 else REFERENCE_STARTS_LARGE
-            starts = [heading] + [2.0 * math.pi * h / count for h in range(count)]
-            values += [len(t) * _refine(a, b, th, rtol=1e-6, guide=guide).plan.value for th in starts]
-            values += [c for _, c in entry["poses"]]
-            entry["best"] = min(values)
-        return entry["best"]
+    def score(self, entry, heading, d) -> tuple[float, float]:
+        c6, cf = self.cost(entry, heading, d), entry["fine"].cost(heading, d)
+        entry["poses"].append((heading, c6))
+        entry["fine_poses"].append((heading, cf))
+        return c6, cf
 
+    def search(self, entry) -> None:
+        """The ``L = 6`` search: ``global`` on the problem, exact refinement from
+        ``REFERENCE_STARTS`` evenly spaced headings and from the best planned pose."""
+        if entry["search"] is not None:
+            return
+        s, t, w = entry["s"], entry["t"], entry["w"]
+        g = match_pair(s, t, w, method="global")
+        optima = [(g.cost, g.heading_enu_rad)]
+        a, b = _cloud(s, None), _cloud(t, w)
+        guide = _guide(a, b, 48)
+        heading, _ = min(entry["poses"], key=lambda p: p[1])
+        count = REFERENCE_STARTS if len(t) <= 400 else REFERENCE_STARTS_LARGE
+        starts = [heading] + [2.0 * math.pi * h / count for h in range(count)]
+        for th in starts:
+            r = _refine(a, b, th, rtol=1e-6, guide=guide)
+            optima.append((len(t) * r.plan.value, r.theta))
+        entry["optima"] = sorted(optima)
+        entry["search"] = entry["optima"][0][0]
 
-    def floor(self, entry, sensor, i, j):
-        """High-resolution cost at the best pose of an independent draw of the same size: how
-        far the density-optimal pose can be from the optimum of the reference's own draw."""
+    def candidates(self, entry) -> list[float]:
+        """Start headings of the fine searches: distinct ``L = 6`` optima near the best, and
+        the planned heading that is best at high resolution."""
+        self.search(entry)
+        top = entry["optima"][0][0]
+        out: list[float] = []
+        for c, th in entry["optima"]:
+            if c > (1.0 + CANDIDATES_WITHIN) * top or len(out) >= CANDIDATES_MAX:
+                break
+            if all(abs(_wrap(th - o)) >= CANDIDATES_GAP_RAD for o in out):
+                out.append(th)
+        planned, _ = min(entry["fine_poses"], key=lambda p: p[1])
+        if all(abs(_wrap(planned - o)) >= math.radians(0.5) for o in out):
+            out.append(planned)
+        return out
+
+    def fine_search(self, entry) -> None:
+        if entry["fine_search"] is None:
+            fine = entry["fine"]
+            entry["fine_search"] = min((fine.refine(th) for th in self.candidates(entry)), key=lambda r: r[1])
+
+    def best(self, entry) -> float:
+        self.search(entry)
+        return min([entry["search"]] + [c for _, c in entry["poses"]])
+
+    def fine_best(self, entry) -> float:
+        self.fine_search(entry)
+        return min([entry["fine_search"][1]] + [c for _, c in entry["fine_poses"]])
+
+    def floors(self, entry) -> tuple[float, float]:
+        """Cost on each reference draw at the best pose of an independent draw of the same
+        size (found by ``Transport.refine`` from the same candidate headings): how far the
+        density-optimal pose can be from the optimum of the reference's own draw."""
         if "floor" not in entry:
-            s2 = sensor.sample(len(entry["s"]), np.random.default_rng([REFERENCE_SEED + 1, i, j]))
-            t, w = entry["t"], entry["w"]
-            a, b = _cloud(s2, None), _cloud(t, w)
-            guide = _guide(a, b, 48)
-            rs = [_refine(a, b, 2.0 * math.pi * h / REFERENCE_STARTS, rtol=1e-6, guide=guide)
-                  for h in range(REFERENCE_STARTS)]
-            g = match_pair(s2, t, w, method="global")
-            best = min(rs, key=lambda r: r.plan.value)
-            theta = g.heading_enu_rad if g.cost < len(t) * best.plan.value else best.theta
-            d = b.mean - np.array([[math.cos(theta), -math.sin(theta)],
-                                   [math.sin(theta), math.cos(theta)]]) @ a.mean
-            c = self.cost(entry, theta, d)
-            entry["poses"].append((theta, c))
-            entry["floor"] = c
+            i, j, t, w, sensor = entry["i"], entry["j"], entry["t"], entry["w"], entry["sensor"]
+            starts = self.candidates(entry)
+            other = Transport(sensor.sample(len(entry["s"]), np.random.default_rng([REFERENCE_SEED + 1, i, j])),
+                              t, w)
+            th, _ = min((other.refine(x) for x in starts), key=lambda r: r[1])
+            d = other.translation(th)
+            c6 = self.cost(entry, th, d)
+            entry["poses"].append((th, c6))
+            self.fine_search(entry)
+            other = Transport(sensor.sample(self.fine_l * len(t),
+                                            np.random.default_rng([REFERENCE_SEED + 3, i, j])), t, w)
+            th, _ = min((other.refine(x) for x in starts + [entry["fine_search"][0]]), key=lambda r: r[1])
+            cf = entry["fine"].cost(th, other.translation(th))
+            entry["fine_poses"].append((th, cf))
+            entry["floor"] = (c6, cf)
         return entry["floor"]
 
 
-def pose_table(quick: bool, seeds: list[int], floor_scenarios: tuple[str, ...], only=SCENARIOS) -> None:
+def _spreads(pairs_by_run):
+    spread_m, spread_deg = {}, {}
+    for pairs in pairs_by_run:
+        for key, _, _, _, p in pairs:
+            spread_m.setdefault(key, []).append((p.x_enu_m, p.y_enu_m))
+            spread_deg.setdefault(key, []).append(p.heading_enu_rad)
+    pos = [float(np.sqrt(np.mean(np.sum((np.array(v) - np.mean(v, axis=0)) ** 2, axis=1))))
+           for v in spread_m.values() if len(v) >= 3]
+    hd = [math.degrees(math.sqrt(-2.0 * math.log(max(abs(np.mean(np.exp(1j * np.array(v)))), 1e-12))))
+          for v in spread_deg.values() if len(v) >= 3]
+    return (f"{statistics.median(pos):.1f} / {max(pos):.1f}" if pos else "-",
+            f"{statistics.median(hd):.1f} / {max(hd):.1f}" if hd else "-")
+
+
+def pose_table(quick: bool, seeds: list[int], floor_scenarios: tuple[str, ...], only=SCENARIOS,
+               fine_l: int = FINE_L) -> None:
+    _log(f"transport form = assignment form on a small case (relative difference {check_transport_form():.1e})")
     rows = []
     for name, targets_fn, fleet_fn, k, workers in scenarios(quick, only):
         targets, fleet = targets_fn(), fleet_fn()
         plan(targets, fleet, seed=0, clusters=k, objective="emd", workers=workers)   # warm up
-        ref = Reference()
+        ref = Reference(fine_l)
         modes = (("single draw (L=1)", 1), (f"stratified (L={matching.SAMPLE_STRATA})",
                                              matching.SAMPLE_STRATA))
         runs = {mode: [] for mode, _ in modes}
@@ -157,6 +355,7 @@ def pose_table(quick: bool, seeds: list[int], floor_scenarios: tuple[str, ...], 
                     runs[mode].append((time.perf_counter() - t0, r))
         finally:
             matching.SAMPLE_STRATA = saved
+        _log(f"{name}: planned")
         per_mode = {}
         for mode, _ in modes:
             scored = []
@@ -166,46 +365,46 @@ def pose_table(quick: bool, seeds: list[int], floor_scenarios: tuple[str, ...], 
                 for p in r.deployment.poses:
                     i = index_of[p.name]
                     key, entry = ref.samples(r, i, p.cluster)
-                    c = ref.cost(entry, p.heading_enu_rad, (p.x_enu_m, p.y_enu_m))
-                    entry["poses"].append((p.heading_enu_rad, c))
-                    pairs.append((key, c, i, p))
+                    c6, cf = ref.score(entry, p.heading_enu_rad, (p.x_enu_m, p.y_enu_m))
+                    pairs.append((key, c6, cf, i, p))
                 scored.append((dt, pairs))
             per_mode[mode] = scored
-        floors = []
+        _log(f"{name}: {len(ref.cache)} pairs scored")
+        for n_done, entry in enumerate(ref.cache.values()):
+            ref.fine_search(entry)
+            _log(f"{name}: reference {n_done + 1}/{len(ref.cache)} ({len(entry['t'])} targets)")
+        floors6, floors_fine = [], []
         if name in floor_scenarios:
+            for n_done, entry in enumerate({key: None for _, pairs in per_mode[modes[-1][0]]
+                                            for key, *_ in pairs}):
+                ref.floors(ref.cache[entry])
+                _log(f"{name}: floor {n_done + 1}")
             for _, pairs in per_mode[modes[-1][0]]:
-                for key, _, i, p in pairs:
-                    ref.floor(ref.cache[key], fleet.vehicles[i].sensor, i, p.cluster)
-            for _, pairs in per_mode[modes[-1][0]]:
-                floors.append(sum(ref.cache[key]["floor"] for key, _, _, _ in pairs)
-                              / sum(ref.best(ref.cache[key]) for key, _, _, _ in pairs))
+                entries = [ref.cache[key] for key, *_ in pairs]
+                floors6.append(sum(e["floor"][0] for e in entries) / sum(ref.best(e) for e in entries))
+                floors_fine.append(sum(e["floor"][1] for e in entries) / sum(ref.fine_best(e) for e in entries))
+        base = statistics.median(t for t, _ in per_mode[modes[0][0]])
         for mode, scored in per_mode.items():
-            ratios, times, spread_m, spread_deg = [], [], {}, {}
+            r6, rf, times = [], [], []
             for dt, pairs in scored:
                 times.append(dt)
-                ours = sum(c for _, c, _, _ in pairs)
-                best = sum(ref.best(ref.cache[key]) for key, _, _, _ in pairs)
-                ratios.append(ours / best)
-                for key, _, i, p in pairs:
-                    spread_m.setdefault(key, []).append((p.x_enu_m, p.y_enu_m))
-                    spread_deg.setdefault(key, []).append(p.heading_enu_rad)
-            pos = [float(np.sqrt(np.mean(np.sum((np.array(v) - np.mean(v, axis=0)) ** 2, axis=1))))
-                   for v in spread_m.values() if len(v) >= 3]
-            hd = [math.degrees(math.sqrt(-2.0 * math.log(max(abs(np.mean(np.exp(1j * np.array(v)))), 1e-12))))
-                  for v in spread_deg.values() if len(v) >= 3]
-            rows.append([name, mode, f"{statistics.median(ratios):.4f}", f"{max(ratios):.4f}",
-                         f"{statistics.median(times):.3f}",
-                         f"{statistics.median(pos):.1f} / {max(pos):.1f}" if pos else "-",
-                         f"{statistics.median(hd):.1f} / {max(hd):.1f}" if hd else "-"])
-        base = statistics.median(t for t, _ in per_mode["single draw (L=1)"])
-        rows[-1].append(f"{statistics.median(t for t, _ in scored) / base:.2f}")
-        rows[-2].append("1.00")
-        if floors:
-            rows.append([name, "floor: best pose of another 6 m_j draw", f"{statistics.median(floors):.4f}",
-                         f"{max(floors):.4f}", "-", "-", "-", "-"])
-    print_table(f"Pose quality under the QoS density (high-resolution cost, {REFERENCE_L} m_j samples "
-                f"of mass 1/{REFERENCE_L}; objective emd; planner seeds {seeds[0]}..{seeds[-1]})",
-                ["scenario", "pair samples", "plan / reference, median", "worst seed", "plan s",
+                entries = [ref.cache[key] for key, *_ in pairs]
+                r6.append(sum(c for _, c, _, _, _ in pairs) / sum(ref.best(e) for e in entries))
+                rf.append(sum(c for _, _, c, _, _ in pairs) / sum(ref.fine_best(e) for e in entries))
+            pos, hd = _spreads(pairs for _, pairs in scored)
+            rows.append([name, mode, f"{statistics.median(r6):.4f}", f"{max(r6):.4f}",
+                         f"{statistics.median(rf):.4f}", f"{max(rf):.4f}",
+                         f"{statistics.median(times):.3f}", pos, hd,
+                         f"{statistics.median(times) / base:.2f}"])
+        if floors6:
+            rows.append([name, "floor: best pose of another draw of the same L",
+                         f"{statistics.median(floors6):.4f}", f"{max(floors6):.4f}",
+                         f"{statistics.median(floors_fine):.4f}", f"{max(floors_fine):.4f}",
+                         "-", "-", "-", "-"])
+    print_table(f"Pose quality under the QoS density (high-resolution costs: {REFERENCE_L} and {fine_l} "
+                f"m_j samples of mass 1/L; objective emd; planner seeds {seeds[0]}..{seeds[-1]})",
+                ["scenario", "pair samples", f"plan / ref L={REFERENCE_L}, median", "worst seed",
+                 f"plan / ref L={fine_l}, median", "worst seed", "plan s",
                  "position spread m, median / max", "heading spread deg, median / max",
                  "time ratio"], rows)
 
@@ -269,16 +468,17 @@ def main(argv=None) -> int:
     ap.add_argument("--only", choices=("poses", "detections"), default=None)
     ap.add_argument("--scenarios", type=lambda v: tuple(v.split(",")), default=SCENARIOS,
                     help="comma-separated: demo,10k (default both)")
-    ap.add_argument("--floor-10k", action="store_true",
-                    help="also the noise-floor row on the 10k scenario (slow: minutes per pair)")
+    ap.add_argument("--no-floors", action="store_true", help="skip the noise-floor rows")
+    ap.add_argument("--fine-l", type=int, default=FINE_L,
+                    help=f"samples per target of the high-resolution reference (default {FINE_L})")
     args = ap.parse_args(argv)
     n_pose = args.seeds or (3 if args.quick else 10)
     n_det = args.seeds or (3 if args.quick else 5)
     if args.only in (None, "detections"):
         detections_table(args.quick, list(range(n_det)), args.scenarios)
     if args.only in (None, "poses"):
-        pose_table(args.quick, list(range(n_pose)), ("demo 1k",) + (("10k",) if args.floor_10k else ()),
-                   args.scenarios)
+        pose_table(args.quick, list(range(n_pose)), () if args.no_floors else ("demo 1k", "10k"),
+                   args.scenarios, args.fine_l)
     return 0
 
 

@@ -34,9 +34,12 @@ the plan is the same on any executor and any number of workers.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import json
 import os
 import pickle
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -182,7 +185,101 @@ def _pool_call(job):
 
 
 def _dask_call(fn, shared_value, args):
-    return fn(shared_value, *args)
+    with _ALLOCATOR.plain():
+        return fn(shared_value, *args)
+
+
+#: glibc's own ceiling of its dynamic mmap threshold on 64-bit (``DEFAULT_MMAP_THRESHOLD_MAX``).
+_GLIBC_MMAP_THRESHOLD_MAX = 32 * 1024 * 1024
+_GLIBC_MMAP_THRESHOLD_DEFAULT = 128 * 1024
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+#: A worker idle this long after its last match task gets its environment's allocator back.
+ALLOCATOR_RESTORE_IDLE_S = 1.0
+
+
+class _Allocator:
+    """glibc's default allocator behaviour while match tasks run in a Dask worker.
+
+    Dask's nanny starts workers with ``MALLOC_TRIM_THRESHOLD_=65536`` so that they give memory
+    back to the system. Setting that variable also turns off glibc's dynamic mmap threshold,
+    so every array above 128 KiB is mapped and unmapped afresh and its pages faulted in again:
+    the solvers, which allocate such arrays in their inner loops, ran 29-37 % slower per task.
+    While tasks run, the thresholds are those a plain process reaches (mmap from 32 MiB, trim
+    from 64 MiB). Once the worker has run no match task for ``ALLOCATOR_RESTORE_IDLE_S``
+    (between the rounds of one plan it stays set: restoring after every task made the next
+    one fault its pages in again), the values of the environment come back and the heap is
+    trimmed, so the worker's memory between plans is what Dask configured. A process without
+    those variables, or without glibc, is left alone.
+    """
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._users = 0
+        self._set = False
+        self._timer: threading.Timer | None = None
+        self._libc: Any = None
+
+    @contextlib.contextmanager
+    def plain(self):
+        trim_env = os.environ.get("MALLOC_TRIM_THRESHOLD_")
+        mmap_env = os.environ.get("MALLOC_MMAP_THRESHOLD_")
+        if (trim_env is None and mmap_env is None) or _libc() is None:
+            yield
+            return
+        with self._lock:
+            if self._timer is not None:
+                self._timer.cancel()
+                self._timer = None
+            if not self._set:
+                self._libc = _libc()
+                self._libc.mallopt(_M_MMAP_THRESHOLD, _GLIBC_MMAP_THRESHOLD_MAX)
+                self._libc.mallopt(_M_TRIM_THRESHOLD, 2 * _GLIBC_MMAP_THRESHOLD_MAX)
+                self._set = True
+            self._users += 1
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._users -= 1
+                if self._users == 0:
+                    self._timer = threading.Timer(ALLOCATOR_RESTORE_IDLE_S, self._restore,
+                                                  (trim_env, mmap_env))
+                    self._timer.daemon = True
+                    self._timer.start()
+
+    def _restore(self, trim_env: str | None, mmap_env: str | None) -> None:
+        with self._lock:
+            if self._users or not self._set:
+                return
+            self._libc.mallopt(_M_MMAP_THRESHOLD, _int_or(mmap_env, _GLIBC_MMAP_THRESHOLD_DEFAULT))
+            self._libc.mallopt(_M_TRIM_THRESHOLD, _int_or(trim_env, 2 * _GLIBC_MMAP_THRESHOLD_DEFAULT))
+            self._libc.malloc_trim(0)
+            self._set = False
+            self._timer = None
+
+
+_ALLOCATOR = _Allocator()
+
+
+def _int_or(text: str | None, default: int) -> int:
+    try:
+        return int(text) if text is not None else default
+    except ValueError:
+        return default
+
+
+@functools.lru_cache(maxsize=1)
+def _libc():
+    """glibc through ctypes, or None (another C library, or no ctypes)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
+        libc.malloc_trim.argtypes = (ctypes.c_size_t,)
+        return libc
+    except (ImportError, OSError, AttributeError):
+        return None
 
 
 # --------------------------------------------------------------------------- executors
@@ -226,13 +323,22 @@ class _Dask:
             raise InputError("--dask needs the 'distributed' package (pip install 'missionplan[dask]')") from exc
         self.kind = "dask"
         if isinstance(address, str):
+            failure = None
             try:
                 self.client = Client(address, timeout=DASK_CONNECT_TIMEOUT_S, set_as_default=False)
             except (OSError, TimeoutError) as exc:
-                raise InputError(f"dask scheduler {address}: cannot connect ({exc})") from exc
+                failure = f"dask scheduler {address}: cannot connect ({exc})"
             except ValueError as exc:     # not an address distributed understands
-                raise InputError(f"dask scheduler {address!r}: not a scheduler address, e.g. "
-                                 f"tcp://scheduler.example:8786 ({exc})") from exc
+                failure = (f"dask scheduler {address!r}: not a scheduler address, e.g. "
+                           f"tcp://scheduler.example:8786 ({exc})")
+            if failure is not None:
+                # The half-made Client lives on in the exception's frames; finalise it now.
+                # Collected later, at a random moment, its __del__ can block on distributed's
+                # process-wide event-loop lock while another Client starts.
+                import gc
+
+                gc.collect()
+                raise InputError(failure)
             self._own = True
         else:
             self.client, self._own = address, False

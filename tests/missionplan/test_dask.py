@@ -88,9 +88,14 @@ def test_unreachable_scheduler_is_one_line_input_error(monkeypatch):
     port = s.getsockname()[1]
     s.close()                                   # nothing listens there now
     f = fleet_of(2)
-    with pytest.raises(InputError, match=rf"dask scheduler tcp://127.0.0.1:{port}: cannot connect"):
+    with pytest.raises(InputError, match=rf"dask scheduler tcp://127.0.0.1:{port}: cannot connect") as err:
         swarm.match_fleet([v.sensor for v in f.vehicles], [np.zeros((3, 2)) + [[0, 0], [1, 0], [0, 1]]],
                           dask=f"tcp://127.0.0.1:{port}")
+    # No half-made Client outlives the error (its late __del__ can block another Client's start).
+    import gc
+
+    assert err.value.__cause__ is None and err.value.__context__ is None
+    assert not [o for o in gc.get_objects() if isinstance(o, distributed.Client) and o.status != "closed"]
 
 
 def test_cli_start_up_imports_no_dask():
@@ -126,3 +131,87 @@ def test_malformed_scheduler_address_is_one_line_input_error():
     with pytest.raises(InputError, match=r"dask scheduler 'http://x:1': not a scheduler address"):
         swarm.match_fleet([v.sensor for v in f.vehicles], [np.zeros((3, 2)) + [[0, 0], [1, 0], [0, 1]]],
                           dask="http://x:1")
+
+
+class _FakeLibc:
+    def __init__(self):
+        self.calls = []
+
+    def mallopt(self, option, value):
+        self.calls.append(("mallopt", option, value))
+        return 1
+
+    def malloc_trim(self, pad):
+        self.calls.append(("malloc_trim", pad))
+        return 1
+
+
+def test_allocator_is_plain_while_tasks_run_and_dasks_again_when_idle(monkeypatch):
+    import time
+
+    fake = _FakeLibc()
+    monkeypatch.setattr(swarm, "_libc", lambda: fake)
+    monkeypatch.setattr(swarm, "ALLOCATOR_RESTORE_IDLE_S", 0.05)
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "65536")
+    monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_", raising=False)
+    alloc = swarm._Allocator()
+    plain = [("mallopt", -3, 32 << 20), ("mallopt", -1, 64 << 20)]
+    with alloc.plain():
+        with alloc.plain():                      # two tasks at once: set once
+            assert fake.calls == plain
+    assert fake.calls == plain                   # not restored at once
+    with alloc.plain():                          # the next round's task: nothing to redo
+        pass
+    assert fake.calls == plain
+    deadline = time.monotonic() + 5
+    while len(fake.calls) < 5 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert fake.calls == plain + [("mallopt", -3, 128 << 10), ("mallopt", -1, 65536), ("malloc_trim", 0)]
+    with alloc.plain():                          # after the restore, set again
+        pass
+    assert fake.calls[5:] == plain
+
+
+def test_allocator_leaves_a_process_without_the_variables_alone(monkeypatch):
+    fake = _FakeLibc()
+    monkeypatch.setattr(swarm, "_libc", lambda: fake)
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+    monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_", raising=False)
+    with swarm._Allocator().plain():
+        pass
+    assert fake.calls == []
+
+
+def test_match_task_in_a_dask_worker_does_not_fault_its_arrays_in_afresh(cluster):
+    if swarm._libc() is None:
+        pytest.skip("not glibc")
+    from distributed import Client
+
+    def faults(plain: bool) -> tuple[str | None, int]:
+        import contextlib
+        import os
+        import resource
+        import time
+
+        import numpy
+
+        from missionplan import swarm as sw
+
+        deadline = time.monotonic() + 10        # earlier tests' tasks: wait for the restore
+        while sw._ALLOCATOR._set and time.monotonic() < deadline:
+            time.sleep(0.05)
+        ctx = sw._ALLOCATOR.plain() if plain else contextlib.nullcontext()
+        with ctx:
+            before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+            for _ in range(50):
+                a = numpy.ones(1 << 18)              # 2 MiB, freed every turn
+                del a
+            after = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        return os.environ.get("MALLOC_TRIM_THRESHOLD_"), after - before
+
+    with Client(cluster.scheduler_address, set_as_default=False) as client:
+        env, bare = client.submit(faults, False, pure=False).result()
+        _, plain = client.submit(faults, True, pure=False).result()
+    assert env is not None                       # the premise: Dask's nanny sets it
+    assert bare >= 50 * 256                      # every array faulted in again (4 KiB pages)
+    assert plain < bare / 10

@@ -348,7 +348,9 @@ class _Dask:
 
     def map(self, fn, name: str, tasks: list) -> list:
         if name not in self._scattered:
-            self._scattered[name] = self.client.scatter(self.shared[name], broadcast=True)
+            # One future for the whole value (a list scattered bare becomes a future per item,
+            # and every task would depend on each of them).
+            self._scattered[name] = self.client.scatter([self.shared[name]], broadcast=True)[0]
         futures = [self.client.submit(_dask_call, fn, self._scattered[name], args, pure=False)
                    for args in tasks]
         try:

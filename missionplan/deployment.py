@@ -91,9 +91,12 @@ def coverage(targets: LocalTargets, sensors, poses: list[tuple[float, float, flo
 
 def deploy(fleet: FleetSpec, targets: LocalTargets, matrix: MatchMatrix, assignment: Assignment,
            *, home_lat_deg: float, home_lon_deg: float,
-           poses_enu: dict[int, tuple[float, float, float]] | None = None) -> Deployment:
+           poses_enu: dict[int, tuple[float, float, float]] | None = None,
+           clusters_labels: np.ndarray | None = None, k: int | None = None) -> Deployment:
     """A pose per assigned vehicle: its match's (the earth-mover pose), or ``poses_enu[i]``
-    ((x_enu_m, y_enu_m, heading_enu_rad), e.g. from the detections objective) when given."""
+    ((x_enu_m, y_enu_m, heading_enu_rad), e.g. from the detections objective) when given.
+    The coverage fields and ``vehicle_stats`` (``vehicle_coverage``'s figures, by cluster
+    with ``clusters_labels``/``k``) come from one footprint index."""
     origin: GeoOrigin = targets.origin
     poses: list[VehiclePose] = []
     used_sensors, used_poses = [], []
@@ -117,11 +120,13 @@ def deploy(fleet: FleetSpec, targets: LocalTargets, matrix: MatchMatrix, assignm
             autopilot=vehicle.autopilot, link=vehicle.link))
         used_sensors.append(vehicle.sensor)
         used_poses.append((x, y, heading))
-    frac, expected, _ = coverage(targets, used_sensors, used_poses)
+    fp = _Footprints(targets, used_sensors, used_poses)
+    stats = _stats(fp, np.asarray(targets.weight, dtype=float), [p.name for p in poses], clusters_labels, k)
     idle = tuple(fleet.vehicles[i].name for i in assignment.idle)
     return Deployment(origin=origin, home_lat_deg=home_lat_deg, home_lon_deg=home_lon_deg,
-                      poses=tuple(poses), idle=idle, coverage_fraction=frac,
-                      expected_detections=expected, total_cost=assignment.total_cost)
+                      poses=tuple(poses), idle=idle, coverage_fraction=stats["fleet"]["fraction_inside"],
+                      expected_detections=stats["fleet"]["expected_detections"],
+                      total_cost=assignment.total_cost, vehicle_stats=stats)
 
 
 def vehicle_coverage(fleet: FleetSpec, targets: LocalTargets, deployment: Deployment,
@@ -133,16 +138,21 @@ def vehicle_coverage(fleet: FleetSpec, targets: LocalTargets, deployment: Deploy
     fleet entry also lists, per cluster, its weighted expected detections.
     """
     by_name = {v.name: v for v in fleet.vehicles}
-    m = len(targets)
-    w = np.asarray(targets.weight, dtype=float)
     fp = _Footprints(targets, [by_name[p.name].sensor for p in deployment.poses],
                      [(p.x_enu_m, p.y_enu_m, p.heading_enu_rad) for p in deployment.poses])
+    return _stats(fp, np.asarray(targets.weight, dtype=float), [p.name for p in deployment.poses],
+                  clusters_labels, k)
+
+
+def _stats(fp: _Footprints, w: np.ndarray, names: list[str], clusters_labels: np.ndarray | None,
+           k: int | None) -> dict:
+    m = fp.m
     fleet_p = fp.fleet_p()
     vehicles = {}
-    for r, pose in enumerate(deployment.poses):
+    for r, name in enumerate(names):
         idx, p_r = fp.idx[r], fp.p[r]
         _, without = fp.fleet_p_without(r)
-        vehicles[pose.name] = {
+        vehicles[name] = {
             "expected_detections": float(p_r.sum()),
             "weighted_expected_detections": float(w[idx] @ p_r),
             "fraction_inside": float(fp.inside[r].sum() / m) if m else 0.0,

@@ -125,7 +125,7 @@ def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | N
         assignment, poses_enu, detections = detections_assignment(
             [v.sensor for v in fleet.vehicles], local, cl, matrix, assignment)
     deployment = deploy(fleet, local, matrix, assignment, home_lat_deg=home_lat, home_lon_deg=home_lon,
-                        poses_enu=poses_enu)
+                        poses_enu=poses_enu, clusters_labels=cl.labels, k=cl.k)
     timings["assign_deploy"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0
     result = PlanResult(targets=targets, local=local, fleet=fleet, clusters=cl, matrix=matrix,
@@ -157,9 +157,12 @@ def plan_dict(result: PlanResult, *, clusters_requested: int | None) -> dict[str
     c_lat, c_lon = geo.from_enu_ground(result.local.origin, cl.centers_enu_m)
     sizes = np.bincount(cl.labels, minlength=cl.k)
     index_of = {v.name: i for i, v in enumerate(result.fleet.vehicles)}
-    from .deployment import vehicle_coverage
+    stats = d.vehicle_stats
+    if (stats is None or "weighted_expected_detections_by_cluster" not in stats["fleet"]
+            or list(stats["vehicles"]) != [p.name for p in d.poses]):     # a replaced deployment
+        from .deployment import vehicle_coverage
 
-    stats = vehicle_coverage(result.fleet, result.local, d, cl.labels, cl.k)
+        stats = vehicle_coverage(result.fleet, result.local, d, cl.labels, cl.k)
     vehicles = []
     for pose in d.poses:
         i = index_of[pose.name]

@@ -168,6 +168,9 @@ class Deployment:
     coverage_fraction: float                 # targets inside >= 1 footprint / m
     expected_detections: float               # sum_t 1 - prod_i (1 - p_i(t))
     total_cost: float
+    #: ``deployment.vehicle_coverage``'s figures when the deployment was planned here (from the
+    #: footprint index that gave the two fields above); None when read from a plan file.
+    vehicle_stats: Any = field(default=None, compare=False, repr=False)
 
 
 # --------------------------------------------------------------------------- missions

@@ -102,3 +102,27 @@ def test_per_vehicle_coverage_equals_the_dense_computation_with_overlaps_and_cer
     assert got["fleet"]["fraction_inside"] == pytest.approx(inside.any(axis=0).mean())
     frac, expected, pp = coverage(t, sensors, poses_xyh)
     assert np.allclose(pp, fleet_p) and expected == pytest.approx(fleet_p.sum())
+
+
+def test_a_plan_builds_its_footprint_index_once_and_its_figures_match_a_fresh_computation(monkeypatch):
+    from missionplan import deployment
+    from missionplan.demo import bundled_targets_path
+    from missionplan.fleet import default_fleet
+    from missionplan.pipeline import plan
+    from missionplan.targets import read_targets
+
+    built = []
+    real = deployment._Footprints
+
+    class Counting(real):
+        def __init__(self, *a, **kw):
+            built.append(1)
+            super().__init__(*a, **kw)
+
+    monkeypatch.setattr(deployment, "_Footprints", Counting)
+    res = plan(read_targets(bundled_targets_path()), default_fleet(), seed=0, objective="emd", workers=1)
+    assert len(built) == 1
+    fresh = deployment.vehicle_coverage(res.fleet, res.local, res.deployment, res.clusters.labels, res.clusters.k)
+    assert [v["coverage"] for v in res.plan["vehicles"]] == [fresh["vehicles"][p.name] for p in res.deployment.poses]
+    assert res.plan["coverage"]["weighted_expected_detections"] == fresh["fleet"]["weighted_expected_detections"]
+    assert res.deployment.expected_detections == fresh["fleet"]["expected_detections"]

@@ -13,7 +13,8 @@ the local pool (2 processes) on the 100k / 100-drone case (default worker settin
 plan, time ratio; and a
 projection for 64 workers from the measured per-task times and bytes per task.
 
-    python bench/bench_swarm.py [--quick] [--no-reference]
+    python bench/bench_swarm.py [--quick] [--no-reference] [--case TARGETS DRONES]
+                                [--objective emd|detections] [--dask-only]
 """
 
 from __future__ import annotations
@@ -98,6 +99,7 @@ def child(spec: dict) -> dict:
                                dashboard_address=None)
         dask = cluster.scheduler_address
     first_match_s = None
+    expected = None
     try:
         # With "repeat": 2 the figures are those of the second run in this process (on Dask:
         # workers that have imported the solvers, as on a cluster that has planned before).
@@ -123,9 +125,11 @@ def child(spec: dict) -> dict:
         full_s = None
         if spec.get("full"):
             t = time.perf_counter()
-            res = plan(targets, fleet, seed=0, objective="emd", workers=2, dask=dask)
+            res = plan(targets, fleet, seed=0, objective=spec.get("objective", "emd"), workers=2, dask=dask)
             full_s = time.perf_counter() - t
-            assert res.deployment.total_cost == assignment.total_cost
+            expected = res.deployment.expected_detections
+            if res.objective == "emd":
+                assert res.deployment.total_cost == assignment.total_cost
     finally:
         if cluster is not None:
             cluster.close()
@@ -137,7 +141,7 @@ def child(spec: dict) -> dict:
     self_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     kids_kib = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     return {
-        "wall_s": wall, "full_s": full_s, "timings": timings, "first_match_s": first_match_s,
+        "wall_s": wall, "full_s": full_s, "expected_detections": expected, "timings": timings, "first_match_s": first_match_s,
         "k": cl.k, "models": rep.models,
         "assigned_screened": used.count("screened"),
         "pairs": rep.pairs, "solved": rep.solved, "screened": rep.screened, "rounds": rep.rounds,
@@ -172,6 +176,8 @@ def main(argv=None) -> int:
     ap.add_argument("--dask-only", action="store_true", help="only the Dask against pool table")
     ap.add_argument("--case", type=int, nargs=2, metavar=("TARGETS", "DRONES"),
                     help="only this case (with its unscreened reference unless --no-reference), no Dask table")
+    ap.add_argument("--objective", choices=("emd", "detections"), default="emd",
+                    help="objective of the whole plan() column (the columns before it are the emd stages)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
@@ -182,7 +188,8 @@ def main(argv=None) -> int:
         cases = [tuple(args.case)]
     rows, results = [], {}
     for n_t, n_d in cases:
-        r = run_child({"targets": n_t, "drones": n_d, "mode": "pool", "full": n_t <= FULL_PLAN_MAX})
+        r = run_child({"targets": n_t, "drones": n_d, "mode": "pool", "full": n_t <= FULL_PLAN_MAX,
+                       "objective": args.objective})
         results[(n_t, n_d)] = r
         ref = None
         if r["screened"] and not (args.no_reference and n_t >= 1_000_000):
@@ -196,13 +203,14 @@ def main(argv=None) -> int:
                      f"{r['solved']:,} / {r['pairs']:,}", f"{r['wall_s']:.1f}", f"{ts['cluster']:.1f}",
                      f"{ts['match']:.1f}", f"{ts['assign']:.2f}",
                      f"{r['self_mib']:.0f} / {r['child_mib']:.0f}", obj,
-                     f"{r['full_s']:.1f}" if r["full_s"] is not None else "not run"])
+                     f"{r['full_s']:.1f}" if r["full_s"] is not None else "not run",
+                     f"{r['expected_detections']:.1f}" if r["expected_detections"] is not None else "-"])
         print(f"  done {n_t} x {n_d}: {r['wall_s']:.1f} s", file=sys.stderr)
     if rows:
         print_table(f"Swarm plans up to the assignment (objective emd), {os.cpu_count()} cores, local pool of 2",
                     ["targets", "drones", "models", "K", "pairs solved / models x K", "to assignment s",
                      "cluster s", "match s", "assign s", "peak MiB (plan / worker)", "objective / unscreened",
-                     "whole plan() s"], rows)
+                     f"whole plan() s ({args.objective})", "E[det] of that plan"], rows)
     if args.case:
         return 0
 

@@ -204,7 +204,7 @@ def test_match_task_in_a_dask_worker_does_not_fault_its_arrays_in_afresh(cluster
         with ctx:
             before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
             for _ in range(50):
-                a = numpy.ones(1 << 18)              # 2 MiB, freed every turn
+                a = numpy.ones(1 << 17)              # 1 MiB (below a huge page), freed every turn
                 del a
             after = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
         return os.environ.get("MALLOC_TRIM_THRESHOLD_"), after - before
@@ -213,5 +213,5 @@ def test_match_task_in_a_dask_worker_does_not_fault_its_arrays_in_afresh(cluster
         env, bare = client.submit(faults, False, pure=False).result()
         _, plain = client.submit(faults, True, pure=False).result()
     assert env is not None                       # the premise: Dask's nanny sets it
-    assert bare >= 50 * 256                      # every array faulted in again (4 KiB pages)
+    assert bare >= 50 * 200                      # every array faulted in again (256 pages of 4 KiB)
     assert plain < bare / 10

@@ -137,22 +137,40 @@ def _interrupted_upload(exc) -> int:
     return 130
 
 
-def _progress(args):
-    """Per-vehicle progress lines with -v, else None."""
+def _progress(args, vehicles=(), links=None):
+    """Per-vehicle progress lines with -v, else None. The operations report by vehicle name;
+    a line reads ``uav1 sysid 1: ...`` (``a1 north:1: ...`` on a labelled link)."""
     if not args.verbose:
         return None
-    return lambda sysid, text: _info(f"  sysid {sysid}: {text}")
+    from .console import vehicle_label
+
+    links = links or {}
+    label = {v.name: vehicle_label(v.name, v.sysid, links.get(v.name)) for v in vehicles}
+    return lambda key, text: _info(f"  {label.get(key) or f'sysid {key}'}: {text}")
 
 
-def record_plan_result(recorder, result) -> None:
-    """Inputs, plan, GeoJSON and planned poses of a fresh plan, to the MCAP log."""
+def _link_labels(dep, connections=None, mode: str = "connect") -> dict:
+    """Vehicle name -> link label of a run (``{}`` when its sysids are unique)."""
+    from .operations import link_labels
+
+    if mode == "sim":           # fly_simulated gives every vehicle a link of its own
+        connections = {p.name: p.name for p in dep.poses}
+    elif mode == "sitl":        # SITL instances need distinct sysids
+        return {}
+    return link_labels(dep.poses, connections)
+
+
+def record_plan_result(recorder, result, links=None) -> None:
+    """Inputs, plan, GeoJSON and planned poses of a fresh plan, to the MCAP log (``links``:
+    vehicle name -> link label, where the run's sysids repeat)."""
     from .pipeline import plan_geojson
 
+    links = links or {}
     recorder.record_inputs(result.plan["inputs"])
     recorder.record_plan(result.plan)
     recorder.record_geo(plan_geojson(result))
     for p in result.deployment.poses:
-        recorder.record_pose(p.sysid, p.lat_deg, p.lon_deg, p.alt_m)
+        recorder.record_pose(p.sysid, p.lat_deg, p.lon_deg, p.alt_m, link=links.get(p.name))
 
 
 def _upload_and_report(gs, missions, silent) -> int:
@@ -203,7 +221,7 @@ def cmd_plan(args) -> int:
             # the profile may come from the vehicles' HEARTBEAT: ask first (all at once), so
             # the exported files are exactly the missions that get uploaded
             gs = GroundStation(parse_connections([args.upload], dep), options=link_options,
-                               progress=_progress(args))
+                               progress=_progress(args, dep.poses), vehicles=dep.poses)
             missions, silent = gs.missions_for(dep, policy)
         else:
             missions = build_missions(dep, policy)
@@ -217,7 +235,8 @@ def cmd_plan(args) -> int:
         recorder = _open_recorder(args, log_path)
         try:
             if recorder is not None:
-                record_plan_result(recorder, result)
+                # the fleet's named links label the poses where its sysids repeat
+                record_plan_result(recorder, result, gs.labels if gs is not None else _link_labels(dep))
             if gs is None:
                 return 0
             gs.attach_recorder(recorder)
@@ -252,11 +271,13 @@ def cmd_upload(args) -> int:
     plan, dep = _read_plan(args)
     connections = parse_connections(args.connect, dep)
     policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s)
+    links = _link_labels(dep, connections)
     recorder = _open_recorder(args, log_path)
     try:
         if recorder is not None:
-            recorder.record_plan_document(plan)
-        with GroundStation(connections, options=options, recorder=recorder, progress=_progress(args)) as gs:
+            recorder.record_plan_document(plan, links=links)
+        with GroundStation(connections, options=options, recorder=recorder, vehicles=dep.poses,
+                           progress=_progress(args, dep.poses, links)) as gs:
             missions, silent = gs.missions_for(dep, policy)
             return _upload_and_report(gs, missions, silent)
     finally:
@@ -356,21 +377,24 @@ def cmd_replay(args) -> int:
 
         check_log_path(args.log, [args.log_file])     # the log being read is an input
     log = read_log(args.log_file)
-    replay.check_vehicle(log, args.vehicle)
+    vehicle = replay.check_vehicle(log, args.vehicle)     # a sysid, LINK:SYSID or a vehicle name
     if args.export:
-        paths = replay.export(args.log_file, args.export, sysid=args.vehicle, log=log)
-        only = (f" (sysid {args.vehicle} only; plan.json is the whole fleet's and was not written)"
-                if args.vehicle is not None else "")
+        paths = replay.export(args.log_file, args.export, vehicle=vehicle, log=log)
+        who = (None if vehicle is None else f"sysid {vehicle.sysid}" if vehicle.link is None
+               else str(vehicle))
+        only = (f" ({who} only; plan.json is the whole fleet's and was not written)"
+                if who is not None else "")
         _info(f"exported {len(paths)} files to {args.export}/{only}")
     elif args.to:
-        n = replay.send_to(args.log_file, args.to, speed=args.speed or 1.0, sysid=args.vehicle,
+        n = replay.send_to(args.log_file, args.to, speed=args.speed or 1.0, vehicle=vehicle,
                            log=log)
         _info(f"sent {n} recorded frames to {args.to}")
     elif args.reupload:
         from .recording import Recorder
 
-        sysids = [args.vehicle] if args.vehicle is not None else None
-        replay.recorded_missions(log, sysids)           # nothing to upload: say so before the log
+        sysids = [vehicle] if vehicle is not None else None
+        # nothing to upload, or one sysid from two links for one --reupload link: say so first
+        replay.reupload_missions(log, args.reupload, sysids)
         recorder = None
         if not args.no_log:
             path = Path(args.log) if args.log else Recorder.default_path("logs", "reupload")
@@ -384,10 +408,10 @@ def cmd_replay(args) -> int:
                 _info(f"log: {recorder.path}")
         return 0 if _print_results(results) else _failed(results, "re-upload")
     elif args.messages:
-        for line in replay.messages(args.log_file, sysid=args.vehicle, log=log):
+        for line in replay.messages(args.log_file, vehicle=vehicle, log=log):
             _info(line)
     else:
-        _info(replay.summary(args.log_file, sysid=args.vehicle, log=log))
+        _info(replay.summary(args.log_file, vehicle=vehicle, log=log))
     return 0
 
 
@@ -406,9 +430,9 @@ def _fly_and_report(args, dep, *, policy, options, recorder, mode: str, connecti
     from .flight import arrival_table, format_flight
     from .upload import UploadInterrupted
 
-    names = {p.sysid: p.name for p in dep.poses}
-    live = VehicleProgress(names) if not args.verbose else None
-    progress = _progress(args) or live
+    links = _link_labels(dep, connections, mode)
+    live = VehicleProgress.for_vehicles(dep.poses, links) if not args.verbose else None
+    progress = _progress(args, dep.poses, links) or live
     settings = _flight_settings(args)
 
     def uploaded(rep) -> None:
@@ -461,9 +485,9 @@ def cmd_fly(args) -> int:
     policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s)
     recorder = _open_recorder(args, log_path)
     try:
-        if recorder is not None:
-            recorder.record_plan_document(plan)
         mode = "sim" if args.sim else "sitl" if args.sitl else "connect"
+        if recorder is not None:
+            recorder.record_plan_document(plan, links=_link_labels(dep, connections, mode))
         return _fly_and_report(args, dep, policy=policy, options=options, recorder=recorder, mode=mode,
                                connections=connections)
     finally:
@@ -495,7 +519,7 @@ def cmd_demo(args) -> int:
     recorder = _open_recorder(args, log_path)
     try:
         if recorder is not None:
-            record_plan_result(recorder, result)
+            record_plan_result(recorder, result, _link_labels(dep, mode="sim"))
         code = _fly_and_report(args, dep, policy=policy, options=LinkOptions(), recorder=recorder, mode="sim")
     finally:
         _close_recorder(recorder)
@@ -654,8 +678,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("replay", "read an MCAP log back")
     p.add_argument("log_file", metavar="LOG")
-    p.add_argument("--vehicle", type=_sysid, metavar="SYSID",
-                   help="only this vehicle (the summary, --messages, --export, --to, --reupload)")
+    p.add_argument("--vehicle", metavar="SYSID|LINK:SYSID|NAME",
+                   help="only this vehicle (the summary, --messages, --export, --to, --reupload): its "
+                        "sysid, LINK:SYSID where the log has the sysid on several links, or its name")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--messages", action="store_true", help="print the MAVLink conversation")
     g.add_argument("--export", metavar="DIR", help="re-export the recorded missions and plan")

@@ -179,7 +179,8 @@ class Flyer:
     send: Send
     settings: FlightSettings = field(default_factory=FlightSettings)
     sink: EventSink = field(default_factory=NullSink)
-    progress: Callable[[int, str], None] | None = None
+    progress: Callable[[Any, str], None] | None = None
+    progress_key: Any = None          # what progress hears as the vehicle: its sysid when None
     on_position: Callable[[int, float, float, float], None] | None = None
     state: str = "wait_heartbeat"
     autopilot: str | None = None
@@ -238,7 +239,7 @@ class Flyer:
                                           "state": self.state, "text": text})
         if self.progress is not None:
             try:
-                self.progress(self.sysid, text)
+                self.progress(self.sysid if self.progress_key is None else self.progress_key, text)
             except Exception:  # noqa: BLE001 - a display must never stop a flight
                 pass
 
@@ -557,12 +558,13 @@ def format_flight(r: FlightResult) -> str:
 
 
 def arrival_table(missions, uploads, flights) -> str:
-    """One row per vehicle: profile, upload outcome, flight outcome and the pose errors."""
-    flown = {r.sysid: r for r in flights}
+    """One row per vehicle: profile, upload outcome, flight outcome and the pose errors (by
+    vehicle name: a sysid names a vehicle only within its link)."""
+    flown = {r.vehicle: r for r in flights}
     rows = [("vehicle", "sysid", "autopilot", "upload", "flight", "pos err m", "alt err m", "yaw err deg",
              "gimbal err deg", "ready s", "time s")]
     for m, u in zip(missions, uploads):
-        f = flown.get(m.sysid)
+        f = flown.get(m.vehicle)
         up = f"ok, {u.items} items{'' if u.verified else ', unverified'}" if u.ok else "FAILED"
         if f is None:
             fl, pos, alt, yaw, gim, rdy, t = "not flown", "-", "-", "-", "-", "-", "-"

@@ -20,6 +20,11 @@ outgoing frame is signed and every received frame without a valid signature is d
 
 Every frame sent or received goes to ``sink.frame(direction, sysid, raw, msg_name, fields,
 time_ns)``: the whole frame bytes plus the decoded fields.
+
+Labels: a sysid is unique only within a link, so where a run's sysids repeat, each link has a
+``label`` (``LinkPool.label``; chosen by ``operations.link_labels``) and its sink is the one
+``sink.for_link(label)`` gives (the recorder's records under ``/link/<label>/...``); a sink
+without ``for_link`` is wrapped in ``LabelledSink``, which adds ``link`` to every event.
 """
 
 from __future__ import annotations
@@ -48,7 +53,8 @@ if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "1.0") != "2.0":
 
 mavlink = mavutil.mavlink
 
-__all__ = ["Frame", "Link", "LinkPool", "load_signing_key", "autopilot_name", "SCHEMES", "mavlink"]
+__all__ = ["Frame", "LabelledSink", "Link", "LinkPool", "load_signing_key", "autopilot_name", "SCHEMES",
+           "mavlink", "sink_for_link"]
 
 SCHEMES = ("udpin", "udpout", "tcp")
 
@@ -142,6 +148,7 @@ class Link:
                  signing_key: bytes | None, source_system: int, source_component: int,
                  heartbeat_interval_s: float):
         self.connection = conn
+        self.label: str | None = None       # set by LinkPool where the run's sysids repeat
         self._file = mavfile
         self._sock: socket.socket = mavfile.port
         self._mav = mavfile.mav
@@ -446,15 +453,54 @@ class Link:
         return f"udpout:{host}:{port}"
 
 
+class LabelledSink:
+    """A sink of one labelled link around a sink that knows nothing of links: frames go through
+    as they are, every event's payload gets ``"link": label``."""
+
+    def __init__(self, sink: EventSink, label: str):
+        self.sink = sink
+        self.label = label
+
+    def frame(self, direction, sysid, raw, msg_name, fields, time_ns) -> None:
+        self.sink.frame(direction, sysid, raw, msg_name, fields, time_ns)
+
+    def event(self, topic, payload, time_ns=None) -> None:
+        if isinstance(payload, dict):
+            payload = {**payload, "link": self.label}
+        self.sink.event(topic, payload, time_ns)
+
+
+def sink_for_link(sink: EventSink, label: str | None) -> EventSink:
+    """What a link labelled ``label`` reports to: ``sink`` itself for an unlabelled link or a
+    NullSink, ``sink.for_link(label)`` where the sink has it (the recorder), else a
+    ``LabelledSink``."""
+    if label is None or isinstance(sink, NullSink):
+        return sink
+    for_link = getattr(sink, "for_link", None)
+    if callable(for_link):
+        return for_link(label)
+    return LabelledSink(sink, label)
+
+
 class LinkPool:
     """Links opened once per connection string and shared by every phase of a run
-    (autopilot detection, upload, flight), closed together."""
+    (autopilot detection, upload, flight), closed together. ``label(conn, label)`` names the
+    link of a connection string before it opens (where the run's sysids repeat)."""
 
     def __init__(self, *, signing_key: bytes | None = None, sink: EventSink | None = None):
         self.signing_key = signing_key
         self.sink = sink if sink is not None else NullSink()
         self._links: dict[str, Link] = {}
         self._failed: dict[str, LinkError] = {}
+        self._labels: dict[str, str] = {}
+
+    def label(self, conn: str, label: str) -> None:
+        """Label the link of ``conn`` (its frames and events are recorded under the label)."""
+        self._labels[conn] = label
+        link = self._links.get(conn)
+        if link is not None:
+            link.label = label
+            link.sink = sink_for_link(self.sink, label)
 
     def get(self, conn: str) -> Link:
         """The open link for ``conn`` (raises the LinkError it failed to open with, every time)."""
@@ -462,18 +508,20 @@ class LinkPool:
             raise self._failed[conn]
         link = self._links.get(conn)
         if link is None:
+            label = self._labels.get(conn)
             try:
-                link = Link.open(conn, signing_key=self.signing_key, sink=self.sink)
+                link = Link.open(conn, signing_key=self.signing_key, sink=sink_for_link(self.sink, label))
             except LinkError as exc:
                 self._failed[conn] = exc
                 raise
+            link.label = label
             self._links[conn] = link
         return link
 
     def set_sink(self, sink: EventSink) -> None:
         self.sink = sink
         for link in self._links.values():
-            link.sink = sink
+            link.sink = sink_for_link(sink, link.label)
 
     def close(self) -> None:
         for link in self._links.values():

@@ -20,6 +20,12 @@ deployment's home at the origin's altitude; ``hold_s`` as given, else as planned
 
 A vehicle that fails (silent, refuses, breaks its link) fails alone: every result list has
 one entry per vehicle, in the order of the deployment.
+
+**Identity.** A sysid is unique only within a link. Where a run's sysids repeat (several links,
+e.g. SITL instances that all are sysid 1), every link of the run gets a label
+(:func:`link_labels`: the fleet's link name, else the vehicle's name for a link of one vehicle,
+else ``linkN``) and the recorder files each vehicle under ``/link/<label>/vehicle/<sysid>/``;
+``progress`` always hears ``(vehicle name, text)``, names being unique in a run.
 """
 
 from __future__ import annotations
@@ -34,10 +40,10 @@ from .types import Deployment, Mission, MissionItem, NullSink, UploadResult, Veh
 
 __all__ = ["MissionPolicy", "LinkOptions", "FlightSettings", "UploadReport", "FlightReport", "DownloadResult",
            "GroundStation", "build_missions", "upload", "download", "clear", "fly", "fly_simulated",
-           "fly_sitl", "parse_connections"]
+           "fly_sitl", "link_labels", "parse_connections"]
 
 AUTOPILOTS = ("ardupilot", "px4")
-Progress = Callable[[int, str], None]
+Progress = Callable[[str, str], None]        # (vehicle name, text)
 
 
 # --------------------------------------------------------------------------- options
@@ -198,14 +204,86 @@ def parse_connections(values: Sequence[str], deployment: Deployment) -> str | di
     return out
 
 
+def _vehicle_row(v: Any) -> tuple[str, int, str | None]:
+    """(name, sysid, fleet link name) of a VehiclePose, a Mission or a (name, sysid) pair."""
+    if isinstance(v, tuple):
+        return str(v[0]), int(v[1]), (v[2] if len(v) > 2 else None)
+    name = getattr(v, "name", None) or getattr(v, "vehicle")
+    return str(name), int(v.sysid), getattr(v, "link", None)
+
+
+def link_labels(vehicles: Sequence[Any], connections: str | Mapping[Any, str] | None = None) -> dict[str, str]:
+    """Vehicle name -> the label of its link, for runs whose sysids repeat (a sysid alone then
+    does not name a vehicle); ``{}`` when every sysid is unique, so such runs keep the plain
+    ``/vehicle/<sysid>/`` topics.
+
+    ``vehicles``: VehiclePoses, Missions or (name, sysid) pairs, in the run's order. The links
+    are the distinct connection strings of ``connections`` (as ``--connect`` gives them), or,
+    with ``connections`` None, the fleet's named links. A link's label is, in this order of
+    preference: the fleet link name every vehicle on it shares (``link =`` in fleet.toml, the
+    ``LINK=CONN`` of --connect); the vehicle's name when it is alone on the link (``NAME=CONN``);
+    else ``link<i>`` (i: the link's place in the order its first vehicle comes). A preference
+    two links share, or that is not a valid label (letters, digits, ``_ . -``), falls back to
+    ``link<i>``. Deterministic: the same vehicles and connections give the same labels."""
+    from .recording import LINK_LABEL_RE
+    from .upload import connection_for
+
+    rows = [_vehicle_row(v) for v in vehicles]
+    sysids = [r[1] for r in rows]
+    if len(set(sysids)) == len(sysids) or isinstance(connections, str):
+        return {}
+    groups: dict[Any, list[tuple[str, int, str | None]]] = {}
+    for row in rows:
+        key = row[2] if connections is None else connection_for(connections, row[0], row[1])
+        if connections is not None and key is None:
+            continue                     # no connection: it fails before any link opens
+        groups.setdefault(key, []).append(row)
+    if len(groups) < 2:
+        return {}
+    owners: dict[str, int] = {}          # fleet link name -> on how many links it is
+    for members in groups.values():
+        for name in {m[2] for m in members if m[2]}:
+            owners[name] = owners.get(name, 0) + 1
+    wanted: list[str | None] = []
+    for members in groups.values():
+        fleet = {m[2] for m in members}
+        (only,) = fleet if len(fleet) == 1 else (None,)
+        if only is not None and owners.get(only) == 1:
+            wanted.append(only)
+        elif len(members) == 1:
+            wanted.append(members[0][0])
+        else:
+            wanted.append(None)
+    usable = [w if w is not None and LINK_LABEL_RE.match(w) and wanted.count(w) == 1 else None
+              for w in wanted]
+    taken = {w for w in usable if w is not None}
+    out: dict[str, str] = {}
+    for i, (members, label) in enumerate(zip(groups.values(), usable)):
+        if label is None:
+            label, n = f"link{i}", 0
+            while label in taken:
+                n += 1
+                label = f"link{i}_{n}"
+            taken.add(label)
+        for m in members:
+            out[m[0]] = label
+    return out
+
+
 # --------------------------------------------------------------------------- the façade
 
 
 class GroundStation:
-    """The links of one run and the operations over them. Use as a context manager."""
+    """The links of one run and the operations over them. Use as a context manager.
+
+    The links are labelled (:func:`link_labels`) from the vehicles of the first call that
+    names them (``missions_for``, ``detect_autopilots``, ``upload`` or ``fly``), or from
+    ``vehicles`` when given; ``labels`` then maps vehicle names to link labels ({} when the
+    run's sysids are unique)."""
 
     def __init__(self, connections: str | Mapping[str | int, str], *, options: LinkOptions | None = None,
-                 recorder: Any = None, progress: Progress | None = None):
+                 recorder: Any = None, progress: Progress | None = None,
+                 vehicles: Sequence[Any] | None = None):
         from .link import LinkPool
 
         self.connections = connections
@@ -214,6 +292,29 @@ class GroundStation:
         self.progress = progress
         self.pool = LinkPool(signing_key=self.options.signing_key,
                              sink=recorder if recorder is not None else NullSink())
+        self.labels: dict[str, str] | None = None
+        if vehicles is not None:
+            self.label_links(vehicles)
+
+    def label_links(self, vehicles: Sequence[Any]) -> dict[str, str]:
+        """Label the run's links from its vehicles (once: later calls return the labels)."""
+        if self.labels is None:
+            self.labels = link_labels(vehicles, self.connections)
+            for v in vehicles:
+                name, sysid, _ = _vehicle_row(v)
+                label = self.labels.get(name)
+                conn = self._conn(name, sysid)
+                if label is not None and conn is not None:
+                    self.pool.label(conn, label)
+        return self.labels
+
+    def _sink(self, vehicle: str) -> Any:
+        """Where a vehicle's events go outside its link: the recorder, under its link's label."""
+        from .link import sink_for_link
+
+        if self.recorder is None:
+            return NullSink()
+        return sink_for_link(self.recorder, (self.labels or {}).get(vehicle))
 
     def __enter__(self) -> "GroundStation":
         return self
@@ -240,6 +341,7 @@ class GroundStation:
         stayed silent; all at once."""
         from .upload import detect_autopilots
 
+        self.label_links(vehicles)
         return detect_autopilots(self.pool, self.connections, vehicles,
                                  heartbeat_timeout_s=self.options.heartbeat_timeout_s)
 
@@ -248,6 +350,7 @@ class GroundStation:
         """Missions by the policy, asking the HEARTBEAT of the vehicles whose profile it leaves
         open (concurrently). Returns (missions, {name: why no heartbeat}) for silent vehicles,
         whose missions use the fallback profile and which ``upload`` reports as failed."""
+        self.label_links(deployment.poses)
         open_ = [(p.name, p.sysid) for p in deployment.poses if policy.profile_for(p) is None]
         detected: dict[str, str] = {}
         silent: dict[str, str] = {}
@@ -268,14 +371,16 @@ class GroundStation:
         from .upload import UploadInterrupted, upload_with_pool
 
         failed = dict(failed or {})
+        labels = self.label_links(missions)
         if self.recorder is not None:
-            self.recorder.record_missions(missions)
+            self.recorder.record_missions(missions, links=labels or None)
         todo = [m for m in missions if m.vehicle not in failed]
         kw = {} if self.options.transfer is None else {"settings": self.options.transfer}
         try:
             done = upload_with_pool(self.pool, todo, self.connections,
                                     heartbeat_timeout_s=self.options.heartbeat_timeout_s,
-                                    verify=self.options.verify, progress=self.progress, **kw)
+                                    verify=self.options.verify, progress=self.progress,
+                                    progress_by_name=True, **kw)
         except UploadInterrupted as exc:
             by_name = {r.vehicle: r for r in exc.results}
             exc.results = [by_name.get(m.vehicle) or _not_tried(m, failed.get(m.vehicle, "not uploaded"))
@@ -288,8 +393,8 @@ class GroundStation:
             if r is None:
                 r = _not_tried(m, failed[m.vehicle])
                 if self.recorder is not None:
-                    self.recorder.event("upload_result", {**asdict(r), "autopilot": None,
-                                                          "connection": self._conn(m.vehicle, m.sysid)})
+                    self._sink(m.vehicle).event("upload_result", {**asdict(r), "autopilot": None,
+                                                                  "connection": self._conn(m.vehicle, m.sysid)})
             results.append(r)
         return results
 
@@ -301,8 +406,8 @@ class GroundStation:
         from .driver import drive
 
         settings = settings or FlightSettings()
+        self.label_links(deployment.poses)
         pose_of = {p.name: p for p in deployment.poses}
-        recorder = self.recorder
         results: dict[str, FlightResult] = {}
         groups: dict[int, tuple[Any, list[Flyer]]] = {}
         flyers: list[Flyer] = []
@@ -315,11 +420,11 @@ class GroundStation:
             except LinkError as exc:
                 results[m.vehicle] = FlightResult(m.vehicle, m.sysid, False, "link", error=str(exc))
                 continue
+            # the link's sink: the recorder under the link's label (or nothing)
             fl = Flyer(pose_of[m.vehicle], m, now=time.monotonic,
                        send=(lambda n, f, _l=link, _s=m.sysid: _l.send(_s, n, **f)),
-                       settings=settings, sink=recorder if recorder is not None else NullSink(),
-                       progress=self.progress,
-                       on_position=recorder.record_telemetry if recorder is not None else None)
+                       settings=settings, sink=link.sink, progress=self.progress, progress_key=m.vehicle,
+                       on_position=getattr(link.sink, "record_telemetry", None))
             groups.setdefault(id(link), (link, []))[1].append(fl)
             flyers.append(fl)
         try:
@@ -346,7 +451,8 @@ def upload(deployment: Deployment, connections: str | Mapping[str | int, str], *
            recorder: Any = None, progress: Progress | None = None) -> UploadReport:
     """Build the missions by the policy (asking HEARTBEATs where needed) and upload them all."""
     policy = policy or MissionPolicy()
-    with GroundStation(connections, options=options, recorder=recorder, progress=progress) as gs:
+    with GroundStation(connections, options=options, recorder=recorder, progress=progress,
+                       vehicles=deployment.poses) as gs:
         missions, silent = gs.missions_for(deployment, policy)
         results = gs.upload(missions, failed=silent)
     return UploadReport(tuple(missions), tuple(results))
@@ -359,7 +465,8 @@ def fly(deployment: Deployment, connections: str | Mapping[str | int, str], *,
         ) -> FlightReport:
     """Upload (verified), then fly every vehicle whose upload succeeded to its pose."""
     policy = policy or MissionPolicy()
-    with GroundStation(connections, options=options, recorder=recorder, progress=progress) as gs:
+    with GroundStation(connections, options=options, recorder=recorder, progress=progress,
+                       vehicles=deployment.poses) as gs:
         missions, silent = gs.missions_for(deployment, policy)
         uploads = gs.upload(missions, failed=silent)
         if on_uploaded is not None:

@@ -25,6 +25,16 @@ Channels (README "Recording" has the same table)::
     /vehicle/<sysid>/position       foxglove.LocationFix     telemetry when flown
     /vehicle/<sysid>/<event>, /run/<event>  missionplan.Event  any other event
 
+**Vehicles on labelled links.** A MAVLink sysid is unique only within a link. When a run's
+sysids repeat (the same sysid on several links), every link gets a label (``operations.
+link_labels``) and every per-vehicle topic of a labelled link is
+``/link/<label>/vehicle/<sysid>/...`` instead (frame_id ``link/<label>/vehicle/<sysid>`` on
+``/plan/poses`` and ``.../position``); the payloads of those topics carry ``"link": "<label>"``
+as well. A vehicle's identity in a log is then (label, sysid), written ``<label>:<sysid>``
+(:class:`VehicleKey`). Runs whose sysids are unique keep the plain ``/vehicle/<sysid>/``
+topics. The link's sink is ``Recorder.for_link(label)``: the link thread's cost per frame
+stays one extra call.
+
 A ``missionplan`` metadata record holds the command line, the versions and
 ``log_schema_version``; a reader refuses logs whose version is newer than its own.
 
@@ -60,7 +70,7 @@ import weakref
 import zlib
 from dataclasses import asdict, dataclass, field, is_dataclass
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Sequence
+from typing import Any, Iterable, Iterator, Mapping, NamedTuple, Sequence
 
 from mcap.exceptions import (
     EndOfFile,
@@ -87,7 +97,9 @@ from .errors import InputError, LogFormatError, PlanFileError, RecordingError
 from .types import Mission
 
 # Bump when a channel, a schema or a payload changes in a way an older reader would misread.
-LOG_SCHEMA_VERSION = 1
+# 2: per-vehicle topics of labelled links (/link/<label>/vehicle/<sysid>/...) and a "link" field
+#    in their payloads (version 1 readers would merge two vehicles of one sysid).
+LOG_SCHEMA_VERSION = 2
 METADATA_NAME = "missionplan"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -182,7 +194,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "missionplan.Plan", "The plan.json document (format missionplan.plan)", {}),
     "missionplan.Mission": _object_schema(
         "missionplan.Mission", "A vehicle's mission items as uploaded",
-        {"vehicle": _STR, "sysid": _INT, "autopilot": _STR, "home_lat_deg": _NUM,
+        {"vehicle": _STR, "sysid": _INT, "link": _STR, "autopilot": _STR, "home_lat_deg": _NUM,
          "home_lon_deg": _NUM, "home_alt_m": _NUM,
          "items": {"type": "array", "items": MISSION_ITEM_SCHEMA}},
         required=("vehicle", "sysid", "autopilot", "items", "home_lat_deg", "home_lon_deg")),
@@ -190,15 +202,17 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "missionplan.MavlinkFrame",
         "One MAVLink frame: direction tx (we sent) or rx (we received), the whole frame's bytes "
         "in base64 (replay sends these), and pymavlink's decoded view",
-        {"direction": {"type": "string", "enum": ["tx", "rx"]}, "sysid": _INT, "msg_name": _STR,
+        {"direction": {"type": "string", "enum": ["tx", "rx"]}, "sysid": _INT, "link": _STR,
+         "msg_name": _STR,
          "msg_id": _INT, "time_ns": _INT, "raw_b64": {"type": "string", "contentEncoding": "base64"},
          "fields": {"type": "object"}},
         required=("direction", "sysid", "msg_name", "time_ns", "raw_b64")),
     "missionplan.MissionAck": _object_schema(
-        "missionplan.MissionAck", "A MISSION_ACK as the uploader saw it", {"sysid": _INT}),
+        "missionplan.MissionAck", "A MISSION_ACK as the uploader saw it",
+        {"sysid": _INT, "link": _STR}),
     "missionplan.UploadResult": _object_schema(
         "missionplan.UploadResult", "Outcome of one vehicle's upload",
-        {"vehicle": _STR, "sysid": _INT, "ok": _BOOL, "items": _INT, "retries": _INT,
+        {"vehicle": _STR, "sysid": _INT, "link": _STR, "ok": _BOOL, "items": _INT, "retries": _INT,
          "elapsed_s": _NUM, "verified": _BOOL, "error": {"type": ["string", "null"]}}),
     "missionplan.Event": _object_schema("missionplan.Event", "Any other event of a run", {}),
 }
@@ -210,6 +224,26 @@ _EVENT_SCHEMA = {"mission_ack": "missionplan.MissionAck", "upload_result": "miss
 _INDEXES = IndexType.CHUNK | IndexType.MESSAGE | IndexType.METADATA
 _FLUSH_EVENTS = frozenset({"mission_ack", "upload_result"})
 _TOPIC_RE = re.compile(r"^[A-Za-z0-9_./-]+$")
+LINK_LABEL_RE = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$")    # a link label: one topic level
+# A per-vehicle topic: (label or None, sysid, the rest)
+_VEHICLE_TOPIC_RE = re.compile(r"^(?:/link/([A-Za-z0-9_.-]+))?/vehicle/(\d+)/(.+)$")
+
+
+def vehicle_prefix(sysid: int, link: str | None = None) -> str:
+    """``/vehicle/<sysid>``, or ``/link/<label>/vehicle/<sysid>`` for a vehicle of a labelled link."""
+    return f"/vehicle/{int(sysid)}" if link is None else f"/link/{link}/vehicle/{int(sysid)}"
+
+
+def vehicle_frame_id(sysid: int, link: str | None = None) -> str:
+    """The LocationFix frame_id of a vehicle: ``vehicle/<sysid>`` or ``link/<label>/vehicle/<sysid>``."""
+    return vehicle_prefix(sysid, link)[1:]
+
+
+def check_link_label(label: str) -> str:
+    """``label`` if it can name a link in topics (letters, digits, _ . -), else RecordingError."""
+    if not isinstance(label, str) or not LINK_LABEL_RE.match(label):
+        raise RecordingError(f"link label {label!r}: use letters, digits, '_', '.' and '-' only")
+    return label
 
 
 # --------------------------------------------------------------------------- JSON helpers
@@ -543,18 +577,20 @@ class Recorder:
         self._write("/plan", "missionplan.Plan", encode_json(plan), None)
         self.flush()
 
-    def record_plan_document(self, plan: dict[str, Any]) -> None:
+    def record_plan_document(self, plan: dict[str, Any], links: Mapping[str, str] | None = None) -> None:
         """A plan.json document with its map channels: ``/plan``, ``/plan/geo`` (cluster centres,
         footprints, vehicles: :func:`plan_document_geojson`; plan.json holds no targets) and a
         ``/plan/poses`` fix per planned vehicle; flushed. For logs of runs that start from a
-        plan.json (upload, fly); a fresh plan records its targets too (``pipeline.plan_geojson``)."""
+        plan.json (upload, fly); a fresh plan records its targets too (``pipeline.plan_geojson``).
+        ``links`` maps vehicle names to the labels of their links (``operations.link_labels``)."""
         self.record_plan(plan)
         self.record_geo(plan_document_geojson(plan))
         vehicles = plan.get("vehicles")
         for v in vehicles if isinstance(vehicles, list) else ():
             if isinstance(v, dict) and type(v.get("sysid")) is int and all(
                     _number(v.get(k)) for k in ("lat_deg", "lon_deg", "alt_m")):
-                self.record_pose(v["sysid"], v["lat_deg"], v["lon_deg"], v["alt_m"])
+                link = links.get(v.get("name")) if links else None
+                self.record_pose(v["sysid"], v["lat_deg"], v["lon_deg"], v["alt_m"], link=link)
         self.flush()
 
     def record_geo(self, geojson: dict[str, Any] | str, topic: str = "/plan/geo") -> None:
@@ -563,34 +599,53 @@ class Recorder:
         self._write(topic, "foxglove.GeoJSON", encode_json({"geojson": text}), None)
 
     def record_pose(self, sysid: int, lat_deg: float, lon_deg: float, alt_m: float,
-                    time_ns: int | None = None, topic: str = "/plan/poses") -> None:
-        """A planned vehicle position as foxglove.LocationFix (frame_id ``vehicle/<sysid>``)."""
+                    time_ns: int | None = None, topic: str = "/plan/poses", *,
+                    link: str | None = None) -> None:
+        """A planned vehicle position as foxglove.LocationFix (frame_id ``vehicle/<sysid>``, or
+        ``link/<label>/vehicle/<sysid>`` for a vehicle of a labelled link)."""
         t = self._epoch_ns(time_ns)
+        frame_id = vehicle_frame_id(sysid, None if link is None else check_link_label(link))
         self._write(topic, "foxglove.LocationFix",
-                    encode_json(location_fix(lat_deg, lon_deg, alt_m, t, f"vehicle/{int(sysid)}")), t)
+                    encode_json(location_fix(lat_deg, lon_deg, alt_m, t, frame_id)), t)
 
     def record_telemetry(self, sysid: int, lat_deg: float, lon_deg: float, alt_m: float,
-                         time_ns: int | None = None) -> None:
-        """A flown position as foxglove.LocationFix on ``/vehicle/<sysid>/position``."""
-        self.record_pose(sysid, lat_deg, lon_deg, alt_m, time_ns, topic=f"/vehicle/{int(sysid)}/position")
+                         time_ns: int | None = None, *, link: str | None = None) -> None:
+        """A flown position as foxglove.LocationFix on ``/vehicle/<sysid>/position`` (on
+        ``/link/<label>/vehicle/<sysid>/position`` for a vehicle of a labelled link)."""
+        self.record_pose(sysid, lat_deg, lon_deg, alt_m, time_ns,
+                         topic=vehicle_prefix(sysid, link) + "/position", link=link)
 
-    def record_mission(self, mission: Mission) -> None:
-        """The mission items as uploaded, on ``/vehicle/<sysid>/mission``; flushed."""
-        self.record_missions([mission])
+    def record_mission(self, mission: Mission, *, link: str | None = None) -> None:
+        """The mission items as uploaded, on ``/vehicle/<sysid>/mission`` (or the labelled
+        link's topic); flushed."""
+        self.record_missions([mission], links=None if link is None else {mission.vehicle: link})
 
-    def record_missions(self, missions: Sequence[Mission]) -> None:
+    def record_missions(self, missions: Sequence[Mission], links: Mapping[str, str] | None = None) -> None:
         """Every mission of a fleet (as ``record_mission``), then one flush: a swarm's thousand
-        missions cost one fsync, not a thousand."""
+        missions cost one fsync, not a thousand. ``links`` maps vehicle names to the labels of
+        their links (a vehicle not in it is on an unlabelled link)."""
         from .mission import mission_to_dict
 
         for mission in missions:
-            self._write(f"/vehicle/{int(mission.sysid)}/mission", "missionplan.Mission",
-                        encode_json(mission_to_dict(mission)), None)
+            link = links.get(mission.vehicle) if links else None
+            doc = mission_to_dict(mission)
+            if link is not None:
+                doc = {**doc, "link": check_link_label(link)}
+            self._write(vehicle_prefix(mission.sysid, link) + "/mission", "missionplan.Mission",
+                        encode_json(doc), None)
         self.flush()
 
+    def for_link(self, label: str | None) -> "Recorder | LinkRecorder":
+        """The sink of one link: this recorder for an unlabelled link (``None``), else a
+        :class:`LinkRecorder` that records the link's frames and events under its label."""
+        if label is None:
+            return self
+        return LinkRecorder(self, check_link_label(label))
+
     def frame(self, direction: str, sysid: int, raw: bytes, msg_name: str,
-              fields: dict[str, Any] | None, time_ns: int) -> None:
-        """One MAVLink frame: raw bytes (base64) and the decoded view, on /vehicle/<sysid>/mavlink/<dir>."""
+              fields: dict[str, Any] | None, time_ns: int, link: str | None = None) -> None:
+        """One MAVLink frame: raw bytes (base64) and the decoded view, on /vehicle/<sysid>/mavlink/<dir>
+        (``/link/<link>/vehicle/...`` with a link label, which :meth:`for_link` has checked)."""
         if direction != "tx" and direction != "rx":
             raise RecordingError(f"{self.path}: frame direction {direction!r} is neither 'tx' nor 'rx'")
         # The link's hot path: only queue. The writer thread encodes (the link hands over fresh
@@ -598,7 +653,7 @@ class Recorder:
         t = int(time_ns)
         item = (None, "missionplan.MavlinkFrame", None,
                 t + self._mono_to_epoch_ns if t < _EPOCH_FLOOR_NS else t,
-                (direction, int(sysid), bytes(raw), str(msg_name), fields, t), None)
+                (direction, int(sysid), bytes(raw), str(msg_name), fields, t, link), None)
         with self._qlock:
             if self._closing:
                 self.dropped_after_close += 1
@@ -613,11 +668,14 @@ class Recorder:
         if full:
             self._on_full()
 
-    def event(self, topic: str, payload: dict[str, Any] | Any, time_ns: int | None = None) -> None:
+    def event(self, topic: str, payload: dict[str, Any] | Any, time_ns: int | None = None, *,
+              link: str | None = None) -> None:
         """An event. A bare name goes to ``/vehicle/<sysid>/<name>`` when the payload has a
         ``sysid``, else ``/run/<name>``; a name starting with '/' is used as the topic.
         ``mission_ack`` and ``upload_result`` are flushed at once. ``telemetry`` with
-        lat_deg/lon_deg/alt_m becomes a LocationFix on ``/vehicle/<sysid>/position``."""
+        lat_deg/lon_deg/alt_m becomes a LocationFix on ``/vehicle/<sysid>/position``. With a
+        ``link`` label, a vehicle's event goes to ``/link/<link>/vehicle/<sysid>/<name>`` and
+        every event's payload gets ``"link": <link>``."""
         if is_dataclass(payload) and not isinstance(payload, type):
             payload = asdict(payload)
         if not isinstance(payload, dict):
@@ -630,17 +688,20 @@ class Recorder:
                 self.dropped_after_close += 1
                 return
             self.record_telemetry(int(sysid), payload["lat_deg"], payload["lon_deg"], payload["alt_m"],
-                                  time_ns)
+                                  time_ns, link=link)
             return
         if topic.startswith("/"):
             full = topic
         elif sysid is not None:
-            full = f"/vehicle/{int(sysid)}/{topic}"
+            full = f"{vehicle_prefix(sysid, link)}/{topic}"
         else:
             full = f"/run/{topic}"
         # Encoded by the writer thread; a shallow copy keeps it from later changes by the caller.
+        payload = dict(payload)
+        if link is not None:
+            payload["link"] = link
         self._write(full, _EVENT_SCHEMA.get(name, "missionplan.Event"), None,
-                    self._epoch_ns(time_ns), sink=True, payload=dict(payload))
+                    self._epoch_ns(time_ns), sink=True, payload=payload)
         if name in _FLUSH_EVENTS:
             if self._flusher is not None:
                 self._wake.set()                # the writer thread flushes right away
@@ -793,7 +854,9 @@ class Recorder:
         try:
             for n, (topic, schema_name, data, t, frame, payload) in enumerate(batch):
                 if frame is not None:
-                    topic = f"/vehicle/{frame[1]}/mavlink/{frame[0]}"
+                    link = frame[6]
+                    topic = (f"/vehicle/{frame[1]}/mavlink/{frame[0]}" if link is None
+                             else f"/link/{link}/vehicle/{frame[1]}/mavlink/{frame[0]}")
                     data = _frame_json(*frame)
                 elif data is None:
                     try:
@@ -837,7 +900,7 @@ _JSON_FIELDS = json.JSONEncoder(separators=(",", ":"), allow_nan=False, default=
 
 
 def _frame_json(direction: str, sysid: int, raw: bytes, msg_name: str, fields: Any,
-                time_ns: int) -> bytes:
+                time_ns: int, link: str | None = None) -> bytes:
     """The missionplan.MavlinkFrame JSON of one frame (built by hand: this is the hot path)."""
     try:
         fields_json = _JSON_FIELDS.encode(fields or {})
@@ -846,10 +909,37 @@ def _frame_json(direction: str, sysid: int, raw: bytes, msg_name: str, fields: A
     except TypeError as exc:            # a field we cannot encode: keep the frame, say why
         fields_json = encode_json({"unencodable": str(exc)}).decode("utf-8")
     msg_id = _msg_id(raw)
-    return (f'{{"direction":"{direction}","sysid":{sysid},"msg_name":{json.dumps(msg_name)},'
+    # a link label is letters, digits and _ . - only (check_link_label): no JSON escaping needed
+    where = "" if link is None else f'"link":"{link}",'
+    return (f'{{"direction":"{direction}","sysid":{sysid},{where}"msg_name":{json.dumps(msg_name)},'
             f'"msg_id":{"null" if msg_id is None else msg_id},"time_ns":{time_ns},'
             f'"raw_b64":"{base64.b64encode(raw).decode("ascii")}","fields":{fields_json}}}'
             ).encode("utf-8")
+
+
+class LinkRecorder:
+    """The sink of one labelled link (``Recorder.for_link``): its frames and events, and the
+    positions of its vehicles, go to the recorder under the link's label. An EventSink."""
+
+    __slots__ = ("recorder", "link")
+
+    def __init__(self, recorder: Recorder, link: str):
+        self.recorder = recorder
+        self.link = link
+
+    def frame(self, direction: str, sysid: int, raw: bytes, msg_name: str,
+              fields: dict[str, Any] | None, time_ns: int) -> None:
+        self.recorder.frame(direction, sysid, raw, msg_name, fields, time_ns, self.link)
+
+    def event(self, topic: str, payload: dict[str, Any] | Any, time_ns: int | None = None) -> None:
+        self.recorder.event(topic, payload, time_ns, link=self.link)
+
+    def record_telemetry(self, sysid: int, lat_deg: float, lon_deg: float, alt_m: float,
+                         time_ns: int | None = None) -> None:
+        self.recorder.record_telemetry(sysid, lat_deg, lon_deg, alt_m, time_ns, link=self.link)
+
+    def for_link(self, label: str | None) -> "Recorder | LinkRecorder":
+        return self.recorder.for_link(label)
 
 
 def _close_at_exit(ref: "weakref.ref[Recorder]") -> None:
@@ -873,6 +963,30 @@ class LogMessage:
     data: dict[str, Any]
 
 
+class VehicleKey(NamedTuple):
+    """A vehicle's identity in a log: its sysid and the label of its link (None on the
+    unlabelled topics ``/vehicle/<sysid>/``). Written ``<label>:<sysid>``, or ``<sysid>``."""
+
+    sysid: int
+    link: str | None = None
+
+    def __str__(self) -> str:
+        return str(self.sysid) if self.link is None else f"{self.link}:{self.sysid}"
+
+    @property
+    def order(self) -> tuple[int, str, int]:
+        """Sort key: unlabelled vehicles first, then by label, then by sysid."""
+        return (0 if self.link is None else 1, self.link or "", self.sysid)
+
+    def prefix(self) -> str:
+        return vehicle_prefix(self.sysid, self.link)
+
+
+def _vehicle_of_topic(topic: str) -> tuple[VehicleKey, str] | None:
+    m = _VEHICLE_TOPIC_RE.match(topic)
+    return None if m is None else (VehicleKey(int(m.group(2)), m.group(1)), m.group(3))
+
+
 @dataclass(frozen=True)
 class RecordedFrame:
     """A MAVLink frame as the log holds it (the link's live frame is ``missionplan.link.Frame``)."""
@@ -885,6 +999,11 @@ class RecordedFrame:
     msg_id: int | None
     raw: bytes
     fields: dict[str, Any]
+    link: str | None = None     # the label of its link (None: an unlabelled link)
+
+    @property
+    def vehicle(self) -> VehicleKey:
+        return VehicleKey(self.sysid, self.link)
 
 
 @dataclass
@@ -943,22 +1062,57 @@ class Log:
         return self.last("/plan")
 
     def sysids(self) -> list[int]:
-        out = set()
-        for topic in self.messages:
-            m = re.match(r"^/vehicle/(\d+)/", topic)
-            if m:
-                out.add(int(m.group(1)))
-        return sorted(out)
+        """Every sysid with a per-vehicle topic (on any link)."""
+        return sorted({k.sysid for k in self.topic_vehicles()})
 
-    def frames(self, sysid: int | None = None, direction: str | None = None) -> list[RecordedFrame]:
-        """Recorded MAVLink frames in log-time order, optionally of one vehicle and direction."""
-        topics = [t for t in self.messages
-                  if re.match(r"^/vehicle/(\d+)/mavlink/(tx|rx)$", t)
-                  and self.schemas_by_topic.get(t) == "missionplan.MavlinkFrame"]
+    def topic_vehicles(self) -> list[VehicleKey]:
+        """Every vehicle with a per-vehicle topic, as (sysid, link label)."""
+        out = {v[0] for v in map(_vehicle_of_topic, self.messages) if v is not None}
+        return sorted(out, key=lambda k: k.order)
+
+    def vehicles(self) -> list[VehicleKey]:
+        """Every vehicle the log has anything of (traffic, mission, events), in order."""
+        out = set(self.topic_vehicles()) | set(self.vehicle_missions())
+        return sorted(out, key=lambda k: k.order)
+
+    @property
+    def labelled(self) -> bool:
+        """True when some vehicle is on a labelled link (its sysid is not unique in the run)."""
+        return any(k.link is not None for k in self.topic_vehicles())
+
+    def vehicle_names(self) -> dict[VehicleKey, str]:
+        """Vehicle name of each vehicle the log names (its mission, upload or flight result)."""
+        out: dict[VehicleKey, str] = {}
+        for key, mission in self.vehicle_missions().items():
+            out[key] = mission.vehicle
+        for topic, msgs in self.messages.items():
+            got = _vehicle_of_topic(topic)
+            if got is None or got[0] in out or got[1] not in ("upload_result", "flight_result"):
+                continue
+            name = msgs[-1].data.get("vehicle") if msgs else None
+            if isinstance(name, str) and name:
+                out[got[0]] = name
+        return out
+
+    def frames(self, sysid: int | None = None, direction: str | None = None, *,
+               vehicle: VehicleKey | None = None) -> list[RecordedFrame]:
+        """Recorded MAVLink frames in log-time order, optionally of one sysid (on every link) or
+        one ``vehicle`` (sysid and link) and of one direction."""
+        topics = []
+        for t in self.messages:
+            got = _vehicle_of_topic(t)
+            if (got is None or got[1] not in ("mavlink/tx", "mavlink/rx")
+                    or self.schemas_by_topic.get(t) != "missionplan.MavlinkFrame"):
+                continue
+            if vehicle is not None and got[0] != vehicle:
+                continue
+            topics.append(t)
         out = []
         for m in self.iter_messages(topics):
             d = m.data
             if sysid is not None and int(d["sysid"]) != sysid:
+                continue
+            if vehicle is not None and int(d["sysid"]) != vehicle.sysid:
                 continue
             if direction is not None and d["direction"] != direction:
                 continue
@@ -967,16 +1121,17 @@ class Log:
             except (ValueError, TypeError) as exc:
                 raise LogFormatError(f"{self.path}: frame on {m.topic} (sequence {m.sequence}) has "
                                      "invalid base64 in raw_b64") from exc
+            link = m.topic[len("/link/"):].split("/", 1)[0] if m.topic.startswith("/link/") else None
             out.append(RecordedFrame(log_time_ns=m.log_time_ns, time_ns=int(d["time_ns"]),
                              direction=d["direction"], sysid=int(d["sysid"]), msg_name=d["msg_name"],
-                             msg_id=d.get("msg_id"), raw=raw, fields=d.get("fields") or {}))
+                             msg_id=d.get("msg_id"), raw=raw, fields=d.get("fields") or {}, link=link))
         return out
 
-    def missions(self) -> list[Mission]:
-        """The last recorded mission of each vehicle, by sysid."""
+    def vehicle_missions(self) -> dict[VehicleKey, Mission]:
+        """The last recorded mission of each vehicle, by (sysid, link label), in order."""
         from .mission import mission_from_dict
 
-        out: dict[int, Mission] = {}
+        out: dict[VehicleKey, Mission] = {}
         for topic, msgs in self.messages.items():
             if self.schemas_by_topic.get(topic) != "missionplan.Mission" or not msgs:
                 continue
@@ -984,14 +1139,27 @@ class Log:
                 mission = mission_from_dict(msgs[-1].data, where=topic)
             except PlanFileError as exc:
                 raise LogFormatError(f"{self.path}: malformed mission: {exc}") from exc
-            out[mission.sysid] = mission
-        return [out[k] for k in sorted(out)]
+            got = _vehicle_of_topic(topic)
+            out[VehicleKey(mission.sysid, got[0].link if got else None)] = mission
+        return {k: out[k] for k in sorted(out, key=lambda k: k.order)}
 
-    def vehicle_events(self, name: str, sysid: int | None = None) -> list[LogMessage]:
-        """Messages of ``/vehicle/<sysid>/<name>`` (every vehicle when sysid is None)."""
-        who = str(int(sysid)) if sysid is not None else r"\d+"
-        pattern = re.compile(r"^/vehicle/(" + who + r")/" + re.escape(name) + r"$")
-        return list(self.iter_messages([t for t in self.messages if pattern.match(t)]))
+    def missions(self) -> list[Mission]:
+        """The last recorded mission of each vehicle, by sysid (and link label)."""
+        return list(self.vehicle_missions().values())
+
+    def vehicle_events(self, name: str, sysid: int | None = None, *,
+                       vehicle: VehicleKey | None = None) -> list[LogMessage]:
+        """Messages of ``/vehicle/<sysid>/<name>`` and ``/link/<label>/vehicle/<sysid>/<name>``:
+        of every vehicle, of one sysid (on every link), or of one ``vehicle``."""
+        topics = []
+        for t in self.messages:
+            got = _vehicle_of_topic(t)
+            if got is None or got[1] != name:
+                continue
+            if (sysid is not None and got[0].sysid != int(sysid)) or (vehicle is not None and got[0] != vehicle):
+                continue
+            topics.append(t)
+        return list(self.iter_messages(topics))
 
     @property
     def start_ns(self) -> int | None:
@@ -1286,5 +1454,6 @@ def _read_open_log(p: Path, fh) -> Log:
                schemas_by_topic=schemas_by_topic)
 
 
-__all__ = ["LOG_SCHEMA_VERSION", "SCHEMAS", "Log", "LogMessage", "RecordedFrame", "Recorder",
-           "check_log_path", "encode_json", "location_fix", "plan_document_geojson", "read_log"]
+__all__ = ["LOG_SCHEMA_VERSION", "SCHEMAS", "LinkRecorder", "Log", "LogMessage", "RecordedFrame", "Recorder",
+           "VehicleKey", "check_link_label", "check_log_path", "encode_json", "location_fix",
+           "plan_document_geojson", "read_log", "vehicle_frame_id", "vehicle_prefix"]

@@ -4,19 +4,25 @@ re-sending the recorded frames to an endpoint, and re-uploading the recorded mis
 Every function takes the log's path, reads it with :func:`missionplan.recording.read_log`
 (truncated logs are recovered and say so) and raises project errors only
 (LogFormatError for the file, LinkError for an endpoint, InputError for a bad argument).
+
+Vehicles: a sysid names a vehicle only within its link. In a log whose run had the same sysid
+on several links, vehicles are shown as ``<label>:<sysid>`` (``north:12``) and the ``vehicle``
+of every function (``--vehicle``) is a sysid (when only one link has it), ``<label>:<sysid>``
+or the vehicle's name (:func:`select_vehicle`).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import re
 import socket
 import time
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
 from .errors import InputError, LinkError, LogFormatError
-from .recording import Log, RecordedFrame, read_log
+from .recording import Log, RecordedFrame, VehicleKey, read_log
 
 # --------------------------------------------------------------------------- formatting helpers
 
@@ -90,7 +96,7 @@ def _fmt_fields(name: str, fields: dict[str, Any]) -> str:
     return text if len(text) <= 160 else text[:159] + "…"
 
 
-def _plan_lines(plan: dict[str, Any], sysid: int | None = None) -> list[str]:
+def _plan_lines(plan: dict[str, Any], sysid: int | None = None, name: str | None = None) -> list[str]:
     lines = []
     vehicles = plan.get("vehicles") if isinstance(plan.get("vehicles"), list) else []
     idle = plan.get("idle") if isinstance(plan.get("idle"), list) else []
@@ -107,6 +113,8 @@ def _plan_lines(plan: dict[str, Any], sysid: int | None = None) -> list[str]:
     lines.append(head)
     for v in vehicles:
         if not isinstance(v, dict) or (sysid is not None and v.get("sysid") != sysid):
+            continue
+        if name is not None and v.get("name") != name:
             continue
         try:
             lines.append(f"  {v.get('name', '?')} (sysid {v.get('sysid', '?')}): cluster {v.get('cluster', '?')}, "
@@ -163,30 +171,92 @@ def _inputs_text(inputs: dict[str, Any]) -> str:
 
 
 def vehicle_sysids(log: Log) -> list[int]:
-    """The vehicles a log has anything of (traffic, mission, events), by sysid."""
-    return sorted(set(log.sysids()) | {m.sysid for m in log.missions()})
+    """The sysids a log has anything of (traffic, mission, events), on any link."""
+    return sorted({k.sysid for k in log.vehicles()})
 
 
-def check_vehicle(log: Log, sysid: int | None) -> None:
-    """InputError (one line) unless ``sysid`` is None or a vehicle of the log."""
-    if sysid is None:
-        return
-    known = [s for s in vehicle_sysids(log) if s != 0]
-    if int(sysid) not in known:
-        have = ", ".join(map(str, known)) if known else "none"
-        raise InputError(f"{log.path}: no vehicle with sysid {sysid} in this log "
-                         f"(vehicles recorded: {have})")
+def vehicles(log: Log) -> list[VehicleKey]:
+    """The vehicles a log has anything of, as (sysid, link label), in order."""
+    return log.vehicles()
+
+
+def _known(log: Log) -> list[VehicleKey]:
+    return [k for k in log.vehicles() if k.sysid != 0]     # sysid 0: broadcasts, not a vehicle
+
+
+def _have(log: Log, keys: Iterable[VehicleKey] | None = None) -> str:
+    """The vehicles, as an error names them: ``1, 2``, or ``north:1 (a1), south:1 (b1)``."""
+    keys = _known(log) if keys is None else list(keys)
+    if not keys:
+        return "none"
+    if all(k.link is None for k in keys):
+        return ", ".join(str(k.sysid) for k in keys)
+    names = log.vehicle_names()
+    return ", ".join(f"{k} ({names[k]})" if k in names else str(k) for k in keys)
+
+
+def _describe(log: Log, key: VehicleKey) -> str:
+    """``sysid 2``, or ``north:1 (a1)`` for a vehicle of a labelled link."""
+    if key.link is None:
+        return f"sysid {key.sysid}"
+    name = log.vehicle_names().get(key)
+    return f"{key} ({name})" if name else str(key)
+
+
+def select_vehicle(log: Log, vehicle: Any) -> VehicleKey | None:
+    """The vehicle ``vehicle`` names in the log: a sysid (int or digits; one link only may have
+    it), ``<label>:<sysid>`` or a vehicle name; None for None. InputError (one line, exit 2)
+    naming the vehicles recorded when it names none of them or several."""
+    if vehicle is None:
+        return None
+    known = _known(log)
+    if isinstance(vehicle, VehicleKey):
+        if vehicle in known:
+            return vehicle
+        raise InputError(f"{log.path}: no vehicle {vehicle} in this log (vehicles recorded: {_have(log)})")
+    text = str(vehicle).strip()
+    if isinstance(vehicle, int) or re.fullmatch(r"\d+", text):
+        sysid = int(text)
+        hits = [k for k in known if k.sysid == sysid]
+        if len(hits) == 1:
+            return hits[0]
+        if not hits:
+            raise InputError(f"{log.path}: no vehicle with sysid {sysid} in this log "
+                             f"(vehicles recorded: {_have(log)})")
+        raise InputError(f"{log.path}: sysid {sysid} is on several links in this log "
+                         f"({_have(log, hits)}): give LINK:SYSID or the vehicle's name")
+    label, sep, sid = text.rpartition(":")
+    if sep and label and sid.isdigit():
+        key = VehicleKey(int(sid), label)
+        if key in known:
+            return key
+        raise InputError(f"{log.path}: no vehicle {text} in this log (vehicles recorded: {_have(log)})")
+    hits = [k for k, n in log.vehicle_names().items() if n == text and k in known]
+    if len(hits) == 1:
+        return hits[0]
+    if hits:
+        raise InputError(f"{log.path}: vehicle name {text!r} is on several links in this log "
+                         f"({_have(log, hits)}): give LINK:SYSID")
+    raise InputError(f"{log.path}: no vehicle {text!r} in this log (vehicles recorded: {_have(log)}; "
+                     "give a sysid, LINK:SYSID or a vehicle name)")
+
+
+def check_vehicle(log: Log, vehicle: Any) -> VehicleKey | None:
+    """The vehicle ``vehicle`` names (:func:`select_vehicle`); InputError (one line) unless it is
+    None or names exactly one vehicle of the log."""
+    return select_vehicle(log, vehicle)
 
 
 # --------------------------------------------------------------------------- summary
 
 
-def summary(path: str | Path, *, sysid: int | None = None, log: Log | None = None) -> str:
+def summary(path: str | Path, *, sysid: Any = None, vehicle: Any = None, log: Log | None = None) -> str:
     """A timeline of the run: when, what, and per vehicle frames tx/rx, ACKs and upload result.
-    With ``sysid``, only that vehicle's plan line, row and flight result (InputError if the log
-    has no such vehicle)."""
+    With ``vehicle`` (or ``sysid``: see :func:`select_vehicle`), only that vehicle's plan line,
+    row and flight result (InputError if the log has no such vehicle)."""
     log = log or read_log(path)
-    check_vehicle(log, sysid)
+    only = check_vehicle(log, vehicle if vehicle is not None else sysid)
+    names = log.vehicle_names()
     lines = []
     state = "complete" if log.complete else "truncated"
     lines.append(f"log: {log.path} ({state}, {_size(log.file_bytes)}, {log.message_count} messages, "
@@ -206,22 +276,32 @@ def summary(path: str | Path, *, sysid: int | None = None, log: Log | None = Non
         lines.append("inputs: " + _inputs_text(inputs))
     plan = log.plan
     if plan:
-        lines.extend(_plan_lines(plan, sysid))
+        labelled_only = only is not None and only.link is not None
+        lines.extend(_plan_lines(plan, None if only is None else only.sysid,
+                                 names.get(only) if labelled_only else None))
 
-    missions = {m.sysid: m for m in log.missions()}
-    frames = log.frames(sysid=sysid)
-    sysids = vehicle_sysids(log) if sysid is None else [sysid]
-    if sysids:
+    missions = log.vehicle_missions()
+    frames = log.frames(vehicle=only)
+    keys = log.vehicles() if only is None else [only]
+    labelled = any(k.link is not None for k in keys)
+    head = "link:sysid" if labelled else "sysid"
+    width = max([len(head)] + [len(str(k)) for k in keys])
+    align = "<" if labelled else ">"
+    if keys:
         lines.append("")
-        lines.append(f"{'sysid':>5}  {'vehicle':<12} {'items':>5} {'tx':>5} {'rx':>5}  {'first':>8} "
+        lines.append(f"{head:{align}{width}}  {'vehicle':<12} {'items':>5} {'tx':>5} {'rx':>5}  {'first':>8} "
                      f"{'last':>8}  {'acks':<24} upload")
     t0 = start or 0
-    for sysid in sysids:
-        mine = [f for f in frames if f.sysid == sysid]
+    by_vehicle: dict[VehicleKey, list[RecordedFrame]] = {}
+    for f in frames:
+        by_vehicle.setdefault(f.vehicle, []).append(f)
+    for key in keys:
+        sysid = key.sysid
+        mine = by_vehicle.get(key, [])
         tx = sum(1 for f in mine if f.direction == "tx")
         rx = len(mine) - tx
         acks = [f for f in mine if f.direction == "rx" and f.msg_name == "MISSION_ACK"]
-        ack_events = log.vehicle_events("mission_ack", sysid)
+        ack_events = log.vehicle_events("mission_ack", vehicle=key)
         if acks:
             ack_text = f"{len(acks)}, last {_result_name(acks[-1].fields.get('type'))}"
         elif ack_events:
@@ -230,32 +310,33 @@ def summary(path: str | Path, *, sysid: int | None = None, log: Log | None = Non
             ack_text = f"{len(ack_events)}, last {_result_name(val)}"
         else:
             ack_text = "-"
-        results = log.vehicle_events("upload_result", sysid)
+        results = log.vehicle_events("upload_result", vehicle=key)
         result = results[-1].data if results else None
-        mission = missions.get(sysid)
+        mission = missions.get(key)
         name = (result or {}).get("vehicle") or (mission.vehicle if mission else "")
         if sysid == 0 and not name:
             name = "(broadcast)"      # e.g. the ground station's own HEARTBEAT
         first = f"{(mine[0].log_time_ns - t0) / 1e9:7.3f}s" if mine else "-"
         last = f"{(mine[-1].log_time_ns - t0) / 1e9:7.3f}s" if mine else "-"
         items = str(len(mission.items)) if mission else "-"
-        lines.append(f"{sysid:>5}  {str(name)[:12]:<12} {items:>5} {tx:>5} {rx:>5}  {first:>8} {last:>8}  "
-                     f"{ack_text:<24} {_upload_text(result)}")
-    if not sysids:
+        lines.append(f"{str(key):{align}{width}}  {str(name)[:12]:<12} {items:>5} {tx:>5} {rx:>5}  {first:>8} "
+                     f"{last:>8}  {ack_text:<24} {_upload_text(result)}")
+    if not keys:
         lines.append("no vehicle traffic recorded")
-    flown = [(sysid, log.vehicle_events("flight_result", sysid)) for sysid in sysids]
-    flown = [(sysid, ev[-1].data) for sysid, ev in flown if ev]
+    flown = [(key, log.vehicle_events("flight_result", vehicle=key)) for key in keys]
+    flown = [(key, ev[-1].data) for key, ev in flown if ev]
     if flown:
         lines.append("")
         lines.append("flight:")
-        for sysid, r in flown:
-            fixes = len(log.messages.get(f"/vehicle/{sysid}/position", ()))
+        for key, r in flown:
+            fixes = len(log.messages.get(key.prefix() + "/position", ()))
+            who = f"sysid {key.sysid}" if key.link is None else str(key)
             if r.get("ok"):
-                lines.append(f"  sysid {sysid} {r.get('vehicle', '')}: holding pose after {r['elapsed_s']:.1f} s, "
+                lines.append(f"  {who} {r.get('vehicle', '')}: holding pose after {r['elapsed_s']:.1f} s, "
                              f"position error {r['position_error_m']:.2f} m, heading error "
                              f"{r['heading_error_deg']:+.2f} deg ({fixes} position fixes)")
             else:
-                lines.append(f"  sysid {sysid} {r.get('vehicle', '')}: FAILED ({r.get('state')}): {r.get('error')} "
+                lines.append(f"  {who} {r.get('vehicle', '')}: FAILED ({r.get('state')}): {r.get('error')} "
                              f"({fixes} position fixes)")
     return "\n".join(lines)
 
@@ -263,33 +344,45 @@ def summary(path: str | Path, *, sysid: int | None = None, log: Log | None = Non
 # --------------------------------------------------------------------------- messages
 
 
-def messages(path: str | Path, sysid: int | None = None, *, log: Log | None = None) -> Iterator[str]:
-    """One line per recorded frame: time since start, direction, sysid, message, key fields."""
+def messages(path: str | Path, sysid: Any = None, *, vehicle: Any = None,
+             log: Log | None = None) -> Iterator[str]:
+    """One line per recorded frame: time since start, direction, vehicle (``sysid N``, or
+    ``<label>:<sysid>`` on a labelled link), message, key fields."""
     log = log or read_log(path)
-    check_vehicle(log, sysid)
-    frames = log.frames(sysid=sysid)
+    only = check_vehicle(log, vehicle if vehicle is not None else sysid)
+    frames = log.frames(vehicle=only)
     t0 = log.start_ns or (frames[0].log_time_ns if frames else 0)
+    width = max([9] + [len(str(f.vehicle)) for f in frames if f.link is not None])
     for f in frames:
         arrow = "->" if f.direction == "tx" else "<-"
-        yield (f"{(f.log_time_ns - t0) / 1e9:9.3f}s  {f.direction} {arrow} sysid {f.sysid:<3} "
+        who = f"sysid {f.sysid:<3}" if f.link is None else f"{str(f.vehicle):<{width}}"
+        yield (f"{(f.log_time_ns - t0) / 1e9:9.3f}s  {f.direction} {arrow} {who} "
                f"{f.msg_name:<22} {_fmt_fields(f.msg_name, f.fields)}")
 
 
 # --------------------------------------------------------------------------- export
 
 
-def export(path: str | Path, out_dir: str | Path, *, sysid: int | None = None,
+def export(path: str | Path, out_dir: str | Path, *, sysid: Any = None, vehicle: Any = None,
            log: Log | None = None) -> list[Path]:
-    """Write the recorded missions (.waypoints and .plan per vehicle) and plan.json to out_dir.
-    With ``sysid``, only that vehicle's mission files: plan.json is the whole fleet's plan (an
-    upload of it would reach every vehicle), so it is not written then."""
+    """Write the recorded missions (.waypoints and .plan per vehicle, named by the vehicle) and
+    plan.json to out_dir. With ``vehicle`` (or ``sysid``), only that vehicle's mission files:
+    plan.json is the whole fleet's plan (an upload of it would reach every vehicle), so it is
+    not written then."""
     log = log or read_log(path)
-    check_vehicle(log, sysid)
-    missions = log.missions()
-    if sysid is not None:
-        missions = [m for m in missions if m.sysid == sysid]
+    only = check_vehicle(log, vehicle if vehicle is not None else sysid)
+    by_key = log.vehicle_missions()
+    missions = list(by_key.values())
+    if only is not None:
+        missions = [by_key[only]] if only in by_key else []
         if not missions:
-            raise InputError(f"{log.path}: no mission recorded for sysid {sysid} (nothing to export)")
+            raise InputError(f"{log.path}: no mission recorded for {_describe(log, only)} (nothing to export)")
+    names = [m.vehicle for m in missions]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise LogFormatError(f"{log.path}: two recorded missions have the vehicle name {twice[0]!r} "
+                             "(their files would overwrite each other): export them one at a time "
+                             "with --vehicle LINK:SYSID")
     if not missions:
         raise LogFormatError(f"{log.path}: no missions recorded (nothing to export)")
     out = Path(out_dir)
@@ -303,7 +396,7 @@ def export(path: str | Path, out_dir: str | Path, *, sysid: int | None = None,
 
     written = [Path(p) for p in (write_exports(missions, out) or [])]
     plan = log.plan
-    if plan is not None and sysid is None:
+    if plan is not None and only is None:
         target = out / "plan.json"
         try:
             write_atomic(target, dumps(plan))
@@ -367,16 +460,16 @@ class _Endpoint:
         self.sock.close()
 
 
-def _select(log: Log, sysid: int | None, direction: str | None) -> list[RecordedFrame]:
+def _select(log: Log, vehicle: VehicleKey | None, direction: str | None) -> list[RecordedFrame]:
     if direction in (None, "both", "all"):
-        return log.frames(sysid=sysid)
+        return log.frames(vehicle=vehicle)
     if direction not in ("tx", "rx"):
         raise InputError(f"direction {direction!r}: use 'rx' (vehicle to ground), 'tx' or 'both'")
-    return log.frames(sysid=sysid, direction=direction)
+    return log.frames(vehicle=vehicle, direction=direction)
 
 
-def send_to(path: str | Path, connection: str, *, speed: float = 1.0, sysid: int | None = None,
-            direction: str | None = "rx", log: Log | None = None,
+def send_to(path: str | Path, connection: str, *, speed: float = 1.0, sysid: Any = None,
+            direction: str | None = "rx", log: Log | None = None, vehicle: Any = None,
             peer_timeout_s: float = 10.0, sleep=time.sleep, clock=time.perf_counter) -> int:
     """Re-send recorded frames (raw bytes, exactly as recorded) to an endpoint, spaced as recorded
     divided by ``speed`` (``math.inf`` sends back to back). ``direction`` 'rx' (the default) sends
@@ -389,8 +482,8 @@ def send_to(path: str | Path, connection: str, *, speed: float = 1.0, sysid: int
     if not speed > 0 or math.isnan(speed):
         raise InputError(f"speed {speed!r}: must be > 0")
     log = log or read_log(path)
-    check_vehicle(log, sysid)
-    frames = _select(log, sysid, direction)
+    only = check_vehicle(log, vehicle if vehicle is not None else sysid)
+    frames = _select(log, only, direction)
     if not frames:
         return 0
     endpoint = _Endpoint(connection, peer_timeout_s=peer_timeout_s)
@@ -414,38 +507,76 @@ def send_to(path: str | Path, connection: str, *, speed: float = 1.0, sysid: int
 # --------------------------------------------------------------------------- reupload
 
 
-def recorded_missions(log: Log, sysids: Iterable[int] | None = None) -> list:
-    """The log's missions (of ``sysids`` only, when given) for a re-upload; InputError for a
-    sysid without one, LogFormatError when there are none."""
-    missions = log.missions()
-    if sysids is not None:
-        wanted = set(int(s) for s in sysids)
-        unknown = wanted - {m.sysid for m in missions}
-        if unknown:
-            raise InputError(f"{log.path}: no mission recorded for sysid {min(unknown)}")
-        missions = [m for m in missions if m.sysid in wanted]
-    if not missions:
+def recorded_vehicle_missions(log: Log, vehicles: Iterable[Any] | None = None) -> dict:
+    """The log's missions by vehicle (of ``vehicles`` only, when given: sysids, ``LABEL:SYSID``
+    or names, see :func:`select_vehicle`) for a re-upload; InputError for a vehicle without
+    one, LogFormatError when there are none."""
+    by_key = log.vehicle_missions()
+    if vehicles is not None:
+        wanted = []
+        for v in vehicles:
+            if isinstance(v, int) and not any(k.sysid == v for k in _known(log)):
+                raise InputError(f"{log.path}: no mission recorded for sysid {v}")
+            key = select_vehicle(log, v)
+            if key not in by_key:
+                raise InputError(f"{log.path}: no mission recorded for {_describe(log, key)}")
+            wanted.append(key)
+        by_key = {k: by_key[k] for k in by_key if k in wanted}
+    if not by_key:
         raise LogFormatError(f"{log.path}: no missions recorded (nothing to upload)")
-    return missions
+    return by_key
 
 
-def reupload(path: str | Path, connections: Any, *, log: Log | None = None, sysids: Iterable[int] | None = None,
+def recorded_missions(log: Log, sysids: Iterable[Any] | None = None) -> list:
+    """The missions of :func:`recorded_vehicle_missions`, as a list."""
+    return list(recorded_vehicle_missions(log, sysids).values())
+
+
+def reupload_missions(log: Log, connections: Any, vehicles: Iterable[Any] | None = None) -> list:
+    """The missions a re-upload over ``connections`` sends (:func:`recorded_vehicle_missions`);
+    InputError, too, when missions of one sysid from several links would go over one link (one
+    connection string, or connections by sysid)."""
+    by_key = recorded_vehicle_missions(log, vehicles)
+    if not isinstance(connections, str) and not all(isinstance(k, int) for k in connections):
+        return list(by_key.values())        # by vehicle name: each one's own link
+    seen: dict[int, VehicleKey] = {}
+    for key in by_key:
+        other = seen.setdefault(key.sysid, key)
+        if other != key:
+            where = connections if isinstance(connections, str) else "connections by sysid"
+            raise InputError(f"{log.path}: {_describe(log, other)} and {_describe(log, key)} both have "
+                             f"sysid {key.sysid}, and {where} is one link per sysid: re-upload one of "
+                             "them (--vehicle LINK:SYSID), or connect by vehicle name")
+    return list(by_key.values())
+
+
+def reupload(path: str | Path, connections: Any, *, log: Log | None = None, sysids: Iterable[Any] | None = None,
              **kw: Any):
     """Upload the recorded missions again through :func:`missionplan.upload.upload_fleet`.
 
     ``connections`` and ``**kw`` are passed on unchanged (a recorder as ``sink=`` records the
-    new upload). ``sysids`` picks some of the recorded vehicles."""
+    new upload). ``sysids`` picks some of the recorded vehicles (sysids, ``LABEL:SYSID`` or
+    names). Vehicles of one sysid from several links need ``connections`` by vehicle name
+    (InputError otherwise); the new log labels their links again."""
     log = log or read_log(path)
-    missions = recorded_missions(log, sysids)
+    missions = reupload_missions(log, connections, sysids)
+    from .operations import link_labels
     from .upload import upload_fleet
 
+    labels = link_labels(missions, connections)
     sink = kw.get("sink")
     record_mission = getattr(sink, "record_mission", None)
     if callable(record_mission):          # a Recorder: the new log holds the missions too
         for m in missions:
-            record_mission(m)
+            if m.vehicle in labels:
+                record_mission(m, link=labels[m.vehicle])
+            else:
+                record_mission(m)
+    if labels:
+        kw["labels"] = labels
     return upload_fleet(missions, connections, **kw)
 
 
-__all__ = ["check_vehicle", "export", "messages", "recorded_missions", "reupload", "send_to", "summary",
-           "vehicle_sysids"]
+__all__ = ["check_vehicle", "export", "messages", "recorded_missions", "recorded_vehicle_missions", "reupload",
+           "reupload_missions",
+           "select_vehicle", "send_to", "summary", "vehicle_sysids", "vehicles"]

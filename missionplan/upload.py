@@ -146,7 +146,7 @@ class UploadJob:
                  settings: TransferSettings | None = None, verify: bool = True,
                  heartbeat_timeout_s: float = 10.0, sink: EventSink | None = None,
                  progress: Progress | None = None, connection: str = "",
-                 why_silent: Callable[[int], str | None] | None = None):
+                 why_silent: Callable[[int], str | None] | None = None, progress_key: Any = None):
         self.mission = mission
         self.now = now
         self._send_fn = send
@@ -156,6 +156,7 @@ class UploadJob:
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self.sink = sink or NullSink()
         self.progress = progress
+        self.progress_key = mission.sysid if progress_key is None else progress_key
         self.connection = connection
         self.why_silent = why_silent
         self.phase = "heartbeat"
@@ -188,7 +189,7 @@ class UploadJob:
         if self.progress is not None and text != self._last_progress:
             self._last_progress = text
             try:
-                self.progress(self.sysid, text)
+                self.progress(self.progress_key, text)
             except Exception:  # noqa: BLE001 - a progress display must not break the upload
                 pass
 
@@ -351,14 +352,16 @@ class UploadJob:
 
 def job_on_link(mission: Mission, link: Link, *, settings: TransferSettings | None = None,
                 verify: bool = True, heartbeat_timeout_s: float = 10.0, sink: EventSink | None = None,
-                progress: Progress | None = None) -> UploadJob:
-    """An ``UploadJob`` wired to a real link and the monotonic clock."""
+                progress: Progress | None = None, progress_key: Any = None) -> UploadJob:
+    """An ``UploadJob`` wired to a real link and the monotonic clock. Its events go to the
+    link's sink (under the link's label, where it has one)."""
     sysid = mission.sysid
     return UploadJob(mission, now=time.monotonic, send=lambda n, f: link.send(sysid, n, **f),
                      own_sysid=link.source_system, settings=settings, verify=verify,
                      heartbeat_timeout_s=heartbeat_timeout_s,
                      sink=sink if sink is not None else link.sink, progress=progress,
-                     connection=link.connection, why_silent=link.silence_reason)
+                     connection=link.connection, why_silent=link.silence_reason,
+                     progress_key=progress_key)
 
 
 def _unfinished(j: UploadJob) -> UploadResult:
@@ -384,18 +387,24 @@ def upload_fleet(missions: Sequence[Mission], connections: str | Mapping[int, st
                  signing_key: bytes | None = None, sink: EventSink | None = None,
                  heartbeat_timeout_s: float = 10.0, verify: bool = True,
                  progress: Progress | None = None,
-                 settings: TransferSettings | None = None) -> list[UploadResult]:
+                 settings: TransferSettings | None = None,
+                 labels: Mapping[str, str] | None = None) -> list[UploadResult]:
     """Upload every mission at once; one ``UploadResult`` per mission, in the same order.
 
     ``connections`` is one connection string for all vehicles (routed by sysid) or a
     mapping vehicle name (or sysid) -> connection string (vehicles with equal strings share one
-    link; a sysid is unique within its link).
+    link; a sysid is unique within its link). ``labels`` (vehicle name -> link label, see
+    ``operations.link_labels``) labels the links, for runs whose sysids repeat.
     ``progress(sysid, text)`` is called from the calling thread, as things happen.
     Never raises for a vehicle's failure: it is in that vehicle's result.
     """
     from .link import LinkPool
 
     with LinkPool(signing_key=signing_key, sink=sink) as pool:
+        for m in missions if labels else ():
+            conn = connection_for(connections, m.vehicle, m.sysid)
+            if conn is not None and m.vehicle in labels:
+                pool.label(conn, labels[m.vehicle])
         return upload_with_pool(pool, missions, connections, heartbeat_timeout_s=heartbeat_timeout_s,
                                 verify=verify, progress=progress, settings=settings)
 
@@ -412,9 +421,12 @@ def connection_for(connections: str | Mapping[Any, str], vehicle: str, sysid: in
 def upload_with_pool(pool: Any, missions: Sequence[Mission], connections: str | Mapping[Any, str], *,
                      heartbeat_timeout_s: float = 10.0, verify: bool = True,
                      progress: Progress | None = None,
-                     settings: TransferSettings | None = None) -> list[UploadResult]:
+                     settings: TransferSettings | None = None,
+                     progress_by_name: bool = False) -> list[UploadResult]:
     """``upload_fleet`` over the links of a ``link.LinkPool`` (kept open for what follows).
-    ``connections`` maps vehicle names (or sysids) to connection strings."""
+    ``connections`` maps vehicle names (or sysids) to connection strings. ``progress`` hears
+    ``(sysid, text)``, or ``(vehicle name, text)`` with ``progress_by_name`` (a sysid names a
+    vehicle only within its link)."""
     settings = settings or TransferSettings()
     results: dict[str, UploadResult] = {}
     groups: dict[int, tuple[Link, dict[int, UploadJob]]] = {}
@@ -436,7 +448,8 @@ def upload_with_pool(pool: Any, missions: Sequence[Mission], connections: str | 
             raise TransferError(f"two missions for sysid {m.sysid} on {conn} ({on_link[m.sysid].mission.vehicle}"
                                 f" and {m.vehicle}): one mission per vehicle, sysids unique per link")
         job = job_on_link(m, link, settings=settings, verify=verify,
-                          heartbeat_timeout_s=heartbeat_timeout_s, progress=progress)
+                          heartbeat_timeout_s=heartbeat_timeout_s, progress=progress,
+                          progress_key=m.vehicle if progress_by_name else None)
         on_link[m.sysid] = job
         jobs.append(job)
     run_groups = [(link, list(by_sysid.values())) for link, by_sysid in groups.values()]

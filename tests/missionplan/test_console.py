@@ -66,3 +66,25 @@ def test_stage_progress_rewrites_one_line_and_only_on_a_terminal():
     stages = [s for s in out.split("\r\x1b[2K") if s]
     assert [s.split(" ... ")[0].strip().split()[0] for s in stages] == ["clustering", "matching", "assigning"]
     assert "clustering 1,000 targets" in out and out.endswith("\r\x1b[2K")
+
+
+def test_vehicles_of_one_sysid_on_two_links_have_a_line_each():
+    from missionplan.types import Mission
+
+    buf, clock = io.StringIO(), Clock()
+    ms = [Mission("a1", 1, "px4", (), 0.0, 0.0), Mission("b1", 1, "px4", (), 0.0, 0.0),
+          Mission("a2", 2, "px4", (), 0.0, 0.0)]
+    vp = VehicleProgress.for_vehicles(ms, {"a1": "north", "b1": "south", "a2": "north"}, stream=buf, tty=True,
+                                      clock=clock, refresh_s=0.0)
+    vp("b1", "arming")
+    vp("a1", "flying: item 2, 5.0 m from the pose")
+    vp.finish()
+    last = buf.getvalue().rsplit("\x1b[3F", 1)[1].splitlines()
+    assert [line.replace("\x1b[2K", "").split()[:2] for line in last] == [["a1", "north:1"], ["b1", "south:1"],
+                                                                          ["a2", "north:2"]]
+    assert "arming" in last[1] and "flying" in last[0] and "waiting" in last[2]
+    plain = io.StringIO()
+    vp = VehicleProgress.for_vehicles(ms[:2], stream=plain, tty=False)      # no labels: sysid
+    vp("a1", "arming")
+    vp("b1", "arming")
+    assert plain.getvalue().splitlines() == ["  a1 sysid 1: arming", "  b1 sysid 1: arming"]

@@ -345,3 +345,44 @@ def test_udpin_forged_sysid_cannot_take_the_route_away_from_the_vehicle():
     finally:
         vehicle.close()
         forger.close()
+
+
+def test_a_labelled_link_reports_to_its_labels_sink():
+    from missionplan.link import LabelledSink, LinkPool, sink_for_link
+    from missionplan.types import NullSink
+
+    class Plain:
+        def __init__(self):
+            self.frames, self.events = [], []
+
+        def frame(self, *a):
+            self.frames.append(a)
+
+        def event(self, topic, payload, time_ns=None):
+            self.events.append((topic, payload))
+
+    class Labelling(Plain):
+        def for_link(self, label):
+            return ("for", label)
+
+    null = NullSink()
+    assert sink_for_link(null, "north") is null
+    plain = Plain()
+    assert sink_for_link(plain, None) is plain
+    assert sink_for_link(Labelling(), "north") == ("for", "north")
+    wrapped = sink_for_link(plain, "north")
+    assert isinstance(wrapped, LabelledSink)
+    wrapped.event("link_rejected", {"reason": "x"})
+    wrapped.frame("rx", 1, b"", "HEARTBEAT", {}, 0)
+    assert plain.events == [("link_rejected", {"reason": "x", "link": "north"})] and len(plain.frames) == 1
+    with LinkPool(sink=plain) as pool:
+        pool.label("udpin:127.0.0.1:0", "south")
+        a = pool.get("udpin:127.0.0.1:0")
+        b = pool.get("udpout:127.0.0.1:9")
+        assert a.label == "south" and isinstance(a.sink, LabelledSink) and a.sink.label == "south"
+        assert b.label is None and b.sink is plain
+        other = Plain()
+        pool.set_sink(other)
+        assert a.sink.sink is other and b.sink is other
+        pool.label("udpout:127.0.0.1:9", "east")          # a link already open takes its label
+        assert b.label == "east" and b.sink.label == "east"

@@ -208,7 +208,7 @@ def _vehicle_row(v: Any) -> tuple[str, int, str | None]:
     """(name, sysid, fleet link name) of a VehiclePose, a Mission or a (name, sysid) pair."""
     if isinstance(v, tuple):
         return str(v[0]), int(v[1]), (v[2] if len(v) > 2 else None)
-    name = getattr(v, "name", None) or getattr(v, "vehicle")
+    name = getattr(v, "name", None) or v.vehicle
     return str(name), int(v.sysid), getattr(v, "link", None)
 
 

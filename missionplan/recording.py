@@ -1,9 +1,10 @@
 """MCAP recording of a run, and reading it back (the only module that imports ``mcap``).
 
 Why it is over 600 lines, kept whole: it is the one module that knows the log format, writer
-and reader together (about 120 lines of channel schemas, 120 of JSON and map-layer helpers and
-log-path checks, 450 of Recorder, 430 of reading and recovery); split, the schemas, topic names
-and the crash-safety rules the reader relies on would live in two places.
+and reader together (about 140 lines of channel schemas and topic names, 120 of JSON and
+map-layer helpers and log-path checks, 500 of Recorder, 500 of reading and recovery); split, the
+schemas, topic names (labelled links included) and the crash-safety rules the reader relies on
+would live in two places.
 
 A :class:`Recorder` is an :class:`~missionplan.types.EventSink`: the link hands it every
 MAVLink frame, the uploader every MISSION_ACK and result, the pipeline the inputs, the plan,
@@ -921,7 +922,7 @@ class LinkRecorder:
     """The sink of one labelled link (``Recorder.for_link``): its frames and events, and the
     positions of its vehicles, go to the recorder under the link's label. An EventSink."""
 
-    __slots__ = ("recorder", "link")
+    __slots__ = ("link", "recorder")
 
     def __init__(self, recorder: Recorder, link: str):
         self.recorder = recorder

@@ -319,7 +319,7 @@ def summary(path: str | Path, *, sysid: Any = None, vehicle: Any = None, log: Lo
         first = f"{(mine[0].log_time_ns - t0) / 1e9:7.3f}s" if mine else "-"
         last = f"{(mine[-1].log_time_ns - t0) / 1e9:7.3f}s" if mine else "-"
         items = str(len(mission.items)) if mission else "-"
-        lines.append(f"{str(key):{align}{width}}  {str(name)[:12]:<12} {items:>5} {tx:>5} {rx:>5}  {first:>8} "
+        lines.append(f"{key!s:{align}{width}}  {str(name)[:12]:<12} {items:>5} {tx:>5} {rx:>5}  {first:>8} "
                      f"{last:>8}  {ack_text:<24} {_upload_text(result)}")
     if not keys:
         lines.append("no vehicle traffic recorded")
@@ -355,7 +355,7 @@ def messages(path: str | Path, sysid: Any = None, *, vehicle: Any = None,
     width = max([9] + [len(str(f.vehicle)) for f in frames if f.link is not None])
     for f in frames:
         arrow = "->" if f.direction == "tx" else "<-"
-        who = f"sysid {f.sysid:<3}" if f.link is None else f"{str(f.vehicle):<{width}}"
+        who = f"sysid {f.sysid:<3}" if f.link is None else f"{f.vehicle!s:<{width}}"
         yield (f"{(f.log_time_ns - t0) / 1e9:9.3f}s  {f.direction} {arrow} {who} "
                f"{f.msg_name:<22} {_fmt_fields(f.msg_name, f.fields)}")
 

@@ -17,7 +17,6 @@ from missionplan.errors import InputError, RecordingError
 from missionplan.recording import LOG_SCHEMA_VERSION, Recorder, VehicleKey, read_log
 from missionplan.types import Deployment, GeoOrigin, Mission, VehiclePose
 from sitl.fleet import MockFleet
-from sitl.mock_vehicle import MockVehicle
 
 
 def _pose(name, sysid, link=None, lat=33.66):
@@ -152,7 +151,7 @@ def two_link_log(tmp_path_factory):
 
 
 def test_both_vehicles_of_one_sysid_are_recorded_apart(two_link_log):
-    path, dep, rep, _, held, _ = two_link_log
+    path, _, rep, _, held, _ = two_link_log
     log = read_log(path)
     keys = [VehicleKey(s, link) for link in ("north", "south") for s in (1, 2)]
     # sysid 0: the ground station's own broadcast HEARTBEATs, on each link

@@ -51,8 +51,9 @@ from .errors import InputError
 
 OBJECTIVES = ("auto", "detections", "emd")
 #: 'auto' plans for detections up to this many vehicles and with the paper's earth-mover
-#: objective above (the detections search screens every vehicle every round: at 1,000 drones
-#: over 10^6 targets that is hours, where the earth-mover plan takes about 20 s)
+#: objective above (the detections search screens every vehicle every round, one after
+#: another: at 1,000 drones over 10^6 targets 12 minutes on 2 cores for 1.66x the expected
+#: detections, where the earth-mover plan takes about 30 s; bench/bench_swarm.py --objective)
 AUTO_DETECTIONS_MAX_VEHICLES = 200
 
 

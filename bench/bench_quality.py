@@ -6,15 +6,17 @@ Two tables (medians over planner seeds; ratios against baselines measured in the
    plan, two high-resolution costs on the same scale as the paper's cost, each from a draw
    independent of the planner's seed: ``L m_j`` QoS samples of mass ``1/L`` against the
    ``m_j`` targets, with ``L = 6`` (the issue's reference, ``default_rng([REFERENCE_SEED, i,
-   j])``) and ``L = FINE_L = 48`` (``default_rng([REFERENCE_SEED + 2, i, j])``). Both are
+   j])``) and ``L = FINE_L = 128``, 24 above 400 targets (``default_rng([REFERENCE_SEED + 2,
+   i, j])``). Both are
    solved in transport form (targets of mass 1 against samples of mass ``1/L``, POT's network
    simplex), which has the same optimum as the assignment of the samples to the targets
    repeated ``L`` times (checked on a small case at every run, ``check_transport_form``).
    Each reference is the best pose found for its cost. ``L = 6``: ``global`` run on the
    problem, exact refinement from 24 evenly spaced headings (8 above 400 targets) and from
-   the best planned pose. ``L = 48``: secant refinement over the heading
-   (``Transport.refine``) from the distinct ``L = 6`` optima within 3 % of the best and from
-   the planned heading that is best at ``L = 48``. Planned and floor poses count too: the
+   the best planned pose. The fine one: secant refinement over the heading
+   (``Transport.refine``) from the distinct ``L = 6`` optima within 3 % of the best (at most
+   four; above 400 targets only the best) and from the planned heading that is best at the
+   high resolution. Planned and floor poses count too: the
    reference is the least cost found. The plan's score is the sum over its assigned pairs of
    the high-resolution cost at its poses over the sum of the references. Compared: today's
    pair samples (each of the ``m_j`` samples the centroid of ``L`` QoS draws, ``L =
@@ -37,6 +39,7 @@ one core) and the 10k scale scenario of ``bench_plan`` (K = 20, 10 vehicles, all
 
     python3 bench/bench_quality.py [--quick] [--seeds N] [--only poses|detections]
                                    [--scenarios demo,10k] [--no-floors] [--fine-l L]
+                                   [--fine-l-large L]
 """
 
 from __future__ import annotations
@@ -67,12 +70,14 @@ from missionplan.targets import read_targets  # noqa: E402
 
 REFERENCE_SEED = 0x5EED_0F_DE
 REFERENCE_L = 6
-FINE_L = 48                       # the high-resolution reference (mass 1/FINE_L per sample)
+FINE_L = 128                      # the high-resolution reference (mass 1/FINE_L per sample) ...
+FINE_L_LARGE = 24                 # ... above 400 targets (a solve of 48 m_j x m_j takes seconds there)
 REFERENCE_STARTS = 24
 REFERENCE_STARTS_LARGE = 8        # clusters above 400 targets (each start costs seconds)
 CANDIDATES_WITHIN = 0.03          # fine starts: the L=6 optima this close to the L=6 best ...
 CANDIDATES_GAP_RAD = math.radians(5.0)   # ... this far apart ...
 CANDIDATES_MAX = 4                # ... at most this many, with the best planned heading
+CANDIDATES_MAX_LARGE = 1          # ... above 400 targets
 SECANT_TOL_RAD = 1e-5
 SECANT_MAX_SOLVES = 16
 SECANT_PROBE_RAD = math.radians(0.25)
@@ -218,12 +223,15 @@ class Reference:
     the least cost found, planned and floor poses included.
     """
 
-    def __init__(self, fine_l: int = FINE_L):
-        self.fine_l = fine_l
+    def __init__(self, fine_l: int = FINE_L, fine_l_large: int = FINE_L_LARGE):
+        self.fine_l, self.fine_l_large = fine_l, fine_l_large
         self.cache: dict = {}
 
     def key(self, i, members):
         return (i, members.tobytes())
+
+    def fine_size(self, m: int) -> int:
+        return (self.fine_l if m <= 400 else self.fine_l_large) * m
 
     def samples(self, result, i, j):
         members = result.clusters.members(j)
@@ -234,7 +242,7 @@ class Reference:
             w = None if np.all(result.local.weight == 1.0) else result.local.weight[members]
             sensor = result.fleet.vehicles[i].sensor
             s = sensor.sample(REFERENCE_L * len(t), np.random.default_rng([REFERENCE_SEED, i, j]))
-            fine = sensor.sample(self.fine_l * len(t), np.random.default_rng([REFERENCE_SEED + 2, i, j]))
+            fine = sensor.sample(self.fine_size(len(t)), np.random.default_rng([REFERENCE_SEED + 2, i, j]))
             hit = self.cache[k] = {"s": s, "t": t, "w": w, "i": i, "j": j, "sensor": sensor,
                                    "search": None, "optima": [], "poses": [],
                                    "fine": Transport(fine, t, w), "fine_search": None, "fine_poses": []}
@@ -275,7 +283,8 @@ class Reference:
         top = entry["optima"][0][0]
         out: list[float] = []
         for c, th in entry["optima"]:
-            if c > (1.0 + CANDIDATES_WITHIN) * top or len(out) >= CANDIDATES_MAX:
+            if c > (1.0 + CANDIDATES_WITHIN) * top or len(out) >= (
+                    CANDIDATES_MAX if len(entry["t"]) <= 400 else CANDIDATES_MAX_LARGE):
                 break
             if all(abs(_wrap(th - o)) >= CANDIDATES_GAP_RAD for o in out):
                 out.append(th)
@@ -311,7 +320,7 @@ class Reference:
             c6 = self.cost(entry, th, d)
             entry["poses"].append((th, c6))
             self.fine_search(entry)
-            other = Transport(sensor.sample(self.fine_l * len(t),
+            other = Transport(sensor.sample(self.fine_size(len(t)),
                                             np.random.default_rng([REFERENCE_SEED + 3, i, j])), t, w)
             th, _ = min((other.refine(x) for x in starts + [entry["fine_search"][0]]), key=lambda r: r[1])
             cf = entry["fine"].cost(th, other.translation(th))
@@ -335,13 +344,13 @@ def _spreads(pairs_by_run):
 
 
 def pose_table(quick: bool, seeds: list[int], floor_scenarios: tuple[str, ...], only=SCENARIOS,
-               fine_l: int = FINE_L) -> None:
+               fine_l: int = FINE_L, fine_l_large: int = FINE_L_LARGE) -> None:
     _log(f"transport form = assignment form on a small case (relative difference {check_transport_form():.1e})")
     rows = []
     for name, targets_fn, fleet_fn, k, workers in scenarios(quick, only):
         targets, fleet = targets_fn(), fleet_fn()
         plan(targets, fleet, seed=0, clusters=k, objective="emd", workers=workers)   # warm up
-        ref = Reference(fine_l)
+        ref = Reference(fine_l, fine_l_large)
         modes = (("single draw (L=1)", 1), (f"stratified (L={matching.SAMPLE_STRATA})",
                                              matching.SAMPLE_STRATA))
         runs = {mode: [] for mode, _ in modes}
@@ -401,10 +410,11 @@ def pose_table(quick: bool, seeds: list[int], floor_scenarios: tuple[str, ...], 
                          f"{statistics.median(floors6):.4f}", f"{max(floors6):.4f}",
                          f"{statistics.median(floors_fine):.4f}", f"{max(floors_fine):.4f}",
                          "-", "-", "-", "-"])
-    print_table(f"Pose quality under the QoS density (high-resolution costs: {REFERENCE_L} and {fine_l} "
-                f"m_j samples of mass 1/L; objective emd; planner seeds {seeds[0]}..{seeds[-1]})",
+    print_table(f"Pose quality under the QoS density (high-resolution costs: L m_j samples of mass 1/L, "
+                f"L = {REFERENCE_L} and L = {fine_l} ({fine_l_large} above 400 targets); objective emd; "
+                f"planner seeds {seeds[0]}..{seeds[-1]})",
                 ["scenario", "pair samples", f"plan / ref L={REFERENCE_L}, median", "worst seed",
-                 f"plan / ref L={fine_l}, median", "worst seed", "plan s",
+                 f"plan / ref L={fine_l}|{fine_l_large}, median", "worst seed", "plan s",
                  "position spread m, median / max", "heading spread deg, median / max",
                  "time ratio"], rows)
 
@@ -471,6 +481,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-floors", action="store_true", help="skip the noise-floor rows")
     ap.add_argument("--fine-l", type=int, default=FINE_L,
                     help=f"samples per target of the high-resolution reference (default {FINE_L})")
+    ap.add_argument("--fine-l-large", type=int, default=FINE_L_LARGE,
+                    help=f"... above 400 targets (default {FINE_L_LARGE})")
     args = ap.parse_args(argv)
     n_pose = args.seeds or (3 if args.quick else 10)
     n_det = args.seeds or (3 if args.quick else 5)
@@ -478,7 +490,7 @@ def main(argv=None) -> int:
         detections_table(args.quick, list(range(n_det)), args.scenarios)
     if args.only in (None, "poses"):
         pose_table(args.quick, list(range(n_pose)), () if args.no_floors else ("demo 1k", "10k"),
-                   args.scenarios, args.fine_l)
+                   args.scenarios, args.fine_l, args.fine_l_large)
     return 0
 
 

@@ -173,8 +173,7 @@ class Link:
         self._backlog: collections.deque[Frame] = collections.deque()
         self._last_hb_sent = -1e18
         self._closed = False
-        self.heartbeats: dict[int, tuple[str, float]] = {}   # sysid -> (autopilot, monotonic s)
-        self.heartbeat_fields: dict[int, dict[str, Any]] = {}  # sysid -> the latest HEARTBEAT
+        self.heartbeat_fields: dict[int, dict[str, Any]] = {}  # sysid -> its latest HEARTBEAT
         # sysid -> why its HEARTBEATs were dropped ('unsigned' / 'signed with another key')
         self._refused_heartbeats: dict[int, str] = {}
         self.stats = collections.Counter()
@@ -381,8 +380,6 @@ class Link:
             fields = _fields_of(m)
             signed = bool(getattr(m, "_signed", False))
             if name == "HEARTBEAT" and fields.get("autopilot") != mavlink.MAV_AUTOPILOT_INVALID:
-                self.heartbeats[sysid] = (autopilot_name(fields.get("autopilot", 0)),
-                                          time.monotonic())
                 self.heartbeat_fields[sysid] = fields
             self.stats["rx"] += 1
             self.sink.frame("rx", sysid, raw, name, fields, now_ns)
@@ -410,7 +407,7 @@ class Link:
     def silence_reason(self, sysid: int) -> str | None:
         """Why no valid HEARTBEAT of ``sysid`` got through, when the link saw some it refused."""
         how = self._refused_heartbeats.get(sysid)
-        if how is None or sysid in self.heartbeats:
+        if how is None or sysid in self.heartbeat_fields:
             return None
         return (f"its heartbeats arrive {how} and are refused (check --signing-key: both ends "
                 "need the same key)")
@@ -442,8 +439,8 @@ class Link:
                 self._backlog.extend(kept)
 
     def _heartbeat_of(self, sysid: int) -> str | None:
-        hb = self.heartbeats.get(sysid)
-        return hb[0] if hb is not None else None
+        hb = self.heartbeat_fields.get(sysid)
+        return autopilot_name(hb.get("autopilot", 0)) if hb is not None else None
 
     def peer_connection_string(self) -> str:
         """For udpin links: the udpout string a peer on this machine would send to."""

@@ -233,7 +233,7 @@ def test_signing_signs_outgoing_and_rejects_unsigned_and_wrong_key(tmp_path):
             assert link.wait_heartbeat(3, 2.0) == "ardupilot"
             time.sleep(0.1)
             link.recv(0.1)
-            assert 4 not in link.heartbeats and 6 not in link.heartbeats
+            assert 4 not in link.heartbeat_fields and 6 not in link.heartbeat_fields
             assert link.stats["rejected"] == 2
             reasons = [p["reason"] for t, p in rec.events if t == "link_rejected"]
             assert len(reasons) == 2 and all("signature" in r.lower() for r in reasons)

@@ -368,10 +368,10 @@ def cmd_replay(args) -> int:
         raise InputError("--speed applies only to --to (the time scale of the re-sent frames)")
     if (args.log or args.no_log) and not args.reupload:
         raise InputError("--log and --no-log apply only to --reupload (the other modes write no log)")
-    if args.to or args.reupload:
+    if args.to:
         from .link import check_connection_string
 
-        check_connection_string(args.to or args.reupload, "--to" if args.to else "--reupload")
+        check_connection_string(args.to, "--to")
     if args.reupload and args.log and not args.no_log:
         from .recording import check_log_path
 
@@ -393,14 +393,21 @@ def cmd_replay(args) -> int:
         from .recording import Recorder
 
         sysids = [vehicle] if vehicle is not None else None
-        # nothing to upload, or one sysid from two links for one --reupload link: say so first
-        replay.reupload_missions(log, args.reupload, sysids)
+        conns = replay.reupload_connections(log, args.reupload)
+        # nothing to upload, a vehicle without a link, or one sysid from two links for one
+        # --reupload link: say so first
+        missions = replay.reupload_missions(log, conns, sysids)
+        if isinstance(conns, dict):
+            missing = [m.vehicle for m in missions if m.vehicle not in conns]
+            if missing:
+                raise InputError(f"--reupload: no connection for {', '.join(missing)} "
+                                 "(give LINK=CONN or NAME=CONN for every vehicle, or --vehicle)")
         recorder = None
         if not args.no_log:
             path = Path(args.log) if args.log else Recorder.default_path("logs", "reupload")
             recorder = Recorder(path, command_line=[PROG] + list(args.argv))
         try:
-            results = replay.reupload(args.log_file, args.reupload, log=log, sink=recorder,
+            results = replay.reupload(args.log_file, conns, log=log, sink=recorder,
                                       sysids=sysids)
         finally:
             if recorder is not None:
@@ -685,7 +692,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--messages", action="store_true", help="print the MAVLink conversation")
     g.add_argument("--export", metavar="DIR", help="re-export the recorded missions and plan")
     g.add_argument("--to", metavar="CONN", help="re-send the recorded vehicle stream to an endpoint")
-    g.add_argument("--reupload", metavar="CONN", help="upload the recorded missions again (recorded to a new log)")
+    g.add_argument("--reupload", metavar="CONN", action="append",
+                   help="upload the recorded missions again (recorded to a new log): CONN for every "
+                        "vehicle, or repeated LINK=CONN / NAME=CONN (a recorded link label or a vehicle name)")
     p.add_argument("--speed", type=_positive, metavar="X",
                    help="time scale for --to: recorded spacing / X (default 1)")
     _add_log_flags(p)

@@ -19,7 +19,7 @@ import re
 import socket
 import time
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any, Iterable, Iterator, Sequence
 
 from .errors import InputError, LinkError, LogFormatError
 from .recording import Log, RecordedFrame, VehicleKey, read_log
@@ -550,6 +550,37 @@ def reupload_missions(log: Log, connections: Any, vehicles: Iterable[Any] | None
     return list(by_key.values())
 
 
+def reupload_connections(log: Log, values: Sequence[str]) -> str | dict[str, str]:
+    """``--reupload`` values -> what :func:`reupload` takes: one ``CONN`` for every vehicle, or
+    ``KEY=CONN`` entries where KEY is a recorded link label (every vehicle recorded on it) or a
+    vehicle name; returns the one string or {vehicle name: CONN}. InputError (exit 2) naming the
+    bad value, a vehicle given twice, or a recorded vehicle left without a connection."""
+    from .link import check_connection_string
+
+    if len(values) == 1 and "=" not in values[0].split(":", 1)[0]:
+        check_connection_string(values[0], "--reupload")
+        return values[0]
+    missions = list(log.vehicle_missions().items())
+    labels = sorted({k.link for k, _ in missions if k.link is not None})
+    out: dict[str, str] = {}
+    for v in values:
+        key, sep, conn = v.partition("=")
+        if not sep or not conn or ":" not in conn:
+            raise InputError(f"--reupload {v!r}: expected CONN, or LINK=CONN / NAME=CONN when given more than once")
+        check_connection_string(conn, f"--reupload {v}")
+        names = ([m.vehicle for k, m in missions if k.link == key] if key in labels
+                 else [m.vehicle for _, m in missions if m.vehicle == key])
+        if not names:
+            have = ", ".join(labels + sorted(m.vehicle for _, m in missions))
+            raise InputError(f"--reupload {v!r}: no recorded link or vehicle {key!r} in {log.path} "
+                             f"(recorded: {have})")
+        for name in names:
+            if name in out:
+                raise InputError(f"--reupload {v!r}: vehicle {name} already has a connection ({out[name]})")
+            out[name] = conn
+    return out
+
+
 def reupload(path: str | Path, connections: Any, *, log: Log | None = None, sysids: Iterable[Any] | None = None,
              **kw: Any):
     """Upload the recorded missions again through :func:`missionplan.upload.upload_fleet`.
@@ -578,5 +609,5 @@ def reupload(path: str | Path, connections: Any, *, log: Log | None = None, sysi
 
 
 __all__ = ["check_vehicle", "export", "messages", "recorded_missions", "recorded_vehicle_missions", "reupload",
-           "reupload_missions",
+           "reupload_connections", "reupload_missions",
            "select_vehicle", "send_to", "summary", "vehicle_sysids", "vehicles"]

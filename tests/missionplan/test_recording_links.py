@@ -353,3 +353,36 @@ def test_cli_fly_sim_with_repeated_sysids_flies_and_shows_every_vehicle(two_link
     assert [str(k) for k in rec.vehicle_missions()] == sorted(f"{n}:{s}" for n, _, s in vehicles)
     assert main(["replay", str(log)]) == 0
     assert capsys.readouterr().out.count("holding pose after") == 4
+
+
+def test_cli_reupload_over_the_recorded_links_by_label(two_link_log, tmp_path, capsys):
+    path, _, _, _, _, n_conn = two_link_log
+    from missionplan.cli import main
+
+    # every vehicle needs a link; an unknown label or name is named with what the log has
+    for args, why in ((["--reupload", f"north={n_conn}", "--reupload", f"mars={n_conn}"],
+                       "no recorded link or vehicle 'mars'"),
+                      (["--reupload", f"north={n_conn}"], "no connection for b1, b2"),
+                      (["--reupload", f"north={n_conn}", "--reupload", f"a1={n_conn}"],
+                       "vehicle a1 already has a connection")):
+        assert main(["replay", str(path), *args, "--log", str(tmp_path / "bad.mcap")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and why in err[0], (args, err)
+    assert not (tmp_path / "bad.mcap").exists()
+    north, south = MockFleet(2, autopilot="px4").start(), MockFleet(2, autopilot="px4").start()
+    try:
+        new = tmp_path / "re.mcap"
+        assert main(["replay", str(path), "--reupload", f"north={north.connection_strings()[1]}",
+                     "--reupload", f"south={south.connection_strings()[1]}", "--log", str(new)]) == 0
+        held = {("north", s): north.vehicle(s).mission for s in (1, 2)}
+        held.update({("south", s): south.vehicle(s).mission for s in (1, 2)})
+    finally:
+        north.stop()
+        south.stop()
+    old = read_log(path).vehicle_missions()
+    for (link, sysid), items in held.items():
+        assert [(i.x, i.y, i.command) for i in items] == [
+            (i.x, i.y, i.command) for i in old[VehicleKey(sysid, link)].items]
+    log = read_log(new)
+    assert sorted(m.vehicle for m in log.missions()) == ["a1", "a2", "b1", "b2"]
+    assert len(log.vehicle_missions()) == 4            # four vehicles, two sysids: kept apart

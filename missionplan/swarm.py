@@ -191,7 +191,8 @@ def _dask_call(fn, shared_value, args):
 
 #: glibc's own ceiling of its dynamic mmap threshold on 64-bit (``DEFAULT_MMAP_THRESHOLD_MAX``).
 _GLIBC_MMAP_THRESHOLD_MAX = 32 * 1024 * 1024
-_GLIBC_MMAP_THRESHOLD_DEFAULT = 128 * 1024
+_GLIBC_MMAP_THRESHOLD_DEFAULT = 128 * 1024     # glibc's defaults (DEFAULT_MMAP_THRESHOLD_MIN,
+_GLIBC_TRIM_THRESHOLD_DEFAULT = 128 * 1024     # DEFAULT_TRIM_THRESHOLD)
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
 #: A worker idle this long after its last match task gets its environment's allocator back.
 ALLOCATOR_RESTORE_IDLE_S = 1.0
@@ -252,7 +253,7 @@ class _Allocator:
             if self._users or not self._set:
                 return
             self._libc.mallopt(_M_MMAP_THRESHOLD, _int_or(mmap_env, _GLIBC_MMAP_THRESHOLD_DEFAULT))
-            self._libc.mallopt(_M_TRIM_THRESHOLD, _int_or(trim_env, 2 * _GLIBC_MMAP_THRESHOLD_DEFAULT))
+            self._libc.mallopt(_M_TRIM_THRESHOLD, _int_or(trim_env, _GLIBC_TRIM_THRESHOLD_DEFAULT))
             self._libc.malloc_trim(0)
             self._set = False
             self._timer = None

@@ -118,9 +118,10 @@ class _Vehicle:
 
 
 class _Problem:
-    def __init__(self, sensors: Sequence, xy: np.ndarray, weights: np.ndarray):
+    def __init__(self, sensors: Sequence, xy: np.ndarray, weights: np.ndarray, workers: int = 1):
         from scipy.spatial import cKDTree
 
+        self.workers = max(1, int(workers))      # threads of the screening FFTs
         self.xy = np.asarray(xy, dtype=float)
         self.w = np.asarray(weights, dtype=float)
         self.tree = cKDTree(self.xy)
@@ -220,13 +221,14 @@ class _Problem:
         gi = np.floor((xy - origin) / cell).astype(np.int64)
         hist = np.bincount(gi[:, 0] * shape[1] + gi[:, 1], weights=uu,
                            minlength=shape[0] * shape[1]).reshape(shape)
-        spec = fft.rfft2(hist)
-        corr = fft.irfft2(spec[None] * self._kernels(v, cell, reach, shape), shape, axes=(1, 2))
-        best_h = np.argmax(corr, axis=0)
-        best = np.take_along_axis(corr, best_h[None], axis=0)[0]
+        spec = fft.rfft2(hist, workers=self.workers)
+        corr = fft.irfft2(spec[None] * self._kernels(v, cell, reach, shape), shape, axes=(1, 2),
+                          workers=self.workers)
+        # the best over headings per cell; which heading, only at the peaks picked below
+        best = corr.max(axis=0)
         # non-maximum suppression: distinct positions at least a footprint radius apart
         out: list[Pose] = []
-        flat = best.ravel().copy()
+        flat = best.ravel()
         sup = max(1, int(round(v.radius / cell)))
         for _ in range(SCREEN_PEAKS):
             k = int(np.argmax(flat))
@@ -234,7 +236,7 @@ class _Problem:
                 break
             a, b = divmod(k, shape[1])
             out.append((float(origin[0] + (a + 0.5) * cell), float(origin[1] + (b + 0.5) * cell),
-                        2.0 * math.pi * int(best_h[a, b]) / SCREEN_HEADINGS))
+                        2.0 * math.pi * int(np.argmax(corr[:, a, b])) / SCREEN_HEADINGS))
             grid = flat.reshape(shape)
             grid[max(0, a - sup):a + sup + 1, max(0, b - sup):b + sup + 1] = -np.inf
         return out, cell, window
@@ -387,17 +389,18 @@ def _check(sensors, xy, weights) -> tuple[np.ndarray, np.ndarray]:
 def maximise_detections(sensors: Sequence, xy_enu_m, weights, start: dict[int, Pose],
                         *, labels: np.ndarray, k: int, centres_enu_m: np.ndarray,
                         candidates: Sequence[Sequence[Pose]] | None = None,
-                        max_rounds: int = MAX_ROUNDS) -> DetectionResult:
+                        max_rounds: int = MAX_ROUNDS, workers: int = 1) -> DetectionResult:
     """Poses of every vehicle that maximise the fleet's weighted expected detections.
 
     ``sensors[i]`` is vehicle ``i``'s sensor model, ``start`` its earth-mover pose (vehicles
     missing from it start undeployed), ``candidates[i]`` further poses to consider (its
     earth-mover pose on every cluster). ``labels``/``k``/``centres_enu_m`` are the clusters,
     used to name the cluster each vehicle is sent to: the one whose targets it detects most
-    (by weight). Every vehicle ends deployed.
+    (by weight). Every vehicle ends deployed. ``workers``: threads of the screening FFTs
+    (the result does not depend on it).
     """
     xy, w = _check(sensors, xy_enu_m, weights)
-    problem = _Problem(sensors, xy, w)
+    problem = _Problem(sensors, xy, w, workers)
     poses: list[Pose | None] = [start.get(i) for i in range(len(sensors))]
     start_value = _State(problem, poses).objective()
     poses, rounds, state = _ascent(problem, poses, candidates, screen=True, max_rounds=max_rounds)
@@ -434,7 +437,7 @@ def expected_detections(sensors: Sequence, xy_enu_m, weights, poses: dict[int, P
     return _State(problem, [poses.get(i) for i in range(len(sensors))]).objective()
 
 
-def detections_assignment(sensors: Sequence, targets, clusters, matrix, emd_assignment):
+def detections_assignment(sensors: Sequence, targets, clusters, matrix, emd_assignment, *, workers: int = 1):
     """The ``detections`` stage of a plan: (Assignment, poses, DetectionResult).
 
     ``targets`` is the ``LocalTargets``, ``clusters`` the ``Clusters``, ``matrix`` the
@@ -452,7 +455,8 @@ def detections_assignment(sensors: Sequence, targets, clusters, matrix, emd_assi
                     float(m.heading_enu_rad)) for m in row] for row in matrix.matches]
     res = maximise_detections(sensors, targets.xy_enu_m, targets.weight, start,
                               labels=clusters.labels, k=clusters.k,
-                              centres_enu_m=clusters.centers_enu_m, candidates=candidates)
+                              centres_enu_m=clusters.centers_enu_m, candidates=candidates,
+                              workers=workers)
     total = float(sum(matrix.costs[i, j] for i, j in res.cluster_of.items()))
     assignment = Assignment(cluster_of=dict(res.cluster_of), idle=(), uncovered=res.uncovered,
                             total_cost=total)

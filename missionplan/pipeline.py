@@ -123,7 +123,8 @@ def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | N
         from .objective import detections_assignment
 
         assignment, poses_enu, detections = detections_assignment(
-            [v.sensor for v in fleet.vehicles], local, cl, matrix, assignment)
+            [v.sensor for v in fleet.vehicles], local, cl, matrix, assignment,
+            workers=workers if workers is not None else (os.cpu_count() or 1))
     deployment = deploy(fleet, local, matrix, assignment, home_lat_deg=home_lat, home_lon_deg=home_lon,
                         poses_enu=poses_enu, clusters_labels=cl.labels, k=cl.k)
     timings["assign_deploy"] = time.perf_counter() - t

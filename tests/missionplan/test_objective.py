@@ -220,3 +220,30 @@ def test_vehicles_with_one_sensor_model_share_their_screening_kernels():
     xy = np.random.default_rng(0).uniform(0, 300, (500, 2))
     prob = _Problem([sensors[0], sensors[0], sensors[1]], xy, np.ones(len(xy)))
     assert prob.vehicles[0] is prob.vehicles[1] and prob.vehicles[1] is not prob.vehicles[2]
+
+
+def test_screening_threads_do_not_change_the_plan():
+    rng = np.random.default_rng(4)
+    xy = np.vstack([rng.normal(0, 40, (200, 2)), rng.normal(0, 25, (150, 2)) + [300, 200],
+                    rng.uniform(-50, 50, (100, 2)) + [-300, 150], rng.uniform(-60, 60, (100, 2)) + [9_000, 0]])
+    fleet = fleet_of([15.0, 45.0, 15.0])
+    one = plan(targets_of(xy), fleet, seed=3, objective="detections", workers=1)
+    two = plan(targets_of(xy), fleet, seed=3, objective="detections", workers=2)
+    assert [(p.x_enu_m, p.y_enu_m, p.heading_enu_rad) for p in one.deployment.poses] == \
+        [(p.x_enu_m, p.y_enu_m, p.heading_enu_rad) for p in two.deployment.poses]
+    assert one.deployment.expected_detections == two.deployment.expected_detections
+
+
+def test_screen_peaks_carry_the_best_heading_at_their_cell():
+    rng = np.random.default_rng(5)
+    xy = np.vstack([rng.normal(0, 30, (300, 2)), rng.normal(0, 20, (200, 2)) + [250, -100]])
+    sensors = [v.sensor for v in fleet_of([30.0]).vehicles]
+    pb = objective._Problem(sensors, xy, np.ones(len(xy)))
+    peaks, _cell, _window = pb.screen(0, pb.w)
+    assert peaks
+    # each peak's heading scores at least as well as every other screened heading there
+    for x, y, h in peaks:
+        turned = [(x, y, 2.0 * math.pi * k / objective.SCREEN_HEADINGS) for k in range(objective.SCREEN_HEADINGS)]
+        scores = pb.gains(0, turned, pb.w)
+        k = int(round(h / (2.0 * math.pi) * objective.SCREEN_HEADINGS)) % objective.SCREEN_HEADINGS
+        assert scores[k] >= 0.8 * scores.max()

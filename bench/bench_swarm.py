@@ -15,6 +15,7 @@ projection for 64 workers from the measured per-task times and bytes per task.
 
     python bench/bench_swarm.py [--quick] [--no-reference] [--case TARGETS DRONES]
                                 [--objective emd|detections] [--dask-only]
+                                [--dask-case TARGETS DRONES] [--dask-repeats N]
 """
 
 from __future__ import annotations
@@ -178,6 +179,10 @@ def main(argv=None) -> int:
                     help="only this case (with its unscreened reference unless --no-reference), no Dask table")
     ap.add_argument("--objective", choices=("emd", "detections"), default="emd",
                     help="objective of the whole plan() column (the columns before it are the emd stages)")
+    ap.add_argument("--dask-case", type=int, nargs=2, metavar=("TARGETS", "DRONES"),
+                    help=f"the case of the Dask table (default {DASK_CASE[0]} {DASK_CASE[1]})")
+    ap.add_argument("--dask-repeats", type=int, default=DASK_REPEATS, metavar="N",
+                    help=f"processes per executor in the Dask table (default {DASK_REPEATS})")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
@@ -215,9 +220,10 @@ def main(argv=None) -> int:
         return 0
 
     # Dask against the pool on the same case.
-    n_t, n_d = DASK_CASE
+    n_t, n_d = tuple(args.dask_case) if args.dask_case else DASK_CASE
+    repeats = args.dask_repeats
     pools, dasks = [], []
-    for _ in range(DASK_REPEATS):          # interleaved, so a busy spell hits both
+    for _ in range(repeats):               # interleaved, so a busy spell hits both
         pools.append(run_child({"targets": n_t, "drones": n_d, "mode": "pool", "repeat": 2}))
         dasks.append(run_child({"targets": n_t, "drones": n_d, "mode": "dask", "repeat": 2}))
     pool = pools[0]
@@ -227,7 +233,7 @@ def main(argv=None) -> int:
     pf = statistics.median(p["first_match_s"] for p in pools)
     df = statistics.median(d["first_match_s"] for d in dasks)
     print_table(f"Match stage on {n_t:,} targets / {n_d} drones: Dask LocalCluster (2 worker processes) "
-                f"vs local pool (2 processes); second plan in a process, median of {DASK_REPEATS} processes each",
+                f"vs local pool (2 processes); second plan in a process, median of {repeats} processes each",
                 ["executor", "match s", "to assignment s", "tasks", "match ratio to pool", "same plan",
                  "first plan: match s (fresh workers)"],
                 [["pool", f"{pm:.2f}", f"{statistics.median(p['wall_s'] for p in pools):.2f}",

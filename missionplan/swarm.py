@@ -348,10 +348,12 @@ class _Dask:
         self._scattered: dict[str, Any] = {}
 
     def map(self, fn, name: str, tasks: list) -> list:
-        if name not in self._scattered:
-            # One future for the whole value (a list scattered bare becomes a future per item,
-            # and every task would depend on each of them).
-            self._scattered[name] = self.client.scatter([self.shared[name]], broadcast=True)[0]
+        if not self._scattered:
+            # Every shared value in one round trip, each as one future (a list scattered bare
+            # becomes a future per item, and every task would depend on each of them).
+            names = list(self.shared)
+            futures = self.client.scatter([self.shared[n] for n in names], broadcast=True)
+            self._scattered = dict(zip(names, futures))
         futures = [self.client.submit(_dask_call, fn, self._scattered[name], args, pure=False)
                    for args in tasks]
         try:

@@ -393,15 +393,10 @@ def cmd_replay(args) -> int:
         from .recording import Recorder
 
         sysids = [vehicle] if vehicle is not None else None
-        conns = replay.reupload_connections(log, args.reupload)
+        conns = replay.reupload_connections(log, args.reupload, sysids)
         # nothing to upload, a vehicle without a link, or one sysid from two links for one
         # --reupload link: say so first
-        missions = replay.reupload_missions(log, conns, sysids)
-        if isinstance(conns, dict):
-            missing = [m.vehicle for m in missions if m.vehicle not in conns]
-            if missing:
-                raise InputError(f"--reupload: no connection for {', '.join(missing)} "
-                                 "(give LINK=CONN or NAME=CONN for every vehicle, or --vehicle)")
+        replay.reupload_missions(log, conns, sysids)
         recorder = None
         if not args.no_log:
             path = Path(args.log) if args.log else Recorder.default_path("logs", "reupload")

@@ -147,59 +147,64 @@ def build_missions(deployment: Deployment, policy: MissionPolicy,
     return out
 
 
-def parse_connections(values: Sequence[str], deployment: Deployment) -> str | dict[str, str]:
+def parse_connections(values: Sequence[str], deployment: Deployment | Sequence[Any], *,
+                      option: str = "--connect", where: str = "the plan") -> str | dict[str, str]:
     """``--connect`` values -> what the operations take: one ``CONN`` for every vehicle (routed by
     sysid), or ``KEY=CONN`` entries where KEY names a vehicle, a link of the fleet (``link =`` in
     fleet.toml: every vehicle on it) or a sysid that only one vehicle has. Returns the one string,
-    or vehicle name -> connection string. Raises InputError (exit 2) naming the bad value."""
+    or vehicle name -> connection string. Raises InputError (exit 2) naming the bad value.
+
+    ``deployment``: a Deployment, or the vehicles themselves (VehiclePoses, or (name, sysid,
+    link) rows, e.g. a log's vehicles with their recorded link labels); ``option`` and
+    ``where`` name the option and what the vehicles come from in the messages."""
     from .link import check_connection_string
 
-    poses = deployment.poses
-    links = sorted({p.link for p in poses if p.link})
+    poses = [_vehicle_row(v) for v in getattr(deployment, "poses", deployment)]
+    links = sorted({link for _, _, link in poses if link})
     if len(values) == 1 and "=" not in values[0].split(":", 1)[0]:
-        check_connection_string(values[0])
-        sysids = [p.sysid for p in poses]
+        check_connection_string(values[0], option)
+        sysids = [sysid for _, sysid, _ in poses]
         if len(set(sysids)) != len(sysids):
-            raise InputError(f"--connect {values[0]!r}: the fleet's sysids repeat across its links "
-                             f"({', '.join(links)}): give --connect LINK=CONN for each link")
+            raise InputError(f"{option} {values[0]!r}: the fleet's sysids repeat across its links "
+                             f"({', '.join(links)}): give {option} LINK=CONN for each link")
         return values[0]
-    by_name = {p.name: p for p in poses}
+    by_name = {p[0]: p for p in poses}
     by_sysid: dict[int, list] = {}
     for p in poses:
-        by_sysid.setdefault(p.sysid, []).append(p)
+        by_sysid.setdefault(p[1], []).append(p)
     out: dict[str, str] = {}
     given: dict[str, str] = {}
     for v in values:
         key, sep, conn = v.partition("=")
         if not sep or not conn or ":" not in conn:
-            raise InputError(f"--connect {v!r}: expected CONN or NAME=CONN (e.g. uav1=udpout:127.0.0.1:14550)")
+            raise InputError(f"{option} {v!r}: expected CONN or NAME=CONN (e.g. uav1=udpout:127.0.0.1:14550)")
         if key in by_name:
             targets = [by_name[key]]
         elif key in links:
-            targets = [p for p in poses if p.link == key]
+            targets = [p for p in poses if p[2] == key]
         elif key.isdigit() and int(key) in by_sysid:
             targets = by_sysid[int(key)]
             if len(targets) > 1:
-                raise InputError(f"--connect {v!r}: sysid {key} is used on several links "
-                                 f"({', '.join(p.name for p in targets)}): name the vehicle or the link")
+                raise InputError(f"{option} {v!r}: sysid {key} is used on several links "
+                                 f"({', '.join(p[0] for p in targets)}): name the vehicle or the link")
         else:
-            raise InputError(f"--connect {v!r}: no vehicle, link or sysid {key!r} in the plan")
-        check_connection_string(conn, f"--connect {v}")
-        for p in targets:
-            if p.name in out:
-                raise InputError(f"--connect {v!r}: vehicle {p.name} (sysid {p.sysid}) already has "
-                                 f"a connection ({given[p.name]!r}); give each vehicle one")
-            out[p.name] = conn
-            given[p.name] = v
-    missing = [p.name for p in poses if p.name not in out]
+            raise InputError(f"{option} {v!r}: no vehicle, link or sysid {key!r} in {where}")
+        check_connection_string(conn, f"{option} {v}")
+        for name, sysid, _ in targets:
+            if name in out:
+                raise InputError(f"{option} {v!r}: vehicle {name} (sysid {sysid}) already has "
+                                 f"a connection ({given[name]!r}); give each vehicle one")
+            out[name] = conn
+            given[name] = v
+    missing = [name for name, _, _ in poses if name not in out]
     if missing:
         shown = ", ".join(missing[:8]) + (f" and {len(missing) - 8} more" if len(missing) > 8 else "")
-        raise InputError(f"--connect: no connection given for vehicle(s) {shown}")
+        raise InputError(f"{option}: no connection given for vehicle(s) {shown}")
     seen: dict[tuple[str, int], str] = {}
-    for p in poses:
-        other = seen.setdefault((out[p.name], p.sysid), p.name)
-        if other != p.name:
-            raise InputError(f"--connect: {other} and {p.name} both have sysid {p.sysid} on {out[p.name]}: "
+    for name, sysid, _ in poses:
+        other = seen.setdefault((out[name], sysid), name)
+        if other != name:
+            raise InputError(f"{option}: {other} and {name} both have sysid {sysid} on {out[name]}: "
                              "a sysid must be unique on a link")
     return out
 

@@ -550,35 +550,20 @@ def reupload_missions(log: Log, connections: Any, vehicles: Iterable[Any] | None
     return list(by_key.values())
 
 
-def reupload_connections(log: Log, values: Sequence[str]) -> str | dict[str, str]:
+def reupload_connections(log: Log, values: Sequence[str],
+                         vehicles: Iterable[Any] | None = None) -> str | dict[str, str]:
     """``--reupload`` values -> what :func:`reupload` takes: one ``CONN`` for every vehicle, or
-    ``KEY=CONN`` entries where KEY is a recorded link label (every vehicle recorded on it) or a
-    vehicle name; returns the one string or {vehicle name: CONN}. InputError (exit 2) naming the
-    bad value, a vehicle given twice, or a recorded vehicle left without a connection."""
+    ``KEY=CONN`` entries as ``--connect`` takes them (``operations.parse_connections``) over the
+    recorded vehicles to re-upload (``vehicles``: as for :func:`recorded_vehicle_missions`),
+    where a link is a recorded link label. InputError (exit 2) naming the bad value."""
     from .link import check_connection_string
+    from .operations import parse_connections
 
     if len(values) == 1 and "=" not in values[0].split(":", 1)[0]:
         check_connection_string(values[0], "--reupload")
-        return values[0]
-    missions = list(log.vehicle_missions().items())
-    labels = sorted({k.link for k, _ in missions if k.link is not None})
-    out: dict[str, str] = {}
-    for v in values:
-        key, sep, conn = v.partition("=")
-        if not sep or not conn or ":" not in conn:
-            raise InputError(f"--reupload {v!r}: expected CONN, or LINK=CONN / NAME=CONN when given more than once")
-        check_connection_string(conn, f"--reupload {v}")
-        names = ([m.vehicle for k, m in missions if k.link == key] if key in labels
-                 else [m.vehicle for _, m in missions if m.vehicle == key])
-        if not names:
-            have = ", ".join(labels + sorted(m.vehicle for _, m in missions))
-            raise InputError(f"--reupload {v!r}: no recorded link or vehicle {key!r} in {log.path} "
-                             f"(recorded: {have})")
-        for name in names:
-            if name in out:
-                raise InputError(f"--reupload {v!r}: vehicle {name} already has a connection ({out[name]})")
-            out[name] = conn
-    return out
+        return values[0]       # one link: reupload_missions refuses a sysid from two links
+    rows = [(m.vehicle, k.sysid, k.link) for k, m in recorded_vehicle_missions(log, vehicles).items()]
+    return parse_connections(values, rows, option="--reupload", where=str(log.path))
 
 
 def reupload(path: str | Path, connections: Any, *, log: Log | None = None, sysids: Iterable[Any] | None = None,

@@ -361,10 +361,10 @@ def test_cli_reupload_over_the_recorded_links_by_label(two_link_log, tmp_path, c
 
     # every vehicle needs a link; an unknown label or name is named with what the log has
     for args, why in ((["--reupload", f"north={n_conn}", "--reupload", f"mars={n_conn}"],
-                       "no recorded link or vehicle 'mars'"),
-                      (["--reupload", f"north={n_conn}"], "no connection for b1, b2"),
+                       "no vehicle, link or sysid 'mars'"),
+                      (["--reupload", f"north={n_conn}"], "no connection given for vehicle(s) b1, b2"),
                       (["--reupload", f"north={n_conn}", "--reupload", f"a1={n_conn}"],
-                       "vehicle a1 already has a connection")):
+                       "vehicle a1 (sysid 1) already has a connection")):
         assert main(["replay", str(path), *args, "--log", str(tmp_path / "bad.mcap")]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and why in err[0], (args, err)

@@ -28,31 +28,18 @@ def targets_for(seed, k, n):
     return Targets(lat, lon, np.ones(len(lat)), tuple(map(str, range(len(lat)))), "t.csv")
 
 
-def fleet_of(n):
-    from missionplan.fleet import DEFAULT_CAMERA, parse_fleet
-
-    models = [(15, -40), (30, -40), (45, -50), ("ear", 60)]
-    vehicles = []
-    for i in range(n):
-        a, b = models[i % len(models)]
-        v = {"name": f"d{i}", "sysid": i + 1}
-        if a == "ear":
-            v.update(altitude_m=5.0, acoustic={"min_range_m": 5.0, "max_range_m": b})
-        else:
-            v.update(altitude_m=a, camera=dict(DEFAULT_CAMERA, pitch_deg=b))
-        vehicles.append(v)
-    return parse_fleet({"vehicle": vehicles}, "<fleet>")
+MODELS = [(15, -40), (30, -40), (45, -50), ("ear", 60)]
 
 
 def comparable(plan):
     return {k: v for k, v in plan.items() if k != "timings_s"}
 
 
-def test_plan_on_dask_equals_local_plan(cluster):
+def test_plan_on_dask_equals_local_plan(cluster, mixed_fleet):
     from missionplan.pipeline import plan
 
     t = targets_for(0, 10, 150)
-    f = fleet_of(4)                     # no duplicates: the pool path is match_matrix
+    f = mixed_fleet(MODELS, name="d")       # no duplicates: the pool path is match_matrix
     local = plan(t, f, seed=5, workers=2, objective="emd")
     remote = plan(t, f, seed=5, workers=2, objective="emd", dask=cluster.scheduler_address)
     assert remote.swarm.executor == "dask" and remote.swarm.workers == 2
@@ -61,10 +48,10 @@ def test_plan_on_dask_equals_local_plan(cluster):
     assert comparable(local.plan) == comparable(remote.plan)
 
 
-def test_screened_duplicates_on_dask_equal_the_pool(cluster):
+def test_screened_duplicates_on_dask_equal_the_pool(cluster, mixed_fleet):
     from distributed import Client
 
-    f = fleet_of(12)
+    f = mixed_fleet([MODELS[i % len(MODELS)] for i in range(12)], name="d")
     rng = np.random.default_rng(1)
     clusters = [rng.normal(0, 1, (int(rng.integers(750, 1000)), 2)) * rng.uniform(8, 25, 2) for _ in range(14)]
     sensors = [v.sensor for v in f.vehicles]
@@ -79,7 +66,7 @@ def test_screened_duplicates_on_dask_equal_the_pool(cluster):
     assert rd.task_bytes and all(b > 0 for b in rd.task_bytes)
 
 
-def test_unreachable_scheduler_is_one_line_input_error(monkeypatch):
+def test_unreachable_scheduler_is_one_line_input_error(monkeypatch, mixed_fleet):
     import socket
 
     monkeypatch.setattr(swarm, "DASK_CONNECT_TIMEOUT_S", 2)
@@ -87,7 +74,7 @@ def test_unreachable_scheduler_is_one_line_input_error(monkeypatch):
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
     s.close()                                   # nothing listens there now
-    f = fleet_of(2)
+    f = mixed_fleet([MODELS[i % len(MODELS)] for i in range(2)], name="d")
     with pytest.raises(InputError, match=rf"dask scheduler tcp://127.0.0.1:{port}: cannot connect") as err:
         swarm.match_fleet([v.sensor for v in f.vehicles], [np.zeros((3, 2)) + [[0, 0], [1, 0], [0, 1]]],
                           dask=f"tcp://127.0.0.1:{port}")
@@ -114,8 +101,8 @@ def test_cli_start_up_imports_no_dask():
     assert r.returncode == 0 and r.stdout.strip() == "", (r.stdout, r.stderr)
 
 
-def test_weighted_targets_screened_on_dask_equal_the_pool(cluster):
-    f = fleet_of(8)
+def test_weighted_targets_screened_on_dask_equal_the_pool(cluster, mixed_fleet):
+    f = mixed_fleet([MODELS[i % len(MODELS)] for i in range(8)], name="d")
     rng = np.random.default_rng(7)
     clusters = [rng.normal(0, 1, (int(rng.integers(900, 1200)), 2)) * rng.uniform(8, 25, 2) for _ in range(12)]
     weights = [rng.uniform(0.5, 3.0, len(c)) for c in clusters]
@@ -126,8 +113,8 @@ def test_weighted_targets_screened_on_dask_equal_the_pool(cluster):
     assert np.array_equal(pool.costs, remote.costs)
 
 
-def test_malformed_scheduler_address_is_one_line_input_error():
-    f = fleet_of(2)
+def test_malformed_scheduler_address_is_one_line_input_error(mixed_fleet):
+    f = mixed_fleet([MODELS[i % len(MODELS)] for i in range(2)], name="d")
     with pytest.raises(InputError, match=r"dask scheduler 'http://x:1': not a scheduler address"):
         swarm.match_fleet([v.sensor for v in f.vehicles], [np.zeros((3, 2)) + [[0, 0], [1, 0], [0, 1]]],
                           dask="http://x:1")

@@ -5,21 +5,7 @@ import pytest
 from scipy.optimize import linear_sum_assignment
 
 from missionplan import swarm
-from missionplan.fleet import DEFAULT_CAMERA, parse_fleet
 from missionplan.matching import match_matrix
-
-
-def fleet_of(models, name="v"):
-    """models: list of (altitude_m, pitch_deg) cameras or ('ear', max_range_m) acoustics."""
-    vehicles = []
-    for i, (a, b) in enumerate(models):
-        v = {"name": f"{name}{i}", "sysid": i % 250 + 1, "link": f"l{i // 250}"}
-        if a == "ear":
-            v.update(altitude_m=5.0, acoustic={"min_range_m": 5.0, "max_range_m": b})
-        else:
-            v.update(altitude_m=a, camera=dict(DEFAULT_CAMERA, pitch_deg=b))
-        vehicles.append(v)
-    return parse_fleet({"vehicle": vehicles}, "<test fleet>")
 
 
 def clusters_of(seed, k, n=60):
@@ -31,8 +17,8 @@ def clusters_of(seed, k, n=60):
     return out
 
 
-def test_sensor_key_same_model_same_key():
-    f = fleet_of([(30, -40), (30, -40), (45, -40), (30, -50), ("ear", 60), ("ear", 60), ("ear", 70)])
+def test_sensor_key_same_model_same_key(mixed_fleet):
+    f = mixed_fleet([(30, -40), (30, -40), (45, -40), (30, -50), ("ear", 60), ("ear", 60), ("ear", 70)])
     keys = [swarm.sensor_key(v.sensor) for v in f.vehicles]
     assert keys[0] == keys[1] and keys[4] == keys[5]
     assert len(set(keys)) == 5
@@ -40,9 +26,9 @@ def test_sensor_key_same_model_same_key():
     assert m.reps == (0, 2, 3, 4, 6) and m.model_of == (0, 0, 1, 2, 3, 3, 4) and m.counts == (2, 1, 1, 2, 1)
 
 
-def test_duplicates_share_the_first_vehicles_match_and_others_are_unchanged():
-    distinct = fleet_of([(30, -40), (15, -40), ("ear", 60)])
-    dup = fleet_of([(30, -40), (15, -40), ("ear", 60), (15, -40), (30, -40)])
+def test_duplicates_share_the_first_vehicles_match_and_others_are_unchanged(mixed_fleet):
+    distinct = mixed_fleet([(30, -40), (15, -40), ("ear", 60)])
+    dup = mixed_fleet([(30, -40), (15, -40), ("ear", 60), (15, -40), (30, -40)])
     cl = clusters_of(0, 4)
     ref = match_matrix([v.sensor.sample for v in distinct.vehicles], cl, seed=3, workers=1)
     mm, rep = swarm.match_fleet([v.sensor for v in dup.vehicles], cl, seed=3, workers=1)
@@ -58,8 +44,8 @@ def test_duplicates_share_the_first_vehicles_match_and_others_are_unchanged():
     assert np.array_equal(again.costs, mm.costs)
 
 
-def test_pool_and_single_process_agree():
-    f = fleet_of([(30, -40), (15, -40), (30, -40), ("ear", 60)])
+def test_pool_and_single_process_agree(mixed_fleet):
+    f = mixed_fleet([(30, -40), (15, -40), (30, -40), ("ear", 60)])
     cl = clusters_of(1, 8, n=1700)
     a, ra = swarm.match_fleet([v.sensor for v in f.vehicles], cl, seed=0, workers=1)
     b, rb = swarm.match_fleet([v.sensor for v in f.vehicles], cl, seed=0, workers=2)
@@ -67,9 +53,9 @@ def test_pool_and_single_process_agree():
     assert np.array_equal(a.costs, b.costs)
 
 
-def test_screening_assigns_only_solved_pairs_at_their_exact_cost():
+def test_screening_assigns_only_solved_pairs_at_their_exact_cost(mixed_fleet):
     models = [(15, -40), (30, -40), (45, -40), (60, -40), (15, -60), (30, -60), ("ear", 50), ("ear", 90)]
-    f = fleet_of([models[i % len(models)] for i in range(24)])
+    f = mixed_fleet([models[i % len(models)] for i in range(24)])
     cl = clusters_of(2, 26, n=80)
     sensors = [v.sensor for v in f.vehicles]
     full, _ = swarm.match_fleet(sensors, cl, seed=1, workers=1, screen=False)
@@ -119,13 +105,13 @@ def test_sparse_assignment_never_uses_absent_pairs():
     assert list(zip(r.tolist(), c.tolist())) == [(0, 2), (1, 0)]
 
 
-def test_plan_with_duplicate_vehicles_deploys_every_one():
+def test_plan_with_duplicate_vehicles_deploys_every_one(mixed_fleet):
     from missionplan import geo
     from missionplan.demo import DEMO_ORIGIN
     from missionplan.pipeline import plan
     from missionplan.types import Targets
 
-    f = fleet_of([(30, -40), (30, -40), (15, -40), (30, -40)])
+    f = mixed_fleet([(30, -40), (30, -40), (15, -40), (30, -40)])
     xy = np.vstack(clusters_of(4, 5))
     lat, lon = geo.from_enu_ground(DEMO_ORIGIN, xy)
     t = Targets(lat, lon, np.ones(len(lat)), tuple(map(str, range(len(lat)))), "t.csv")
@@ -148,9 +134,9 @@ def test_transport_pairs_solve_the_vehicle_assignment():
         assert np.all(per_model == (np.array(counts) if sum(counts) <= k else per_model))
 
 
-def test_sparse_rounds_assign_solved_pairs_only(monkeypatch):
+def test_sparse_rounds_assign_solved_pairs_only(monkeypatch, mixed_fleet):
     models = [(15, -40), (30, -40), (45, -40), (60, -40), (15, -60), ("ear", 50)]
-    f = fleet_of([models[i % len(models)] for i in range(18)])
+    f = mixed_fleet([models[i % len(models)] for i in range(18)])
     cl = clusters_of(3, 20, n=70)
     sensors = [v.sensor for v in f.vehicles]
     dense, rd = swarm.match_fleet(sensors, cl, seed=0, workers=1, screen=True)

@@ -1,0 +1,25 @@
+"""Fixtures shared by the planner tests."""
+
+import pytest
+
+
+def _mixed_fleet(models, name="v"):
+    """A FleetSpec of cameras ``(altitude_m, pitch_deg)`` and acoustic sensors ``('ear',
+    max_range_m)``, named ``<name><i>``, 250 vehicles per link (``l0``, ``l1``, ...)."""
+    from missionplan.fleet import DEFAULT_CAMERA, parse_fleet
+
+    vehicles = []
+    for i, (a, b) in enumerate(models):
+        v = {"name": f"{name}{i}", "sysid": i % 250 + 1, "link": f"l{i // 250}"}
+        if a == "ear":
+            v.update(altitude_m=5.0, acoustic={"min_range_m": 5.0, "max_range_m": b})
+        else:
+            v.update(altitude_m=a, camera=dict(DEFAULT_CAMERA, pitch_deg=b))
+        vehicles.append(v)
+    return parse_fleet({"vehicle": vehicles}, "<test fleet>")
+
+
+@pytest.fixture
+def mixed_fleet():
+    """The builder of a mixed camera / acoustic fleet (see ``_mixed_fleet``)."""
+    return _mixed_fleet

@@ -218,7 +218,6 @@ class _Allocator:
         self._users = 0
         self._set = False
         self._timer: threading.Timer | None = None
-        self._libc: Any = None
 
     @contextlib.contextmanager
     def plain(self):
@@ -232,9 +231,8 @@ class _Allocator:
                 self._timer.cancel()
                 self._timer = None
             if not self._set:
-                self._libc = _libc()
-                self._libc.mallopt(_M_MMAP_THRESHOLD, _GLIBC_MMAP_THRESHOLD_MAX)
-                self._libc.mallopt(_M_TRIM_THRESHOLD, 2 * _GLIBC_MMAP_THRESHOLD_MAX)
+                _libc().mallopt(_M_MMAP_THRESHOLD, _GLIBC_MMAP_THRESHOLD_MAX)
+                _libc().mallopt(_M_TRIM_THRESHOLD, 2 * _GLIBC_MMAP_THRESHOLD_MAX)
                 self._set = True
             self._users += 1
         try:
@@ -252,9 +250,10 @@ class _Allocator:
         with self._lock:
             if self._users or not self._set:
                 return
-            self._libc.mallopt(_M_MMAP_THRESHOLD, _int_or(mmap_env, _GLIBC_MMAP_THRESHOLD_DEFAULT))
-            self._libc.mallopt(_M_TRIM_THRESHOLD, _int_or(trim_env, _GLIBC_TRIM_THRESHOLD_DEFAULT))
-            self._libc.malloc_trim(0)
+            libc = _libc()
+            libc.mallopt(_M_MMAP_THRESHOLD, _int_or(mmap_env, _GLIBC_MMAP_THRESHOLD_DEFAULT))
+            libc.mallopt(_M_TRIM_THRESHOLD, _int_or(trim_env, _GLIBC_TRIM_THRESHOLD_DEFAULT))
+            libc.malloc_trim(0)
             self._set = False
             self._timer = None
 

@@ -80,27 +80,22 @@ AP_RAW_XY_CMDS = frozenset({
 })
 
 
-def item_from_int_msg(msg: Any) -> MissionItem:
-    return MissionItem(seq=int(msg.seq), frame=int(msg.frame), command=int(msg.command),
-                       current=int(msg.current), autocontinue=int(msg.autocontinue),
-                       param1=float(msg.param1), param2=float(msg.param2),
-                       param3=float(msg.param3), param4=float(msg.param4), x=int(msg.x),
-                       y=int(msg.y), z=float(msg.z), mission_type=int(msg.mission_type))
-
-
 def deg_to_e7(v: float) -> int:
     return c_int(f32(f32(v) * f32(1.0e7)), -(2 ** 31), 2 ** 31 - 1)
 
 
-def item_from_float_msg(msg: Any, autopilot: str) -> tuple[int, MissionItem | None]:
-    """A legacy MISSION_ITEM as the autopilot converts it (x/y degrees -> degE7)."""
-    x_deg, y_deg = float(msg.x), float(msg.y)
-    raw_xy = (autopilot == "ardupilot" and int(msg.command) in AP_RAW_XY_CMDS) or \
-             (autopilot == "px4" and int(msg.frame) == M.MAV_FRAME_MISSION)
-    if raw_xy:
-        x, y = c_int(x_deg, -(2 ** 31), 2 ** 31 - 1), c_int(y_deg, -(2 ** 31), 2 ** 31 - 1)
+def item_from_msg(msg: Any, is_int: bool, autopilot: str) -> tuple[int, MissionItem | None]:
+    """A received MISSION_ITEM_INT as it is, or a legacy MISSION_ITEM as the autopilot converts
+    it (x/y degrees -> degE7): (MAV_MISSION_RESULT, the item or None when refused)."""
+    if is_int:
+        x, y = int(msg.x), int(msg.y)
     else:
-        if autopilot == "ardupilot":
+        x_deg, y_deg = float(msg.x), float(msg.y)
+        raw_xy = (autopilot == "ardupilot" and int(msg.command) in AP_RAW_XY_CMDS) or \
+                 (autopilot == "px4" and int(msg.frame) == M.MAV_FRAME_MISSION)
+        if raw_xy:
+            x, y = c_int(x_deg, -(2 ** 31), 2 ** 31 - 1), c_int(y_deg, -(2 ** 31), 2 ** 31 - 1)
+        elif autopilot == "ardupilot":
             if not abs(x_deg) <= 90.0:
                 return M.MAV_MISSION_INVALID_PARAM5_X, None
             if not abs(y_deg) <= 180.0:
@@ -114,7 +109,6 @@ def item_from_float_msg(msg: Any, autopilot: str) -> tuple[int, MissionItem | No
         current=int(msg.current), autocontinue=int(msg.autocontinue), param1=float(msg.param1),
         param2=float(msg.param2), param3=float(msg.param3), param4=float(msg.param4), x=x, y=y,
         z=float(msg.z), mission_type=int(msg.mission_type))
-
 
 
 @dataclasses.dataclass

@@ -11,8 +11,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from missionplan.types import MissionItem
 
 from .cnum import c_int, f32, i8, i16, make_item, u8, u16
-from .mission_server import (AP_RAW_XY_CMDS, MissionServer, Stored, item_from_float_msg,
-                             item_from_int_msg)
+from .mission_server import AP_RAW_XY_CMDS, MissionServer, Stored, item_from_msg
 
 # Commands whose x/y/z ArduPilot keeps as a location (AP_Mission::stored_in_location).
 _AP_LOCATION_CMDS = frozenset({
@@ -238,10 +237,7 @@ class ArduPilotMissionServer(MissionServer):
         if src != self.partner:
             self.send_ack(src, M.MAV_MISSION_DENIED)
             return
-        if is_int:
-            result, raw = M.MAV_MISSION_ACCEPTED, item_from_int_msg(msg)
-        else:
-            result, raw = item_from_float_msg(msg, "ardupilot")
+        result, raw = item_from_msg(msg, is_int, "ardupilot")
         if raw is not None:
             result, _ = ardupilot_accept(raw)
         if result == M.MAV_MISSION_ACCEPTED and raw.command == M.MAV_CMD_DO_JUMP:

@@ -11,7 +11,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from missionplan.types import MissionItem
 
 from .cnum import f32, make_item, u16
-from .mission_server import MissionServer, Stored, item_from_float_msg, item_from_int_msg
+from .mission_server import MissionServer, Stored, item_from_msg
 
 _PX4_GLOBAL_CMDS = frozenset({
     M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_UNLIM, M.MAV_CMD_NAV_LOITER_TIME,
@@ -226,10 +226,7 @@ class PX4MissionServer(MissionServer):
         else:
             self.send_ack(src, M.MAV_MISSION_ERROR, self.mission_type)
             return
-        if is_int:
-            result, raw = M.MAV_MISSION_ACCEPTED, item_from_int_msg(msg)
-        else:
-            result, raw = item_from_float_msg(msg, "px4")
+        result, raw = item_from_msg(msg, is_int, "px4")
         if raw is not None:
             result = px4_accept(raw, self.int_mode)
         if result == M.MAV_MISSION_ACCEPTED and self.v._faults.nack_item(seq):

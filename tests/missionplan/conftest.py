@@ -23,3 +23,27 @@ def _mixed_fleet(models, name="v"):
 def mixed_fleet():
     """The builder of a mixed camera / acoustic fleet (see ``_mixed_fleet``)."""
     return _mixed_fleet
+
+
+def _one_message_mcap(path, *, metadata=None, schema="acme.Telemetry", schema_data=b'{"type":"object"}',
+                      topic="/acme", data=b'{"a":1}'):
+    """An MCAP file of one message, written with the mcap library's writer (not ours);
+    ``metadata``: a (name, {key: value}) record or None. Returns ``path``."""
+    from mcap.writer import Writer
+
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        if metadata is not None:
+            w.add_metadata(*metadata)
+        sid = w.register_schema(schema, "jsonschema", schema_data)
+        cid = w.register_channel(topic, "json", sid)
+        w.add_message(cid, log_time=1, data=data, publish_time=1)
+        w.finish()
+    return path
+
+
+@pytest.fixture
+def one_message_mcap():
+    """The writer of a one-message MCAP file (see ``_one_message_mcap``)."""
+    return _one_message_mcap

@@ -433,22 +433,12 @@ def test_a_record_shorter_than_its_fields_is_corrupt_even_in_a_truncated_log(tmp
     assert f"malformed record at byte {header_end}" in _one_line(info.value, bad_path)
 
 
-def _foreign(path: Path, *, version: str = str(LOG_SCHEMA_VERSION), schema: str = "acme.Telemetry",
+def _foreign(write, path: Path, *, version: str = str(LOG_SCHEMA_VERSION), schema: str = "acme.Telemetry",
              metadata: bool = True):
-    from mcap.writer import Writer
-
-    with open(path, "wb") as fh:
-        w = Writer(fh)
-        w.start()
-        if metadata:
-            w.add_metadata("missionplan", {"log_schema_version": version})
-        sid = w.register_schema(schema, "jsonschema", b'{"type":"object"}')
-        cid = w.register_channel("/acme", "json", sid)
-        w.add_message(cid, log_time=1, data=b'{"a":1}', publish_time=1)
-        w.finish()
+    write(path, metadata=("missionplan", {"log_schema_version": version}) if metadata else None, schema=schema)
 
 
-def test_unknown_schema_newer_version_and_foreign_logs(tmp_path):
+def test_unknown_schema_newer_version_and_foreign_logs(tmp_path, one_message_mcap):
     cases = [
         ({}, "unknown schema 'acme.Telemetry'"),
         ({"version": str(LOG_SCHEMA_VERSION + 1)}, "newer missionplan"),
@@ -457,31 +447,22 @@ def test_unknown_schema_newer_version_and_foreign_logs(tmp_path):
     ]
     for kw, expect in cases:
         path = tmp_path / f"foreign-{len(kw)}-{expect.split()[0]}.mcap"
-        _foreign(path, **kw)
+        _foreign(one_message_mcap, path, **kw)
         with pytest.raises(LogFormatError) as info:
             read_log(path)
         assert expect in _one_line(info.value, path), kw
 
 
-def test_newer_version_wins_over_unknown_schema(tmp_path):
+def test_newer_version_wins_over_unknown_schema(tmp_path, one_message_mcap):
     path = tmp_path / "future.mcap"
-    _foreign(path, version="99", schema="missionplan.Swarm")
+    _foreign(one_message_mcap, path, version="99", schema="missionplan.Swarm")
     with pytest.raises(LogFormatError, match="log schema version 99"):
         read_log(path)
 
 
-def test_bad_json_in_a_message_is_reported(tmp_path):
-    from mcap.writer import Writer
-
-    path = tmp_path / "badjson.mcap"
-    with open(path, "wb") as fh:
-        w = Writer(fh)
-        w.start()
-        w.add_metadata("missionplan", {"log_schema_version": "1"})
-        sid = w.register_schema("missionplan.Plan", "jsonschema", b"{}")
-        cid = w.register_channel("/plan", "json", sid)
-        w.add_message(cid, log_time=1, data=b"{not json", publish_time=1)
-        w.finish()
+def test_bad_json_in_a_message_is_reported(tmp_path, one_message_mcap):
+    path = one_message_mcap(tmp_path / "badjson.mcap", metadata=("missionplan", {"log_schema_version": "1"}),
+                            schema="missionplan.Plan", schema_data=b"{}", topic="/plan", data=b"{not json")
     with pytest.raises(LogFormatError, match=r"/plan .*not valid JSON"):
         read_log(path)
 

@@ -23,20 +23,6 @@ def _log(path: Path) -> Path:
     return path
 
 
-def _foreign_mcap(path: Path) -> Path:
-    from mcap.writer import Writer
-
-    with open(path, "wb") as fh:
-        w = Writer(fh)
-        w.start()
-        w.add_metadata("acme", {"version": "3"})
-        sid = w.register_schema("acme.Telemetry", "jsonschema", b'{"type":"object"}')
-        cid = w.register_channel("/acme", "json", sid)
-        w.add_message(cid, log_time=1, data=b'{"a":1}', publish_time=1)
-        w.finish()
-    return path
-
-
 def _refused(path, inputs=(), match: str = "") -> str:
     with pytest.raises(InputError) as info:
         check_log_path(path, inputs)
@@ -63,11 +49,11 @@ def test_the_log_is_refused_when_it_is_an_input_by_any_name(tmp_path, monkeypatc
     assert geo.read_text() == CSV
 
 
-def test_existing_files_that_are_not_missionplan_logs_are_refused(tmp_path):
+def test_existing_files_that_are_not_missionplan_logs_are_refused(tmp_path, one_message_mcap):
     geo = tmp_path / "geo.csv"
     geo.write_text(CSV)
     _refused(geo, (), "not an MCAP file")
-    _refused(_foreign_mcap(tmp_path / "other.mcap"), (), "MCAP file that missionplan did not write")
+    _refused(one_message_mcap(tmp_path / "other.mcap", metadata=("acme", {"version": "3"})), (), "MCAP file that missionplan did not write")
     _refused(tmp_path, (), "is a directory")
     blocker = tmp_path / "blocker"
     blocker.write_text("x")
@@ -89,13 +75,13 @@ def test_missing_empty_and_missionplan_logs_may_be_written(tmp_path):
     check_log_path(cut)
 
 
-def test_the_recorder_itself_never_replaces_a_file_that_is_not_a_log(tmp_path):
+def test_the_recorder_itself_never_replaces_a_file_that_is_not_a_log(tmp_path, one_message_mcap):
     geo = tmp_path / "geo.csv"
     geo.write_text(CSV)
     with pytest.raises(InputError, match="not a missionplan log"):
         Recorder(geo, command_line=["x"])
     assert geo.read_text() == CSV
-    other = _foreign_mcap(tmp_path / "other.mcap")
+    other = one_message_mcap(tmp_path / "other.mcap", metadata=("acme", {"version": "3"}))
     before = other.read_bytes()
     with pytest.raises(InputError, match="did not write"):
         Recorder(other, command_line=["x"])

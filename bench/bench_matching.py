@@ -38,8 +38,8 @@ from scipy.optimize import linear_sum_assignment
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from missionplan import matching  # noqa: E402
-from missionplan.matching import exact_cost, match_matrix, match_pair  # noqa: E402
+from missionplan.planning import matching
+from missionplan.planning.matching import exact_cost, match_matrix, match_pair  # noqa: E402
 
 
 # --------------------------------------------------------------------------- scenarios

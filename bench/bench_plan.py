@@ -36,10 +36,10 @@ if str(ROOT) not in sys.path:
 from bench.bench_matching import print_table, scale_scenario  # noqa: E402
 from missionplan import geo  # noqa: E402
 from missionplan.demo import DEMO_ORIGIN, bundled_targets_path  # noqa: E402
-from missionplan.fleet import DEFAULT_CAMERA, default_fleet, parse_fleet  # noqa: E402
-from missionplan.matching import exact_cost, match_pair, pair_samples  # noqa: E402
-from missionplan.pipeline import plan  # noqa: E402
-from missionplan.targets import read_targets  # noqa: E402
+from missionplan.planning.fleet import DEFAULT_CAMERA, default_fleet, parse_fleet  # noqa: E402
+from missionplan.planning.matching import exact_cost, match_pair, pair_samples  # noqa: E402
+from missionplan.planning.pipeline import plan  # noqa: E402
+from missionplan.planning.targets import read_targets  # noqa: E402
 from missionplan.types import Targets  # noqa: E402
 
 

@@ -60,13 +60,13 @@ if str(ROOT) not in sys.path:
 
 from bench.bench_matching import print_table  # noqa: E402
 from bench.bench_plan import scale_fleet, scale_targets  # noqa: E402
-from missionplan import matching, objective  # noqa: E402
+from missionplan.planning import matching, objective
 from missionplan.demo import bundled_targets_path  # noqa: E402
-from missionplan.fleet import default_fleet  # noqa: E402
-from missionplan.matching import (_cloud, _emd, _guide, _refine, _rotation, _wrap, exact_cost,  # noqa: E402
+from missionplan.planning.fleet import default_fleet  # noqa: E402
+from missionplan.planning.matching import (_cloud, _emd, _guide, _refine, _rotation, _wrap, exact_cost,  # noqa: E402
                                   match_pair)
-from missionplan.pipeline import plan  # noqa: E402
-from missionplan.targets import read_targets  # noqa: E402
+from missionplan.planning.pipeline import plan  # noqa: E402
+from missionplan.planning.targets import read_targets  # noqa: E402
 
 REFERENCE_SEED = 0x5EED_0F_DE
 REFERENCE_L = 6
@@ -453,7 +453,7 @@ def detections_table(quick: bool, seeds: list[int], only=SCENARIOS) -> None:
                     ls["t"].append(dt + time.perf_counter() - t1)
                     inside = np.zeros(len(r.local), dtype=bool)
                     for i, pose in poses.items():
-                        from missionplan.deployment import enu_to_body
+                        from missionplan.planning.deployment import enu_to_body
 
                         inside |= sensors[i].contains(enu_to_body(r.local.xy_enu_m, pose[2], pose[:2]))
                     ls["cov"].append(float(inside.mean()))

@@ -35,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
-from missionplan.recording import Recorder, read_log  # noqa: E402
+from missionplan.log.recording import Recorder, read_log  # noqa: E402
 from missionplan.types import Mission, VehiclePose  # noqa: E402
 
 
@@ -159,7 +159,7 @@ class Stopwatch:
 
 def _missions(n: int) -> list[Mission]:
     """Deployment missions as the planner makes them (takeoff, waypoint, yaw, gimbal, loiter)."""
-    from missionplan.mission import build_mission
+    from missionplan.vehicles.mission import build_mission
 
     out = []
     for k in range(n):
@@ -210,7 +210,7 @@ class _Fleet:
 
 def fleet_upload(tmp: Path, n_vehicles: int, repeats: int, where: str):
     """Alternating runs without and with recording; wall and protocol times per mode."""
-    from missionplan.upload import upload_fleet
+    from missionplan.vehicles.upload import upload_fleet
 
     missions = _missions(n_vehicles)
     wall = {"without": [], "with": []}

@@ -49,7 +49,7 @@ PROJECT_TASK_OVERHEAD_S = 0.002
 
 def swarm_fleet(n: int, n_models: int = 10):
     from bench.bench_plan import scale_fleet
-    from missionplan.fleet import fleet_to_dict, parse_fleet
+    from missionplan.planning.fleet import fleet_to_dict, parse_fleet
 
     models = fleet_to_dict(scale_fleet(n_models))["vehicle"]
     vehicles = []
@@ -63,8 +63,8 @@ def swarm_fleet(n: int, n_models: int = 10):
 def case_inputs(n_targets: int, n_drones: int):
     from bench.bench_plan import scale_targets
     from missionplan.demo import bundled_targets_path
-    from missionplan.fleet import default_fleet
-    from missionplan.targets import read_targets
+    from missionplan.planning.fleet import default_fleet
+    from missionplan.planning.targets import read_targets
 
     if n_drones == 4:
         return read_targets(str(bundled_targets_path())), default_fleet()
@@ -77,10 +77,10 @@ def child(spec: dict) -> dict:
     ``full`` the whole ``plan()`` after it; returns the figures as a dict."""
     import numpy as np
 
-    from missionplan import swarm
-    from missionplan.assignment import assign
-    from missionplan.clustering import cluster_targets
-    from missionplan.pipeline import localise, plan
+    from missionplan.planning import swarm
+    from missionplan.planning.assignment import assign
+    from missionplan.planning.clustering import cluster_targets
+    from missionplan.planning.pipeline import localise, plan
 
     import ot  # noqa: F401  - imports outside the timed part
     import scipy.optimize  # noqa: F401

@@ -33,11 +33,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from missionplan.link import Link, mavlink  # noqa: E402
-from missionplan.mission import build_mission  # noqa: E402
-from missionplan.readback import compare_readback  # noqa: E402
+from missionplan.vehicles.link import Link, mavlink  # noqa: E402
+from missionplan.vehicles.mission import build_mission  # noqa: E402
+from missionplan.vehicles.readback import compare_readback  # noqa: E402
 from missionplan.types import VehiclePose  # noqa: E402
-from missionplan.upload import upload_fleet, upload_on_link  # noqa: E402
+from missionplan.vehicles.upload import upload_fleet, upload_on_link  # noqa: E402
 from sitl.faults import FaultConfig  # noqa: E402
 from sitl.mock_vehicle import MockVehicle  # noqa: E402
 

@@ -63,7 +63,7 @@ def _log_path(args, kind: str, inputs=()) -> Path | None:
     never replaces an input of the run nor a file that is not a missionplan log."""
     if getattr(args, "no_log", False):
         return None
-    from .recording import Recorder, check_log_path
+    from .log.recording import Recorder, check_log_path
 
     path = Path(args.log) if getattr(args, "log", None) else Recorder.default_path("logs", kind)
     check_log_path(path, [p for p in inputs if p])
@@ -77,7 +77,7 @@ def _open_recorder(args, path: Path | str | None, inputs=()):
         path = _log_path(args, path, inputs)
     if path is None:
         return None
-    from .recording import Recorder
+    from .log.recording import Recorder
 
     return Recorder(path, command_line=[PROG] + list(args.argv))
 
@@ -101,7 +101,7 @@ def _link_options(args):
 
     key = None
     if getattr(args, "signing_key", None):
-        from .link import load_signing_key
+        from .vehicles.link import load_signing_key
 
         key = load_signing_key(args.signing_key)
     return LinkOptions(signing_key=key, heartbeat_timeout_s=getattr(args, "heartbeat_timeout_s", 10.0))
@@ -117,7 +117,7 @@ def _failed(results, what: str) -> int:
 
 
 def _print_results(results) -> bool:
-    from .upload import format_result
+    from .vehicles.upload import format_result
 
     for r in results:
         _info("  " + format_result(r))
@@ -163,7 +163,7 @@ def _link_labels(dep, connections=None, mode: str = "connect") -> dict:
 def record_plan_result(recorder, result, links=None) -> None:
     """Inputs, plan, GeoJSON and planned poses of a fresh plan, to the MCAP log (``links``:
     vehicle name -> link label, where the run's sysids repeat)."""
-    from .pipeline import plan_geojson
+    from .planning.pipeline import plan_geojson
 
     links = links or {}
     recorder.record_inputs(result.plan["inputs"])
@@ -174,7 +174,7 @@ def record_plan_result(recorder, result, links=None) -> None:
 
 
 def _upload_and_report(gs, missions, silent) -> int:
-    from .upload import UploadInterrupted
+    from .vehicles.upload import UploadInterrupted
 
     _info(f"uploading {len(missions)} mission(s)")
     try:
@@ -194,14 +194,14 @@ def cmd_plan(args) -> int:
     log_path = _log_path(args, "plan", inputs=[targets_path, args.fleet, args.signing_key])
     link_options = _link_options(args)
     if args.upload:
-        from .link import check_connection_string
+        from .vehicles.link import check_connection_string
 
         check_connection_string(args.upload, "--upload")
     from .console import StageProgress
-    from .fleet import default_fleet, read_fleet
+    from .planning.fleet import default_fleet, read_fleet
     from .operations import GroundStation, MissionPolicy, build_missions, parse_connections
-    from .pipeline import plan, summary_lines, write_outputs
-    from .targets import read_targets
+    from .planning.pipeline import plan, summary_lines, write_outputs
+    from .planning.targets import read_targets
 
     targets = read_targets(targets_path)
     fleet = read_fleet(args.fleet) if args.fleet else default_fleet()
@@ -258,7 +258,7 @@ def cmd_demo_targets(args) -> int:
 
 
 def _read_plan(args):
-    from .planfile import read_plan
+    from .planning.planfile import read_plan
 
     return read_plan(args.plan)
 
@@ -285,7 +285,7 @@ def cmd_upload(args) -> int:
 
 
 def cmd_download(args) -> int:
-    from .link import check_connection_string
+    from .vehicles.link import check_connection_string
     from .operations import download
 
     check_connection_string(args.connect)
@@ -293,7 +293,7 @@ def cmd_download(args) -> int:
         _check_out_file(args.out)
     got = download(args.connect, args.sysid, options=_link_options(args))
     if not args.out:
-        from .mission import YAW_PARAM4_COMMANDS, describe_item
+        from .vehicles.mission import YAW_PARAM4_COMMANDS, describe_item
 
         if not got.items:
             _info(f"sysid {args.sysid} ({got.autopilot}) has no mission items")
@@ -302,7 +302,7 @@ def cmd_download(args) -> int:
                                        if got.autopilot == "px4" and it.command in YAW_PARAM4_COMMANDS else ""))
         return 0
     from .files import write_atomic
-    from .missionfiles import to_wpl
+    from .vehicles.missionfiles import to_wpl
 
     mission = got.as_mission()
     write_atomic(args.out, to_wpl(mission))
@@ -311,7 +311,7 @@ def cmd_download(args) -> int:
 
 
 def cmd_clear(args) -> int:
-    from .link import check_connection_string
+    from .vehicles.link import check_connection_string
     from .operations import clear
 
     check_connection_string(args.connect)
@@ -361,7 +361,7 @@ def cmd_sim(args) -> int:
 
 def cmd_replay(args) -> int:
     from . import replay
-    from .recording import read_log
+    from .log.recording import read_log
 
     # every option applies to the mode it belongs to, or is refused, before any work
     if args.speed is not None and not args.to:
@@ -369,11 +369,11 @@ def cmd_replay(args) -> int:
     if (args.log or args.no_log) and not args.reupload:
         raise InputError("--log and --no-log apply only to --reupload (the other modes write no log)")
     if args.to:
-        from .link import check_connection_string
+        from .vehicles.link import check_connection_string
 
         check_connection_string(args.to, "--to")
     if args.reupload and args.log and not args.no_log:
-        from .recording import check_log_path
+        from .log.recording import check_log_path
 
         check_log_path(args.log, [args.log_file])     # the log being read is an input
     log = read_log(args.log_file)
@@ -390,7 +390,7 @@ def cmd_replay(args) -> int:
                            log=log)
         _info(f"sent {n} recorded frames to {args.to}")
     elif args.reupload:
-        from .recording import Recorder
+        from .log.recording import Recorder
 
         sysids = [vehicle] if vehicle is not None else None
         conns = replay.reupload_connections(log, args.reupload, sysids)
@@ -418,7 +418,7 @@ def cmd_replay(args) -> int:
 
 
 def _flight_settings(args):
-    from .flight import FlightSettings
+    from .vehicles.flight import FlightSettings
 
     kw = {"timeout_s": args.timeout_s}
     if getattr(args, "ready_timeout_s", None) is not None:
@@ -429,8 +429,8 @@ def _flight_settings(args):
 def _fly_and_report(args, dep, *, policy, options, recorder, mode: str, connections=None) -> int:
     from . import operations as ops
     from .console import VehicleProgress
-    from .flight import arrival_table, format_flight
-    from .upload import UploadInterrupted
+    from .vehicles.flight import arrival_table, format_flight
+    from .vehicles.upload import UploadInterrupted
 
     links = _link_labels(dep, connections, mode)
     live = VehicleProgress.for_vehicles(dep.poses, links) if not args.verbose else None
@@ -501,10 +501,10 @@ def cmd_demo(args) -> int:
     import time
 
     from .demo import bundled_targets_path
-    from .fleet import default_fleet
+    from .planning.fleet import default_fleet
     from .operations import LinkOptions, MissionPolicy, build_missions
-    from .pipeline import plan, write_outputs
-    from .targets import read_targets
+    from .planning.pipeline import plan, write_outputs
+    from .planning.targets import read_targets
 
     t0 = time.monotonic()
     _check_out_dir(args.out)

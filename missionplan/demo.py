@@ -61,7 +61,7 @@ def bundled_targets_path():
 
 
 def write_demo_targets(path, seed: int = 0) -> int:
-    from .targets import write_targets_csv
+    from .planning.targets import write_targets_csv
 
     lat, lon = demo_targets_wgs84(seed)
     write_targets_csv(path, lat, lon, ids=[f"t{k + 1:04d}" for k in range(len(lat))])

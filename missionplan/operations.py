@@ -6,7 +6,7 @@ offers the operations; each takes frozen options and returns result objects, nev
 command line. ``cli.py`` only parses arguments, calls this module and prints::
 
     from missionplan import operations as ops
-    from missionplan.planfile import read_plan
+    from missionplan.planning.planfile import read_plan
 
     plan, deployment = read_plan("plans/plan.json")
     policy = ops.MissionPolicy.from_plan(plan)
@@ -35,7 +35,7 @@ from dataclasses import asdict, dataclass, replace
 from typing import Any, Callable, Mapping, Sequence
 
 from .errors import InputError, LinkError
-from .flight import FlightResult, FlightSettings, Flyer
+from .vehicles.flight import FlightResult, FlightSettings, Flyer
 from .types import Deployment, Mission, MissionItem, NullSink, UploadResult, VehiclePose
 
 __all__ = ["MissionPolicy", "LinkOptions", "FlightSettings", "UploadReport", "FlightReport", "DownloadResult",
@@ -113,7 +113,7 @@ class DownloadResult:
 
     def as_mission(self) -> Mission:
         """The items as a Mission (home from ArduPilot's seq 0, else the first located item)."""
-        from .mission import has_location
+        from .vehicles.mission import has_location
 
         autopilot = self.autopilot if self.autopilot in AUTOPILOTS else "px4"
         if autopilot == "ardupilot" and self.items:
@@ -132,7 +132,7 @@ def build_missions(deployment: Deployment, policy: MissionPolicy,
                    detected: Mapping[str, str] | None = None) -> list[Mission]:
     """One mission per deployed vehicle, by the one mission policy. ``detected`` maps vehicle
     name to the autopilot its HEARTBEAT named (used where the policy leaves the profile open)."""
-    from .mission import build_mission
+    from .vehicles.mission import build_mission
 
     detected = detected or {}
     out = []
@@ -157,7 +157,7 @@ def parse_connections(values: Sequence[str], deployment: Deployment | Sequence[A
     ``deployment``: a Deployment, or the vehicles themselves (VehiclePoses, or (name, sysid,
     link) rows, e.g. a log's vehicles with their recorded link labels); ``option`` and
     ``where`` name the option and what the vehicles come from in the messages."""
-    from .link import check_connection_string
+    from .vehicles.link import check_connection_string
 
     poses = [_vehicle_row(v) for v in getattr(deployment, "poses", deployment)]
     links = sorted({link for _, _, link in poses if link})
@@ -230,8 +230,8 @@ def link_labels(vehicles: Sequence[Any], connections: str | Mapping[Any, str] | 
     else ``link<i>`` (i: the link's place in the order its first vehicle comes). A preference
     two links share, or that is not a valid label (letters, digits, ``_ . -``), falls back to
     ``link<i>``. Deterministic: the same vehicles and connections give the same labels."""
-    from .recording import LINK_LABEL_RE
-    from .upload import connection_for
+    from .log.recording import LINK_LABEL_RE
+    from .vehicles.upload import connection_for
 
     rows = [_vehicle_row(v) for v in vehicles]
     sysids = [r[1] for r in rows]
@@ -289,7 +289,7 @@ class GroundStation:
     def __init__(self, connections: str | Mapping[str | int, str], *, options: LinkOptions | None = None,
                  recorder: Any = None, progress: Progress | None = None,
                  vehicles: Sequence[Any] | None = None):
-        from .link import LinkPool
+        from .vehicles.link import LinkPool
 
         self.connections = connections
         self.options = options or LinkOptions()
@@ -315,7 +315,7 @@ class GroundStation:
 
     def _sink(self, vehicle: str) -> Any:
         """Where a vehicle's events go outside its link: the recorder, under its link's label."""
-        from .link import sink_for_link
+        from .vehicles.link import sink_for_link
 
         if self.recorder is None:
             return NullSink()
@@ -336,7 +336,7 @@ class GroundStation:
         self.pool.set_sink(recorder if recorder is not None else NullSink())
 
     def _conn(self, vehicle: str, sysid: int) -> str | None:
-        from .upload import connection_for
+        from .vehicles.upload import connection_for
 
         return connection_for(self.connections, vehicle, sysid)
 
@@ -344,7 +344,7 @@ class GroundStation:
     def detect_autopilots(self, vehicles: Sequence[tuple[str, int]]) -> dict[str, str | LinkError]:
         """For (name, sysid) pairs: name -> autopilot name, or the LinkError of a vehicle that
         stayed silent; all at once."""
-        from .upload import detect_autopilots
+        from .vehicles.upload import detect_autopilots
 
         self.label_links(vehicles)
         return detect_autopilots(self.pool, self.connections, vehicles,
@@ -373,7 +373,7 @@ class GroundStation:
         """Upload and verify every mission at once; ``failed`` maps the names of vehicles already
         known to be unreachable to the reason (reported as it is, not tried again). Ctrl-C raises
         ``upload.UploadInterrupted`` with every vehicle's result."""
-        from .upload import UploadInterrupted, upload_with_pool
+        from .vehicles.upload import UploadInterrupted, upload_with_pool
 
         failed = dict(failed or {})
         labels = self.label_links(missions)
@@ -408,7 +408,7 @@ class GroundStation:
             settings: FlightSettings | None = None) -> list[FlightResult]:
         """Arm, take off and follow every vehicle (missions already uploaded) until it holds
         its pose or fails; vehicles that are ready fly while others still wait."""
-        from .driver import drive
+        from .vehicles.driver import drive
 
         settings = settings or FlightSettings()
         self.label_links(deployment.poses)
@@ -549,7 +549,7 @@ def fly_sitl(deployment: Deployment, *, kind: str, binary: str | None = None, sp
 def download(connection: str, sysid: int, *, options: LinkOptions | None = None,
              recorder: Any = None) -> DownloadResult:
     """The mission stored on vehicle ``sysid`` and its autopilot (raises LinkError / TransferError)."""
-    from .upload import download_with_autopilot
+    from .vehicles.upload import download_with_autopilot
 
     o = options or LinkOptions()
     kw = {} if o.transfer is None else {"settings": o.transfer}
@@ -560,7 +560,7 @@ def download(connection: str, sysid: int, *, options: LinkOptions | None = None,
 
 def clear(connection: str, sysid: int, *, options: LinkOptions | None = None, recorder: Any = None) -> None:
     """Empty vehicle ``sysid``'s mission (raises LinkError / TransferError)."""
-    from .upload import clear_mission
+    from .vehicles.upload import clear_mission
 
     o = options or LinkOptions()
     kw = {} if o.transfer is None else {"settings": o.transfer}

@@ -1,7 +1,7 @@
 """Reading a recorded run back: timeline summary, the MAVLink conversation, re-export,
 re-sending the recorded frames to an endpoint, and re-uploading the recorded missions.
 
-Every function takes the log's path, reads it with :func:`missionplan.recording.read_log`
+Every function takes the log's path, reads it with :func:`missionplan.log.recording.read_log`
 (truncated logs are recovered and say so) and raises project errors only
 (LogFormatError for the file, LinkError for an endpoint, InputError for a bad argument).
 
@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator, Sequence
 
 from .errors import InputError, LinkError, LogFormatError
-from .recording import Log, RecordedFrame, VehicleKey, read_log
+from .log.recording import Log, RecordedFrame, VehicleKey, read_log
 
 # --------------------------------------------------------------------------- formatting helpers
 
@@ -391,8 +391,8 @@ def export(path: str | Path, out_dir: str | Path, *, sysid: Any = None, vehicle:
     except OSError as exc:
         raise InputError(f"{out}: cannot create folder: {exc.strerror or exc}") from exc
     from .files import write_atomic
-    from .missionfiles import write_exports
-    from .planfile import dumps
+    from .vehicles.missionfiles import write_exports
+    from .planning.planfile import dumps
 
     written = [Path(p) for p in (write_exports(missions, out) or [])]
     plan = log.plan
@@ -556,7 +556,7 @@ def reupload_connections(log: Log, values: Sequence[str],
     ``KEY=CONN`` entries as ``--connect`` takes them (``operations.parse_connections``) over the
     recorded vehicles to re-upload (``vehicles``: as for :func:`recorded_vehicle_missions`),
     where a link is a recorded link label. InputError (exit 2) naming the bad value."""
-    from .link import check_connection_string
+    from .vehicles.link import check_connection_string
     from .operations import parse_connections
 
     if len(values) == 1 and "=" not in values[0].split(":", 1)[0]:
@@ -568,7 +568,7 @@ def reupload_connections(log: Log, values: Sequence[str],
 
 def reupload(path: str | Path, connections: Any, *, log: Log | None = None, sysids: Iterable[Any] | None = None,
              **kw: Any):
-    """Upload the recorded missions again through :func:`missionplan.upload.upload_fleet`.
+    """Upload the recorded missions again through :func:`missionplan.vehicles.upload.upload_fleet`.
 
     ``connections`` and ``**kw`` are passed on unchanged (a recorder as ``sink=`` records the
     new upload). ``sysids`` picks some of the recorded vehicles (sysids, ``LABEL:SYSID`` or
@@ -577,7 +577,7 @@ def reupload(path: str | Path, connections: Any, *, log: Log | None = None, sysi
     log = log or read_log(path)
     missions = reupload_missions(log, connections, sysids)
     from .operations import link_labels
-    from .upload import upload_fleet
+    from .vehicles.upload import upload_fleet
 
     labels = link_labels(missions, connections)
     sink = kw.get("sink")

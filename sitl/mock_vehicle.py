@@ -1,7 +1,7 @@
 """Our own simulated MAVLink vehicle: the vehicle side of the mission protocol on a real UDP socket.
 
 It speaks MAVLink 2 through pymavlink's generated ``ardupilotmega`` dialect only, and never
-imports the ground-station code (``missionplan.transfer``/``link``/``upload``), so the two
+imports the ground-station code (``missionplan.vehicles.transfer``/``link``/``upload``), so the two
 sides of a test cannot share a bug.
 
 Use::

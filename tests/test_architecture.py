@@ -7,8 +7,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("missionplan", "sensors", "sitl")
 # the planning and mission stages: each a function from one artefact to the next
-STAGES = {"missionplan." + m for m in ("targets", "clustering", "matching", "assignment", "deployment",
-                                       "objective", "mission", "transfer")}
+STAGES = {"missionplan.planning." + m for m in ("targets", "clustering", "matching", "assignment",
+                                                "deployment", "objective")} | \
+    {"missionplan.vehicles." + m for m in ("mission", "transfer")}
 STAGE_MAY_USE = {"missionplan." + m for m in ("types", "errors", "geo", "files")}
 
 
@@ -46,7 +47,7 @@ def _imports(path: Path) -> set[str]:
 
 
 def _graph() -> dict[str, set[str]]:
-    mods = {_module_name(p): p for pkg in PACKAGES for p in (REPO / pkg).glob("*.py")}
+    mods = {_module_name(p): p for pkg in PACKAGES for p in (REPO / pkg).rglob("*.py")}
     return {m: {d for d in _imports(p) if d in mods and d != m} for m, p in mods.items()}, mods
 
 
@@ -81,7 +82,7 @@ def test_only_link_imports_mavutil_and_nothing_imports_cli():
     _, mods = _graph()
     for m, p in mods.items():
         imps = _imports(p)
-        if m.startswith("missionplan.") and m != "missionplan.link":
+        if m.startswith("missionplan.") and m != "missionplan.vehicles.link":
             assert not any(i == "pymavlink.mavutil" or i.startswith("pymavlink.mavutil") for i in imps), m
         assert "missionplan.cli" not in imps, f"{m} imports missionplan.cli"
 
@@ -96,7 +97,7 @@ def test_the_picture_names_every_module():
 
 def test_big_modules_say_why():
     for pkg in PACKAGES:
-        for p in (REPO / pkg).glob("*.py"):
+        for p in (REPO / pkg).rglob("*.py"):
             lines = p.read_text(encoding="utf-8").splitlines()
             if len(lines) > 650:
                 head = "\n".join(lines[:60]).lower()

@@ -58,7 +58,7 @@ def demo_plan(tmp_path_factory) -> Path:
 @pytest.mark.sitl
 @pytest.mark.timeout(900)
 def test_fly_the_demo_plan_on_four_arducopter_sitl_instances(tmp_path, sitl_tools, demo_plan):
-    from missionplan.recording import read_log
+    from missionplan.log.recording import read_log
 
     binary = sitl_tools.ardupilot_binary()
     env = dict(os.environ, PYTHONPATH=str(REPO))
@@ -96,7 +96,7 @@ def test_fly_the_demo_plan_on_four_arducopter_sitl_instances(tmp_path, sitl_tool
 def _fly_with_one_vehicle_without_gps(plan_json: str, binary: str, no_gps_sysid: int, run_dir: str):
     """In the namespace: ops.fly_sitl with one instance that never gets a GPS fix."""
     from missionplan import operations as ops
-    from missionplan.planfile import read_plan
+    from missionplan.planning.planfile import read_plan
     from sitl.bridge import ARDUPILOT_NO_GPS_PARAMS
 
     plan, deployment = read_plan(plan_json)
@@ -112,7 +112,7 @@ def _fly_with_one_vehicle_without_gps(plan_json: str, binary: str, no_gps_sysid:
 def test_a_vehicle_that_never_gets_ready_is_reported_with_the_autopilots_reason(tmp_path, sitl_tools,
                                                                               demo_plan):
     binary = sitl_tools.ardupilot_binary()
-    from missionplan.planfile import read_plan
+    from missionplan.planning.planfile import read_plan
 
     _, deployment = read_plan(demo_plan)
     sysids = [p.sysid for p in deployment.poses]
@@ -132,7 +132,7 @@ def test_a_vehicle_that_never_gets_ready_is_reported_with_the_autopilots_reason(
 
 def _fly_connect_to_running_instances(plan_json: str, binary: str, run_dir: str) -> tuple[int, str]:
     """In the namespace: four instances started a second before ``fly --connect`` attaches."""
-    from missionplan.planfile import read_plan
+    from missionplan.planning.planfile import read_plan
     from sitl.bridge import launch_sitl
 
     _, dep = read_plan(plan_json)

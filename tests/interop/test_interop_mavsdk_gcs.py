@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import pytest
 
-from missionplan.mission import build_mission
-from missionplan.readback import compare_readback
+from missionplan.vehicles.mission import build_mission
+from missionplan.vehicles.readback import compare_readback
 from missionplan.types import VehiclePose
-from missionplan.upload import download_mission, upload_fleet
+from missionplan.vehicles.upload import download_mission, upload_fleet
 from sitl import mock_vehicle as mock
 
 pytestmark = [pytest.mark.interop, pytest.mark.timeout(120)]

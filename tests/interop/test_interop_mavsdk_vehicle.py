@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from missionplan.mission import build_mission
+from missionplan.vehicles.mission import build_mission
 from missionplan.types import VehiclePose
-from missionplan.upload import download_mission, upload_fleet
+from missionplan.vehicles.upload import download_mission, upload_fleet
 
 pytestmark = [pytest.mark.interop, pytest.mark.timeout(120)]
 

@@ -6,7 +6,7 @@ import pytest
 def _mixed_fleet(models, name="v"):
     """A FleetSpec of cameras ``(altitude_m, pitch_deg)`` and acoustic sensors ``('ear',
     max_range_m)``, named ``<name><i>``, 250 vehicles per link (``l0``, ``l1``, ...)."""
-    from missionplan.fleet import DEFAULT_CAMERA, parse_fleet
+    from missionplan.planning.fleet import DEFAULT_CAMERA, parse_fleet
 
     vehicles = []
     for i, (a, b) in enumerate(models):

@@ -3,7 +3,7 @@ import itertools
 import numpy as np
 import pytest
 
-from missionplan.assignment import assign
+from missionplan.planning.assignment import assign
 from missionplan.errors import InfeasibleError
 
 

@@ -12,7 +12,7 @@ import pytest
 
 from missionplan.cli import main
 from missionplan.demo import bundled_targets_path, demo_targets_wgs84
-from missionplan.targets import read_targets
+from missionplan.planning.targets import read_targets
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -138,7 +138,7 @@ def test_more_vehicles_than_clusters_reports_idle(tmp_path):
     rng = np.random.default_rng(0)
     pts = np.vstack([rng.normal([0, 0], 20, (60, 2)), rng.normal([300, 0], 20, (60, 2))])
     from missionplan import geo as g
-    from missionplan.targets import write_targets_csv
+    from missionplan.planning.targets import write_targets_csv
     from missionplan.types import GeoOrigin
 
     lat, lon = g.from_enu_ground(GeoOrigin(47.0, 8.0), pts)
@@ -233,10 +233,10 @@ def test_help_imports_nothing_heavy():
 def _small_plan(tmp_path, names):
     """A plan of two target clusters for a fleet of cameras called ``names`` (fast)."""
     from missionplan import geo as g
-    from missionplan.fleet import read_fleet
-    from missionplan.mission import build_mission
-    from missionplan.pipeline import plan
-    from missionplan.targets import parse_targets
+    from missionplan.planning.fleet import read_fleet
+    from missionplan.vehicles.mission import build_mission
+    from missionplan.planning.pipeline import plan
+    from missionplan.planning.targets import parse_targets
     from missionplan.types import GeoOrigin
 
     rng = np.random.default_rng(0)
@@ -252,7 +252,7 @@ def _small_plan(tmp_path, names):
 
 
 def test_replanning_removes_the_previous_plans_files_and_only_those(tmp_path):
-    from missionplan.pipeline import OUTPUTS_MANIFEST, write_outputs
+    from missionplan.planning.pipeline import OUTPUTS_MANIFEST, write_outputs
 
     out = tmp_path / "plans"
     first, first_missions = _small_plan(tmp_path, ["ear1", "ear2"])
@@ -279,7 +279,7 @@ def test_replanning_removes_the_previous_plans_files_and_only_those(tmp_path):
 
 
 def test_replanning_a_folder_from_before_the_manifest_uses_its_plan_json(tmp_path):
-    from missionplan.pipeline import OUTPUTS_MANIFEST, write_outputs
+    from missionplan.planning.pipeline import OUTPUTS_MANIFEST, write_outputs
 
     out = tmp_path / "plans"
     first, first_missions = _small_plan(tmp_path, ["ear1", "ear2"])
@@ -293,7 +293,7 @@ def test_replanning_a_folder_from_before_the_manifest_uses_its_plan_json(tmp_pat
 
 
 def test_a_manifest_never_removes_what_a_plan_cannot_have_written(tmp_path):
-    from missionplan.pipeline import OUTPUTS_MANIFEST, write_outputs
+    from missionplan.planning.pipeline import OUTPUTS_MANIFEST, write_outputs
 
     out = tmp_path / "plans"
     out.mkdir()
@@ -312,7 +312,7 @@ def test_a_failed_replan_leaves_the_previous_plan_as_it_was(tmp_path):
     import dataclasses
 
     from missionplan.errors import InputError
-    from missionplan.pipeline import write_outputs
+    from missionplan.planning.pipeline import write_outputs
 
     out = tmp_path / "plans"
     first, first_missions = _small_plan(tmp_path, ["ear1", "ear2"])
@@ -347,9 +347,9 @@ def test_download_out_over_udp_writes_short_float32_numbers_with_the_usual_mode(
     """A real download (mock ArduPilot on loopback): the yaw comes back as float32 38.54399871826172."""
     from sitl.mock_vehicle import MockVehicle
 
-    from missionplan.mission import build_mission
+    from missionplan.vehicles.mission import build_mission
     from missionplan.types import VehiclePose
-    from missionplan.upload import upload_fleet
+    from missionplan.vehicles.upload import upload_fleet
 
     pose = VehiclePose("uav4", 4, "camera", 0, 0.0, 0.0, 0.0, 47.3979, 8.5456, 30.0, 38.544, -45.0, 1.0)
     mission = build_mission(pose, autopilot="ardupilot", home_lat_deg=47.397, home_lon_deg=8.545)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from missionplan.clustering import cluster_targets
+from missionplan.planning.clustering import cluster_targets
 from missionplan.demo import demo_targets_enu
 from missionplan.errors import InfeasibleError, InputError
 from missionplan.types import GeoOrigin, LocalTargets
@@ -55,7 +55,7 @@ def test_bad_k():
 def test_silhouette_equals_scikit_learn(seed):
     from sklearn.metrics import silhouette_score
 
-    from missionplan.clustering import _Silhouette
+    from missionplan.planning.clustering import _Silhouette
 
     rng = np.random.default_rng(seed)
     xy = rng.normal(0, 50, (300, 2))
@@ -71,7 +71,7 @@ def test_silhouette_equals_scikit_learn(seed):
 def test_neighbour_silhouette_equals_scikit_learn_on_its_rows():
     from sklearn.metrics import silhouette_samples
 
-    from missionplan.clustering import _NeighbourSilhouette
+    from missionplan.planning.clustering import _NeighbourSilhouette
 
     rng = np.random.default_rng(3)
     xy = rng.normal(0, 1, (2500, 2)) * [60, 25]
@@ -88,7 +88,7 @@ def grid_blobs(seed, side, n, sd=8.0):
 
 
 def test_large_path_finds_grid_blobs_and_is_deterministic(monkeypatch):
-    import missionplan.clustering as c
+    import missionplan.planning.clustering as c
 
     monkeypatch.setattr(c, "LARGE_WORK", 1)
     monkeypatch.setattr(c, "SEARCH_SAMPLE_MIN", 3000)
@@ -102,7 +102,7 @@ def test_large_path_finds_grid_blobs_and_is_deterministic(monkeypatch):
 
 
 def test_large_path_fixed_k_and_weights(monkeypatch):
-    import missionplan.clustering as c
+    import missionplan.planning.clustering as c
 
     monkeypatch.setattr(c, "LARGE_WORK", 1)
     xy, k_true = grid_blobs(6, 4, 200)
@@ -116,7 +116,7 @@ def test_large_path_fixed_k_and_weights(monkeypatch):
 
 
 def test_lloyd_fills_empty_clusters():
-    from missionplan.clustering import _lloyd
+    from missionplan.planning.clustering import _lloyd
 
     xy = blobs(0, [(0, 0), (1000, 0)], n=50)
     # two centres far from everything: both start empty and are moved onto data

@@ -48,9 +48,9 @@ def test_terminal_block_is_redrawn_in_place():
 
 def test_stage_progress_rewrites_one_line_and_only_on_a_terminal():
     import missionplan.console as c
-    from missionplan.fleet import default_fleet
-    from missionplan.pipeline import plan
-    from missionplan.targets import read_targets
+    from missionplan.planning.fleet import default_fleet
+    from missionplan.planning.pipeline import plan
+    from missionplan.planning.targets import read_targets
     from missionplan.demo import bundled_targets_path
 
     class Tty(io.StringIO):

@@ -3,7 +3,7 @@ so they run without pymavlink; these must be the dialect's."""
 
 from pymavlink.dialects.v20 import ardupilotmega as m
 
-from missionplan import transfer
+from missionplan.vehicles import transfer
 
 
 def test_mission_results_are_the_dialects():

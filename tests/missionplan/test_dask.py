@@ -5,7 +5,7 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
-from missionplan import swarm  # noqa: E402
+from missionplan.planning import swarm
 from missionplan.errors import InputError  # noqa: E402
 
 
@@ -36,7 +36,7 @@ def comparable(plan):
 
 
 def test_plan_on_dask_equals_local_plan(cluster, mixed_fleet):
-    from missionplan.pipeline import plan
+    from missionplan.planning.pipeline import plan
 
     t = targets_for(0, 10, 150)
     f = mixed_fleet(MODELS, name="d")       # no duplicates: the pool path is match_matrix
@@ -94,7 +94,7 @@ def test_cli_start_up_imports_no_dask():
     repo = Path(__file__).resolve().parents[2]
     code = ("import sys; from missionplan import cli; p = cli.build_parser(); p.format_help(); "
             "p.parse_args(['plan', '--dask', 'tcp://127.0.0.1:8786']); "
-            "import missionplan.pipeline, missionplan.swarm; "
+            "import missionplan.planning.pipeline, missionplan.planning.swarm; "
             "print(','.join(m for m in ('dask', 'distributed') if m in sys.modules))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        env=dict(os.environ, PYTHONPATH=str(repo)), timeout=60)
@@ -182,7 +182,7 @@ def test_match_task_in_a_dask_worker_does_not_fault_its_arrays_in_afresh(cluster
 
         import numpy
 
-        from missionplan import swarm as sw
+        from missionplan.planning import swarm as sw
 
         deadline = time.monotonic() + 10        # earlier tests' tasks: wait for the restore
         while sw._ALLOCATOR._set and time.monotonic() < deadline:

@@ -3,9 +3,9 @@ import json
 import numpy as np
 import pytest
 
-from missionplan.deployment import body_to_enu, coverage, enu_to_body
+from missionplan.planning.deployment import body_to_enu, coverage, enu_to_body
 from missionplan.errors import PlanFileError
-from missionplan.planfile import dumps, read_plan
+from missionplan.planning.planfile import dumps, read_plan
 from missionplan.types import GeoOrigin, LocalTargets
 from sensors.camera import CameraModel
 
@@ -65,7 +65,7 @@ def test_dumps_writes_nan_as_null():
 def test_per_vehicle_coverage_equals_the_dense_computation_with_overlaps_and_certain_detections():
     """The k-d tree prefilter and the exact take-out of one vehicle's factor give what the dense
     vehicles x targets arrays give, including a target one vehicle detects with p = 1."""
-    from missionplan.deployment import vehicle_coverage
+    from missionplan.planning.deployment import vehicle_coverage
     from missionplan.types import Deployment, FleetSpec, VehiclePose, VehicleSpec
     from sensors.acoustic import AcousticModel
 
@@ -105,11 +105,11 @@ def test_per_vehicle_coverage_equals_the_dense_computation_with_overlaps_and_cer
 
 
 def test_a_plan_builds_its_footprint_index_once_and_its_figures_match_a_fresh_computation(monkeypatch):
-    from missionplan import deployment
+    from missionplan.planning import deployment
     from missionplan.demo import bundled_targets_path
-    from missionplan.fleet import default_fleet
-    from missionplan.pipeline import plan
-    from missionplan.targets import read_targets
+    from missionplan.planning.fleet import default_fleet
+    from missionplan.planning.pipeline import plan
+    from missionplan.planning.targets import read_targets
 
     built = []
     real = deployment._Footprints

@@ -1,7 +1,7 @@
 import pytest
 
 from missionplan.errors import FleetError
-from missionplan.fleet import default_fleet, read_fleet
+from missionplan.planning.fleet import default_fleet, read_fleet
 
 GOOD = """
 autopilot = "px4"
@@ -117,7 +117,7 @@ def test_readme_fleet_example_reads(tmp_path):
 
 def linked(entries):
     """A fleet of acoustic vehicles: (name, sysid, link or None) per vehicle."""
-    from missionplan.fleet import parse_fleet
+    from missionplan.planning.fleet import parse_fleet
 
     vehicles = []
     for name, sysid, link in entries:
@@ -132,7 +132,7 @@ def test_sysids_are_unique_per_link_not_across_links():
     f = linked([("a1", 1, "north"), ("b1", 1, "south"), ("c1", 1, None), ("a2", 2, "north")])
     assert [(v.name, v.sysid, v.link) for v in f.vehicles] == [
         ("a1", 1, "north"), ("b1", 1, "south"), ("c1", 1, None), ("a2", 2, "north")]
-    from missionplan.fleet import fleet_to_dict
+    from missionplan.planning.fleet import fleet_to_dict
 
     rec = fleet_to_dict(f)["vehicle"]
     assert [r.get("link") for r in rec] == ["north", "south", None, "north"]
@@ -164,8 +164,8 @@ def test_link_reaches_the_plan_and_back():
 
     from missionplan import geo
     from missionplan.demo import DEMO_ORIGIN
-    from missionplan.pipeline import plan
-    from missionplan.planfile import deployment_from_plan
+    from missionplan.planning.pipeline import plan
+    from missionplan.planning.planfile import deployment_from_plan
     from missionplan.types import Targets
 
     f = linked([("a", 1, "north"), ("b", 1, "south")])

@@ -7,13 +7,13 @@ from pathlib import Path
 
 import pytest
 
-from missionplan.flight import FlightSettings, angle_error_deg
+from missionplan.vehicles.flight import FlightSettings, angle_error_deg
 from missionplan.geo import horizontal_distance_m
-from missionplan.mission import build_mission
+from missionplan.vehicles.mission import build_mission
 from missionplan.operations import GroundStation
-from missionplan.planfile import read_plan
-from missionplan.recording import read_log
-from missionplan.upload import upload_fleet
+from missionplan.planning.planfile import read_plan
+from missionplan.log.recording import read_log
+from missionplan.vehicles.upload import upload_fleet
 from sitl.mock_vehicle import MockVehicle
 
 REPO = Path(__file__).resolve().parents[2]

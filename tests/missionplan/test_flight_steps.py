@@ -5,9 +5,9 @@ import math
 
 import pytest
 
-from missionplan import flight
-from missionplan.flight import FlightSettings, Flyer, gimbal_pitch_from_quaternion_deg
-from missionplan.mission import build_mission
+from missionplan.vehicles import flight
+from missionplan.vehicles.flight import FlightSettings, Flyer, gimbal_pitch_from_quaternion_deg
+from missionplan.vehicles.mission import build_mission
 from missionplan.types import VehiclePose
 
 POSE = VehiclePose(name="uav1", sysid=1, sensor_kind="camera", cluster=0, x_enu_m=0.0, y_enu_m=0.0,

@@ -8,7 +8,7 @@ import time
 import pytest
 
 from missionplan.errors import InputError, LinkError
-from missionplan.link import Link, load_signing_key, mavlink
+from missionplan.vehicles.link import Link, load_signing_key, mavlink
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -348,7 +348,7 @@ def test_udpin_forged_sysid_cannot_take_the_route_away_from_the_vehicle():
 
 
 def test_a_labelled_link_reports_to_its_labels_sink():
-    from missionplan.link import LabelledSink, LinkPool, sink_for_link
+    from missionplan.vehicles.link import LabelledSink, LinkPool, sink_for_link
     from missionplan.types import NullSink
 
     class Plain:

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from missionplan import matching
+from missionplan.planning import matching
 from missionplan.errors import InfeasibleError, InputError
-from missionplan.matching import exact_cost, match_matrix, match_pair
+from missionplan.planning.matching import exact_cost, match_matrix, match_pair
 
 
 # --------------------------------------------------------------------------- clouds

@@ -19,8 +19,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from missionplan import mission as M
-from missionplan import missionfiles as F
+from missionplan.vehicles import mission as M
+from missionplan.vehicles import missionfiles as F
 from missionplan.errors import InputError, PlanFileError
 from missionplan.types import Mission, MissionItem, VehiclePose
 

@@ -23,9 +23,9 @@ os.environ["MAVLINK20"] = "1"          # pymavlink picks its dialect at import t
 import pytest
 from pymavlink import mavutil, mavwp
 
-from missionplan import mission as M
-from missionplan import missionfiles as F
-from missionplan import readback as R
+from missionplan.vehicles import mission as M
+from missionplan.vehicles import missionfiles as F
+from missionplan.vehicles import readback as R
 from missionplan.types import MissionItem, VehiclePose
 
 pytestmark = pytest.mark.interop

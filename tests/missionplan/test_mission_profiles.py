@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common
 
-from missionplan import mission as M
+from missionplan.vehicles import mission as M
 from missionplan.errors import InputError
 from missionplan.types import VehiclePose
 

@@ -16,8 +16,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from missionplan import mission as M
-from missionplan import readback as R
+from missionplan.vehicles import mission as M
+from missionplan.vehicles import readback as R
 from missionplan.errors import InputError
 from missionplan.types import MissionItem, VehiclePose
 

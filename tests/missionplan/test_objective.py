@@ -5,11 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from missionplan import geo, objective
+from missionplan import geo
+from missionplan.planning import objective
 from missionplan.demo import DEMO_ORIGIN
 from missionplan.errors import InputError
-from missionplan.fleet import DEFAULT_CAMERA, parse_fleet
-from missionplan.pipeline import plan, summary_lines
+from missionplan.planning.fleet import DEFAULT_CAMERA, parse_fleet
+from missionplan.planning.pipeline import plan, summary_lines
 from missionplan.types import Targets
 
 
@@ -203,7 +204,7 @@ def test_wide_area_screens_a_window_about_each_vehicle():
 
 
 def test_auto_objective_is_detections_for_fleets_and_emd_for_swarms():
-    from missionplan.objective import AUTO_DETECTIONS_MAX_VEHICLES, resolve_objective
+    from missionplan.planning.objective import AUTO_DETECTIONS_MAX_VEHICLES, resolve_objective
 
     assert resolve_objective("auto", 4) == "detections"
     assert resolve_objective("auto", AUTO_DETECTIONS_MAX_VEHICLES) == "detections"
@@ -213,8 +214,8 @@ def test_auto_objective_is_detections_for_fleets_and_emd_for_swarms():
 
 
 def test_vehicles_with_one_sensor_model_share_their_screening_kernels():
-    from missionplan.objective import _Problem
-    from missionplan.fleet import default_fleet
+    from missionplan.planning.objective import _Problem
+    from missionplan.planning.fleet import default_fleet
 
     sensors = [v.sensor for v in default_fleet().vehicles]
     xy = np.random.default_rng(0).uniform(0, 300, (500, 2))

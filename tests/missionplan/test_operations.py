@@ -4,7 +4,7 @@ import pytest
 
 from missionplan import operations as ops
 from missionplan.errors import InputError
-from missionplan.mission import MAV_CMD_CONDITION_YAW
+from missionplan.vehicles.mission import MAV_CMD_CONDITION_YAW
 from missionplan.types import Deployment, GeoOrigin, VehiclePose
 from sitl.mock_vehicle import MockVehicle
 

@@ -15,7 +15,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from missionplan.errors import LogFormatError, RecordingError
-from missionplan.recording import (
+from missionplan.log.recording import (
     LOG_SCHEMA_VERSION,
     SCHEMAS,
     Recorder,

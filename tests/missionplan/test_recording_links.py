@@ -14,7 +14,7 @@ from missionplan import operations as ops
 from missionplan import replay
 from missionplan.console import VehicleProgress
 from missionplan.errors import InputError, RecordingError
-from missionplan.recording import LOG_SCHEMA_VERSION, Recorder, VehicleKey, read_log
+from missionplan.log.recording import LOG_SCHEMA_VERSION, Recorder, VehicleKey, read_log
 from missionplan.types import Deployment, GeoOrigin, Mission, VehiclePose
 from sitl.fleet import MockFleet
 
@@ -291,7 +291,7 @@ def test_fly_two_vehicles_of_one_sysid_each_on_its_own_topic(tmp_path):
     lines = out.getvalue().splitlines()
     assert any(line.startswith("  uav1 uav1:1: ") for line in lines)
     assert any(line.startswith("  uav2 uav2:1: ") for line in lines)
-    from missionplan.flight import arrival_table
+    from missionplan.vehicles.flight import arrival_table
     table = arrival_table(report.missions, report.uploads, report.flights)
     assert table.count("holding pose") == 2
 

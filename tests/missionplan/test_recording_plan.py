@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 
 from missionplan import geo
-from missionplan.fleet import default_fleet
-from missionplan.recording import Recorder, plan_document_geojson, read_log
+from missionplan.planning.fleet import default_fleet
+from missionplan.log.recording import Recorder, plan_document_geojson, read_log
 from missionplan.types import GeoOrigin, Targets
 
 
 @pytest.fixture(scope="module")
 def fresh_plan():
     """A real plan: two target clusters, the default fleet (seed 0)."""
-    from missionplan.pipeline import plan
+    from missionplan.planning.pipeline import plan
 
     rng = np.random.default_rng(0)
     xy = np.vstack([rng.normal([0, 0], 20, (60, 2)), rng.normal([300, 0], 20, (60, 2)),
@@ -33,7 +33,7 @@ def _as_plan_json(plan: dict) -> dict:
 
 
 def test_a_log_written_from_plan_json_has_the_plan_geo_and_poses(tmp_path, fresh_plan):
-    from missionplan.pipeline import plan_geojson
+    from missionplan.planning.pipeline import plan_geojson
 
     doc = _as_plan_json(fresh_plan.plan)
     path = tmp_path / "upload.mcap"

@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from missionplan import replay
 from missionplan.errors import InputError, LinkError, LogFormatError
-from missionplan.recording import Recorder, read_log
+from missionplan.log.recording import Recorder, read_log
 from missionplan.types import Mission, MissionItem, UploadResult
 
 
@@ -136,7 +136,7 @@ def test_messages_lists_the_conversation_of_one_vehicle(fleet_log):
 
 
 def test_export_writes_the_recorded_missions_and_plan(fleet_log, tmp_path):
-    from missionplan.missionfiles import write_exports
+    from missionplan.vehicles.missionfiles import write_exports
 
     path, missions, plan = fleet_log
     out = tmp_path / "again"

@@ -17,10 +17,10 @@ from pathlib import Path
 import pytest
 
 from missionplan import replay
-from missionplan.mission import build_mission
-from missionplan.recording import Recorder, read_log
+from missionplan.vehicles.mission import build_mission
+from missionplan.log.recording import Recorder, read_log
 from missionplan.types import VehiclePose
-from missionplan.upload import upload_fleet
+from missionplan.vehicles.upload import upload_fleet
 from sitl.mock_vehicle import MockVehicle
 
 REPO = Path(__file__).resolve().parents[2]
@@ -112,10 +112,10 @@ CHILD = textwrap.dedent("""
     import sys, time
     from sitl.mock_vehicle import MockVehicle
     from sitl.faults import FaultConfig, MISSION_MESSAGES
-    from missionplan.mission import build_mission
-    from missionplan.recording import Recorder
+    from missionplan.vehicles.mission import build_mission
+    from missionplan.log.recording import Recorder
     from missionplan.types import VehiclePose
-    from missionplan.upload import upload_fleet
+    from missionplan.vehicles.upload import upload_fleet
     path, seed = sys.argv[1], int(sys.argv[2])
     def mission(sysid):
         pose = VehiclePose(f"uav{sysid}", sysid, "camera", 0, 0.0, 0.0, 0.0, 33.6405 + 0.0004 * sysid,

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
 
-from missionplan import swarm
-from missionplan.matching import match_matrix
+from missionplan.planning import swarm
+from missionplan.planning.matching import match_matrix
 
 
 def clusters_of(seed, k, n=60):
@@ -108,7 +108,7 @@ def test_sparse_assignment_never_uses_absent_pairs():
 def test_plan_with_duplicate_vehicles_deploys_every_one(mixed_fleet):
     from missionplan import geo
     from missionplan.demo import DEMO_ORIGIN
-    from missionplan.pipeline import plan
+    from missionplan.planning.pipeline import plan
     from missionplan.types import Targets
 
     f = mixed_fleet([(30, -40), (30, -40), (15, -40), (30, -40)])

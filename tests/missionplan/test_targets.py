@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from missionplan.errors import TargetsError
-from missionplan.targets import parse_targets, read_targets
+from missionplan.planning.targets import parse_targets, read_targets
 
 
 def test_column_names_any_case_and_weight_id():

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from missionplan.transfer import (MAV_MISSION_RESULT, ClearTransfer, Code, DownloadTransfer,
+from missionplan.vehicles.transfer import (MAV_MISSION_RESULT, ClearTransfer, Code, DownloadTransfer,
                                   Step, UploadTransfer, ack_message, validate_items)
 from missionplan.types import MissionItem
 

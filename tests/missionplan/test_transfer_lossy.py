@@ -14,7 +14,7 @@ import random
 
 import pytest
 
-from missionplan.transfer import DownloadTransfer, UploadTransfer, item_from_fields
+from missionplan.vehicles.transfer import DownloadTransfer, UploadTransfer, item_from_fields
 from missionplan.types import MissionItem
 
 

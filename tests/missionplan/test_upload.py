@@ -7,10 +7,10 @@ import re
 import pytest
 
 from missionplan.errors import LinkError, TransferError
-from missionplan.mission import build_mission
-from missionplan.readback import compare_readback
+from missionplan.vehicles.mission import build_mission
+from missionplan.vehicles.readback import compare_readback
 from missionplan.types import VehiclePose
-from missionplan.upload import (TransferSettings, clear_mission, detect_autopilot,
+from missionplan.vehicles.upload import (TransferSettings, clear_mission, detect_autopilot,
                                 download_mission, format_result, upload_fleet)
 from sitl.fleet import MockFleet
 from sitl.mock_vehicle import MockVehicle

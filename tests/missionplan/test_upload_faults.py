@@ -7,10 +7,10 @@ import time
 
 import pytest
 
-from missionplan.mission import build_mission
-from missionplan.readback import compare_readback
+from missionplan.vehicles.mission import build_mission
+from missionplan.vehicles.readback import compare_readback
 from missionplan.types import VehiclePose
-from missionplan.upload import TransferSettings, format_result, upload_fleet
+from missionplan.vehicles.upload import TransferSettings, format_result, upload_fleet
 from sitl.faults import FaultConfig
 from sitl.fleet import MockFleet
 from sitl.mock_vehicle import MockVehicle

@@ -10,11 +10,11 @@ import time
 
 import pytest
 
-from missionplan.link import Link, mavlink
-from missionplan.mission import build_mission
-from missionplan.readback import compare_readback
+from missionplan.vehicles.link import Link, mavlink
+from missionplan.vehicles.mission import build_mission
+from missionplan.vehicles.readback import compare_readback
 from missionplan.types import VehiclePose
-from missionplan.upload import TransferSettings, upload_on_link
+from missionplan.vehicles.upload import TransferSettings, upload_on_link
 from sitl import mock_vehicle as mock
 
 pytestmark = pytest.mark.timeout(120)

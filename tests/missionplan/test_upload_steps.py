@@ -1,8 +1,8 @@
 """The upload job and the heartbeat wait as step machines on a fake clock (no sockets)."""
 
-from missionplan.mission import build_mission
+from missionplan.vehicles.mission import build_mission
 from missionplan.types import VehiclePose
-from missionplan.upload import HeartbeatWait, TransferSettings, UploadJob
+from missionplan.vehicles.upload import HeartbeatWait, TransferSettings, UploadJob
 
 POSE = VehiclePose(name="uav1", sysid=3, sensor_kind="camera", cluster=0, x_enu_m=0.0, y_enu_m=0.0,
                    heading_enu_rad=0.0, lat_deg=33.66, lon_deg=-117.85, alt_m=30.0, yaw_deg=90.0,

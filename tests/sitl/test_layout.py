@@ -4,7 +4,7 @@ import ast
 from pathlib import Path
 
 SITL = Path(__file__).resolve().parents[2] / "sitl"
-GROUND = ("missionplan.transfer", "missionplan.upload", "missionplan.flight", "missionplan.link",
+GROUND = ("missionplan.vehicles.transfer", "missionplan.vehicles.upload", "missionplan.vehicles.flight", "missionplan.vehicles.link",
           "missionplan.operations", "missionplan.cli", "missionplan.errors")
 
 

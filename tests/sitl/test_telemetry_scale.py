@@ -4,7 +4,7 @@ import time
 
 import pytest
 
-from missionplan.link import Link
+from missionplan.vehicles.link import Link
 from sitl.errors import SimConfigError
 from sitl.mock_vehicle import MockVehicle
 

@@ -44,8 +44,8 @@ os.environ["MAVLINK20"] = "1"
 
 from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set first)
 
-from .errors import InputError, LinkError  # noqa: E402
-from .types import EventSink, NullSink  # noqa: E402
+from ..errors import InputError, LinkError  # noqa: E402
+from ..types import EventSink, NullSink  # noqa: E402
 
 if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "1.0") != "2.0":
     # pymavlink was imported earlier without MAVLINK20: load the MAVLink 2 dialect now.

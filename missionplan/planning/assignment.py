@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import InfeasibleError
-from .types import Assignment
+from ..errors import InfeasibleError
+from ..types import Assignment
 
 
 def assign(costs: np.ndarray) -> Assignment:

@@ -11,8 +11,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-from .errors import PlanFileError
-from .types import Deployment, GeoOrigin, VehiclePose
+from ..errors import PlanFileError
+from ..types import Deployment, GeoOrigin, VehiclePose
 
 PLAN_FORMAT = "missionplan.plan"
 PLAN_VERSION = 1

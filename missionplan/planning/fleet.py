@@ -11,8 +11,8 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from .errors import FleetError
-from .types import FleetSpec, VehicleSpec
+from ..errors import FleetError
+from ..types import FleetSpec, VehicleSpec
 
 AUTOPILOTS = ("ardupilot", "px4")
 

@@ -47,8 +47,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InfeasibleError, InputError, MissionPlanError
-from .types import Match, MatchMatrix
+from ..errors import InfeasibleError, InputError, MissionPlanError
+from ..types import Match, MatchMatrix
 
 #: Screen when distinct models x clusters reaches this many pairs (below: solve every pair).
 SCREEN_MIN_PAIRS = 1000

@@ -50,7 +50,7 @@ Reading: :func:`read_log` reads with ``mcap``'s stream reader (records, chunks, 
 chunk and data-section CRCs) and adds what it leaves to the caller: the summary CRC, a file
 read past its end (a truncated log is read up to its last complete record, and says how many
 bytes that was), a record whose fields overrun its length, and one-line ``LogFormatError``s.
-Missions are stored with the codec of :mod:`missionplan.mission` (``mission_to_dict``).
+Missions are stored with the codec of :mod:`missionplan.vehicles.mission` (``mission_to_dict``).
 """
 
 from __future__ import annotations
@@ -93,9 +93,9 @@ from mcap.records import (
 from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
-from . import __version__
-from .errors import InputError, LogFormatError, PlanFileError, RecordingError
-from .types import Mission
+from .. import __version__
+from ..errors import InputError, LogFormatError, PlanFileError, RecordingError
+from ..types import Mission
 
 # Bump when a channel, a schema or a payload changes in a way an older reader would misread.
 # 2: per-vehicle topics of labelled links (/link/<label>/vehicle/<sysid>/...) and a "link" field
@@ -436,7 +436,7 @@ def check_log_path(path: str | os.PathLike, inputs: Sequence[str | os.PathLike |
                              "an input (give another log path)")
     if _check_existing(p, what):
         return
-    from .files import check_writable_dir
+    from ..files import check_writable_dir
 
     check_writable_dir(Path(os.path.abspath(p)).parent, f"{what} {path}: folder")
 
@@ -625,7 +625,7 @@ class Recorder:
         """Every mission of a fleet (as ``record_mission``), then one flush: a swarm's thousand
         missions cost one fsync, not a thousand. ``links`` maps vehicle names to the labels of
         their links (a vehicle not in it is on an unlabelled link)."""
-        from .mission import mission_to_dict
+        from ..vehicles.mission import mission_to_dict
 
         for mission in missions:
             link = links.get(mission.vehicle) if links else None
@@ -990,7 +990,7 @@ def _vehicle_of_topic(topic: str) -> tuple[VehicleKey, str] | None:
 
 @dataclass(frozen=True)
 class RecordedFrame:
-    """A MAVLink frame as the log holds it (the link's live frame is ``missionplan.link.Frame``)."""
+    """A MAVLink frame as the log holds it (the link's live frame is ``missionplan.vehicles.link.Frame``)."""
 
     log_time_ns: int
     time_ns: int            # as the link stamped it
@@ -1130,7 +1130,7 @@ class Log:
 
     def vehicle_missions(self) -> dict[VehicleKey, Mission]:
         """The last recorded mission of each vehicle, by (sysid, link label), in order."""
-        from .mission import mission_from_dict
+        from ..vehicles.mission import mission_from_dict
 
         out: dict[VehicleKey, Mission] = {}
         for topic, msgs in self.messages.items():

@@ -1,9 +1,9 @@
 """Mission transfer over real links: a whole fleet at once, plus download and clear.
 
 ``upload_fleet`` opens one ``Link`` per distinct connection string and runs one select loop
-over all of them in the calling thread (``missionplan.driver``). Every vehicle is an
+over all of them in the calling thread (``missionplan.vehicles.driver``). Every vehicle is an
 ``UploadJob`` -- a step machine (heartbeat -> upload -> read-back -> done) around the pure
-transfers of ``missionplan.transfer``, fed messages and an injected clock, so tests drive it
+transfers of ``missionplan.vehicles.transfer``, fed messages and an injected clock, so tests drive it
 with a fake clock -- and the loop feeds each job the frames of its sysid and ticks its
 timers, so a slow or dead vehicle never holds the others up. ``detect_autopilots`` reads every
 vehicle's HEARTBEAT the same way, all at once, each with its own timeout.
@@ -30,12 +30,12 @@ import time
 from dataclasses import asdict, dataclass
 from typing import Any, Callable, Mapping, Sequence
 
-from .errors import LinkError, TransferError
+from ..errors import LinkError, TransferError
 from .driver import drive
 from .link import Link, autopilot_name, mavlink
 from .transfer import (TRANSIENT_CODES, ClearTransfer, DownloadTransfer, TransferOutcome,
                        UploadTransfer)
-from .types import EventSink, Mission, MissionItem, NullSink, UploadResult
+from ..types import EventSink, Mission, MissionItem, NullSink, UploadResult
 
 __all__ = ["upload_fleet", "upload_on_link", "upload_with_pool", "download_mission", "clear_mission",
            "detect_autopilot", "detect_autopilots", "format_result", "TransferSettings", "UploadJob",

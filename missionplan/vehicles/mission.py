@@ -60,8 +60,8 @@ from pymavlink.dialects.v20.ardupilotmega import (
     MAV_FRAME_GLOBAL_TERRAIN_ALT, MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, MAV_FRAME_MISSION,
     MAV_MISSION_TYPE_MISSION, MAV_TYPE_QUADROTOR)
 
-from .errors import InputError, PlanFileError
-from .types import Mission, MissionItem, VehiclePose
+from ..errors import InputError, PlanFileError
+from ..types import Mission, MissionItem, VehiclePose
 
 AUTOPILOTS = ("ardupilot", "px4")
 

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import TargetsError
-from .types import Targets
+from ..errors import TargetsError
+from ..types import Targets
 
 LAT_NAMES = ("lat", "latitude", "lat_deg")
 LON_NAMES = ("lon", "lng", "long", "longitude", "lon_deg")
@@ -129,7 +129,7 @@ def read_targets(path: str | Path) -> Targets:
 
 def write_targets_csv(path: str | Path, lat_deg, lon_deg, weight=None, ids=None) -> None:
     """Write a targets CSV (8 decimals, ~1 mm) atomically, with the usual file mode."""
-    from .files import write_atomic
+    from ..files import write_atomic
 
     p = Path(path)
     lines = ["id,lat,lon" + (",weight" if weight is not None else "")]

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import geo
-from .types import (Assignment, Deployment, FleetSpec, GeoOrigin, LocalTargets, MatchMatrix,
+from .. import geo
+from ..types import (Assignment, Deployment, FleetSpec, GeoOrigin, LocalTargets, MatchMatrix,
                     VehiclePose)
 
 

@@ -47,7 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 OBJECTIVES = ("auto", "detections", "emd")
 #: 'auto' plans for detections up to this many vehicles and with the paper's earth-mover
@@ -444,7 +444,7 @@ def detections_assignment(sensors: Sequence, targets, clusters, matrix, emd_assi
     ``MatchMatrix`` and ``emd_assignment`` the earth-mover ``Assignment`` whose poses are the
     start. Every vehicle is deployed; ``cost`` totals C* of the clusters named.
     """
-    from .types import Assignment
+    from ..types import Assignment
 
     start = {}
     for i, j in emd_assignment.cluster_of.items():

@@ -16,9 +16,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-from . import __version__, geo
-from .errors import InfeasibleError, InputError
-from .types import (Assignment, Clusters, Deployment, FleetSpec, GeoOrigin, LocalTargets,
+from .. import __version__, geo
+from ..errors import InfeasibleError, InputError
+from ..types import (Assignment, Clusters, Deployment, FleetSpec, GeoOrigin, LocalTargets,
                     MatchMatrix, Targets)
 
 
@@ -35,7 +35,7 @@ class PlanResult:
     matcher: str
     timings_s: dict[str, float] = field(default_factory=dict)
     plan: dict[str, Any] = field(default_factory=dict)
-    objective: str = "emd"                 # 'detections' | 'emd' (see missionplan.objective)
+    objective: str = "emd"                 # 'detections' | 'emd' (see missionplan.planning.objective)
     objective_requested: str = "emd"       # as asked: 'auto' | 'detections' | 'emd'
     detections: Any = None                 # objective.DetectionResult with 'detections'
     swarm: Any = None                      # swarm.SwarmReport of the match stage
@@ -302,7 +302,7 @@ def _previous_outputs(out: Path) -> set[str]:
 def _write_manifest(out: Path, names) -> None:
     import json
 
-    from .files import write_atomic
+    from ..files import write_atomic
 
     write_atomic(out / OUTPUTS_MANIFEST, json.dumps(
         {"format": _OUTPUTS_FORMAT, "version": 1, "files": sorted(names)}, indent=2) + "\n")
@@ -319,8 +319,8 @@ def write_outputs(result: PlanResult, out_dir: str | Path, *, missions=None, pic
     manifest: the files its plan.json implies), and never touches any other file. Returns the
     written paths (``.removed``: the removed ones). InputError when the folder cannot be written.
     """
-    from .errors import InputError
-    from .files import write_atomic
+    from ..errors import InputError
+    from ..files import write_atomic
     from .planfile import dumps
 
     out = Path(out_dir)
@@ -344,7 +344,7 @@ def write_outputs(result: PlanResult, out_dir: str | Path, *, missions=None, pic
 
             render_plan(result, tmp / "plan.png")
         if missions:
-            from .missionfiles import write_exports
+            from ..vehicles.missionfiles import write_exports
 
             write_exports(missions, tmp)
         names = sorted(f.name for f in tmp.iterdir())

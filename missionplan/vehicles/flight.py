@@ -1,7 +1,7 @@
 """Flying one vehicle to its planned pose, as a step machine fed messages and a clock.
 
-Like ``missionplan.transfer``, a ``Flyer`` has no socket and no clock of its own: the driver
-(``missionplan.driver``) feeds it the frames of its sysid with ``handle(msg_name, fields)``
+Like ``missionplan.vehicles.transfer``, a ``Flyer`` has no socket and no clock of its own: the driver
+(``missionplan.vehicles.driver``) feeds it the frames of its sysid with ``handle(msg_name, fields)``
 and the passing of time with ``tick()``; it reads time from an injected ``now()`` (wall
 seconds) and talks through an injected ``send(msg_name, fields)``. Tests drive it with a fake
 clock and hand-made messages.
@@ -45,8 +45,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
-from .geo import horizontal_distance_m
-from .types import EventSink, Mission, NullSink, VehiclePose
+from ..geo import horizontal_distance_m
+from ..types import EventSink, Mission, NullSink, VehiclePose
 
 __all__ = ["FlightSettings", "FlightResult", "Flyer", "angle_error_deg", "gimbal_pitch_from_quaternion_deg",
            "format_flight", "arrival_table"]

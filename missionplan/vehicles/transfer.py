@@ -7,7 +7,7 @@ protocol's rules written out below.
 No sockets and no clock of its own: a transfer is fed the messages of one vehicle with
 ``handle(msg_name, fields)`` and the passing of time with ``tick()``; it reads the time
 from an injected ``now()`` (seconds) and talks through an injected ``send(msg_name,
-fields)``. The driver (``missionplan.upload``) owns the link and the loop, so a fleet of
+fields)``. The driver (``missionplan.vehicles.upload``) owns the link and the loop, so a fleet of
 transfers runs side by side in one thread and tests drive the same code with a fake clock.
 
 Each transfer is a ``Step`` plus small handlers. It ends exactly once, with a
@@ -51,7 +51,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Sequence
 
-from .types import MissionItem
+from ..types import MissionItem
 
 __all__ = [
     "Step",

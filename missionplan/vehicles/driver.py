@@ -22,7 +22,7 @@ import select
 import time
 from typing import Any, Protocol, Sequence
 
-from .errors import LinkError
+from ..errors import LinkError
 from .link import Link
 
 __all__ = ["Step", "drive"]

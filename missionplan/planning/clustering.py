@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import InfeasibleError, InputError
-from .types import Clusters, LocalTargets
+from ..errors import InfeasibleError, InputError
+from ..types import Clusters, LocalTargets
 
 SILHOUETTE_SAMPLE = 2000
 SEARCH_N_INIT = 2

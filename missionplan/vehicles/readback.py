@@ -9,7 +9,7 @@ from .mission import (FRAME_ALIASES, MAV_CMD_CONDITION_YAW, MAV_CMD_DO_GIMBAL_MA
                       MAV_CMD_NAV_LOITER_TIME, MAV_CMD_NAV_LOITER_UNLIM, MAV_CMD_NAV_RETURN_TO_LAUNCH,
                       MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL, MAV_FRAME_MISSION,
                       YAW_PARAM4_COMMANDS, check_autopilot, command_name, format_value, has_location)
-from .types import MissionItem
+from ..types import MissionItem
 
 
 # Parameters an autopilot keeps, per command (1..4 = param1..4); x/z for commands whose x/z

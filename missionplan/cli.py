@@ -96,6 +96,39 @@ def _targets_path(args) -> str:
     return str(bundled_targets_path())
 
 
+def _open_terrain(path):
+    """The DEM of ``--terrain`` (planning.terrain.Dem), with its one-line errors."""
+    from .planning.terrain import open_dem
+
+    return open_dem(path)
+
+
+def _terrain_source(dem):
+    from .vehicles.terrain_server import TerrainSource
+
+    return TerrainSource(dem.height_amsl_m, label=dem.source)
+
+
+def _plan_terrain(args, plan, *, required: bool):
+    """The TerrainSource for a plan's missions: ``--terrain``, else the DEM the plan was made
+    over (its recorded file, when it is still there unchanged). ``required``: a plan made over a
+    DEM needs it (to serve the vehicles and to compute terrain-relative altitudes)."""
+    if getattr(args, "terrain", None):
+        return _terrain_source(_open_terrain(args.terrain))
+    rec = (plan.get("inputs") or {}).get("terrain") if isinstance(plan, dict) else None
+    if not rec:
+        return None
+    path = Path(str(rec.get("file", "")))
+    if path.exists():
+        dem = _open_terrain(path)
+        if dem.info.sha256 == rec.get("sha256"):
+            return _terrain_source(dem)
+    if required:
+        raise InputError(f"{args.plan}: the plan was made over the DEM {rec.get('file')!r}, which is not "
+                         "there unchanged: give --terrain DEM (or --altitude-frame relative)")
+    return None
+
+
 def _link_options(args):
     from .operations import LinkOptions
 
@@ -205,15 +238,18 @@ def cmd_plan(args) -> int:
 
     targets = read_targets(targets_path)
     fleet = read_fleet(args.fleet) if args.fleet else default_fleet()
+    dem = _open_terrain(args.terrain) if args.terrain else None
     stages = StageProgress.for_terminal()
     try:
         result = plan(targets, fleet, seed=args.seed, clusters=args.clusters, matcher=args.matcher,
-                      workers=args.workers, objective=args.objective, dask=args.dask, progress=stages)
+                      workers=args.workers, objective=args.objective, dask=args.dask, terrain=dem,
+                      progress=stages)
     finally:
         if stages is not None:
             stages.done()
     dep = result.deployment
-    policy = MissionPolicy(autopilot=args.autopilot, hold_s=args.hold_s)
+    policy = MissionPolicy(autopilot=args.autopilot, hold_s=args.hold_s, altitude_frame=args.altitude_frame,
+                           terrain=_terrain_source(dem) if dem is not None else None)
     gs = None
     silent: dict[str, str] = {}
     try:
@@ -227,6 +263,10 @@ def cmd_plan(args) -> int:
             missions = build_missions(dep, policy)
         result.plan["missions"] = {"autopilot": args.autopilot, "hold_s": args.hold_s,
                                    "autopilot_by_vehicle": {m.vehicle: m.autopilot for m in missions}}
+        if dem is not None or args.altitude_frame:
+            result.plan["missions"]["altitude_frame"] = args.altitude_frame
+            result.plan["missions"]["altitude_frame_by_vehicle"] = {
+                p.name: policy.frame_for(p, m.autopilot) for p, m in zip(dep.poses, missions)}
         written = write_outputs(result, args.out, missions=missions, picture=not args.no_picture)
         for line in summary_lines(result):
             _info(line)
@@ -257,6 +297,14 @@ def cmd_demo_targets(args) -> int:
     return 0
 
 
+def cmd_demo_terrain(args) -> int:
+    from .demo import write_demo_dem
+
+    _check_out_file(args.out)
+    _info(f"wrote the {write_demo_dem(args.out)} to {args.out}")
+    return 0
+
+
 def _read_plan(args):
     from .planning.planfile import read_plan
 
@@ -270,7 +318,9 @@ def cmd_upload(args) -> int:
     options = _link_options(args)
     plan, dep = _read_plan(args)
     connections = parse_connections(args.connect, dep)
-    policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s)
+    policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s,
+                                     altitude_frame=args.altitude_frame,
+                                     terrain=_plan_terrain(args, plan, required=False))
     links = _link_labels(dep, connections)
     recorder = _open_recorder(args, log_path)
     try:
@@ -339,6 +389,7 @@ def cmd_sim(args) -> int:
     kw = {}
     if args.home and args.plan:
         raise InputError("sim: give --home or --plan, not both")
+    dem = _open_terrain(args.terrain) if args.terrain else None
     if args.home:
         kw["home"] = _parse_latlon(args.home, "--home")
     elif args.plan:
@@ -355,6 +406,19 @@ def cmd_sim(args) -> int:
                   sysids=sysids, autopilots=[policy.profile_for(p) or args.autopilot for p in dep.poses])
         _info(f"{len(sysids)} vehicle(s) of {args.plan} at its home {dep.home_lat_deg:.7f},"
               f"{dep.home_lon_deg:.7f}")
+    if dem is not None:
+        import inspect
+
+        from sitl.mock_vehicle import MockVehicle
+
+        defaults = inspect.signature(MockVehicle).parameters
+        lat, lon = kw.get("home") or (defaults["home_lat_deg"].default, defaults["home_lon_deg"].default)
+        alt = float(dem.height_amsl_m(lat, lon)[0])
+        if alt != alt:
+            raise InputError(f"{dem.source}: home at {lat:.6f}, {lon:.6f} is outside the DEM's coverage")
+        kw.update(home=(lat, lon), home_alt_m=alt, terrain=True)
+        _info(f"terrain: home ground {alt:.1f} m AMSL from {dem.source}; the vehicles ask the ground "
+              "station for terrain (TERRAIN_REQUEST)")
     return sim_main(vehicles=args.vehicles, port=args.port, autopilot=args.autopilot, gcs=args.gcs,
                     speedup=args.speedup, telemetry_period_scale=args.telemetry_scale, **kw)
 
@@ -463,6 +527,12 @@ def _fly_and_report(args, dep, *, policy, options, recorder, mode: str, connecti
             _info(format_flight(r))
     _info("")
     _info(arrival_table(report.missions, report.uploads, report.flights))
+    if report.terrain:
+        agl = {p.name: p.agl_m for p in dep.poses}
+        for name, st in report.terrain.items():
+            above = (f"; {st.agl_m:.1f} m above the DEM (planned {agl[name]:.1f} m)"
+                     if st.agl_m is not None and agl.get(name) is not None else "")
+            _info(f"  {name}: {st.text()}, {st.blocks_sent} blocks served{above}")
     if not all(r.ok for r in report.uploads):
         return _failed(report.uploads, "upload")
     if not all(r.ok for r in report.flights):
@@ -484,7 +554,9 @@ def cmd_fly(args) -> int:
             find_binary(args.sitl, args.sitl_bin)
         except SitlError as exc:
             raise InputError(str(exc)) from exc
-    policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s)
+    policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s,
+                                     altitude_frame=args.altitude_frame,
+                                     terrain=_plan_terrain(args, plan, required=args.altitude_frame != "relative"))
     recorder = _open_recorder(args, log_path)
     try:
         mode = "sim" if args.sim else "sitl" if args.sitl else "connect"
@@ -510,9 +582,21 @@ def cmd_demo(args) -> int:
     _check_out_dir(args.out)
     log_path = _log_path(args, "demo")
     targets = read_targets(str(bundled_targets_path()))
-    result = plan(targets, default_fleet(), seed=args.seed)
+    dem = None
+    if args.terrain is not None:
+        if args.terrain:
+            dem = _open_terrain(args.terrain)
+        else:
+            from .demo import write_demo_dem
+
+            Path(args.out).mkdir(parents=True, exist_ok=True)
+            dem_path = Path(args.out) / "demo_dem.tif"
+            _info(f"terrain: {write_demo_dem(dem_path)}, written to {dem_path}")
+            dem = _open_terrain(dem_path)
+    result = plan(targets, default_fleet(), seed=args.seed, terrain=dem)
     dep = result.deployment
-    policy = MissionPolicy(autopilot=args.autopilot)
+    policy = MissionPolicy(autopilot=args.autopilot,
+                           terrain=_terrain_source(dem) if dem is not None else None)
     missions = build_missions(dep, policy)
     written = write_outputs(result, args.out, missions=missions)
     _info(f"planned {len(dep.poses)} vehicles over {len(targets)} demo targets, K = {result.clusters.k}; "
@@ -575,6 +659,15 @@ def _add_log_flags(p) -> None:
     p.add_argument("--no-log", action="store_true", help="do not record an MCAP log")
 
 
+def _add_terrain_flags(p) -> None:
+    p.add_argument("--terrain", metavar="DEM",
+                   help="the ground: a GeoTIFF DEM in any CRS or SRTM .hgt tile(s) (a file or a folder); "
+                        "heights above the EGM96 geoid (MAVLink AMSL) unless the DEM says otherwise")
+    p.add_argument("--altitude-frame", choices=["terrain", "amsl", "relative"],
+                   help="mission altitudes over a DEM: terrain-relative (default on ArduPilot), AMSL "
+                        "(default on PX4, which refuses terrain frames) or relative to home")
+
+
 def _add_link_flags(p) -> None:
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing key: a file with 32 raw bytes, or a passphrase (hashed as MAVProxy does)")
@@ -631,6 +724,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hold the pose S seconds, then return to launch (default: loiter until told otherwise)")
     p.add_argument("--no-picture", action="store_true", help="skip plan.png")
     p.add_argument("--upload", metavar="CONN", help="upload the missions right after planning")
+    _add_terrain_flags(p)
     _add_link_flags(p)
     _add_log_flags(p)
     p.set_defaults(func=cmd_plan)
@@ -647,6 +741,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--autopilot", choices=["ardupilot", "px4"],
                    help="mission profile (default: as planned, else the fleet file, else the HEARTBEAT)")
     p.add_argument("--hold-s", type=_positive, metavar="S", help="hold S seconds, then return (default: as planned)")
+    _add_terrain_flags(p)
     _add_link_flags(p)
     _add_log_flags(p)
     p.set_defaults(func=cmd_upload)
@@ -676,6 +771,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="multiply every telemetry period by S (5: position at 1 Hz), e.g. for swarms")
     p.add_argument("--home", metavar="LAT,LON", help="where the vehicles stand at start (degrees)")
     p.add_argument("--plan", metavar="PLAN_JSON", help="start at this plan's home")
+    p.add_argument("--terrain", metavar="DEM", help="home altitude from this DEM (GeoTIFF or SRTM .hgt "
+                   "tiles); the vehicles keep a terrain database the ground station fills")
     p.set_defaults(func=cmd_sim)
 
     p = add("replay", "read an MCAP log back")
@@ -706,6 +803,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--autopilot", choices=["ardupilot", "px4"],
                    help="mission profile (default: as planned, else the fleet file, else the HEARTBEAT)")
     p.add_argument("--hold-s", type=_positive, metavar="S", help="hold S seconds, then return (default: as planned)")
+    _add_terrain_flags(p)
     _add_link_flags(p)
     _add_log_flags(p)
     p.set_defaults(func=cmd_fly)
@@ -715,9 +813,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot",
                    help="profile of the simulated fleet (default ardupilot)")
+    p.add_argument("--terrain", nargs="?", const="", metavar="DEM",
+                   help="plan and fly over terrain: this DEM, or with no value the synthetic demo "
+                        "terrain (a 60 m hill under one cluster; made up, written to OUT/demo_dem.tif)")
     _add_flight_flags(p, speedup_default=20.0)
     _add_log_flags(p)
     p.set_defaults(func=cmd_demo)
+
+    p = add("demo-terrain", "write the synthetic demo terrain (a GeoTIFF DEM; not real terrain)")
+    p.add_argument("--out", default="demo_dem.tif", metavar="TIF", help="file to write (default demo_dem.tif)")
+    p.set_defaults(func=cmd_demo_terrain)
     return parser
 
 

@@ -66,3 +66,58 @@ def write_demo_targets(path, seed: int = 0) -> int:
     lat, lon = demo_targets_wgs84(seed)
     write_targets_csv(path, lat, lon, ids=[f"t{k + 1:04d}" for k in range(len(lat))])
     return len(lat)
+
+
+# --------------------------------------------------------------------------- the demo terrain
+
+#: The synthetic demo terrain (not a survey of the real place): flat ground at
+#: ``DEMO_GROUND_AMSL_M`` with one Gaussian hill of ``DEMO_HILL_M`` under the dense crowd
+#: (cluster 3 of the scenario, centred at ``DEMO_HILL_ENU_M``), sigma ``DEMO_HILL_SIGMA_M``.
+DEMO_GROUND_AMSL_M = 584.0
+DEMO_HILL_M = 60.0
+DEMO_HILL_ENU_M = (235.0, -185.0)
+DEMO_HILL_SIGMA_M = 70.0
+DEMO_DEM_HALF_SIDE_M = 5000.0       # ArduPilot asks for 3 km grids around home: cover them
+DEMO_DEM_SPACING_M = 10.0
+DEMO_DEM_CRS = "EPSG:32611"         # UTM zone 11N: a projected CRS, as many DEMs are
+
+
+def demo_ground_amsl_m(xy_enu_m) -> np.ndarray:
+    """The synthetic demo terrain's height above the geoid at ENU points about ``DEMO_ORIGIN``."""
+    xy = np.asarray(xy_enu_m, dtype=float).reshape(-1, 2)
+    d2 = np.sum((xy - np.asarray(DEMO_HILL_ENU_M)) ** 2, axis=1)
+    return DEMO_GROUND_AMSL_M + DEMO_HILL_M * np.exp(-0.5 * d2 / DEMO_HILL_SIGMA_M ** 2)
+
+
+def write_demo_dem(path) -> str:
+    """Write the synthetic demo terrain as a GeoTIFF (float32, UTM zone 11N, 10 m) at ``path``;
+    returns a one-line description. It is made up: a hill under one cluster of the demo
+    targets, no real terrain."""
+    import rasterio
+    from pyproj import Transformer
+    from rasterio.transform import from_origin
+
+    from . import geo
+
+    to_utm = Transformer.from_crs("EPSG:4326", DEMO_DEM_CRS, always_xy=True)
+    to_wgs = Transformer.from_crs(DEMO_DEM_CRS, "EPSG:4326", always_xy=True)
+    e0, n0 = to_utm.transform(DEMO_ORIGIN.lon_deg, DEMO_ORIGIN.lat_deg)
+    s, half = DEMO_DEM_SPACING_M, DEMO_DEM_HALF_SIDE_M
+    n = int(2 * half / s) + 1
+    west, north = round(e0 - half - s / 2), round(n0 + half + s / 2)
+    cols = west + s * (np.arange(n) + 0.5)
+    rows = north - s * (np.arange(n) + 0.5)
+    ge, gn = np.meshgrid(cols, rows)
+    lon, lat = to_wgs.transform(ge.ravel(), gn.ravel())
+    heights = demo_ground_amsl_m(geo.to_enu_xy(DEMO_ORIGIN, lat, lon)).reshape(n, n)
+    with rasterio.open(path, "w", driver="GTiff", width=n, height=n, count=1, dtype="float32",
+                       crs=DEMO_DEM_CRS, transform=from_origin(west, north, s, s), nodata=-9999.0,
+                       compress="deflate", predictor=3, tiled=True) as ds:
+        ds.write(heights.astype(np.float32), 1)
+        ds.update_tags(DESCRIPTION="synthetic demo terrain made by missionplan: not real terrain",
+                       HILL=f"{DEMO_HILL_M:g} m Gaussian hill, sigma {DEMO_HILL_SIGMA_M:g} m, at ENU "
+                            f"{DEMO_HILL_ENU_M} m about {DEMO_ORIGIN.lat_deg}, {DEMO_ORIGIN.lon_deg}")
+        ds.set_band_unit(1, "metre")
+    return (f"synthetic demo terrain (not real terrain): ground {DEMO_GROUND_AMSL_M:g} m AMSL with a "
+            f"{DEMO_HILL_M:g} m hill under the dense crowd, {2 * half / 1000:g} km square, {s:g} m, "
+            f"{DEMO_DEM_CRS}")

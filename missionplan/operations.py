@@ -16,7 +16,13 @@ command line. ``cli.py`` only parses arguments, calls this module and prints::
 **Mission policy** (one, here): a vehicle's autopilot profile is, in this order, the one
 forced for the run (``--autopilot``, or what ``plan`` was told and recorded in plan.json), the
 one its fleet entry names, the one its HEARTBEAT reports, else ArduPilot. Home is the
-deployment's home at the origin's altitude; ``hold_s`` as given, else as planned.
+deployment's home at the origin's altitude; ``hold_s`` as given, else as planned. Over a DEM
+(poses with ``agl_m``) the altitude frame is terrain-relative on ArduPilot and AMSL on PX4 unless
+``altitude_frame`` says otherwise; with ``terrain`` (the DEM's heights) an ArduPilot item's
+terrain-relative altitude is computed against the grid the ground station serves
+(``vehicles.terrain_server.ardupilot_terrain_alt_m``), and ``fly`` answers the vehicles'
+TERRAIN_REQUEST from it, reporting each vehicle's TERRAIN_REPORT in progress, the log
+(``/vehicle/<sysid>/terrain``) and ``FlightReport.terrain``.
 
 A vehicle that fails (silent, refuses, breaks its link) fails alone: every result list has
 one entry per vehicle, in the order of the deployment.
@@ -31,7 +37,7 @@ else ``linkN``) and the recorder files each vehicle under ``/link/<label>/vehicl
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Callable, Mapping, Sequence
 
 from .errors import InputError, LinkError
@@ -56,20 +62,35 @@ class MissionPolicy:
     autopilot: str | None = None          # forced for every vehicle
     hold_s: float | None = None           # hold the pose, then return; None: loiter
     fallback_autopilot: str = "ardupilot"
+    altitude_frame: str | None = None     # 'terrain' | 'amsl' | 'relative'; None: by the plan
+    terrain: Any = None                   # vehicles.terrain_server.TerrainSource (the DEM's heights)
+    terrain_spacing_m: int = 100          # the vehicles' TERRAIN_SPACING (ArduPilot's default)
 
     def __post_init__(self) -> None:
         for name in ("autopilot", "fallback_autopilot"):
             v = getattr(self, name)
             if v is not None and v not in AUTOPILOTS:
                 raise InputError(f"{name} must be one of {', '.join(AUTOPILOTS)}, got {v!r}")
+        if self.altitude_frame not in (None, "terrain", "amsl", "relative"):
+            raise InputError(f"altitude_frame must be terrain, amsl or relative, got {self.altitude_frame!r}")
 
     @classmethod
     def from_plan(cls, plan: Mapping[str, Any] | None, *, autopilot: str | None = None,
-                  hold_s: float | None = None) -> "MissionPolicy":
+                  hold_s: float | None = None, altitude_frame: str | None = None,
+                  terrain: Any = None) -> "MissionPolicy":
         """The policy of a plan.json's ``missions`` block, with explicit choices on top."""
         saved = (plan or {}).get("missions") or {}
         return cls(autopilot=autopilot or saved.get("autopilot"),
-                   hold_s=hold_s if hold_s is not None else saved.get("hold_s"))
+                   hold_s=hold_s if hold_s is not None else saved.get("hold_s"),
+                   altitude_frame=altitude_frame or saved.get("altitude_frame"), terrain=terrain)
+
+    def frame_for(self, pose: VehiclePose, profile: str) -> str:
+        """The altitude frame of a vehicle's mission (see the module doc)."""
+        if self.altitude_frame is not None:
+            return self.altitude_frame
+        if pose.agl_m is None:
+            return "relative"
+        return "terrain" if profile == "ardupilot" else "amsl"
 
     def profile_for(self, pose: VehiclePose) -> str | None:
         """The profile decided without asking the vehicle, or None (ask its HEARTBEAT)."""
@@ -99,6 +120,9 @@ class FlightReport:
     missions: tuple[Mission, ...]
     uploads: tuple[UploadResult, ...]
     flights: tuple[FlightResult, ...]
+    #: vehicle name -> its terrain server's ``TerrainStatus`` (what it reported and was sent,
+    #: and where it stood at the end: ``agl_m`` above the DEM), for vehicles served terrain
+    terrain: Mapping[str, Any] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -141,9 +165,20 @@ def build_missions(deployment: Deployment, policy: MissionPolicy,
         if profile is None:
             seen = detected.get(pose.name)
             profile = seen if seen in AUTOPILOTS else policy.fallback_autopilot
+        frame = policy.frame_for(pose, profile)
+        terrain_alt = None
+        if frame == "terrain" and policy.terrain is not None and profile == "ardupilot":
+            from .vehicles.terrain_server import ardupilot_terrain_alt_m
+
+            terrain_alt = ardupilot_terrain_alt_m(policy.terrain, pose, deployment.home_lat_deg,
+                                                  deployment.home_lon_deg, policy.terrain_spacing_m)
+            if terrain_alt is None:
+                raise InputError(f"vehicle '{pose.name}': the DEM ({policy.terrain.label}) does not cover "
+                                 "the terrain grid around its pose or home")
         out.append(build_mission(pose, autopilot=profile, home_lat_deg=deployment.home_lat_deg,
                                  home_lon_deg=deployment.home_lon_deg,
-                                 home_alt_m=float(deployment.origin.alt_m), hold_s=policy.hold_s))
+                                 home_alt_m=float(deployment.origin.alt_m), hold_s=policy.hold_s,
+                                 altitude_frame=frame, terrain_alt_m=terrain_alt))
     return out
 
 
@@ -298,6 +333,7 @@ class GroundStation:
         self.pool = LinkPool(signing_key=self.options.signing_key,
                              sink=recorder if recorder is not None else NullSink())
         self.labels: dict[str, str] | None = None
+        self.terrain_status: dict[str, Any] = {}     # vehicle name -> TerrainStatus (fly)
         if vehicles is not None:
             self.label_links(vehicles)
 
@@ -405,9 +441,11 @@ class GroundStation:
 
     # ---------------------------------------------------------------- flight
     def fly(self, deployment: Deployment, missions: Sequence[Mission],
-            settings: FlightSettings | None = None) -> list[FlightResult]:
+            settings: FlightSettings | None = None, *, terrain: Any = None) -> list[FlightResult]:
         """Arm, take off and follow every vehicle (missions already uploaded) until it holds
-        its pose or fails; vehicles that are ready fly while others still wait."""
+        its pose or fails; vehicles that are ready fly while others still wait. With
+        ``terrain`` (a ``TerrainSource``) every ArduPilot vehicle is served terrain on the same
+        loop until its flight ends; ``terrain_status`` then holds what each reported."""
         from .vehicles.driver import drive
 
         settings = settings or FlightSettings()
@@ -432,6 +470,15 @@ class GroundStation:
                        on_position=getattr(link.sink, "record_telemetry", None))
             groups.setdefault(id(link), (link, []))[1].append(fl)
             flyers.append(fl)
+            if terrain is not None and m.autopilot == "ardupilot":
+                from .vehicles.terrain_server import TerrainServer
+
+                srv = TerrainServer(m.sysid, terrain, now=time.monotonic,
+                                    send=(lambda n, f, _l=link, _s=m.sysid: _l.send(_s, n, **f)),
+                                    done_when=(lambda _f=fl: _f.done), vehicle=m.vehicle, sink=link.sink,
+                                    progress=self.progress, progress_key=m.vehicle)
+                groups[id(link)][1].append(srv)
+                self.terrain_status[m.vehicle] = srv.status
         try:
             drive(list(groups.values()))
         except KeyboardInterrupt:
@@ -477,8 +524,17 @@ def fly(deployment: Deployment, connections: str | Mapping[str | int, str], *,
         if on_uploaded is not None:
             on_uploaded(UploadReport(tuple(missions), tuple(uploads)))
         flyable = [m for m, r in zip(missions, uploads) if r.ok]
-        flights = gs.fly(deployment, flyable, settings) if flyable else []
-    return FlightReport(tuple(missions), tuple(uploads), tuple(flights))
+        flights = gs.fly(deployment, flyable, settings, terrain=policy.terrain) if flyable else []
+        terrain = {name: _with_agl(st, policy.terrain) for name, st in gs.terrain_status.items()}
+    return FlightReport(tuple(missions), tuple(uploads), tuple(flights), terrain)
+
+
+def _with_agl(status, source):
+    """The status with the vehicle's height above the DEM where it was last seen."""
+    if status.amsl_m is not None and status.lat_deg is not None:
+        g = float(source.height_amsl([status.lat_deg], [status.lon_deg])[0])
+        status.agl_m = status.amsl_m - g if g == g else None
+    return status
 
 
 def fly_simulated(deployment: Deployment, *, policy: MissionPolicy | None = None, speedup: float = 20.0,
@@ -492,11 +548,15 @@ def fly_simulated(deployment: Deployment, *, policy: MissionPolicy | None = None
     policy = policy or MissionPolicy()
     options = options or LinkOptions()
     vehicles, connections = [], {}
+    # over a DEM the vehicles stand at home's ground altitude and keep a terrain database
+    over = {"home_alt_m": float(deployment.origin.alt_m), "terrain": True} \
+        if policy.terrain is not None else {}
     try:
         for p in deployment.poses:
             v = MockVehicle(p.sysid, autopilot=policy.profile_for(p) or policy.fallback_autopilot,
                             speedup=speedup, home_lat_deg=deployment.home_lat_deg,
-                            home_lon_deg=deployment.home_lon_deg, signing_key=options.signing_key)
+                            home_lon_deg=deployment.home_lon_deg, signing_key=options.signing_key,
+                            **over)
             v.start()
             vehicles.append(v)
             connections[p.name] = v.connection_string

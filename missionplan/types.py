@@ -87,6 +87,7 @@ class VehicleSpec:
     sensor_config: dict[str, Any]          # the sensor table as written, for the record
     autopilot: str | None = None           # 'ardupilot' | 'px4' | None (ask the HEARTBEAT)
     link: str | None = None                # named link it flies on; sysids are unique per link
+    altitude_reference: str = "ground"     # over a DEM, altitude_m is above 'ground' or 'home'
 
 
 @dataclass(frozen=True)
@@ -156,6 +157,14 @@ class VehiclePose:
     cost: float
     autopilot: str | None = None
     link: str | None = None      # the vehicle's named link (fleet.toml), None: the default link
+    # over a DEM (None on flat ground): metres above the ground under the pose, the ground's
+    # height above the geoid (EGM96, MAVLink AMSL), what the fleet's altitude_m was measured
+    # from ('ground' | 'home'), and the altitude above home to climb to before the transit leg
+    # when the straight leg from launch would pass too close to the ground
+    agl_m: float | None = None
+    ground_amsl_m: float | None = None
+    altitude_reference: str | None = None
+    transit_alt_m: float | None = None
 
 
 @dataclass(frozen=True)

@@ -180,6 +180,67 @@ class AcousticModel(SensorModel):
         tri = np.concatenate([np.stack([a, d, c], axis=1), np.stack([a, c, b], axis=1)])
         return tri, np.concatenate([bound, bound])
 
+    # ------------------------------------------------------------------ over terrain
+
+    def _terrain_range(self, pts: np.ndarray, terrain) -> tuple[np.ndarray, np.ndarray]:
+        """(3-D range from the receiver, bearing) of targets on the terrain at body points."""
+        z = terrain.height(pts)
+        r = np.sqrt(pts[:, 0] ** 2 + pts[:, 1] ** 2 + (z - self.altitude_m) ** 2)
+        return r, np.arctan2(pts[:, 1], pts[:, 0])
+
+    def terrain_reach_m(self) -> float:
+        """No ground farther than this (horizontally) is heard over any terrain."""
+        return self.max_range_m
+
+    def contains_on_terrain(self, points_body_m, terrain) -> np.ndarray:
+        """(n,) targets on the terrain at body points within the cardioid, by 3-D range (sound
+        is taken to reach round ridges: no line of sight is asked for)."""
+        pts = check_points(points_body_m)
+        r, phi = self._terrain_range(pts, terrain)
+        tol = self._tol_m
+        with np.errstate(invalid="ignore"):
+            return (np.isfinite(r) & (np.abs(phi) <= self.half_angle_rad + 1e-12)
+                    & (r >= self.min_range_m - tol) & (r <= self.max_range_m * self.gain(phi) + tol))
+
+    def qos_on_terrain(self, points_body_m, terrain) -> np.ndarray:
+        """(n,) the cardioid QoS with the 3-D range from the receiver (``altitude_m`` above the
+        body origin's reference) to the target on the terrain; the bearing stays horizontal.
+        On flat ground with ``altitude_m`` 0 it is ``qos``."""
+        pts = check_points(points_body_m)
+        r, phi = self._terrain_range(pts, terrain)
+        inside = self.contains_on_terrain(pts, terrain)
+        out = np.zeros(len(pts))
+        if inside.any():
+            q = (self.max_range_m * self.gain(phi[inside]) - r[inside]) / (self.max_range_m - self.min_range_m)
+            out[inside] = np.clip(q, 0.0, 1.0)
+        return out
+
+    def footprint_on_terrain(self, terrain) -> np.ndarray:
+        """(P, 2) the crescent over the terrain at the polygon's bearings: on each bearing the
+        horizontal distances where the 3-D range reaches ``max_range_m * gain`` and
+        ``min_range_m`` (bisection, to a millimetre)."""
+        phi = self._phi
+        dirs = np.column_stack([np.cos(phi), np.sin(phi)])
+
+        def root(limit: np.ndarray) -> np.ndarray:
+            lo, hi = np.zeros(len(phi)), limit.copy()
+            for _ in range(60):
+                mid = 0.5 * (lo + hi)
+                r, _ = self._terrain_range(mid[:, None] * dirs, terrain)
+                over = ~(r < limit)                 # NaN (unknown ground) counts as out of range
+                hi = np.where(over, mid, hi)
+                lo = np.where(over, lo, mid)
+                if float(np.max(hi - lo)) < 1e-3:
+                    break
+            return lo
+
+        outer = root(self.max_range_m * self.gain(phi))[:, None] * dirs
+        inner = root(np.full(len(phi), self.min_range_m))[:, None] * dirs
+        outer[[0, -1]] = inner[[0, -1]]
+        if self.min_range_m > 0:
+            return np.concatenate([outer, inner[-2:0:-1]])
+        return outer[:-1]
+
     # ------------------------------------------------------------------ record
 
     def _describe(self) -> dict[str, Any]:

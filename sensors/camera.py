@@ -54,6 +54,7 @@ from .base import SensorModel, check_points, check_positive, check_real, convex_
 from .errors import SensorConfigError
 
 DEFAULT_QOS_FLOOR = 0.01      # default range limit: QoS at 1 % of its near-edge value
+TERRAIN_RANGE_FACTOR = 3.0    # over terrain: no ground beyond 3x the flat footprint's farthest slant range
 _STRIPS_UNIFORM = 24          # sampler strips uniform in image rows ...
 _STRIPS_GEOMETRIC = 40        # ... plus strips geometric in depth
 
@@ -295,6 +296,172 @@ class CameraModel(SensorModel):
         z_near_row = near_r[:, 0] * self._cos - self.altitude_m * self._sin
         bound = self._p_of_depth(z_near_row) * (1.0 + 1e-9)
         return tri, np.concatenate([bound, bound])
+
+    # ------------------------------------------------------------------ over terrain
+
+    def _p_of_gsd(self, gsd_m: np.ndarray) -> np.ndarray:
+        """Johnson identification probability at a ground sampling distance (any geometry)."""
+        lr = math.log(self.target_size_m / (2.0 * self.n50_cycles)) - np.log(np.asarray(gsd_m, dtype=float))
+        s = (2.7 + 0.7 * np.exp(lr)) * lr
+        with np.errstate(over="ignore"):
+            return 1.0 / (1.0 + np.exp(-s))
+
+    def _terrain_limits(self) -> tuple[float | None, float | None, float]:
+        """(GSD limit, forward x limit, slant range limit) of the footprint over terrain.
+
+        The flat footprint's range cut carried over by what it means: the default cut (QoS at
+        ``DEFAULT_QOS_FLOOR`` of the near edge's) is a GSD bound, so it becomes "GSD at most the
+        flat far edge's"; ``max_range_m`` stays a forward ground range. Both equal the flat cut
+        on flat ground. Ground farther than ``TERRAIN_RANGE_FACTOR`` times the flat footprint's
+        farthest slant range is not searched (nor counted)."""
+        gsd_limit = None
+        if self.max_range_m is None and self.v_top_px > 0.0:
+            gsd_limit = float(self.gsd_m(self._poly[[1]])[0])
+        h = self.altitude_m
+        slant = float(np.max(np.sqrt(np.sum(self._poly ** 2, axis=1) + h * h)))
+        limit = TERRAIN_RANGE_FACTOR * slant
+        if gsd_limit is not None:
+            # GSD^2 = Zc^3 / (fx fy |d.n|) >= r^2 cos^3(alpha_max) / (fx fy): r is bounded
+            ex = max(self.cx_px, self.image_width_px - self.cx_px) / self.fx_px
+            ey = max(self.cy_px, self.image_height_px - self.cy_px) / self.fy_px
+            cos_a = 1.0 / math.sqrt(1.0 + ex * ex + ey * ey)
+            limit = min(limit, gsd_limit * math.sqrt(self.fx_px * self.fy_px) / cos_a ** 1.5)
+        return gsd_limit, self.max_range_m, limit
+
+    def terrain_reach_m(self) -> float:
+        """No ground farther than this (horizontally) is in the footprint over any terrain."""
+        return self._terrain_limits()[2]
+
+    def _axes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        c, s = self._cos, self._sin
+        return np.array([c, 0.0, s]), np.array([0.0, -1.0, 0.0]), np.array([s, 0.0, -c])
+
+    def _terrain_eval(self, pts: np.ndarray, terrain) -> tuple[np.ndarray, np.ndarray]:
+        """(mask of points seen, their GSD) for body points on the terrain."""
+        n = len(pts)
+        z = terrain.height(pts)
+        fwd, right, down = self._axes()
+        eye = np.array([0.0, 0.0, self.altitude_m])
+        d = np.column_stack([pts, z]) - eye
+        zc = d @ fwd
+        gsd = np.full(n, np.inf)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u = self.cx_px + self.fx_px * (d @ right) / zc
+            v = self.cy_px + self.fy_px * (d @ down) / zc
+        tol = 1e-6
+        ok = (np.isfinite(z) & (zc > 0) & (u >= -tol) & (u <= self.image_width_px + tol)
+              & (v >= -tol) & (v <= self.image_height_px + tol))
+        gsd_limit, x_limit, slant_limit = self._terrain_limits()
+        if x_limit is not None:
+            ok &= pts[:, 0] <= x_limit * (1 + 1e-12) + self._tol_m
+        ok &= np.linalg.norm(d, axis=1) <= slant_limit
+        idx = np.flatnonzero(ok)
+        if idx.size:
+            facing = -np.einsum("ij,ij->i", d[idx], terrain.normal(pts[idx]))
+            good = facing > 0
+            g = np.full(idx.size, np.inf)
+            g[good] = np.sqrt(zc[idx][good] ** 3 / (self.fx_px * self.fy_px * facing[good]))
+            if gsd_limit is not None:
+                good &= g <= gsd_limit * (1 + 1e-9)
+            seen = idx[good]
+            if seen.size:
+                vis = terrain.visible(eye, np.column_stack([pts[seen], z[seen]]))
+                seen = seen[vis]
+            ok[:] = False
+            ok[seen] = True
+            gsd[idx] = g
+        return ok, gsd
+
+    def qos_on_terrain(self, points_body_m, terrain) -> np.ndarray:
+        """(n,) detection probability of targets on the terrain at body points (x, y): the same
+        Johnson model with the pixel's real ground area (slant range, incidence on the local
+        slope), 0 outside the image, beyond the range cut, or hidden behind the ground."""
+        pts = check_points(points_body_m)
+        ok, gsd = self._terrain_eval(pts, terrain)
+        out = np.zeros(len(pts))
+        if ok.any():
+            out[ok] = np.clip(self._p_of_gsd(gsd[ok]), 0.0, 1.0)
+        return out
+
+    def contains_on_terrain(self, points_body_m, terrain) -> np.ndarray:
+        """(n,) the ground at body points is seen (in the image, in range, not hidden)."""
+        return self._terrain_eval(check_points(points_body_m), terrain)[0]
+
+    def _ray_dirs(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        fwd, right, down = self._axes()
+        xn = (np.asarray(u, dtype=float) - self.cx_px) / self.fx_px
+        yn = (np.asarray(v, dtype=float) - self.cy_px) / self.fy_px
+        return fwd[None, :] + xn[:, None] * right[None, :] + yn[:, None] * down[None, :]
+
+    def _hits_ok(self, hits: np.ndarray, eye: np.ndarray, terrain) -> np.ndarray:
+        """(n,) ray hits inside the range cut (``_terrain_limits``)."""
+        gsd_limit, x_limit, _ = self._terrain_limits()
+        ok = np.all(np.isfinite(hits), axis=1)
+        if x_limit is not None:
+            ok &= ~(hits[:, 0] > x_limit * (1 + 1e-12) + self._tol_m)
+        if gsd_limit is not None and ok.any():
+            fwd, _, _ = self._axes()
+            idx = np.flatnonzero(ok)
+            d = hits[idx] - eye
+            zc = d @ fwd
+            facing = -np.einsum("ij,ij->i", d, terrain.normal(hits[idx, :2]))
+            with np.errstate(invalid="ignore", divide="ignore"):
+                g = np.where(facing > 0, np.sqrt(np.maximum(zc, 0.0) ** 3
+                                                 / (self.fx_px * self.fy_px * facing)), np.inf)
+            ok[idx] = g <= gsd_limit * (1 + 1e-9)
+        return ok
+
+    def footprint_on_terrain(self, terrain, *, columns: int = 17, rows: int = 48) -> np.ndarray:
+        """(P, 2) outline of the ground the image sees over the terrain, counter-clockwise in
+        the body frame like ``footprint_body_m`` (near right, far right, far left, near left),
+        projected on the horizontal: each image column's rays from the bottom row up, cut where
+        the ground leaves the range (``_terrain_limits``), each ray meeting the ground at its
+        first intersection. On flat ground it is the flat trapezoid. Ground hidden behind a ridge
+        inside the outline is left out by ``qos_on_terrain``, not by the outline."""
+        eye = np.array([0.0, 0.0, self.altitude_m])
+        _, _, slant_limit = self._terrain_limits()
+        w, hgt = self.image_width_px, self.image_height_px
+        us = np.linspace(w, 0.0, columns)
+        vs = np.linspace(hgt, 0.0, rows)
+        uu, vv = np.meshgrid(us, vs, indexing="ij")
+        hits = terrain.cast(eye, self._ray_dirs(uu.ravel(), vv.ravel()), slant_limit)
+        good = self._hits_ok(hits, eye, terrain).reshape(columns, rows)
+        hits = hits.reshape(columns, rows, 3)
+        first_bad = np.where(good.all(axis=1), rows, np.argmin(good, axis=1))
+        kept = first_bad > 0                       # the column sees ground at its bottom row
+        if not kept.any():
+            return np.zeros((0, 2))
+        # the top of each column: bisect between its last good row and its first bad one
+        lim_v = np.full(columns, 0.0)
+        lim_hit = np.full((columns, 3), np.nan)
+        cut = np.flatnonzero(kept & (first_bad < rows))
+        full = np.flatnonzero(kept & (first_bad == rows))
+        lim_hit[full] = hits[full, rows - 1]
+        if cut.size:
+            lo = vs[first_bad[cut] - 1]            # good (lower in the image: larger v)
+            hi = vs[first_bad[cut]]                # bad
+            best = hits[cut, first_bad[cut] - 1].copy()
+            for _ in range(30):
+                mid = 0.5 * (lo + hi)
+                hm = terrain.cast(eye, self._ray_dirs(us[cut], mid), slant_limit)
+                ok = self._hits_ok(hm, eye, terrain)
+                lo = np.where(ok, mid, lo)
+                hi = np.where(ok, hi, mid)
+                best[ok] = hm[ok]
+            lim_v[cut] = lo
+            lim_hit[cut] = best
+        ring: list[np.ndarray] = []
+        cols_kept = np.flatnonzero(kept)
+        a, b = int(cols_kept[0]), int(cols_kept[-1])    # the right-most and left-most columns
+        # right side, from the bottom row up to its top
+        ring += [hits[a, k, :2] for k in range(first_bad[a]) if vs[k] > lim_v[a]]
+        ring += [lim_hit[c, :2] for c in cols_kept]     # the far edge, right to left
+        ring += [hits[b, k, :2] for k in range(first_bad[b] - 1, -1, -1) if vs[k] > lim_v[b]]
+        ring += [hits[c, 0, :2] for c in cols_kept[::-1] if c not in (a, b)]  # near edge
+        poly = np.asarray(ring, dtype=float)
+        keep = np.ones(len(poly), dtype=bool)
+        keep[1:] = np.any(np.abs(np.diff(poly, axis=0)) > 1e-9, axis=1)
+        return poly[keep]
 
     # ------------------------------------------------------------------ record
 

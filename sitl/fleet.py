@@ -207,11 +207,14 @@ def main(vehicles: int, port: int, autopilot: str, gcs: str | None, speedup: flo
          home: tuple[float, float] | None = None, home_alt_m: float | None = None,
          sysids: Sequence[int] | None = None, autopilots: Sequence[str] | None = None,
          err: TextIO | None = None, home_lat_deg: float | None = None,
-         home_lon_deg: float | None = None, telemetry_period_scale: float = 1.0) -> int:
+         home_lon_deg: float | None = None, telemetry_period_scale: float = 1.0,
+         terrain: bool = False) -> int:
     """``missionplan sim``: a shared-port fleet on 127.0.0.1:PORT until Ctrl-C.
 
     ``telemetry_period_scale`` multiplies every telemetry stream's period (5: position at 1 Hz),
     e.g. for a swarm whose vehicles share a radio link. Past 254 vehicles: one link per 254.
+    ``terrain``: the (ArduPilot) vehicles keep a terrain database filled over the terrain
+    protocol by the ground station (``sitl.terrain_client``).
 
     ``home`` (lat, lon degrees; or ``home_lat_deg`` and ``home_lon_deg``) and ``home_alt_m``
     (AMSL) place every vehicle's home, e.g. at
@@ -241,6 +244,8 @@ def main(vehicles: int, port: int, autopilot: str, gcs: str | None, speedup: flo
             kw.update(home_lat_deg=lat, home_lon_deg=lon)
         if home_alt_m is not None:
             kw["home_alt_m"] = home_alt_m
+        if terrain:
+            kw["terrain"] = True
         profiles: str | list[str] = autopilot if autopilots is None else list(autopilots)
         if sysids is None and vehicles > MAX_SYSIDS_PER_LINK:
             return _swarm(vehicles, port, autopilot, gcs, speedup, kw, err)

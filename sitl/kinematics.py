@@ -79,9 +79,10 @@ _NAV_CMDS = {NAV_WAYPOINT, NAV_LOITER_UNLIM, NAV_LOITER_TURNS, NAV_LOITER_TIME,
              NAV_RETURN_TO_LAUNCH, NAV_LAND, NAV_TAKEOFF, NAV_LOITER_TO_ALT, NAV_SPLINE_WAYPOINT,
              NAV_DELAY, M.MAV_CMD_NAV_VTOL_TAKEOFF, M.MAV_CMD_NAV_VTOL_LAND,
              M.MAV_CMD_NAV_PAYLOAD_PLACE}
-# relative to home (terrain: flat ground at home)
+# relative to home (terrain: flat ground at home, unless the vehicle has terrain_alt)
 _RELATIVE_FRAMES = {M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                     M.MAV_FRAME_GLOBAL_TERRAIN_ALT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT}
+_TERRAIN_FRAMES = {M.MAV_FRAME_GLOBAL_TERRAIN_ALT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT}
 
 PX4_YAW_ACCEPT_DEG = 12.0                   # MIS_YAW_ERR
 TRACK_YAW_MIN_M = 2.0                       # legs shorter than this do not turn the nose
@@ -198,6 +199,10 @@ class FlightModel:
         self._jump_counts: dict[int, int] = {}
         self._disarm_at: float | None = None
         self.flight_time_s = 0.0
+        # terrain (sitl.terrain_client): the ground's height AMSL at (lat, lon) the vehicle flies
+        # terrain-relative items above (None: not known), and more reasons to refuse arming
+        self.terrain_alt: Any = None
+        self.arm_checks: list[Any] = []
         self._m_per_deg_lat = EARTH_RADIUS_M * math.pi / 180.0
         self._m_per_deg_lon = self._m_per_deg_lat * math.cos(math.radians(home_lat_deg))
 
@@ -217,7 +222,14 @@ class FlightModel:
             e, n = s.east_m, s.north_m
         else:
             e, n = self.to_local(it.x * 1e-7, it.y * 1e-7)
-        if it.frame in _RELATIVE_FRAMES:
+        if it.frame in _TERRAIN_FRAMES and self.terrain_alt is not None:
+            ground = self.terrain_alt(*self.to_global(e, n))
+            if ground is None:
+                self._say("Terrain: no data at the target; holding altitude")
+                alt = s.alt_m
+            else:
+                alt = float(it.z) + ground - self.home_alt_m
+        elif it.frame in _RELATIVE_FRAMES:
             alt = float(it.z)
         else:
             alt = float(it.z) - self.home_alt_m
@@ -233,7 +245,8 @@ class FlightModel:
 
     def arm_reasons(self) -> list[str]:
         """What the autopilot says when refusing to arm now (empty: it would arm)."""
-        return self.readiness.arm_reasons(self.time_s, self.state.mode)
+        return self.readiness.arm_reasons(self.time_s, self.state.mode) + [
+            r for check in self.arm_checks if (r := check())]
 
     @property
     def armed(self) -> bool:

@@ -35,6 +35,9 @@ ArduCopter) is when the position estimate is ready; the whole boot timeline of A
 (GPS detected, EKF aligned, home set, IMUs consistent) scales with it, as do the
 ``Arm: ...`` refusals and periodic ``PreArm: ...`` STATUSTEXTs (see ``sitl.readiness``).
 ``gps_enabled=False`` makes a vehicle that never gets a fix (as SITL's ``SIM_GPS1_ENABLE 0``).
+``terrain=True`` (ArduPilot profile) gives it a terrain database filled over the terrain
+protocol (``sitl.terrain_client``): it asks for terrain, flies terrain-relative items above it,
+and refuses to arm for a terrain-relative mission until it holds the terrain.
 ``boot_no_space_s`` (wall seconds, default 0) is ArduPilot's start-up before "ArduPilot
 Ready": MISSION_COUNT gets NO_SPACE with "Only 0 items are supported", arming says
 "Arm: System not initialised", and a mode set then is lost at its end (measured: about
@@ -83,6 +86,7 @@ from .mission_server import MissionServer
 from .profile_ardupilot import ArduPilotMissionServer, ardupilot_accept
 from .profile_px4 import PX4MissionServer, px4_accept, px4_download_view, px4_wrap_yaw_deg
 from .telemetry import TelemetryMixin
+from .terrain_client import TerrainMixin
 
 __all__ = ["MockVehicle", "PROFILES", "COPTER_MODES", "PX4_MAIN_MODES", "PX4_AUTO_SUB_MODES",
            "px4_custom_mode", "ardupilot_accept", "px4_accept", "px4_download_view",
@@ -96,7 +100,7 @@ PHYSICS_DT_S = 0.05               # simulation step of the flight model
 MAX_STEPS_PER_TICK = 4000
 
 
-class MockVehicle(CommandsMixin, TelemetryMixin):
+class MockVehicle(CommandsMixin, TelemetryMixin, TerrainMixin):
     """A simulated quadrotor speaking MAVLink 2 on a real UDP socket. See the module doc."""
 
     def __init__(self, sysid: int = 1, *, autopilot: str = "ardupilot", compid: int = 1,
@@ -108,7 +112,8 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
                  home_alt_m: float = 10.0, refuse_arm: bool = False,
                  link_loss_at_s: float | None = None, ready_after_s: float | None = None,
                  limits: KinematicLimits | None = None, gps_enabled: bool = True,
-                 telemetry_period_scale: float = 1.0) -> None:
+                 telemetry_period_scale: float = 1.0, terrain: bool = False,
+                 terrain_spacing_m: int = 100) -> None:
         where = f"simulated vehicle sysid {sysid}"
         if not isinstance(sysid, int) or not 1 <= sysid <= 255:
             raise SimConfigError(f"{where}: sysid must be an integer in 1..255")
@@ -181,6 +186,7 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
         self.ready_after_s = self._flight.ready_after_s
         self._booting = False
         self._home_sent = False
+        self._terrain_setup(terrain, terrain_spacing_m)      # sitl.terrain_client
 
     # ------------------------------------------------------------------ public API
     def start(self) -> "MockVehicle":
@@ -370,6 +376,8 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
             if getattr(msg, "target_system", 0) not in (0, self.sysid):
                 return
             self._on_set_mode_msg(msg, src)
+            return
+        if self._on_terrain_message(msg):
             return
         # HEARTBEAT and everything else from a GCS: nothing to do.
 

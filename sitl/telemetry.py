@@ -138,6 +138,8 @@ class TelemetryMixin:
             version = (4 << 24 | 7 << 16 | 0 << 8 | 0) if self.autopilot == "ardupilot"                 else (1 << 24 | 15 << 16 | 0 << 8 | 255)
             self._send(mav.autopilot_version_encode(caps, version, 0, 0, 0, [0] * 8, [0] * 8,
                                                     [0] * 8, 0, 0, self.sysid))
+        elif name in ("TERRAIN_REQUEST", "TERRAIN_REPORT") and self._terrain is not None:
+            self._send_terrain(name)                     # sitl.terrain_client
         else:
             return False
         return True

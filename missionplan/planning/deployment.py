@@ -4,6 +4,11 @@ Robot position = d* (where the body origin lands), heading from R*; altitude fro
 vehicle; gimbal pitch from the camera model. Coverage figures are computed against every
 target: the fraction inside at least one footprint, and the expected number detected,
 sum over targets of 1 - prod_i (1 - p_i(t)).
+
+Over terrain (``ground``, from a DEM; None is flat ground) a target's probability is the
+sensor's ``qos_on_terrain`` at the pose (``sensors.terrain``): seen only where the line of sight
+clears the ground, with the real slant range; ``references[i]`` says whether vehicle ``i``'s
+``altitude_m`` is above the ground under it ("ground") or above home ("home").
 """
 
 from __future__ import annotations
@@ -34,7 +39,8 @@ class _Footprints:
     (kept as the product of the factors below 1 and the count of certain detections, so a
     vehicle's own factor can be taken back out exactly)."""
 
-    def __init__(self, targets: LocalTargets, sensors, poses: list[tuple[float, float, float]]):
+    def __init__(self, targets: LocalTargets, sensors, poses: list[tuple[float, float, float]],
+                 ground=None, references=None):
         m = len(targets)
         self.m = m
         self.idx: list[np.ndarray] = []
@@ -47,14 +53,26 @@ class _Footprints:
             from scipy.spatial import cKDTree
 
             tree = cKDTree(targets.xy_enu_m)
-        for sensor, (x, y, heading) in zip(sensors, poses):
-            radius_m = float(np.hypot(*np.asarray(sensor.footprint_body_m(), dtype=float).T).max())
+        refs = list(references) if references is not None else ["ground"] * len(poses)
+        for sensor, (x, y, heading), ref in zip(sensors, poses, refs):
+            terrain = None
+            if ground is None:
+                radius_m = float(np.hypot(*np.asarray(sensor.footprint_body_m(), dtype=float).T).max())
+            else:
+                from sensors.terrain import terrain_under_pose
+
+                terrain = terrain_under_pose(ground, x, y, heading, sensor.altitude_m, ref)
+                radius_m = float(sensor.terrain_reach_m()) if terrain is not None else 0.0
             idx = np.asarray(tree.query_ball_point((x, y), r=radius_m * (1 + 1e-9) + 1e-6),
-                             dtype=np.intp) if tree is not None else np.zeros(0, dtype=np.intp)
+                             dtype=np.intp) if tree is not None and radius_m > 0 else np.zeros(0, dtype=np.intp)
             idx.sort()
             body = enu_to_body(targets.xy_enu_m[idx], heading, (x, y))
-            inside = sensor.contains(body) if len(idx) else np.zeros(0, dtype=bool)
-            p = np.clip(sensor.qos(body), 0.0, 1.0) if len(idx) else np.zeros(0)
+            if terrain is None:
+                inside = sensor.contains(body) if len(idx) else np.zeros(0, dtype=bool)
+                p = np.clip(sensor.qos(body), 0.0, 1.0) if len(idx) else np.zeros(0)
+            else:
+                inside = sensor.contains_on_terrain(body, terrain) if len(idx) else np.zeros(0, dtype=bool)
+                p = np.clip(sensor.qos_on_terrain(body, terrain), 0.0, 1.0) if len(idx) else np.zeros(0)
             self.idx.append(idx)
             self.p.append(p)
             self.inside.append(inside)
@@ -82,9 +100,10 @@ class _Footprints:
         return out
 
 
-def coverage(targets: LocalTargets, sensors, poses: list[tuple[float, float, float]]) -> tuple[float, float, np.ndarray]:
+def coverage(targets: LocalTargets, sensors, poses: list[tuple[float, float, float]], *, ground=None,
+             references=None) -> tuple[float, float, np.ndarray]:
     """(fraction inside >= 1 footprint, expected detections, per-target detection probability)."""
-    fp = _Footprints(targets, sensors, poses)
+    fp = _Footprints(targets, sensors, poses, ground, references)
     p = fp.fleet_p()
     return float(fp.inside_any().mean()) if fp.m else 0.0, float(p.sum()), p
 
@@ -92,14 +111,19 @@ def coverage(targets: LocalTargets, sensors, poses: list[tuple[float, float, flo
 def deploy(fleet: FleetSpec, targets: LocalTargets, matrix: MatchMatrix, assignment: Assignment,
            *, home_lat_deg: float, home_lon_deg: float,
            poses_enu: dict[int, tuple[float, float, float]] | None = None,
-           clusters_labels: np.ndarray | None = None, k: int | None = None) -> Deployment:
+           clusters_labels: np.ndarray | None = None, k: int | None = None,
+           ground=None, references=None) -> Deployment:
     """A pose per assigned vehicle: its match's (the earth-mover pose), or ``poses_enu[i]``
     ((x_enu_m, y_enu_m, heading_enu_rad), e.g. from the detections objective) when given.
     The coverage fields and ``vehicle_stats`` (``vehicle_coverage``'s figures, by cluster
-    with ``clusters_labels``/``k``) come from one footprint index."""
+    with ``clusters_labels``/``k``) come from one footprint index.
+
+    Over ``ground`` (a DEM's, with ``references[i]`` per fleet vehicle) each pose also gets
+    ``agl_m`` and ``ground_amsl_m``, and ``alt_m`` stays metres above home: its AGL plus the
+    ground's height above home under it ("ground"), or the fleet's altitude ("home")."""
     origin: GeoOrigin = targets.origin
     poses: list[VehiclePose] = []
-    used_sensors, used_poses = [], []
+    used_sensors, used_poses, used_refs = [], [], []
     for i, vehicle in enumerate(fleet.vehicles):
         if i not in assignment.cluster_of:
             continue
@@ -112,15 +136,24 @@ def deploy(fleet: FleetSpec, targets: LocalTargets, matrix: MatchMatrix, assignm
             heading = float(match.heading_enu_rad)
         heading = float(np.arctan2(np.sin(heading), np.cos(heading)))
         lat, lon = geo.from_enu_ground(origin, [[x, y]])
+        alt_m, terrain_fields = float(vehicle.altitude_m), {}
+        if ground is not None:
+            ref = references[i] if references is not None else "ground"
+            g = float(ground.height_m(np.array([[x, y]]))[0])
+            if ref == "ground":
+                alt_m = float(vehicle.altitude_m) + g
+            terrain_fields = {"agl_m": alt_m - g, "ground_amsl_m": g + float(origin.alt_m),
+                              "altitude_reference": ref}
         poses.append(VehiclePose(
             name=vehicle.name, sysid=vehicle.sysid, sensor_kind=vehicle.sensor.kind, cluster=j,
             x_enu_m=x, y_enu_m=y, heading_enu_rad=heading, lat_deg=float(lat[0]), lon_deg=float(lon[0]),
-            alt_m=float(vehicle.altitude_m), yaw_deg=float(geo.heading_enu_rad_to_yaw_deg(heading)),
+            alt_m=alt_m, yaw_deg=float(geo.heading_enu_rad_to_yaw_deg(heading)),
             gimbal_pitch_deg=vehicle.sensor.gimbal_pitch_deg, cost=float(match.cost),
-            autopilot=vehicle.autopilot, link=vehicle.link))
+            autopilot=vehicle.autopilot, link=vehicle.link, **terrain_fields))
         used_sensors.append(vehicle.sensor)
         used_poses.append((x, y, heading))
-    fp = _Footprints(targets, used_sensors, used_poses)
+        used_refs.append(references[i] if references is not None else "ground")
+    fp = _Footprints(targets, used_sensors, used_poses, ground, used_refs)
     stats = _stats(fp, np.asarray(targets.weight, dtype=float), [p.name for p in poses], clusters_labels, k)
     idle = tuple(fleet.vehicles[i].name for i in assignment.idle)
     return Deployment(origin=origin, home_lat_deg=home_lat_deg, home_lon_deg=home_lon_deg,
@@ -130,7 +163,8 @@ def deploy(fleet: FleetSpec, targets: LocalTargets, matrix: MatchMatrix, assignm
 
 
 def vehicle_coverage(fleet: FleetSpec, targets: LocalTargets, deployment: Deployment,
-                     clusters_labels: np.ndarray | None = None, k: int | None = None) -> dict:
+                     clusters_labels: np.ndarray | None = None, k: int | None = None, *,
+                     ground=None) -> dict:
     """Per deployed vehicle and fleet-wide: expected detections (plain and weighted), the
     fraction of targets inside the footprint, and what the fleet loses without the vehicle.
 
@@ -138,8 +172,10 @@ def vehicle_coverage(fleet: FleetSpec, targets: LocalTargets, deployment: Deploy
     fleet entry also lists, per cluster, its weighted expected detections.
     """
     by_name = {v.name: v for v in fleet.vehicles}
+    refs = [p.altitude_reference or "ground" for p in deployment.poses]
     fp = _Footprints(targets, [by_name[p.name].sensor for p in deployment.poses],
-                     [(p.x_enu_m, p.y_enu_m, p.heading_enu_rad) for p in deployment.poses])
+                     [(p.x_enu_m, p.y_enu_m, p.heading_enu_rad) for p in deployment.poses],
+                     ground, refs)
     return _stats(fp, np.asarray(targets.weight, dtype=float), [p.name for p in deployment.poses],
                   clusters_labels, k)
 

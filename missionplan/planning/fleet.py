@@ -16,9 +16,13 @@ from ..types import FleetSpec, VehicleSpec
 
 AUTOPILOTS = ("ardupilot", "px4")
 
-TOP_KEYS = {"vehicle", "home", "autopilot"}
+TOP_KEYS = {"vehicle", "home", "autopilot", "altitude_reference"}
 HOME_KEYS = {"lat", "lon", "lat_deg", "lon_deg", "alt_m"}
-VEHICLE_KEYS = {"name", "sysid", "altitude_m", "autopilot", "link", "camera", "acoustic"}
+VEHICLE_KEYS = {"name", "sysid", "altitude_m", "autopilot", "link", "camera", "acoustic",
+                "altitude_reference"}
+# Over a DEM, altitude_m is metres above the ground under the pose ("ground", the default) or
+# above home ("home", as on flat ground, where the two are the same).
+ALTITUDE_REFERENCES = ("ground", "home")
 CAMERA_KEYS = {"image_width_px", "image_height_px", "focal_length_mm", "sensor_width_mm",
                "sensor_height_mm", "fx_px", "fy_px", "cx_px", "cy_px", "pitch_deg",
                "target_size_m", "n50_cycles", "max_range_m"}
@@ -112,6 +116,10 @@ def parse_fleet(data: dict, path: str = "<fleet>") -> FleetSpec:
     autopilot = data.get("autopilot")
     if autopilot is not None and autopilot not in AUTOPILOTS:
         raise FleetError(path, f"must be one of {', '.join(AUTOPILOTS)}, got {autopilot!r}", key="autopilot")
+    reference = data.get("altitude_reference", "ground")
+    if reference not in ALTITUDE_REFERENCES:
+        raise FleetError(path, f"must be one of {', '.join(ALTITUDE_REFERENCES)}, got {reference!r}",
+                         key="altitude_reference")
     home_lat = home_lon = None
     if "home" in data:
         home = data["home"]
@@ -180,9 +188,14 @@ def parse_fleet(data: dict, path: str = "<fleet>") -> FleetSpec:
         ap = v.get("autopilot", autopilot)
         if ap is not None and ap not in AUTOPILOTS:
             raise FleetError(path, f"must be one of {', '.join(AUTOPILOTS)}, got {ap!r}", key=f"{where}.autopilot")
+        ref = v.get("altitude_reference", reference)
+        if ref not in ALTITUDE_REFERENCES:
+            raise FleetError(path, f"must be one of {', '.join(ALTITUDE_REFERENCES)}, got {ref!r}",
+                             key=f"{where}.altitude_reference")
         sensor = build_sensor(path, f"{where}.{kind}", kind, table, altitude_m)
         vehicles.append(VehicleSpec(name=name, sysid=int(sysid), altitude_m=altitude_m, sensor=sensor,
-                                    sensor_config={"kind": kind, **table}, autopilot=ap, link=link))
+                                    sensor_config={"kind": kind, **table}, autopilot=ap, link=link,
+                                    altitude_reference=ref))
     for link, first in links.items():
         if link in names:
             # --connect NAME=CONN names a vehicle or a link: the two must not be confused.
@@ -227,6 +240,8 @@ def fleet_to_dict(fleet: FleetSpec) -> dict:
         entry = {"name": v.name, "sysid": v.sysid, "altitude_m": v.altitude_m, "autopilot": v.autopilot}
         if v.link is not None:
             entry["link"] = v.link
+        if v.altitude_reference != "ground":
+            entry["altitude_reference"] = v.altitude_reference
         entry[v.sensor_config["kind"]] = {k: val for k, val in v.sensor_config.items() if k != "kind"}
         out["vehicle"].append(entry)
     return out

@@ -36,6 +36,16 @@ no random choice is made.
 
 ``local_search`` is the plain baseline the bench compares with: the same rounds with the
 compass search only, from given poses.
+
+**Over terrain** (``ground``: a ``world.Ground`` with a ``resolution_m``, from a DEM; None is
+flat ground): ``P_i(t)`` is the sensor's ``qos_on_terrain`` at the pose, with the ground under
+the pose and its targets (``sensors.terrain.BodyTerrain``): the camera's rays meet the slope,
+its QoS uses the real slant range and incidence, and a target behind a ridge counts 0. The
+sensor flies ``altitude_m`` above the ground under it (``references[i]`` "ground") or above home
+("home"; a pose where that is less than ``MIN_SENSOR_AGL_M`` above the ground sees nothing).
+Every pose is scored exactly that way; the FFT screening that proposes candidates keeps the
+flat kernels (a translation-invariant kernel cannot know the terrain), which only costs
+candidates, never a wrong score.
 """
 
 from __future__ import annotations
@@ -96,29 +106,55 @@ def _rot_t(points: np.ndarray, heading: float) -> np.ndarray:
 
 
 class _Vehicle:
-    """One sensor model with what the search needs: footprint circle and screening kernels."""
+    """One sensor model with what the search needs: footprint circle and screening kernels;
+    over terrain (``ground``), the terrain under each pose (see ``terrain_at``)."""
 
-    def __init__(self, sensor):
+    def __init__(self, sensor, ground=None, reference: str = "ground"):
         self.sensor = sensor
+        self.ground = ground
+        self.reference = reference
         poly = np.asarray(sensor.footprint_body_m(), dtype=float)
         lo, hi = poly.min(axis=0), poly.max(axis=0)
         self.centre_body = (lo + hi) / 2.0
         self.radius = float(np.max(np.hypot(*(poly - self.centre_body).T))) + 1e-6
         self.kernels: dict[tuple, np.ndarray] = {}
+        # the targets a pose can see: the flat footprint's circle, or over terrain every target
+        # within the sensor's reach of the body origin
+        if ground is None:
+            self.query_centre_body, self.query_radius = self.centre_body, self.radius
+        else:
+            self.query_centre_body = np.zeros(2)
+            self.query_radius = float(sensor.terrain_reach_m()) + 1e-6
 
-    def centre_enu(self, pose: Pose) -> np.ndarray:
+    def centre_enu(self, pose: Pose, *, query: bool = False) -> np.ndarray:
         x, y, h = pose
         c, s = math.cos(h), math.sin(h)
-        cb = self.centre_body
+        cb = self.query_centre_body if query else self.centre_body
         return np.array([x + c * cb[0] - s * cb[1], y + s * cb[0] + c * cb[1]])
+
+    def terrain_at(self, pose: Pose):
+        """The ``sensors.terrain.BodyTerrain`` under a pose, or None where the pose is not
+        admissible (``sensors.terrain.terrain_under_pose``)."""
+        from sensors.terrain import terrain_under_pose
+
+        x, y, h = pose
+        return terrain_under_pose(self.ground, x, y, h, self.sensor.altitude_m, self.reference,
+                                  min_agl_m=MIN_SENSOR_AGL_M)
 
     def qos_at(self, xy: np.ndarray, pose: Pose) -> np.ndarray:
         x, y, h = pose
-        return self.sensor.qos(_rot_t(xy - (x, y), h))
+        body = _rot_t(xy - (x, y), h)
+        if self.ground is None:
+            return self.sensor.qos(body)
+        terrain = self.terrain_at(pose)
+        if terrain is None:
+            return np.zeros(len(body))
+        return self.sensor.qos_on_terrain(body, terrain)
 
 
 class _Problem:
-    def __init__(self, sensors: Sequence, xy: np.ndarray, weights: np.ndarray, workers: int = 1):
+    def __init__(self, sensors: Sequence, xy: np.ndarray, weights: np.ndarray, workers: int = 1,
+                 ground=None, references: Sequence[str] | None = None):
         from scipy.spatial import cKDTree
 
         self.workers = max(1, int(workers))      # threads of the screening FFTs
@@ -129,10 +165,12 @@ class _Problem:
         # ~SCREEN_HEADINGS FFTs of the grid each: per vehicle they filled 24 GB at 1,000 drones)
         shared: dict[str, _Vehicle] = {}
         self.vehicles = []
-        for s in sensors:
-            key = json.dumps(s.describe(), sort_keys=True, default=str)
+        self.ground = ground
+        refs = list(references) if references is not None else ["ground"] * len(sensors)
+        for s, ref in zip(sensors, refs):
+            key = json.dumps(s.describe(), sort_keys=True, default=str) + "|" + ref
             if key not in shared:
-                shared[key] = _Vehicle(s)
+                shared[key] = _Vehicle(s, ground, ref)
             self.vehicles.append(shared[key])
         self.evaluations = 0
         lo, hi = self.xy.min(axis=0), self.xy.max(axis=0)
@@ -146,7 +184,7 @@ class _Problem:
         v = self.vehicles[i]
         out = np.zeros(len(poses))
         for k, pose in enumerate(poses):
-            idx = self.near(v.centre_enu(pose), v.radius)
+            idx = self.near(v.centre_enu(pose, query=True), v.query_radius)
             if idx.size:
                 out[k] = float(u[idx] @ v.qos_at(self.xy[idx], pose))
         self.evaluations += len(poses)
@@ -157,9 +195,9 @@ class _Problem:
     def search(self, i: int, pose: Pose, u: np.ndarray, step_m: float,
                step_rad: float) -> tuple[Pose, float]:
         v = self.vehicles[i]
-        reach = 4.0 * step_m + 4.0 * step_rad * float(np.hypot(*v.centre_body))
-        sub_centre = v.centre_enu(pose)
-        idx = self.near(sub_centre, v.radius + reach)
+        reach = 4.0 * step_m + 4.0 * step_rad * float(np.hypot(*v.query_centre_body))
+        sub_centre = v.centre_enu(pose, query=True)
+        idx = self.near(sub_centre, v.query_radius + reach)
         pts, uu = self.xy[idx], u[idx]
         best = float(uu @ v.qos_at(pts, pose)) if idx.size else 0.0
         self.evaluations += 1
@@ -167,14 +205,17 @@ class _Problem:
         while step_m >= MIN_STEP_M or step_rad >= MIN_STEP_RAD:
             moves = [(x + step_m, y, h), (x - step_m, y, h), (x, y + step_m, h),
                      (x, y - step_m, h), (x, y, h + step_rad), (x, y, h - step_rad)]
-            if float(np.hypot(*(v.centre_enu((x, y, h)) - sub_centre))) > 0.5 * reach:
-                sub_centre = v.centre_enu((x, y, h))
-                idx = self.near(sub_centre, v.radius + reach)
+            if float(np.hypot(*(v.centre_enu((x, y, h), query=True) - sub_centre))) > 0.5 * reach:
+                sub_centre = v.centre_enu((x, y, h), query=True)
+                idx = self.near(sub_centre, v.query_radius + reach)
                 pts, uu = self.xy[idx], u[idx]
             if idx.size == 0:
                 break
-            body = np.concatenate([_rot_t(pts - (mx, my), mh) for mx, my, mh in moves])
-            values = (self.vehicles[i].sensor.qos(body).reshape(len(moves), -1) @ uu)
+            if v.ground is None:
+                body = np.concatenate([_rot_t(pts - (mx, my), mh) for mx, my, mh in moves])
+                values = (v.sensor.qos(body).reshape(len(moves), -1) @ uu)
+            else:
+                values = np.array([float(uu @ v.qos_at(pts, move)) for move in moves])
             self.evaluations += len(moves)
             k = int(np.argmax(values))
             if values[k] > best * (1.0 + 1e-12) + 1e-12:
@@ -264,6 +305,8 @@ class _Problem:
 
 
 _P_MAX = 1.0 - 1e-12        # detection probabilities are clipped here before log(1 - p)
+MIN_SENSOR_AGL_M = 2.0      # over terrain, flying above home: a pose whose sensor would be lower
+                            # than this above the ground is not admissible (it sees nothing)
 
 
 class _State:
@@ -286,7 +329,7 @@ class _State:
             self.seen[i] = (np.zeros(0, np.int64), np.zeros(0))
             return
         v = self.problem.vehicles[i]
-        idx = self.problem.near(v.centre_enu(pose), v.radius)
+        idx = self.problem.near(v.centre_enu(pose, query=True), v.query_radius)
         p = np.minimum(v.qos_at(self.problem.xy[idx], pose), _P_MAX) if idx.size else np.zeros(0)
         keep = p > 0.0
         idx, p = idx[keep], p[keep]
@@ -389,7 +432,8 @@ def _check(sensors, xy, weights) -> tuple[np.ndarray, np.ndarray]:
 def maximise_detections(sensors: Sequence, xy_enu_m, weights, start: dict[int, Pose],
                         *, labels: np.ndarray, k: int, centres_enu_m: np.ndarray,
                         candidates: Sequence[Sequence[Pose]] | None = None,
-                        max_rounds: int = MAX_ROUNDS, workers: int = 1) -> DetectionResult:
+                        max_rounds: int = MAX_ROUNDS, workers: int = 1, ground=None,
+                        references: Sequence[str] | None = None) -> DetectionResult:
     """Poses of every vehicle that maximise the fleet's weighted expected detections.
 
     ``sensors[i]`` is vehicle ``i``'s sensor model, ``start`` its earth-mover pose (vehicles
@@ -397,10 +441,10 @@ def maximise_detections(sensors: Sequence, xy_enu_m, weights, start: dict[int, P
     earth-mover pose on every cluster). ``labels``/``k``/``centres_enu_m`` are the clusters,
     used to name the cluster each vehicle is sent to: the one whose targets it detects most
     (by weight). Every vehicle ends deployed. ``workers``: threads of the screening FFTs
-    (the result does not depend on it).
+    (the result does not depend on it). ``ground``/``references``: the terrain (module doc).
     """
     xy, w = _check(sensors, xy_enu_m, weights)
-    problem = _Problem(sensors, xy, w, workers)
+    problem = _Problem(sensors, xy, w, workers, ground, references)
     poses: list[Pose | None] = [start.get(i) for i in range(len(sensors))]
     start_value = _State(problem, poses).objective()
     poses, rounds, state = _ascent(problem, poses, candidates, screen=True, max_rounds=max_rounds)
@@ -418,26 +462,30 @@ def maximise_detections(sensors: Sequence, xy_enu_m, weights, start: dict[int, P
 
 
 def local_search(sensors: Sequence, xy_enu_m, weights, start: dict[int, Pose], *,
-                 max_rounds: int = MAX_ROUNDS) -> tuple[dict[int, Pose], float]:
+                 max_rounds: int = MAX_ROUNDS, ground=None,
+                 references: Sequence[str] | None = None) -> tuple[dict[int, Pose], float]:
     """The plain baseline: compass search on the fleet objective from ``start``, no screening.
 
     Returns the poses and the weighted expected detections there.
     """
     xy, w = _check(sensors, xy_enu_m, weights)
-    problem = _Problem(sensors, xy, w)
+    problem = _Problem(sensors, xy, w, 1, ground, references)
     poses: list[Pose | None] = [start.get(i) for i in range(len(sensors))]
     poses, _, state = _ascent(problem, poses, None, screen=False, max_rounds=max_rounds)
     return {i: pz for i, pz in enumerate(poses) if pz is not None}, state.objective()
 
 
-def expected_detections(sensors: Sequence, xy_enu_m, weights, poses: dict[int, Pose]) -> float:
-    """Weighted expected detections of vehicles ``poses`` (index -> pose)."""
+def expected_detections(sensors: Sequence, xy_enu_m, weights, poses: dict[int, Pose], *,
+                        ground=None, references: Sequence[str] | None = None) -> float:
+    """Weighted expected detections of vehicles ``poses`` (index -> pose), over ``ground``
+    when given (flat otherwise)."""
     xy, w = _check(sensors, xy_enu_m, weights)
-    problem = _Problem(sensors, xy, w)
+    problem = _Problem(sensors, xy, w, 1, ground, references)
     return _State(problem, [poses.get(i) for i in range(len(sensors))]).objective()
 
 
-def detections_assignment(sensors: Sequence, targets, clusters, matrix, emd_assignment, *, workers: int = 1):
+def detections_assignment(sensors: Sequence, targets, clusters, matrix, emd_assignment, *, workers: int = 1,
+                          ground=None, references: Sequence[str] | None = None):
     """The ``detections`` stage of a plan: (Assignment, poses, DetectionResult).
 
     ``targets`` is the ``LocalTargets``, ``clusters`` the ``Clusters``, ``matrix`` the
@@ -456,7 +504,7 @@ def detections_assignment(sensors: Sequence, targets, clusters, matrix, emd_assi
     res = maximise_detections(sensors, targets.xy_enu_m, targets.weight, start,
                               labels=clusters.labels, k=clusters.k,
                               centres_enu_m=clusters.centers_enu_m, candidates=candidates,
-                              workers=workers)
+                              workers=workers, ground=ground, references=references)
     total = float(sum(matrix.costs[i, j] for i, j in res.cluster_of.items()))
     assignment = Assignment(cluster_of=dict(res.cluster_of), idle=(), uncovered=res.uncovered,
                             total_cost=total)

@@ -39,10 +39,14 @@ class PlanResult:
     objective_requested: str = "emd"       # as asked: 'auto' | 'detections' | 'emd'
     detections: Any = None                 # objective.DetectionResult with 'detections'
     swarm: Any = None                      # swarm.SwarmReport of the match stage
+    ground: Any = None                     # terrain.DemGround over a DEM, None on flat ground
+    terrain: Any = None                    # terrain.DemInfo of that DEM
 
 
-def localise(targets: Targets, fleet: FleetSpec) -> tuple[LocalTargets, float, float]:
-    """Pick the ENU origin (fleet home, else the targets' centre) and project the targets."""
+def localise(targets: Targets, fleet: FleetSpec, terrain=None) -> tuple[LocalTargets, float, float]:
+    """Pick the ENU origin (fleet home, else the targets' centre) and project the targets.
+    Over a DEM (``terrain``, a ``terrain.Dem``) the origin's altitude is the ground's at home
+    (metres above the geoid); else 0."""
     if fleet.home_lat_deg is not None:
         origin = GeoOrigin(fleet.home_lat_deg, fleet.home_lon_deg, 0.0)
     else:
@@ -51,6 +55,12 @@ def localise(targets: Targets, fleet: FleetSpec) -> tuple[LocalTargets, float, f
         lon_rad = np.radians(targets.lon_deg)
         lon0 = float(np.degrees(np.arctan2(np.sin(lon_rad).mean(), np.cos(lon_rad).mean())))
         origin = GeoOrigin(lat0, lon0, 0.0)
+    if terrain is not None:
+        alt = float(terrain.height_amsl_m(origin.lat_deg, origin.lon_deg)[0])
+        if not np.isfinite(alt):
+            raise InputError(f"{terrain.source}: home at {origin.lat_deg:.6f}, {origin.lon_deg:.6f} is "
+                             "outside the DEM's coverage (or over no-data)")
+        origin = GeoOrigin(origin.lat_deg, origin.lon_deg, alt)
     xy = geo.to_enu_xy(origin, targets.lat_deg, targets.lon_deg)
     span_m = float(np.ptp(xy, axis=0).max()) if len(xy) > 1 else 0.0
     if span_m > 200_000:
@@ -64,13 +74,22 @@ def localise(targets: Targets, fleet: FleetSpec) -> tuple[LocalTargets, float, f
 
 def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | None = None,
          matcher: str = "auto", workers: int | None = None,
-         objective: str = "auto", dask: str | None = None,
+         objective: str = "auto", dask: str | None = None, terrain=None,
          progress: Callable[[str], None] | None = None) -> PlanResult:
     """Plan a deployment. ``objective``: 'detections' (maximise the fleet's expected
     detections, starting from the earth-mover poses), 'emd' (the paper's: assignment on the
     earth-mover costs, poses from the matches) or 'auto' (detections up to
     ``objective.AUTO_DETECTIONS_MAX_VEHICLES`` vehicles, emd above; the plan records which ran).
-    ``progress(text)`` hears each stage as it starts (the CLI shows it on a terminal)."""
+    ``progress(text)`` hears each stage as it starts (the CLI shows it on a terminal).
+
+    ``terrain``: a ``terrain.Dem`` (``terrain.open_dem``), None for flat ground. Over a DEM the
+    origin's altitude is the ground's at home, every vehicle's ``altitude_m`` is above the
+    ground under its pose (fleet ``altitude_reference = "home"`` keeps it above home), the
+    matcher samples each sensor's footprint on the terrain at its earth-mover pose (a second
+    match, see ``_terrain_matches``), the detections objective and the coverage figures score
+    poses on the terrain (slopes, slant range, ridges hiding targets), and each pose gets its
+    ground height, AGL and the altitude to climb to before its transit leg where the straight
+    leg from home would pass closer than ``terrain.DEFAULT_CLEARANCE_M`` to the ground."""
     say = progress or (lambda _text: None)
     from .assignment import assign
     from .clustering import cluster_targets
@@ -86,7 +105,12 @@ def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | N
     if len(targets) < n:
         raise InfeasibleError(f"{targets.source}: {len(targets)} targets for {n} vehicles; "
                               "need at least as many targets as vehicles")
-    local, home_lat, home_lon = localise(targets, fleet)
+    local, home_lat, home_lon = localise(targets, fleet, terrain)
+    ground = None
+    references = [v.altitude_reference for v in fleet.vehicles]
+    if terrain is not None:
+        say("reading the terrain")
+        ground = _ground_for(terrain, fleet, local)
     timings["project"] = time.perf_counter() - t0
 
     t = time.perf_counter()
@@ -112,6 +136,10 @@ def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | N
     say(f"matching {n} vehicle(s) to {cl.k} clusters")
     matrix, swarm_report = match_fleet([v.sensor for v in fleet.vehicles], clusters_xy, clusters_w,
                                        method=matcher, seed=seed, workers=workers, dask=dask)
+    if ground is not None:
+        say("matching again on the terrain")
+        matrix = _terrain_matches(fleet, matrix, clusters_xy, clusters_w, ground, references,
+                                  matcher=matcher, seed=seed, workers=workers, dask=dask)
     timings["match"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -124,17 +152,107 @@ def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | N
 
         assignment, poses_enu, detections = detections_assignment(
             [v.sensor for v in fleet.vehicles], local, cl, matrix, assignment,
-            workers=workers if workers is not None else (os.cpu_count() or 1))
+            workers=workers if workers is not None else (os.cpu_count() or 1),
+            ground=ground, references=references)
     deployment = deploy(fleet, local, matrix, assignment, home_lat_deg=home_lat, home_lon_deg=home_lon,
-                        poses_enu=poses_enu, clusters_labels=cl.labels, k=cl.k)
+                        poses_enu=poses_enu, clusters_labels=cl.labels, k=cl.k,
+                        ground=ground, references=references)
+    if ground is not None:
+        deployment = _check_terrain_poses(deployment, ground)
     timings["assign_deploy"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0
     result = PlanResult(targets=targets, local=local, fleet=fleet, clusters=cl, matrix=matrix,
                         assignment=assignment, deployment=deployment, seed=seed, matcher=matcher,
                         timings_s=timings, objective=objective, objective_requested=requested,
-                        detections=detections, swarm=swarm_report)
+                        detections=detections, swarm=swarm_report, ground=ground,
+                        terrain=terrain.info if terrain is not None else None)
     result.plan = plan_dict(result, clusters_requested=clusters)
     return result
+
+
+def _ground_for(terrain, fleet: FleetSpec, local: LocalTargets):
+    """The DEM on the plan's ENU grid: the targets and home, plus the farthest a sensor reaches
+    (at most ``MAX_TERRAIN_MARGIN_M``); InputError naming the first target it does not cover."""
+    from .terrain import DEFAULT_MARGIN_M, check_covered
+
+    xy = np.vstack([local.xy_enu_m, np.zeros((1, 2))])
+    reach = max([float(v.sensor.terrain_reach_m()) for v in fleet.vehicles] + [DEFAULT_MARGIN_M])
+    ground = terrain.ground(local.origin, xy.min(axis=0), xy.max(axis=0),
+                            margin_m=min(reach, MAX_TERRAIN_MARGIN_M))
+    check_covered(ground, local.xy_enu_m, local.ids, "target")
+    return ground
+
+
+MAX_TERRAIN_MARGIN_M = 1500.0
+
+
+def _terrain_matches(fleet: FleetSpec, matrix: MatchMatrix, clusters_xy, clusters_w, ground, references,
+                     *, matcher: str, seed: int, workers, dask) -> MatchMatrix:
+    """The match matrix again, each vehicle's QoS samples drawn from its footprint on the terrain
+    under its first (flat) match on that cluster (``sensors.terrain.OnTerrain``): the matcher
+    then places the footprint the vehicle will really have there. Where that pose is not
+    admissible or sees no ground, the flat match stays. Cluster ``j``'s pairs use seed
+    ``seed + 7919 (j + 1)`` (mod 2^32), so the result depends only on the seed."""
+    from sensors.terrain import OnTerrain, terrain_under_pose
+
+    from .swarm import match_fleet
+
+    n, k = matrix.costs.shape
+    grid = [list(row) for row in matrix.matches]
+    for j in range(k):
+        sensors_j, changed = [], False
+        for i, v in enumerate(fleet.vehicles):
+            m = matrix.matches[i][j]
+            t = terrain_under_pose(ground, float(m.translation_enu_m[0]), float(m.translation_enu_m[1]),
+                                   float(m.heading_enu_rad), v.sensor.altitude_m, references[i])
+            placed = OnTerrain(v.sensor, t) if t is not None else None
+            if placed is not None and len(placed.footprint_body_m()) >= 3:
+                try:
+                    placed.sample(1, np.random.default_rng(0))
+                except RuntimeError:                  # sees no ground there
+                    placed = None
+            else:
+                placed = None
+            sensors_j.append(placed if placed is not None else v.sensor)
+            changed |= placed is not None
+        if not changed:
+            continue
+        w = None if clusters_w is None else [clusters_w[j]]
+        mm, _ = match_fleet(sensors_j, [clusters_xy[j]], w, method=matcher,
+                            seed=(int(seed) + 7919 * (j + 1)) % 2**32, workers=workers, dask=dask)
+        for i in range(n):
+            grid[i][j] = mm.matches[i][0]
+    costs = np.array([[grid[i][j].cost for j in range(k)] for i in range(n)])
+    return MatchMatrix(costs, tuple(tuple(row) for row in grid))
+
+
+def _check_terrain_poses(deployment: Deployment, ground) -> Deployment:
+    """Every pose over known ground and clear of it; each pose's transit altitude (a climb
+    before the leg from home where the straight leg would pass too close to the ground)."""
+    from dataclasses import replace
+
+    from .terrain import DEFAULT_CLEARANCE_M, check_covered, climb_first_needed, leg_clearance_m
+
+    poses = deployment.poses
+    check_covered(ground, [[p.x_enu_m, p.y_enu_m] for p in poses], [p.name for p in poses], "the pose of")
+    out = []
+    for p in poses:
+        if p.agl_m is not None and p.agl_m < MIN_AGL_M:
+            raise InfeasibleError(
+                f"vehicle {p.name}: altitude {p.alt_m:g} m above home is {p.agl_m:+.1f} m above the ground "
+                f"at its pose ({p.lat_deg:.6f}, {p.lon_deg:.6f}, ground {p.ground_amsl_m:.1f} m AMSL); "
+                f"use altitude_reference = \"ground\" or a higher altitude_m")
+        xy = (p.x_enu_m, p.y_enu_m)
+        clear = leg_clearance_m(ground, (0.0, 0.0), p.alt_m, xy, p.alt_m)
+        transit = None
+        if clear < DEFAULT_CLEARANCE_M:
+            transit = climb_first_needed(ground, (0.0, 0.0), xy, p.alt_m, start_alt_m=p.alt_m,
+                                         margin_m=DEFAULT_CLEARANCE_M)
+        out.append(replace(p, transit_alt_m=transit))
+    return replace(deployment, poses=tuple(out))
+
+
+MIN_AGL_M = 2.0
 
 
 def footprint_wgs84(result: PlanResult, vehicle_index: int) -> list[list[float]]:
@@ -142,11 +260,27 @@ def footprint_wgs84(result: PlanResult, vehicle_index: int) -> list[list[float]]
     from .deployment import body_to_enu
 
     pose = next(p for p in result.deployment.poses if p.name == result.fleet.vehicles[vehicle_index].name)
-    poly = result.fleet.vehicles[vehicle_index].sensor.footprint_body_m()
+    poly = footprint_body(result, vehicle_index, pose)
     enu = body_to_enu(poly, pose.heading_enu_rad, (pose.x_enu_m, pose.y_enu_m))
     lat, lon = geo.from_enu_ground(result.local.origin, enu)
     ring = [[round(float(a), 8), round(float(b), 8)] for a, b in zip(lon, lat)]
     return ring + [ring[0]]
+
+
+def footprint_body(result: PlanResult, vehicle_index: int, pose) -> np.ndarray:
+    """A deployed vehicle's footprint polygon in its body frame: on the terrain under its pose
+    when the plan has a DEM, else the flat one."""
+    sensor = result.fleet.vehicles[vehicle_index].sensor
+    if result.ground is not None:
+        from sensors.terrain import terrain_under_pose
+
+        t = terrain_under_pose(result.ground, pose.x_enu_m, pose.y_enu_m, pose.heading_enu_rad,
+                               sensor.altitude_m, pose.altitude_reference or "ground")
+        if t is not None:
+            poly = sensor.footprint_on_terrain(t)
+            if len(poly) >= 3:
+                return poly
+    return sensor.footprint_body_m()
 
 
 def plan_dict(result: PlanResult, *, clusters_requested: int | None) -> dict[str, Any]:
@@ -163,7 +297,7 @@ def plan_dict(result: PlanResult, *, clusters_requested: int | None) -> dict[str
             or list(stats["vehicles"]) != [p.name for p in d.poses]):     # a replaced deployment
         from .deployment import vehicle_coverage
 
-        stats = vehicle_coverage(result.fleet, result.local, d, cl.labels, cl.k)
+        stats = vehicle_coverage(result.fleet, result.local, d, cl.labels, cl.k, ground=result.ground)
     vehicles = []
     for pose in d.poses:
         i = index_of[pose.name]
@@ -175,6 +309,9 @@ def plan_dict(result: PlanResult, *, clusters_requested: int | None) -> dict[str
         entry["sensor"] = result.fleet.vehicles[i].sensor.describe()
         entry["notes"] = list(result.fleet.vehicles[i].sensor.notes)
         entry["footprint_lonlat_deg"] = footprint_wgs84(result, i)
+        if pose.agl_m is not None:
+            entry["amsl_m"] = float(d.origin.alt_m + pose.alt_m)
+            entry["transit"] = _transit_entry(result, pose)
         vehicles.append(entry)
     return {
         "format": PLAN_FORMAT,
@@ -189,8 +326,11 @@ def plan_dict(result: PlanResult, *, clusters_requested: int | None) -> dict[str
             "matcher": result.matcher,
             "objective": result.objective,
             "objective_requested": result.objective_requested,
+            **({"terrain": {"file": result.terrain.source, "sha256": result.terrain.sha256}}
+               if result.terrain is not None else {}),
         },
         "origin": {"lat_deg": d.origin.lat_deg, "lon_deg": d.origin.lon_deg, "alt_m": d.origin.alt_m},
+        **({"terrain": _terrain_entry(result)} if result.terrain is not None else {}),
         "home": {"lat_deg": d.home_lat_deg, "lon_deg": d.home_lon_deg},
         "clusters": {
             "k": cl.k, "silhouette": cl.silhouette,
@@ -213,6 +353,31 @@ def plan_dict(result: PlanResult, *, clusters_requested: int | None) -> dict[str
         "total_cost": d.total_cost,
         "timings_s": {k: round(v, 4) for k, v in result.timings_s.items()},
     }
+
+
+def _terrain_entry(result: PlanResult) -> dict[str, Any]:
+    from .terrain import DEFAULT_CLEARANCE_M
+
+    g = result.ground
+    return {**result.terrain.to_dict(), "grid_spacing_m": g.spacing_m,
+            "home_ground_amsl_m": float(result.deployment.origin.alt_m),
+            "transit_margin_m": DEFAULT_CLEARANCE_M,
+            "note": "heights above the EGM96 geoid (MAVLink AMSL); alt_m above home, agl_m above the "
+                    "ground under the pose"}
+
+
+def _transit_entry(result: PlanResult, pose) -> dict[str, Any]:
+    """The straight leg from home at the takeoff altitude to the pose: its least height above
+    the ground, and the climb before it where that is below the margin."""
+    from .terrain import DEFAULT_CLEARANCE_M, leg_clearance_m
+
+    xy = (pose.x_enu_m, pose.y_enu_m)
+    takeoff = pose.transit_alt_m if pose.transit_alt_m is not None else pose.alt_m
+    return {"takeoff_alt_m": float(takeoff),
+            "climb_first": pose.transit_alt_m is not None,
+            "clearance_m": leg_clearance_m(result.ground, (0.0, 0.0), takeoff, xy, pose.alt_m),
+            "straight_clearance_m": leg_clearance_m(result.ground, (0.0, 0.0), pose.alt_m, xy, pose.alt_m),
+            "margin_m": DEFAULT_CLEARANCE_M}
 
 
 _PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
@@ -383,8 +548,11 @@ def summary_lines(result: PlanResult) -> list[str]:
            f"({result.timings_s.get('total', 0.0):.2f} s)"]
     for p in dep.poses:
         vc = by_name.get(p.name, {}).get("coverage", {})
+        over = (f" ({p.agl_m:.1f} m above the ground at {p.ground_amsl_m:.1f} m AMSL"
+                f"{f', climbs to {p.transit_alt_m:.0f} m first' if p.transit_alt_m is not None else ''})"
+                if p.agl_m is not None else "")
         out.append(f"  {p.name} sysid {p.sysid}: cluster {p.cluster}, {p.lat_deg:.7f} {p.lon_deg:.7f}, "
-                   f"alt {p.alt_m:g} m, yaw {p.yaw_deg:.1f} deg, cost {p.cost:.4g} m2, "
+                   f"alt {p.alt_m:g} m{over}, yaw {p.yaw_deg:.1f} deg, cost {p.cost:.4g} m2, "
                    f"{vc.get('expected_detections', float('nan')):.1f} expected detections "
                    f"({100 * vc.get('fraction_inside', float('nan')):.1f}% of targets inside)")
     for name in dep.idle:

@@ -21,7 +21,10 @@ POSE_FIELDS = ("name", "sysid", "sensor_kind", "cluster", "x_enu_m", "y_enu_m", 
                "lat_deg", "lon_deg", "alt_m", "yaw_deg", "gimbal_pitch_deg", "cost", "autopilot")
 
 
-OPTIONAL_POSE_FIELDS = ("link",)   # written only when set; older plans lack them
+# written only when set; older plans lack them. Over a DEM: agl_m (above the ground under the
+# pose), ground_amsl_m (the ground, EGM96), altitude_reference, transit_alt_m (climb first)
+OPTIONAL_POSE_FIELDS = ("link", "agl_m", "ground_amsl_m", "altitude_reference", "transit_alt_m")
+_OPTIONAL_NUMBERS = ("agl_m", "ground_amsl_m", "transit_alt_m")
 
 
 def pose_to_dict(p: VehiclePose) -> dict[str, Any]:
@@ -50,6 +53,14 @@ def deployment_from_plan(plan: dict, path: str = "<plan>") -> Deployment:
             for f in ("lat_deg", "lon_deg", "alt_m", "yaw_deg"):
                 if not isinstance(v[f], (int, float)) or not math.isfinite(v[f]):
                     raise PlanFileError(f"{path}: {where}.{f} must be a finite number, got {v[f]!r}")
+            for f in _OPTIONAL_NUMBERS:
+                x = v.get(f)
+                if x is not None and (isinstance(x, bool) or not isinstance(x, (int, float))
+                                      or not math.isfinite(x)):
+                    raise PlanFileError(f"{path}: {where}.{f} must be a finite number, got {x!r}")
+            if v.get("altitude_reference") not in (None, "ground", "home"):
+                raise PlanFileError(f"{path}: {where}.altitude_reference must be 'ground' or 'home', "
+                                    f"got {v['altitude_reference']!r}")
             poses.append(VehiclePose(**{f: v[f] for f in POSE_FIELDS},
                                      **{f: v[f] for f in OPTIONAL_POSE_FIELDS if v.get(f) is not None}))
         cov = plan.get("coverage", {})

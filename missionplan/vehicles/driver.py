@@ -10,7 +10,8 @@ vehicle, has no socket and no clock of its own, and offers::
     deadline() -> float               the latest time tick() should next run (monotonic s)
     fail(message)                     end it: its link broke
 
-``drive`` feeds every machine the frames of its sysid on its link, ticks them, and sleeps in
+Several machines may share a sysid (a vehicle's flight and its terrain server): each hears
+every frame of that sysid. ``drive`` feeds every machine the frames of its sysid on its link, ticks them, and sleeps in
 ``select`` until a frame arrives or the nearest deadline (at most ``max_wait_s``), so a slow or
 dead vehicle never holds the others up. A link that breaks fails the machines on it, alone.
 ``KeyboardInterrupt`` propagates; the caller decides what the unfinished machines report.
@@ -45,9 +46,11 @@ class Step(Protocol):
 
 def drive(groups: Sequence[tuple[Link, Sequence[Any]]], *, max_wait_s: float = 0.05) -> None:
     """Run every step machine until all are done (see the module doc)."""
-    live: list[tuple[Link, dict[int, Any], list[Any]]] = []
+    live: list[tuple[Link, dict[int, list[Any]], list[Any]]] = []
     for link, steps in groups:
-        by_sysid = {s.sysid: s for s in steps}
+        by_sysid: dict[int, list[Any]] = {}
+        for s in steps:
+            by_sysid.setdefault(s.sysid, []).append(s)
         for s in steps:
             # a HEARTBEAT heard before this machine existed (links are shared by phases)
             hb = link.heartbeat_fields.get(s.sysid)
@@ -77,9 +80,9 @@ def drive(groups: Sequence[tuple[Link, Sequence[Any]]], *, max_wait_s: float = 0
             link, by_sysid, steps = entry
             try:
                 for fr in link.recv(0.0):    # recv also keeps our GCS heartbeat going
-                    s = by_sysid.get(fr.sysid)
-                    if s is not None and not s.done:
-                        s.handle(fr.msg_name, fr.fields)
+                    for s in by_sysid.get(fr.sysid, ()):
+                        if not s.done:
+                            s.handle(fr.msg_name, fr.fields)
             except LinkError as exc:
                 for s in steps:
                     if not s.done:

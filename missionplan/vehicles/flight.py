@@ -17,7 +17,9 @@ The way through, per vehicle::
   ``arm_retry_s`` while the autopilot refuses, and shows what it is waiting for in the
   autopilot's own words: the latest ``PreArm:`` / ``Arm:`` STATUSTEXT (PX4: ``Preflight Fail``
   / ``Arming denied``), the GPS fix from GPS_RAW_INT, the EKF state from EKF_STATUS_REPORT and
-  the pre-arm health bit of SYS_STATUS, where sent. It gives up after ``ready_timeout_s`` of
+  the pre-arm health bit of SYS_STATUS, where sent, and, for a mission in a terrain-relative
+  frame, the vehicle's TERRAIN_REPORT: it arms only once nothing is pending (the terrain server,
+  ``missionplan.vehicles.terrain_server``, fills it). It gives up after ``ready_timeout_s`` of
   *vehicle* time (from the ``time_boot_ms`` of its telemetry; wall time where none is sent)
   and the error quotes the autopilot's last reason.
 * **ArduCopter sequence** (measured on ArduCopter 4.7 SITL): GUIDED, arm, NAV_TAKEOFF in
@@ -60,6 +62,7 @@ MAV_CMD_MISSION_START = 300
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW = 1000
+TERRAIN_FRAMES = (10, 11)           # MAV_FRAME_GLOBAL_TERRAIN_ALT(_INT)
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
@@ -163,6 +166,7 @@ class _Telemetry:
     gps: str | None = None
     ekf: str | None = None
     prearm_ok: bool | None = None             # SYS_STATUS pre-arm health bit, where sent
+    terrain: tuple[int, int] | None = None    # TERRAIN_REPORT (pending, loaded)
 
 
 Send = Callable[[str, dict[str, Any]], None]
@@ -352,6 +356,8 @@ class Flyer:
                 t.prearm_ok = bool(int(f.get("onboard_control_sensors_health", 0)) & bit)
         elif msg_name == "COMMAND_ACK":
             self._on_ack(int(f.get("command", -1)), int(f.get("result", -1)))
+        elif msg_name == "TERRAIN_REPORT":
+            t.terrain = (int(f.get("pending", 0)), int(f.get("loaded", 0)))
 
     def _ready_reason(self) -> str:
         """What the vehicle is waiting for, in its own words where it said any."""
@@ -363,10 +369,20 @@ class Flyer:
         for extra in (self.t.gps, self.t.ekf):
             if extra:
                 parts.append(extra)
+        if self._needs_terrain() and not self._terrain_ready():
+            parts.append("terrain: no TERRAIN_REPORT yet" if self.t.terrain is None else
+                         f"terrain: {self.t.terrain[0]} blocks pending, {self.t.terrain[1]} loaded")
         if not parts:
             return ("asking to arm" if self._last_ready_reason is None
                     else f"{self._last_ready_reason}, no reason given by the autopilot")
         return "; ".join(parts)
+
+    def _needs_terrain(self) -> bool:
+        """The mission flies terrain-relative items: the vehicle must hold its terrain first."""
+        return self.autopilot == "ardupilot" and any(it.frame in TERRAIN_FRAMES for it in self.mission.items)
+
+    def _terrain_ready(self) -> bool:
+        return self.t.terrain is not None and self.t.terrain[0] == 0 and self.t.terrain[1] > 0
 
     def _enter_ready_wait(self) -> None:
         self.state = "ready_wait"
@@ -494,6 +510,10 @@ class Flyer:
         # own time as a real one), never more than every MIN_RETRY_WALL_S of wall time
         vnow = self._vehicle_now()
         if vnow - self._last_try_vehicle < s.arm_retry_s or now - self._last_try < MIN_RETRY_WALL_S:
+            return
+        if self._needs_terrain() and not self._terrain_ready():
+            self._last_try, self._last_try_vehicle = now, vnow
+            self.say(f"waiting to be ready ({waited:.0f} s): {self._ready_reason()}")
             return
         self._last_try, self._last_try_vehicle = now, vnow
         if waited > 0 or self._last_ready_reason:

@@ -41,6 +41,15 @@ seq 0  NAV_WAYPOINT home placeholder, frame 0     --
 * ArduPilot: every unused parameter is 0, never NaN. PX4: NaN only where PX4 reads it as "unset"
   (takeoff yaw, gimbal rates).
 * Exactly one item has ``current = 1``: seq 0. ``autocontinue`` is 1 everywhere. mission_type 0.
+
+Altitude frames (``altitude_frame``): "relative" (frame 3, ``alt_m`` above home: flat ground,
+as above); over a DEM, "terrain" on ArduPilot (MAV_FRAME_GLOBAL_TERRAIN_ALT, 10, as frame 3 is
+sent for 6 and ArduPilot returns 10 on download: the waypoint and the loiter at ``terrain_alt_m``,
+by default the pose's ``agl_m``; the autopilot flies them above its own terrain data, which the
+ground station serves) and "amsl" (MAV_FRAME_GLOBAL, 0, ``home_alt_m + alt_m``: every located
+item, takeoff included; PX4 answers MAV_MISSION_UNSUPPORTED_FRAME for terrain frames, so its
+missions over a DEM are AMSL). The takeoff goes to ``takeoff_alt_m`` above home, by default the
+pose's ``transit_alt_m`` (a climb before the leg, see ``planning.terrain``) or its ``alt_m``.
 """
 
 from __future__ import annotations
@@ -161,14 +170,19 @@ def make_item(seq: int, frame: int, command: int, params=(0.0, 0.0, 0.0, 0.0), x
 # --------------------------------------------------------------------------- build
 
 
+ALTITUDE_FRAMES = ("relative", "terrain", "amsl")
+
+
 def build_mission(pose: VehiclePose, *, autopilot: str, home_lat_deg: float, home_lon_deg: float,
                   home_alt_m: float = 0.0, hold_s: float | None = None,
-                  takeoff_alt_m: float | None = None) -> Mission:
+                  takeoff_alt_m: float | None = None, altitude_frame: str = "relative",
+                  terrain_alt_m: float | None = None) -> Mission:
     """The deployment mission of one vehicle in the given autopilot profile (see module doc).
 
     ``hold_s`` None: loiter at the pose until told otherwise; else loiter ``hold_s`` seconds
     (whole seconds on ArduPilot, >= 1) and return to launch. ``takeoff_alt_m`` defaults to the
-    pose altitude. Raises InputError naming the vehicle for an unusable pose or argument.
+    pose's transit altitude, else its altitude. ``altitude_frame`` and ``terrain_alt_m``: see the
+    module doc. Raises InputError naming the vehicle for an unusable pose or argument.
     """
     where = f"vehicle '{pose.name}'"
     check_autopilot(autopilot, where)
@@ -184,8 +198,23 @@ def build_mission(pose: VehiclePose, *, autopilot: str, home_lat_deg: float, hom
     h_lat = _finite(home_lat_deg, "home_lat_deg", where, lo=-90.0, hi=90.0)
     h_lon = _finite(home_lon_deg, "home_lon_deg", where, lo=-180.0, hi=180.0)
     h_alt = _finite(home_alt_m, "home_alt_m", where)
+    if takeoff_alt_m is None and pose.transit_alt_m is not None:
+        takeoff_alt_m = max(float(pose.transit_alt_m), alt_m)
     to_alt_m = alt_m if takeoff_alt_m is None else _finite(takeoff_alt_m, "takeoff_alt_m", where,
                                                            positive=True)
+    if altitude_frame not in ALTITUDE_FRAMES:
+        raise InputError(f"{where}: altitude frame {altitude_frame!r} is unknown (use one of "
+                         f"{', '.join(ALTITUDE_FRAMES)})")
+    if altitude_frame == "terrain":
+        if autopilot != "ardupilot":
+            raise InputError(f"{where}: PX4 refuses terrain-relative mission items "
+                             "(MAV_MISSION_UNSUPPORTED_FRAME): use the amsl altitude frame")
+        if terrain_alt_m is None:
+            if pose.agl_m is None:
+                raise InputError(f"{where}: a terrain-relative mission needs a plan made over a DEM "
+                                 "(the pose has no height above the ground)")
+            terrain_alt_m = pose.agl_m
+        terrain_alt_m = _finite(terrain_alt_m, "terrain_alt_m", where, positive=True)
     hold = None
     if hold_s is not None:
         hold = _finite(hold_s, "hold_s", where, positive=True)
@@ -198,6 +227,13 @@ def build_mission(pose: VehiclePose, *, autopilot: str, home_lat_deg: float, hom
     x, y = deg_e7(lat), deg_e7(lon)
     hx, hy = deg_e7(h_lat), deg_e7(h_lon)
     rel = MAV_FRAME_GLOBAL_RELATIVE_ALT
+    to_frame, to_z = rel, to_alt_m                    # the takeoff
+    pos, z = rel, alt_m                               # the waypoint and the loiter at the pose
+    if altitude_frame == "terrain":
+        pos, z = MAV_FRAME_GLOBAL_TERRAIN_ALT, terrain_alt_m
+    elif altitude_frame == "amsl":
+        to_frame, to_z = MAV_FRAME_GLOBAL, h_alt + to_alt_m
+        pos, z = MAV_FRAME_GLOBAL, h_alt + alt_m
     items: list[MissionItem] = []
 
     def add(frame, command, params=(0.0, 0.0, 0.0, 0.0), x=0, y=0, z=0.0):
@@ -205,27 +241,27 @@ def build_mission(pose: VehiclePose, *, autopilot: str, home_lat_deg: float, hom
 
     if autopilot == "ardupilot":
         add(MAV_FRAME_GLOBAL, MAV_CMD_NAV_WAYPOINT, x=hx, y=hy, z=h_alt)       # home placeholder
-        add(rel, MAV_CMD_NAV_TAKEOFF, z=to_alt_m)
-        add(rel, MAV_CMD_NAV_WAYPOINT, x=x, y=y, z=alt_m)
+        add(to_frame, MAV_CMD_NAV_TAKEOFF, z=to_z)
+        add(pos, MAV_CMD_NAV_WAYPOINT, x=x, y=y, z=z)
         add(MAV_FRAME_MISSION, MAV_CMD_CONDITION_YAW, (yaw_deg, 0.0, 0.0, 0.0))
         if pitch_deg is not None:
             add(MAV_FRAME_MISSION, MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
                 (float(round(pitch_deg)), 0.0, 0.0, 0.0), x=GIMBAL_FLAGS)
         if hold is None:
-            add(rel, MAV_CMD_NAV_LOITER_UNLIM, x=x, y=y, z=alt_m)
+            add(pos, MAV_CMD_NAV_LOITER_UNLIM, x=x, y=y, z=z)
         else:
-            add(rel, MAV_CMD_NAV_LOITER_TIME, (hold, 0.0, 0.0, 0.0), x=x, y=y, z=alt_m)
+            add(pos, MAV_CMD_NAV_LOITER_TIME, (hold, 0.0, 0.0, 0.0), x=x, y=y, z=z)
             add(MAV_FRAME_MISSION, MAV_CMD_NAV_RETURN_TO_LAUNCH)
     else:
-        add(rel, MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, NAN), x=hx, y=hy, z=to_alt_m)
-        add(rel, MAV_CMD_NAV_WAYPOINT, (0.0, 0.0, 0.0, yaw_deg), x=x, y=y, z=alt_m)
+        add(to_frame, MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, NAN), x=hx, y=hy, z=to_z)
+        add(pos, MAV_CMD_NAV_WAYPOINT, (0.0, 0.0, 0.0, yaw_deg), x=x, y=y, z=z)
         if pitch_deg is not None:
             add(MAV_FRAME_MISSION, MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
                 (pitch_deg, 0.0, NAN, NAN), x=GIMBAL_FLAGS)
         if hold is None:
-            add(rel, MAV_CMD_NAV_LOITER_UNLIM, (0.0, 0.0, 0.0, yaw_deg), x=x, y=y, z=alt_m)
+            add(pos, MAV_CMD_NAV_LOITER_UNLIM, (0.0, 0.0, 0.0, yaw_deg), x=x, y=y, z=z)
         else:
-            add(rel, MAV_CMD_NAV_LOITER_TIME, (hold, 0.0, 0.0, yaw_deg), x=x, y=y, z=alt_m)
+            add(pos, MAV_CMD_NAV_LOITER_TIME, (hold, 0.0, 0.0, yaw_deg), x=x, y=y, z=z)
             add(MAV_FRAME_MISSION, MAV_CMD_NAV_RETURN_TO_LAUNCH)
 
     return Mission(vehicle=pose.name, sysid=pose.sysid, autopilot=autopilot, items=tuple(items),

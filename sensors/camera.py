@@ -38,6 +38,14 @@ the probability of identifying a target of ``target_size_m``. It depends on rang
 obliquity (both through Zc), is constant along image rows and decreases monotonically with
 x: near ground counts more than far ground. At nadir the GSD is sqrt(h/fx * h/fy).
 
+Over terrain (``qos_on_terrain``, ``footprint_on_terrain``, with a ``sensors.terrain.BodyTerrain``):
+a ground point (x, y, z(x, y)) is seen when it projects inside the image, faces the camera and
+the line of sight clears the ground; its pixel's ground area is ``Zc**3 / (fx fy |d . n|)``
+(d the ray to it, n the slope's unit normal; on flat ground |d . n| = h, the formula above), so
+the QoS uses the real slant range and incidence. The range cut keeps its meaning: the default
+one (QoS at ``DEFAULT_QOS_FLOOR``) is a GSD bound, ``max_range_m`` a forward ground range; on
+flat ground both reproduce the flat footprint.
+
 Sampling: the footprint is cut into strips between image rows (uniform in v and geometric
 in depth); on each strip the QoS is at most its value on the strip's near row, which is the
 envelope of the shared rejection sampler (see ``sensors.base``).
@@ -382,6 +390,12 @@ class CameraModel(SensorModel):
         if ok.any():
             out[ok] = np.clip(self._p_of_gsd(gsd[ok]), 0.0, 1.0)
         return out
+
+    def gsd_on_terrain(self, points_body_m, terrain) -> np.ndarray:
+        """(n,) ground sampling distance (sqrt of the pixel's ground area on the local slope,
+        ``sqrt(Zc^3 / (fx fy |d.n|))``) at body points on the terrain; inf where not seen."""
+        ok, gsd = self._terrain_eval(check_points(points_body_m), terrain)
+        return np.where(ok, gsd, np.inf)
 
     def contains_on_terrain(self, points_body_m, terrain) -> np.ndarray:
         """(n,) the ground at body points is seen (in the image, in range, not hidden)."""

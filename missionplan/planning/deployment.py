@@ -32,6 +32,26 @@ def enu_to_body(points_enu_m: np.ndarray, heading_enu_rad: float, translation_en
     return (np.asarray(points_enu_m, dtype=float) - np.asarray(translation_enu_m, dtype=float)) @ rot
 
 
+def placed_sensor(sensor, pose, ground):
+    """The sensor as it sees from ``pose`` (a VehiclePose): over ``ground`` a
+    ``sensors.terrain.OnTerrain`` (footprint, QoS and samples on the terrain), else itself."""
+    if ground is None:
+        return sensor
+    from sensors.terrain import OnTerrain, terrain_under_pose
+
+    t = terrain_under_pose(ground, pose.x_enu_m, pose.y_enu_m, pose.heading_enu_rad, sensor.altitude_m,
+                           pose.altitude_reference or "ground")
+    return sensor if t is None else OnTerrain(sensor, t)
+
+
+def pose_footprint_body(sensor, pose, ground) -> np.ndarray:
+    """A deployed vehicle's footprint in its body frame: on the terrain under its pose over
+    ``ground``, else the flat one."""
+    placed = placed_sensor(sensor, pose, ground)
+    poly = placed.footprint_body_m()
+    return poly if len(poly) >= 3 else sensor.footprint_body_m()
+
+
 class _Footprints:
     """Each vehicle's targets (those within its footprint's radius, found with a k-d tree, so a
     swarm over a million targets costs what its footprints cover, not vehicles x targets), the

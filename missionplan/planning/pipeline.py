@@ -270,17 +270,9 @@ def footprint_wgs84(result: PlanResult, vehicle_index: int) -> list[list[float]]
 def footprint_body(result: PlanResult, vehicle_index: int, pose) -> np.ndarray:
     """A deployed vehicle's footprint polygon in its body frame: on the terrain under its pose
     when the plan has a DEM, else the flat one."""
-    sensor = result.fleet.vehicles[vehicle_index].sensor
-    if result.ground is not None:
-        from sensors.terrain import terrain_under_pose
+    from .deployment import pose_footprint_body
 
-        t = terrain_under_pose(result.ground, pose.x_enu_m, pose.y_enu_m, pose.heading_enu_rad,
-                               sensor.altitude_m, pose.altitude_reference or "ground")
-        if t is not None:
-            poly = sensor.footprint_on_terrain(t)
-            if len(poly) >= 3:
-                return poly
-    return sensor.footprint_body_m()
+    return pose_footprint_body(result.fleet.vehicles[vehicle_index].sensor, pose, result.ground)
 
 
 def plan_dict(result: PlanResult, *, clusters_requested: int | None) -> dict[str, Any]:

@@ -1,6 +1,8 @@
 """The plan picture (like the paper's Fig. 9/10): targets coloured by cluster, each deployed
 footprint with its QoS samples at its pose, the vehicle position and a heading arrow.
-Drawn in the local ENU frame (metres east/north of the plan origin)."""
+Drawn in the local ENU frame (metres east/north of the plan origin). Over a DEM the ground is
+shaded underneath (hill-shade with height colours and 10 m contours, heights AMSL) and the
+footprints and samples are the ones on the terrain."""
 
 from __future__ import annotations
 
@@ -16,12 +18,15 @@ def render_plan(result, path: str | Path, *, max_samples: int = 400) -> Path:
     import matplotlib.pyplot as plt
     from matplotlib.patches import Polygon
 
-    from .deployment import body_to_enu
+    from .deployment import body_to_enu, placed_sensor
 
     xy = result.local.xy_enu_m
     labels = result.clusters.labels
     cmap = plt.get_cmap("tab10" if result.clusters.k <= 10 else "tab20")
     fig, ax = plt.subplots(figsize=(9, 7.5), dpi=110)
+    ground = getattr(result, "ground", None)
+    if ground is not None:
+        _shade(ax, ground, xy, float(result.deployment.origin.alt_m))
     for j in range(result.clusters.k):
         pts = xy[labels == j]
         ax.scatter(pts[:, 0], pts[:, 1], s=6, color=cmap(j % cmap.N), alpha=0.75, linewidths=0,
@@ -31,9 +36,13 @@ def render_plan(result, path: str | Path, *, max_samples: int = 400) -> Path:
     span = float(np.ptp(xy, axis=0).max()) if len(xy) > 1 else 100.0
     for pose in result.deployment.poses:
         i = index_of[pose.name]
-        sensor = result.fleet.vehicles[i].sensor
+        sensor = placed_sensor(result.fleet.vehicles[i].sensor, pose, ground)
         heading, d = pose.heading_enu_rad, (pose.x_enu_m, pose.y_enu_m)
-        poly = body_to_enu(sensor.footprint_body_m(), heading, d)
+        body = sensor.footprint_body_m()
+        if len(body) < 3:
+            sensor = result.fleet.vehicles[i].sensor
+            body = sensor.footprint_body_m()
+        poly = body_to_enu(body, heading, d)
         ax.add_patch(Polygon(poly, closed=True, fill=False, edgecolor="black", linewidth=1.2))
         n = min(max_samples, int(np.sum(labels == pose.cluster)))
         rng = np.random.default_rng([result.seed, i, pose.cluster])
@@ -44,7 +53,8 @@ def render_plan(result, path: str | Path, *, max_samples: int = 400) -> Path:
         ax.annotate("", xy=(d[0] + arrow * np.cos(heading), d[1] + arrow * np.sin(heading)), xytext=d,
                     arrowprops={"arrowstyle": "->", "color": "red", "linewidth": 1.6})
         det = per_vehicle.get(pose.name, {}).get("expected_detections")
-        label = f"  {pose.name} ({pose.alt_m:g} m, {pose.yaw_deg:.0f}°"
+        alt = f"{pose.agl_m:g} m AGL" if pose.agl_m is not None else f"{pose.alt_m:g} m"
+        label = f"  {pose.name} ({alt}, {pose.yaw_deg:.0f}°"
         label += f", E[det] {det:.0f})" if det is not None else ")"
         ax.text(d[0], d[1], label, fontsize=8, color="darkred", va="bottom")
     d = result.deployment
@@ -65,3 +75,36 @@ def render_plan(result, path: str | Path, *, max_samples: int = 400) -> Path:
     fig.savefig(out)
     plt.close(fig)
     return out
+
+
+def _shade(ax, ground, xy: np.ndarray, origin_alt_m: float) -> None:
+    """Hill-shade of the ground (light from the north-west) over the targets' area, coloured by
+    height above the geoid, with 10 m contours and a colour bar."""
+    from matplotlib.colors import LightSource
+
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    pad = 0.15 * max(float(np.max(hi - lo)), 100.0)
+    lo, hi = lo - pad, hi + pad
+    n = 300
+    gx, gy = np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n)
+    mx, my = np.meshgrid(gx, gy)
+    h = ground.height_m(np.column_stack([mx.ravel(), my.ravel()])).reshape(n, n) + origin_alt_m
+    if not np.any(np.isfinite(h)):
+        return
+    filled = np.where(np.isfinite(h), h, np.nanmin(h))
+    ls = LightSource(azdeg=315, altdeg=45)
+    import matplotlib.pyplot as plt
+
+    cmap = plt.get_cmap("terrain")
+    span = float(np.nanmax(h) - np.nanmin(h))
+    vmin, vmax = float(np.nanmin(h)) - 0.3 * max(span, 1.0), float(np.nanmax(h)) + 0.1 * max(span, 1.0)
+    rgb = ls.shade(filled, cmap=cmap, vert_exag=3.0, blend_mode="soft",
+                   dx=(hi[0] - lo[0]) / n, dy=(hi[1] - lo[1]) / n, vmin=vmin, vmax=vmax)
+    ax.imshow(rgb, extent=(lo[0], hi[0], lo[1], hi[1]), origin="lower", alpha=0.55, zorder=0)
+    if span >= 10.0:
+        levels = np.arange(np.ceil(np.nanmin(h) / 10) * 10, np.nanmax(h) + 1e-9, 10.0)
+        cs = ax.contour(gx, gy, filled, levels=levels, colors="saddlebrown", linewidths=0.5, alpha=0.6,
+                        zorder=1)
+        ax.clabel(cs, fmt="%.0f m", fontsize=6)
+    sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(vmin, vmax))
+    ax.figure.colorbar(sm, ax=ax, shrink=0.6, pad=0.01, label="ground, m AMSL (EGM96)")

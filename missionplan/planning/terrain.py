@@ -34,6 +34,7 @@ from __future__ import annotations
 import hashlib
 import math
 import re
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -57,6 +58,12 @@ _US_FOOT_M = 1200.0 / 3937.0
 
 def _fmt_path(path: Path | str) -> str:
     return str(path)
+
+
+def _apply(t, u, v) -> tuple[np.ndarray, np.ndarray]:
+    """An affine transform applied to arrays (its coefficients: any affine version)."""
+    u, v = np.asarray(u, dtype=float), np.asarray(v, dtype=float)
+    return t.a * u + t.b * v + t.c, t.d * u + t.e * v + t.f
 
 
 # --------------------------------------------------------------------------- rasters
@@ -89,14 +96,14 @@ class _Raster:
         r = np.linspace(0.5, self.height - 0.5, 16)
         cols = np.concatenate([c, c, np.full(16, 0.5), np.full(16, self.width - 0.5)])
         rows = np.concatenate([np.full(16, 0.5), np.full(16, self.height - 0.5), r, r])
-        x, y = self.transform * (cols, rows)
+        x, y = _apply(self.transform, cols, rows)
         lon, lat = self.to_wgs84.transform(x, y)
         return float(np.min(lat)), float(np.max(lat)), float(np.min(lon)), float(np.max(lon))
 
     def resolution_m(self) -> float:
         """Pixel size in metres (the smaller side) near the raster's centre."""
         cx, cy = self.width / 2.0, self.height / 2.0
-        x, y = self.transform * (np.array([cx, cx + 1, cx]), np.array([cy, cy, cy + 1]))
+        x, y = _apply(self.transform, [cx, cx + 1, cx], [cy, cy, cy + 1])
         lon, lat = self.to_wgs84.transform(x, y)
         o = GeoOrigin(float(lat[0]), float(lon[0]), 0.0)
         xy = geo.to_enu_xy(o, lat, lon)
@@ -110,7 +117,7 @@ class _Raster:
         if lat.size == 0:
             return out
         x, y = self.to_raster.transform(lon, lat)
-        col, row = self.inverse * (np.asarray(x), np.asarray(y))
+        col, row = _apply(self.inverse, x, y)
         fc, fr = np.asarray(col) - 0.5, np.asarray(row) - 0.5       # pixel-centre coordinates
         ok = np.isfinite(fc) & np.isfinite(fr) & (fc >= 0) & (fr >= 0) \
             & (fc <= self.width - 1) & (fr <= self.height - 1)
@@ -173,7 +180,9 @@ def _vertical_of(path: str, crs_wkt: str, band_unit: str | None):
             and abs(vertical_crs.axis_info[0].unit_conversion_factor - 1.0) < 1e-12):
         return horizontal, 1.0, None, f"{name} ({VERTICAL_DATUM}), as declared"
     source = crs if crs.is_compound or vertical_crs is crs else CRS.from_wkt(crs_wkt)
-    group = TransformerGroup(source, "EPSG:4326+5773", always_xy=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")           # "best transformation is not available": said below
+        group = TransformerGroup(source, "EPSG:4326+5773", always_xy=True)
     if not group.transformers or not group.best_available:
         missing = [op.name for op in group.unavailable_operations[:1]]
         grids = [g.short_name for op in group.unavailable_operations for g in getattr(op, "grids", [])

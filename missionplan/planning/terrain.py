@@ -17,7 +17,7 @@ says which case applied; plan.json records it.
 
 **The ground of a plan** (``Dem.ground``) is the DEM resampled once onto a regular grid in the
 plan's local ENU frame (metres about ``GeoOrigin``, the tangent plane of ``missionplan.geo``),
-at the DEM's own resolution (at least 1 m, coarser where the area would need more than
+at half the DEM's own resolution (at least 1 m, coarser where the area would need more than
 ``MAX_GRID_CELLS`` nodes), with heights relative to the origin's altitude: the
 ``world.Ground`` protocol, bilinear between nodes, NaN outside the DEM or over no-data. A
 tangent-plane height differs from a height above the ellipsoid by d^2 / 2R (8 cm at 1 km), which
@@ -327,7 +327,8 @@ class Dem:
         ``xy_max_m`` (plus ``margin_m``); heights relative to ``origin.alt_m``."""
         lo = np.asarray(xy_min_m, dtype=float) - margin_m
         hi = np.asarray(xy_max_m, dtype=float) + margin_m
-        s = max(float(spacing_m or self.info.resolution_m), MIN_SPACING_M)
+        # half the DEM's own spacing: bilinear of bilinear stays within centimetres of the DEM
+        s = max(float(spacing_m or self.info.resolution_m / 2.0), MIN_SPACING_M)
         span = hi - lo
         while (span[0] / s + 2) * (span[1] / s + 2) > MAX_GRID_CELLS:
             s *= 1.25
@@ -381,7 +382,7 @@ def open_dem(path: str | Path) -> Dem:
 class DemGround:
     """The ``world.Ground`` of a plan over a DEM: heights (m above ``origin.alt_m``) on an ENU
     grid, node ``[iy, ix]`` at ``(x0_m + ix * spacing_m, y0_m + iy * spacing_m)``; NaN marks
-    no data. ``resolution_m`` is the spacing (what lines of sight step by)."""
+    no data. ``resolution_m`` is the DEM's resolution (what lines of sight step by)."""
 
     origin: GeoOrigin
     x0_m: float
@@ -394,7 +395,9 @@ class DemGround:
 
     @property
     def resolution_m(self) -> float:
-        return self.spacing_m
+        """The scale the ground varies over: the DEM's own resolution (the grid is finer, so that
+        its interpolation follows the DEM's); lines of sight and slopes step by it."""
+        return max(self.info.resolution_m, self.spacing_m) if self.info is not None else self.spacing_m
 
     @property
     def extent_m(self) -> tuple[float, float, float, float]:

@@ -30,7 +30,8 @@ from typing import Any
 from ..errors import InputError, PlanFileError
 from ..files import write_atomic
 from .mission import (FRAME_ALIASES, MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4, MAV_CMD_NAV_WAYPOINT,
-                      MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_MISSION_TYPE_MISSION,
+                      MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_FRAME_GLOBAL_TERRAIN_ALT,
+                      MAV_MISSION_TYPE_MISSION,
                       MAV_TYPE_QUADROTOR, NAN, check_autopilot, deg_e7, get_key, has_location,
                       json_number, make_item)
 from ..types import Mission, MissionItem
@@ -232,7 +233,8 @@ def read_wpl(text: str, path: str = "<wpl>", *, autopilot: str | None = None) ->
 # --------------------------------------------------------------------------- QGroundControl .plan
 
 _FIRMWARE_TYPE = {"ardupilot": MAV_AUTOPILOT_ARDUPILOTMEGA, "px4": MAV_AUTOPILOT_PX4}
-_ALTITUDE_MODE = {MAV_FRAME_GLOBAL_RELATIVE_ALT: 1, MAV_FRAME_GLOBAL: 2}   # QGC: relative, AMSL
+# QGC's AltitudeMode: relative 1, AMSL 2, terrain frame 4
+_ALTITUDE_MODE = {MAV_FRAME_GLOBAL_RELATIVE_ALT: 1, MAV_FRAME_GLOBAL: 2, MAV_FRAME_GLOBAL_TERRAIN_ALT: 4}
 
 
 def to_qgc_plan(mission: Mission) -> dict:

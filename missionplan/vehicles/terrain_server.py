@@ -32,6 +32,11 @@ the one being served, as MAVProxy does), at most ``rate_hz`` blocks a second, an
 vehicle reports: ``pending``, ``loaded``, ``terrain_height_m``, ``current_height_m``. Blocks
 the DEM does not cover are not sent (the vehicle keeps them pending, and the status says how
 many there were). It is done when ``done_when()`` says so (its vehicle's flight ended).
+
+**Home check.** A vehicle standing disarmed on the ground reports ``current_height`` (its height
+above its terrain) close to 0; where it is more than ``HOME_CHECK_M`` off, its home altitude and
+the served terrain disagree (measured on ArduCopter: a home given 604 m below the DEM's ground
+made it believe itself 604 m under the ground) and the status says so (``home_off_m``).
 """
 
 from __future__ import annotations
@@ -54,6 +59,7 @@ BLOCK_SPACING_Y = (BLOCK_MUL_Y - 1) * BLOCK_POINTS # 28
 MSG_TERRAIN_REQUEST, MSG_TERRAIN_REPORT = 133, 136
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 DEFAULT_SPACING_M = 100                             # ArduPilot's TERRAIN_SPACING default
+HOME_CHECK_M = 5.0                                  # a grounded vehicle this far off its terrain: say so
 
 
 def _longitude_scale(lat_e7: float) -> float:
@@ -153,6 +159,7 @@ class TerrainStatus:
     lon_deg: float | None = None
     amsl_m: float | None = None
     agl_m: float | None = None            # amsl_m above the DEM there (filled by the caller)
+    home_off_m: float | None = None       # disarmed on the ground: its height above its terrain
 
     @property
     def ready(self) -> bool:
@@ -164,6 +171,9 @@ class TerrainStatus:
             return (f"terrain: {self.blocks_sent} blocks sent, no TERRAIN_REPORT yet"
                     if self.requests else "terrain: no TERRAIN_REQUEST yet")
         gap = f", {self.blocks_unavailable} blocks outside the DEM" if self.blocks_unavailable else ""
+        if self.home_off_m is not None:
+            gap += (f"; WARNING: on the ground it is {self.home_off_m:+.1f} m above its terrain: its home "
+                    "altitude does not match the DEM")
         return (f"terrain: {self.pending} blocks pending, {self.loaded} loaded"
                 + (f", ground {self.terrain_height_m:.1f} m AMSL" if self.terrain_height_m is not None
                    and self.spacing_m else "") + gap)
@@ -199,6 +209,7 @@ class TerrainServer:
         self._next_send = -math.inf
         self._failed: str | None = None
         self._last_said = ""
+        self._armed: bool | None = None
 
     @property
     def done(self) -> bool:
@@ -233,8 +244,10 @@ class TerrainServer:
     def handle(self, msg_name: str, f: dict[str, Any]) -> None:
         if self.done:
             return
-        if msg_name == "HEARTBEAT" and not self._asked:
-            self._ask_streams()
+        if msg_name == "HEARTBEAT":
+            self._armed = bool(int(f.get("base_mode", 0)) & 128)
+            if not self._asked:
+                self._ask_streams()
         elif msg_name == "TERRAIN_REQUEST":
             self.status.requests += 1
             req = (int(f["lat"]), int(f["lon"]), int(f["grid_spacing"]))
@@ -251,6 +264,9 @@ class TerrainServer:
             st.spacing_m = int(f.get("spacing", 0))
             st.terrain_height_m = float(f.get("terrain_height", 0.0))
             st.current_height_m = float(f.get("current_height", 0.0))
+            if self._armed is False and st.spacing_m and st.pending == 0:
+                off = st.current_height_m
+                st.home_off_m = off if abs(off) > HOME_CHECK_M else None
             self._say(st.text())
 
     def tick(self) -> None:

@@ -209,6 +209,20 @@ def test_the_terrain_server_answers_each_set_bit_once_at_its_rate():
     assert srv.done
 
 
+def test_a_grounded_vehicle_far_off_its_terrain_is_reported():
+    clock, sent = Clock(), []
+    srv = TerrainServer(1, SOURCE, now=clock, send=lambda n, f: sent.append((n, f)))
+    srv.handle("HEARTBEAT", {"base_mode": 1, "autopilot": 3})
+    report = {"pending": 0, "loaded": 336, "spacing": 100, "terrain_height": 634.0, "lat": 0, "lon": 0}
+    srv.handle("TERRAIN_REPORT", {**report, "current_height": 0.4})
+    assert srv.status.home_off_m is None and "WARNING" not in srv.status.text()
+    srv.handle("TERRAIN_REPORT", {**report, "current_height": -603.9})      # measured on ArduCopter
+    assert srv.status.home_off_m == pytest.approx(-603.9) and "home altitude does not match" in srv.status.text()
+    srv.handle("HEARTBEAT", {"base_mode": 129, "autopilot": 3})           # flying: no check
+    srv.handle("TERRAIN_REPORT", {**report, "current_height": 15.0})
+    assert srv.status.home_off_m == pytest.approx(-603.9)
+
+
 def test_blocks_the_dem_does_not_cover_are_counted_not_sent():
     clock, sent = Clock(), []
     gap = TerrainSource(lambda lat, lon: np.where(np.asarray(lon) > -117.85, np.nan, 500.0), "half")

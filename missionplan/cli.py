@@ -532,7 +532,7 @@ def _fly_and_report(args, dep, *, policy, options, recorder, mode: str, connecti
         for name, st in report.terrain.items():
             above = (f"; {st.agl_m:.1f} m above the DEM (planned {agl[name]:.1f} m)"
                      if st.agl_m is not None and agl.get(name) is not None else "")
-            _info(f"  {name}: {st.text()}, {st.blocks_sent} blocks served{above}")
+            _info(f"  {name}: {st.text(ground=True)}, {st.blocks_sent} blocks served{above}")
     if not all(r.ok for r in report.uploads):
         return _failed(report.uploads, "upload")
     if not all(r.ok for r in report.flights):

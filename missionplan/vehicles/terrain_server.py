@@ -166,7 +166,8 @@ class TerrainStatus:
         """Everything the vehicle asked for is loaded."""
         return self.pending == 0 and (self.loaded or 0) > 0
 
-    def text(self) -> str:
+    def text(self, *, ground: bool = False) -> str:
+        """One line: pending / loaded blocks (and with ``ground`` the terrain height it reports)."""
         if self.pending is None:
             return (f"terrain: {self.blocks_sent} blocks sent, no TERRAIN_REPORT yet"
                     if self.requests else "terrain: no TERRAIN_REQUEST yet")
@@ -175,7 +176,7 @@ class TerrainStatus:
             gap += (f"; WARNING: on the ground it is {self.home_off_m:+.1f} m above its terrain: its home "
                     "altitude does not match the DEM")
         return (f"terrain: {self.pending} blocks pending, {self.loaded} loaded"
-                + (f", ground {self.terrain_height_m:.1f} m AMSL" if self.terrain_height_m is not None
+                + (f", ground {self.terrain_height_m:.1f} m AMSL" if ground and self.terrain_height_m is not None
                    and self.spacing_m else "") + gap)
 
     def to_dict(self) -> dict[str, Any]:

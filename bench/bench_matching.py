@@ -38,7 +38,7 @@ from scipy.optimize import linear_sum_assignment
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from missionplan.planning import matching
+from missionplan.planning import executor  # noqa: E402
 from missionplan.planning.matching import exact_cost, match_matrix, match_pair  # noqa: E402
 
 
@@ -221,12 +221,12 @@ def paper_table(seeds: list[int], repeats: int, workers: int) -> None:
     for seed in seeds:
         samplers, clusters = paper_scenario(seed)
         t_ex0 = time.perf_counter()
-        saved, matching.POOL_MIN_WORK = matching.POOL_MIN_WORK, 0   # the reference: all cores
+        saved, executor.POOL_MIN_WORK = executor.POOL_MIN_WORK, 0   # the reference: all cores
         try:
             ref = match_matrix(samplers, clusters, method="exhaustive", seed=seed,
                                workers=workers)
         finally:
-            matching.POOL_MIN_WORK = saved
+            executor.POOL_MIN_WORK = saved
         times["exhaustive"].append(time.perf_counter() - t_ex0)
         for m in methods:
             dt, mm = timed(lambda: match_matrix(samplers, clusters, method=m, seed=seed,

@@ -20,7 +20,7 @@ Two tables (medians over planner seeds; ratios against baselines measured in the
    reference is the least cost found. The plan's score is the sum over its assigned pairs of
    the high-resolution cost at its poses over the sum of the references. Compared: today's
    pair samples (each of the ``m_j`` samples the centroid of ``L`` QoS draws, ``L =
-   SAMPLE_STRATA``) against the paper's single draw of ``m_j`` (``L = 1``), with the plan
+   MatcherSettings.sample_strata``) against the paper's single draw of ``m_j`` (``L = 1``), with the plan
    time of each, and the draw-to-draw spread of the planned pose over the planner seeds (RMS
    distance of a vehicle's position from its mean over the seeds that sent it to the same
    cluster, and the circular standard deviation of its heading).
@@ -45,6 +45,7 @@ one core) and the 10k scale scenario of ``bench_plan`` (K = 20, 10 vehicles, all
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import statistics
 import sys
@@ -63,8 +64,9 @@ from bench.bench_plan import scale_fleet, scale_targets  # noqa: E402
 from missionplan.planning import matching, objective
 from missionplan.demo import bundled_targets_path  # noqa: E402
 from missionplan.planning.fleet import default_fleet  # noqa: E402
-from missionplan.planning.matching import (_cloud, _emd, _guide, _refine, _rotation, _wrap, exact_cost,  # noqa: E402
-                                  match_pair)
+from missionplan.planning.matching import exact_cost, match_pair  # noqa: E402
+from missionplan.planning.rotation import refine  # noqa: E402
+from missionplan.planning.transport import cloud, emd, guide_for, rotation_matrix, wrap  # noqa: E402
 from missionplan.planning.pipeline import plan  # noqa: E402
 from missionplan.planning.targets import read_targets  # noqa: E402
 
@@ -114,23 +116,23 @@ class Transport:
     """
 
     def __init__(self, s, t, w):
-        self.a, self.b = _cloud(s, None), _cloud(t, w)
+        self.a, self.b = cloud(s, None), cloud(t, w)
         self.m = len(t)
         self.solved: dict[float, tuple[float, float, float]] = {}
         self.duals: list[tuple[float, np.ndarray]] = []
 
     def centred(self, theta: float) -> tuple[float, float, float]:
         """Cost per unit mass of the centred clouds at ``theta``, and the coupling's Kabsch sums."""
-        theta = _wrap(theta)
+        theta = wrap(theta)
         hit = self.solved.get(theta)
         if hit is not None:
             return hit
-        cost = cdist(self.a.pts @ _rotation(theta).T, self.b.pts, "sqeuclidean")
+        cost = cdist(self.a.pts @ rotation_matrix(theta).T, self.b.pts, "sqeuclidean")
         potentials = None
         if self.duals:
-            _, v = min(self.duals, key=lambda e: abs(_wrap(e[0] - theta)))
+            _, v = min(self.duals, key=lambda e: abs(wrap(e[0] - theta)))
             potentials = (np.min(cost - v[None, :], axis=1), v)
-        plan, _, v = _emd(self.a.mass, self.b.mass, cost, potentials)
+        plan, _, v = emd(self.a.mass, self.b.mass, cost, potentials)
         rows, cols = np.nonzero(plan > 0.0)
         mass = plan[rows, cols]
         p, q = self.a.pts[rows], self.b.pts[cols]
@@ -142,11 +144,11 @@ class Transport:
 
     def cost(self, theta: float, d) -> float:
         value, _, _ = self.centred(theta)
-        offset = _rotation(theta) @ self.a.mean + np.asarray(d, dtype=np.float64) - self.b.mean
+        offset = rotation_matrix(theta) @ self.a.mean + np.asarray(d, dtype=np.float64) - self.b.mean
         return float(self.m * (value + offset @ offset))
 
     def translation(self, theta: float) -> np.ndarray:
-        return self.b.mean - _rotation(theta) @ self.a.mean
+        return self.b.mean - rotation_matrix(theta) @ self.a.mean
 
     def refine(self, theta: float) -> tuple[float, float]:
         """A local minimum of the cost over the heading from ``theta``: ``descend``, then
@@ -158,7 +160,7 @@ class Transport:
             if vb >= v:
                 break
             th, v = self.descend(tb)
-        return _wrap(th), self.m * v
+        return wrap(th), self.m * v
 
     def descend(self, theta: float) -> tuple[float, float]:
         """Secant steps on the derivative of the exact cost (the optimal coupling's sinusoid,
@@ -172,13 +174,13 @@ class Transport:
         th0 = theta
         v0, g0, phi = slope(th0)
         best = (v0, th0)
-        th1 = th0 + _wrap(phi - th0)
+        th1 = th0 + wrap(phi - th0)
         for _ in range(SECANT_MAX_SOLVES):
             if abs(th1 - th0) < SECANT_TOL_RAD:
                 break
             v1, g1, phi = slope(th1)
             best = min(best, (v1, th1))
-            kabsch = _wrap(phi - th1)
+            kabsch = wrap(phi - th1)
             step = kabsch
             if g1 != g0:
                 secant = -g1 * (th1 - th0) / (g1 - g0)
@@ -201,7 +203,7 @@ def check_transport_form() -> float:
     s = default_fleet().vehicles[0].sensor.sample(L * m, rng)
     worst = 0.0
     for theta, d in ((0.3, (1.0, -2.0)), (2.0, (0.0, 0.0))):
-        moved = s @ _rotation(theta).T + np.asarray(d)
+        moved = s @ rotation_matrix(theta).T + np.asarray(d)
         cost = cdist(moved, np.repeat(t, L, axis=0), "sqeuclidean")
         rows, cols = linear_sum_assignment(cost)
         assignment = float(cost[rows, cols].sum()) / L
@@ -265,13 +267,13 @@ class Reference:
         s, t, w = entry["s"], entry["t"], entry["w"]
         g = match_pair(s, t, w, method="global")
         optima = [(g.cost, g.heading_enu_rad)]
-        a, b = _cloud(s, None), _cloud(t, w)
-        guide = _guide(a, b, 48)
+        a, b = cloud(s, None), cloud(t, w)
+        guide = guide_for(a, b, 48)
         heading, _ = min(entry["poses"], key=lambda p: p[1])
         count = REFERENCE_STARTS if len(t) <= 400 else REFERENCE_STARTS_LARGE
         starts = [heading] + [2.0 * math.pi * h / count for h in range(count)]
         for th in starts:
-            r = _refine(a, b, th, rtol=1e-6, guide=guide)
+            r = refine(a, b, th, rtol=1e-6, guide=guide)
             optima.append((len(t) * r.plan.value, r.theta))
         entry["optima"] = sorted(optima)
         entry["search"] = entry["optima"][0][0]
@@ -286,10 +288,10 @@ class Reference:
             if c > (1.0 + CANDIDATES_WITHIN) * top or len(out) >= (
                     CANDIDATES_MAX if len(entry["t"]) <= 400 else CANDIDATES_MAX_LARGE):
                 break
-            if all(abs(_wrap(th - o)) >= CANDIDATES_GAP_RAD for o in out):
+            if all(abs(wrap(th - o)) >= CANDIDATES_GAP_RAD for o in out):
                 out.append(th)
         planned, _ = min(entry["fine_poses"], key=lambda p: p[1])
-        if all(abs(_wrap(planned - o)) >= math.radians(0.5) for o in out):
+        if all(abs(wrap(planned - o)) >= math.radians(0.5) for o in out):
             out.append(planned)
         return out
 
@@ -351,19 +353,20 @@ def pose_table(quick: bool, seeds: list[int], floor_scenarios: tuple[str, ...], 
         targets, fleet = targets_fn(), fleet_fn()
         plan(targets, fleet, seed=0, clusters=k, objective="emd", workers=workers)   # warm up
         ref = Reference(fine_l, fine_l_large)
-        modes = (("single draw (L=1)", 1), (f"stratified (L={matching.SAMPLE_STRATA})",
-                                             matching.SAMPLE_STRATA))
+        saved = matching.DEFAULT_SETTINGS
+        modes = (("single draw (L=1)", 1), (f"stratified (L={saved.sample_strata})",
+                                             saved.sample_strata))
         runs = {mode: [] for mode, _ in modes}
-        saved = matching.SAMPLE_STRATA
         try:
             for seed in seeds:                   # the two modes back to back, alternating order
                 for mode, strata in (modes if seed % 2 == 0 else modes[::-1]):
-                    matching.SAMPLE_STRATA = strata
+                    # plan() matches with the module's default settings (in the pool too: forked)
+                    matching.DEFAULT_SETTINGS = dataclasses.replace(saved, sample_strata=strata)
                     t0 = time.perf_counter()
                     r = plan(targets, fleet, seed=seed, clusters=k, objective="emd", workers=workers)
                     runs[mode].append((time.perf_counter() - t0, r))
         finally:
-            matching.SAMPLE_STRATA = saved
+            matching.DEFAULT_SETTINGS = saved
         _log(f"{name}: planned")
         per_mode = {}
         for mode, _ in modes:

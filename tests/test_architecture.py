@@ -11,6 +11,11 @@ STAGES = {"missionplan.planning." + m for m in ("targets", "clustering", "matchi
                                                 "deployment", "objective")} | \
     {"missionplan.vehicles." + m for m in ("mission", "transfer")}
 STAGE_MAY_USE = {"missionplan." + m for m in ("types", "errors", "geo", "files")}
+# the matcher is one stage in five modules (its API, the transport half, the heading search, its
+# settings, the executor of its pairs): they import each other, and no other stage
+MATCHER = {"missionplan.planning." + m for m in ("matching", "transport", "rotation",
+                                                 "matcher_settings", "executor")}
+STAGES |= MATCHER
 
 
 def _module_name(path: Path) -> str:
@@ -73,7 +78,8 @@ def test_no_import_cycles():
 
 def test_stages_never_import_each_other():
     graph, _ = _graph()
-    bad = {m: sorted(d for d in deps if d.startswith("missionplan.") and d not in STAGE_MAY_USE)
+    bad = {m: sorted(d for d in deps if d.startswith("missionplan.") and d not in STAGE_MAY_USE
+                     and not (m in MATCHER and d in MATCHER))
            for m, deps in graph.items() if m in STAGES}
     assert not {m: d for m, d in bad.items() if d}, bad
 

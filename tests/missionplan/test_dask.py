@@ -5,7 +5,7 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
-from missionplan.planning import swarm
+from missionplan.planning import executor, swarm
 from missionplan.errors import InputError  # noqa: E402
 
 
@@ -69,7 +69,7 @@ def test_screened_duplicates_on_dask_equal_the_pool(cluster, mixed_fleet):
 def test_unreachable_scheduler_is_one_line_input_error(monkeypatch, mixed_fleet):
     import socket
 
-    monkeypatch.setattr(swarm, "DASK_CONNECT_TIMEOUT_S", 2)
+    monkeypatch.setattr(executor, "DASK_CONNECT_TIMEOUT_S", 2)
     s = socket.socket()
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
@@ -137,11 +137,11 @@ def test_allocator_is_plain_while_tasks_run_and_dasks_again_when_idle(monkeypatc
     import time
 
     fake = _FakeLibc()
-    monkeypatch.setattr(swarm, "_libc", lambda: fake)
-    monkeypatch.setattr(swarm, "ALLOCATOR_RESTORE_IDLE_S", 0.05)
+    monkeypatch.setattr(executor, "_libc", lambda: fake)
+    monkeypatch.setattr(executor, "ALLOCATOR_RESTORE_IDLE_S", 0.05)
     monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "65536")
     monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_", raising=False)
-    alloc = swarm._Allocator()
+    alloc = executor._Allocator()
     plain = [("mallopt", -3, 32 << 20), ("mallopt", -1, 64 << 20)]
     with alloc.plain():
         with alloc.plain():                      # two tasks at once: set once
@@ -161,16 +161,16 @@ def test_allocator_is_plain_while_tasks_run_and_dasks_again_when_idle(monkeypatc
 
 def test_allocator_leaves_a_process_without_the_variables_alone(monkeypatch):
     fake = _FakeLibc()
-    monkeypatch.setattr(swarm, "_libc", lambda: fake)
+    monkeypatch.setattr(executor, "_libc", lambda: fake)
     monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
     monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_", raising=False)
-    with swarm._Allocator().plain():
+    with executor._Allocator().plain():
         pass
     assert fake.calls == []
 
 
 def test_match_task_in_a_dask_worker_does_not_fault_its_arrays_in_afresh(cluster):
-    if swarm._libc() is None:
+    if executor._libc() is None:
         pytest.skip("not glibc")
     from distributed import Client
 
@@ -182,7 +182,7 @@ def test_match_task_in_a_dask_worker_does_not_fault_its_arrays_in_afresh(cluster
 
         import numpy
 
-        from missionplan.planning import swarm as sw
+        from missionplan.planning import executor as sw
 
         deadline = time.monotonic() + 10        # earlier tests' tasks: wait for the restore
         while sw._ALLOCATOR._set and time.monotonic() < deadline:

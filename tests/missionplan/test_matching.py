@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from missionplan.planning import matching
+from missionplan.planning import executor, matching, rotation, transport
 from missionplan.errors import InfeasibleError, InputError
 from missionplan.planning.matching import exact_cost, match_matrix, match_pair
 
@@ -99,7 +99,7 @@ def test_global_recovers_the_pose_of_noisy_resampled_targets(angle_deg):
 @pytest.mark.parametrize("angle_deg", [-100.0, 35.0])
 def test_global_on_a_cluster_big_enough_for_the_finer_warm_start(angle_deg):
     """From WARM_FINE_MIN_POINTS the full-size solves are warm-started by a finer coreset."""
-    n = matching.WARM_FINE_MIN_POINTS + 20
+    n = matching.DEFAULT_SETTINGS.warm_fine_min_points + 20
     seed = 9 + int(abs(angle_deg))
     rng = np.random.default_rng(seed)
     s = trapezoid(n, rng, altitude_m=40.0)
@@ -307,7 +307,7 @@ def test_auto_picks_by_size():
     rng = np.random.default_rng(42)
     small = match_pair(trapezoid(50, rng), elongated(50, rng))
     assert small.method == "global"
-    n = matching.AUTO_FAST_ABOVE + 1
+    n = matching.DEFAULT_SETTINGS.auto_fast_above + 1
     big = match_pair(trapezoid(n, rng), elongated(n, rng))
     assert big.method == "fast"
 
@@ -318,10 +318,10 @@ def test_auto_picks_by_size():
 def test_sliced_bound_is_a_lower_bound_at_every_grid_angle():
     rng = np.random.default_rng(51)
     s, t = trapezoid(60, rng), elongated(60, rng)
-    a, b = matching._cloud(s, None), matching._cloud(t, None)
+    a, b = transport.cloud(s, None), transport.cloud(t, None)
     d = 24
-    bound = matching._sliced_bound(matching._sliced_quantiles(a, d, 8),
-                                   matching._sliced_quantiles(b, d, 8))
+    bound = rotation.sliced_bound(rotation.sliced_quantiles(a, d, 8),
+                                   rotation.sliced_quantiles(b, d, 8))
     for h in range(d):
         theta = 2 * math.pi * h / d
         exact = exact_cost(s, t, None, theta, t.mean(0) - rot(theta) @ s.mean(0)) / 60
@@ -331,31 +331,31 @@ def test_sliced_bound_is_a_lower_bound_at_every_grid_angle():
 
 def test_starts_are_spread_and_led_by_the_proxy_minimum():
     rng = np.random.default_rng(53)
-    a = matching._cloud(trapezoid(150, rng), None)
-    b = matching._cloud(elongated(150, rng), None)
-    starts, screened = matching._starts(a, b, 4)
-    assert screened == matching.SCREEN_DIRECTIONS + 2 and 1 <= len(starts) <= 4
+    a = transport.cloud(trapezoid(150, rng), None)
+    b = transport.cloud(elongated(150, rng), None)
+    starts, screened = rotation.start_angles(a, b, 4)
+    assert screened == matching.DEFAULT_SETTINGS.screen_directions + 2 and 1 <= len(starts) <= 4
     for i, t in enumerate(starts):
         for u in starts[:i]:
-            assert angle_error_deg(t, u) > math.degrees(matching.SCREEN_GAP_RAD), starts
-    bound = matching._sliced_bound(matching._sliced_quantiles(a, 120, 24),
-                                   matching._sliced_quantiles(b, 120, 24))
+            assert angle_error_deg(t, u) > math.degrees(matching.DEFAULT_SETTINGS.screen_gap_rad), starts
+    bound = rotation.sliced_bound(rotation.sliced_quantiles(a, 120, 24),
+                                   rotation.sliced_quantiles(b, 120, 24))
     best_grid = 2 * math.pi * int(np.argmin(bound)) / 120
     # the proxy's grid minimum is a start, unless a principal-axis start beat it close by
     assert min(angle_error_deg(best_grid, t) for t in starts) <= 12.0, (best_grid, starts)
-    assert matching._starts(a, b, 4) == (starts, screened)     # cached spectra: same answer
+    assert rotation.start_angles(a, b, 4) == (starts, screened)     # cached spectra: same answer
 
 
 @pytest.mark.parametrize("cells", [48, 96])
 def test_warm_start_potentials_do_not_change_the_exact_coupling(cells):
     rng = np.random.default_rng(54)
-    a = matching._cloud(trapezoid(260, rng), None)
-    b = matching._cloud(elongated(260, rng), None)
-    guide = matching._guide(a, b, cells)
+    a = transport.cloud(trapezoid(260, rng), None)
+    b = transport.cloud(elongated(260, rng), None)
+    guide = transport.guide_for(a, b, cells)
     assert guide is not None and guide.gb.n == cells
     for theta in np.linspace(-3.0, 3.0, 5):
-        cold = matching._couple(a, b, theta)
-        warm = matching._couple(a, b, theta, guide)
+        cold = transport.couple(a, b, theta)
+        warm = transport.couple(a, b, theta, guide)
         assert warm.value == pytest.approx(cold.value, rel=1e-12), (cells, theta)
         np.testing.assert_array_equal(np.sort(warm.cols), np.arange(260))
 
@@ -366,22 +366,22 @@ def test_overshooting_refinement_descends_and_stops_on_an_exact_fixed_point():
     for seed in range(3):
         rng = np.random.default_rng(55 + seed)
         s, t = trapezoid(200, rng), elongated(200, rng)
-        a, b = matching._cloud(s, None), matching._cloud(t, None)
-        guide = matching._guide(a, b, 48)
-        theta0 = matching._starts(a, b, 1)[0][0]
-        first = matching._couple(a, b, theta0, guide)
+        a, b = transport.cloud(s, None), transport.cloud(t, None)
+        guide = transport.guide_for(a, b, 48)
+        theta0 = rotation.start_angles(a, b, 1)[0][0]
+        first = transport.couple(a, b, theta0, guide)
         for overshoot in solves:
-            r = matching._refine(a, b, theta0, rtol=rtol, guide=guide, first=first,
+            r = rotation.refine(a, b, theta0, rtol=rtol, guide=guide, first=first,
                                  overshoot=overshoot)
             solves[overshoot] += r.solves
             assert r.converged and r.plan.value <= first.value, (seed, overshoot)
             # the reported value is the exact objective at the returned angle ...
-            again = matching._couple(a, b, r.theta)
+            again = transport.couple(a, b, r.theta)
             assert r.plan.value == pytest.approx(again.value, rel=1e-12), (seed, overshoot)
             cost = exact_cost(s, t, None, r.theta, t.mean(0) - rot(r.theta) @ s.mean(0))
             assert cost == pytest.approx(200 * r.plan.value, rel=1e-9), (seed, overshoot)
             # ... and the best angle for its coupling would not lower it by more than rtol
-            _, value_phi = matching._kabsch(a, b, r.plan)
+            _, value_phi = rotation.kabsch(a, b, r.plan)
             assert r.plan.value - value_phi <= rtol * r.plan.value * (1 + 1e-9), seed
     # one of these starts creeps along a valley: the longer steps get there in fewer solves
     assert solves[2.0] < solves[0.0], solves
@@ -392,8 +392,8 @@ def test_coreset_cells_have_equal_mass_and_keep_the_moments(weighted):
     rng = np.random.default_rng(52)
     x = elongated(500, rng)
     w = rng.uniform(0.1, 3.0, 500) if weighted else None
-    c = matching._cloud(x, w)
-    core = matching._coreset(c, 48)
+    c = transport.cloud(x, w)
+    core = transport.coreset(c, 48)
     assert core.n == 48 and core.uniform
     np.testing.assert_allclose(core.pts.mean(0), 0.0, atol=1e-9)
     # variance = between-cell variance + within-cell distortion (equal cell masses)
@@ -443,7 +443,7 @@ def test_match_matrix_is_deterministic_and_independent_of_workers(monkeypatch):
     samplers = [Sampler(20.0), Sampler(35.0), Sampler(50.0)]
     one = match_matrix(samplers, cl, method="global", seed=9, workers=1)
     again = match_matrix(samplers, cl, method="global", seed=9, workers=1)
-    monkeypatch.setattr(matching, "POOL_MIN_WORK", 0)
+    monkeypatch.setattr(executor, "POOL_MIN_WORK", 0)
     pooled = match_matrix(samplers, cl, method="global", seed=9, workers=2)
     np.testing.assert_array_equal(one.costs, again.costs)
     np.testing.assert_array_equal(one.costs, pooled.costs)
@@ -553,3 +553,47 @@ def test_stratified_samples_fit_the_density_better_than_single_draws():
             out.append(exact_cost(hires, t, None, m.heading_enu_rad, m.translation_enu_m))
     assert np.mean(strat) < np.mean(single)
     assert np.std(strat) < np.std(single)
+
+
+# --------------------------------------------------------------------------- settings
+
+
+def test_default_settings_are_what_every_plan_uses_and_other_settings_reach_the_solvers():
+    rng = np.random.default_rng(71)
+    s, t = trapezoid(80, rng), elongated(80, rng)
+    plain = match_pair(s, t)
+    again = match_pair(s, t, settings=matching.MatcherSettings())
+    assert (again.cost, again.heading_enu_rad) == (plain.cost, plain.heading_enu_rad)
+    assert plain.method == "global"
+    # a lower switch to the coreset path is honoured by match_pair ...
+    low = matching.MatcherSettings(auto_fast_above=50)
+    assert match_pair(s, t, settings=low).method == "fast"
+    # ... and by match_matrix, in this process and in the pool's workers
+    cl = clusters(72)
+    for workers in (1, 2):
+        mm = match_matrix([Sampler(30.0)], cl, seed=1, workers=workers, settings=low)
+        assert {m.method for row in mm.matches for m in row} == {"fast"}, workers
+    # fewer ICP steps for the paper's baseline: its iteration cap follows the settings
+    one = match_pair(s, t, method="paper", settings=matching.MatcherSettings(paper_max_iterations=1))
+    assert one.iterations == 1 and not one.converged
+
+
+@pytest.mark.parametrize("field, value", [("global_starts", 0), ("screen_plateau", -0.1),
+                                          ("refine_rtol", float("nan")), ("lsa_max_points", 2.5)])
+def test_bad_settings_are_one_line_input_errors_naming_the_field(field, value):
+    with pytest.raises(InputError, match=rf"matcher settings: {field} must be"):
+        matching.MatcherSettings(**{field: value})
+
+
+def test_executor_pool_size_workers_and_chunks():
+    assert executor.pool_size(8, executor.POOL_MIN_WORK - 1) == 1
+    assert executor.pool_size(8, executor.POOL_MIN_WORK) == 8
+    assert executor.pool_size(8, executor.POOL_MIN_WORK, cap=3) == 3
+    assert executor.pool_size(1, 10 * executor.POOL_MIN_WORK) == 1
+    with pytest.raises(InputError, match="workers: must be >= 1, got 0"):
+        executor.resolve_workers(0)
+    assert executor.resolve_workers(None) >= 1
+    parts = executor.chunks(np.array([5.0, 1.0, 1.0, 1.0, 1.0, 1.0]), 2)
+    assert [i for p in parts for i in p] == list(range(6)) and len(parts) == 2
+    with pytest.raises(InputError, match="workers: must be >= 1"):
+        match_matrix([Sampler(30.0)], clusters(73), workers=0)

@@ -23,6 +23,7 @@ from typing import Any, Iterable, Iterator, Sequence
 
 from .errors import InputError, LinkError, LogFormatError
 from .log.recording import Log, RecordedFrame, VehicleKey, read_log
+from .vehicles.mavlink_names import MAV_MISSION_RESULT
 
 # --------------------------------------------------------------------------- formatting helpers
 
@@ -42,17 +43,9 @@ def _size(n: int) -> str:
     return f"{n / (1024 * 1024):.1f} MiB"
 
 
-_MISSION_RESULT = {
-    0: "ACCEPTED", 1: "ERROR", 2: "UNSUPPORTED_FRAME", 3: "UNSUPPORTED", 4: "NO_SPACE",
-    5: "INVALID", 6: "INVALID_PARAM1", 7: "INVALID_PARAM2", 8: "INVALID_PARAM3",
-    9: "INVALID_PARAM4", 10: "INVALID_PARAM5_X", 11: "INVALID_PARAM6_Y", 12: "INVALID_PARAM7",
-    13: "INVALID_SEQUENCE", 14: "DENIED", 15: "OPERATION_CANCELLED",
-}
-
-
 def _result_name(value: Any) -> str:
     try:
-        return _MISSION_RESULT.get(int(value), str(value))
+        return MAV_MISSION_RESULT.get(int(value), str(value))
     except (TypeError, ValueError):
         return str(value)
 

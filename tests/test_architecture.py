@@ -10,7 +10,8 @@ PACKAGES = ("missionplan", "sensors", "sitl")
 STAGES = {"missionplan.planning." + m for m in ("targets", "clustering", "matching", "assignment",
                                                 "deployment", "objective")} | \
     {"missionplan.vehicles." + m for m in ("mission", "transfer")}
-STAGE_MAY_USE = {"missionplan." + m for m in ("types", "errors", "geo", "files")}
+STAGE_MAY_USE = {"missionplan." + m for m in ("types", "errors", "geo", "files",
+                                               "vehicles.mavlink_names")}
 # the matcher is one stage in five modules (its API, the transport half, the heading search, its
 # settings, the executor of its pairs): they import each other, and no other stage
 MATCHER = {"missionplan.planning." + m for m in ("matching", "transport", "rotation",

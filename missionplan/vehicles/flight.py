@@ -47,6 +47,7 @@ from typing import Any, Callable, Mapping
 
 from ..geo import horizontal_distance_m
 from ..types import EventSink, Mission, NullSink, VehiclePose
+from .mavlink_names import MAV_RESULT
 
 __all__ = ["FlightSettings", "FlightResult", "Flyer", "angle_error_deg", "gimbal_pitch_from_quaternion_deg",
            "format_flight", "arrival_table"]
@@ -68,8 +69,6 @@ MAV_SYS_STATUS_PREARM_CHECK = 0x10000000
 GPS_FIX_TYPE_3D_FIX = 3
 EKF_POS_HORIZ_ABS = 16
 EKF_PRED_POS_HORIZ_ABS = 512
-MAV_RESULT = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
-              5: "IN_PROGRESS", 6: "CANCELLED"}
 RESULT_NOT_NOW = (1, 2, 4)          # the autopilot may accept later: keep waiting
 COPTER_MODE_AUTO = 3
 COPTER_MODE_GUIDED = 4

@@ -52,6 +52,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Sequence
 
 from ..types import MissionItem
+from .mavlink_names import MAV_MISSION_RESULT, MISSION_RESULT_TEXT
 
 __all__ = [
     "Step",
@@ -64,45 +65,6 @@ __all__ = [
     "ack_message",
     "MAV_MISSION_RESULT",
 ]
-
-# MAV_MISSION_RESULT, by value (common.xml). Kept here so this module needs no pymavlink.
-MAV_MISSION_RESULT: dict[int, str] = {
-    0: "ACCEPTED",
-    1: "ERROR",
-    2: "UNSUPPORTED_FRAME",
-    3: "UNSUPPORTED",
-    4: "NO_SPACE",
-    5: "INVALID",
-    6: "INVALID_PARAM1",
-    7: "INVALID_PARAM2",
-    8: "INVALID_PARAM3",
-    9: "INVALID_PARAM4",
-    10: "INVALID_PARAM5_X",
-    11: "INVALID_PARAM6_Y",
-    12: "INVALID_PARAM7",
-    13: "INVALID_SEQUENCE",
-    14: "DENIED",
-    15: "OPERATION_CANCELLED",
-}
-
-_ACK_TEXT: dict[str, str] = {
-    "ACCEPTED": "mission accepted",
-    "ERROR": "the vehicle reported a generic mission error",
-    "UNSUPPORTED_FRAME": "the vehicle does not support the coordinate frame of an item",
-    "UNSUPPORTED": "the vehicle does not support a command or the mission type",
-    "NO_SPACE": "the mission has more items than the vehicle can store",
-    "INVALID": "one of an item's parameters is invalid",
-    "INVALID_PARAM1": "param1 of an item is invalid",
-    "INVALID_PARAM2": "param2 of an item is invalid",
-    "INVALID_PARAM3": "param3 of an item is invalid",
-    "INVALID_PARAM4": "param4 of an item is invalid",
-    "INVALID_PARAM5_X": "x (latitude) of an item is invalid",
-    "INVALID_PARAM6_Y": "y (longitude) of an item is invalid",
-    "INVALID_PARAM7": "z (altitude) of an item is invalid",
-    "INVALID_SEQUENCE": "an item arrived out of sequence",
-    "DENIED": "the vehicle denied the transfer (armed, busy or not accepting missions)",
-    "OPERATION_CANCELLED": "the vehicle cancelled the transfer",
-}
 
 # MAV_FRAME values a mission item may use.
 _GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
@@ -118,7 +80,7 @@ def ack_message(ack_type: int) -> tuple[str, str]:
     name = MAV_MISSION_RESULT.get(int(ack_type))
     if name is None:
         return "ERROR", f"the vehicle answered with unknown MAV_MISSION_RESULT {int(ack_type)}"
-    return name, _ACK_TEXT[name]
+    return name, MISSION_RESULT_TEXT[name]
 
 
 class Step(enum.Enum):
@@ -133,35 +95,15 @@ class Step(enum.Enum):
     DONE = "done"
 
 
-class Code(enum.Enum):
-    SUCCESS = "SUCCESS"
-    ACK_LOST = "ACK_LOST"
-    TIMEOUT = "TIMEOUT"
-    PROTOCOL_ERROR = "PROTOCOL_ERROR"
-    CANCELLED = "CANCELLED"
-    # validation, before the first send
-    EMPTY_MISSION = "EMPTY_MISSION"
-    SEQUENCE_GAP = "SEQUENCE_GAP"
-    CURRENT_INVALID = "CURRENT_INVALID"
-    MISSION_TYPE_MISMATCH = "MISSION_TYPE_MISMATCH"
-    FRAME_INVALID = "FRAME_INVALID"
-    ITEM_INVALID = "ITEM_INVALID"
-    # MAV_MISSION_RESULT refusals from the vehicle
-    ERROR = "ERROR"
-    UNSUPPORTED_FRAME = "UNSUPPORTED_FRAME"
-    UNSUPPORTED = "UNSUPPORTED"
-    NO_SPACE = "NO_SPACE"
-    INVALID = "INVALID"
-    INVALID_PARAM1 = "INVALID_PARAM1"
-    INVALID_PARAM2 = "INVALID_PARAM2"
-    INVALID_PARAM3 = "INVALID_PARAM3"
-    INVALID_PARAM4 = "INVALID_PARAM4"
-    INVALID_PARAM5_X = "INVALID_PARAM5_X"
-    INVALID_PARAM6_Y = "INVALID_PARAM6_Y"
-    INVALID_PARAM7 = "INVALID_PARAM7"
-    INVALID_SEQUENCE = "INVALID_SEQUENCE"
-    DENIED = "DENIED"
-    OPERATION_CANCELLED = "OPERATION_CANCELLED"
+#: What a transfer ends with (``TransferOutcome.code`` is a member's name): our own outcomes,
+#: the validation before the first send, then every MAV_MISSION_RESULT refusal of the vehicle
+#: under its name in ``mavlink_names.MAV_MISSION_RESULT`` (ERROR, UNSUPPORTED_FRAME, ...).
+_OWN_CODES = ("SUCCESS", "ACK_LOST", "TIMEOUT", "PROTOCOL_ERROR", "CANCELLED",
+              "EMPTY_MISSION", "SEQUENCE_GAP", "CURRENT_INVALID", "MISSION_TYPE_MISMATCH",
+              "FRAME_INVALID", "ITEM_INVALID")
+Code = enum.Enum("Code", [(name, name) for name in _OWN_CODES
+                          + tuple(r for r in MAV_MISSION_RESULT.values() if r != "ACCEPTED")],
+                 module=__name__)
 
 
 # Codes after which trying the whole transfer again can help.
@@ -494,7 +436,7 @@ class UploadTransfer(_Transfer):
             self._finish(False, "NO_SPACE",
                          f"upload to sysid {self.target_sysid} refused: MISSION_ACK NO_SPACE for "
                          f"{n} items, still after {now - self._no_space_since:.1f} s "
-                         f"({_ACK_TEXT['NO_SPACE']})")
+                         f"({MISSION_RESULT_TEXT['NO_SPACE']})")
             return
         if name in ("INVALID_SEQUENCE", "ERROR") and self.step is Step.WAIT_FINAL_ACK \
                 and self._final_resent:

@@ -41,6 +41,7 @@ ZYX Euler angles); altitude relative to home (GLOBAL_POSITION_INT.relative_alt, 
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
@@ -49,8 +50,8 @@ from ..geo import horizontal_distance_m
 from ..types import EventSink, Mission, NullSink, VehiclePose
 from .mavlink_names import MAV_RESULT
 
-__all__ = ["FlightSettings", "FlightResult", "Flyer", "angle_error_deg", "gimbal_pitch_from_quaternion_deg",
-           "format_flight", "arrival_table"]
+__all__ = ["FlightSettings", "FlightResult", "FlightStep", "Flyer", "angle_error_deg",
+           "gimbal_pitch_from_quaternion_deg", "format_flight", "arrival_table"]
 
 # MAVLink numbers (common.xml / ardupilotmega.xml). This module needs no pymavlink: it is a
 # pure state machine, and a test checks these against the dialect.
@@ -72,10 +73,29 @@ EKF_PRED_POS_HORIZ_ABS = 512
 RESULT_NOT_NOW = (1, 2, 4)          # the autopilot may accept later: keep waiting
 COPTER_MODE_AUTO = 3
 COPTER_MODE_GUIDED = 4
-# after arming, a refusal of these is final: (command, state) -> what was refused
-_AFTER_ARMING = {(MAV_CMD_NAV_TAKEOFF, "takeoff"): "takeoff", (MAV_CMD_DO_SET_MODE, "auto"): "AUTO mode",
-                 (MAV_CMD_MISSION_START, "starting"): "mission start"}
 COPTER_MODES = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND"}
+
+
+class FlightStep(enum.Enum):
+    """Where a ``Flyer`` is on its way (``FlightResult.state`` is the value it ended in)."""
+
+    WAIT_HEARTBEAT = "wait_heartbeat"      # nothing heard from the vehicle yet
+    READY_WAIT = "ready_wait"              # asking to arm every arm_retry_s while it refuses
+    GUIDED = "guided"                      # ArduPilot: GUIDED asked, waiting for the ACK
+    ARMING = "arming"                      # arm asked, waiting for the ACK
+    TAKEOFF = "takeoff"                    # ArduPilot: NAV_TAKEOFF in GUIDED asked
+    AUTO = "auto"                          # ArduPilot: AUTO asked (runs the mission)
+    STARTING = "starting"                  # PX4: MISSION_START asked
+    FLYING = "flying"                      # the mission runs: checking arrival
+    ARRIVED = "arrived"                    # the pose held (done, ok)
+    FAILED = "failed"                      # done, not ok
+
+
+# after arming, a refusal of these is final: (command, state) -> what was refused
+_AFTER_ARMING = {(MAV_CMD_NAV_TAKEOFF, FlightStep.TAKEOFF): "takeoff",
+                 (MAV_CMD_DO_SET_MODE, FlightStep.AUTO): "AUTO mode",
+                 (MAV_CMD_MISSION_START, FlightStep.STARTING): "mission start"}
+
 
 # message ids asked for with SET_MESSAGE_INTERVAL, and at what rate (Hz)
 TELEMETRY_RATES_HZ = {
@@ -181,7 +201,7 @@ class Flyer:
     progress: Callable[[Any, str], None] | None = None
     progress_key: Any = None          # what progress hears as the vehicle: its sysid when None
     on_position: Callable[[int, float, float, float], None] | None = None
-    state: str = "wait_heartbeat"
+    state: FlightStep = FlightStep.WAIT_HEARTBEAT
     autopilot: str | None = None
     result: FlightResult | None = None
     t: _Telemetry = field(default_factory=_Telemetry)
@@ -235,7 +255,7 @@ class Flyer:
             return
         self._last_status = text
         self.sink.event("flight_status", {"vehicle": self.pose.name, "sysid": self.sysid,
-                                          "state": self.state, "text": text})
+                                          "state": self.state.value, "text": text})
         if self.progress is not None:
             try:
                 self.progress(self.sysid if self.progress_key is None else self.progress_key, text)
@@ -274,14 +294,14 @@ class Flyer:
         if self.result is not None:
             return
         pos, alt, hdg, gim = at if at is not None else self.errors()
-        state = "arrived" if ok else self.state
+        state = (FlightStep.ARRIVED if ok else self.state).value
         self.result = FlightResult(
             vehicle=self.pose.name, sysid=self.sysid, ok=ok, state=state, position_error_m=pos,
             alt_error_m=alt, heading_error_deg=hdg,
             gimbal_pitch_deg=(self._gimbal_planned + gim) if gim is not None else None,
             gimbal_error_deg=gim, elapsed_s=self.now() - self._started, ready_after_s=self._ready_after_s,
             error=None if ok else " ".join(str(error).split()), note=note)
-        self.state = "arrived" if ok else "failed"
+        self.state = FlightStep.ARRIVED if ok else FlightStep.FAILED
         self.sink.event("flight_result", self.result.to_dict())
 
     def fail(self, message: str) -> None:
@@ -308,12 +328,12 @@ class Flyer:
         if msg_name == "HEARTBEAT":
             t.armed = bool(int(f.get("base_mode", 0)) & MAV_MODE_FLAG_SAFETY_ARMED)
             t.custom_mode = f.get("custom_mode")
-            if self.state == "wait_heartbeat":
+            if self.state == FlightStep.WAIT_HEARTBEAT:
                 ap = {MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot", MAV_AUTOPILOT_PX4: "px4"}.get(f.get("autopilot"))
                 self.autopilot = ap or self.mission.autopilot
                 self._request_telemetry()
                 self._enter_ready_wait()
-            elif self.state in ("takeoff", "auto", "flying") and not t.armed:
+            elif self.state in (FlightStep.TAKEOFF, FlightStep.AUTO, FlightStep.FLYING) and not t.armed:
                 self._disarmed()
         elif msg_name == "GLOBAL_POSITION_INT":
             t.lat_deg, t.lon_deg = f["lat"] / 1e7, f["lon"] / 1e7
@@ -368,7 +388,7 @@ class Flyer:
         return "; ".join(parts)
 
     def _enter_ready_wait(self) -> None:
-        self.state = "ready_wait"
+        self.state = FlightStep.READY_WAIT
         self._pending = None
         self._last_try = -math.inf
         self._last_try_vehicle = -math.inf
@@ -387,7 +407,7 @@ class Flyer:
         text = MAV_RESULT.get(result, str(result))
         self._pending = None
         if result in RESULT_NOT_NOW:
-            self.state = "ready_wait"
+            self.state = FlightStep.READY_WAIT
             self._last_ready_reason = f"{what} {text}"
             return
         self._finish(False, f"{self.pose.name} sysid {self.sysid}: {what} {text} ({self._ready_reason()})")
@@ -395,12 +415,12 @@ class Flyer:
     def _on_ack(self, command: int, result: int) -> None:
         if command != self._pending:
             return
-        if command == MAV_CMD_DO_SET_MODE and self.state == "guided":
+        if command == MAV_CMD_DO_SET_MODE and self.state == FlightStep.GUIDED:
             if result == 0:
                 self._arm()
             else:
                 self._refused("GUIDED mode", result)
-        elif command == MAV_CMD_COMPONENT_ARM_DISARM and self.state == "arming":
+        elif command == MAV_CMD_COMPONENT_ARM_DISARM and self.state == FlightStep.ARMING:
             if result == 0:
                 self._on_armed()
             else:
@@ -408,15 +428,16 @@ class Flyer:
         elif result != 0 and (command, self.state) in _AFTER_ARMING:
             self._finish(False, f"{self.pose.name} sysid {self.sysid}: {_AFTER_ARMING[command, self.state]} "
                                 f"{MAV_RESULT.get(result, result)}")
-        elif command == MAV_CMD_NAV_TAKEOFF and self.state == "takeoff":
-            self.state = "auto"
+        elif command == MAV_CMD_NAV_TAKEOFF and self.state == FlightStep.TAKEOFF:
+            self.state = FlightStep.AUTO
             self.say("taking off; starting the mission (AUTO)")
             self._command(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_MODE_AUTO)
-        elif (command, self.state) in ((MAV_CMD_DO_SET_MODE, "auto"), (MAV_CMD_MISSION_START, "starting")):
+        elif (command, self.state) in ((MAV_CMD_DO_SET_MODE, FlightStep.AUTO),
+                                       (MAV_CMD_MISSION_START, FlightStep.STARTING)):
             self._start_flying()
 
     def _arm(self) -> None:
-        self.state = "arming"
+        self.state = FlightStep.ARMING
         self._command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
 
     def _on_armed(self) -> None:
@@ -424,11 +445,11 @@ class Flyer:
             self._ready_after_s = self._ready_elapsed_s()
         self._armed_at = self.now() if self._armed_at is None else self._armed_at
         if self.autopilot == "ardupilot":
-            self.state = "takeoff"
+            self.state = FlightStep.TAKEOFF
             self.say(f"armed after {self._ready_after_s:.0f} s; taking off (GUIDED)")
             self._command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, self._takeoff_alt_m())
         else:
-            self.state = "starting"
+            self.state = FlightStep.STARTING
             self.say(f"armed after {self._ready_after_s:.0f} s; starting the mission")
             self._command(MAV_CMD_MISSION_START, 0.0, 0.0)
 
@@ -439,13 +460,13 @@ class Flyer:
         return float(self.pose.alt_m)
 
     def _start_flying(self) -> None:
-        self.state = "flying"
+        self.state = FlightStep.FLYING
         self._pending = None
         self.say("mission started")
 
     def _disarmed(self) -> None:
         airborne = (self.t.rel_alt_m or 0.0) > 1.0
-        if self.state == "flying" and airborne:
+        if self.state == FlightStep.FLYING and airborne:
             self._finish(False, f"{self.pose.name} sysid {self.sysid}: disarmed in flight "
                                 f"({self._ready_reason()})")
         elif self._rearms < self.settings.rearm_attempts:
@@ -464,20 +485,20 @@ class Flyer:
         s = self.settings
         if now - self._last_heard > s.link_timeout_s:
             self._finish(False, f"{self.pose.name} sysid {self.sysid}: lost link (nothing heard for "
-                                f"{s.link_timeout_s:g} s, state {self.state})")
+                                f"{s.link_timeout_s:g} s, state {self.state.value})")
             return
-        if self.state == "wait_heartbeat":
+        if self.state == FlightStep.WAIT_HEARTBEAT:
             return
-        if self.state in ("ready_wait", "guided", "arming"):
+        if self.state in (FlightStep.READY_WAIT, FlightStep.GUIDED, FlightStep.ARMING):
             self._tick_ready(now)
             return
         if self._pending is not None and now - self._sent_at > s.command_timeout_s:
             self._command(self._pending, *self._pending_params)     # no COMMAND_ACK: again
         if self._armed_at is not None and now - self._armed_at > s.timeout_s:
             self._finish(False, f"{self.pose.name} sysid {self.sysid}: did not hold its pose within "
-                                f"{s.timeout_s:g} s of arming (state {self.state})")
+                                f"{s.timeout_s:g} s of arming (state {self.state.value})")
             return
-        if self.state == "flying":
+        if self.state == FlightStep.FLYING:
             self._check_arrival()
 
     def _tick_ready(self, now: float) -> None:
@@ -498,7 +519,7 @@ class Flyer:
         if waited > 0 or self._last_ready_reason:
             self.say(f"waiting to be ready ({waited:.0f} s): {self._ready_reason()}")
         if self.autopilot == "ardupilot" and self.t.custom_mode != COPTER_MODE_GUIDED:
-            self.state = "guided"
+            self.state = FlightStep.GUIDED
             self._command(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_MODE_GUIDED)
         else:
             self._arm()

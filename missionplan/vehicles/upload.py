@@ -26,6 +26,7 @@ vehicle, ``transfer`` when a transfer ends; frames go through the link.
 
 from __future__ import annotations
 
+import enum
 import time
 from dataclasses import asdict, dataclass
 from typing import Any, Callable, Mapping, Sequence
@@ -39,7 +40,7 @@ from ..types import EventSink, Mission, MissionItem, NullSink, UploadResult
 
 __all__ = ["upload_fleet", "upload_on_link", "upload_with_pool", "download_mission", "clear_mission",
            "detect_autopilot", "detect_autopilots", "format_result", "TransferSettings", "UploadJob",
-           "HeartbeatWait", "UploadInterrupted"]
+           "UploadStep", "HeartbeatWait", "HeartbeatStep", "UploadInterrupted"]
 
 Progress = Callable[[int, str], None]
 
@@ -86,6 +87,23 @@ def _heartbeat_autopilot(fields: Mapping[str, Any]) -> str | None:
     return None if ap == _INVALID_AUTOPILOT else autopilot_name(ap)
 
 
+class HeartbeatStep(enum.Enum):
+    """Where a ``HeartbeatWait`` is."""
+
+    WAITING = "waiting"
+    HEARD = "heard"                  # ``autopilot`` is set
+    FAILED = "failed"                # ``error`` is set
+
+
+class UploadStep(enum.Enum):
+    """Where an ``UploadJob`` is (its ``phase``; events carry the value)."""
+
+    HEARTBEAT = "heartbeat"          # waiting for the vehicle's HEARTBEAT
+    UPLOAD = "upload"                # an upload transfer runs
+    VERIFY = "verify"                # a download of what the vehicle stored runs
+    DONE = "done"                    # ``result`` is set
+
+
 class HeartbeatWait:
     """Wait for one vehicle's HEARTBEAT (a step machine for ``driver.drive``).
 
@@ -102,12 +120,13 @@ class HeartbeatWait:
         self.connection = connection
         self.why_silent = why_silent
         self.started = now()
+        self.step = HeartbeatStep.WAITING
         self.autopilot: str | None = None
         self.error: str | None = None
 
     @property
     def done(self) -> bool:
-        return self.autopilot is not None or self.error is not None
+        return self.step is not HeartbeatStep.WAITING
 
     def deadline(self) -> float:
         return self.started + self.timeout_s
@@ -115,15 +134,18 @@ class HeartbeatWait:
     def handle(self, msg_name: str, fields: Mapping[str, Any]) -> None:
         if msg_name == "HEARTBEAT" and not self.done:
             self.autopilot = _heartbeat_autopilot(fields)
+            if self.autopilot is not None:
+                self.step = HeartbeatStep.HEARD
 
     def tick(self) -> None:
         if not self.done and self.now() >= self.started + self.timeout_s:
-            self.error = no_heartbeat_message(self.sysid, self.connection, self.timeout_s,
-                                              self.why_silent)
+            self.fail(no_heartbeat_message(self.sysid, self.connection, self.timeout_s,
+                                           self.why_silent))
 
     def fail(self, message: str) -> None:
         if not self.done:
             self.error = message
+            self.step = HeartbeatStep.FAILED
 
 
 def no_heartbeat_message(sysid: int, connection: str, timeout_s: float,
@@ -159,7 +181,7 @@ class UploadJob:
         self.progress_key = mission.sysid if progress_key is None else progress_key
         self.connection = connection
         self.why_silent = why_silent
-        self.phase = "heartbeat"
+        self.phase = UploadStep.HEARTBEAT
         self.transfer: Any = None
         self.attempt = 0
         self.verify_attempt = 0
@@ -180,7 +202,7 @@ class UploadJob:
         return self.result is not None
 
     def deadline(self) -> float:
-        if self.phase == "heartbeat":
+        if self.phase is UploadStep.HEARTBEAT:
             return self.started + self.heartbeat_timeout_s
         d = self.transfer.deadline if self.transfer is not None else None
         return d if d is not None else self.now()
@@ -195,7 +217,7 @@ class UploadJob:
 
     # -- transitions
     def _send(self, name: str, fields: dict[str, Any]) -> None:
-        if name == "MISSION_COUNT" and self.phase == "upload":
+        if name == "MISSION_COUNT" and self.phase is UploadStep.UPLOAD:
             self.items_sent_ever = True
         self._send_fn(name, fields)
 
@@ -208,7 +230,7 @@ class UploadJob:
         return t
 
     def _start_upload(self) -> None:
-        self.phase = "upload"
+        self.phase = UploadStep.UPLOAD
         self.attempt += 1
         self.transfer = self._new(UploadTransfer, items=self.mission.items,
                                   no_space_patience_s=self.settings.no_space_patience_s)
@@ -217,7 +239,7 @@ class UploadJob:
         self._after_step()
 
     def _start_verify(self) -> None:
-        self.phase = "verify"
+        self.phase = UploadStep.VERIFY
         self.verify_attempt += 1
         self.transfer = self._new(DownloadTransfer)
         self._say("reading back")
@@ -230,7 +252,7 @@ class UploadJob:
         if t is not None and not t.done:
             t.cancel()
         self.transfer = None
-        self.phase = "done"
+        self.phase = UploadStep.DONE
         self.result = UploadResult(
             vehicle=self.mission.vehicle, sysid=self.sysid, ok=ok,
             items=len(self.mission.items), retries=self.retries,
@@ -251,9 +273,9 @@ class UploadJob:
         """The run was stopped (Ctrl-C): end now, saying what state the vehicle is left in."""
         if self.done:
             return
-        if self.items_sent_ever and self.phase == "upload":
+        if self.items_sent_ever and self.phase is UploadStep.UPLOAD:
             why = "interrupted during upload: the vehicle's mission may now be partial"
-        elif self.phase == "verify":
+        elif self.phase is UploadStep.VERIFY:
             why = "interrupted while reading back: the mission was sent but is not verified"
         else:
             why = "interrupted before upload: the vehicle's mission is unchanged"
@@ -264,8 +286,9 @@ class UploadJob:
         if self.done:
             return
         if msg_name == "MISSION_ACK":
-            self.sink.event("mission_ack", _ack_payload(fields, self.sysid, self.mission.vehicle, self.phase))
-        if self.phase == "heartbeat":
+            self.sink.event("mission_ack", _ack_payload(fields, self.sysid, self.mission.vehicle,
+                                                         self.phase.value))
+        if self.phase is UploadStep.HEARTBEAT:
             if msg_name == "HEARTBEAT":
                 ap = _heartbeat_autopilot(fields)
                 if ap is not None:
@@ -287,7 +310,7 @@ class UploadJob:
     def tick(self) -> None:
         if self.done:
             return
-        if self.phase == "heartbeat":
+        if self.phase is UploadStep.HEARTBEAT:
             if self.now() >= self.started + self.heartbeat_timeout_s:
                 self._finish(False, no_heartbeat_message(self.sysid, self.connection,
                                                          self.heartbeat_timeout_s, self.why_silent), False)
@@ -300,16 +323,16 @@ class UploadJob:
         if t is None:
             return
         if not t.done:
-            if self.phase == "upload":
+            if self.phase is UploadStep.UPLOAD:
                 n = len(self.mission.items)
                 self._say(f"uploading {min(n, t.items_sent)}/{n}")
             return
         out: TransferOutcome = t.result
         self.retries += out.retries
         self.sink.event("transfer", {"vehicle": self.mission.vehicle, "sysid": self.sysid,
-                                     "phase": self.phase, "ok": out.ok, "code": out.code,
+                                     "phase": self.phase.value, "ok": out.ok, "code": out.code,
                                      "message": out.message, "retries": out.retries})
-        if self.phase == "upload":
+        if self.phase is UploadStep.UPLOAD:
             self.upload_outcome = out
             if out.ok or out.needs_verification:
                 if self.verify or out.needs_verification:
@@ -322,7 +345,7 @@ class UploadJob:
                 self._start_upload()
             else:
                 self._finish(False, f"{self.mission.vehicle}: {out.message}", False)
-        elif self.phase == "verify":
+        elif self.phase is UploadStep.VERIFY:
             if not out.ok:
                 if out.code in TRANSIENT_CODES and self.verify_attempt < self.settings.attempts:
                     self.retries += 1

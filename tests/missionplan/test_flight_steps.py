@@ -6,7 +6,7 @@ import math
 import pytest
 
 from missionplan.vehicles import flight
-from missionplan.vehicles.flight import FlightSettings, Flyer, gimbal_pitch_from_quaternion_deg
+from missionplan.vehicles.flight import FlightSettings, FlightStep, Flyer, gimbal_pitch_from_quaternion_deg
 from missionplan.vehicles.mission import build_mission
 from missionplan.types import VehiclePose
 
@@ -95,7 +95,7 @@ def _to_flying(h: Harness):
     h.ack(flight.MAV_CMD_NAV_TAKEOFF)
     assert h.commands()[-1] == flight.MAV_CMD_DO_SET_MODE and h.last_command()["param2"] == flight.COPTER_MODE_AUTO
     h.ack(flight.MAV_CMD_DO_SET_MODE)
-    assert h.fl.state == "flying"
+    assert h.fl.state is FlightStep.FLYING
 
 
 def test_constants_match_the_dialect():
@@ -128,7 +128,7 @@ def test_gimbal_pitch_from_quaternion():
 def test_waits_out_readiness_quoting_the_autopilot_then_flies_the_ardupilot_sequence():
     h = Harness(arm_retry_s=2.0)
     h.heartbeat()
-    assert h.fl.state == "ready_wait"
+    assert h.fl.state is FlightStep.READY_WAIT
     # 40 s of refusals: GUIDED refused first, then arming refused, with the autopilot's words
     h.fl.handle("STATUSTEXT", {"severity": 2, "text": "PreArm: Need Position Estimate"})
     h.fl.handle("GPS_RAW_INT", {"fix_type": 1, "satellites_visible": 4})
@@ -235,7 +235,7 @@ def _armed(h: Harness) -> None:
     h.ack(flight.MAV_CMD_DO_SET_MODE)
     h.custom_mode = flight.COPTER_MODE_GUIDED
     h.ack(flight.MAV_CMD_COMPONENT_ARM_DISARM)
-    assert h.fl.state == "takeoff"
+    assert h.fl.state is FlightStep.TAKEOFF
 
 
 def test_disarm_on_the_ground_rearms_and_unsupported_is_final():
@@ -243,7 +243,7 @@ def test_disarm_on_the_ground_rearms_and_unsupported_is_final():
     _armed(h)
     h.armed = False
     h.heartbeat()                          # disarmed itself before the takeoff got through
-    assert h.fl.state == "ready_wait"
+    assert h.fl.state is FlightStep.READY_WAIT
     h.advance(2.5)
     assert h.commands()[-1] == flight.MAV_CMD_COMPONENT_ARM_DISARM   # already in GUIDED
 
@@ -262,7 +262,7 @@ def test_px4_arms_and_starts_the_mission():
     h.ack(flight.MAV_CMD_COMPONENT_ARM_DISARM)
     assert h.commands()[-1] == flight.MAV_CMD_MISSION_START
     h.ack(flight.MAV_CMD_MISSION_START)
-    assert h.fl.state == "flying"
+    assert h.fl.state is FlightStep.FLYING
 
 
 def test_unanswered_command_is_sent_again():
@@ -302,3 +302,26 @@ def test_a_vehicle_clock_heard_after_the_first_attempt_does_not_stall_the_retrie
     h.ack(flight.MAV_CMD_DO_SET_MODE, 4)
     h.advance(5.0)                     # now the vehicle's time_boot_ms arrives with every step
     assert len(h.commands()) >= 2
+
+
+def test_results_and_events_carry_the_step_by_its_plain_name():
+    class Sink:
+        def __init__(self):
+            self.events = []
+
+        def event(self, kind, payload):
+            self.events.append((kind, payload))
+
+    h = Harness(link_timeout_s=5.0)
+    sink = h.fl.sink = Sink()
+    h.heartbeat()
+    assert h.fl.state is FlightStep.READY_WAIT
+    h.fl.say("waiting")
+    h.clock.t += 5.5
+    h.fl.tick()
+    r = h.fl.result
+    assert h.fl.state is FlightStep.FAILED and r.state == "ready_wait" and type(r.state) is str
+    assert "state ready_wait)" in r.error
+    states = [p["state"] for kind, p in sink.events if kind == "flight_status"]
+    assert states and all(type(s) is str for s in states) and "ready_wait" in states
+    assert [p["state"] for kind, p in sink.events if kind == "flight_result"] == ["ready_wait"]

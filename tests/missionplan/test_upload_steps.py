@@ -2,7 +2,7 @@
 
 from missionplan.vehicles.mission import build_mission
 from missionplan.types import VehiclePose
-from missionplan.vehicles.upload import HeartbeatWait, TransferSettings, UploadJob
+from missionplan.vehicles.upload import HeartbeatStep, HeartbeatWait, TransferSettings, UploadJob, UploadStep
 
 POSE = VehiclePose(name="uav1", sysid=3, sensor_kind="camera", cluster=0, x_enu_m=0.0, y_enu_m=0.0,
                    heading_enu_rad=0.0, lat_deg=33.66, lon_deg=-117.85, alt_m=30.0, yaw_deg=90.0,
@@ -48,8 +48,16 @@ def test_profile_mismatch_is_refused_before_anything_is_sent():
 
 
 def test_full_upload_and_verify_on_the_fake_clock():
-    job, clock, sent, m = _job()
+    events = []
+
+    class Sink:
+        def event(self, kind, payload):
+            events.append((kind, payload))
+
+    job, clock, sent, m = _job(sink=Sink())
+    assert job.phase is UploadStep.HEARTBEAT
     job.handle("HEARTBEAT", HB_ARDUPILOT)
+    assert job.phase is UploadStep.UPLOAD
     assert sent[-1][0] == "MISSION_COUNT" and sent[-1][1]["count"] == len(m.items)
     for it in m.items:
         job.handle("MISSION_REQUEST", {"seq": it.seq, "target_system": 255, "target_component": 190,
@@ -57,6 +65,7 @@ def test_full_upload_and_verify_on_the_fake_clock():
         assert sent[-1][0] == "MISSION_ITEM_INT" and sent[-1][1]["seq"] == it.seq
     job.handle("MISSION_ACK", {"type": 0, "target_system": 255, "target_component": 190, "mission_type": 0})
     assert sent[-1][0] == "MISSION_REQUEST_LIST"                 # read-back
+    assert job.phase is UploadStep.VERIFY
     job.handle("MISSION_COUNT", {"count": len(m.items), "target_system": 255, "target_component": 190,
                                  "mission_type": 0})
     for it in m.items:
@@ -65,6 +74,11 @@ def test_full_upload_and_verify_on_the_fake_clock():
                                          "param2", "param3", "param4", "x", "y", "z", "mission_type")}
         job.handle("MISSION_ITEM_INT", {**f, "target_system": 255, "target_component": 190})
     assert job.done and job.result.ok and job.result.verified, job.result
+    assert job.phase is UploadStep.DONE
+    # events name the phase by its plain word, as the log has always recorded it
+    assert [p["phase"] for k, p in events if k == "mission_ack"] == ["upload"]
+    assert [p["phase"] for k, p in events if k == "transfer"] == ["upload", "verify"]
+    assert all(type(p["phase"]) is str for k, p in events if "phase" in p)
 
 
 def test_timeouts_and_retries_run_on_the_fake_clock():
@@ -99,8 +113,13 @@ def test_heartbeat_waits_are_independent():
     clock = Clock()
     a = HeartbeatWait(1, now=clock, timeout_s=2.0, connection="c")
     b = HeartbeatWait(2, now=clock, timeout_s=2.0, connection="c")
+    b.handle("HEARTBEAT", HB_GCS)            # another ground station: still waiting
+    assert b.step is HeartbeatStep.WAITING and not b.done
     a.handle("HEARTBEAT", HB_PX4)
-    assert a.done and a.autopilot == "px4" and not b.done
+    assert a.done and a.step is HeartbeatStep.HEARD and a.autopilot == "px4" and not b.done
     clock.t += 2.5
     b.tick()
-    assert b.done and b.autopilot is None and b.error == "no heartbeat from sysid 2 on c within 2 s"
+    assert b.done and b.step is HeartbeatStep.FAILED and b.autopilot is None
+    assert b.error == "no heartbeat from sysid 2 on c within 2 s"
+    b.handle("HEARTBEAT", HB_PX4)            # too late: the wait has ended
+    assert b.step is HeartbeatStep.FAILED and b.autopilot is None

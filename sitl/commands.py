@@ -1,4 +1,5 @@
-"""Commands and flight modes of the simulated vehicles (a mixin of ``MockVehicle``).
+"""Commands and flight modes of the simulated vehicles (a part of ``MockVehicle``, working
+through ``sitl.interface``).
 
 COMMAND_LONG and COMMAND_INT ARM_DISARM (force-disarm with param2 21196), NAV_TAKEOFF
 (ArduPilot: GUIDED, param7 above home; PX4: param7 AMSL, NaN = 2.5 m), MISSION_START,
@@ -7,7 +8,8 @@ DO_SET_MODE (ArduPilot: param2 = Copter mode; PX4: param2 main, param3 sub mode)
 (COMMAND_INT; PX4 also COMMAND_LONG), CONDITION_YAW (ArduPilot), DO_GIMBAL_MANAGER_PITCHYAW,
 DO_MOUNT_CONTROL, DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT, REQUEST_MESSAGE,
 REQUEST_AUTOPILOT_CAPABILITIES, GET_HOME_POSITION, SET_MESSAGE_INTERVAL; anything else is
-acked UNSUPPORTED. ArduPilot also takes a MISSION_ITEM with current=2 as a guided go-to.
+acked UNSUPPORTED. (ArduPilot's guided go-to by MISSION_ITEM with current=2 is part of its
+mission server, ``sitl.profile_ardupilot``.)
 
 Modes: ArduCopter custom_mode STABILIZE 0, ALT_HOLD 2, AUTO 3, GUIDED 4, LOITER 5, RTL 6,
 LAND 9; PX4 custom_mode = main << 16 | sub << 24 with main MANUAL 1, ALTCTL 2, POSCTL 3,
@@ -19,6 +21,8 @@ from __future__ import annotations
 import math
 
 from pymavlink.dialects.v20 import ardupilotmega as M
+
+from .interface import MissionStore, Streams, Vehicle
 
 #: ArduCopter's magic param2 of a forced disarm (MAV_CMD_COMPONENT_ARM_DISARM).
 FORCE_DISARM_MAGIC = 21196
@@ -50,39 +54,46 @@ def _msg_name(msg_id: int) -> str | None:
     return None if cls is None else cls.msgname
 
 
-class CommandsMixin:
-    """COMMAND_LONG / COMMAND_INT / SET_MODE handling and the mode bits of the heartbeat."""
+def mode_bits(autopilot: str, mode: str, armed: bool) -> tuple[int, int]:
+    """(base_mode, custom_mode) of the HEARTBEAT for a flight mode name."""
+    armed_bit = M.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+    if autopilot == "ardupilot":
+        base = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+                | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | armed_bit)
+        if mode in ("AUTO", "RTL", "LOITER", "GUIDED", "CIRCLE", "POSHOLD", "BRAKE",
+                    "SMART_RTL"):
+            base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
+        return base, COPTER_MODES.get(mode, 0)
+    main, _, sub = mode.partition(".")
+    custom = px4_custom_mode(PX4_MAIN_MODES.get(main, 0), PX4_AUTO_SUB_MODES.get(sub, 0))
+    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | armed_bit
+    if main in ("AUTO", "OFFBOARD"):
+        base |= (M.MAV_MODE_FLAG_AUTO_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED
+                 | M.MAV_MODE_FLAG_STABILIZE_ENABLED)
+    else:
+        base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if main == "POSCTL":
+            base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
+    return base, custom
 
-    def _mode_bits(self) -> tuple[int, int]:
-        mode, armed = self._flight.state.mode, self._flight.armed
-        armed_bit = M.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
-        if self.autopilot == "ardupilot":
-            base = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
-                    | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | armed_bit)
-            if mode in ("AUTO", "RTL", "LOITER", "GUIDED", "CIRCLE", "POSHOLD", "BRAKE",
-                        "SMART_RTL"):
-                base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
-            return base, COPTER_MODES.get(mode, 0)
-        main, _, sub = mode.partition(".")
-        custom = px4_custom_mode(PX4_MAIN_MODES.get(main, 0), PX4_AUTO_SUB_MODES.get(sub, 0))
-        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | armed_bit
-        if main in ("AUTO", "OFFBOARD"):
-            base |= (M.MAV_MODE_FLAG_AUTO_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED
-                     | M.MAV_MODE_FLAG_STABILIZE_ENABLED)
-        else:
-            base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
-            if main == "POSCTL":
-                base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
-        return base, custom
+
+class Commands:
+    """COMMAND_LONG / COMMAND_INT / SET_MODE handling of one vehicle."""
+
+    def __init__(self, vehicle: Vehicle, server: MissionStore, streams: Streams) -> None:
+        self.v = vehicle
+        self.server = server
+        self.streams = streams
 
     def _result_failed(self) -> int:
-        return M.MAV_RESULT_FAILED if self.autopilot == "ardupilot" else             M.MAV_RESULT_TEMPORARILY_REJECTED
+        return M.MAV_RESULT_FAILED if self.v.autopilot == "ardupilot" else \
+            M.MAV_RESULT_TEMPORARILY_REJECTED
 
     def _ack(self, command: int, result: int, src: tuple[int, int]) -> None:
-        self._send(self._mav.command_ack_encode(command, result, 0, 0, src[0], src[1]))
+        self.v.send(self.v.mav.command_ack_encode(command, result, 0, 0, src[0], src[1]))
 
     def _mode_from_numbers(self, custom_main: int, custom_sub: int) -> str | None:
-        if self.autopilot == "ardupilot":
+        if self.v.autopilot == "ardupilot":
             for name, num in COPTER_MODES.items():
                 if num == custom_main:
                     return name
@@ -99,28 +110,33 @@ class CommandsMixin:
 
     def _set_mode(self, mode: str | None) -> int:
         if mode is None:                      # a mode number this autopilot does not have
-            return M.MAV_RESULT_FAILED if self.autopilot == "ardupilot" else \
+            return M.MAV_RESULT_FAILED if self.v.autopilot == "ardupilot" else \
                 M.MAV_RESULT_UNSUPPORTED
-        ok, reason = self._flight.set_mode(mode)
+        ok, reason = self.v.flight.set_mode(mode)
         if not ok:
-            self._statustext(M.MAV_SEVERITY_WARNING, reason)
+            self.v.statustext(M.MAV_SEVERITY_WARNING, reason)
             return self._result_failed()
         return M.MAV_RESULT_ACCEPTED
 
-    def _on_set_mode_msg(self, msg, src) -> None:
+    def on_set_mode(self, msg, src) -> None:
+        """SET_MODE (ArduPilot acks with the message id, PX4 with DO_SET_MODE)."""
         custom = int(msg.custom_mode)
-        if self.autopilot == "ardupilot":
-            result = self._set_mode(self._mode_from_numbers(custom, 0))                 if int(msg.base_mode) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED                 else M.MAV_RESULT_UNSUPPORTED
+        if self.v.autopilot == "ardupilot":
+            result = self._set_mode(self._mode_from_numbers(custom, 0)) \
+                if int(msg.base_mode) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED \
+                else M.MAV_RESULT_UNSUPPORTED
             self._ack(M.MAVLINK_MSG_ID_SET_MODE, result, src)   # ArduPilot acks with msg id 11
         else:
             result = self._set_mode(self._mode_from_numbers((custom >> 16) & 0xFF,
                                                             (custom >> 24) & 0xFF))
             self._ack(M.MAV_CMD_DO_SET_MODE, result, src)
 
-    def _on_command(self, msg, src) -> None:
+    def on_command(self, msg, src) -> None:
+        """COMMAND_LONG / COMMAND_INT: act, ack, and send what was asked for."""
+        v = self.v
         cmd = int(msg.command)
-        fm = self._flight
-        ap = self.autopilot == "ardupilot"
+        fm = v.flight
+        ap = v.autopilot == "ardupilot"
         p1, p2, p3, p4 = (float(msg.param1), float(msg.param2), float(msg.param3),
                           float(msg.param4))
         is_int = msg.get_type() == "COMMAND_INT"
@@ -129,44 +145,44 @@ class CommandsMixin:
             lat = msg.x * 1e-7 if msg.x or msg.y else None
             lon = msg.y * 1e-7 if msg.x or msg.y else None
             z = float(msg.z)
-            rel_alt = z if frame in RELATIVE_ALT_FRAMES else z - self.home_alt_m
+            rel_alt = z if frame in RELATIVE_ALT_FRAMES else z - v.home_alt_m
         else:
             frame = None
             p5, p6, p7 = float(msg.param5), float(msg.param6), float(msg.param7)
             ok_ll = math.isfinite(p5) and math.isfinite(p6) and (p5 != 0 or p6 != 0)
             lat, lon = (p5, p6) if ok_ll else (None, None)
             z = p7
-            rel_alt = p7 - self.home_alt_m if math.isfinite(p7) else None
+            rel_alt = p7 - v.home_alt_m if math.isfinite(p7) else None
         fail = self._result_failed()
         result = M.MAV_RESULT_UNSUPPORTED
         extra: str | None = None
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
-            if p1 >= 0.5 and ap and self._booting:
+            if p1 >= 0.5 and ap and v.booting:
                 ok, reason = False, "Arm: System not initialised"
             elif p1 >= 0.5:
-                ok, reason = fm.arm(refuse=self.refuse_arm)
+                ok, reason = fm.arm(refuse=v.refuse_arm)
             else:
                 ok, reason = fm.disarm(force=int(round(p2)) == FORCE_DISARM_MAGIC)
             result = M.MAV_RESULT_ACCEPTED if ok else fail
             if not ok:
                 for line in reason.splitlines():      # one STATUSTEXT per failing check
-                    self._statustext(M.MAV_SEVERITY_CRITICAL, line)
+                    v.statustext(M.MAV_SEVERITY_CRITICAL, line)
         elif cmd == M.MAV_CMD_NAV_TAKEOFF:
             # ArduCopter: param7 is metres above home; PX4: param7 is AMSL (NaN: default)
             if ap:
                 alt = rel_alt if is_int else z
             else:
-                alt = rel_alt + self.home_alt_m if is_int else z
+                alt = rel_alt + v.home_alt_m if is_int else z
             ok, reason = fm.takeoff(alt if alt is not None and math.isfinite(alt) else None)
             result = M.MAV_RESULT_ACCEPTED if ok else fail
             if not ok:
-                self._statustext(M.MAV_SEVERITY_WARNING, reason)
+                v.statustext(M.MAV_SEVERITY_WARNING, reason)
         elif cmd == M.MAV_CMD_MISSION_START:
             first = int(p1) if math.isfinite(p1) and p1 > 0 else None
             ok, reason = fm.mission_start(first)
             result = M.MAV_RESULT_ACCEPTED if ok else (fail if ap else M.MAV_RESULT_DENIED)
             if not ok:
-                self._statustext(M.MAV_SEVERITY_WARNING, reason)
+                v.statustext(M.MAV_SEVERITY_WARNING, reason)
         elif cmd == M.MAV_CMD_DO_SET_MODE:
             if ap and not int(p1) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 result = M.MAV_RESULT_UNSUPPORTED
@@ -199,8 +215,8 @@ class CommandsMixin:
             result = M.MAV_RESULT_ACCEPTED
         elif cmd == M.MAV_CMD_DO_SET_MISSION_CURRENT:
             seq = int(p1) if math.isfinite(p1) else -1
-            if 0 <= seq < self._server.count:
-                self._server.current_seq = seq
+            if 0 <= seq < self.server.count:
+                self.server.current_seq = seq
                 fm.set_current(seq)
                 result = M.MAV_RESULT_ACCEPTED
                 extra = "MISSION_CURRENT"
@@ -208,7 +224,7 @@ class CommandsMixin:
                 result = fail if ap else M.MAV_RESULT_DENIED
         elif cmd == M.MAV_CMD_REQUEST_MESSAGE:
             name = _msg_name(int(p1)) if math.isfinite(p1) else None
-            if name in _REQUESTABLE or name in self._intervals:
+            if name in _REQUESTABLE or self.streams.has_stream(name):
                 result, extra = M.MAV_RESULT_ACCEPTED, name
             else:
                 result = M.MAV_RESULT_UNSUPPORTED
@@ -218,35 +234,10 @@ class CommandsMixin:
             result, extra = M.MAV_RESULT_ACCEPTED, "HOME_POSITION"
         elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             name = _msg_name(int(p1)) if math.isfinite(p1) else None
-            if name in self._intervals or name == "HEARTBEAT":
-                if name != "HEARTBEAT":
-                    if p2 < 0:
-                        self._intervals[name] = 0.0
-                    elif p2 == 0:
-                        self._intervals[name] = self._intervals_default[name]
-                    else:
-                        self._intervals[name] = max(p2 * 1e-6, 0.01)
-                    self._next_due[name] = 0.0
+            if name == "HEARTBEAT" or (name is not None and self.streams.set_interval(name, p2)):
                 result = M.MAV_RESULT_ACCEPTED
             else:
                 result = M.MAV_RESULT_UNSUPPORTED
         self._ack(cmd, result, src)
         if extra is not None:
-            self._send_named(extra)
-
-    def _guided_mission_item(self, msg, src, is_int) -> None:
-        """ArduPilot: MISSION_ITEM with current=2 is a guided go-to, 3 an altitude change."""
-        fm = self._flight
-        if is_int:
-            lat, lon = msg.x * 1e-7, msg.y * 1e-7
-        else:
-            lat, lon = float(msg.x), float(msg.y)
-        z = float(msg.z)
-        rel = z if int(msg.frame) in RELATIVE_ALT_FRAMES else z - self.home_alt_m
-        if int(msg.current) == 2:
-            ok, _ = fm.goto(lat, lon, rel)
-        else:
-            ok = fm.armed and not fm.state.landed
-            if ok:
-                fm._nav.alt_m = rel
-        self._server.send_ack(src, M.MAV_MISSION_ACCEPTED if ok else M.MAV_MISSION_ERROR)
+            self.streams.send_named(extra)

@@ -31,14 +31,12 @@ import time
 import traceback
 import types
 from collections import OrderedDict
-from typing import TYPE_CHECKING, Any, Callable
+from typing import Any, Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .errors import SimConfigError, SimLinkError
-
-if TYPE_CHECKING:
-    from .mock_vehicle import MockVehicle
+from .interface import Served
 
 log = logging.getLogger("sitl.mock_vehicle")
 
@@ -97,7 +95,7 @@ class Endpoint:
         self.bind = (str(bind[0]), int(bind[1]))
         self.gcs = (str(gcs[0]), int(gcs[1])) if gcs is not None else None
         self.signing_key = signing_key
-        self.vehicles: dict[int, "MockVehicle"] = {}
+        self.vehicles: dict[int, Served] = {}
         self.lock = threading.RLock()
         self.peers: "OrderedDict[tuple[str, int], float]" = OrderedDict()
         self.sock: socket.socket | None = None
@@ -114,12 +112,12 @@ class Endpoint:
                                       "send_errors": 0}
 
     # --- lifecycle
-    def add(self, vehicle: "MockVehicle") -> None:
+    def add(self, vehicle: Served) -> None:
         if vehicle.sysid in self.vehicles:
             raise SimConfigError(f"sysid {vehicle.sysid}: two vehicles with the same sysid on "
                              f"one port")
         self.vehicles[vehicle.sysid] = vehicle
-        vehicle._endpoint = self
+        vehicle.attach(self)
 
     @property
     def running(self) -> bool:
@@ -149,7 +147,7 @@ class Endpoint:
         self._stop.clear()
         now = time.monotonic()
         for v in self.vehicles.values():
-            v._on_start(now)
+            v.on_start(now)
         self.thread = threading.Thread(target=self._run, name=f"mock-vehicle:{self.address[1]}",
                                        daemon=True)
         self.thread.start()
@@ -232,8 +230,7 @@ class Endpoint:
             # Greet a new ground station with a heartbeat before anything else, so the
             # first thing it hears from each vehicle says which autopilot it is.
             for v in self.vehicles.values():
-                if v._started and not v._silent:
-                    v._send_heartbeat()
+                v.greet()
         for m in msgs:
             target = getattr(m, "target_system", None)
             if target is None or target == 0:
@@ -245,7 +242,7 @@ class Endpoint:
                     continue
                 targets = [v]
             for v in targets:
-                v._receive(m, addr)
+                v.receive(m, addr)
 
     def _run(self) -> None:
         sock = self.sock
@@ -257,7 +254,7 @@ class Endpoint:
                     _, _, fn = heapq.heappop(self._timers)
                     self._guard(fn)
                 for v in list(self.vehicles.values()):
-                    self._guard(lambda v=v: v._tick(now))
+                    self._guard(lambda v=v: v.tick(now))
             wait = self.IDLE_WAIT_S
             if self._timers:
                 wait = max(0.0, min(wait, self._timers[0][0] - time.monotonic()))
@@ -281,8 +278,8 @@ class Endpoint:
         try:
             fn()
         except Exception as exc:  # noqa: BLE001 - a simulated vehicle must not die
+            error = "".join(traceback.format_exception(exc))
             for v in self.vehicles.values():
-                v._count("handler_errors")
-                v.last_error = "".join(traceback.format_exception(exc))
+                v.handler_failed(error)
             log.exception("simulated vehicle handler failed")
 

@@ -610,6 +610,11 @@ class FlightModel:
             s.mode = "AUTO.LOITER"
         return True, ""
 
+    def change_alt(self, alt_m: float) -> None:
+        """Guided altitude change (ArduPilot's MISSION_ITEM current=3): same target, new altitude
+        above home (the caller checks that the vehicle is flying)."""
+        self._nav.alt_m = alt_m
+
     def set_yaw(self, angle_deg: float, rate_dps: float, direction: float, relative: bool
                 ) -> tuple[bool, str]:
         """CONDITION_YAW as a command (ArduPilot GUIDED/AUTO)."""

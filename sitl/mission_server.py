@@ -6,6 +6,9 @@ Profiles — the behaviours below follow the autopilots' own mission code (ArduP
 ``GCS_MAVLink/MissionItemProtocol*.cpp`` and ``AP_Mission.cpp``; PX4
 ``mavlink/mavlink_mission.cpp``) and the facts measured on ArduCopter SITL in DESIGN.md.
 
+=====================  =====================================  ====================================
+behaviour              ArduPilot                              PX4
+=====================  =====================================  ====================================
 re-request / give up   1.0 s / 8 s without an item ->          0.25 s / 5 s without a message
                        ACK OPERATION_CANCELLED                 (gives up silently)
 out-of-order item      ACK INVALID_SEQUENCE, carries on        ignored silently
@@ -37,41 +40,20 @@ partial write          supported                               ignored (not impl
 What both profiles share (MISSION_REQUEST answered with MISSION_ITEM, NO_SPACE above
 ``max_items`` and at boot, COUNT 0 as a clear) and the clocks are described in
 ``sitl.mock_vehicle``.
-'''
-
-from __future__ import annotations
-
-import dataclasses
-import hashlib
-import heapq
-import itertools
-import logging
-import math
-import os
-import select
-import socket
-import struct
-import threading
-import time
-import traceback
-import types
-from collections import OrderedDict
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from missionplan.types import MissionItem
 
 from .cnum import c_int, f32
-
-if TYPE_CHECKING:
-    from .mock_vehicle import MockVehicle
+from .interface import Vehicle
 
 # Commands whose x/y are not lat/lon in ArduPilot (AP_Mission::convert_MISSION_ITEM_*).
 AP_RAW_XY_CMDS = frozenset({
@@ -123,7 +105,7 @@ class MissionServer:
     request_retry_s = 1.0
     give_up_s = 8.0
 
-    def __init__(self, vehicle: "MockVehicle") -> None:
+    def __init__(self, vehicle: Vehicle) -> None:
         self.v = vehicle
         self.committed: list[Stored] = []
         self.current_seq = 0
@@ -146,18 +128,42 @@ class MissionServer:
 
     def send_ack(self, to: tuple[int, int], result: int, mission_type: int = 0,
                  *, final: bool = False) -> None:
+        v = self.v
         if result != M.MAV_MISSION_ACCEPTED:
-            self.v._count("nacks_sent")
-        if final and self.v._faults.lose_final_ack and not self.final_ack_dropped:
+            v.tally("nacks_sent")
+        if final and v.faults.lose_final_ack and not self.final_ack_dropped:
             self.final_ack_dropped = True
-            self.v._faults.counts["final_acks_lost"] += 1
-            self.v._count("final_acks_lost")
+            v.faults.counts["final_acks_lost"] += 1
+            v.tally("final_acks_lost")
             return
-        self.v._send(self.v._mav.mission_ack_encode(to[0], to[1], result, mission_type))
+        v.send(v.mav.mission_ack_encode(to[0], to[1], result, mission_type))
 
     def send_current(self) -> None:
-        self.v._send(self.v._mav.mission_current_encode(
-            self.current_seq, self.mission_total(), self.v._mission_state(), 0))
+        self.v.send(self.v.mav.mission_current_encode(
+            self.current_seq, self.mission_total(), self.mission_state(), 0))
+
+    def mission_state(self) -> int:
+        """MISSION_CURRENT's mission_state, from the storage and the flight model."""
+        fm = self.v.flight
+        if self.count == 0:
+            return M.MISSION_STATE_NO_MISSION
+        if fm.mission_complete:
+            return M.MISSION_STATE_COMPLETE
+        if fm.mission_running:
+            return M.MISSION_STATE_ACTIVE
+        if fm.mission_active:
+            return M.MISSION_STATE_PAUSED
+        return M.MISSION_STATE_NOT_STARTED
+
+    def flight_items(self) -> list[MissionItem]:
+        """The mission as the autopilot stores it: what it will fly."""
+        return [s.raw for s in self.committed]
+
+    def mission_changed(self) -> None:
+        """The stored mission changed: the flight model flies the new one."""
+        fm = self.v.flight
+        fm.set_mission(self.flight_items())
+        self.current_seq = fm.current_seq
 
     def mission_total(self) -> int:
         return self.count if self.count > 0 else 0xFFFF
@@ -176,14 +182,14 @@ class MissionServer:
         if items is not None:
             self.committed = items
         self.current_seq = 0
-        self.v._on_mission_changed()
+        self.mission_changed()
 
     def upload_failed(self) -> None:
         self.receiving = False
         self.staging = None
-        self.v._count("uploads_failed")
+        self.v.tally("uploads_failed")
         if self.truncate_on_count:
-            self.v._on_mission_changed()
+            self.mission_changed()
 
     def download_item(self, seq: int, int_mode: bool) -> MissionItem:
         raise NotImplementedError
@@ -191,7 +197,7 @@ class MissionServer:
     def send_item(self, to: tuple[int, int], seq: int, int_mode: bool) -> None:
         it = self.download_item(seq, int_mode)
         it = dataclasses.replace(it, current=1 if seq == self.current_seq else 0)
-        mav = self.v._mav
+        mav = self.v.mav
         if int_mode:
             msg = mav.mission_item_int_encode(to[0], to[1], it.seq, it.frame, it.command,
                                               it.current, it.autocontinue, it.param1, it.param2,
@@ -201,8 +207,8 @@ class MissionServer:
             msg = mav.mission_item_encode(to[0], to[1], it.seq, it.frame, it.command, it.current,
                                           it.autocontinue, it.param1, it.param2, it.param3,
                                           it.param4, x, y, it.z, 0)
-        self.v._count("items_sent")
-        self.v._send(msg)
+        self.v.tally("items_sent")
+        self.v.send(msg)
 
     def legacy_xy(self, it: MissionItem) -> tuple[float, float]:
         raise NotImplementedError

@@ -49,6 +49,9 @@ Where things live (the vehicle side, split along its jobs):
 - ``sitl.mission_server`` — the mission protocol base and the profile table;
   ``sitl.profile_ardupilot`` / ``sitl.profile_px4`` — each autopilot's item rules and server.
 - ``sitl.commands`` — commands and flight modes; ``sitl.telemetry`` — the streams.
+- ``sitl.interface`` — the vehicle as those parts see it (``Vehicle``, ``Served``, ...): they
+  work through that public interface, never through this class's private members, and none
+  of them imports this module.
 - ``sitl.kinematics`` — the flight model; ``sitl.faults`` — seeded link faults;
   ``sitl.cnum`` — the C casts of the autopilots' storage; ``sitl.errors`` — our errors.
 
@@ -74,7 +77,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from missionplan.types import MissionItem
 
-from .commands import COPTER_MODES, PX4_AUTO_SUB_MODES, PX4_MAIN_MODES, CommandsMixin, px4_custom_mode
+from .commands import COPTER_MODES, PX4_AUTO_SUB_MODES, PX4_MAIN_MODES, Commands, px4_custom_mode
 from .endpoint import Endpoint, check_key, signing_timestamp
 from .errors import SimConfigError
 from .faults import FaultConfig, FaultInjector
@@ -82,7 +85,7 @@ from .kinematics import FlightModel, KinematicLimits, VehicleState
 from .mission_server import MissionServer
 from .profile_ardupilot import ArduPilotMissionServer, ardupilot_accept
 from .profile_px4 import PX4MissionServer, px4_accept, px4_download_view, px4_wrap_yaw_deg
-from .telemetry import TelemetryMixin
+from .telemetry import Telemetry
 
 __all__ = ["MockVehicle", "PROFILES", "COPTER_MODES", "PX4_MAIN_MODES", "PX4_AUTO_SUB_MODES",
            "px4_custom_mode", "ardupilot_accept", "px4_accept", "px4_download_view",
@@ -96,8 +99,13 @@ PHYSICS_DT_S = 0.05               # simulation step of the flight model
 MAX_STEPS_PER_TICK = 4000
 
 
-class MockVehicle(CommandsMixin, TelemetryMixin):
-    """A simulated quadrotor speaking MAVLink 2 on a real UDP socket. See the module doc."""
+class MockVehicle:
+    """A simulated quadrotor speaking MAVLink 2 on a real UDP socket. See the module doc.
+
+    Its parts (endpoint, mission server, commands, telemetry) work through the public
+    interface ``sitl.interface.Vehicle`` / ``Served`` that this class provides (the members
+    under "the parts' interface" below), never through its private members.
+    """
 
     def __init__(self, sysid: int = 1, *, autopilot: str = "ardupilot", compid: int = 1,
                  bind: tuple[str, int] = ("127.0.0.1", 0), gcs: tuple[str, int] | None = None,
@@ -170,13 +178,12 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
         self._silent = False
         self._next_heartbeat = 0.0
         self._started = False
-        # every stream's period times the scale (a swarm on one radio link streams less)
-        self._intervals: dict[str, float] = {k: v * float(telemetry_period_scale)
-                                             for k, v in self._intervals_default.items()}
-        self._next_due: dict[str, float] = {}
         self._sim_done_s = 0.0
         self._server: MissionServer = (ArduPilotMissionServer(self) if autopilot == "ardupilot"
                                        else PX4MissionServer(self))
+        # every stream's period times the scale (a swarm on one radio link streams less)
+        self._telemetry = Telemetry(self, self._server, telemetry_period_scale)
+        self._commands = Commands(self, self._server, self._telemetry)
         self._flight = self._make_flight(ready_after_s)
         self.ready_after_s = self._flight.ready_after_s
         self._booting = False
@@ -192,7 +199,7 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
         if self._own_endpoint:
             self._endpoint.start()
         elif not self._started:
-            self._on_start(time.monotonic())
+            self.on_start(time.monotonic())
         return self
 
     def stop(self) -> None:
@@ -263,30 +270,35 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
     def silent(self) -> bool:
         return self._silent
 
-    # ------------------------------------------------------------------ internals
-    def _lock(self):
-        return self._endpoint.lock if self._endpoint is not None else threading.RLock()
+    # ------------------------------------------------------------------ the parts' interface
+    # (sitl.interface.Vehicle: what the mission server, commands and telemetry use)
+    @property
+    def mav(self) -> Any:
+        """The MAVLink 2 encoder of this vehicle (sysid, compid, signing)."""
+        return self._mav
 
-    def _count(self, key: str, n: int = 1) -> None:
+    @property
+    def faults(self) -> FaultInjector:
+        return self._faults
+
+    @property
+    def booting(self) -> bool:
+        """ArduPilot's start-up: "ArduPilot Ready" not yet said."""
+        return self._booting
+
+    def tally(self, key: str, n: int = 1) -> None:
         self._stats[key] = self._stats.get(key, 0) + n
 
-    def _now_s(self) -> float:
+    def now_s(self) -> float:
         return time.monotonic() - self._start_wall
 
-    def _sim_s(self) -> float:
-        return self._now_s() * self.speedup
+    def sim_s(self) -> float:
+        return self.now_s() * self.speedup
 
-    def _in_boot_no_space(self, now_s: float) -> bool:
+    def in_boot_no_space(self, now_s: float) -> bool:
         return now_s < self.boot_no_space_s
 
-    def _on_start(self, now_wall: float) -> None:
-        self._start_wall = now_wall
-        self._next_heartbeat = 0.0
-        self._started = True
-        self._booting = self.boot_no_space_s > 0
-        self._flight_start()
-
-    def _send(self, msg: Any) -> None:
+    def send(self, msg: Any) -> None:
         if self._silent or self._endpoint is None:
             return
         buf = bytes(msg.pack(self._mav))
@@ -294,25 +306,48 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
         delays = self._faults.plan("tx", msg.get_type())
         ep = self._endpoint
         for d in delays:
-            self._count("frames_tx")
+            self.tally("frames_tx")
             if d <= 0:
                 ep.transmit(buf)
             else:
                 ep.schedule(d, lambda: ep.transmit(buf))
 
-    def _statustext(self, severity: int, text: str) -> None:
-        self._send(self._mav.statustext_encode(severity, text.encode()[:50]))
+    def statustext(self, severity: int, text: str) -> None:
+        self.send(self._mav.statustext_encode(severity, text.encode()[:50]))
 
-    def _receive(self, msg: Any, addr: tuple[str, int]) -> None:
+    # (sitl.interface.Served: what the endpoint uses)
+    def attach(self, endpoint: Endpoint) -> None:
+        self._endpoint = endpoint
+
+    def on_start(self, now_wall: float) -> None:
+        self._start_wall = now_wall
+        self._next_heartbeat = 0.0
+        self._started = True
+        self._booting = self.boot_no_space_s > 0
+        self._flight_start()
+
+    def greet(self) -> None:
+        if self._started and not self._silent:
+            self._telemetry.send_heartbeat()
+
+    def handler_failed(self, error: str) -> None:
+        self.tally("handler_errors")
+        self.last_error = error
+
+    def receive(self, msg: Any, addr: tuple[str, int]) -> None:
         if self._silent:
             return
-        self._count("frames_rx")
+        self.tally("frames_rx")
         delays = self._faults.plan("rx", msg.get_type())
         for d in delays:
             if d <= 0:
                 self._handle(msg)
             else:
                 self._endpoint.schedule(d, lambda: self._handle(msg))
+
+    # ------------------------------------------------------------------ internals
+    def _lock(self):
+        return self._endpoint.lock if self._endpoint is not None else threading.RLock()
 
     _MISSION_MSGS = {"MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_REQUEST_LIST",
                      "MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK",
@@ -332,10 +367,10 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
             return
         name = msg.get_type()
         src = (msg.get_srcSystem(), msg.get_srcComponent())
-        now_s = self._now_s()
+        now_s = self.now_s()
         if name in self._MISSION_MSGS:
             if not self._targets_me(msg, mission=True):
-                self._count("ignored_messages")
+                self.tally("ignored_messages")
                 return
             srv = self._server
             if name == "MISSION_COUNT":
@@ -361,19 +396,19 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
             return
         if name in ("COMMAND_LONG", "COMMAND_INT"):
             if not self._targets_me(msg, mission=False):
-                self._count("ignored_messages")
+                self.tally("ignored_messages")
                 return
-            self._count("commands_received")
-            self._on_command(msg, src)
+            self.tally("commands_received")
+            self._commands.on_command(msg, src)
             return
         if name == "SET_MODE":
             if getattr(msg, "target_system", 0) not in (0, self.sysid):
                 return
-            self._on_set_mode_msg(msg, src)
+            self._commands.on_set_mode(msg, src)
             return
         # HEARTBEAT and everything else from a GCS: nothing to do.
 
-    def _tick(self, now_wall: float) -> None:
+    def tick(self, now_wall: float) -> None:
         if not self._started:
             return
         now_s = now_wall - self._start_wall
@@ -381,7 +416,7 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
         if self.link_loss_at_s is not None and not self._silent and sim_s >= self.link_loss_at_s:
             self._silent = True
         self._flight_tick(now_s, sim_s)
-        if self._booting and not self._in_boot_no_space(now_s):
+        if self._booting and not self.in_boot_no_space(now_s):
             self._boot_done()
         if self._silent:
             return
@@ -389,8 +424,8 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
         if now_s >= self._next_heartbeat:
             # 1 Hz of vehicle time, as the autopilots send it (at most 20 Hz of wall time)
             self._next_heartbeat = now_s + max(0.05, 1.0 / self.speedup)
-            self._send_heartbeat()
-        self._send_streams(now_s, sim_s)
+            self._telemetry.send_heartbeat()
+        self._telemetry.send_streams(now_s, sim_s)
 
     # ------------------------------------------------------------------ heartbeat & modes
     # ------------------------------------------------------------------ flight model
@@ -398,12 +433,6 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
         return FlightModel(self.autopilot, self.home_lat_deg, self.home_lon_deg,
                            self.home_alt_m, limits=self.limits, ready_after_s=ready_after_s,
                            gps_enabled=self.gps_enabled)
-
-    def _flight_items(self) -> list[MissionItem]:
-        """The mission as the autopilot stores it: what it will fly."""
-        if isinstance(self._server, ArduPilotMissionServer):
-            return self._server.stored_views()
-        return [s.raw for s in self._server.committed]
 
     def _boot_done(self) -> None:
         """End of ArduPilot's start-up: a mode set during it is lost (measured on SITL)."""
@@ -413,12 +442,12 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
             if not fm.armed and fm.state.mode != "STABILIZE":
                 fm.state.mode = "STABILIZE"
                 fm.mission_active = False
-            self._statustext(M.MAV_SEVERITY_INFO, "ArduPilot Ready")
+            self.statustext(M.MAV_SEVERITY_INFO, "ArduPilot Ready")
 
     def _flight_start(self) -> None:
         self._home_sent = False
         self._sim_done_s = 0.0
-        self._next_due = {name: 0.0 for name in self._intervals}
+        self._telemetry.restart()
 
     def _flight_tick(self, now_s: float, sim_s: float) -> None:
         fm = self._flight
@@ -436,15 +465,15 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
                     self._server.current_seq = int(value)
                     self._server.send_current()
                 elif kind == "MISSION_ITEM_REACHED":
-                    self._send(self._mav.mission_item_reached_encode(int(value)))
+                    self.send(self._mav.mission_item_reached_encode(int(value)))
                 elif kind == "STATUSTEXT":
-                    self._statustext(M.MAV_SEVERITY_INFO, str(value))
+                    self.statustext(M.MAV_SEVERITY_INFO, str(value))
         if not self._home_sent and fm.readiness.home_set(fm.time_s):
             self._home_sent = True                   # sent when home is set, then every 5 s
-            self._send_named("HOME_POSITION", sim_s)
+            self._telemetry.send_named("HOME_POSITION", sim_s)
         prearm = fm.readiness.prearm_due(fm.time_s, fm.state.mode, fm.armed)
         if prearm is not None:
-            self._statustext(M.MAV_SEVERITY_CRITICAL, prearm)
+            self.statustext(M.MAV_SEVERITY_CRITICAL, prearm)
 
     @property
     def state(self) -> VehicleState:
@@ -456,31 +485,6 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
     def flight(self) -> FlightModel:
         """The flight model itself (read it under care: it runs on the vehicle thread)."""
         return self._flight
-
-    def _armed(self) -> bool:
-        return self._flight.armed
-
-    def _mission_state(self) -> int:
-        fm = self._flight
-        if self._server.count == 0:
-            return M.MISSION_STATE_NO_MISSION
-        if fm.mission_complete:
-            return M.MISSION_STATE_COMPLETE
-        if fm.mission_running:
-            return M.MISSION_STATE_ACTIVE
-        if fm.mission_active:
-            return M.MISSION_STATE_PAUSED
-        return M.MISSION_STATE_NOT_STARTED
-
-    def _mission_running(self) -> bool:
-        return self._flight.mission_running
-
-    def _on_mission_changed(self) -> None:
-        self._flight.set_mission(self._flight_items())
-        self._server.current_seq = self._flight.current_seq
-
-    def _on_set_current(self, seq: int) -> None:
-        self._flight.set_current(seq)
 
     def __repr__(self) -> str:
         return (f"MockVehicle(sysid={self.sysid}, autopilot={self.autopilot!r}, "

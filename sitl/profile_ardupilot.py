@@ -11,6 +11,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from missionplan.types import MissionItem
 
 from .cnum import c_int, f32, i8, i16, make_item, u8, u16
+from .commands import RELATIVE_ALT_FRAMES
 from .mission_server import AP_RAW_XY_CMDS, MissionServer, Stored, item_from_msg
 
 # Commands whose x/y/z ArduPilot keeps as a location (AP_Mission::stored_in_location).
@@ -132,7 +133,7 @@ class ArduPilotMissionServer(MissionServer):
 
     def home_item(self) -> MissionItem:
         v = self.v
-        fm = v._flight
+        fm = v.flight
         if not fm.readiness.home_set(fm.time_s):
             # before home is set, ArduCopter's seq 0 is all zeros (measured on SITL)
             return make_item(0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT)
@@ -147,13 +148,30 @@ class ArduPilotMissionServer(MissionServer):
         assert view is not None  # stored items were accepted
         return view
 
-    def stored_views(self) -> list[MissionItem]:
+    def flight_items(self) -> list[MissionItem]:
         """The items as ArduPilot stores them (seq 0 as uploaded), for the flight model."""
         out = []
         for s in self.committed:
             _, view = ardupilot_accept(s.raw)
             out.append(view if view is not None else s.raw)
         return out
+
+    def guided_item(self, msg, is_int: bool, src) -> None:
+        """A MISSION_ITEM with current=2 is a guided go-to, with current=3 an altitude change."""
+        fm = self.v.flight
+        if is_int:
+            lat, lon = msg.x * 1e-7, msg.y * 1e-7
+        else:
+            lat, lon = float(msg.x), float(msg.y)
+        z = float(msg.z)
+        rel = z if int(msg.frame) in RELATIVE_ALT_FRAMES else z - self.v.home_alt_m
+        if int(msg.current) == 2:
+            ok, _ = fm.goto(lat, lon, rel)
+        else:
+            ok = fm.armed and not fm.state.landed
+            if ok:
+                fm.change_alt(rel)
+        self.send_ack(src, M.MAV_MISSION_ACCEPTED if ok else M.MAV_MISSION_ERROR)
 
     def legacy_xy(self, it: MissionItem) -> tuple[float, float]:
         if it.command in AP_RAW_XY_CMDS:
@@ -162,9 +180,9 @@ class ArduPilotMissionServer(MissionServer):
 
     def send_request(self) -> None:
         to = self.partner
-        self.last_request_s = self.v._now_s()
-        self.v._count("requests_sent")
-        self.v._send(self.v._mav.mission_request_encode(to[0], to[1], self.next_seq, 0))
+        self.last_request_s = self.v.now_s()
+        self.v.tally("requests_sent")
+        self.v.send(self.v.mav.mission_request_encode(to[0], to[1], self.next_seq, 0))
 
     def on_count(self, msg, src, now_s):
         mt = int(msg.mission_type)
@@ -172,8 +190,8 @@ class ArduPilotMissionServer(MissionServer):
             self.send_ack(src, M.MAV_MISSION_ACCEPTED if msg.count == 0 else
                           M.MAV_MISSION_UNSUPPORTED, mt)
             return
-        if self.v._in_boot_no_space(now_s):
-            self.v._statustext(M.MAV_SEVERITY_WARNING, "Only 0 items are supported")
+        if self.v.in_boot_no_space(now_s):
+            self.v.statustext(M.MAV_SEVERITY_WARNING, "Only 0 items are supported")
             self.send_ack(src, M.MAV_MISSION_NO_SPACE)
             return
         if self.receiving:
@@ -184,19 +202,19 @@ class ArduPilotMissionServer(MissionServer):
             self.staging = None
         count = int(msg.count)
         if count > self.v.max_items:
-            self.v._statustext(M.MAV_SEVERITY_WARNING,
+            self.v.statustext(M.MAV_SEVERITY_WARNING,
                                f"Only {self.v.max_items} items are supported")
             self.send_ack(src, M.MAV_MISSION_NO_SPACE)
             return
         if self.truncate_on_count:
             del self.committed[count:]
-            self.v._on_mission_changed()
+            self.mission_changed()
         self.final_ack_dropped = False
         self.partner = src
         if count == 0:
             self.commit([] if not self.truncate_on_count else None)
             self.send_ack(src, M.MAV_MISSION_ACCEPTED, final=True)
-            self.v._count("uploads_completed")
+            self.v.tally("uploads_completed")
             return
         self.receiving = True
         self.staging = None if self.truncate_on_count else []
@@ -226,7 +244,7 @@ class ArduPilotMissionServer(MissionServer):
             self.send_ack(src, M.MAV_MISSION_UNSUPPORTED, mt)
             return
         if int(msg.current) in (2, 3):
-            self.v._guided_mission_item(msg, src, is_int)
+            self.guided_item(msg, is_int, src)
             return
         if not self.receiving:
             self.send_ack(src, M.MAV_MISSION_ERROR)
@@ -244,7 +262,7 @@ class ArduPilotMissionServer(MissionServer):
             target = u16(raw.param1)
             if target == 0 or (target >= self.count and target > self.last_seq):
                 result = M.MAV_MISSION_ERROR
-        if result == M.MAV_MISSION_ACCEPTED and self.v._faults.nack_item(raw.seq):
+        if result == M.MAV_MISSION_ACCEPTED and self.v.faults.nack_item(raw.seq):
             result = M.MAV_MISSION_ERROR
         if result == M.MAV_MISSION_ACCEPTED:
             target_list = self.staging if self.staging is not None else self.committed
@@ -254,16 +272,16 @@ class ArduPilotMissionServer(MissionServer):
             self.send_ack(src, result)
             self.upload_failed()
             return
-        self.v._count("items_received")
+        self.v.tally("items_received")
         self.last_recv_s = now_s
         self.next_seq += 1
         if self.next_seq > self.last_seq:
             self.receiving = False
             self.commit(self.staging)
             self.staging = None
-            self.v._statustext(M.MAV_SEVERITY_INFO, "Flight plan received")
+            self.v.statustext(M.MAV_SEVERITY_INFO, "Flight plan received")
             self.send_ack(src, M.MAV_MISSION_ACCEPTED, final=True)
-            self.v._count("uploads_completed")
+            self.v.tally("uploads_completed")
             return
         self.send_request()
 
@@ -273,7 +291,7 @@ class ArduPilotMissionServer(MissionServer):
             self.send_ack(src, M.MAV_MISSION_DENIED, mt)
             return
         count = self.count if mt == M.MAV_MISSION_TYPE_MISSION else 0
-        self.v._send(self.v._mav.mission_count_encode(src[0], src[1], count, mt))
+        self.v.send(self.v.mav.mission_count_encode(src[0], src[1], count, mt))
 
     def on_request(self, msg, src, is_int, now_s):
         mt = int(msg.mission_type)
@@ -285,21 +303,21 @@ class ArduPilotMissionServer(MissionServer):
             return
         seq = int(msg.seq)
         if seq != 0 and seq >= self.count:
-            self.v._send(self.v._mav.mission_count_encode(src[0], src[1], self.count, 0))
+            self.v.send(self.v.mav.mission_count_encode(src[0], src[1], self.count, 0))
             self.send_ack(src, M.MAV_MISSION_ERROR)
             return
         self.send_item(src, seq, is_int)
 
     def on_ack(self, msg, src, now_s):
         if int(msg.type) == M.MAV_MISSION_ACCEPTED and not self.receiving:
-            self.v._count("download_acks")
+            self.v.tally("download_acks")
 
     def on_clear_all(self, msg, src, now_s):
         mt = int(msg.mission_type)
         if mt not in (M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_ALL):
             self.send_ack(src, M.MAV_MISSION_ACCEPTED, mt)
             return
-        if self.receiving or self.v._mission_running():
+        if self.receiving or self.v.flight.mission_running:
             self.send_ack(src, M.MAV_MISSION_ERROR, mt)
             return
         self.commit([])
@@ -309,18 +327,18 @@ class ArduPilotMissionServer(MissionServer):
         seq = int(msg.seq)
         if 0 <= seq < self.count:
             self.current_seq = seq
-            self.v._on_set_current(seq)
+            self.v.flight.set_current(seq)
             self.send_current()
 
     def tick(self, now_s):
         if not self.receiving:
             return
         if now_s - self.last_recv_s > self.give_up_s:
-            self.v._statustext(M.MAV_SEVERITY_WARNING, "Mission upload timeout")
+            self.v.statustext(M.MAV_SEVERITY_WARNING, "Mission upload timeout")
             self.send_ack(self.partner, M.MAV_MISSION_OPERATION_CANCELLED)
             self.upload_failed()
         elif now_s - self.last_request_s > self.request_retry_s:
-            self.v._count("rerequests")
+            self.v.tally("rerequests")
             self.send_request()
 
     def mission_total(self) -> int:

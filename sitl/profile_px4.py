@@ -146,15 +146,15 @@ class PX4MissionServer(MissionServer):
         return float(it.x) * 1e-7, float(it.y) * 1e-7
 
     def send_request(self) -> None:
-        to, mav = self.partner, self.v._mav
-        self.last_sent_s = self.v._now_s()
-        self.v._count("requests_sent")
+        to, mav = self.partner, self.v.mav
+        self.last_sent_s = self.v.now_s()
+        self.v.tally("requests_sent")
         if self.int_mode:
             msg = mav.mission_request_int_encode(to[0], to[1], self.transfer_seq,
                                                  self.mission_type)
         else:
             msg = mav.mission_request_encode(to[0], to[1], self.transfer_seq, self.mission_type)
-        self.v._send(msg)
+        self.v.send(msg)
 
     def idle(self) -> None:
         self.state = "idle"
@@ -162,7 +162,7 @@ class PX4MissionServer(MissionServer):
     def on_count(self, msg, src, now_s):
         count, mt = int(msg.count), int(msg.mission_type)
         if self.state == "idle":
-            if self.v._in_boot_no_space(now_s):
+            if self.v.in_boot_no_space(now_s):
                 self.send_ack(src, M.MAV_MISSION_NO_SPACE, mt)
                 return
             self.last_recv_s = now_s
@@ -181,7 +181,7 @@ class PX4MissionServer(MissionServer):
                 return
             if self.truncate_on_count:
                 del self.committed[count:]
-                self.v._on_mission_changed()
+                self.mission_changed()
             self.state = "getlist"
             self.transfer_seq, self.transfer_count = 0, count
             self.transfer_current = -1
@@ -192,11 +192,11 @@ class PX4MissionServer(MissionServer):
                 self.send_ack(src, M.MAV_MISSION_ERROR, mt)
                 return
             if self.transfer_seq != 0:
-                self.v._statustext(M.MAV_SEVERITY_CRITICAL, "WPM: REJ. CMD: Busy")
+                self.v.statustext(M.MAV_SEVERITY_CRITICAL, "WPM: REJ. CMD: Busy")
                 self.send_ack(src, M.MAV_MISSION_ERROR, mt)
                 return
         else:
-            self.v._statustext(M.MAV_SEVERITY_CRITICAL, "WPM: IGN MISSION_COUNT: Busy")
+            self.v.statustext(M.MAV_SEVERITY_CRITICAL, "WPM: IGN MISSION_COUNT: Busy")
             self.send_ack(src, M.MAV_MISSION_ERROR, mt)
             return
         self.send_request()
@@ -204,7 +204,7 @@ class PX4MissionServer(MissionServer):
     def on_item(self, msg, src, is_int, now_s):
         self.int_mode = bool(is_int)
         if src != self.partner:
-            self.v._statustext(M.MAV_SEVERITY_CRITICAL, "REJ. MIS ITEM: partner id mismatch")
+            self.v.statustext(M.MAV_SEVERITY_CRITICAL, "REJ. MIS ITEM: partner id mismatch")
             return
         if int(msg.mission_type) != self.mission_type:
             self.send_ack(src, M.MAV_MISSION_ERROR, self.mission_type)
@@ -213,14 +213,14 @@ class PX4MissionServer(MissionServer):
         if self.state == "getlist":
             self.last_recv_s = now_s
             if seq != self.transfer_seq:
-                self.v._count("items_ignored")
+                self.v.tally("items_ignored")
                 return
         elif self.state == "idle":
             if self.transfer_seq == seq + 1:
                 # a duplicate of the last item: the GCS did not get our final ACK
                 self.send_ack(src, M.MAV_MISSION_ACCEPTED, self.mission_type)
             else:
-                self.v._statustext(M.MAV_SEVERITY_CRITICAL, "IGN MISSION_ITEM: No transfer")
+                self.v.statustext(M.MAV_SEVERITY_CRITICAL, "IGN MISSION_ITEM: No transfer")
                 self.send_ack(src, M.MAV_MISSION_ERROR, self.mission_type)
             return
         else:
@@ -229,21 +229,21 @@ class PX4MissionServer(MissionServer):
         result, raw = item_from_msg(msg, is_int, "px4")
         if raw is not None:
             result = px4_accept(raw, self.int_mode)
-        if result == M.MAV_MISSION_ACCEPTED and self.v._faults.nack_item(seq):
+        if result == M.MAV_MISSION_ACCEPTED and self.v.faults.nack_item(seq):
             result = M.MAV_MISSION_ERROR
         if result == M.MAV_MISSION_ACCEPTED:
             target_list = self.staging if self.staging is not None else self.committed
             if not self.store(target_list, Stored(raw, self.int_mode)):
                 result = M.MAV_MISSION_ERROR
         if result != M.MAV_MISSION_ACCEPTED:
-            self.v._statustext(M.MAV_SEVERITY_CRITICAL, "IGN MISSION_ITEM: Invalid item")
+            self.v.statustext(M.MAV_SEVERITY_CRITICAL, "IGN MISSION_ITEM: Invalid item")
             self.send_ack(src, result, self.mission_type)
             self.idle()
             self.upload_failed()
             return
         if raw.current:
             self.transfer_current = seq
-        self.v._count("items_received")
+        self.v.tally("items_received")
         self.transfer_seq = seq + 1
         if self.transfer_seq == self.transfer_count:
             self.idle()
@@ -251,7 +251,7 @@ class PX4MissionServer(MissionServer):
             self.staging = None
             self.current_seq = max(self.transfer_current, 0)
             self.send_ack(src, M.MAV_MISSION_ACCEPTED, self.mission_type, final=True)
-            self.v._count("uploads_completed")
+            self.v.tally("uploads_completed")
             return
         self.send_request()
 
@@ -268,16 +268,16 @@ class PX4MissionServer(MissionServer):
             self.transfer_count = self.count if mt == M.MAV_MISSION_TYPE_MISSION else 0
             self.partner = src
             self.last_sent_s = now_s
-            self.v._send(self.v._mav.mission_count_encode(src[0], src[1], self.transfer_count,
+            self.v.send(self.v.mav.mission_count_encode(src[0], src[1], self.transfer_count,
                                                           mt))
         else:
-            self.v._statustext(M.MAV_SEVERITY_INFO,
+            self.v.statustext(M.MAV_SEVERITY_INFO,
                                "Mission download request ignored, already active")
 
     def on_request(self, msg, src, is_int, now_s):
         self.int_mode = bool(is_int)
         if src != self.partner:
-            self.v._statustext(M.MAV_SEVERITY_CRITICAL, "WPM: REJ. CMD: partner id mismatch")
+            self.v.statustext(M.MAV_SEVERITY_CRITICAL, "WPM: REJ. CMD: partner id mismatch")
             return
         if self.state == "sendlist":
             if int(msg.mission_type) != self.mission_type:
@@ -299,20 +299,20 @@ class PX4MissionServer(MissionServer):
                 self.idle()
                 self.send_ack(src, M.MAV_MISSION_ERROR, self.mission_type)
         elif self.state == "getlist":
-            self.v._statustext(M.MAV_SEVERITY_CRITICAL, "WPM: REJ. CMD: Busy")
+            self.v.statustext(M.MAV_SEVERITY_CRITICAL, "WPM: REJ. CMD: Busy")
         # idle: silently ignored, as PX4 does
 
     def on_ack(self, msg, src, now_s):
         if src == self.partner and self.state == "sendlist" and \
                 int(msg.mission_type) == self.mission_type:
             if int(msg.type) == M.MAV_MISSION_ACCEPTED and self.transfer_seq == self.transfer_count:
-                self.v._count("download_acks")
+                self.v.tally("download_acks")
             self.idle()
 
     def on_clear_all(self, msg, src, now_s):
         mt = int(msg.mission_type)
         if self.state != "idle":
-            self.v._statustext(M.MAV_SEVERITY_CRITICAL, "WPM: IGN CLEAR CMD: Busy")
+            self.v.statustext(M.MAV_SEVERITY_CRITICAL, "WPM: IGN CLEAR CMD: Busy")
             return
         self.last_recv_s = now_s
         if mt in (M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_ALL):
@@ -323,24 +323,24 @@ class PX4MissionServer(MissionServer):
         seq = int(msg.seq)
         if self.state == "idle" and 0 <= seq < self.count:
             self.current_seq = seq
-            self.v._on_set_current(seq)
+            self.v.flight.set_current(seq)
             self.send_current()
         else:
-            self.v._statustext(M.MAV_SEVERITY_CRITICAL, "WPM: WP CURR CMD: Not in list")
+            self.v.statustext(M.MAV_SEVERITY_CRITICAL, "WPM: WP CURR CMD: Not in list")
 
     def on_write_partial(self, msg, src, now_s):
-        self.v._count("ignored_messages")    # PX4 does not implement partial writes
+        self.v.tally("ignored_messages")    # PX4 does not implement partial writes
 
     def tick(self, now_s):
         if self.state == "getlist" and now_s - self.last_sent_s > self.request_retry_s:
             if now_s - self.last_recv_s > self.give_up_s:
-                self.v._statustext(M.MAV_SEVERITY_CRITICAL, "Operation timeout")
+                self.v.statustext(M.MAV_SEVERITY_CRITICAL, "Operation timeout")
                 self.idle()
                 self.upload_failed()
                 return
-            self.v._count("rerequests")
+            self.v.tally("rerequests")
             self.send_request()
         elif self.state != "idle" and now_s - self.last_recv_s > self.give_up_s:
-            self.v._statustext(M.MAV_SEVERITY_CRITICAL, "Operation timeout")
+            self.v.statustext(M.MAV_SEVERITY_CRITICAL, "Operation timeout")
             self.idle()
 

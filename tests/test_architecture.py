@@ -1,11 +1,21 @@
-"""The import graph stays the one in docs/ARCHITECTURE.md."""
+"""The import graph stays the one in docs/ARCHITECTURE.md.
+
+Read from the source (no module is imported): every module of ``missionplan/``, ``sensors/`` and
+``sitl/`` with every import it makes, in functions and under ``TYPE_CHECKING`` included (a
+type-only import is still an arrow of the picture).
+"""
 
 import ast
 import re
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("missionplan", "sensors", "sitl")
+#: Outside tests, no module of these imports another module's private names.
+NO_PRIVATE_IMPORTS = PACKAGES + ("bench",)
+MAX_LINES = 850
 # the planning and mission stages: each a function from one artefact to the next
 STAGES = {"missionplan.planning." + m for m in ("targets", "clustering", "matching", "assignment",
                                                 "deployment", "objective")} | \
@@ -18,6 +28,31 @@ MATCHER = {"missionplan.planning." + m for m in ("matching", "transport", "rotat
                                                  "matcher_settings", "executor")}
 STAGES |= MATCHER
 
+# The folders are the layers (docs/ARCHITECTURE.md): what a package never imports.
+LAYERS = {
+    "missionplan.planning": ("missionplan.vehicles", "missionplan.log", "missionplan.operations"),
+    "missionplan.vehicles": ("missionplan.planning", "missionplan.operations"),
+    "missionplan.log": ("missionplan.operations", "missionplan.planning", "missionplan.vehicles"),
+}
+#: Arrows against the layers that stay, and why.
+LAYER_EXCEPTIONS = {
+    ("missionplan.planning.pipeline", "missionplan.vehicles.missionfiles"):
+        "write_outputs writes the mission exports it is handed (.waypoints, .plan) into the same "
+        "staged folder as plan.json, which replaces the old outputs in one step; the import is "
+        "made only when missions are given",
+}
+#: Layer rules the tree still breaks while other work of issue 16 is under way.
+LAYERS_PENDING = {
+    "missionplan.log": "the log's writer moves below vehicles/ and recording.py is split "
+                       "(issue 16): until then recording.py stores missions with "
+                       "vehicles.mission's codec",
+}
+#: Modules over MAX_LINES while they are being split elsewhere.
+SPLIT_PENDING = {
+    "missionplan/log/recording.py": "recording.py (seven jobs) is being split into topics/schemas, "
+                                    "writer and reader/recovery (issue 16)",
+}
+
 
 def _module_name(path: Path) -> str:
     rel = path.relative_to(REPO).with_suffix("")
@@ -25,40 +60,59 @@ def _module_name(path: Path) -> str:
     return ".".join(parts)
 
 
-def _imports(path: Path) -> set[str]:
-    """Modules imported anywhere in the file (functions included), but not under TYPE_CHECKING."""
-    tree = ast.parse(path.read_text(encoding="utf-8"))
+def _package(path: Path) -> str:
+    """The package a relative import of this file starts from (level 1)."""
+    name = _module_name(path)
+    return name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+
+
+def _from_module(path: Path, node: ast.ImportFrom) -> str:
+    """The module a ``from ... import`` names, relative levels resolved."""
+    if not node.level:
+        return node.module or ""
+    parts = _package(path).split(".")
+    base = ".".join(parts[:len(parts) - (node.level - 1)])
+    return f"{base}.{node.module}" if node.module else base
+
+
+def _tree(path: Path) -> ast.Module:
+    return ast.parse(path.read_text(encoding="utf-8"))
+
+
+def _imports(path: Path, *, type_checking: bool = True) -> set[str]:
+    """Modules imported anywhere in the file (functions included; under ``TYPE_CHECKING`` too
+    unless ``type_checking`` is False). ``from X import Y`` counts as X and X.Y."""
+    tree = _tree(path)
     skip = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
-            skip.update(id(n) for n in ast.walk(node))
-    pkg = _module_name(path).rsplit(".", 1)[0] if path.name != "__init__.py" else _module_name(path)
+    if not type_checking:
+        for node in ast.walk(tree):
+            if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+                skip.update(id(n) for n in ast.walk(node))
     out = set()
     for node in ast.walk(tree):
         if id(node) in skip:
             continue
         if isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = pkg
-                if node.module:
-                    out.add(f"{base}.{node.module}")
-                else:
-                    out.update(f"{base}.{a.name}" for a in node.names)
-            elif node.module:
-                out.add(node.module)
-                out.update(f"{node.module}.{a.name}" for a in node.names)
+            mod = _from_module(path, node)
+            out.add(mod)
+            out.update(f"{mod}.{a.name}" for a in node.names)
         elif isinstance(node, ast.Import):
             out.update(a.name for a in node.names)
     return out
 
 
-def _graph() -> dict[str, set[str]]:
-    mods = {_module_name(p): p for pkg in PACKAGES for p in (REPO / pkg).rglob("*.py")}
-    return {m: {d for d in _imports(p) if d in mods and d != m} for m, p in mods.items()}, mods
+def _modules(packages=PACKAGES) -> dict[str, Path]:
+    return {_module_name(p): p for pkg in packages for p in sorted((REPO / pkg).rglob("*.py"))}
 
 
-def test_no_import_cycles():
-    graph, _ = _graph()
+def _graph(*, type_checking: bool = True):
+    mods = _modules()
+    graph = {m: {d for d in _imports(p, type_checking=type_checking) if d in mods and d != m}
+             for m, p in mods.items()}
+    return graph, mods
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     state: dict[str, int] = {}
     cycles = []
 
@@ -74,7 +128,26 @@ def test_no_import_cycles():
     for m in sorted(graph):
         if m not in state:
             visit(m, [m])
+    return cycles
+
+
+def test_relative_imports_resolve_to_the_module_they_name():
+    """The reader of the graph itself: ``from ..errors`` in a sub-package is missionplan.errors."""
+    graph, _ = _graph()
+    assert "missionplan.errors" in graph["missionplan.vehicles.upload"]
+    assert "missionplan.vehicles.driver" in graph["missionplan.vehicles.upload"]
+    assert "missionplan.types" in graph["missionplan.planning.matching"]
+
+
+def test_no_import_cycles_even_counting_type_checking_imports():
+    graph, _ = _graph(type_checking=True)
+    cycles = _cycles(graph)
     assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles)
+
+
+def test_the_cycle_finder_finds_a_type_only_cycle():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}
+    assert _cycles(graph) == [["a", "b", "c", "a"]]
 
 
 def test_stages_never_import_each_other():
@@ -102,11 +175,96 @@ def test_the_picture_names_every_module():
     assert not missing, f"docs/ARCHITECTURE.md does not show {missing}"
 
 
-def test_big_modules_say_why():
-    for pkg in PACKAGES:
-        for p in (REPO / pkg).rglob("*.py"):
-            lines = p.read_text(encoding="utf-8").splitlines()
-            if len(lines) > 650:
-                head = "\n".join(lines[:60]).lower()
-                assert "lines" in head and ("why" in head or "reason" in head or "kept whole" in head), \
-                    f"{p.relative_to(REPO)} has {len(lines)} lines and no reason at its top"
+# --------------------------------------------------------------------------- private names
+
+
+def _private(name: str) -> bool:
+    return name.startswith("_") and not name.startswith("__")
+
+
+def private_uses(path: Path) -> list[str]:
+    """Where a file imports a private name of another module (``from X import _y``,
+    ``import X._y``) or reads one off a name it imported (``X._y``, ``X.sub._y``)."""
+    tree = _tree(path)
+    found, bound = [], set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            mod = _from_module(path, node)
+            for a in node.names:
+                if _private(a.name) or any(_private(p) for p in mod.split(".")):
+                    found.append(f"line {node.lineno}: from {mod} import {a.name}")
+                bound.add(a.asname or a.name)
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if any(_private(p) for p in a.name.split(".")):
+                    found.append(f"line {node.lineno}: import {a.name}")
+                bound.add(a.asname or a.name.split(".")[0])
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and _private(node.attr):
+            root = node.value
+            while isinstance(root, ast.Attribute):
+                root = root.value
+            if isinstance(root, ast.Name) and root.id in bound:
+                found.append(f"line {node.lineno}: {ast.unparse(node)}")
+    return found
+
+
+def test_no_module_outside_tests_uses_a_private_name_of_another():
+    bad = {str(p.relative_to(REPO)): uses for p in _modules(NO_PRIVATE_IMPORTS).values()
+           if (uses := private_uses(p))}
+    assert not bad, bad
+
+
+def test_the_private_name_check_sees_each_form(tmp_path, monkeypatch):
+    monkeypatch.setitem(globals(), "REPO", tmp_path)
+    (tmp_path / "pkg").mkdir()
+    f = tmp_path / "pkg" / "mod.py"
+    f.write_text("from .other import _hidden, shown\nimport os\nimport pkg.sub as s\n"
+                 "x = os._exit\ny = s._z\nz = shown._w\nclass A:\n    def f(self):\n"
+                 "        return self._own\n")
+    uses = private_uses(f)
+    assert uses == ["line 1: from pkg.other import _hidden", "line 4: os._exit", "line 5: s._z",
+                    "line 6: shown._w"], uses
+
+
+# --------------------------------------------------------------------------- size
+
+
+def _lines(path: Path) -> int:
+    return len(path.read_text(encoding="utf-8").splitlines())
+
+
+def test_no_module_over_850_lines():
+    big = {str(p.relative_to(REPO)): n for p in _modules().values()
+           if (n := _lines(p)) > MAX_LINES and str(p.relative_to(REPO)) not in SPLIT_PENDING}
+    assert not big, f"modules over {MAX_LINES} lines: {big}"
+
+
+@pytest.mark.xfail(strict=False, reason="; ".join(SPLIT_PENDING.values()))
+def test_modules_being_split_are_under_850_lines():
+    big = {f: _lines(REPO / f) for f in SPLIT_PENDING if (REPO / f).exists()}
+    assert all(n <= MAX_LINES for n in big.values()), big
+
+
+# --------------------------------------------------------------------------- layers
+
+
+def _layer_violations(layer: str) -> list[str]:
+    graph, _ = _graph()
+    forbidden = LAYERS[layer]
+    return sorted(f"{m} -> {d}" for m, deps in graph.items() if m.startswith(layer + ".")
+                  for d in deps if d.startswith(forbidden) and (m, d) not in LAYER_EXCEPTIONS)
+
+
+@pytest.mark.parametrize("layer", [
+    pytest.param(layer, marks=pytest.mark.xfail(strict=False, reason=LAYERS_PENDING[layer]))
+    if layer in LAYERS_PENDING else layer for layer in LAYERS])
+def test_the_folders_are_the_layers(layer):
+    bad = _layer_violations(layer)
+    assert not bad, f"{layer} imports what its layer never does: {bad}"
+
+
+def test_every_layer_exception_is_still_an_import():
+    graph, _ = _graph()
+    stale = [pair for pair in LAYER_EXCEPTIONS if pair[1] not in graph.get(pair[0], ())]
+    assert not stale, f"layer exceptions no longer needed: {stale}"

@@ -35,6 +35,10 @@ guarantees: a log never replaces an input of the run or a file that is not a mis
 log; a silent or failing vehicle fails alone; a failed upload is never reported as success."""
 
 
+CONN_FORMS = ("udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, or a serial port (telemetry radio, USB): "
+              "/dev/ttyUSB0, /dev/ttyUSB0,57600 or serial:/dev/ttyUSB0:57600 (57600 baud by default)")
+
+
 def _err(msg: str) -> None:
     print(f"{PROG}: error: {msg}", file=sys.stderr)
 
@@ -601,7 +605,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=PROG, epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Plan where sensor drones stand and look, turn the plan into MAVLink missions, "
-                    "upload them over UDP/TCP, fly them, and record everything to MCAP.")
+                    "upload them over UDP, TCP or a serial port, fly them, and record everything to MCAP.")
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     parser.add_argument("-v", "--verbose", action="store_true", help="show per-vehicle progress")
@@ -630,7 +634,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hold-s", type=_positive, metavar="S",
                    help="hold the pose S seconds, then return to launch (default: loiter until told otherwise)")
     p.add_argument("--no-picture", action="store_true", help="skip plan.png")
-    p.add_argument("--upload", metavar="CONN", help="upload the missions right after planning")
+    p.add_argument("--upload", metavar="CONN", help=f"upload the missions right after planning ({CONN_FORMS})")
     _add_link_flags(p)
     _add_log_flags(p)
     p.set_defaults(func=cmd_plan)
@@ -643,7 +647,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("upload", "upload a plan's missions to vehicles")
     p.add_argument("plan", metavar="PLAN_JSON")
     p.add_argument("--connect", action="append", required=True, metavar="[NAME=]CONN",
-                   help="udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT; repeat NAME=CONN per vehicle")
+                   help=f"{CONN_FORMS}; repeat NAME=CONN per vehicle")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"],
                    help="mission profile (default: as planned, else the fleet file, else the HEARTBEAT)")
     p.add_argument("--hold-s", type=_positive, metavar="S", help="hold S seconds, then return (default: as planned)")
@@ -652,14 +656,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_upload)
 
     p = add("download", "download a vehicle's mission")
-    p.add_argument("--connect", required=True, metavar="CONN", help="udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT")
+    p.add_argument("--connect", required=True, metavar="CONN", help=CONN_FORMS)
     p.add_argument("--sysid", type=_sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
     p.add_argument("--out", metavar="FILE", help="write QGC WPL 110 (.waypoints); default: print")
     _add_link_flags(p)
     p.set_defaults(func=cmd_download)
 
     p = add("clear", "clear a vehicle's mission")
-    p.add_argument("--connect", required=True, metavar="CONN", help="udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT")
+    p.add_argument("--connect", required=True, metavar="CONN", help=CONN_FORMS)
     p.add_argument("--sysid", type=_sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
     _add_link_flags(p)
     p.set_defaults(func=cmd_clear)
@@ -700,7 +704,8 @@ def build_parser() -> argparse.ArgumentParser:
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--sim", action="store_true", help="fly on our own simulated fleet")
     g.add_argument("--sitl", choices=["ardupilot", "px4"], help="launch real SITL instances")
-    g.add_argument("--connect", action="append", metavar="[NAME=]CONN", help="vehicles already running")
+    g.add_argument("--connect", action="append", metavar="[NAME=]CONN",
+                   help=f"vehicles already running: {CONN_FORMS}; repeat NAME=CONN per vehicle")
     p.add_argument("--sitl-bin", metavar="PATH", help="SITL binary for --sitl (default: $MISSIONPLAN_<KIND>_BIN or PATH)")
     _add_flight_flags(p, speedup_default=20.0)
     p.add_argument("--autopilot", choices=["ardupilot", "px4"],

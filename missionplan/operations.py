@@ -176,7 +176,7 @@ def parse_connections(values: Sequence[str], deployment: Deployment | Sequence[A
     given: dict[str, str] = {}
     for v in values:
         key, sep, conn = v.partition("=")
-        if not sep or not conn or ":" not in conn:
+        if not sep or not conn or (":" not in conn and not conn.startswith("/")):
             raise InputError(f"{option} {v!r}: expected CONN or NAME=CONN (e.g. uav1=udpout:127.0.0.1:14550)")
         if key in by_name:
             targets = [by_name[key]]

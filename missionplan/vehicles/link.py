@@ -9,6 +9,11 @@ A ``Link`` is one connection, opened from a pymavlink-style connection string:
   listening there) and accept frames from that address only. We send a GCS HEARTBEAT once a
   second so the vehicle learns our address.
 * ``tcp:HOST:PORT`` -- we connect to a TCP server (ArduPilot SITL's 5760).
+* a serial port -- a telemetry radio (SiK, RFD900) or an autopilot on USB: ``/dev/ttyUSB0``,
+  ``/dev/ttyUSB0,57600`` (MAVProxy's form) or ``serial:/dev/ttyUSB0:57600``; 57600 baud unless
+  given. Opened through pymavlink's ``mavserial`` (pyserial); the bytes are a stream, as on TCP,
+  and the vehicles behind it are routed by sysid. A device that does not exist is refused by
+  ``check_connection_string`` (InputError) and by ``Link.open`` (LinkError).
 
 Frames are MAVLink 2 (``MAVLINK20=1`` is set before pymavlink is imported). Messages are
 routed by the sender's sysid; ``recv`` hands back ``Frame`` objects. Each UDP datagram is
@@ -30,10 +35,12 @@ without ``for_link`` is wrapped in ``LabelledSink``, which adds ``link`` to ever
 from __future__ import annotations
 
 import collections
+import errno
 import hashlib
 import os
 import select
 import socket
+import stat
 import threading
 import time
 from dataclasses import dataclass
@@ -56,7 +63,11 @@ mavlink = mavutil.mavlink
 __all__ = ["Frame", "LabelledSink", "Link", "LinkPool", "load_signing_key", "autopilot_name", "SCHEMES",
            "mavlink", "sink_for_link"]
 
-SCHEMES = ("udpin", "udpout", "tcp")
+SCHEMES = ("udpin", "udpout", "tcp", "serial")
+SERIAL_BAUD_DEFAULT = 57600             # SiK / RFD900 radios' default air-side serial rate
+_STREAMS = ("tcp", "serial")            # byte streams: frames may span reads
+_FORMS = ("udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device "
+          "(/dev/ttyUSB0, /dev/ttyUSB0,BAUD or serial:DEVICE:BAUD)")
 
 _AUTOPILOTS = {
     mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot",
@@ -114,11 +125,40 @@ class Frame:
     signed: bool
 
 
+def _parse_serial(conn: str) -> tuple[str, str, int] | None:
+    """("serial", device, baud) for the serial forms, None for anything else."""
+    text = str(conn)
+    if text.startswith("serial:"):
+        device, baud_text = text[len("serial:"):], ""
+        head, sep, tail = device.rpartition(":")
+        if sep and tail.isdigit():
+            device, baud_text = head, tail
+    elif text.startswith("/"):
+        device, baud_text = text, ""
+        head, sep, tail = text.rpartition(",")
+        if sep and not os.path.exists(text):
+            device, baud_text = head, tail
+    else:
+        return None
+    if not device:
+        raise LinkError(f"bad connection string '{conn}': no serial device (e.g. serial:/dev/ttyUSB0:57600)")
+    baud = SERIAL_BAUD_DEFAULT
+    if baud_text:
+        if not baud_text.isdigit() or not 50 <= int(baud_text) <= 12_000_000:
+            raise LinkError(f"bad connection string '{conn}': baud rate '{baud_text}' is not a whole "
+                            "number in 50..12000000 (e.g. 57600)")
+        baud = int(baud_text)
+    return "serial", device, baud
+
+
 def _parse_conn(conn: str) -> tuple[str, str, int]:
+    """(scheme, host, port) -- for a serial port (``"serial"``, device, baud)."""
+    serial = _parse_serial(conn)
+    if serial is not None:
+        return serial
     scheme, sep, rest = str(conn).partition(":")
     if not sep or scheme not in SCHEMES:
-        raise LinkError(f"bad connection string '{conn}': expected udpin:HOST:PORT, "
-                        f"udpout:HOST:PORT or tcp:HOST:PORT")
+        raise LinkError(f"bad connection string '{conn}': expected {_FORMS}")
     host, sep, port_text = rest.rpartition(":")
     if not sep or not host:
         raise LinkError(f"bad connection string '{conn}': expected {scheme}:HOST:PORT")
@@ -131,6 +171,79 @@ def _parse_conn(conn: str) -> tuple[str, str, int]:
     if not lowest <= port <= 65535:
         raise LinkError(f"bad connection string '{conn}': port {port} outside {lowest}..65535")
     return scheme, host, port
+
+
+def _serial_device_problem(device: str) -> str | None:
+    """Why ``device`` cannot be a serial port (missing, a folder, a regular file), else None."""
+    try:
+        st = os.stat(device)
+    except FileNotFoundError:
+        return (f"no such serial device {device} (is the radio or autopilot plugged in? "
+                "ls /dev/serial/by-id/)")
+    except OSError as exc:
+        return f"cannot use {device}: {exc.strerror or exc}"
+    if not stat.S_ISCHR(st.st_mode):
+        return f"{device} is not a serial device (not a character device)"
+    return None
+
+
+class _SerialPort:
+    """A serial port opened by pymavlink (a pyserial ``Serial``) with the socket methods the
+    link uses: ``recv`` reads what is there (BlockingIOError when nothing is, b"" when the port
+    is hung up), ``sendall``
+    writes every byte (pyserial waits while the port's buffer is full)."""
+
+    def __init__(self, port: Any, device: str, baud: int):
+        self._port = port
+        self._fd = port.fileno()
+        os.set_blocking(self._fd, False)
+        self.device, self.baud = device, baud
+
+    def fileno(self) -> int:
+        return self._fd
+
+    def recv(self, n: int) -> bytes:
+        data = os.read(self._fd, n)
+        if not data:
+            # A raw tty reads 0 bytes when it has none (VMIN = 0); only a hung-up port (an
+            # unplugged device) is closed: b"" then, as from a closed socket.
+            poll = select.poll()
+            poll.register(self._fd, select.POLLIN)
+            if not any(ev & (select.POLLHUP | select.POLLERR | select.POLLNVAL)
+                       for _, ev in poll.poll(0)):
+                raise BlockingIOError(errno.EAGAIN, "no data")
+        return data
+
+    def sendall(self, buf: bytes) -> None:
+        self._port.write(buf)
+
+    def getsockname(self) -> tuple[str, int]:
+        return self.device, self.baud
+
+    def close(self) -> None:
+        self._port.close()
+
+
+def _open_serial(conn: str, device: str, baud: int, source_system: int, source_component: int) -> Any:
+    why = _serial_device_problem(device)
+    if why is not None:
+        raise LinkError(f"cannot open {conn}: {why}")
+    try:
+        f = mavutil.mavserial(device, baud=baud, source_system=source_system,
+                              source_component=source_component)
+    except (OSError, ValueError) as exc:      # serial.SerialException is an OSError
+        err = getattr(exc, "errno", None)
+        if err in (errno.EACCES, errno.EPERM):
+            why = "permission denied (on Linux: add yourself to the 'dialout' group, then log in again)"
+        elif err == errno.EBUSY:
+            why = "the device is busy (another program has it open?)"
+        elif "configure port" in str(exc) or err == errno.ENOTTY:
+            why = f"{device} is not a serial port ({exc})"
+        else:
+            why = str(getattr(exc, "strerror", None) or exc)
+        raise LinkError(f"cannot open {conn}: {why}") from exc
+    f.port = _SerialPort(f.port, device, baud)
+    return f
 
 
 def _fields_of(msg: Any) -> dict[str, Any]:
@@ -188,7 +301,9 @@ class Link:
             raise LinkError(f"signing key for {conn} must be 32 bytes, got {len(signing_key)}")
         device = f"{scheme}:{host}:{port}"
         try:
-            if scheme == "tcp":
+            if scheme == "serial":
+                f = _open_serial(conn, host, port, source_system, source_component)
+            elif scheme == "tcp":
                 f = mavutil.mavlink_connection(device, source_system=source_system,
                                                source_component=source_component, retries=0)
             else:
@@ -271,7 +386,7 @@ class Link:
         except BlockingIOError:
             self.stats["tx_dropped"] += 1    # socket buffer full: like a lost datagram
         except OSError as exc:
-            if self.scheme == "tcp":
+            if self.scheme in _STREAMS:
                 raise LinkError(f"{self.connection}: send to sysid {sysid} failed: "
                                 f"{exc.strerror or exc}") from exc
             self.stats["tx_error"] += 1      # e.g. ECONNREFUSED from an earlier datagram
@@ -324,7 +439,7 @@ class Link:
         out: list[Frame] = []
         for _ in range(10_000):          # bounded: never spin forever on a flood
             try:
-                if self.scheme == "tcp":
+                if self.scheme in _STREAMS:
                     data = self._sock.recv(_UDP_MAX)
                     addr = None
                     if data == b"":
@@ -533,8 +648,13 @@ class LinkPool:
 
 
 def check_connection_string(conn: str, what: str = "--connect") -> None:
-    """Raise InputError (a usage error, exit 2) when ``conn`` is not a connection string we open."""
+    """Raise InputError (a usage error, exit 2) when ``conn`` is not a connection string we open,
+    or names a serial device that does not exist (or is not a device)."""
     try:
-        _parse_conn(conn)
+        scheme, device, _ = _parse_conn(conn)
     except LinkError as exc:
         raise InputError(f"{what}: {exc}") from exc
+    if scheme == "serial":
+        why = _serial_device_problem(device)
+        if why is not None:
+            raise InputError(f"{what} {conn}: {why}")

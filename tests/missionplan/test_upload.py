@@ -154,5 +154,5 @@ def test_duplicate_sysids_and_missing_connection():
         upload_fleet([mission_for(1, "px4"), mission_for(1, "px4")], "udpout:127.0.0.1:9")
     (r,) = upload_fleet([mission_for(5, "px4")], {6: "udpout:127.0.0.1:9"})
     assert not r.ok and "no connection given for sysid 5" in r.error
-    (r,) = upload_fleet([mission_for(5, "px4")], "serial:/dev/null")
+    (r,) = upload_fleet([mission_for(5, "px4")], "bogus:/dev/null")
     assert not r.ok and "bad connection string" in r.error

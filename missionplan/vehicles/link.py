@@ -40,7 +40,6 @@ import hashlib
 import os
 import select
 import socket
-import stat
 import threading
 import time
 from dataclasses import dataclass
@@ -52,6 +51,7 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set first)
 
 from ..errors import InputError, LinkError  # noqa: E402
+from .serialport import SerialPort, parse_serial, serial_device_problem  # noqa: E402
 from ..types import EventSink, NullSink  # noqa: E402
 
 if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "1.0") != "2.0":
@@ -64,7 +64,6 @@ __all__ = ["Frame", "LabelledSink", "Link", "LinkPool", "load_signing_key", "aut
            "mavlink", "sink_for_link"]
 
 SCHEMES = ("udpin", "udpout", "tcp", "serial")
-SERIAL_BAUD_DEFAULT = 57600             # SiK / RFD900 radios' default air-side serial rate
 _STREAMS = ("tcp", "serial")            # byte streams: frames may span reads
 _FORMS = ("udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device "
           "(/dev/ttyUSB0, /dev/ttyUSB0,BAUD or serial:DEVICE:BAUD)")
@@ -125,35 +124,9 @@ class Frame:
     signed: bool
 
 
-def _parse_serial(conn: str) -> tuple[str, str, int] | None:
-    """("serial", device, baud) for the serial forms, None for anything else."""
-    text = str(conn)
-    if text.startswith("serial:"):
-        device, baud_text = text[len("serial:"):], ""
-        head, sep, tail = device.rpartition(":")
-        if sep and tail.isdigit():
-            device, baud_text = head, tail
-    elif text.startswith("/"):
-        device, baud_text = text, ""
-        head, sep, tail = text.rpartition(",")
-        if sep and not os.path.exists(text):
-            device, baud_text = head, tail
-    else:
-        return None
-    if not device:
-        raise LinkError(f"bad connection string '{conn}': no serial device (e.g. serial:/dev/ttyUSB0:57600)")
-    baud = SERIAL_BAUD_DEFAULT
-    if baud_text:
-        if not baud_text.isdigit() or not 50 <= int(baud_text) <= 12_000_000:
-            raise LinkError(f"bad connection string '{conn}': baud rate '{baud_text}' is not a whole "
-                            "number in 50..12000000 (e.g. 57600)")
-        baud = int(baud_text)
-    return "serial", device, baud
-
-
 def _parse_conn(conn: str) -> tuple[str, str, int]:
     """(scheme, host, port) -- for a serial port (``"serial"``, device, baud)."""
-    serial = _parse_serial(conn)
+    serial = parse_serial(conn)
     if serial is not None:
         return serial
     scheme, sep, rest = str(conn).partition(":")
@@ -173,59 +146,8 @@ def _parse_conn(conn: str) -> tuple[str, str, int]:
     return scheme, host, port
 
 
-def _serial_device_problem(device: str) -> str | None:
-    """Why ``device`` cannot be a serial port (missing, a folder, a regular file), else None."""
-    try:
-        st = os.stat(device)
-    except FileNotFoundError:
-        return (f"no such serial device {device} (is the radio or autopilot plugged in? "
-                "ls /dev/serial/by-id/)")
-    except OSError as exc:
-        return f"cannot use {device}: {exc.strerror or exc}"
-    if not stat.S_ISCHR(st.st_mode):
-        return f"{device} is not a serial device (not a character device)"
-    return None
-
-
-class _SerialPort:
-    """A serial port opened by pymavlink (a pyserial ``Serial``) with the socket methods the
-    link uses: ``recv`` reads what is there (BlockingIOError when nothing is, b"" when the port
-    is hung up), ``sendall``
-    writes every byte (pyserial waits while the port's buffer is full)."""
-
-    def __init__(self, port: Any, device: str, baud: int):
-        self._port = port
-        self._fd = port.fileno()
-        os.set_blocking(self._fd, False)
-        self.device, self.baud = device, baud
-
-    def fileno(self) -> int:
-        return self._fd
-
-    def recv(self, n: int) -> bytes:
-        data = os.read(self._fd, n)
-        if not data:
-            # A raw tty reads 0 bytes when it has none (VMIN = 0); only a hung-up port (an
-            # unplugged device) is closed: b"" then, as from a closed socket.
-            poll = select.poll()
-            poll.register(self._fd, select.POLLIN)
-            if not any(ev & (select.POLLHUP | select.POLLERR | select.POLLNVAL)
-                       for _, ev in poll.poll(0)):
-                raise BlockingIOError(errno.EAGAIN, "no data")
-        return data
-
-    def sendall(self, buf: bytes) -> None:
-        self._port.write(buf)
-
-    def getsockname(self) -> tuple[str, int]:
-        return self.device, self.baud
-
-    def close(self) -> None:
-        self._port.close()
-
-
 def _open_serial(conn: str, device: str, baud: int, source_system: int, source_component: int) -> Any:
-    why = _serial_device_problem(device)
+    why = serial_device_problem(device)
     if why is not None:
         raise LinkError(f"cannot open {conn}: {why}")
     try:
@@ -242,7 +164,7 @@ def _open_serial(conn: str, device: str, baud: int, source_system: int, source_c
         else:
             why = str(getattr(exc, "strerror", None) or exc)
         raise LinkError(f"cannot open {conn}: {why}") from exc
-    f.port = _SerialPort(f.port, device, baud)
+    f.port = SerialPort(f.port, device, baud)
     return f
 
 
@@ -655,6 +577,6 @@ def check_connection_string(conn: str, what: str = "--connect") -> None:
     except LinkError as exc:
         raise InputError(f"{what}: {exc}") from exc
     if scheme == "serial":
-        why = _serial_device_problem(device)
+        why = serial_device_problem(device)
         if why is not None:
             raise InputError(f"{what} {conn}: {why}")

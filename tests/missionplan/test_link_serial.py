@@ -12,7 +12,8 @@ import pytest
 
 from missionplan.cli import main
 from missionplan.errors import InputError, LinkError
-from missionplan.vehicles.link import Link, _parse_conn, check_connection_string
+from missionplan.vehicles.link import Link, check_connection_string
+from missionplan.vehicles.serialport import parse_serial
 from sitl.mock_vehicle import MockVehicle
 from sitl.serial_endpoint import PtyEndpoint
 
@@ -48,7 +49,7 @@ def pty_vehicles():
      ("serial", "/dev/serial/by-path/pci-0000:00:14.0-usb-0:2:1.0", 921600)),
 ])
 def test_the_three_serial_forms_and_the_default_baud(conn, want):
-    assert _parse_conn(conn) == want
+    assert parse_serial(conn) == want
 
 
 @pytest.mark.parametrize("conn, words", [

@@ -95,9 +95,8 @@ def _close_recorder(recorder) -> None:
 def _targets_path(args) -> str:
     if args.targets:
         return args.targets
-    from .demo import bundled_targets_path
-
-    return str(bundled_targets_path())
+    raise InputError("plan: give --targets CSV (the bundled demo targets: missionplan demo-targets "
+                     "--out geo.csv, then --targets geo.csv; the whole demo: missionplan demo)")
 
 
 def _link_options(args):
@@ -193,8 +192,8 @@ def _upload_and_report(gs, missions, silent) -> int:
 
 def cmd_plan(args) -> int:
     # every argument is checked before the first expensive step
-    _check_out_dir(args.out)
     targets_path = _targets_path(args)
+    _check_out_dir(args.out)
     log_path = _log_path(args, "plan", inputs=[targets_path, args.fleet, args.signing_key])
     link_options = _link_options(args)
     if args.upload:
@@ -616,7 +615,8 @@ def build_parser() -> argparse.ArgumentParser:
                               formatter_class=argparse.RawDescriptionHelpFormatter)
 
     p = add("plan", "plan a deployment from a targets CSV and a fleet")
-    p.add_argument("--targets", metavar="CSV", help="targets CSV (lat, lon[, weight, id]); default: bundled demo")
+    p.add_argument("--targets", metavar="CSV", help="targets CSV (lat, lon[, weight, id]); required "
+                   "(missionplan demo-targets writes the bundled demo targets)")
     p.add_argument("--fleet", metavar="TOML", help="fleet file; default: 4 camera drones at 15/30/45/60 m")
     p.add_argument("--out", default="plans", metavar="DIR", help="output folder (default plans/)")
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")

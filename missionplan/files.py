@@ -6,6 +6,10 @@ the old file or the new one, never half of one. The file gets the mode any progr
 ``open()``: ``0o666`` masked by the process umask (0644 with the usual umask 022), unlike
 ``tempfile.mkstemp``'s 0600.
 
+``input_file_problem`` says why a path cannot be read as an input file (not a regular file:
+``/dev/zero``, a folder, a FIFO; or over ``MAX_INPUT_BYTES``) before it is opened, so a reader
+never blocks on a FIFO nor reads a device without end.
+
 ``check_writable_dir`` and ``check_writable_file`` turn an unusable output path into a one-line
 ``InputError`` (exit 2) before any work is done. They probe by creating and removing a temporary
 file in the nearest folder that exists, and leave nothing behind.
@@ -18,11 +22,36 @@ from __future__ import annotations
 
 import errno
 import os
+import stat
 from pathlib import Path
 
 from .errors import InputError
 
 _FLAGS = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_BINARY", 0)
+
+
+MAX_INPUT_BYTES = 2 << 30        # 2 GiB: far past any targets CSV or fleet file we can plan
+
+
+def input_file_problem(path: str | os.PathLike) -> str | None:
+    """Why ``path`` is no input file we read, in words for a one-line error, or None: it does
+    not exist, is not a regular file (a folder, a device such as /dev/zero, a FIFO, a socket)
+    or is larger than ``MAX_INPUT_BYTES``. Looks at the file's status only (never opens it)."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return "no such file"
+    except OSError as exc:
+        return f"cannot read: {exc.strerror or exc}"
+    if stat.S_ISDIR(st.st_mode):
+        return "is a directory, expected a file"
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device" if stat.S_ISCHR(st.st_mode)
+                or stat.S_ISBLK(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode) else "special")
+        return f"is {kind}, not a regular file"
+    if st.st_size > MAX_INPUT_BYTES:
+        return f"is {st.st_size / 2**30:.1f} GiB, over the {MAX_INPUT_BYTES >> 30} GiB an input file may have"
+    return None
 
 
 def _temp_name(path: Path) -> Path:

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import FleetError
+from ..files import input_file_problem
 from ..types import FleetSpec, VehicleSpec
 
 AUTOPILOTS = ("ardupilot", "px4")
@@ -32,6 +33,7 @@ DEFAULT_CAMERA = {
     "sensor_width_mm": 6.17, "sensor_height_mm": 4.55, "pitch_deg": -40.0,
 }
 DEFAULT_ALTITUDES_M = (15.0, 30.0, 45.0, 60.0)
+MAX_ALTITUDE_M = 1000.0          # above home: past any drone's ceiling (and a mission's sense)
 
 
 def _number(path: str, key: str, value: Any, *, positive: bool = False, integer: bool = False) -> float:
@@ -174,6 +176,9 @@ def parse_fleet(data: dict, path: str = "<fleet>") -> FleetSpec:
             # Every vehicle flies a drone mission (take off to altitude_m above home).
             raise FleetError(path, f"must be > 0 (metres above home the drone flies at), got {altitude_m:g}",
                              key=f"{where}.altitude_m")
+        if altitude_m > MAX_ALTITUDE_M:
+            raise FleetError(path, f"must be at most {MAX_ALTITUDE_M:g} (metres above home the drone flies "
+                             f"at), got {altitude_m:g}", key=f"{where}.altitude_m")
         table = v[kind]
         if not isinstance(table, dict):
             raise FleetError(path, "must be a table", key=f"{where}.{kind}")
@@ -194,6 +199,9 @@ def parse_fleet(data: dict, path: str = "<fleet>") -> FleetSpec:
 
 def read_fleet(path: str | Path) -> FleetSpec:
     p = Path(path)
+    why = input_file_problem(p)       # before opening: never block on a FIFO nor read /dev/zero
+    if why is not None:
+        raise FleetError(str(p), why)
     try:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:

@@ -1,7 +1,7 @@
 """Targets CSV -> ``Targets``.
 
 The file has a header row; latitude and longitude columns (``lat``/``latitude`` and
-``lon``/``lng``/``long``/``longitude``, any case), optional ``weight`` (> 0) and ``id``.
+``lon``/``lng``/``long``/``longitude``, any case), optional ``weight`` (> 0, at most 1e6) and ``id``.
 Other columns are ignored. Values are WGS84 degrees. Every problem is a ``TargetsError``
 naming the file, the 1-based row (the header is row 1) and the column.
 """
@@ -17,12 +17,14 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import TargetsError
+from ..files import input_file_problem
 from ..types import Targets
 
 LAT_NAMES = ("lat", "latitude", "lat_deg")
 LON_NAMES = ("lon", "lng", "long", "longitude", "lon_deg")
 WEIGHT_NAMES = ("weight", "w")
 ID_NAMES = ("id", "name", "target_id")
+MAX_WEIGHT = 1e6                 # a weight is a relative importance: 1e6 : 1 is past any use
 
 
 def _find(header: list[str], names: tuple[str, ...]) -> int | None:
@@ -93,6 +95,9 @@ def parse_targets(text: str, source: str = "<targets>", sha256: str = "") -> Tar
             w = number(w_i)
             if w <= 0:
                 raise TargetsError(source, f"weight must be > 0, got {w:g}", row=rownum, column=header[w_i])
+            if w > MAX_WEIGHT:
+                raise TargetsError(source, f"weight must be at most {MAX_WEIGHT:g}, got {w:g}", row=rownum,
+                                   column=header[w_i])
             weights.append(w)
         else:
             weights.append(1.0)
@@ -112,6 +117,9 @@ def parse_targets(text: str, source: str = "<targets>", sha256: str = "") -> Tar
 
 def read_targets(path: str | Path) -> Targets:
     p = Path(path)
+    why = input_file_problem(p)       # before opening: never block on a FIFO nor read /dev/zero
+    if why is not None:
+        raise TargetsError(str(p), why)
     try:
         data = p.read_bytes()
     except FileNotFoundError:

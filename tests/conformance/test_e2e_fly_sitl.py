@@ -50,6 +50,7 @@ def demo_plan(tmp_path_factory) -> Path:
         pytest.skip("MISSIONPLAN_ARDUPILOT_BIN is not set: no ArduCopter SITL binary here")
     out_dir = tmp_path_factory.mktemp("demo") / "p"
     code, out = _run([sys.executable, "-m", "missionplan.cli", "plan", "--out", str(out_dir),
+                      "--targets", str(REPO / "missionplan" / "data" / "demo_targets.csv"),
                       "--no-log", "--no-picture"], dict(os.environ, PYTHONPATH=str(REPO)), 300)
     assert code == 0, out
     return out_dir / "plan.json"

@@ -10,10 +10,12 @@ from pathlib import Path
 import pytest
 
 from missionplan.cli import main
+from missionplan.demo import bundled_targets_path
 from sitl.fleet import MockFleet
 from sitl.mock_vehicle import MockVehicle
 
 REPO = Path(__file__).resolve().parents[2]
+DEMO = str(bundled_targets_path())
 
 
 def run_cli(*args, cwd, timeout=300):
@@ -25,7 +27,7 @@ def run_cli(*args, cwd, timeout=300):
 @pytest.fixture(scope="module")
 def plan_json(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("op")
-    assert main(["plan", "--out", str(tmp / "plans"), "--no-log", "--no-picture"]) == 0
+    assert main(["plan", "--targets", DEMO, "--out", str(tmp / "plans"), "--no-log", "--no-picture"]) == 0
     return tmp / "plans" / "plan.json"
 
 
@@ -60,14 +62,14 @@ def test_log_never_replaces_the_plan_it_uploads(plan_json, tmp_path, capsys):
 
 
 def test_bad_upload_connection_is_refused_before_planning(tmp_path, capsys):
-    code = main(["plan", "--out", str(tmp_path / "p"), "--no-log", "--upload", "foo:bar"])
+    code = main(["plan", "--targets", DEMO, "--out", str(tmp_path / "p"), "--no-log", "--upload", "foo:bar"])
     err = capsys.readouterr().err
     assert code == 2 and "--upload" in err and err.count("\n") == 1
     assert not (tmp_path / "p").exists()
 
 
 @pytest.mark.parametrize("argv", [
-    ["plan", "--out", "/proc/plans", "--no-log"],
+    ["plan", "--targets", DEMO, "--out", "/proc/plans", "--no-log"],
     ["demo-targets", "--out", "/proc/x.csv"],
     ["download", "--connect", "udpout:127.0.0.1:9", "--out", "/proc/x.wp"],
 ])
@@ -80,7 +82,7 @@ def test_unwritable_outputs_are_usage_errors(argv, capsys):
 def test_plan_out_below_a_file_is_a_usage_error(tmp_path, capsys):
     f = tmp_path / "somefile"
     f.write_text("x")
-    assert main(["plan", "--out", str(f / "sub"), "--no-log"]) == 2
+    assert main(["plan", "--targets", DEMO, "--out", str(f / "sub"), "--no-log"]) == 2
     assert "--out" in capsys.readouterr().err
 
 
@@ -92,7 +94,7 @@ def test_same_vehicle_connected_twice_is_refused(plan_json, capsys):
 
 
 def test_debug_and_verbose_after_the_command(tmp_path, capsys):
-    assert main(["plan", "--out", str(tmp_path / "p"), "--no-log", "--no-picture", "-v", "--debug"]) == 0
+    assert main(["plan", "--targets", DEMO, "--out", str(tmp_path / "p"), "--no-log", "--no-picture", "-v", "--debug"]) == 0
     with pytest.raises(Exception):
         # --debug after the command shows the traceback instead of the one line
         main(["upload", str(tmp_path / "missing.json"), "--connect", "udpout:127.0.0.1:9", "--debug"])

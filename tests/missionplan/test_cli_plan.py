@@ -177,7 +177,7 @@ def test_bad_targets_exit_2_no_output(tmp_path, content, expect):
 def test_bad_fleet_exit_2(tmp_path):
     f = tmp_path / "fleet.toml"
     f.write_text("[[vehicle]]\nname='a'\naltitude_m=30\nwings=2\n[vehicle.camera]\n")
-    r = run_cli("plan", "--fleet", f, "--out", tmp_path / "out", "--no-log", cwd=tmp_path)
+    r = run_cli("plan", "--targets", bundled_targets_path(), "--fleet", f, "--out", tmp_path / "out", "--no-log", cwd=tmp_path)
     assert r.returncode == 2
     assert "key 'vehicle[1].wings': unknown key" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "out").exists()
@@ -199,9 +199,17 @@ def test_bad_connection_string_is_a_usage_error(tmp_path, conn):
     assert r.stderr.startswith("missionplan: error: --connect: bad connection string") and "Traceback" not in r.stderr
 
 
+def test_plan_without_targets_is_refused_in_one_line_pointing_at_the_demo(tmp_path):
+    r = run_cli("plan", "--out", tmp_path / "p", "--no-log", cwd=tmp_path)
+    assert r.returncode == 2 and r.stdout == "" and r.stderr.count("\n") == 1, r.stdout + r.stderr
+    assert r.stderr.startswith("missionplan: error: plan: give --targets CSV")
+    assert "missionplan demo-targets" in r.stderr and "missionplan demo" in r.stderr
+    assert not (tmp_path / "p").exists() and not (tmp_path / "logs").exists()
+
+
 def test_out_that_is_a_file_or_missing_folder(tmp_path):
     (tmp_path / "afile").write_text("x")
-    r = run_cli("plan", "--out", tmp_path / "afile", "--no-log", cwd=tmp_path)
+    r = run_cli("plan", "--targets", bundled_targets_path(), "--out", tmp_path / "afile", "--no-log", cwd=tmp_path)
     assert r.returncode == 2 and "--out" in r.stderr and "is not a folder" in r.stderr
     r = run_cli("demo-targets", "--out", tmp_path, cwd=tmp_path)
     assert r.returncode == 2 and "is a directory" in r.stderr
@@ -327,8 +335,8 @@ def test_a_failed_replan_leaves_the_previous_plan_as_it_was(tmp_path):
 
 
 @pytest.mark.parametrize("args, needle", [
-    (["plan", "--out", "/proc/plans", "--no-log"], "--out /proc/plans: cannot create files in /proc"),
-    (["plan", "--out", "{tmp}/somefile/sub", "--no-log"], "--out {tmp}/somefile/sub: {tmp}/somefile is a file"),
+    (["plan", "--targets", str(bundled_targets_path()), "--out", "/proc/plans", "--no-log"], "--out /proc/plans: cannot create files in /proc"),
+    (["plan", "--targets", str(bundled_targets_path()), "--out", "{tmp}/somefile/sub", "--no-log"], "--out {tmp}/somefile/sub: {tmp}/somefile is a file"),
     (["demo-targets", "--out", "/proc/x.csv"], "--out /proc/x.csv: cannot create files in /proc"),
     # checked before connecting: port 9 (discard) never answers, so a late check would wait out a timeout
     (["download", "--connect", "udpout:127.0.0.1:9", "--sysid", "1", "--out", "/proc/x.wp"],

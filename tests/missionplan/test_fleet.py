@@ -73,6 +73,8 @@ def test_default_fleet_is_the_papers():
     (("pitch_deg = -45", "pitch_deg = -45\nzoom = 2"), "vehicle[1].camera.zoom", "unknown key"),
     (("altitude_m = 30", "altitude_m = -30"), "vehicle[1].altitude_m", "> 0"),
     (("altitude_m = 8", "altitude_m = 0"), "vehicle[3].altitude_m", "> 0"),
+    (("altitude_m = 30", "altitude_m = 1e9"), "vehicle[1].altitude_m", "must be at most 1000 (metres above home the drone flies at), got 1e+09"),
+    (("altitude_m = 8", "altitude_m = 1000.5"), "vehicle[3].altitude_m", "at most 1000"),
     (("pitch_deg = -45", "pitch_deg = 0"), "vehicle[1].camera.pitch_deg", ""),
     (("pitch_deg = -45", "pitch_deg = 10"), "vehicle[1].camera.pitch_deg", ""),
     (("sysid = 4", "sysid = 3"), "vehicle[2].sysid", "already used"),
@@ -177,3 +179,21 @@ def test_link_reaches_the_plan_and_back():
     assert [v["link"] for v in res.plan["inputs"]["fleet"]["vehicle"]] == ["north", "south"]
     back = deployment_from_plan(res.plan)
     assert {p.name: p.link for p in back.poses} == {"a": "north", "b": "south"}
+
+
+def test_altitude_up_to_1000_m_is_planned(tmp_path):
+    f = read_fleet(write(tmp_path, GOOD.replace("altitude_m = 30", "altitude_m = 1000", 1)))
+    assert f.vehicles[0].altitude_m == 1000
+
+
+@pytest.mark.parametrize("kind", ["device", "directory", "fifo"])
+def test_a_fleet_path_that_is_no_regular_file_is_refused_before_reading(tmp_path, kind):
+    import os
+
+    path = {"device": "/dev/zero", "directory": str(tmp_path)}.get(kind)
+    if kind == "fifo":
+        path = str(tmp_path / "fleet.toml")
+        os.mkfifo(path)              # opening it would block until a writer came
+    with pytest.raises(FleetError, match="not a regular file|is a directory") as info:
+        read_fleet(path)
+    assert str(info.value).startswith(path) and info.value.exit_code == 2

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from missionplan.demo import bundled_targets_path
 from missionplan.vehicles.flight import FlightSettings, angle_error_deg
 from missionplan.geo import horizontal_distance_m
 from missionplan.vehicles.mission import build_mission
@@ -29,7 +30,7 @@ def run_cli(*args, cwd):
 @pytest.fixture(scope="module")
 def demo_plan(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("fly")
-    r = run_cli("plan", "--out", tmp / "plans", "--no-log", "--no-picture", cwd=tmp)
+    r = run_cli("plan", "--targets", bundled_targets_path(), "--out", tmp / "plans", "--no-log", "--no-picture", cwd=tmp)
     assert r.returncode == 0, r.stderr
     return tmp, tmp / "plans" / "plan.json"
 
@@ -132,7 +133,7 @@ def test_wrong_mission_shows_as_wrong_heading(demo_plan):
 
 @pytest.mark.timeout(300)
 def test_short_hold_then_return_counts_as_held_and_plan_options_carry_over(tmp_path):
-    r = run_cli("plan", "--out", tmp_path / "p", "--no-log", "--no-picture", "--hold-s", "5", "--autopilot", "px4",
+    r = run_cli("plan", "--targets", bundled_targets_path(), "--out", tmp_path / "p", "--no-log", "--no-picture", "--hold-s", "5", "--autopilot", "px4",
                 cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     # 5 simulated seconds of hold are a quarter of a second here

@@ -300,9 +300,11 @@ def test_fly_two_vehicles_of_one_sysid_each_on_its_own_topic(tmp_path):
 def two_link_plan(tmp_path_factory):
     """The default plan, its four vehicles as sysids 1 and 2 on links north and south."""
     from missionplan.cli import main
+    from missionplan.demo import bundled_targets_path
 
     tmp = tmp_path_factory.mktemp("plan2")
-    assert main(["plan", "--out", str(tmp / "plans"), "--no-log", "--no-picture"]) == 0
+    assert main(["plan", "--targets", str(bundled_targets_path()), "--out", str(tmp / "plans"), "--no-log",
+                 "--no-picture"]) == 0
     path = tmp / "plans" / "plan.json"
     doc = json.loads(path.read_text())
     for i, v in enumerate(doc["vehicles"]):

@@ -73,3 +73,33 @@ def test_not_utf8(tmp_path):
     p.write_bytes(b"lat,lon\n\xff\xfe,1\n")
     with pytest.raises(TargetsError, match="not UTF-8"):
         read_targets(p)
+
+
+def test_weights_up_to_1e6_and_no_more():
+    t = parse_targets("lat,lon,weight\n1,2,1e6\n", "x.csv")
+    assert t.weight.tolist() == [1e6]
+    with pytest.raises(TargetsError) as info:
+        parse_targets("lat,lon,weight\n1,2,1\n3,4,1e300\n", "x.csv")
+    msg = str(info.value)
+    assert msg == "x.csv, row 3, column 'weight': weight must be at most 1e+06, got 1e+300"
+
+
+@pytest.mark.parametrize("kind", ["device", "directory", "fifo", "huge"])
+def test_a_targets_path_that_is_no_regular_file_or_over_2_gib_is_refused_before_reading(tmp_path, kind):
+    import os
+
+    path = {"device": "/dev/zero", "directory": str(tmp_path)}.get(kind)
+    if kind == "fifo":
+        path = str(tmp_path / "geo.csv")
+        os.mkfifo(path)              # opening it would block until a writer came
+    elif kind == "huge":
+        path = str(tmp_path / "geo.csv")
+        with open(path, "wb") as fh:
+            fh.write(b"lat,lon\n")
+            fh.truncate((2 << 30) + 1)   # sparse: no disk used, never read
+    with pytest.raises(TargetsError) as info:
+        read_targets(path)
+    msg = str(info.value)
+    assert msg.startswith(path + ": ") and "\n" not in msg and info.value.exit_code == 2
+    assert {"device": "is a device, not a regular file", "directory": "is a directory",
+            "fifo": "is a FIFO, not a regular file", "huge": "over the 2 GiB"}[kind] in msg

@@ -32,7 +32,8 @@ EXIT_CODES = """exit codes:
   130  interrupted (Ctrl-C)
 
 guarantees: a log never replaces an input of the run or a file that is not a missionplan
-log; a silent or failing vehicle fails alone; a failed upload is never reported as success."""
+log; no output replaces an input, or (without --force) a file missionplan did not write; a
+silent or failing vehicle fails alone; a failed upload is never reported as success."""
 
 
 CONN_FORMS = ("udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, or a serial port (telemetry radio, USB): "
@@ -203,11 +204,13 @@ def cmd_plan(args) -> int:
     from .console import StageProgress
     from .planning.fleet import default_fleet, read_fleet
     from .operations import GroundStation, MissionPolicy, build_missions, parse_connections
-    from .planning.pipeline import plan, summary_lines, write_outputs
+    from .planning.pipeline import check_outputs, plan, summary_lines, write_outputs
     from .planning.targets import read_targets
 
     targets = read_targets(targets_path)
     fleet = read_fleet(args.fleet) if args.fleet else default_fleet()
+    check_outputs(args.out, [v.name for v in fleet.vehicles], picture=not args.no_picture,
+                  inputs=[targets_path, args.fleet, args.signing_key], force=args.force)
     stages = StageProgress.for_terminal()
     try:
         result = plan(targets, fleet, seed=args.seed, clusters=args.clusters, matcher=args.matcher,
@@ -255,6 +258,9 @@ def cmd_demo_targets(args) -> int:
     from .demo import write_demo_targets
 
     _check_out_file(args.out)
+    from .files import check_replaceable
+
+    check_replaceable(args.out, "--out", ("targets-csv",), force=args.force)
     n = write_demo_targets(args.out, seed=args.seed)
     _info(f"wrote {n} demo targets to {args.out}")
     return 0
@@ -293,7 +299,10 @@ def cmd_download(args) -> int:
 
     check_connection_string(args.connect)
     if args.out:
+        from .files import check_replaceable
+
         _check_out_file(args.out)
+        check_replaceable(args.out, "--out", ("wpl",), inputs=[args.signing_key], force=args.force)
     got = download(args.connect, args.sysid, options=_link_options(args))
     if not args.out:
         from .vehicles.mission import YAW_PARAM4_COMMANDS, describe_item
@@ -506,14 +515,16 @@ def cmd_demo(args) -> int:
     from .demo import bundled_targets_path
     from .planning.fleet import default_fleet
     from .operations import LinkOptions, MissionPolicy, build_missions
-    from .planning.pipeline import plan, write_outputs
+    from .planning.pipeline import check_outputs, plan, write_outputs
     from .planning.targets import read_targets
 
     t0 = time.monotonic()
     _check_out_dir(args.out)
+    fleet = default_fleet()
+    check_outputs(args.out, [v.name for v in fleet.vehicles], force=args.force)
     log_path = _log_path(args, "demo")
     targets = read_targets(str(bundled_targets_path()))
-    result = plan(targets, default_fleet(), seed=args.seed)
+    result = plan(targets, fleet, seed=args.seed)
     dep = result.deployment
     policy = MissionPolicy(autopilot=args.autopilot)
     missions = build_missions(dep, policy)
@@ -635,6 +646,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hold the pose S seconds, then return to launch (default: loiter until told otherwise)")
     p.add_argument("--no-picture", action="store_true", help="skip plan.png")
     p.add_argument("--upload", metavar="CONN", help=f"upload the missions right after planning ({CONN_FORMS})")
+    p.add_argument("--force", action="store_true",
+                   help="replace files at the output paths that missionplan did not write (never an input)")
     _add_link_flags(p)
     _add_log_flags(p)
     p.set_defaults(func=cmd_plan)
@@ -642,6 +655,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("demo-targets", "write the bundled demo targets (1000 targets, 5 clusters)")
     p.add_argument("--out", default="geo.csv", metavar="CSV", help="file to write (default geo.csv)")
     p.add_argument("--seed", type=_seed, default=0, help="scenario seed (default 0: the bundled targets)")
+    p.add_argument("--force", action="store_true",
+                   help="replace files at the output paths that missionplan did not write (never an input)")
     p.set_defaults(func=cmd_demo_targets)
 
     p = add("upload", "upload a plan's missions to vehicles")
@@ -659,6 +674,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", required=True, metavar="CONN", help=CONN_FORMS)
     p.add_argument("--sysid", type=_sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
     p.add_argument("--out", metavar="FILE", help="write QGC WPL 110 (.waypoints); default: print")
+    p.add_argument("--force", action="store_true",
+                   help="replace files at the output paths that missionplan did not write (never an input)")
     _add_link_flags(p)
     p.set_defaults(func=cmd_download)
 
@@ -720,6 +737,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot",
                    help="profile of the simulated fleet (default ardupilot)")
+    p.add_argument("--force", action="store_true",
+                   help="replace files at the output paths that missionplan did not write (never an input)")
     _add_flight_flags(p, speedup_default=20.0)
     _add_log_flags(p)
     p.set_defaults(func=cmd_demo)

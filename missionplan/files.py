@@ -10,6 +10,11 @@ the old file or the new one, never half of one. The file gets the mode any progr
 ``/dev/zero``, a folder, a FIFO; or over ``MAX_INPUT_BYTES``) before it is opened, so a reader
 never blocks on a FIFO nor reads a device without end.
 
+``check_replaceable`` keeps files safe from our outputs: an output path is never one of the
+run's inputs, and an existing file there is replaced only when it is what missionplan writes
+under that name (``sniff`` reads its first bytes: a WPL mission, a QGC .plan, our plan.json,
+GeoJSON, PNG, a targets CSV we wrote) or when the user says ``--force``.
+
 ``check_writable_dir`` and ``check_writable_file`` turn an unusable output path into a one-line
 ``InputError`` (exit 2) before any work is done. They probe by creating and removing a temporary
 file in the nearest folder that exists, and leave nothing behind.
@@ -22,8 +27,10 @@ from __future__ import annotations
 
 import errno
 import os
+import re
 import stat
 from pathlib import Path
+from typing import Iterable
 
 from .errors import InputError
 
@@ -154,3 +161,72 @@ def check_writable_file(path: str | os.PathLike, what: str = "--out") -> None:
             raise InputError(f"{what} {path}: folder {folder} does not exist")
         raise InputError(f"{what} {path}: {anchor} is a file, not a folder")
     _probe(folder, what, path)
+
+
+# --------------------------------------------------------------------------- files kept safe
+
+_SNIFF_BYTES = 512
+_JSON_KINDS = (("plan-json", re.compile(rb'"format"\s*:\s*"missionplan\.plan"')),
+               ("outputs", re.compile(rb'"format"\s*:\s*"missionplan\.outputs"')),
+               ("qgc-plan", re.compile(rb'"fileType"\s*:\s*"Plan"')),
+               ("geojson", re.compile(rb'"type"\s*:\s*"FeatureCollection"')))
+_TARGETS_HEADER = re.compile(rb"id,lat,lon(,weight)?\r?\n")
+WHAT_KIND = {"wpl": "a QGC WPL mission", "qgc-plan": "a QGC .plan mission", "plan-json": "a missionplan plan.json",
+             "geojson": "a GeoJSON file", "png": "a PNG picture", "targets-csv": "a targets CSV missionplan wrote",
+             "outputs": "a missionplan outputs list"}
+
+
+def sniff(path: str | os.PathLike) -> str | None:
+    """The kind of file missionplan writes that ``path`` holds, from its first bytes: 'wpl',
+    'qgc-plan', 'plan-json', 'geojson', 'png', 'targets-csv', 'outputs'; None for anything
+    else (or an unreadable file)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(_SNIFF_BYTES)
+    except OSError:
+        return None
+    if head.startswith(b"QGC WPL "):
+        return "wpl"
+    if head.startswith(b"\x89PNG\r\n\x1a\n"):
+        return "png"
+    if _TARGETS_HEADER.match(head):
+        return "targets-csv"
+    if head.lstrip(b"\xef\xbb\xbf \t\r\n").startswith(b"{"):
+        for kind, pattern in _JSON_KINDS:
+            if pattern.search(head):
+                return kind
+    return None
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return os.path.abspath(a) == os.path.abspath(b)
+
+
+def check_replaceable(path: str | os.PathLike, what: str, kinds: Iterable[str], *,
+                      inputs: Iterable[str | os.PathLike | None] = (), force: bool = False) -> None:
+    """InputError (one line naming ``what`` and ``path``, exit 2) unless this run may write
+    ``path``: it is never one of ``inputs`` (the same file, by path or inode; not even with
+    ``force``), and an existing non-empty file must be one of ``kinds`` (see ``sniff``), or
+    ``force`` given. A missing or empty file may be written. Reads at most its first bytes."""
+    p = Path(path)
+    for inp in inputs:
+        if inp is not None and str(inp) != "" and _same_file(p, Path(inp)):
+            raise InputError(f"{what} {p}: is {inp}, an input of this run; an output never replaces an "
+                             "input (choose another output path)")
+    if force or not os.path.lexists(p) or p.is_dir():
+        return
+    try:
+        if p.is_file() and os.path.getsize(p) == 0:
+            return
+    except OSError:
+        pass
+    kinds = tuple(kinds)
+    got = sniff(p) if p.is_file() else None
+    if got in kinds:
+        return
+    want = " or ".join(WHAT_KIND.get(k, k) for k in kinds)
+    raise InputError(f"{what} {p}: exists and is not {want}; missionplan replaces only files it wrote "
+                     "(give another path, remove the file, or --force)")

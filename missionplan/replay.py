@@ -386,6 +386,14 @@ def export(path: str | Path, out_dir: str | Path, *, sysid: Any = None, vehicle:
     if not missions:
         raise LogFormatError(f"{log.path}: no missions recorded (nothing to export)")
     out = Path(out_dir)
+    from .files import check_replaceable
+
+    # never over the log being read nor over a file missionplan did not write
+    outputs = [(f"{m.vehicle}.waypoints", "wpl") for m in missions] + \
+        [(f"{m.vehicle}.plan", "qgc-plan") for m in missions] + \
+        ([("plan.json", "plan-json")] if log.plan is not None and only is None else [])
+    for name, kind in outputs:
+        check_replaceable(out / name, "--export", (kind,), inputs=[path])
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -308,6 +308,31 @@ def _write_manifest(out: Path, names) -> None:
         {"format": _OUTPUTS_FORMAT, "version": 1, "files": sorted(names)}, indent=2) + "\n")
 
 
+_OUTPUT_KINDS = {"plan.json": ("plan-json",), "plan.geojson": ("geojson",), "plan.png": ("png",)}
+
+
+def check_outputs(out_dir: str | Path, vehicle_names, *, picture: bool = True, inputs=(),
+                  force: bool = False, what: str = "--out") -> None:
+    """Before any work: InputError (one line, exit 2) when a file ``write_outputs`` would write
+    into ``out_dir`` (plan.*, ``<vehicle>.waypoints`` / ``.plan`` of ``vehicle_names``) is one of
+    the run's ``inputs`` or an existing file missionplan did not write there (a targets CSV,
+    a fleet file, notes) -- unless ``force`` (never over an input)."""
+    from ..files import check_replaceable
+
+    out = Path(out_dir)
+    if not out.is_dir():
+        return
+    names = dict(_OUTPUT_KINDS)
+    if not picture:
+        names.pop("plan.png")
+    for v in vehicle_names:
+        names[f"{v}.waypoints"] = ("wpl",)
+        names[f"{v}.plan"] = ("qgc-plan",)
+    names[OUTPUTS_MANIFEST] = ("outputs",)
+    for name, kinds in names.items():
+        check_replaceable(out / name, what, kinds, inputs=inputs, force=force)
+
+
 def write_outputs(result: PlanResult, out_dir: str | Path, *, missions=None, picture: bool = True) -> OutputFiles:
     """Write plan.json, plan.geojson, plan.png and per-vehicle exports, all or nothing, and
     remove what the previous plan in that folder wrote that this one does not.

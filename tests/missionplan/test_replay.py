@@ -150,6 +150,25 @@ def test_export_writes_the_recorded_missions_and_plan(fleet_log, tmp_path):
         assert (out / p.name).read_bytes() == p.read_bytes(), p.name
 
 
+def test_export_replaces_its_own_files_but_never_the_log_or_a_foreign_file(fleet_log, tmp_path):
+    path, _, _ = fleet_log
+    out = tmp_path / "again"
+    replay.export(path, out)
+    assert len(replay.export(path, out)) == 5              # its own files: replaced
+    notes = out / "uav2.plan"
+    notes.write_text("my notes\n")
+    with pytest.raises(InputError, match=r"--export .*uav2.plan: exists and is not a QGC .plan mission"):
+        replay.export(path, out)
+    assert notes.read_text() == "my notes\n"
+    notes.unlink()
+    log_in_out = out / "plan.json"
+    log_in_out.unlink()
+    path.rename(log_in_out)                                 # the log read, under an output's name
+    with pytest.raises(InputError, match="an input of this run"):
+        replay.export(log_in_out, out)
+    assert log_in_out.read_bytes()[:8] == b"\x89MCAP0\r\n"
+
+
 def test_export_of_a_log_without_missions_fails(tmp_path):
     path = tmp_path / "empty.mcap"
     with Recorder(path, command_line=["x"]):

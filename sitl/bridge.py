@@ -238,10 +238,11 @@ class SitlFleet:
     the others removed (and the run folder too when the fleet made it and it is empty)."""
 
     def __init__(self, instances: list[SitlInstance], root: Path, owns_root: bool,
-                 progress: Callable[[str], None] | None = None):
+                 progress: Callable[[str], None] | None = None, made_root: bool = False):
         self.instances = instances
         self.root = root
         self._owns_root = owns_root
+        self._made_root = made_root             # a given run folder that did not exist before
         self._progress = progress
         self.kept_logs: dict[int, Path] = {}
 
@@ -281,6 +282,8 @@ class SitlFleet:
                 shutil.rmtree(s.workdir, ignore_errors=True)
         if self._owns_root and not self.kept_logs:
             shutil.rmtree(self.root, ignore_errors=True)
+        elif self._made_root:
+            _remove_if_empty(self.root)
         return dict(self.kept_logs)
 
     def __enter__(self) -> "SitlFleet":
@@ -288,6 +291,13 @@ class SitlFleet:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+def _remove_if_empty(folder: Path) -> None:
+    try:
+        folder.rmdir()                          # only when nothing is left in it
+    except OSError:
+        pass
 
 
 def start_fleet(kind: str, sysids: list[int], *, binary: str | None = None, home_lat_deg: float,
@@ -301,6 +311,7 @@ def start_fleet(kind: str, sysids: list[int], *, binary: str | None = None, home
     exe = find_binary(kind, binary)
     owns = root is None
     base = Path(tempfile.mkdtemp(prefix=f"missionplan-{kind}-")) if owns else Path(root)
+    made = not owns and not os.path.lexists(base)
     try:
         instances = plan_instances(kind, exe, sysids, home_lat_deg=home_lat_deg,
                                    home_lon_deg=home_lon_deg, home_alt_m=home_alt_m, root=base,
@@ -309,8 +320,12 @@ def start_fleet(kind: str, sysids: list[int], *, binary: str | None = None, home
     except BaseException:
         if owns:
             shutil.rmtree(base, ignore_errors=True)
+        elif made:
+            for wd in sorted(base.glob(f"{kind}-*")):
+                shutil.rmtree(wd, ignore_errors=True)
+            _remove_if_empty(base)
         raise
-    fleet = SitlFleet(instances, base, owns, progress)
+    fleet = SitlFleet(instances, base, owns, progress, made_root=made)
     try:
         for s in instances:
             s.start()

@@ -131,6 +131,23 @@ def test_launch_sitl_marks_failed_and_keeps_their_logs(tmp_path):
     assert any("sysid 5) never became ready: its logs are kept in" in line for line in lines)
 
 
+def test_a_run_folder_made_for_the_instances_goes_when_they_all_succeed(tmp_path):
+    """``fly --sitl --log x.mcap`` runs the instances in ``x/``: no empty ``x/`` is left behind,
+    and a folder that was there before stays with what the user had in it."""
+    exe = fake_binary(tmp_path, "exec sleep 60")
+    (fleet,), _ = launch_sitl(_Deployment(), kind="ardupilot", binary=exe, run_dir=tmp_path / "x",
+                              settle_s=0.2, progress=None)
+    assert (tmp_path / "x" / "ardupilot-0").is_dir()
+    assert fleet.stop() == {} and not (tmp_path / "x").exists()
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep")
+    (fleet,), _ = launch_sitl(_Deployment(), kind="ardupilot", binary=exe, run_dir=mine, settle_s=0.2,
+                              progress=None)
+    fleet.stop()
+    assert sorted(p.name for p in mine.iterdir()) == ["notes.txt"]
+
+
 def test_launch_sitl_missing_binary_is_a_usage_error(tmp_path, monkeypatch):
     monkeypatch.delenv("MISSIONPLAN_ARDUPILOT_BIN", raising=False)
     monkeypatch.setenv("PATH", str(tmp_path))

@@ -427,8 +427,9 @@ def check_log_path(path: str | os.PathLike, inputs: Sequence[str | os.PathLike |
     an input of the same run (``inputs``: same file by resolved path or inode) or an existing
     file that is not a missionplan log (not MCAP, or MCAP without a 'missionplan' metadata
     record), or when no file can be created there. An empty file, a missing file and an
-    existing missionplan log may be (re)written. Reads at most the first records of an
-    existing file, so call it before any work."""
+    existing missionplan log may be (re)written; its folder must exist (the default ``logs/`` is
+    made by ``Recorder.default_path``). Reads at most the first records of an existing file, so
+    call it before any work."""
     p = Path(path)
     for inp in inputs:
         if inp is not None and str(inp) != "" and _samefile(p, Path(inp)):
@@ -436,9 +437,9 @@ def check_log_path(path: str | os.PathLike, inputs: Sequence[str | os.PathLike |
                              "an input (give another log path)")
     if _check_existing(p, what):
         return
-    from ..files import check_writable_dir
+    from ..files import check_writable_file
 
-    check_writable_dir(Path(os.path.abspath(p)).parent, f"{what} {path}: folder")
+    check_writable_file(p, what)        # its folder must exist: a log never makes folders
 
 
 # --------------------------------------------------------------------------- writer

@@ -57,12 +57,12 @@ def test_existing_files_that_are_not_missionplan_logs_are_refused(tmp_path, one_
     _refused(tmp_path, (), "is a directory")
     blocker = tmp_path / "blocker"
     blocker.write_text("x")
-    _refused(blocker / "run.mcap", (), "is not a folder")
+    _refused(blocker / "run.mcap", (), "is a file, not a folder")
     assert geo.read_text() == CSV and blocker.read_text() == "x"
 
 
 def test_missing_empty_and_missionplan_logs_may_be_written(tmp_path):
-    check_log_path(tmp_path / "new" / "deeper" / "run.mcap", [tmp_path / "geo.csv"])
+    check_log_path(tmp_path / "run.mcap", [tmp_path / "geo.csv"])
     empty = tmp_path / "empty.mcap"
     empty.touch()
     check_log_path(empty)
@@ -88,6 +88,20 @@ def test_the_recorder_itself_never_replaces_a_file_that_is_not_a_log(tmp_path, o
     assert other.read_bytes() == before
     _log(_log(tmp_path / "again.mcap"))             # a log of ours is rewritten
     assert read_log(tmp_path / "again.mcap").complete
+
+
+def test_a_log_in_a_folder_that_does_not_exist_is_refused_and_no_folder_made(tmp_path):
+    _refused(tmp_path / "new" / "deeper" / "run.mcap", (), f"folder {tmp_path / 'new' / 'deeper'} does not exist")
+    assert not (tmp_path / "new").exists()
+    from missionplan.demo import bundled_targets_path
+
+    r = _cli("plan", "--targets", str(bundled_targets_path()), "--out", "p", "--no-picture", "--log",
+             str(tmp_path / "nonexistent" / "dir" / "x.mcap"), cwd=tmp_path)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert r.stderr.startswith(f"missionplan: error: --log {tmp_path / 'nonexistent' / 'dir' / 'x.mcap'}: folder")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []        # nothing made, not even p/
+    r = _cli("plan", "--targets", str(bundled_targets_path()), "--out", "p", "--no-picture", cwd=tmp_path)
+    assert r.returncode == 0 and len(list((tmp_path / "logs").glob("*-plan.mcap"))) == 1   # the default folder
 
 
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:

@@ -358,16 +358,23 @@ def cmd_sim(args) -> int:
         from .operations import MissionPolicy
 
         plan, dep = _read_plan(args)
-        sysids = [p.sysid for p in dep.poses]
+        poses = list(dep.poses)
+        if args.vehicles is not None and args.vehicles > len(poses):
+            raise InputError(f"sim --plan {args.plan}: --vehicles {args.vehicles}, but the plan has "
+                             f"{len(poses)} vehicle{'' if len(poses) == 1 else 's'}")
+        poses = poses[:args.vehicles]     # the first N of the plan's vehicles (default: all)
+        sysids = [p.sysid for p in poses]
         if len(set(sysids)) != len(sysids):
             raise InputError(f"sim --plan {args.plan}: the plan's sysids repeat across links; run one "
                              "sim per link")
         policy = MissionPolicy.from_plan(plan)
         kw.update(home=(dep.home_lat_deg, dep.home_lon_deg), home_alt_m=float(dep.origin.alt_m),
-                  sysids=sysids, autopilots=[policy.profile_for(p) or args.autopilot for p in dep.poses])
-        _info(f"{len(sysids)} vehicle(s) of {args.plan} at its home {dep.home_lat_deg:.7f},"
-              f"{dep.home_lon_deg:.7f}")
-    return sim_main(vehicles=args.vehicles, port=args.port, autopilot=args.autopilot, gcs=args.gcs,
+                  sysids=sysids, autopilots=[policy.profile_for(p) or args.autopilot for p in poses])
+        which = (f"{len(poses)} vehicle(s)" if len(poses) == len(dep.poses)
+                 else f"the first {len(poses)} of the {len(dep.poses)} vehicles")
+        _info(f"{which} of {args.plan} ({', '.join(p.name for p in poses)}) at its home "
+              f"{dep.home_lat_deg:.7f},{dep.home_lon_deg:.7f}")
+    return sim_main(vehicles=args.vehicles or 4, port=args.port, autopilot=args.autopilot, gcs=args.gcs,
                     speedup=args.speedup, telemetry_period_scale=args.telemetry_scale, **kw)
 
 
@@ -606,13 +613,21 @@ def _add_flight_flags(p, *, speedup_default: float) -> None:
                         "(default 120)")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with the one documented error line, ``missionplan: error: <message>`` (exit 2),
+    and where to look next instead of the usage block."""
+
+    def error(self, message: str):
+        self.exit(2, f"{PROG}: error: {' '.join(str(message).split())} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     # --debug and -v work before and after the command
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
     common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
                         help="show per-vehicle progress")
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog=PROG, epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Plan where sensor drones stand and look, turn the plan into MAVLink missions, "
                     "upload them over UDP, TCP or a serial port, fly them, and record everything to MCAP.")
@@ -686,8 +701,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_clear)
 
     p = add("sim", "run simulated MAVLink vehicles until Ctrl-C")
-    p.add_argument("--vehicles", type=_count, default=4,
-                   help="how many (default 4): sysids 1..N on PORT, 254 per port, further links on PORT+1, ...")
+    p.add_argument("--vehicles", type=_count,
+                   help="how many (default 4): sysids 1..N on PORT, 254 per port, further links on PORT+1, ...; "
+                        "with --plan the first N of the plan's vehicles (default all of them)")
     p.add_argument("--port", type=int, default=14550,
                    help="UDP port the vehicles listen on (default 14550; GCS: udpout:127.0.0.1:PORT)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot", help="profile (default ardupilot)")
@@ -742,13 +758,17 @@ def build_parser() -> argparse.ArgumentParser:
     _add_flight_flags(p, speedup_default=20.0)
     _add_log_flags(p)
     p.set_defaults(func=cmd_demo)
+    parser.commands = sub.choices        # command name -> its parser
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:       # named by the command's own parser, so the hint is its --help
+        sub = parser.commands.get(getattr(args, "command", None)) or parser
+        sub.error(f"unrecognized arguments: {' '.join(extra)}")
     args.argv = argv
     if not getattr(args, "func", None):
         parser.print_help()

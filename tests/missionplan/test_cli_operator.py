@@ -199,3 +199,29 @@ def test_an_upload_log_holds_the_plans_map_channels(plan_json, tmp_path, capsys)
     assert {"footprint", "vehicle", "cluster_center"} <= kinds
     poses = rec.messages["/plan/poses"]
     assert len(poses) == 4 and {p.data["frame_id"] for p in poses} == {f"vehicle/{s}" for s in (1, 2, 3, 4)}
+
+
+def test_sim_vehicles_with_a_plan_runs_the_first_n_of_its_vehicles(plan_json, tmp_path):
+    import signal
+
+    p = subprocess.Popen([sys.executable, "-m", "missionplan.cli", "sim", "--vehicles", "3", "--plan",
+                          str(plan_json), "--port", "0"], cwd=tmp_path, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(REPO)))
+    lines = []
+    try:
+        for line in p.stdout:
+            lines.append(line)
+            if "simulated fleet running" in line:
+                break
+    finally:
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=30)
+    running = [ln for ln in lines if ln.startswith("sysid")]
+    assert [ln.split()[1] for ln in running] == ["1", "2", "3"], "".join(lines) + err
+    assert lines[0].startswith(f"the first 3 of the 4 vehicles of {plan_json} (uav1, uav2, uav3)")
+
+
+def test_sim_more_vehicles_than_the_plan_has_is_refused(plan_json, tmp_path):
+    r = run_cli("sim", "--vehicles", "5", "--plan", plan_json, "--port", "0", cwd=tmp_path, timeout=60)
+    assert r.returncode == 2 and r.stdout == "" and r.stderr.count("\n") == 1, r.stdout + r.stderr
+    assert r.stderr.startswith(f"missionplan: error: sim --plan {plan_json}: --vehicles 5, but the plan has 4 vehicles")

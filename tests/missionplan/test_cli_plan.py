@@ -192,6 +192,20 @@ def test_usage_error_exit_2(tmp_path):
     assert r.returncode == 2 and "argument --sysid: must be in 1..254" in r.stderr
 
 
+@pytest.mark.parametrize("args, line", [
+    (("plan", "--clusters", "many"), "argument --clusters: expected a whole number, got 'many' "
+                                     "(see missionplan plan --help)"),
+    (("upload",), "the following arguments are required: PLAN_JSON, --connect (see missionplan upload --help)"),
+    (("plan", "--bogus", "x"), "unrecognized arguments: --bogus x (see missionplan plan --help)"),
+    (("bogus",), "argument COMMAND: invalid choice: 'bogus'"),
+    (("fly", "p.json"), "one of the arguments --sim --sitl --connect is required (see missionplan fly --help)"),
+])
+def test_argument_errors_are_the_one_documented_line(tmp_path, args, line):
+    r = run_cli(*args, cwd=tmp_path)
+    assert r.returncode == 2 and r.stdout == "" and r.stderr.count("\n") == 1, r.stderr
+    assert r.stderr.startswith(f"missionplan: error: {line}") and "usage:" not in r.stderr
+
+
 @pytest.mark.parametrize("conn", ["foo:127.0.0.1:14550", "udpout:127.0.0.1:99999", "udpout:127.0.0.1", ""])
 def test_bad_connection_string_is_a_usage_error(tmp_path, conn):
     r = run_cli("clear", "--connect", conn, cwd=tmp_path)

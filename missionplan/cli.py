@@ -44,6 +44,10 @@ def _err(msg: str) -> None:
     print(f"{PROG}: error: {msg}", file=sys.stderr)
 
 
+def _warn(msg: str) -> None:
+    print(f"{PROG}: warning: {msg}", file=sys.stderr)
+
+
 def _info(msg: str) -> None:
     print(msg, flush=True)
 
@@ -135,8 +139,7 @@ def _interrupted_upload(exc) -> int:
     done = [r for r in exc.results if r.ok]
     _info(f"{len(done)} of {len(exc.results)} vehicle(s) uploaded and verified before the interrupt")
     for r in partial:
-        _err(f"warning: {r.vehicle} sysid {r.sysid}: its mission may be partial: upload it again "
-             "before flying")
+        _warn(f"{r.vehicle} sysid {r.sysid}: its mission may be partial: upload it again before flying")
     _err("interrupted")
     return 130
 

@@ -174,7 +174,7 @@ def test_ctrl_c_during_upload_says_what_each_vehicle_was_left_with(plan_json, tm
     assert "uav1 sysid 1: ok, 6 items" in out and "verified" in out
     assert "may now be partial" in out
     assert "1 of 4 vehicle(s) uploaded and verified before the interrupt" in out
-    assert "warning: uav3 sysid 3: its mission may be partial" in err
+    assert "missionplan: warning: uav3 sysid 3: its mission may be partial" in err and "error: warning" not in err
     assert "Traceback" not in err
 
 
@@ -225,3 +225,18 @@ def test_sim_more_vehicles_than_the_plan_has_is_refused(plan_json, tmp_path):
     r = run_cli("sim", "--vehicles", "5", "--plan", plan_json, "--port", "0", cwd=tmp_path, timeout=60)
     assert r.returncode == 2 and r.stdout == "" and r.stderr.count("\n") == 1, r.stdout + r.stderr
     assert r.stderr.startswith(f"missionplan: error: sim --plan {plan_json}: --vehicles 5, but the plan has 4 vehicles")
+
+
+def test_an_interrupted_upload_warns_as_a_warning_not_an_error(capsys):
+    from missionplan import cli
+    from missionplan.types import UploadResult
+    from missionplan.vehicles.upload import UploadInterrupted
+
+    exc = UploadInterrupted([UploadResult("uav1", 1, True, 6, 0, 0.4, True),
+                             UploadResult("uav2", 2, False, 6, 0, 0.4, False, "interrupted after 3 of 6 "
+                                          "items: the mission on the vehicle may now be partial")])
+    assert cli._interrupted_upload(exc) == 130
+    out, err = capsys.readouterr()
+    assert "1 of 2 vehicle(s) uploaded and verified before the interrupt" in out
+    assert err.splitlines() == ["missionplan: warning: uav2 sysid 2: its mission may be partial: upload it "
+                                "again before flying", "missionplan: error: interrupted"]

@@ -298,6 +298,7 @@ class GroundStation:
         self.pool = LinkPool(signing_key=self.options.signing_key,
                              sink=recorder if recorder is not None else NullSink())
         self.labels: dict[str, str] | None = None
+        self._silent_for_s: dict[str, float] = {}     # vehicle -> how long its HEARTBEAT was awaited
         if vehicles is not None:
             self.label_links(vehicles)
 
@@ -360,9 +361,11 @@ class GroundStation:
         detected: dict[str, str] = {}
         silent: dict[str, str] = {}
         if open_:
+            t0 = time.monotonic()
             for name, ap in self.detect_autopilots(open_).items():
                 if isinstance(ap, LinkError):
                     silent[name] = str(ap)
+                    self._silent_for_s[name] = time.monotonic() - t0
                 else:
                     detected[name] = ap
         return build_missions(deployment, policy, detected), silent
@@ -388,7 +391,8 @@ class GroundStation:
                                     progress_by_name=True, **kw)
         except UploadInterrupted as exc:
             by_name = {r.vehicle: r for r in exc.results}
-            exc.results = [by_name.get(m.vehicle) or _not_tried(m, failed.get(m.vehicle, "not uploaded"))
+            exc.results = [by_name.get(m.vehicle) or _not_tried(m, failed.get(m.vehicle, "not uploaded"),
+                                                                self._silent_for_s.get(m.vehicle, 0.0))
                            for m in missions]
             raise
         by_name = {r.vehicle: r for r in done}
@@ -396,7 +400,7 @@ class GroundStation:
         for m in missions:
             r = by_name.get(m.vehicle)
             if r is None:
-                r = _not_tried(m, failed[m.vehicle])
+                r = _not_tried(m, failed[m.vehicle], self._silent_for_s.get(m.vehicle, 0.0))
                 if self.recorder is not None:
                     self._sink(m.vehicle).event("upload_result", {**asdict(r), "autopilot": None,
                                                                   "connection": self._conn(m.vehicle, m.sysid)})
@@ -444,8 +448,9 @@ class GroundStation:
         return [results[m.vehicle] for m in missions]
 
 
-def _not_tried(m: Mission, why: str) -> UploadResult:
-    return UploadResult(m.vehicle, m.sysid, False, len(m.items), 0, 0.0, False, " ".join(str(why).split()))
+def _not_tried(m: Mission, why: str, elapsed_s: float = 0.0) -> UploadResult:
+    """The result of a vehicle never uploaded to; ``elapsed_s``: how long it was waited for."""
+    return UploadResult(m.vehicle, m.sysid, False, len(m.items), 0, elapsed_s, False, " ".join(str(why).split()))
 
 
 # --------------------------------------------------------------------------- one-call API

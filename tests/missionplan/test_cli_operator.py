@@ -240,3 +240,15 @@ def test_an_interrupted_upload_warns_as_a_warning_not_an_error(capsys):
     assert "1 of 2 vehicle(s) uploaded and verified before the interrupt" in out
     assert err.splitlines() == ["missionplan: warning: uav2 sysid 2: its mission may be partial: upload it "
                                 "again before flying", "missionplan: error: interrupted"]
+
+
+def test_a_vehicle_silent_in_the_heartbeat_wait_reports_the_time_it_was_waited_for(plan_json, capsys):
+    import re
+
+    code = main(["upload", str(plan_json), "--no-log", "--heartbeat-timeout-s", "1",
+                 "--connect", f"udpout:127.0.0.1:{_free_udp_port()}"])
+    out = capsys.readouterr().out
+    failed = [ln for ln in out.splitlines() if ": FAILED, " in ln]
+    assert code == 4 and len(failed) == 4, out
+    for line in failed:               # waited out the 1 s timeout, not "0.00 s"
+        assert float(re.search(r"retries, ([0-9.]+) s: no heartbeat", line).group(1)) >= 1.0, line

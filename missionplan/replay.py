@@ -131,7 +131,7 @@ def _upload_text(result: dict[str, Any] | None) -> str:
     if result.get("ok"):
         text = f"ok, {result.get('items', '?')} items"
         if "retries" in result:
-            text += f", {result['retries']} retries"
+            text += f", {result['retries']} {'retry' if result['retries'] == 1 else 'retries'}"
         if isinstance(result.get("elapsed_s"), (int, float)):
             text += f", {result['elapsed_s']:.2f} s"
         text += ", verified" if result.get("verified") else ", not verified"
@@ -149,7 +149,7 @@ def _inputs_text(inputs: dict[str, Any]) -> str:
     if name:
         text = f"targets {name}"
         if isinstance(targets, dict) and isinstance(targets.get("count"), int):
-            text += f" ({targets['count']} targets"
+            text += f" ({targets['count']} target{'' if targets['count'] == 1 else 's'}"
             text += f", sha256 {str(sha)[:12]}…)" if sha else ")"
         elif sha:
             text += f" (sha256 {str(sha)[:12]}…)"

@@ -323,7 +323,7 @@ def plan_document_geojson(plan: dict[str, Any]) -> dict[str, Any]:
                       "properties": {"kind": "cluster_center", "cluster": entry.get("index"),
                                      "size": entry.get("size"),
                                      "name": f"cluster {entry.get('index')} centre "
-                                             f"({entry.get('size')} targets)"}})
+                                             f"({entry.get('size')} target{'' if entry.get('size') == 1 else 's'})"}})
     vehicles = plan.get("vehicles")
     for v in vehicles if isinstance(vehicles, list) else ():
         if not isinstance(v, dict):

@@ -301,12 +301,13 @@ def _cluster(targets: LocalTargets, *, n_vehicles: int, k: int | None, k_max: in
     xy = targets.xy_enu_m
     m = len(xy)
     if m < n_vehicles:
-        raise InfeasibleError(f"{m} targets for {n_vehicles} vehicles: need at least one target per vehicle")
+        raise InfeasibleError(f"{m} target{'' if m == 1 else 's'} for {n_vehicles} vehicles: need at least one "
+                              "target per vehicle")
     if k is not None:
         if k < 1:
             raise InputError(f"--clusters must be >= 1, got {k}")
         if k > m:
-            raise InputError(f"--clusters {k} is more than the {m} targets")
+            raise InputError(f"--clusters {k} is more than the {m} target{'' if m == 1 else 's'}")
         labels, centers, _ = _kmeans(xy, targets.weight, k, seed)
         score = _silhouette(xy, labels, seed) if 1 < k < m else None
         return _finish(labels, centers, k, score, {k: score} if score is not None else {}, xy, targets.weight)

@@ -84,7 +84,8 @@ def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | N
     t0 = time.perf_counter()
     n = len(fleet.vehicles)
     if len(targets) < n:
-        raise InfeasibleError(f"{targets.source}: {len(targets)} targets for {n} vehicles; "
+        raise InfeasibleError(f"{targets.source}: {len(targets)} target{'' if len(targets) == 1 else 's'} for "
+                              f"{n} vehicles; "
                               "need at least as many targets as vehicles")
     local, home_lat, home_lon = localise(targets, fleet)
     timings["project"] = time.perf_counter() - t0
@@ -235,7 +236,8 @@ def plan_geojson(result: PlanResult) -> dict[str, Any]:
         feats.append({"type": "Feature",
                       "geometry": {"type": "Point", "coordinates": [entry["lon_deg"], entry["lat_deg"]]},
                       "properties": {"kind": "cluster_center", "cluster": entry["index"], "size": entry["size"],
-                                     "name": f"cluster {entry['index']} centre ({entry['size']} targets)"}})
+                                     "name": f"cluster {entry['index']} centre ({entry['size']} "
+                                             f"target{'' if entry['size'] == 1 else 's'})"}})
     for v in result.plan["vehicles"]:
         feats.append({"type": "Feature",
                       "geometry": {"type": "Polygon", "coordinates": [v["footprint_lonlat_deg"]]},
@@ -402,8 +404,9 @@ def summary_lines(result: PlanResult) -> list[str]:
     cov = result.plan.get("coverage", {})
     by_name = {v["name"]: v for v in result.plan.get("vehicles", [])}
     sizes = np.bincount(result.clusters.labels, minlength=result.clusters.k)
-    out = [f"planned {len(dep.poses)} vehicle(s) over {len(result.targets)} targets in K = "
-           f"{result.clusters.k} clusters, objective {result.objective}"
+    m, k = len(result.targets), result.clusters.k
+    out = [f"planned {len(dep.poses)} vehicle(s) over {m} target{'' if m == 1 else 's'} in K = "
+           f"{k} cluster{'' if k == 1 else 's'}, objective {result.objective}"
            f"{' (auto)' if result.objective_requested == 'auto' else ''} "
            f"({result.timings_s.get('total', 0.0):.2f} s)"]
     for p in dep.poses:
@@ -415,7 +418,7 @@ def summary_lines(result: PlanResult) -> list[str]:
     for name in dep.idle:
         out.append(f"  {name}: idle (more vehicles than clusters)")
     for j in result.assignment.uncovered:
-        out.append(f"  cluster {j} ({int(sizes[j])} targets): no drone")
+        out.append(f"  cluster {j} ({int(sizes[j])} target{'' if sizes[j] == 1 else 's'}): no drone")
     line = (f"coverage: {100 * dep.coverage_fraction:.1f}% of targets inside a footprint, "
             f"{dep.expected_detections:.1f} expected detections")
     weighted = cov.get("weighted_expected_detections")

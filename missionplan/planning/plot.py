@@ -48,7 +48,8 @@ def render_plan(result, path: str | Path, *, max_samples: int = 400) -> Path:
         label += f", E[det] {det:.0f})" if det is not None else ")"
         ax.text(d[0], d[1], label, fontsize=8, color="darkred", va="bottom")
     d = result.deployment
-    title = (f"{len(xy)} targets, K = {result.clusters.k}, {len(d.poses)} vehicles, objective "
+    title = (f"{len(xy)} target{'' if len(xy) == 1 else 's'}, K = {result.clusters.k}, {len(d.poses)} "
+             f"vehicle{'' if len(d.poses) == 1 else 's'}, objective "
              f"{getattr(result, 'objective', 'emd')} — {100 * d.coverage_fraction:.1f}% inside a "
              f"footprint, {d.expected_detections:.0f} expected detections")
     if result.assignment.uncovered:

@@ -62,7 +62,8 @@ def _compare(sent: Sequence[MissionItem], received: Sequence[MissionItem],
 def format_result(r: UploadResult) -> str:
     """The one result line per vehicle, as the CLI prints it."""
     head = f"{r.vehicle} sysid {r.sysid}: "
-    stats = f"{r.items} items, {r.retries} retries, {r.elapsed_s:.2f} s"
+    stats = (f"{r.items} item{'' if r.items == 1 else 's'}, {r.retries} "
+             f"{'retry' if r.retries == 1 else 'retries'}, {r.elapsed_s:.2f} s")
     if r.ok:
         return head + f"ok, {stats}, " + ("verified" if r.verified else "not verified")
     return head + f"FAILED, {stats}: {r.error}"
@@ -278,8 +279,9 @@ class UploadJob:
         self.autopilot = autopilot
         want = self.mission.autopilot
         if autopilot in ("ardupilot", "px4") and want in ("ardupilot", "px4") and want != autopilot:
-            self._finish(False, f"{self.mission.vehicle} (sysid {self.sysid}) reports a "
-                         f"{autopilot} autopilot but its mission was built for "
+            self._finish(False, f"{self.mission.vehicle} (sysid {self.sysid}) reports "
+                         f"{'an' if autopilot == 'ardupilot' else 'a'} {autopilot} autopilot but its "
+                         "mission was built for "
                          f"{want} (use --autopilot {autopilot})", False)
             return
         self._start_upload()

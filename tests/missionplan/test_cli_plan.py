@@ -240,6 +240,24 @@ def test_duplicate_targets_are_infeasible_in_one_line(tmp_path):
         assert r.stderr.count("\n") == 1 and str(p) in r.stderr and "collapse" in r.stderr
 
 
+def test_summaries_count_in_the_singular():
+    from missionplan.errors import InfeasibleError
+    from missionplan.planning.fleet import DEFAULT_CAMERA, default_fleet, parse_fleet
+    from missionplan.planning.pipeline import plan, summary_lines
+    from missionplan.planning.targets import parse_targets
+
+    one = parse_fleet({"vehicle": [{"name": "uav1", "sysid": 1, "altitude_m": 30, "camera": dict(DEFAULT_CAMERA)}]})
+    three = parse_targets("lat,lon\n33.66,-117.85\n33.66,-117.8501\n33.70,-117.80\n", "three.csv")
+    lines = summary_lines(plan(three, one, seed=0, workers=1, clusters=2))
+    assert lines[0].startswith("planned 1 vehicle(s) over 3 targets in K = 2 clusters,"), lines
+    assert "  cluster 1 (1 target): no drone" in lines
+    single = parse_targets("lat,lon\n33.66,-117.85\n", "one.csv")
+    assert summary_lines(plan(single, one, seed=0, workers=1))[0].startswith(
+        "planned 1 vehicle(s) over 1 target in K = 1 cluster,")
+    with pytest.raises(InfeasibleError, match="^one.csv: 1 target for 4 vehicles;"):
+        plan(single, default_fleet())
+
+
 def test_help_imports_nothing_heavy():
     code = ("import sys; from missionplan import cli; cli.build_parser().format_help(); "
             "heavy = [m for m in ('numpy', 'scipy', 'sklearn', 'pymavlink', 'mcap', 'matplotlib') "

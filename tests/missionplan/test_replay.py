@@ -93,7 +93,7 @@ def test_summary_shows_timeline_and_each_vehicle(fleet_log):
         assert row[1:5] == [m.vehicle, str(n), str(1 + n), str(2 + n)], row   # items, tx, rx
         line = " ".join(row)
         assert "1, last ACCEPTED" in line
-        assert f"ok, {n} items, 1 retries, 0.42 s, verified" in line
+        assert f"ok, {n} items, 1 retry, 0.42 s, verified" in line
 
 
 def test_summary_reads_the_plan_json_inputs_layout(tmp_path):

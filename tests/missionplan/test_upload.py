@@ -73,7 +73,7 @@ def test_single_vehicle_upload_is_verified_and_stored(vehicles, autopilot, hold_
     assert r.ok and r.verified and r.error is None and r.items == len(m.items), r
     assert holds(v, m) is None
     line = format_result(r)
-    assert re.fullmatch(rf"uav1 sysid 1: ok, {len(m.items)} items, \d+ retries, "
+    assert re.fullmatch(rf"uav1 sysid 1: ok, {len(m.items)} items, (1 retry|(0|[2-9]|\d\d+) retries), "
                         r"\d+\.\d\d s, verified", line), line
     acks_rx = [f for f in sink.frames if f[0] == "rx" and f[2] == "MISSION_ACK"]
     assert len(sink.of("mission_ack")) == len(acks_rx) >= 1
@@ -146,7 +146,19 @@ def test_download_clear_and_detect(vehicles):
 def test_profile_mismatch_is_refused_before_upload(vehicles):
     v = vehicles(1, "px4")
     (r,) = upload_fleet([mission_for(1, "ardupilot")], v.connection_string)
-    assert not r.ok and "px4 autopilot but its mission was built for ardupilot" in r.error
+    assert not r.ok and "reports a px4 autopilot but its mission was built for ardupilot" in r.error
+    v = vehicles(2, "ardupilot")
+    (r,) = upload_fleet([mission_for(2, "px4")], v.connection_string)
+    assert not r.ok and "(sysid 2) reports an ardupilot autopilot but its mission was built for px4" in r.error
+
+
+def test_result_lines_count_in_the_singular():
+    from missionplan.types import UploadResult
+
+    assert format_result(UploadResult("uav1", 1, True, 1, 1, 0.5, True)) == \
+        "uav1 sysid 1: ok, 1 item, 1 retry, 0.50 s, verified"
+    assert format_result(UploadResult("uav1", 1, True, 6, 2, 0.5, True)) == \
+        "uav1 sysid 1: ok, 6 items, 2 retries, 0.50 s, verified"
 
 
 def test_duplicate_sysids_and_missing_connection():

@@ -160,7 +160,7 @@ def test_more_vehicles_than_clusters_reports_idle(tmp_path):
 @pytest.mark.parametrize("content, expect", [
     ("", "geo.csv: file is empty"),
     ("lat,lon\n33.1,-117.2\n33.2,abc\n", "geo.csv, row 3, column 'lon': 'abc' is not a number"),
-    ("lat,lon\n33.1,-117.2\n", "1 targets for 4 vehicles"),
+    ("lat,lon\n33.1,-117.2\n", "1 target for 4 vehicles"),
     ("lat,lon\n95,1\n", "row 2, column 'lat'"),
 ])
 def test_bad_targets_exit_2_no_output(tmp_path, content, expect):

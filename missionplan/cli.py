@@ -32,11 +32,20 @@ EXIT_CODES = """exit codes:
   130  interrupted (Ctrl-C)
 
 guarantees: a log never replaces an input of the run or a file that is not a missionplan
-log; a silent or failing vehicle fails alone; a failed upload is never reported as success."""
+log; no output replaces an input, or (without --force) a file missionplan did not write; a
+silent or failing vehicle fails alone; a failed upload is never reported as success."""
+
+
+CONN_FORMS = ("udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, or a serial port (telemetry radio, USB): "
+              "/dev/ttyUSB0, /dev/ttyUSB0,57600 or serial:/dev/ttyUSB0:57600 (57600 baud by default)")
 
 
 def _err(msg: str) -> None:
     print(f"{PROG}: error: {msg}", file=sys.stderr)
+
+
+def _warn(msg: str) -> None:
+    print(f"{PROG}: warning: {msg}", file=sys.stderr)
 
 
 def _info(msg: str) -> None:
@@ -91,9 +100,8 @@ def _close_recorder(recorder) -> None:
 def _targets_path(args) -> str:
     if args.targets:
         return args.targets
-    from .demo import bundled_targets_path
-
-    return str(bundled_targets_path())
+    raise InputError("plan: give --targets CSV (the bundled demo targets: missionplan demo-targets "
+                     "--out geo.csv, then --targets geo.csv; the whole demo: missionplan demo)")
 
 
 def _link_options(args):
@@ -131,8 +139,7 @@ def _interrupted_upload(exc) -> int:
     done = [r for r in exc.results if r.ok]
     _info(f"{len(done)} of {len(exc.results)} vehicle(s) uploaded and verified before the interrupt")
     for r in partial:
-        _err(f"warning: {r.vehicle} sysid {r.sysid}: its mission may be partial: upload it again "
-             "before flying")
+        _warn(f"{r.vehicle} sysid {r.sysid}: its mission may be partial: upload it again before flying")
     _err("interrupted")
     return 130
 
@@ -189,8 +196,8 @@ def _upload_and_report(gs, missions, silent) -> int:
 
 def cmd_plan(args) -> int:
     # every argument is checked before the first expensive step
-    _check_out_dir(args.out)
     targets_path = _targets_path(args)
+    _check_out_dir(args.out)
     log_path = _log_path(args, "plan", inputs=[targets_path, args.fleet, args.signing_key])
     link_options = _link_options(args)
     if args.upload:
@@ -200,11 +207,13 @@ def cmd_plan(args) -> int:
     from .console import StageProgress
     from .planning.fleet import default_fleet, read_fleet
     from .operations import GroundStation, MissionPolicy, build_missions, parse_connections
-    from .planning.pipeline import plan, summary_lines, write_outputs
+    from .planning.pipeline import check_outputs, plan, summary_lines, write_outputs
     from .planning.targets import read_targets
 
     targets = read_targets(targets_path)
     fleet = read_fleet(args.fleet) if args.fleet else default_fleet()
+    check_outputs(args.out, [v.name for v in fleet.vehicles], picture=not args.no_picture,
+                  inputs=[targets_path, args.fleet, args.signing_key], force=args.force)
     stages = StageProgress.for_terminal()
     try:
         result = plan(targets, fleet, seed=args.seed, clusters=args.clusters, matcher=args.matcher,
@@ -252,6 +261,9 @@ def cmd_demo_targets(args) -> int:
     from .demo import write_demo_targets
 
     _check_out_file(args.out)
+    from .files import check_replaceable
+
+    check_replaceable(args.out, "--out", ("targets-csv",), force=args.force)
     n = write_demo_targets(args.out, seed=args.seed)
     _info(f"wrote {n} demo targets to {args.out}")
     return 0
@@ -290,7 +302,10 @@ def cmd_download(args) -> int:
 
     check_connection_string(args.connect)
     if args.out:
+        from .files import check_replaceable
+
         _check_out_file(args.out)
+        check_replaceable(args.out, "--out", ("wpl",), inputs=[args.signing_key], force=args.force)
     got = download(args.connect, args.sysid, options=_link_options(args))
     if not args.out:
         from .vehicles.mission import YAW_PARAM4_COMMANDS, describe_item
@@ -346,16 +361,23 @@ def cmd_sim(args) -> int:
         from .operations import MissionPolicy
 
         plan, dep = _read_plan(args)
-        sysids = [p.sysid for p in dep.poses]
+        poses = list(dep.poses)
+        if args.vehicles is not None and args.vehicles > len(poses):
+            raise InputError(f"sim --plan {args.plan}: --vehicles {args.vehicles}, but the plan has "
+                             f"{len(poses)} vehicle{'' if len(poses) == 1 else 's'}")
+        poses = poses[:args.vehicles]     # the first N of the plan's vehicles (default: all)
+        sysids = [p.sysid for p in poses]
         if len(set(sysids)) != len(sysids):
             raise InputError(f"sim --plan {args.plan}: the plan's sysids repeat across links; run one "
                              "sim per link")
         policy = MissionPolicy.from_plan(plan)
         kw.update(home=(dep.home_lat_deg, dep.home_lon_deg), home_alt_m=float(dep.origin.alt_m),
-                  sysids=sysids, autopilots=[policy.profile_for(p) or args.autopilot for p in dep.poses])
-        _info(f"{len(sysids)} vehicle(s) of {args.plan} at its home {dep.home_lat_deg:.7f},"
-              f"{dep.home_lon_deg:.7f}")
-    return sim_main(vehicles=args.vehicles, port=args.port, autopilot=args.autopilot, gcs=args.gcs,
+                  sysids=sysids, autopilots=[policy.profile_for(p) or args.autopilot for p in poses])
+        which = (f"{len(poses)} vehicle(s)" if len(poses) == len(dep.poses)
+                 else f"the first {len(poses)} of the {len(dep.poses)} vehicles")
+        _info(f"{which} of {args.plan} ({', '.join(p.name for p in poses)}) at its home "
+              f"{dep.home_lat_deg:.7f},{dep.home_lon_deg:.7f}")
+    return sim_main(vehicles=args.vehicles or 4, port=args.port, autopilot=args.autopilot, gcs=args.gcs,
                     speedup=args.speedup, telemetry_period_scale=args.telemetry_scale, **kw)
 
 
@@ -503,14 +525,16 @@ def cmd_demo(args) -> int:
     from .demo import bundled_targets_path
     from .planning.fleet import default_fleet
     from .operations import LinkOptions, MissionPolicy, build_missions
-    from .planning.pipeline import plan, write_outputs
+    from .planning.pipeline import check_outputs, plan, write_outputs
     from .planning.targets import read_targets
 
     t0 = time.monotonic()
     _check_out_dir(args.out)
+    fleet = default_fleet()
+    check_outputs(args.out, [v.name for v in fleet.vehicles], force=args.force)
     log_path = _log_path(args, "demo")
     targets = read_targets(str(bundled_targets_path()))
-    result = plan(targets, default_fleet(), seed=args.seed)
+    result = plan(targets, fleet, seed=args.seed)
     dep = result.deployment
     policy = MissionPolicy(autopilot=args.autopilot)
     missions = build_missions(dep, policy)
@@ -592,16 +616,24 @@ def _add_flight_flags(p, *, speedup_default: float) -> None:
                         "(default 120)")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with the one documented error line, ``missionplan: error: <message>`` (exit 2),
+    and where to look next instead of the usage block."""
+
+    def error(self, message: str):
+        self.exit(2, f"{PROG}: error: {' '.join(str(message).split())} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     # --debug and -v work before and after the command
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
     common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
                         help="show per-vehicle progress")
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog=PROG, epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Plan where sensor drones stand and look, turn the plan into MAVLink missions, "
-                    "upload them over UDP/TCP, fly them, and record everything to MCAP.")
+                    "upload them over UDP, TCP or a serial port, fly them, and record everything to MCAP.")
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     parser.add_argument("-v", "--verbose", action="store_true", help="show per-vehicle progress")
@@ -612,7 +644,8 @@ def build_parser() -> argparse.ArgumentParser:
                               formatter_class=argparse.RawDescriptionHelpFormatter)
 
     p = add("plan", "plan a deployment from a targets CSV and a fleet")
-    p.add_argument("--targets", metavar="CSV", help="targets CSV (lat, lon[, weight, id]); default: bundled demo")
+    p.add_argument("--targets", metavar="CSV", help="targets CSV (lat, lon[, weight, id]); required "
+                   "(missionplan demo-targets writes the bundled demo targets)")
     p.add_argument("--fleet", metavar="TOML", help="fleet file; default: 4 camera drones at 15/30/45/60 m")
     p.add_argument("--out", default="plans", metavar="DIR", help="output folder (default plans/)")
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
@@ -630,7 +663,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hold-s", type=_positive, metavar="S",
                    help="hold the pose S seconds, then return to launch (default: loiter until told otherwise)")
     p.add_argument("--no-picture", action="store_true", help="skip plan.png")
-    p.add_argument("--upload", metavar="CONN", help="upload the missions right after planning")
+    p.add_argument("--upload", metavar="CONN", help=f"upload the missions right after planning ({CONN_FORMS})")
+    p.add_argument("--force", action="store_true",
+                   help="replace files at the output paths that missionplan did not write (never an input)")
     _add_link_flags(p)
     _add_log_flags(p)
     p.set_defaults(func=cmd_plan)
@@ -638,12 +673,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("demo-targets", "write the bundled demo targets (1000 targets, 5 clusters)")
     p.add_argument("--out", default="geo.csv", metavar="CSV", help="file to write (default geo.csv)")
     p.add_argument("--seed", type=_seed, default=0, help="scenario seed (default 0: the bundled targets)")
+    p.add_argument("--force", action="store_true",
+                   help="replace files at the output paths that missionplan did not write (never an input)")
     p.set_defaults(func=cmd_demo_targets)
 
     p = add("upload", "upload a plan's missions to vehicles")
     p.add_argument("plan", metavar="PLAN_JSON")
     p.add_argument("--connect", action="append", required=True, metavar="[NAME=]CONN",
-                   help="udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT; repeat NAME=CONN per vehicle")
+                   help=f"{CONN_FORMS}; repeat NAME=CONN per vehicle")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"],
                    help="mission profile (default: as planned, else the fleet file, else the HEARTBEAT)")
     p.add_argument("--hold-s", type=_positive, metavar="S", help="hold S seconds, then return (default: as planned)")
@@ -652,21 +689,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_upload)
 
     p = add("download", "download a vehicle's mission")
-    p.add_argument("--connect", required=True, metavar="CONN", help="udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT")
+    p.add_argument("--connect", required=True, metavar="CONN", help=CONN_FORMS)
     p.add_argument("--sysid", type=_sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
     p.add_argument("--out", metavar="FILE", help="write QGC WPL 110 (.waypoints); default: print")
+    p.add_argument("--force", action="store_true",
+                   help="replace files at the output paths that missionplan did not write (never an input)")
     _add_link_flags(p)
     p.set_defaults(func=cmd_download)
 
     p = add("clear", "clear a vehicle's mission")
-    p.add_argument("--connect", required=True, metavar="CONN", help="udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT")
+    p.add_argument("--connect", required=True, metavar="CONN", help=CONN_FORMS)
     p.add_argument("--sysid", type=_sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
     _add_link_flags(p)
     p.set_defaults(func=cmd_clear)
 
     p = add("sim", "run simulated MAVLink vehicles until Ctrl-C")
-    p.add_argument("--vehicles", type=_count, default=4,
-                   help="how many (default 4): sysids 1..N on PORT, 254 per port, further links on PORT+1, ...")
+    p.add_argument("--vehicles", type=_count,
+                   help="how many (default 4): sysids 1..N on PORT, 254 per port, further links on PORT+1, ...; "
+                        "with --plan the first N of the plan's vehicles (default all of them)")
     p.add_argument("--port", type=int, default=14550,
                    help="UDP port the vehicles listen on (default 14550; GCS: udpout:127.0.0.1:PORT)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot", help="profile (default ardupilot)")
@@ -700,7 +740,8 @@ def build_parser() -> argparse.ArgumentParser:
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--sim", action="store_true", help="fly on our own simulated fleet")
     g.add_argument("--sitl", choices=["ardupilot", "px4"], help="launch real SITL instances")
-    g.add_argument("--connect", action="append", metavar="[NAME=]CONN", help="vehicles already running")
+    g.add_argument("--connect", action="append", metavar="[NAME=]CONN",
+                   help=f"vehicles already running: {CONN_FORMS}; repeat NAME=CONN per vehicle")
     p.add_argument("--sitl-bin", metavar="PATH", help="SITL binary for --sitl (default: $MISSIONPLAN_<KIND>_BIN or PATH)")
     _add_flight_flags(p, speedup_default=20.0)
     p.add_argument("--autopilot", choices=["ardupilot", "px4"],
@@ -715,16 +756,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot",
                    help="profile of the simulated fleet (default ardupilot)")
+    p.add_argument("--force", action="store_true",
+                   help="replace files at the output paths that missionplan did not write (never an input)")
     _add_flight_flags(p, speedup_default=20.0)
     _add_log_flags(p)
     p.set_defaults(func=cmd_demo)
+    parser.commands = sub.choices        # command name -> its parser
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:       # named by the command's own parser, so the hint is its --help
+        sub = parser.commands.get(getattr(args, "command", None)) or parser
+        sub.error(f"unrecognized arguments: {' '.join(extra)}")
     args.argv = argv
     if not getattr(args, "func", None):
         parser.print_help()

@@ -141,7 +141,7 @@ class PtyEndpoint(Endpoint):
                     _, _, fn = heapq.heappop(self._timers)
                     self._guard(fn)
                 for v in list(self.vehicles.values()):
-                    self._guard(lambda v=v: v._tick(now))
+                    self._guard(lambda v=v: v.tick(now))
             wait = self.IDLE_WAIT_S
             if self._timers:
                 wait = max(0.0, min(wait, self._timers[0][0] - time.monotonic()))

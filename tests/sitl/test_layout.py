@@ -32,16 +32,14 @@ def test_no_sitl_module_over_600_lines_without_a_reason():
             assert "Over 600 lines on purpose" in doc, f"{p.name}: {text.count(chr(10))} lines"
 
 
-PARTS = ("endpoint", "mission_server", "profile_ardupilot", "profile_px4", "commands", "telemetry",
-         "readiness", "kinematics", "fleet", "interface")
-
-
 def test_the_vehicles_parts_work_through_its_public_interface():
-    """No part imports mock_vehicle (fleet, which builds vehicles, aside) or touches a private
-    member of another object: only ``self._x`` / ``cls._x``."""
-    for name in PARTS:
+    """No module of sitl/ touches a private member of another object (only ``self._x`` /
+    ``cls._x``), and none imports mock_vehicle but fleet (which builds vehicles)."""
+    names = sorted(p.stem for p in SITL.glob("*.py"))
+    assert {"endpoint", "mission_server", "commands", "telemetry", "interface"} <= set(names)
+    for name in names:
         tree = ast.parse((SITL / f"{name}.py").read_text())
-        if name != "fleet":
+        if name not in ("fleet", "mock_vehicle", "__init__"):
             assert "sitl.mock_vehicle" not in imports(SITL / f"{name}.py"), name
             assert not any(isinstance(n, ast.ImportFrom) and n.level and n.module == "mock_vehicle"
                            for n in ast.walk(tree)), name

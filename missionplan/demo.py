@@ -89,6 +89,20 @@ def demo_ground_amsl_m(xy_enu_m) -> np.ndarray:
     return DEMO_GROUND_AMSL_M + DEMO_HILL_M * np.exp(-0.5 * d2 / DEMO_HILL_SIGMA_M ** 2)
 
 
+_DEMO_DEM_TAG = "synthetic demo terrain made by missionplan: not real terrain"
+
+
+def is_demo_dem(path) -> bool:
+    """``path`` is a demo DEM this module wrote (its description tag says so)."""
+    try:
+        import rasterio
+
+        with rasterio.open(path) as ds:
+            return ds.tags().get("DESCRIPTION") == _DEMO_DEM_TAG
+    except Exception:  # noqa: BLE001 - anything unreadable is not ours
+        return False
+
+
 def write_demo_dem(path) -> str:
     """Write the synthetic demo terrain as a GeoTIFF (float32, UTM zone 11N, 10 m) at ``path``;
     returns a one-line description. It is made up: a hill under one cluster of the demo
@@ -114,7 +128,7 @@ def write_demo_dem(path) -> str:
                        crs=DEMO_DEM_CRS, transform=from_origin(west, north, s, s), nodata=-9999.0,
                        compress="deflate", predictor=3, tiled=True) as ds:
         ds.write(heights.astype(np.float32), 1)
-        ds.update_tags(DESCRIPTION="synthetic demo terrain made by missionplan: not real terrain",
+        ds.update_tags(DESCRIPTION=_DEMO_DEM_TAG,
                        HILL=f"{DEMO_HILL_M:g} m Gaussian hill, sigma {DEMO_HILL_SIGMA_M:g} m, at ENU "
                             f"{DEMO_HILL_ENU_M} m about {DEMO_ORIGIN.lat_deg}, {DEMO_ORIGIN.lon_deg}")
         ds.set_band_unit(1, "metre")

@@ -23,6 +23,7 @@ from typing import Any, Iterable, Iterator, Sequence
 
 from .errors import InputError, LinkError, LogFormatError
 from .log.recording import Log, RecordedFrame, VehicleKey, read_log
+from .vehicles.mavlink_names import MAV_MISSION_RESULT
 
 # --------------------------------------------------------------------------- formatting helpers
 
@@ -42,17 +43,9 @@ def _size(n: int) -> str:
     return f"{n / (1024 * 1024):.1f} MiB"
 
 
-_MISSION_RESULT = {
-    0: "ACCEPTED", 1: "ERROR", 2: "UNSUPPORTED_FRAME", 3: "UNSUPPORTED", 4: "NO_SPACE",
-    5: "INVALID", 6: "INVALID_PARAM1", 7: "INVALID_PARAM2", 8: "INVALID_PARAM3",
-    9: "INVALID_PARAM4", 10: "INVALID_PARAM5_X", 11: "INVALID_PARAM6_Y", 12: "INVALID_PARAM7",
-    13: "INVALID_SEQUENCE", 14: "DENIED", 15: "OPERATION_CANCELLED",
-}
-
-
 def _result_name(value: Any) -> str:
     try:
-        return _MISSION_RESULT.get(int(value), str(value))
+        return MAV_MISSION_RESULT.get(int(value), str(value))
     except (TypeError, ValueError):
         return str(value)
 
@@ -131,7 +124,7 @@ def _upload_text(result: dict[str, Any] | None) -> str:
     if result.get("ok"):
         text = f"ok, {result.get('items', '?')} items"
         if "retries" in result:
-            text += f", {result['retries']} retries"
+            text += f", {result['retries']} {'retry' if result['retries'] == 1 else 'retries'}"
         if isinstance(result.get("elapsed_s"), (int, float)):
             text += f", {result['elapsed_s']:.2f} s"
         text += ", verified" if result.get("verified") else ", not verified"
@@ -149,7 +142,7 @@ def _inputs_text(inputs: dict[str, Any]) -> str:
     if name:
         text = f"targets {name}"
         if isinstance(targets, dict) and isinstance(targets.get("count"), int):
-            text += f" ({targets['count']} targets"
+            text += f" ({targets['count']} target{'' if targets['count'] == 1 else 's'}"
             text += f", sha256 {str(sha)[:12]}…)" if sha else ")"
         elif sha:
             text += f" (sha256 {str(sha)[:12]}…)"
@@ -386,6 +379,14 @@ def export(path: str | Path, out_dir: str | Path, *, sysid: Any = None, vehicle:
     if not missions:
         raise LogFormatError(f"{log.path}: no missions recorded (nothing to export)")
     out = Path(out_dir)
+    from .files import check_replaceable
+
+    # never over the log being read nor over a file missionplan did not write
+    outputs = [(f"{m.vehicle}.waypoints", "wpl") for m in missions] + \
+        [(f"{m.vehicle}.plan", "qgc-plan") for m in missions] + \
+        ([("plan.json", "plan-json")] if log.plan is not None and only is None else [])
+    for name, kind in outputs:
+        check_replaceable(out / name, "--export", (kind,), inputs=[path])
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -148,91 +148,86 @@ class TerrainClient:
 
 
 _TERRAIN_FRAMES = (10, 11)                      # MAV_FRAME_GLOBAL_TERRAIN_ALT(_INT)
+TERRAIN_STREAMS_S = {"TERRAIN_REQUEST": 1.0, "TERRAIN_REPORT": 1.0}   # default periods (wall s)
 
 
-class TerrainMixin:
+class TerrainPart:
     """What ``MockVehicle`` does with its terrain database (an ArduPilot profile with
-    ``terrain=True``): TERRAIN_REQUEST / TERRAIN_REPORT as telemetry streams (1 s, changed by
+    ``terrain=True``), as one of its parts working through ``sitl.interface.Vehicle``:
+    TERRAIN_REQUEST / TERRAIN_REPORT as telemetry streams (``TERRAIN_STREAMS_S``, changed by
     SET_MESSAGE_INTERVAL), TERRAIN_DATA and TERRAIN_CHECK handled, terrain-relative items flown
-    above its own terrain heights, and arming refused ("Arm: waiting for terrain data") while a
+    above its own terrain heights (the flight model's ``terrain_alt``), and arming refused
+    ("Arm: waiting for terrain data", one of the flight model's ``arm_checks``) while a
     terrain-relative mission lacks them."""
 
-    _terrain: TerrainClient | None = None
+    def __init__(self, vehicle: Any, spacing_m: int = 100):
+        self.v = vehicle
+        self.db = TerrainClient(spacing_m)
+        self.db.want(vehicle.home_lat_deg, vehicle.home_lon_deg)
+        fm = vehicle.flight
+        fm.terrain_alt = self.terrain_alt
+        fm.arm_checks.append(self.arm_check)
 
-    def _terrain_setup(self, enabled: bool, spacing_m: int) -> None:
-        if not enabled or self.autopilot != "ardupilot":
-            return
-        self._terrain = TerrainClient(spacing_m)
-        self._terrain.want(self.home_lat_deg, self.home_lon_deg)
-        self._intervals_default = {**self._intervals_default, "TERRAIN_REQUEST": 1.0,
-                                   "TERRAIN_REPORT": 1.0}
-        self._intervals.setdefault("TERRAIN_REQUEST", 1.0)
-        self._intervals.setdefault("TERRAIN_REPORT", 1.0)
-        fm = self._flight
-        fm.terrain_alt = self._terrain_alt
-        fm.arm_checks.append(self._terrain_arm_check)
-
-    def _terrain_alt(self, lat_deg: float, lon_deg: float) -> float | None:
+    def terrain_alt(self, lat_deg: float, lon_deg: float) -> float | None:
         """The corrected terrain height (AMSL) the flight model flies terrain items above."""
-        t = self._terrain
+        v, t = self.v, self.db
         h = t.height_amsl(lat_deg, lon_deg)
         if h is None:
             return None
-        return h + t.reference_offset_m(self.home_lat_deg, self.home_lon_deg, self.home_alt_m)
+        return h + t.reference_offset_m(v.home_lat_deg, v.home_lon_deg, v.home_alt_m)
 
-    def _terrain_mission_items(self):
-        return [it for it in self._flight.items if getattr(it, "frame", None) in _TERRAIN_FRAMES
+    def _terrain_items(self):
+        return [it for it in self.v.flight.items if getattr(it, "frame", None) in _TERRAIN_FRAMES
                 and (it.x or it.y)]
 
-    def _terrain_arm_check(self) -> str | None:
-        t = self._terrain
-        items = self._terrain_mission_items()
-        if not items:
+    def _want_here(self) -> None:
+        st = self.v.flight.state
+        self.db.want(st.lat_deg, st.lon_deg)
+        for it in self._terrain_items():
+            self.db.want(it.x * 1e-7, it.y * 1e-7)
+
+    def arm_check(self) -> str | None:
+        if not self._terrain_items():
             return None
-        for it in items:
-            t.want(it.x * 1e-7, it.y * 1e-7)
-        st = self._flight.state
-        if not t.ready((self.home_lat_deg, self.home_lon_deg), (st.lat_deg, st.lon_deg)):
+        self._want_here()
+        v, st = self.v, self.v.flight.state
+        if not self.db.ready((v.home_lat_deg, v.home_lon_deg), (st.lat_deg, st.lon_deg)):
             return "Arm: waiting for terrain data"
         return None
 
-    def _send_terrain(self, name: str) -> None:
-        t = self._terrain
-        st = self._flight.state
-        t.want(st.lat_deg, st.lon_deg)
-        for it in self._terrain_mission_items():
-            t.want(it.x * 1e-7, it.y * 1e-7)
+    def send(self, name: str) -> None:
+        """One TERRAIN_REQUEST (when a wanted grid lacks blocks) or TERRAIN_REPORT."""
+        self._want_here()
         if name == "TERRAIN_REQUEST":
-            req = t.request()
+            req = self.db.request()
             if req is not None:
                 mask, lat, lon, spacing = req
-                self._send(self._mav.terrain_request_encode(lat, lon, spacing, mask))
+                self.v.send(self.v.mav.terrain_request_encode(lat, lon, spacing, mask))
         else:
-            self._send_terrain_report(st.lat_deg, st.lon_deg, here=True)
+            st = self.v.flight.state
+            self._report(st.lat_deg, st.lon_deg, here=True)
 
-    def _send_terrain_report(self, lat_deg: float, lon_deg: float, *, here: bool) -> None:
-        t = self._terrain
+    def _report(self, lat_deg: float, lon_deg: float, *, here: bool) -> None:
+        v, t = self.v, self.db
         pending, loaded = t.statistics()
         h = t.height_amsl(lat_deg, lon_deg)
         current = 0.0
         if here and h is not None:
-            ground = h + t.reference_offset_m(self.home_lat_deg, self.home_lon_deg, self.home_alt_m)
-            current = self.home_alt_m + self._flight.state.alt_m - ground
-        self._send(self._mav.terrain_report_encode(round(lat_deg * 1e7), round(lon_deg * 1e7),
-                                                   t.spacing_m if h is not None else 0,
-                                                   float(h if h is not None else 0.0), float(current),
-                                                   pending, loaded))
+            ground = h + t.reference_offset_m(v.home_lat_deg, v.home_lon_deg, v.home_alt_m)
+            current = v.home_alt_m + v.flight.state.alt_m - ground
+        v.send(v.mav.terrain_report_encode(round(lat_deg * 1e7), round(lon_deg * 1e7),
+                                           t.spacing_m if h is not None else 0,
+                                           float(h if h is not None else 0.0), float(current),
+                                           pending, loaded))
 
-    def _on_terrain_message(self, msg) -> bool:
-        """Handle TERRAIN_DATA / TERRAIN_CHECK; False for any other message."""
-        if self._terrain is None:
-            return False
+    def handle(self, msg: Any) -> bool:
+        """TERRAIN_DATA / TERRAIN_CHECK; False for any other message."""
         name = msg.get_type()
         if name == "TERRAIN_DATA":
-            self._terrain.on_data(msg.lat, msg.lon, msg.grid_spacing, msg.gridbit, msg.data)
+            self.db.on_data(msg.lat, msg.lon, msg.grid_spacing, msg.gridbit, msg.data)
             return True
         if name == "TERRAIN_CHECK":
-            self._terrain.want(msg.lat * 1e-7, msg.lon * 1e-7)
-            self._send_terrain_report(msg.lat * 1e-7, msg.lon * 1e-7, here=False)
+            self.db.want(msg.lat * 1e-7, msg.lon * 1e-7)
+            self._report(msg.lat * 1e-7, msg.lon * 1e-7, here=False)
             return True
         return False

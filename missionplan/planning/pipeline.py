@@ -103,7 +103,8 @@ def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | N
     t0 = time.perf_counter()
     n = len(fleet.vehicles)
     if len(targets) < n:
-        raise InfeasibleError(f"{targets.source}: {len(targets)} targets for {n} vehicles; "
+        raise InfeasibleError(f"{targets.source}: {len(targets)} target{'' if len(targets) == 1 else 's'} for "
+                              f"{n} vehicles; "
                               "need at least as many targets as vehicles")
     local, home_lat, home_lon = localise(targets, fleet, terrain)
     ground = None
@@ -392,7 +393,8 @@ def plan_geojson(result: PlanResult) -> dict[str, Any]:
         feats.append({"type": "Feature",
                       "geometry": {"type": "Point", "coordinates": [entry["lon_deg"], entry["lat_deg"]]},
                       "properties": {"kind": "cluster_center", "cluster": entry["index"], "size": entry["size"],
-                                     "name": f"cluster {entry['index']} centre ({entry['size']} targets)"}})
+                                     "name": f"cluster {entry['index']} centre ({entry['size']} "
+                                             f"target{'' if entry['size'] == 1 else 's'})"}})
     for v in result.plan["vehicles"]:
         feats.append({"type": "Feature",
                       "geometry": {"type": "Polygon", "coordinates": [v["footprint_lonlat_deg"]]},
@@ -465,6 +467,31 @@ def _write_manifest(out: Path, names) -> None:
         {"format": _OUTPUTS_FORMAT, "version": 1, "files": sorted(names)}, indent=2) + "\n")
 
 
+_OUTPUT_KINDS = {"plan.json": ("plan-json",), "plan.geojson": ("geojson",), "plan.png": ("png",)}
+
+
+def check_outputs(out_dir: str | Path, vehicle_names, *, picture: bool = True, inputs=(),
+                  force: bool = False, what: str = "--out") -> None:
+    """Before any work: InputError (one line, exit 2) when a file ``write_outputs`` would write
+    into ``out_dir`` (plan.*, ``<vehicle>.waypoints`` / ``.plan`` of ``vehicle_names``) is one of
+    the run's ``inputs`` or an existing file missionplan did not write there (a targets CSV,
+    a fleet file, notes) -- unless ``force`` (never over an input)."""
+    from ..files import check_replaceable
+
+    out = Path(out_dir)
+    if not out.is_dir():
+        return
+    names = dict(_OUTPUT_KINDS)
+    if not picture:
+        names.pop("plan.png")
+    for v in vehicle_names:
+        names[f"{v}.waypoints"] = ("wpl",)
+        names[f"{v}.plan"] = ("qgc-plan",)
+    names[OUTPUTS_MANIFEST] = ("outputs",)
+    for name, kinds in names.items():
+        check_replaceable(out / name, what, kinds, inputs=inputs, force=force)
+
+
 def write_outputs(result: PlanResult, out_dir: str | Path, *, missions=None, picture: bool = True) -> OutputFiles:
     """Write plan.json, plan.geojson, plan.png and per-vehicle exports, all or nothing, and
     remove what the previous plan in that folder wrote that this one does not.
@@ -534,8 +561,9 @@ def summary_lines(result: PlanResult) -> list[str]:
     cov = result.plan.get("coverage", {})
     by_name = {v["name"]: v for v in result.plan.get("vehicles", [])}
     sizes = np.bincount(result.clusters.labels, minlength=result.clusters.k)
-    out = [f"planned {len(dep.poses)} vehicle(s) over {len(result.targets)} targets in K = "
-           f"{result.clusters.k} clusters, objective {result.objective}"
+    m, k = len(result.targets), result.clusters.k
+    out = [f"planned {len(dep.poses)} vehicle(s) over {m} target{'' if m == 1 else 's'} in K = "
+           f"{k} cluster{'' if k == 1 else 's'}, objective {result.objective}"
            f"{' (auto)' if result.objective_requested == 'auto' else ''} "
            f"({result.timings_s.get('total', 0.0):.2f} s)"]
     for p in dep.poses:
@@ -550,7 +578,7 @@ def summary_lines(result: PlanResult) -> list[str]:
     for name in dep.idle:
         out.append(f"  {name}: idle (more vehicles than clusters)")
     for j in result.assignment.uncovered:
-        out.append(f"  cluster {j} ({int(sizes[j])} targets): no drone")
+        out.append(f"  cluster {j} ({int(sizes[j])} target{'' if sizes[j] == 1 else 's'}): no drone")
     line = (f"coverage: {100 * dep.coverage_fraction:.1f}% of targets inside a footprint, "
             f"{dep.expected_detections:.1f} expected detections")
     weighted = cov.get("weighted_expected_detections")

@@ -104,39 +104,6 @@ def _targets_path(args) -> str:
                      "--out geo.csv, then --targets geo.csv; the whole demo: missionplan demo)")
 
 
-def _open_terrain(path):
-    """The DEM of ``--terrain`` (planning.terrain.Dem), with its one-line errors."""
-    from .planning.terrain import open_dem
-
-    return open_dem(path)
-
-
-def _terrain_source(dem):
-    from .vehicles.terrain_server import TerrainSource
-
-    return TerrainSource(dem.height_amsl_m, label=dem.source)
-
-
-def _plan_terrain(args, plan, *, required: bool):
-    """The TerrainSource for a plan's missions: ``--terrain``, else the DEM the plan was made
-    over (its recorded file, when it is still there unchanged). ``required``: a plan made over a
-    DEM needs it (to serve the vehicles and to compute terrain-relative altitudes)."""
-    if getattr(args, "terrain", None):
-        return _terrain_source(_open_terrain(args.terrain))
-    rec = (plan.get("inputs") or {}).get("terrain") if isinstance(plan, dict) else None
-    if not rec:
-        return None
-    path = Path(str(rec.get("file", "")))
-    if path.exists():
-        dem = _open_terrain(path)
-        if dem.info.sha256 == rec.get("sha256"):
-            return _terrain_source(dem)
-    if required:
-        raise InputError(f"{args.plan}: the plan was made over the DEM {rec.get('file')!r}, which is not "
-                         "there unchanged: give --terrain DEM (or --altitude-frame relative)")
-    return None
-
-
 def _link_options(args):
     from .operations import LinkOptions
 
@@ -239,7 +206,8 @@ def cmd_plan(args) -> int:
         check_connection_string(args.upload, "--upload")
     from .console import StageProgress
     from .planning.fleet import default_fleet, read_fleet
-    from .operations import GroundStation, MissionPolicy, build_missions, parse_connections
+    from .operations import GroundStation, MissionPolicy, build_missions, parse_connections, terrain_source
+    from .planning.terrain import open_dem
     from .planning.pipeline import check_outputs, plan, summary_lines, write_outputs
     from .planning.targets import read_targets
 
@@ -247,7 +215,7 @@ def cmd_plan(args) -> int:
     fleet = read_fleet(args.fleet) if args.fleet else default_fleet()
     check_outputs(args.out, [v.name for v in fleet.vehicles], picture=not args.no_picture,
                   inputs=[targets_path, args.fleet, args.signing_key, args.terrain], force=args.force)
-    dem = _open_terrain(args.terrain) if args.terrain else None
+    dem = open_dem(args.terrain) if args.terrain else None
     stages = StageProgress.for_terminal()
     try:
         result = plan(targets, fleet, seed=args.seed, clusters=args.clusters, matcher=args.matcher,
@@ -258,7 +226,7 @@ def cmd_plan(args) -> int:
             stages.done()
     dep = result.deployment
     policy = MissionPolicy(autopilot=args.autopilot, hold_s=args.hold_s, altitude_frame=args.altitude_frame,
-                           terrain=_terrain_source(dem) if dem is not None else None)
+                           terrain=terrain_source(dem) if dem is not None else None)
     gs = None
     silent: dict[str, str] = {}
     try:
@@ -270,12 +238,7 @@ def cmd_plan(args) -> int:
             missions, silent = gs.missions_for(dep, policy)
         else:
             missions = build_missions(dep, policy)
-        result.plan["missions"] = {"autopilot": args.autopilot, "hold_s": args.hold_s,
-                                   "autopilot_by_vehicle": {m.vehicle: m.autopilot for m in missions}}
-        if dem is not None or args.altitude_frame:
-            result.plan["missions"]["altitude_frame"] = args.altitude_frame
-            result.plan["missions"]["altitude_frame_by_vehicle"] = {
-                p.name: policy.frame_for(p, m.autopilot) for p, m in zip(dep.poses, missions)}
+        result.plan["missions"] = policy.record(dep, missions)
         written = write_outputs(result, args.out, missions=missions, picture=not args.no_picture)
         for line in summary_lines(result):
             _info(line)
@@ -309,22 +272,11 @@ def cmd_demo_targets(args) -> int:
     return 0
 
 
-def _check_demo_dem(path: Path, force: bool) -> None:
-    """The synthetic demo DEM may replace only a demo DEM missionplan wrote (or with --force)."""
-    from .demo import is_demo_dem
-
-    p = Path(path)
-    if force or not p.exists() or p.is_dir() or p.stat().st_size == 0 or is_demo_dem(p):
-        return
-    raise InputError(f"--out {p}: exists and is not the demo terrain missionplan wrote; missionplan "
-                     "replaces only files it wrote (give another path, remove the file, or --force)")
-
-
 def cmd_demo_terrain(args) -> int:
-    from .demo import write_demo_dem
+    from .demo import check_demo_dem_path, write_demo_dem
 
     _check_out_file(args.out)
-    _check_demo_dem(Path(args.out), args.force)
+    check_demo_dem_path(args.out, "--out", force=args.force)
     _info(f"wrote the {write_demo_dem(args.out)} to {args.out}")
     return 0
 
@@ -336,7 +288,7 @@ def _read_plan(args):
 
 
 def cmd_upload(args) -> int:
-    from .operations import GroundStation, MissionPolicy, parse_connections
+    from .operations import GroundStation, MissionPolicy, parse_connections, plan_terrain
 
     log_path = _log_path(args, "upload", inputs=[args.plan, args.signing_key])
     options = _link_options(args)
@@ -344,7 +296,7 @@ def cmd_upload(args) -> int:
     connections = parse_connections(args.connect, dep)
     policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s,
                                      altitude_frame=args.altitude_frame,
-                                     terrain=_plan_terrain(args, plan, required=False))
+                                     terrain=plan_terrain(plan, args.terrain, where=args.plan))
     links = _link_labels(dep, connections)
     recorder = _open_recorder(args, log_path)
     try:
@@ -416,7 +368,10 @@ def cmd_sim(args) -> int:
     kw = {}
     if args.home and args.plan:
         raise InputError("sim: give --home or --plan, not both")
-    dem = _open_terrain(args.terrain) if args.terrain else None
+    if args.terrain:
+        from .planning.terrain import open_dem
+
+        kw["terrain"] = open_dem(args.terrain).height_amsl_m
     if args.home:
         kw["home"] = _parse_latlon(args.home, "--home")
     elif args.plan:
@@ -440,19 +395,6 @@ def cmd_sim(args) -> int:
                  else f"the first {len(poses)} of the {len(dep.poses)} vehicles")
         _info(f"{which} of {args.plan} ({', '.join(p.name for p in poses)}) at its home "
               f"{dep.home_lat_deg:.7f},{dep.home_lon_deg:.7f}")
-    if dem is not None:
-        import inspect
-
-        from sitl.mock_vehicle import MockVehicle
-
-        defaults = inspect.signature(MockVehicle).parameters
-        lat, lon = kw.get("home") or (defaults["home_lat_deg"].default, defaults["home_lon_deg"].default)
-        alt = float(dem.height_amsl_m(lat, lon)[0])
-        if alt != alt:
-            raise InputError(f"{dem.source}: home at {lat:.6f}, {lon:.6f} is outside the DEM's coverage")
-        kw.update(home=(lat, lon), home_alt_m=alt, terrain=True)
-        _info(f"terrain: home ground {alt:.1f} m AMSL from {dem.source}; the vehicles ask the ground "
-              "station for terrain (TERRAIN_REQUEST)")
     return sim_main(vehicles=args.vehicles or 4, port=args.port, autopilot=args.autopilot, gcs=args.gcs,
                     speedup=args.speedup, telemetry_period_scale=args.telemetry_scale, **kw)
 
@@ -561,12 +503,10 @@ def _fly_and_report(args, dep, *, policy, options, recorder, mode: str, connecti
             _info(format_flight(r))
     _info("")
     _info(arrival_table(report.missions, report.uploads, report.flights))
-    if report.terrain:
-        agl = {p.name: p.agl_m for p in dep.poses}
-        for name, st in report.terrain.items():
-            above = (f"; {st.agl_m:.1f} m above the DEM (planned {agl[name]:.1f} m)"
-                     if st.agl_m is not None and agl.get(name) is not None else "")
-            _info(f"  {name}: {st.text(ground=True)}, {st.blocks_sent} blocks served{above}")
+    from .vehicles.terrain_server import terrain_lines
+
+    for line in terrain_lines(report.terrain, {p.name: p.agl_m for p in dep.poses}):
+        _info("  " + line)
     if not all(r.ok for r in report.uploads):
         return _failed(report.uploads, "upload")
     if not all(r.ok for r in report.flights):
@@ -575,7 +515,7 @@ def _fly_and_report(args, dep, *, policy, options, recorder, mode: str, connecti
 
 
 def cmd_fly(args) -> int:
-    from .operations import MissionPolicy, parse_connections
+    from .operations import MissionPolicy, parse_connections, plan_terrain
 
     log_path = _log_path(args, "fly", inputs=[args.plan, args.signing_key, args.sitl_bin])
     options = _link_options(args)
@@ -590,7 +530,8 @@ def cmd_fly(args) -> int:
             raise InputError(str(exc)) from exc
     policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s,
                                      altitude_frame=args.altitude_frame,
-                                     terrain=_plan_terrain(args, plan, required=args.altitude_frame != "relative"))
+                                     terrain=plan_terrain(plan, args.terrain, where=args.plan,
+                                                          required=args.altitude_frame != "relative"))
     recorder = _open_recorder(args, log_path)
     try:
         mode = "sim" if args.sim else "sitl" if args.sitl else "connect"
@@ -608,7 +549,7 @@ def cmd_demo(args) -> int:
 
     from .demo import bundled_targets_path
     from .planning.fleet import default_fleet
-    from .operations import LinkOptions, MissionPolicy, build_missions
+    from .operations import LinkOptions, MissionPolicy, build_missions, terrain_source
     from .planning.pipeline import check_outputs, plan, write_outputs
     from .planning.targets import read_targets
 
@@ -620,20 +561,12 @@ def cmd_demo(args) -> int:
     targets = read_targets(str(bundled_targets_path()))
     dem = None
     if args.terrain is not None:
-        if args.terrain:
-            dem = _open_terrain(args.terrain)
-        else:
-            from .demo import write_demo_dem
+        from .demo import demo_terrain
 
-            dem_path = Path(args.out) / "demo_dem.tif"
-            _check_demo_dem(dem_path, args.force)
-            Path(args.out).mkdir(parents=True, exist_ok=True)
-            _info(f"terrain: {write_demo_dem(dem_path)}, written to {dem_path}")
-            dem = _open_terrain(dem_path)
+        dem = demo_terrain(args.terrain, args.out, force=args.force, say=_info)
     result = plan(targets, fleet, seed=args.seed, terrain=dem)
     dep = result.deployment
-    policy = MissionPolicy(autopilot=args.autopilot,
-                           terrain=_terrain_source(dem) if dem is not None else None)
+    policy = MissionPolicy(autopilot=args.autopilot, terrain=terrain_source(dem) if dem is not None else None)
     missions = build_missions(dep, policy)
     written = write_outputs(result, args.out, missions=missions)
     _info(f"planned {len(dep.poses)} vehicles over {len(targets)} demo targets, K = {result.clusters.k}; "
@@ -697,12 +630,10 @@ def _add_log_flags(p) -> None:
 
 
 def _add_terrain_flags(p) -> None:
-    p.add_argument("--terrain", metavar="DEM",
-                   help="the ground: a GeoTIFF DEM in any CRS or SRTM .hgt tile(s) (a file or a folder); "
-                        "heights above the EGM96 geoid (MAVLink AMSL) unless the DEM says otherwise")
+    p.add_argument("--terrain", metavar="DEM", help="the ground: a GeoTIFF DEM in any CRS or SRTM .hgt "
+                   "tile(s), a file or a folder (heights above the EGM96 geoid unless it says otherwise)")
     p.add_argument("--altitude-frame", choices=["terrain", "amsl", "relative"],
-                   help="mission altitudes over a DEM: terrain-relative (default on ArduPilot), AMSL "
-                        "(default on PX4, which refuses terrain frames) or relative to home")
+                   help="mission altitudes over a DEM (default terrain on ArduPilot, amsl on PX4)")
 
 
 def _add_link_flags(p) -> None:
@@ -824,8 +755,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="multiply every telemetry period by S (5: position at 1 Hz), e.g. for swarms")
     p.add_argument("--home", metavar="LAT,LON", help="where the vehicles stand at start (degrees)")
     p.add_argument("--plan", metavar="PLAN_JSON", help="start at this plan's home")
-    p.add_argument("--terrain", metavar="DEM", help="home altitude from this DEM (GeoTIFF or SRTM .hgt "
-                   "tiles); the vehicles keep a terrain database the ground station fills")
+    p.add_argument("--terrain", metavar="DEM", help="home at this DEM's ground; the vehicles ask for terrain")
     p.set_defaults(func=cmd_sim)
 
     p = add("replay", "read an MCAP log back")

@@ -103,6 +103,35 @@ def is_demo_dem(path) -> bool:
         return False
 
 
+def check_demo_dem_path(path, what: str = "--out", *, force: bool = False) -> None:
+    """The demo DEM replaces only a demo DEM this module wrote (or anything with ``force``)."""
+    from pathlib import Path
+
+    from .errors import InputError
+
+    p = Path(path)
+    if force or not p.exists() or p.is_dir() or p.stat().st_size == 0 or is_demo_dem(p):
+        return
+    raise InputError(f"{what} {p}: exists and is not the demo terrain missionplan wrote; missionplan "
+                     "replaces only files it wrote (give another path, remove the file, or --force)")
+
+
+def demo_terrain(dem: str, out_dir, *, force: bool = False, say=lambda _text: None):
+    """``demo --terrain [DEM]``: that DEM opened, or with "" the synthetic demo DEM written to
+    ``out_dir/demo_dem.tif`` (said through ``say``) and opened."""
+    from pathlib import Path
+
+    from .planning.terrain import open_dem
+
+    if dem:
+        return open_dem(dem)
+    path = Path(out_dir) / "demo_dem.tif"
+    check_demo_dem_path(path, "--out", force=force)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    say(f"terrain: {write_demo_dem(path)}, written to {path}")
+    return open_dem(path)
+
+
 def write_demo_dem(path) -> str:
     """Write the synthetic demo terrain as a GeoTIFF (float32, UTM zone 11N, 10 m) at ``path``;
     returns a one-line description. It is made up: a hill under one cluster of the demo

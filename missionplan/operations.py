@@ -46,7 +46,7 @@ from .types import Deployment, Mission, MissionItem, NullSink, UploadResult, Veh
 
 __all__ = ["MissionPolicy", "LinkOptions", "FlightSettings", "UploadReport", "FlightReport", "DownloadResult",
            "GroundStation", "build_missions", "upload", "download", "clear", "fly", "fly_simulated",
-           "fly_sitl", "link_labels", "parse_connections"]
+           "fly_sitl", "link_labels", "parse_connections", "terrain_source", "plan_terrain"]
 
 AUTOPILOTS = ("ardupilot", "px4")
 Progress = Callable[[str, str], None]        # (vehicle name, text)
@@ -83,6 +83,16 @@ class MissionPolicy:
         return cls(autopilot=autopilot or saved.get("autopilot"),
                    hold_s=hold_s if hold_s is not None else saved.get("hold_s"),
                    altitude_frame=altitude_frame or saved.get("altitude_frame"), terrain=terrain)
+
+    def record(self, deployment: Deployment, missions: Sequence[Mission]) -> dict[str, Any]:
+        """plan.json's ``missions`` block: what was asked and what each vehicle's mission is."""
+        out: dict[str, Any] = {"autopilot": self.autopilot, "hold_s": self.hold_s,
+                               "autopilot_by_vehicle": {m.vehicle: m.autopilot for m in missions}}
+        if self.altitude_frame is not None or any(p.agl_m is not None for p in deployment.poses):
+            out["altitude_frame"] = self.altitude_frame
+            out["altitude_frame_by_vehicle"] = {p.name: self.frame_for(p, m.autopilot)
+                                                for p, m in zip(deployment.poses, missions)}
+        return out
 
     def frame_for(self, pose: VehiclePose, profile: str) -> str:
         """The altitude frame of a vehicle's mission (see the module doc)."""
@@ -180,6 +190,44 @@ def build_missions(deployment: Deployment, policy: MissionPolicy,
                                  home_alt_m=float(deployment.origin.alt_m), hold_s=policy.hold_s,
                                  altitude_frame=frame, terrain_alt_m=terrain_alt))
     return out
+
+
+def terrain_source(dem: Any):
+    """The DEM's heights for the vehicles (a ``vehicles.terrain_server.TerrainSource``) from a
+    ``planning.terrain.Dem`` or a DEM's path."""
+    from .vehicles.terrain_server import TerrainSource
+
+    if isinstance(dem, (str, bytes)) or hasattr(dem, "__fspath__"):
+        from .planning.terrain import open_dem
+
+        dem = open_dem(dem)
+    return TerrainSource(dem.height_amsl_m, label=dem.source)
+
+
+def plan_terrain(plan: Mapping[str, Any], dem_path: Any = None, *, where: str = "the plan",
+                 required: bool = False):
+    """The TerrainSource for a plan's missions: ``dem_path`` (``--terrain``), else the DEM the
+    plan was made over (``inputs.terrain`` of plan.json) when it is still there unchanged; None
+    for a flat plan. ``required``: a plan made over a DEM whose DEM is gone is an InputError (it is
+    needed to serve the vehicles and to compute terrain-relative altitudes)."""
+    from pathlib import Path
+
+    if dem_path:
+        return terrain_source(dem_path)
+    rec = (plan.get("inputs") or {}).get("terrain") if isinstance(plan, Mapping) else None
+    if not rec:
+        return None
+    path = Path(str(rec.get("file", "")))
+    if path.is_file():
+        from .planning.terrain import open_dem
+
+        dem = open_dem(path)
+        if dem.info.sha256 == rec.get("sha256"):
+            return terrain_source(dem)
+    if required:
+        raise InputError(f"{where}: the plan was made over the DEM {rec.get('file')!r}, which is not there "
+                         "unchanged: give --terrain DEM (or --altitude-frame relative)")
+    return None
 
 
 def parse_connections(values: Sequence[str], deployment: Deployment | Sequence[Any], *,

@@ -208,13 +208,14 @@ def main(vehicles: int, port: int, autopilot: str, gcs: str | None, speedup: flo
          sysids: Sequence[int] | None = None, autopilots: Sequence[str] | None = None,
          err: TextIO | None = None, home_lat_deg: float | None = None,
          home_lon_deg: float | None = None, telemetry_period_scale: float = 1.0,
-         terrain: bool = False) -> int:
+         terrain: Any = None) -> int:
     """``missionplan sim``: a shared-port fleet on 127.0.0.1:PORT until Ctrl-C.
 
     ``telemetry_period_scale`` multiplies every telemetry stream's period (5: position at 1 Hz),
     e.g. for a swarm whose vehicles share a radio link. Past 254 vehicles: one link per 254.
-    ``terrain``: the (ArduPilot) vehicles keep a terrain database filled over the terrain
-    protocol by the ground station (``sitl.terrain_client``).
+    ``terrain``: a DEM's heights, ``terrain(lat_deg, lon_deg) -> (n,)`` metres AMSL: home stands
+    at the ground's altitude there and the (ArduPilot) vehicles keep a terrain database filled
+    over the terrain protocol by the ground station (``sitl.terrain_client``).
 
     ``home`` (lat, lon degrees; or ``home_lat_deg`` and ``home_lon_deg``) and ``home_alt_m``
     (AMSL) place every vehicle's home, e.g. at
@@ -244,8 +245,21 @@ def main(vehicles: int, port: int, autopilot: str, gcs: str | None, speedup: flo
             kw.update(home_lat_deg=lat, home_lon_deg=lon)
         if home_alt_m is not None:
             kw["home_alt_m"] = home_alt_m
-        if terrain:
-            kw["terrain"] = True
+        if terrain is not None:
+            import inspect
+
+            from .mock_vehicle import MockVehicle
+
+            lat, lon = kw.get("home_lat_deg"), kw.get("home_lon_deg")
+            if lat is None:
+                defaults = inspect.signature(MockVehicle).parameters
+                lat, lon = defaults["home_lat_deg"].default, defaults["home_lon_deg"].default
+            alt = float(terrain([lat], [lon])[0])
+            if not math.isfinite(alt):
+                raise SimConfigError(f"--terrain: home {lat:.6f}, {lon:.6f} is outside the DEM's coverage")
+            kw.update(home_lat_deg=lat, home_lon_deg=lon, home_alt_m=alt, terrain=True)
+            print(f"terrain: home ground {alt:.1f} m AMSL; the vehicles ask the ground station for "
+                  "terrain (TERRAIN_REQUEST)", flush=True)
         profiles: str | list[str] = autopilot if autopilots is None else list(autopilots)
         if sysids is None and vehicles > MAX_SYSIDS_PER_LINK:
             return _swarm(vehicles, port, autopilot, gcs, speedup, kw, err)

@@ -50,7 +50,7 @@ import numpy as np
 from ..types import EventSink, NullSink
 
 __all__ = ["TerrainSource", "TerrainServer", "TerrainStatus", "grid_point_latlon",
-           "ardupilot_terrain_alt_m", "LOCATION_SCALING_FACTOR"]
+           "ardupilot_terrain_alt_m", "terrain_lines", "LOCATION_SCALING_FACTOR"]
 
 LOCATION_SCALING_FACTOR = 0.011131884502145034     # ArduPilot: metres per 1e-7 degree of latitude
 BLOCK_MUL_X, BLOCK_MUL_Y, BLOCK_POINTS = 7, 8, 4   # 7 x 8 blocks of 4 x 4 points per request
@@ -181,6 +181,18 @@ class TerrainStatus:
 
     def to_dict(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+def terrain_lines(statuses, planned_agl_m) -> list[str]:
+    """One line per served vehicle for the end of a flight: what it reported, what it was sent
+    and how high above the DEM it stood (``planned_agl_m``: vehicle name -> planned AGL)."""
+    out = []
+    for name, st in statuses.items():
+        want = planned_agl_m.get(name)
+        above = (f"; {st.agl_m:.1f} m above the DEM (planned {want:.1f} m)"
+                 if st.agl_m is not None and want is not None else "")
+        out.append(f"{name}: {st.text(ground=True)}, {st.blocks_sent} blocks served{above}")
+    return out
 
 
 Send = Callable[[str, dict[str, Any]], None]

@@ -189,10 +189,14 @@ def test_an_rgb_image_is_not_a_dem(tmp_path):
 
 
 def test_the_cli_says_what_is_wrong_with_the_dem_in_one_line_and_exits_2(tmp_path):
+    from missionplan.demo import write_demo_targets
+
     bad = tmp_path / "nocrs.tif"
     write_geotiff(bad, crs=None)
-    r = subprocess.run([sys.executable, "-m", "missionplan.cli", "plan", "--terrain", str(bad), "--out",
-                        str(tmp_path / "out"), "--no-log"], capture_output=True, text=True,
+    write_demo_targets(tmp_path / "geo.csv")
+    r = subprocess.run([sys.executable, "-m", "missionplan.cli", "plan", "--targets", str(tmp_path / "geo.csv"),
+                        "--terrain", str(bad), "--out", str(tmp_path / "out"), "--no-log"],
+                       capture_output=True, text=True,
                        env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}, timeout=120)
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()

@@ -44,8 +44,11 @@ def terrain_plan(tmp_path_factory) -> tuple[Path, Path]:
     dem = root / "dem.tif"
     code, out = _run([sys.executable, "-m", "missionplan.cli", "demo-terrain", "--out", str(dem)], env, 120)
     assert code == 0, out
-    code, out = _run([sys.executable, "-m", "missionplan.cli", "plan", "--terrain", str(dem), "--out",
-                      str(root / "p"), "--no-log", "--no-picture"], env, 600)
+    code, out = _run([sys.executable, "-m", "missionplan.cli", "demo-targets", "--out", str(root / "geo.csv")],
+                     env, 120)
+    assert code == 0, out
+    code, out = _run([sys.executable, "-m", "missionplan.cli", "plan", "--targets", str(root / "geo.csv"),
+                      "--terrain", str(dem), "--out", str(root / "p"), "--no-log", "--no-picture"], env, 600)
     assert code == 0, out
     return dem, root / "p" / "plan.json"
 

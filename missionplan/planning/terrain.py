@@ -351,11 +351,21 @@ def _sha256(paths: list[Path]) -> str:
     return h.hexdigest()
 
 
+def _need_raster_libraries(text: str) -> None:
+    for name in ("rasterio", "pyproj"):
+        try:
+            __import__(name)
+        except ImportError as exc:
+            raise InputError(f"{text}: reading a DEM needs {name}, which is not installed "
+                             "(pip install 'missionplan[terrain]')") from exc
+
+
 def open_dem(path: str | Path) -> Dem:
     """A DEM from a GeoTIFF (any raster GDAL reads, with a CRS), an SRTM ``.hgt`` tile or a
     folder of ``.hgt`` tiles. InputError (one line naming the file) for anything else."""
     p = Path(path)
     text = _fmt_path(p)
+    _need_raster_libraries(text)
     if not p.exists():
         raise InputError(f"{text}: no such file or folder (the DEM)")
     try:

@@ -78,6 +78,24 @@ def test_the_mission_policy_picks_terrain_on_ardupilot_and_amsl_on_px4():
     assert MissionPolicy.from_plan({"missions": {"altitude_frame": "relative"}}).frame_for(POSE, "px4") == "relative"
 
 
+def test_a_plan_over_a_dem_finds_its_dem_or_says_to_give_it(tmp_path):
+    pytest.importorskip("rasterio")
+    from missionplan.demo import write_demo_dem
+    from missionplan.operations import plan_terrain
+    from missionplan.planning.terrain import open_dem
+
+    path = tmp_path / "dem.tif"
+    write_demo_dem(path)
+    rec = {"inputs": {"terrain": {"file": str(path), "sha256": open_dem(path).info.sha256}}}
+    assert plan_terrain(rec, where="p.json").label == str(path)
+    assert plan_terrain({"inputs": {}}, where="p.json", required=True) is None        # a flat plan
+    changed = {"inputs": {"terrain": {"file": str(path), "sha256": "0" * 64}}}
+    with pytest.raises(InputError, match=r"p.json: the plan was made over the DEM .* give --terrain DEM"):
+        plan_terrain(changed, where="p.json", required=True)
+    assert plan_terrain(changed, where="p.json") is None
+    assert plan_terrain(changed, path, where="p.json").label == str(path)              # --terrain wins
+
+
 # --------------------------------------------------------------------------- where the points are
 
 

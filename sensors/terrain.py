@@ -22,7 +22,7 @@ it wraps (``footprint_on_terrain``, ``qos_on_terrain``). Its sampler draws from 
 per horizontal area (targets are placed on a map), on a grid of ``SAMPLE_GRID`` x
 ``SAMPLE_GRID`` cells over the footprint's bounding box: a cell with probability proportional
 to its centre's QoS, then a point uniform in the cell (exact up to the cell size, about a
-160th of the footprint). It is what the matcher samples when the plan has a DEM.
+96th of the footprint). It is what the matcher samples when the plan has a DEM.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-SAMPLE_GRID = 160
+SAMPLE_GRID = 96
 _TOL_M = 0.05
 
 

@@ -35,7 +35,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
-from missionplan.log.recording import Recorder, read_log  # noqa: E402
+from missionplan.log.reader import read_log
+from missionplan.log.writer import Recorder  # noqa: E402
 from missionplan.types import Mission, VehiclePose  # noqa: E402
 
 

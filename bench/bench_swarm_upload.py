@@ -90,7 +90,7 @@ def run(n: int, repeats: int, log: bool) -> dict:
             retries.append(sum(x.retries for x in rep.results))
             failed.append(sum(not x.ok for x in rep.results))
         if log:
-            from missionplan.log.recording import Recorder
+            from missionplan.log.writer import Recorder
 
             with tempfile.TemporaryDirectory() as d:
                 logged, logged_cpu = [], []

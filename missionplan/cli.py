@@ -63,29 +63,20 @@ def _log_path(args, kind: str, inputs=()) -> Path | None:
     never replaces an input of the run nor a file that is not a missionplan log."""
     if getattr(args, "no_log", False):
         return None
-    from .log.recording import Recorder, check_log_path
+    from .log.writer import Recorder, check_log_path
 
     path = Path(args.log) if getattr(args, "log", None) else Recorder.default_path("logs", kind)
     check_log_path(path, [p for p in inputs if p])
     return path
 
 
-def _open_recorder(args, path: Path | str | None, inputs=()):
-    """The recorder for this run: ``path`` from ``_log_path``, or a command name (the log path
-    is then chosen and checked here)."""
-    if isinstance(path, str):
-        path = _log_path(args, path, inputs)
-    if path is None:
-        return None
-    from .log.recording import Recorder
-
-    return Recorder(path, command_line=[PROG] + list(args.argv))
+def _command_line(args) -> list[str]:
+    return [PROG] + list(args.argv)
 
 
-def _close_recorder(recorder) -> None:
-    if recorder is not None:
-        recorder.close()
-        _info(f"log: {recorder.path}")
+def _say_log(path) -> None:
+    if path is not None:
+        _info(f"log: {path}")
 
 
 def _targets_path(args) -> str:
@@ -137,40 +128,12 @@ def _interrupted_upload(exc) -> int:
     return 130
 
 
-def _progress(args, vehicles=(), links=None):
-    """Per-vehicle progress lines with -v, else None. The operations report by vehicle name;
-    a line reads ``uav1 sysid 1: ...`` (``a1 north:1: ...`` on a labelled link)."""
+def _progress(args):
+    """Per-vehicle progress lines with -v, else None: ``uav1 sysid 1: ...`` (``a1 north:1: ...``
+    on a labelled link), as the operations report by vehicle of the run."""
     if not args.verbose:
         return None
-    from .console import vehicle_label
-
-    links = links or {}
-    label = {v.name: vehicle_label(v.name, v.sysid, links.get(v.name)) for v in vehicles}
-    return lambda key, text: _info(f"  {label.get(key) or f'sysid {key}'}: {text}")
-
-
-def _link_labels(dep, connections=None, mode: str = "connect") -> dict:
-    """Vehicle name -> link label of a run (``{}`` when its sysids are unique)."""
-    from .operations import link_labels
-
-    if mode == "sim":           # fly_simulated gives every vehicle a link of its own
-        connections = {p.name: p.name for p in dep.poses}
-    elif mode == "sitl":        # SITL instances need distinct sysids
-        return {}
-    return link_labels(dep.poses, connections)
-
-
-def record_plan_result(recorder, result, links=None) -> None:
-    """Inputs, plan, GeoJSON and planned poses of a fresh plan, to the MCAP log (``links``:
-    vehicle name -> link label, where the run's sysids repeat)."""
-    from .planning.pipeline import plan_geojson
-
-    links = links or {}
-    recorder.record_inputs(result.plan["inputs"])
-    recorder.record_plan(result.plan)
-    recorder.record_geo(plan_geojson(result))
-    for p in result.deployment.poses:
-        recorder.record_pose(p.sysid, p.lat_deg, p.lon_deg, p.alt_m, link=links.get(p.name))
+    return lambda vehicle, text: _info(f"  {vehicle.label}: {text}")
 
 
 def _upload_and_report(gs, missions, silent) -> int:
@@ -194,13 +157,13 @@ def cmd_plan(args) -> int:
     log_path = _log_path(args, "plan", inputs=[targets_path, args.fleet, args.signing_key])
     link_options = _link_options(args)
     if args.upload:
-        from .vehicles.link import check_connection_string
+        from .run import check_connection_string
 
         check_connection_string(args.upload, "--upload")
     from .console import StageProgress
+    from .operations import GroundStation, MissionPolicy, Run
     from .planning.fleet import default_fleet, read_fleet
-    from .operations import GroundStation, MissionPolicy, build_missions, parse_connections
-    from .planning.pipeline import plan, summary_lines, write_outputs
+    from .planning.pipeline import plan, summary_lines
     from .planning.targets import read_targets
 
     targets = read_targets(targets_path)
@@ -214,38 +177,24 @@ def cmd_plan(args) -> int:
             stages.done()
     dep = result.deployment
     policy = MissionPolicy(autopilot=args.autopilot, hold_s=args.hold_s)
-    gs = None
-    silent: dict[str, str] = {}
+    # with --upload the profile may come from the vehicles' HEARTBEAT: asked first (all at once),
+    # so that the exported files are exactly the missions that get uploaded
+    run = Run.connect([args.upload], dep, policy=policy) if args.upload else Run.of(dep, policy=policy)
+    gs = GroundStation(run, options=link_options, progress=_progress(args))
     try:
-        if args.upload:
-            # the profile may come from the vehicles' HEARTBEAT: ask first (all at once), so
-            # the exported files are exactly the missions that get uploaded
-            gs = GroundStation(parse_connections([args.upload], dep), options=link_options,
-                               progress=_progress(args, dep.poses), vehicles=dep.poses)
-            missions, silent = gs.missions_for(dep, policy)
-        else:
-            missions = build_missions(dep, policy)
-        result.plan["missions"] = {"autopilot": args.autopilot, "hold_s": args.hold_s,
-                                   "autopilot_by_vehicle": {m.vehicle: m.autopilot for m in missions}}
-        written = write_outputs(result, args.out, missions=missions, picture=not args.no_picture)
+        missions, silent = gs.missions_for(dep)
+        written = gs.write_plan(result, args.out, missions=missions, picture=not args.no_picture)
         for line in summary_lines(result):
             _info(line)
         _info(f"wrote {len(written)} files to {args.out}/ (plan.json, plan.geojson"
               f"{', plan.png' if not args.no_picture else ''}, per-vehicle .waypoints and .plan)")
-        recorder = _open_recorder(args, log_path)
-        try:
-            if recorder is not None:
-                # the fleet's named links label the poses where its sysids repeat
-                record_plan_result(recorder, result, gs.labels if gs is not None else _link_labels(dep))
-            if gs is None:
-                return 0
-            gs.attach_recorder(recorder)
-            return _upload_and_report(gs, missions, silent)
-        finally:
-            _close_recorder(recorder)
+        if log_path is not None:
+            gs.open_log(log_path, _command_line(args))
+        gs.record_plan(result)
+        return _upload_and_report(gs, missions, silent) if args.upload else 0
     finally:
-        if gs is not None:
-            gs.close()
+        gs.close()
+        _say_log(gs.log_path)
 
 
 def cmd_demo_targets(args) -> int:
@@ -264,29 +213,27 @@ def _read_plan(args):
 
 
 def cmd_upload(args) -> int:
-    from .operations import GroundStation, MissionPolicy, parse_connections
+    from .operations import GroundStation, MissionPolicy, Run, parse_connections
 
     log_path = _log_path(args, "upload", inputs=[args.plan, args.signing_key])
     options = _link_options(args)
     plan, dep = _read_plan(args)
     connections = parse_connections(args.connect, dep)
     policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s)
-    links = _link_labels(dep, connections)
-    recorder = _open_recorder(args, log_path)
+    gs = GroundStation(Run.of(dep, connections, policy=policy), options=options, progress=_progress(args),
+                       log=log_path, command_line=_command_line(args))
     try:
-        if recorder is not None:
-            recorder.record_plan_document(plan, links=links)
-        with GroundStation(connections, options=options, recorder=recorder, vehicles=dep.poses,
-                           progress=_progress(args, dep.poses, links)) as gs:
-            missions, silent = gs.missions_for(dep, policy)
-            return _upload_and_report(gs, missions, silent)
+        gs.record_plan_document(plan)
+        missions, silent = gs.missions_for(dep)
+        return _upload_and_report(gs, missions, silent)
     finally:
-        _close_recorder(recorder)
+        gs.close()
+        _say_log(gs.log_path)
 
 
 def cmd_download(args) -> int:
-    from .vehicles.link import check_connection_string
     from .operations import download
+    from .run import check_connection_string
 
     check_connection_string(args.connect)
     if args.out:
@@ -311,8 +258,8 @@ def cmd_download(args) -> int:
 
 
 def cmd_clear(args) -> int:
-    from .vehicles.link import check_connection_string
     from .operations import clear
+    from .run import check_connection_string
 
     check_connection_string(args.connect)
     clear(args.connect, args.sysid, options=_link_options(args))
@@ -361,7 +308,7 @@ def cmd_sim(args) -> int:
 
 def cmd_replay(args) -> int:
     from . import replay
-    from .log.recording import read_log
+    from .log.reader import read_log
 
     # every option applies to the mode it belongs to, or is refused, before any work
     if args.speed is not None and not args.to:
@@ -369,11 +316,11 @@ def cmd_replay(args) -> int:
     if (args.log or args.no_log) and not args.reupload:
         raise InputError("--log and --no-log apply only to --reupload (the other modes write no log)")
     if args.to:
-        from .vehicles.link import check_connection_string
+        from .run import check_connection_string
 
         check_connection_string(args.to, "--to")
     if args.reupload and args.log and not args.no_log:
-        from .log.recording import check_log_path
+        from .log.writer import check_log_path
 
         check_log_path(args.log, [args.log_file])     # the log being read is an input
     log = read_log(args.log_file)
@@ -390,24 +337,21 @@ def cmd_replay(args) -> int:
                            log=log)
         _info(f"sent {n} recorded frames to {args.to}")
     elif args.reupload:
-        from .log.recording import Recorder
+        from .log.writer import Recorder
 
         sysids = [vehicle] if vehicle is not None else None
         conns = replay.reupload_connections(log, args.reupload, sysids)
         # nothing to upload, a vehicle without a link, or one sysid from two links for one
         # --reupload link: say so first
         replay.reupload_missions(log, conns, sysids)
-        recorder = None
+        path = None
         if not args.no_log:
             path = Path(args.log) if args.log else Recorder.default_path("logs", "reupload")
-            recorder = Recorder(path, command_line=[PROG] + list(args.argv))
         try:
-            results = replay.reupload(args.log_file, conns, log=log, sink=recorder,
-                                      sysids=sysids)
+            results = replay.reupload(args.log_file, conns, log=log, sysids=sysids, record_to=path,
+                                      command_line=_command_line(args))
         finally:
-            if recorder is not None:
-                recorder.close()
-                _info(f"log: {recorder.path}")
+            _say_log(path)
         return 0 if _print_results(results) else _failed(results, "re-upload")
     elif args.messages:
         for line in replay.messages(args.log_file, vehicle=vehicle, log=log):
@@ -426,15 +370,20 @@ def _flight_settings(args):
     return FlightSettings(**kw)
 
 
-def _fly_and_report(args, dep, *, policy, options, recorder, mode: str, connections=None) -> int:
-    from . import operations as ops
+def _fly_and_report(args, dep, *, policy, options, mode: str, log_path, record, connections=None) -> int:
+    """Fly ``dep`` through the façade, on --connect vehicles, our simulated fleet ('sim') or SITL
+    ('sitl'), recording to ``log_path`` (``record(station)`` first puts the plan there); print
+    the arrival table."""
     from .console import VehicleProgress
+    from .operations import GroundStation, Run
     from .vehicles.flight import arrival_table, format_flight
     from .vehicles.upload import UploadInterrupted
 
-    links = _link_labels(dep, connections, mode)
-    live = VehicleProgress.for_vehicles(dep.poses, links) if not args.verbose else None
-    progress = _progress(args, dep.poses, links) or live
+    if mode == "sitl":
+        policy = policy.forcing(args.sitl)
+    # a simulated fleet gives every vehicle a link of its own, connected once it has started
+    run = Run.of(dep, connections, policy=policy) if mode == "connect" else Run.one_link_each(dep, policy=policy)
+    live = VehicleProgress(run.vehicles) if not args.verbose else None
     settings = _flight_settings(args)
 
     def uploaded(rep) -> None:
@@ -443,31 +392,36 @@ def _fly_and_report(args, dep, *, policy, options, recorder, mode: str, connecti
         _print_results(rep.results)
         _info(f"flying {sum(r.ok for r in rep.results)} vehicle(s)")
 
-    common = dict(policy=policy, options=options, settings=settings, recorder=recorder,
-                  progress=progress, on_uploaded=uploaded)
+    gs = GroundStation(run, options=options, progress=_progress(args) or live, log=log_path,
+                       command_line=_command_line(args))
     try:
-        if mode == "sim":
-            report = ops.fly_simulated(dep, speedup=args.speedup, on_started=_info, **common)
-        elif mode == "sitl":
-            run_dir = Path(recorder.path).with_suffix("") if recorder is not None else None
-            report = ops.fly_sitl(dep, kind=args.sitl, binary=args.sitl_bin, speedup=args.speedup,
-                                  on_started=_info, run_dir=run_dir, **common)
+        record(gs)
+        if mode == "connect":
+            report = gs.upload_and_fly(dep, settings, on_uploaded=uploaded)
         else:
-            report = ops.fly(dep, connections, **common)
+            sitl = {}
+            if mode == "sitl":
+                sitl = dict(sitl=args.sitl, binary=args.sitl_bin,
+                            run_dir=gs.log_path.with_suffix("") if gs.log_path is not None else None)
+            report = gs.fly_simulated(dep, settings, speedup=args.speedup, say=_info, on_uploaded=uploaded,
+                                      **sitl)
+        if live is not None:
+            live.finish()
+        for r in report.flights:
+            if not r.ok:
+                _info(format_flight(r))
+        _info("")
+        _info(arrival_table(report.missions, report.uploads, report.flights))
+        if not all(r.ok for r in report.uploads):
+            return _failed(report.uploads, "upload")
+        if not all(r.ok for r in report.flights):
+            return _failed(report.flights, "flight")
+        return 0
     except UploadInterrupted as exc:
         return _interrupted_upload(exc)
-    if live is not None:
-        live.finish()
-    for r in report.flights:
-        if not r.ok:
-            _info(format_flight(r))
-    _info("")
-    _info(arrival_table(report.missions, report.uploads, report.flights))
-    if not all(r.ok for r in report.uploads):
-        return _failed(report.uploads, "upload")
-    if not all(r.ok for r in report.flights):
-        return _failed(report.flights, "flight")
-    return 0
+    finally:
+        gs.close()
+        _say_log(gs.log_path)
 
 
 def cmd_fly(args) -> int:
@@ -485,15 +439,9 @@ def cmd_fly(args) -> int:
         except SitlError as exc:
             raise InputError(str(exc)) from exc
     policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s)
-    recorder = _open_recorder(args, log_path)
-    try:
-        mode = "sim" if args.sim else "sitl" if args.sitl else "connect"
-        if recorder is not None:
-            recorder.record_plan_document(plan, links=_link_labels(dep, connections, mode))
-        return _fly_and_report(args, dep, policy=policy, options=options, recorder=recorder, mode=mode,
-                               connections=connections)
-    finally:
-        _close_recorder(recorder)
+    mode = "sim" if args.sim else "sitl" if args.sitl else "connect"
+    return _fly_and_report(args, dep, policy=policy, options=options, mode=mode, log_path=log_path,
+                           connections=connections, record=lambda gs: gs.record_plan_document(plan))
 
 
 def cmd_demo(args) -> int:
@@ -501,9 +449,9 @@ def cmd_demo(args) -> int:
     import time
 
     from .demo import bundled_targets_path
+    from .operations import LinkOptions, MissionPolicy, write_plan
     from .planning.fleet import default_fleet
-    from .operations import LinkOptions, MissionPolicy, build_missions
-    from .planning.pipeline import plan, write_outputs
+    from .planning.pipeline import plan
     from .planning.targets import read_targets
 
     t0 = time.monotonic()
@@ -513,18 +461,12 @@ def cmd_demo(args) -> int:
     result = plan(targets, default_fleet(), seed=args.seed)
     dep = result.deployment
     policy = MissionPolicy(autopilot=args.autopilot)
-    missions = build_missions(dep, policy)
-    written = write_outputs(result, args.out, missions=missions)
+    written = write_plan(result, args.out, policy=policy)
     _info(f"planned {len(dep.poses)} vehicles over {len(targets)} demo targets, K = {result.clusters.k}; "
           f"{100 * dep.coverage_fraction:.1f}% of targets inside a footprint")
     _info(f"picture: {args.out}/plan.png ({len(written)} files in {args.out}/)")
-    recorder = _open_recorder(args, log_path)
-    try:
-        if recorder is not None:
-            record_plan_result(recorder, result, _link_labels(dep, mode="sim"))
-        code = _fly_and_report(args, dep, policy=policy, options=LinkOptions(), recorder=recorder, mode="sim")
-    finally:
-        _close_recorder(recorder)
+    code = _fly_and_report(args, dep, policy=policy, options=LinkOptions(), mode="sim", log_path=log_path,
+                           record=lambda gs: gs.record_plan(result))
     _info(f"demo finished in {time.monotonic() - t0:.1f} s")
     return code
 

@@ -5,8 +5,9 @@ place (at most ``refresh_s`` apart); elsewhere (a pipe, a log file, CI) it print
 a vehicle's line when its state changes, and otherwise at most every ``plain_every_s``, so a
 long wait is never silent and a log is never flooded.
 
-A line is keyed by what the progress callback hears as the vehicle: its name (the operations
-API; names are unique in a run, sysids only within a link) or, for older callers, its sysid.
+A line is a vehicle of the run (``run.RunVehicle``: progress hears the vehicle value), named
+as ``RunVehicle.label`` gives it (``uav1 sysid 1``, ``a1 north:1`` on a labelled link); names are
+unique in a run, so the vehicle's name keys its line.
 """
 
 from __future__ import annotations
@@ -14,47 +15,28 @@ from __future__ import annotations
 import re
 import sys
 import time
-from typing import Any, Callable, Iterable, Mapping, TextIO
+from typing import Callable, Iterable, TextIO
 
-
-def vehicle_label(name: str, sysid: int, link: str | None = None) -> str:
-    """How a vehicle is named on its line: ``uav1 sysid 1``, or ``a1 north:1`` on a labelled link
-    (the ``<label>:<sysid>`` that ``replay --vehicle`` takes)."""
-    return f"{name} sysid {sysid}" if link is None else f"{name} {link}:{sysid}"
+from .run import RunVehicle
 
 
 class VehicleProgress:
-    """``names`` maps each key progress will hear to the vehicle: a vehicle name -> the text its
-    line starts with (see ``for_vehicles``), or a sysid -> the vehicle's name (shown as
-    ``<name> sysid <sysid>``). Lines are in the order of ``names`` (sysid keys: by sysid)."""
+    """One line per vehicle of ``vehicles`` (the run's, in its order); call it with
+    ``(vehicle, text)``."""
 
-    def __init__(self, names: Mapping[Any, str], *, stream: TextIO | None = None, tty: bool | None = None,
+    def __init__(self, vehicles: Iterable[RunVehicle], *, stream: TextIO | None = None, tty: bool | None = None,
                  refresh_s: float = 0.2, plain_every_s: float = 10.0, clock: Callable[[], float] = time.monotonic):
-        self.names = dict(names)
-        self._place = {k: i for i, k in enumerate(self.names)}
+        self.names = {v.name: v.label for v in vehicles}      # vehicle name -> its line's label
         self.stream = stream or sys.stdout
         self.tty = self.stream.isatty() if tty is None else tty
         self.refresh_s = refresh_s
         self.plain_every_s = plain_every_s
         self.clock = clock
-        self.lines: dict[Any, str] = {s: "waiting" for s in names}
-        self._state: dict[Any, str] = {}
-        self._printed_at: dict[Any, float] = {}
+        self.lines: dict[str, str] = {name: "waiting" for name in self.names}
+        self._state: dict[str, str] = {}
+        self._printed_at: dict[str, float] = {}
         self._drawn = 0
         self._drawn_at = -1e18
-
-    @classmethod
-    def for_vehicles(cls, vehicles: Iterable[Any], links: Mapping[str, str] | None = None,
-                     **kw: Any) -> "VehicleProgress":
-        """One line per vehicle (VehiclePoses or Missions), keyed by vehicle name, labelled
-        ``<name> sysid <sysid>`` or, for a vehicle of a labelled link (``links``: vehicle name ->
-        label), ``<name> <label>:<sysid>``."""
-        links = links or {}
-        names = {}
-        for v in vehicles:
-            name = getattr(v, "name", None) or v.vehicle
-            names[name] = vehicle_label(name, v.sysid, links.get(name))
-        return cls(names, **kw)
 
     @staticmethod
     def _state_of(text: str) -> str:
@@ -65,10 +47,12 @@ class VehicleProgress:
             return "flying"
         return re.sub(r"[-+]?\d+(\.\d+)?", "#", text)
 
-    def __call__(self, key: Any, text: str) -> None:
-        self.update(key, text)
+    def __call__(self, vehicle: RunVehicle, text: str) -> None:
+        self.update(vehicle, text)
 
-    def update(self, key: Any, text: str) -> None:
+    def update(self, vehicle: RunVehicle, text: str) -> None:
+        key = vehicle.name
+        self.names.setdefault(key, vehicle.label)
         self.lines[key] = text
         now = self.clock()
         if self.tty:
@@ -79,26 +63,15 @@ class VehicleProgress:
         if state != self._state.get(key) or now - self._printed_at.get(key, -1e18) >= self.plain_every_s:
             self._state[key] = state
             self._printed_at[key] = now
-            print(f"  {self._label(key)}: {text}", file=self.stream, flush=True)
-
-    def _label(self, key: Any) -> str:
-        name = self.names.get(key)
-        if isinstance(key, int):
-            return f"{name} sysid {key}" if name else f"sysid {key}"
-        return name or str(key)
-
-    def _order(self, key: Any) -> tuple:
-        if isinstance(key, int):
-            return (0, key, "")
-        return (1, self._place.get(key, len(self._place)), str(key))
+            print(f"  {self.names[key]}: {text}", file=self.stream, flush=True)
 
     def _draw(self, now: float) -> None:
         out = []
         if self._drawn:
             out.append(f"\x1b[{self._drawn}F")          # back to the first line of the block
-        width = max((len(self._label(s)) for s in self.lines), default=0)
-        for s in sorted(self.lines, key=self._order):
-            out.append(f"\x1b[2K  {self._label(s).ljust(width)}  {self.lines[s]}\n")
+        width = max((len(self.names[k]) for k in self.lines), default=0)
+        for k, text in self.lines.items():                # in the run's order
+            out.append(f"\x1b[2K  {self.names[k].ljust(width)}  {text}\n")
         self.stream.write("".join(out))
         self.stream.flush()
         self._drawn = len(self.lines)

@@ -1,79 +1,61 @@
-"""The operations API: build missions, upload, download, clear and fly, from Python.
+"""The façade: one way into a run after planning, for the CLI, ``demo``, ``replay --reupload``
+and Python alike. Write a plan with its mission policy, build missions, upload, download, clear
+and fly.
 
-In the manner of MAVSDK-Python's ``System``: a ``GroundStation`` holds the links of a run
-(opened once per connection string, shared by autopilot detection, upload and flight) and
-offers the operations; each takes frozen options and returns result objects, never a
-command line. ``cli.py`` only parses arguments, calls this module and prints::
+In the manner of MAVSDK-Python's ``System``: a :class:`GroundStation` is one run -- its vehicles
+and links (the run model, ``run.Run``), its mission policy and its record (it opens and closes
+the MCAP log when given a path) -- and offers the operations; each takes frozen options and
+returns result objects, never a command line. ``cli.py`` only parses arguments, calls this
+module and prints. The README's "From Python" shows the few lines; the names are re-exported
+from ``missionplan`` itself::
 
-    from missionplan import operations as ops
-    from missionplan.planning.planfile import read_plan
+    import missionplan as mp
 
-    plan, deployment = read_plan("plans/plan.json")
-    policy = ops.MissionPolicy.from_plan(plan)
-    report = ops.fly(deployment, "udpout:127.0.0.1:14550", policy=policy)
-    print(report.ok, [f.position_error_m for f in report.flights])
+    result = mp.plan(mp.read_targets("geo.csv"), mp.default_fleet())
+    policy = mp.MissionPolicy(hold_s=30)
+    mp.write_plan(result, "plans", policy=policy)          # plan.json carries the policy
+    report = mp.fly(result.deployment, "udpout:127.0.0.1:14550", policy=policy)
 
-**Mission policy** (one, here): a vehicle's autopilot profile is, in this order, the one
-forced for the run (``--autopilot``, or what ``plan`` was told and recorded in plan.json), the
-one its fleet entry names, the one its HEARTBEAT reports, else ArduPilot. Home is the
-deployment's home at the origin's altitude; ``hold_s`` as given, else as planned.
+**Mission policy** (``run.MissionPolicy``, decided here only): a vehicle's autopilot profile is,
+in this order, the one forced for the run, the one its fleet entry names, the one its HEARTBEAT
+reports, else ArduPilot; home is the deployment's home at the origin's altitude; ``hold_s`` as
+given, else as planned. Every plan written through here (:func:`write_plan`) carries its policy
+in plan.json's ``missions`` block, so a plan flown later builds the same missions
+(``MissionPolicy.from_plan``).
 
 A vehicle that fails (silent, refuses, breaks its link) fails alone: every result list has
 one entry per vehicle, in the order of the deployment.
 
-**Identity.** A sysid is unique only within a link. Where a run's sysids repeat (several links,
-e.g. SITL instances that all are sysid 1), every link of the run gets a label
-(:func:`link_labels`: the fleet's link name, else the vehicle's name for a link of one vehicle,
-else ``linkN``) and the recorder files each vehicle under ``/link/<label>/vehicle/<sysid>/``;
-``progress`` always hears ``(vehicle name, text)``, names being unique in a run.
+**Identity.** A vehicle of the run is a ``run.RunVehicle``; where the run's sysids repeat its link
+has a label and the record files it under ``/link/<label>/vehicle/<sysid>/``. ``progress``
+hears ``(vehicle, text)``.
+
+**Simulated fleets.** :class:`SimulatedFleet` starts our simulated vehicles or real SITL
+instances for a deployment; it is the one place this module imports ``sitl``.
 """
 
 from __future__ import annotations
 
+import os
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 from .errors import InputError, LinkError
+from .run import (MissionPolicy, Progress, Run, RunSink, RunVehicle, VehicleKey, connection_for,
+                  link_labels, parse_connections)
+from .types import AUTOPILOTS, Deployment, Mission, MissionItem, NullSink, UploadResult
 from .vehicles.flight import FlightResult, FlightSettings, Flyer
-from .types import Deployment, Mission, MissionItem, NullSink, UploadResult, VehiclePose
 
 __all__ = ["MissionPolicy", "LinkOptions", "FlightSettings", "UploadReport", "FlightReport", "DownloadResult",
-           "GroundStation", "build_missions", "upload", "download", "clear", "fly", "fly_simulated",
-           "fly_sitl", "link_labels", "parse_connections"]
+           "GroundStation", "Run", "RunVehicle", "SimulatedFleet", "build_missions", "write_plan", "upload",
+           "download", "clear", "fly", "fly_simulated", "fly_sitl", "link_labels", "parse_connections"]
 
-AUTOPILOTS = ("ardupilot", "px4")
-Progress = Callable[[str, str], None]        # (vehicle name, text)
-
-
-# --------------------------------------------------------------------------- options
+Connections = str | Mapping[Any, str]
 
 
-@dataclass(frozen=True)
-class MissionPolicy:
-    """How poses become missions (see the module doc for which profile wins)."""
-
-    autopilot: str | None = None          # forced for every vehicle
-    hold_s: float | None = None           # hold the pose, then return; None: loiter
-    fallback_autopilot: str = "ardupilot"
-
-    def __post_init__(self) -> None:
-        for name in ("autopilot", "fallback_autopilot"):
-            v = getattr(self, name)
-            if v is not None and v not in AUTOPILOTS:
-                raise InputError(f"{name} must be one of {', '.join(AUTOPILOTS)}, got {v!r}")
-
-    @classmethod
-    def from_plan(cls, plan: Mapping[str, Any] | None, *, autopilot: str | None = None,
-                  hold_s: float | None = None) -> "MissionPolicy":
-        """The policy of a plan.json's ``missions`` block, with explicit choices on top."""
-        saved = (plan or {}).get("missions") or {}
-        return cls(autopilot=autopilot or saved.get("autopilot"),
-                   hold_s=hold_s if hold_s is not None else saved.get("hold_s"))
-
-    def profile_for(self, pose: VehiclePose) -> str | None:
-        """The profile decided without asking the vehicle, or None (ask its HEARTBEAT)."""
-        return self.autopilot or pose.autopilot
+# --------------------------------------------------------------------------- options and results
 
 
 @dataclass(frozen=True)
@@ -125,7 +107,7 @@ class DownloadResult:
                        home_lon_deg=(home.y / 1e7) if home else 0.0)
 
 
-# --------------------------------------------------------------------------- missions
+# --------------------------------------------------------------------------- missions and plans
 
 
 def build_missions(deployment: Deployment, policy: MissionPolicy,
@@ -147,179 +129,146 @@ def build_missions(deployment: Deployment, policy: MissionPolicy,
     return out
 
 
-def parse_connections(values: Sequence[str], deployment: Deployment | Sequence[Any], *,
-                      option: str = "--connect", where: str = "the plan") -> str | dict[str, str]:
-    """``--connect`` values -> what the operations take: one ``CONN`` for every vehicle (routed by
-    sysid), or ``KEY=CONN`` entries where KEY names a vehicle, a link of the fleet (``link =`` in
-    fleet.toml: every vehicle on it) or a sysid that only one vehicle has. Returns the one string,
-    or vehicle name -> connection string. Raises InputError (exit 2) naming the bad value.
+def write_plan(result: Any, out_dir: str | os.PathLike, *, policy: MissionPolicy | None = None,
+               missions: Sequence[Mission] | None = None, picture: bool = True) -> Any:
+    """Write a plan (a ``pipeline.PlanResult``) into ``out_dir`` with its mission policy:
+    plan.json (its ``missions`` block: ``MissionPolicy.plan_block``), plan.geojson, plan.png and
+    each vehicle's mission as ``<vehicle>.waypoints`` and ``<vehicle>.plan``, all or nothing
+    (``pipeline.write_outputs``). ``missions``: the missions to export (default: built by the
+    policy without asking any vehicle). Returns the written paths (``.removed``: the files of the
+    previous plan in that folder that this one did not write again)."""
+    from .planning.pipeline import write_outputs
+    from .vehicles.missionfiles import write_exports
 
-    ``deployment``: a Deployment, or the vehicles themselves (VehiclePoses, or (name, sysid,
-    link) rows, e.g. a log's vehicles with their recorded link labels); ``option`` and
-    ``where`` name the option and what the vehicles come from in the messages."""
-    from .vehicles.link import check_connection_string
-
-    poses = [_vehicle_row(v) for v in getattr(deployment, "poses", deployment)]
-    links = sorted({link for _, _, link in poses if link})
-    if len(values) == 1 and "=" not in values[0].split(":", 1)[0]:
-        check_connection_string(values[0], option)
-        sysids = [sysid for _, sysid, _ in poses]
-        if len(set(sysids)) != len(sysids):
-            raise InputError(f"{option} {values[0]!r}: the fleet's sysids repeat across its links "
-                             f"({', '.join(links)}): give {option} LINK=CONN for each link")
-        return values[0]
-    by_name = {p[0]: p for p in poses}
-    by_sysid: dict[int, list] = {}
-    for p in poses:
-        by_sysid.setdefault(p[1], []).append(p)
-    out: dict[str, str] = {}
-    given: dict[str, str] = {}
-    for v in values:
-        key, sep, conn = v.partition("=")
-        if not sep or not conn or ":" not in conn:
-            raise InputError(f"{option} {v!r}: expected CONN or NAME=CONN (e.g. uav1=udpout:127.0.0.1:14550)")
-        if key in by_name:
-            targets = [by_name[key]]
-        elif key in links:
-            targets = [p for p in poses if p[2] == key]
-        elif key.isdigit() and int(key) in by_sysid:
-            targets = by_sysid[int(key)]
-            if len(targets) > 1:
-                raise InputError(f"{option} {v!r}: sysid {key} is used on several links "
-                                 f"({', '.join(p[0] for p in targets)}): name the vehicle or the link")
-        else:
-            raise InputError(f"{option} {v!r}: no vehicle, link or sysid {key!r} in {where}")
-        check_connection_string(conn, f"{option} {v}")
-        for name, sysid, _ in targets:
-            if name in out:
-                raise InputError(f"{option} {v!r}: vehicle {name} (sysid {sysid}) already has "
-                                 f"a connection ({given[name]!r}); give each vehicle one")
-            out[name] = conn
-            given[name] = v
-    missing = [name for name, _, _ in poses if name not in out]
-    if missing:
-        shown = ", ".join(missing[:8]) + (f" and {len(missing) - 8} more" if len(missing) > 8 else "")
-        raise InputError(f"{option}: no connection given for vehicle(s) {shown}")
-    seen: dict[tuple[str, int], str] = {}
-    for name, sysid, _ in poses:
-        other = seen.setdefault((out[name], sysid), name)
-        if other != name:
-            raise InputError(f"{option}: {other} and {name} both have sysid {sysid} on {out[name]}: "
-                             "a sysid must be unique on a link")
-    return out
-
-
-def _vehicle_row(v: Any) -> tuple[str, int, str | None]:
-    """(name, sysid, fleet link name) of a VehiclePose, a Mission or a (name, sysid) pair."""
-    if isinstance(v, tuple):
-        return str(v[0]), int(v[1]), (v[2] if len(v) > 2 else None)
-    name = getattr(v, "name", None) or v.vehicle
-    return str(name), int(v.sysid), getattr(v, "link", None)
-
-
-def link_labels(vehicles: Sequence[Any], connections: str | Mapping[Any, str] | None = None) -> dict[str, str]:
-    """Vehicle name -> the label of its link, for runs whose sysids repeat (a sysid alone then
-    does not name a vehicle); ``{}`` when every sysid is unique, so such runs keep the plain
-    ``/vehicle/<sysid>/`` topics.
-
-    ``vehicles``: VehiclePoses, Missions or (name, sysid) pairs, in the run's order. The links
-    are the distinct connection strings of ``connections`` (as ``--connect`` gives them), or,
-    with ``connections`` None, the fleet's named links. A link's label is, in this order of
-    preference: the fleet link name every vehicle on it shares (``link =`` in fleet.toml, the
-    ``LINK=CONN`` of --connect); the vehicle's name when it is alone on the link (``NAME=CONN``);
-    else ``link<i>`` (i: the link's place in the order its first vehicle comes). A preference
-    two links share, or that is not a valid label (letters, digits, ``_ . -``), falls back to
-    ``link<i>``. Deterministic: the same vehicles and connections give the same labels."""
-    from .log.recording import LINK_LABEL_RE
-    from .vehicles.upload import connection_for
-
-    rows = [_vehicle_row(v) for v in vehicles]
-    sysids = [r[1] for r in rows]
-    if len(set(sysids)) == len(sysids) or isinstance(connections, str):
-        return {}
-    groups: dict[Any, list[tuple[str, int, str | None]]] = {}
-    for row in rows:
-        key = row[2] if connections is None else connection_for(connections, row[0], row[1])
-        if connections is not None and key is None:
-            continue                     # no connection: it fails before any link opens
-        groups.setdefault(key, []).append(row)
-    if len(groups) < 2:
-        return {}
-    owners: dict[str, int] = {}          # fleet link name -> on how many links it is
-    for members in groups.values():
-        for name in {m[2] for m in members if m[2]}:
-            owners[name] = owners.get(name, 0) + 1
-    wanted: list[str | None] = []
-    for members in groups.values():
-        fleet = {m[2] for m in members}
-        (only,) = fleet if len(fleet) == 1 else (None,)
-        if only is not None and owners.get(only) == 1:
-            wanted.append(only)
-        elif len(members) == 1:
-            wanted.append(members[0][0])
-        else:
-            wanted.append(None)
-    usable = [w if w is not None and LINK_LABEL_RE.match(w) and wanted.count(w) == 1 else None
-              for w in wanted]
-    taken = {w for w in usable if w is not None}
-    out: dict[str, str] = {}
-    for i, (members, label) in enumerate(zip(groups.values(), usable)):
-        if label is None:
-            label, n = f"link{i}", 0
-            while label in taken:
-                n += 1
-                label = f"link{i}_{n}"
-            taken.add(label)
-        for m in members:
-            out[m[0]] = label
-    return out
+    policy = policy or MissionPolicy()
+    missions = list(missions) if missions is not None else build_missions(result.deployment, policy)
+    result.plan["missions"] = policy.plan_block(missions)
+    return write_outputs(result, out_dir, picture=picture,
+                         exports=(lambda folder: write_exports(missions, folder)) if missions else None)
 
 
 # --------------------------------------------------------------------------- the façade
 
 
 class GroundStation:
-    """The links of one run and the operations over them. Use as a context manager.
+    """One run and the operations over it. Use as a context manager.
 
-    The links are labelled (:func:`link_labels`) from the vehicles of the first call that
-    names them (``missions_for``, ``detect_autopilots``, ``upload`` or ``fly``), or from
-    ``vehicles`` when given; ``labels`` then maps vehicle names to link labels ({} when the
-    run's sysids are unique)."""
+    ``connections``: one connection string for every vehicle (routed by sysid), a mapping vehicle
+    name (or sysid) -> connection string, a ``run.Run`` made already (its connections and policy),
+    or None: not connected (a plan is written and recorded, missions built without asking). The
+    run's vehicles are ``vehicles`` (poses, missions, ...: ``run.vehicle_rows``), else those of the
+    first call that names them; ``run`` is the run model then, made once.
 
-    def __init__(self, connections: str | Mapping[str | int, str], *, options: LinkOptions | None = None,
-                 recorder: Any = None, progress: Progress | None = None,
-                 vehicles: Sequence[Any] | None = None):
+    The record: ``log`` (a path: the station opens the MCAP log there, with ``command_line``, and
+    closes it when it closes), or a ``recorder`` the caller keeps (a ``run.RunSink``), else none.
+    """
+
+    def __init__(self, connections: Connections | Run | None = None, *, vehicles: Any = None,
+                 policy: MissionPolicy | None = None, options: LinkOptions | None = None,
+                 recorder: RunSink | None = None, log: str | os.PathLike | None = None,
+                 command_line: Sequence[str] = (), progress: Progress | None = None):
         from .vehicles.link import LinkPool
 
-        self.connections = connections
+        self.run: Run | None = None
+        if isinstance(connections, Run):
+            self.run, self._connections = connections, connections.connections
+            self.policy = policy or connections.policy
+        else:
+            self._connections = connections
+            self.policy = policy or MissionPolicy()
         self.options = options or LinkOptions()
-        self.recorder = recorder
         self.progress = progress
-        self.pool = LinkPool(signing_key=self.options.signing_key,
-                             sink=recorder if recorder is not None else NullSink())
-        self.labels: dict[str, str] | None = None
-        if vehicles is not None:
-            self.label_links(vehicles)
+        self.recorder: RunSink = recorder if recorder is not None else NullSink()
+        self._log: Any = None                  # the Recorder this station opened, and closes
+        self.pool = LinkPool(signing_key=self.options.signing_key, sink=self.recorder)
+        if self.run is not None:
+            self._label_links()
+        elif vehicles is not None:
+            self.run_of(vehicles)
+        if log is not None:
+            self.open_log(log, command_line)
 
-    def label_links(self, vehicles: Sequence[Any]) -> dict[str, str]:
-        """Label the run's links from its vehicles (once: later calls return the labels)."""
-        if self.labels is None:
-            self.labels = link_labels(vehicles, self.connections)
-            for v in vehicles:
-                name, sysid, _ = _vehicle_row(v)
-                label = self.labels.get(name)
-                conn = self._conn(name, sysid)
-                if label is not None and conn is not None:
-                    self.pool.label(conn, label)
-        return self.labels
+    # ---------------------------------------------------------------- the run and its record
+    def run_of(self, vehicles: Any) -> Run:
+        """The run, made from ``vehicles`` the first time (later calls return it as it is)."""
+        if self.run is None:
+            self.run = Run.of(vehicles, self._connections, policy=self.policy)
+            self._label_links()
+        return self.run
 
-    def _sink(self, vehicle: str) -> Any:
-        """Where a vehicle's events go outside its link: the recorder, under its link's label."""
-        from .vehicles.link import sink_for_link
+    def connect(self, connections: Connections) -> Run:
+        """Connect a run made before its vehicles were started (``Run.one_link_each``), keeping
+        its vehicles' link labels."""
+        assert self.run is not None, "connect() is for a run made already"
+        self.run, self._connections = self.run.connected(connections), connections
+        self._label_links()
+        return self.run
 
-        if self.recorder is None:
-            return NullSink()
-        return sink_for_link(self.recorder, (self.labels or {}).get(vehicle))
+    def _label_links(self) -> None:
+        for v in self.run.vehicles:
+            if v.link is not None and v.connection is not None:
+                self.pool.label(v.connection, v.link)
+
+    @property
+    def labels(self) -> dict[str, str]:
+        """Vehicle name -> link label (``{}`` when the run's sysids are unique, or no run yet)."""
+        return self.run.labels if self.run is not None else {}
+
+    def open_log(self, path: str | os.PathLike, command_line: Sequence[str] = ()) -> Any:
+        """Record from now on (frames of the open links included) to a new MCAP log at ``path``,
+        closed when the station closes. Returns the ``log.writer.Recorder``."""
+        from .log.writer import Recorder
+
+        rec = Recorder(path, command_line=[str(a) for a in command_line])
+        self._log = rec
+        self.attach_recorder(rec)
+        return rec
+
+    @property
+    def log_path(self) -> Path | None:
+        """The log this station opened (None: it records to a caller's recorder, or nothing)."""
+        return None if self._log is None else self._log.path
+
+    def attach_recorder(self, recorder: RunSink | None) -> None:
+        """Record from now on (frames of the open links included) to ``recorder``."""
+        self.recorder = recorder if recorder is not None else NullSink()
+        self.pool.set_sink(self.recorder)
+
+    def record_plan(self, result: Any) -> None:
+        """A fresh plan (``pipeline.PlanResult``) to the record: its inputs, the plan, its map
+        layers (targets included) and the planned pose of each vehicle."""
+        from .planning.pipeline import plan_geojson
+
+        run = self.run_of(result.deployment.poses)
+        self.recorder.record_inputs(result.plan["inputs"])
+        self.recorder.record_plan(result.plan)
+        self.recorder.record_geo(plan_geojson(result))
+        for p in result.deployment.poses:
+            self.recorder.record_pose(run.key_of(p.name, p.sysid), p.lat_deg, p.lon_deg, p.alt_m)
+
+    def record_plan_document(self, plan: dict[str, Any]) -> None:
+        """A plan.json document to the record, for runs that start from one (upload, fly): the
+        plan, its map layers (plan.json holds no targets) and a planned pose per vehicle; flushed."""
+        from .planning.planfile import plan_document_geojson, planned_positions
+
+        self.recorder.record_plan(plan)
+        self.recorder.record_geo(plan_document_geojson(plan))
+        for name, sysid, lat, lon, alt in planned_positions(plan):
+            key = self.run.key_of(name, sysid) if self.run is not None else VehicleKey(sysid)
+            self.recorder.record_pose(key, lat, lon, alt)
+        self.recorder.flush()
+
+    def _vehicle(self, m: Mission) -> RunVehicle:
+        """The run's vehicle of a mission (one the run does not know: on the connections as given)."""
+        v = self.run.find(m.vehicle) if self.run is not None else None
+        if v is not None:
+            return v
+        conn = None if self._connections is None else connection_for(self._connections, m.vehicle, m.sysid)
+        return RunVehicle(m.vehicle, m.sysid, None, conn, m.autopilot)
+
+    def _sink(self, v: RunVehicle) -> Any:
+        """Where a vehicle's events go outside its link: the record, under its link's label."""
+        return self.recorder if v.link is None else self.recorder.for_link(v.link)
 
     def __enter__(self) -> "GroundStation":
         return self
@@ -328,64 +277,64 @@ class GroundStation:
         self.close()
 
     def close(self) -> None:
-        self.pool.close()
-
-    def attach_recorder(self, recorder: Any) -> None:
-        """Record from now on (frames of the open links included) to ``recorder``."""
-        self.recorder = recorder
-        self.pool.set_sink(recorder if recorder is not None else NullSink())
-
-    def _conn(self, vehicle: str, sysid: int) -> str | None:
-        from .vehicles.upload import connection_for
-
-        return connection_for(self.connections, vehicle, sysid)
+        """Close the links, then the log this station opened (idempotent)."""
+        try:
+            self.pool.close()
+        finally:
+            if self._log is not None:
+                self._log.close()
 
     # ---------------------------------------------------------------- missions
-    def detect_autopilots(self, vehicles: Sequence[tuple[str, int]]) -> dict[str, str | LinkError]:
-        """For (name, sysid) pairs: name -> autopilot name, or the LinkError of a vehicle that
-        stayed silent; all at once."""
+    def detect_autopilots(self, vehicles: Sequence[RunVehicle] | None = None) -> dict[str, str | LinkError]:
+        """For the run's vehicles (or these): name -> autopilot name, or the LinkError of a
+        vehicle that stayed silent; all at once."""
         from .vehicles.upload import detect_autopilots
 
-        self.label_links(vehicles)
-        return detect_autopilots(self.pool, self.connections, vehicles,
-                                 heartbeat_timeout_s=self.options.heartbeat_timeout_s)
+        if vehicles is None:
+            vehicles = self.run.vehicles if self.run is not None else ()
+        return detect_autopilots(self.pool, vehicles, heartbeat_timeout_s=self.options.heartbeat_timeout_s)
 
-    def missions_for(self, deployment: Deployment, policy: MissionPolicy
+    def missions_for(self, deployment: Deployment, policy: MissionPolicy | None = None
                      ) -> tuple[list[Mission], dict[str, str]]:
-        """Missions by the policy, asking the HEARTBEAT of the vehicles whose profile it leaves
-        open (concurrently). Returns (missions, {name: why no heartbeat}) for silent vehicles,
-        whose missions use the fallback profile and which ``upload`` reports as failed."""
-        self.label_links(deployment.poses)
-        open_ = [(p.name, p.sysid) for p in deployment.poses if policy.profile_for(p) is None]
+        """Missions by the policy (the station's, unless given), asking the HEARTBEAT of the
+        vehicles whose profile it leaves open (concurrently; not when the run is not connected).
+        Returns (missions, {name: why no heartbeat}) for silent vehicles, whose missions use the
+        fallback profile and which ``upload`` reports as failed."""
+        policy = policy or self.policy
+        run = self.run_of(deployment.poses)
         detected: dict[str, str] = {}
         silent: dict[str, str] = {}
-        if open_:
-            for name, ap in self.detect_autopilots(open_).items():
+        open_ = [run.find(p.name) for p in deployment.poses if policy.profile_for(p) is None]
+        if open_ and run.connections is not None:
+            for name, ap in self.detect_autopilots([v for v in open_ if v is not None]).items():
                 if isinstance(ap, LinkError):
                     silent[name] = str(ap)
                 else:
                     detected[name] = ap
         return build_missions(deployment, policy, detected), silent
 
+    def write_plan(self, result: Any, out_dir: str | os.PathLike, *,
+                   missions: Sequence[Mission] | None = None, picture: bool = True) -> Any:
+        """:func:`write_plan` with the station's policy."""
+        return write_plan(result, out_dir, policy=self.policy, missions=missions, picture=picture)
+
     # ---------------------------------------------------------------- upload
     def upload(self, missions: Sequence[Mission], *, failed: Mapping[str, str] | None = None
                ) -> list[UploadResult]:
-        """Upload and verify every mission at once; ``failed`` maps the names of vehicles already
-        known to be unreachable to the reason (reported as it is, not tried again). Ctrl-C raises
-        ``upload.UploadInterrupted`` with every vehicle's result."""
-        from .vehicles.upload import UploadInterrupted, upload_with_pool
+        """Record and upload every mission at once, verified; ``failed`` maps the names of
+        vehicles already known to be unreachable to the reason (reported as it is, not tried
+        again). Ctrl-C raises ``upload.UploadInterrupted`` with every vehicle's result."""
+        from .vehicles.upload import UploadInterrupted, upload_missions
 
         failed = dict(failed or {})
-        labels = self.label_links(missions)
-        if self.recorder is not None:
-            self.recorder.record_missions(missions, links=labels or None)
-        todo = [m for m in missions if m.vehicle not in failed]
+        self.run_of(missions)
+        pairs = [(self._vehicle(m), m) for m in missions]
+        self.recorder.record_missions([(v.key, m) for v, m in pairs])
+        todo = [(v, m) for v, m in pairs if m.vehicle not in failed]
         kw = {} if self.options.transfer is None else {"settings": self.options.transfer}
         try:
-            done = upload_with_pool(self.pool, todo, self.connections,
-                                    heartbeat_timeout_s=self.options.heartbeat_timeout_s,
-                                    verify=self.options.verify, progress=self.progress,
-                                    progress_by_name=True, **kw)
+            done = upload_missions(self.pool, todo, heartbeat_timeout_s=self.options.heartbeat_timeout_s,
+                                   verify=self.options.verify, progress=self.progress, **kw)
         except UploadInterrupted as exc:
             by_name = {r.vehicle: r for r in exc.results}
             exc.results = [by_name.get(m.vehicle) or _not_tried(m, failed.get(m.vehicle, "not uploaded"))
@@ -393,13 +342,11 @@ class GroundStation:
             raise
         by_name = {r.vehicle: r for r in done}
         results = []
-        for m in missions:
+        for v, m in pairs:
             r = by_name.get(m.vehicle)
             if r is None:
                 r = _not_tried(m, failed[m.vehicle])
-                if self.recorder is not None:
-                    self._sink(m.vehicle).event("upload_result", {**asdict(r), "autopilot": None,
-                                                                  "connection": self._conn(m.vehicle, m.sysid)})
+                self._sink(v).event("upload_result", {**asdict(r), "autopilot": None, "connection": v.connection})
             results.append(r)
         return results
 
@@ -411,25 +358,26 @@ class GroundStation:
         from .vehicles.driver import drive
 
         settings = settings or FlightSettings()
-        self.label_links(deployment.poses)
+        self.run_of(deployment.poses)
         pose_of = {p.name: p for p in deployment.poses}
         results: dict[str, FlightResult] = {}
         groups: dict[int, tuple[Any, list[Flyer]]] = {}
         flyers: list[Flyer] = []
         for m in missions:
-            conn = self._conn(m.vehicle, m.sysid)
+            v = self._vehicle(m)
             try:
-                if conn is None:
+                if v.connection is None:
                     raise LinkError(f"no connection given for sysid {m.sysid}")
-                link = self.pool.get(conn)
+                link = self.pool.get(v.connection)
             except LinkError as exc:
                 results[m.vehicle] = FlightResult(m.vehicle, m.sysid, False, "link", error=str(exc))
                 continue
-            # the link's sink: the recorder under the link's label (or nothing)
+            # the link's sink: the record under the link's label; positions to the record by vehicle
             fl = Flyer(pose_of[m.vehicle], m, now=time.monotonic,
                        send=(lambda n, f, _l=link, _s=m.sysid: _l.send(_s, n, **f)),
-                       settings=settings, sink=link.sink, progress=self.progress, progress_key=m.vehicle,
-                       on_position=getattr(link.sink, "record_telemetry", None))
+                       settings=settings, sink=link.sink, progress=self.progress, progress_key=v,
+                       on_position=(lambda _s, lat, lon, alt, _k=v.key:
+                                    self.recorder.record_telemetry(_k, lat, lon, alt)))
             groups.setdefault(id(link), (link, []))[1].append(fl)
             flyers.append(fl)
         try:
@@ -443,122 +391,185 @@ class GroundStation:
             results[fl.pose.name] = fl.result
         return [results[m.vehicle] for m in missions]
 
+    def upload_and_fly(self, deployment: Deployment, settings: FlightSettings | None = None, *,
+                       on_uploaded: Callable[[UploadReport], None] | None = None) -> FlightReport:
+        """Missions by the policy, uploaded (verified), then every vehicle whose upload
+        succeeded flown to its pose."""
+        missions, silent = self.missions_for(deployment)
+        uploads = self.upload(missions, failed=silent)
+        if on_uploaded is not None:
+            on_uploaded(UploadReport(tuple(missions), tuple(uploads)))
+        flyable = [m for m, r in zip(missions, uploads) if r.ok]
+        flights = self.fly(deployment, flyable, settings) if flyable else []
+        return FlightReport(tuple(missions), tuple(uploads), tuple(flights))
+
+    def fly_simulated(self, deployment: Deployment, settings: FlightSettings | None = None, *,
+                      speedup: float = 20.0, sitl: str | None = None, binary: str | None = None,
+                      say: Callable[[str], None] | None = None,
+                      on_uploaded: Callable[[UploadReport], None] | None = None,
+                      **sitl_options: Any) -> FlightReport:
+        """Start a :class:`SimulatedFleet` for the deployment, connect the run to it (a run made
+        with ``Run.one_link_each`` keeps its labels), upload and fly, then stop the fleet."""
+        if self.run is None:
+            self.run = Run.one_link_each(deployment, policy=self.policy)
+        with SimulatedFleet(deployment, sitl=sitl, binary=binary, speedup=speedup, policy=self.policy,
+                            signing_key=self.options.signing_key, say=say, **sitl_options) as fleet:
+            self.connect(fleet.connections)
+            report = self.upload_and_fly(deployment, settings, on_uploaded=on_uploaded)
+            fleet.keep_logs_of(report)
+            return report
+
 
 def _not_tried(m: Mission, why: str) -> UploadResult:
     return UploadResult(m.vehicle, m.sysid, False, len(m.items), 0, 0.0, False, " ".join(str(why).split()))
 
 
+# --------------------------------------------------------------------------- simulated fleets
+
+
+class SimulatedFleet:
+    """Vehicles started on this machine for a deployment, one per pose (its sysid and profile):
+    our simulated vehicles on loopback (``sitl`` None: ``sitl.mock_vehicle``), or real SITL
+    instances (``sitl`` 'ardupilot' | 'px4': ``sitl.bridge.launch_sitl``, which takes ``binary``
+    and ``sitl_options`` such as ``run_dir``, ``params``, ``instance_params``). A context manager:
+    started on entering (``connections``: vehicle name -> connection string; every vehicle on a
+    link of its own, as ``Run.one_link_each`` lays out), stopped on leaving. ``keep_logs_of(report)``
+    marks the SITL instances whose vehicle failed, so that their logs are kept and reported."""
+
+    def __init__(self, deployment: Deployment, *, sitl: str | None = None, binary: str | None = None,
+                 speedup: float = 20.0, policy: MissionPolicy | None = None,
+                 signing_key: bytes | None = None, say: Callable[[str], None] | None = None,
+                 **sitl_options: Any):
+        self.deployment = deployment
+        self.sitl = sitl
+        self.binary = binary
+        self.speedup = speedup
+        self.policy = policy or MissionPolicy()
+        self.signing_key = signing_key
+        self.say = say or (lambda _text: None)
+        self.sitl_options = sitl_options
+        self.connections: dict[Any, str] = {}
+        self._stoppable: list[Any] = []
+        self._failed: dict[int, str] = {}
+
+    def start(self) -> "SimulatedFleet":
+        """Start the vehicles (the one function of this module that imports ``sitl``)."""
+        dep = self.deployment
+        if self.sitl is not None:
+            from sitl.bridge import launch_sitl
+            from sitl.errors import SitlError
+
+            from .errors import VehicleError
+
+            try:
+                fleets, self.connections = launch_sitl(dep, kind=self.sitl, binary=self.binary,
+                                                       speedup=self.speedup, progress=self.say,
+                                                       **self.sitl_options)
+            except SitlError as exc:
+                raise (InputError if exc.exit_code == 2 else VehicleError)(str(exc)) from exc
+            self._stoppable = list(fleets)
+            return self
+        from sitl.mock_vehicle import MockVehicle
+
+        try:
+            for p in dep.poses:
+                v = MockVehicle(p.sysid, autopilot=self.policy.profile_for(p) or self.policy.fallback_autopilot,
+                                speedup=self.speedup, home_lat_deg=dep.home_lat_deg,
+                                home_lon_deg=dep.home_lon_deg, signing_key=self.signing_key)
+                v.start()
+                self._stoppable.append(v)
+                self.connections[p.name] = v.connection_string
+        except BaseException:
+            self.stop()
+            raise
+        self.say(f"simulated fleet: {len(self._stoppable)} vehicles on loopback at {self.speedup:g}x speed")
+        return self
+
+    def keep_logs_of(self, report: FlightReport) -> None:
+        """Remember the vehicles that failed (their SITL instances' logs are kept on stopping)."""
+        self._failed = {r.sysid: r.error for r in (*report.uploads, *report.flights) if not r.ok}
+
+    def stop(self) -> None:
+        for thing in self._stoppable:
+            if self.sitl is not None:
+                for sysid, why in self._failed.items():
+                    thing.mark_failed(sysid, f"failed ({why})")
+            thing.stop()
+        self._stoppable = []
+
+    def __enter__(self) -> "SimulatedFleet":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
 # --------------------------------------------------------------------------- one-call API
 
 
-def upload(deployment: Deployment, connections: str | Mapping[str | int, str], *,
+def upload(deployment: Deployment, connections: Connections, *,
            policy: MissionPolicy | None = None, options: LinkOptions | None = None,
-           recorder: Any = None, progress: Progress | None = None) -> UploadReport:
+           recorder: RunSink | None = None, progress: Progress | None = None) -> UploadReport:
     """Build the missions by the policy (asking HEARTBEATs where needed) and upload them all."""
-    policy = policy or MissionPolicy()
-    with GroundStation(connections, options=options, recorder=recorder, progress=progress,
-                       vehicles=deployment.poses) as gs:
-        missions, silent = gs.missions_for(deployment, policy)
+    with GroundStation(connections, vehicles=deployment.poses, policy=policy, options=options,
+                       recorder=recorder, progress=progress) as gs:
+        missions, silent = gs.missions_for(deployment)
         results = gs.upload(missions, failed=silent)
     return UploadReport(tuple(missions), tuple(results))
 
 
-def fly(deployment: Deployment, connections: str | Mapping[str | int, str], *,
+def fly(deployment: Deployment, connections: Connections, *,
         policy: MissionPolicy | None = None, options: LinkOptions | None = None,
-        settings: FlightSettings | None = None, recorder: Any = None,
+        settings: FlightSettings | None = None, recorder: RunSink | None = None,
         progress: Progress | None = None, on_uploaded: Callable[[UploadReport], None] | None = None
         ) -> FlightReport:
     """Upload (verified), then fly every vehicle whose upload succeeded to its pose."""
-    policy = policy or MissionPolicy()
-    with GroundStation(connections, options=options, recorder=recorder, progress=progress,
-                       vehicles=deployment.poses) as gs:
-        missions, silent = gs.missions_for(deployment, policy)
-        uploads = gs.upload(missions, failed=silent)
-        if on_uploaded is not None:
-            on_uploaded(UploadReport(tuple(missions), tuple(uploads)))
-        flyable = [m for m, r in zip(missions, uploads) if r.ok]
-        flights = gs.fly(deployment, flyable, settings) if flyable else []
-    return FlightReport(tuple(missions), tuple(uploads), tuple(flights))
+    with GroundStation(connections, vehicles=deployment.poses, policy=policy, options=options,
+                       recorder=recorder, progress=progress) as gs:
+        return gs.upload_and_fly(deployment, settings, on_uploaded=on_uploaded)
 
 
 def fly_simulated(deployment: Deployment, *, policy: MissionPolicy | None = None, speedup: float = 20.0,
                   options: LinkOptions | None = None, settings: FlightSettings | None = None,
-                  recorder: Any = None, progress: Progress | None = None,
+                  recorder: RunSink | None = None, progress: Progress | None = None,
                   on_started: Callable[[str], None] | None = None,
                   on_uploaded: Callable[[UploadReport], None] | None = None) -> FlightReport:
     """``fly`` on simulated vehicles (one per pose, its sysid and profile) on loopback."""
-    from sitl.mock_vehicle import MockVehicle
-
-    policy = policy or MissionPolicy()
-    options = options or LinkOptions()
-    vehicles, connections = [], {}
-    try:
-        for p in deployment.poses:
-            v = MockVehicle(p.sysid, autopilot=policy.profile_for(p) or policy.fallback_autopilot,
-                            speedup=speedup, home_lat_deg=deployment.home_lat_deg,
-                            home_lon_deg=deployment.home_lon_deg, signing_key=options.signing_key)
-            v.start()
-            vehicles.append(v)
-            connections[p.name] = v.connection_string
-        if on_started is not None:
-            on_started(f"simulated fleet: {len(vehicles)} vehicles on loopback at {speedup:g}x speed")
-        return fly(deployment, connections, policy=policy, options=options, settings=settings,
-                   recorder=recorder, progress=progress, on_uploaded=on_uploaded)
-    finally:
-        for v in vehicles:
-            v.stop()
+    with GroundStation(Run.one_link_each(deployment, policy=policy), options=options, recorder=recorder,
+                       progress=progress) as gs:
+        return gs.fly_simulated(deployment, settings, speedup=speedup, say=on_started, on_uploaded=on_uploaded)
 
 
 def fly_sitl(deployment: Deployment, *, kind: str, binary: str | None = None, speedup: float = 1.0,
              policy: MissionPolicy | None = None, options: LinkOptions | None = None,
-             settings: FlightSettings | None = None, recorder: Any = None,
+             settings: FlightSettings | None = None, recorder: RunSink | None = None,
              progress: Progress | None = None, on_started: Callable[[str], None] | None = None,
              on_uploaded: Callable[[UploadReport], None] | None = None, **sitl_options: Any) -> FlightReport:
-    """``fly`` on real SITL instances launched for the deployment (``sitl.bridge``; options such
-    as ``run_dir``, ``params``, ``instance_params`` go to ``launch_sitl``). The logs of every
-    instance whose vehicle failed are kept in the run folder and their paths reported."""
-    from sitl.bridge import launch_sitl
-    from sitl.errors import SitlError
-
-    from .errors import VehicleError
-
-    policy = policy or MissionPolicy()
-    if policy.autopilot is None:
-        policy = replace(policy, autopilot=kind)
-    say = on_started or (lambda _t: None)
-    try:
-        fleets, connections = launch_sitl(deployment, kind=kind, binary=binary, speedup=speedup,
-                                          progress=say, **sitl_options)
-    except SitlError as exc:
-        raise (InputError if exc.exit_code == 2 else VehicleError)(str(exc)) from exc
-    report = None
-    try:
-        report = fly(deployment, connections, policy=policy, options=options, settings=settings,
-                     recorder=recorder, progress=progress, on_uploaded=on_uploaded)
-        return report
-    finally:
-        failed = {}
-        if report is not None:
-            failed = {r.sysid: r.error for r in (*report.uploads, *report.flights) if not r.ok}
-        for fleet in fleets:
-            for sysid, why in failed.items():
-                fleet.mark_failed(sysid, f"failed ({why})")
-            fleet.stop()
+    """``fly`` on real SITL instances of ``kind`` launched for the deployment (the run's profile
+    unless one is forced; options such as ``run_dir``, ``params``, ``instance_params`` go to
+    ``launch_sitl``). The logs of every instance whose vehicle failed are kept in the run folder
+    and their paths reported."""
+    policy = (policy or MissionPolicy()).forcing(kind)
+    with GroundStation(Run.one_link_each(deployment, policy=policy), options=options, recorder=recorder,
+                       progress=progress) as gs:
+        return gs.fly_simulated(deployment, settings, speedup=speedup, sitl=kind, binary=binary,
+                                say=on_started, on_uploaded=on_uploaded, **sitl_options)
 
 
 def download(connection: str, sysid: int, *, options: LinkOptions | None = None,
-             recorder: Any = None) -> DownloadResult:
+             recorder: RunSink | None = None) -> DownloadResult:
     """The mission stored on vehicle ``sysid`` and its autopilot (raises LinkError / TransferError)."""
-    from .vehicles.upload import download_with_autopilot
+    from .vehicles.upload import download_mission
 
     o = options or LinkOptions()
     kw = {} if o.transfer is None else {"settings": o.transfer}
-    autopilot, items = download_with_autopilot(connection, sysid, signing_key=o.signing_key, sink=recorder,
-                                               heartbeat_timeout_s=o.heartbeat_timeout_s, **kw)
+    autopilot, items = download_mission(connection, sysid, signing_key=o.signing_key, sink=recorder,
+                                        heartbeat_timeout_s=o.heartbeat_timeout_s, **kw)
     return DownloadResult(sysid, autopilot, tuple(items))
 
 
-def clear(connection: str, sysid: int, *, options: LinkOptions | None = None, recorder: Any = None) -> None:
+def clear(connection: str, sysid: int, *, options: LinkOptions | None = None,
+          recorder: RunSink | None = None) -> None:
     """Empty vehicle ``sysid``'s mission (raises LinkError / TransferError)."""
     from .vehicles.upload import clear_mission
 

@@ -1,7 +1,7 @@
 """Reading a recorded run back: timeline summary, the MAVLink conversation, re-export,
 re-sending the recorded frames to an endpoint, and re-uploading the recorded missions.
 
-Every function takes the log's path, reads it with :func:`missionplan.log.recording.read_log`
+Every function takes the log's path, reads it with :func:`missionplan.log.reader.read_log`
 (truncated logs are recovered and say so) and raises project errors only
 (LogFormatError for the file, LinkError for an endpoint, InputError for a bad argument).
 
@@ -22,7 +22,9 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator, Sequence
 
 from .errors import InputError, LinkError, LogFormatError
-from .log.recording import Log, RecordedFrame, VehicleKey, read_log
+from .log.reader import Log, RecordedFrame, read_log
+from .log.topics import vehicle_prefix
+from .run import VehicleKey
 
 # --------------------------------------------------------------------------- formatting helpers
 
@@ -329,7 +331,7 @@ def summary(path: str | Path, *, sysid: Any = None, vehicle: Any = None, log: Lo
         lines.append("")
         lines.append("flight:")
         for key, r in flown:
-            fixes = len(log.messages.get(key.prefix() + "/position", ()))
+            fixes = len(log.messages.get(vehicle_prefix(key) + "/position", ()))
             who = f"sysid {key.sysid}" if key.link is None else str(key)
             if r.get("ok"):
                 lines.append(f"  {who} {r.get('vehicle', '')}: holding pose after {r['elapsed_s']:.1f} s, "
@@ -556,8 +558,7 @@ def reupload_connections(log: Log, values: Sequence[str],
     ``KEY=CONN`` entries as ``--connect`` takes them (``operations.parse_connections``) over the
     recorded vehicles to re-upload (``vehicles``: as for :func:`recorded_vehicle_missions`),
     where a link is a recorded link label. InputError (exit 2) naming the bad value."""
-    from .vehicles.link import check_connection_string
-    from .operations import parse_connections
+    from .run import check_connection_string, parse_connections
 
     if len(values) == 1 and "=" not in values[0].split(":", 1)[0]:
         check_connection_string(values[0], "--reupload")
@@ -567,30 +568,24 @@ def reupload_connections(log: Log, values: Sequence[str],
 
 
 def reupload(path: str | Path, connections: Any, *, log: Log | None = None, sysids: Iterable[Any] | None = None,
-             **kw: Any):
-    """Upload the recorded missions again through :func:`missionplan.vehicles.upload.upload_fleet`.
+             options: Any = None, recorder: Any = None, record_to: str | Path | None = None,
+             command_line: Sequence[str] = (), progress: Any = None) -> list:
+    """Upload the recorded missions again, through the façade (``operations.GroundStation``);
+    one ``UploadResult`` per mission.
 
-    ``connections`` and ``**kw`` are passed on unchanged (a recorder as ``sink=`` records the
-    new upload). ``sysids`` picks some of the recorded vehicles (sysids, ``LABEL:SYSID`` or
-    names). Vehicles of one sysid from several links need ``connections`` by vehicle name
-    (InputError otherwise); the new log labels their links again."""
+    ``connections``: one connection string, or a mapping vehicle name (or sysid) -> connection
+    string (:func:`reupload_connections` makes it from ``--reupload`` values). ``sysids`` picks
+    some of the recorded vehicles (sysids, ``LABEL:SYSID`` or names). Vehicles of one sysid from
+    several links need ``connections`` by vehicle name (InputError otherwise); the new run labels
+    their links again. The new upload is recorded to ``recorder`` (kept open), or to a new log
+    at ``record_to`` (with ``command_line``); ``options`` are ``operations.LinkOptions``."""
+    from .operations import GroundStation
+
     log = log or read_log(path)
     missions = reupload_missions(log, connections, sysids)
-    from .operations import link_labels
-    from .vehicles.upload import upload_fleet
-
-    labels = link_labels(missions, connections)
-    sink = kw.get("sink")
-    record_mission = getattr(sink, "record_mission", None)
-    if callable(record_mission):          # a Recorder: the new log holds the missions too
-        for m in missions:
-            if m.vehicle in labels:
-                record_mission(m, link=labels[m.vehicle])
-            else:
-                record_mission(m)
-    if labels:
-        kw["labels"] = labels
-    return upload_fleet(missions, connections, **kw)
+    with GroundStation(connections, vehicles=missions, options=options, recorder=recorder, log=record_to,
+                       command_line=command_line, progress=progress) as gs:
+        return gs.upload(missions)
 
 
 __all__ = ["check_vehicle", "export", "messages", "recorded_missions", "recorded_vehicle_missions", "reupload",

@@ -23,6 +23,11 @@ from typing import Any, Protocol
 
 import numpy as np
 
+AUTOPILOTS = ("ardupilot", "px4")      # the mission profiles (see vehicles/mission.py)
+# An unset mission parameter. One object for every mission built or read back, so that equal
+# missions compare equal (tuples compare their items by identity first, and NaN != NaN).
+NAN = float("nan")
+
 # --------------------------------------------------------------------------- targets
 
 
@@ -235,10 +240,35 @@ class EventSink(Protocol):
 
 
 class NullSink:
-    """An EventSink that records nothing."""
+    """A sink that records nothing: an ``EventSink``, and a ``run.RunSink`` (the record of a run)
+    for runs without a log. A sink that wants only the frames and events subclasses it."""
 
     def frame(self, direction, sysid, raw, msg_name, fields, time_ns) -> None:  # noqa: D401
         return None
 
     def event(self, topic, payload, time_ns=None) -> None:
+        return None
+
+    def for_link(self, label) -> "NullSink":
+        return self
+
+    def record_missions(self, missions) -> None:
+        return None
+
+    def record_telemetry(self, vehicle, lat_deg, lon_deg, alt_m, time_ns=None) -> None:
+        return None
+
+    def record_inputs(self, inputs) -> None:
+        return None
+
+    def record_plan(self, plan) -> None:
+        return None
+
+    def record_geo(self, geojson) -> None:
+        return None
+
+    def record_pose(self, vehicle, lat_deg, lon_deg, alt_m, time_ns=None) -> None:
+        return None
+
+    def flush(self) -> None:
         return None

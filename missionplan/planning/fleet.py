@@ -12,9 +12,8 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import FleetError
-from ..types import FleetSpec, VehicleSpec
+from ..types import AUTOPILOTS, FleetSpec, VehicleSpec
 
-AUTOPILOTS = ("ardupilot", "px4")
 
 TOP_KEYS = {"vehicle", "home", "autopilot"}
 HOME_KEYS = {"lat", "lon", "lat_deg", "lon_deg", "alt_m"}

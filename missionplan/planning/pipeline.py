@@ -220,7 +220,10 @@ _PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#
 
 
 def plan_geojson(result: PlanResult) -> dict[str, Any]:
-    """Targets (one MultiPoint per cluster), cluster centres, footprints and vehicle positions."""
+    """Targets (one MultiPoint per cluster), then the plan's own layers: cluster centres,
+    footprints and vehicle positions (``planfile.plan_document_geojson`` of ``result.plan``)."""
+    from .planfile import plan_document_geojson
+
     feats: list[dict[str, Any]] = []
     labels = result.clusters.labels
     for j in range(result.clusters.k):
@@ -231,24 +234,7 @@ def plan_geojson(result: PlanResult) -> dict[str, Any]:
                       "properties": {"kind": "targets", "cluster": j, "count": int(len(idx)),
                                      "name": f"cluster {j} targets",
                                      "style": {"color": _PALETTE[j % len(_PALETTE)], "weight": 2}}})
-    for entry in result.plan["clusters"]["items"]:
-        feats.append({"type": "Feature",
-                      "geometry": {"type": "Point", "coordinates": [entry["lon_deg"], entry["lat_deg"]]},
-                      "properties": {"kind": "cluster_center", "cluster": entry["index"], "size": entry["size"],
-                                     "name": f"cluster {entry['index']} centre ({entry['size']} targets)"}})
-    for v in result.plan["vehicles"]:
-        feats.append({"type": "Feature",
-                      "geometry": {"type": "Polygon", "coordinates": [v["footprint_lonlat_deg"]]},
-                      "properties": {"kind": "footprint", "vehicle": v["name"], "sysid": v["sysid"],
-                                     "cluster": v["cluster"], "name": f"{v['name']} footprint",
-                                     "style": {"color": "#000000", "weight": 2, "fill": False}}})
-        feats.append({"type": "Feature",
-                      "geometry": {"type": "Point", "coordinates": [v["lon_deg"], v["lat_deg"]]},
-                      "properties": {"kind": "vehicle", "vehicle": v["name"], "sysid": v["sysid"],
-                                     "name": f"{v['name']} (sysid {v['sysid']}) yaw {v['yaw_deg']:.0f} deg",
-                                     "yaw_deg": v["yaw_deg"], "alt_m": v["alt_m"],
-                                     "gimbal_pitch_deg": v["gimbal_pitch_deg"]}})
-    return {"type": "FeatureCollection", "features": feats}
+    return {"type": "FeatureCollection", "features": feats + plan_document_geojson(result.plan)["features"]}
 
 
 OUTPUTS_MANIFEST = ".missionplan-outputs"     # in --out: the names the last plan wrote there
@@ -308,9 +294,12 @@ def _write_manifest(out: Path, names) -> None:
         {"format": _OUTPUTS_FORMAT, "version": 1, "files": sorted(names)}, indent=2) + "\n")
 
 
-def write_outputs(result: PlanResult, out_dir: str | Path, *, missions=None, picture: bool = True) -> OutputFiles:
-    """Write plan.json, plan.geojson, plan.png and per-vehicle exports, all or nothing, and
-    remove what the previous plan in that folder wrote that this one does not.
+def write_outputs(result: PlanResult, out_dir: str | Path, *,
+                  exports: Callable[[Path], object] | None = None, picture: bool = True) -> OutputFiles:
+    """Write plan.json, plan.geojson, plan.png and what ``exports(folder)`` writes (the
+    per-vehicle mission files), all or nothing, and remove what the previous plan in that folder
+    wrote that this one does not. The façade's writer of a plan (``operations.write_plan``)
+    puts the mission policy into ``result.plan`` and gives the exports; planning knows no missions.
 
     Everything is written into a temporary folder first (inside ``out_dir`` when it exists, else
     beside it); only when every file is complete are they moved into place, so a failure never
@@ -343,10 +332,8 @@ def write_outputs(result: PlanResult, out_dir: str | Path, *, missions=None, pic
             from .plot import render_plan
 
             render_plan(result, tmp / "plan.png")
-        if missions:
-            from ..vehicles.missionfiles import write_exports
-
-            write_exports(missions, tmp)
+        if exports is not None:
+            exports(tmp)
         names = sorted(f.name for f in tmp.iterdir())
         out.mkdir(parents=True, exist_ok=True)
         # Until the stale files are gone, the manifest names both plans' files, so that a run cut

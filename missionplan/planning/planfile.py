@@ -1,7 +1,9 @@
-"""plan.json: the machine-readable plan, written by ``plan`` and read by ``upload``/``fly``.
+"""plan.json: the machine-readable plan, written by ``plan`` and read by ``upload``/``fly``, and
+its map layers (GeoJSON).
 
 The format is documented in README ("plan.json"). ``format`` and ``version`` let readers
-refuse files they do not understand; unknown extra keys are ignored.
+refuse files they do not understand; unknown extra keys are ignored. The ``missions`` block
+(the mission policy) is the façade's to write (``operations.write_plan``).
 """
 
 from __future__ import annotations
@@ -93,3 +95,59 @@ def dumps(obj: Any) -> str:
         return o
 
     return json.dumps(clean(obj), indent=2, allow_nan=False) + "\n"
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def planned_positions(plan: dict[str, Any]) -> list[tuple[str | None, int, float, float, float]]:
+    """(name, sysid, lat_deg, lon_deg, alt_m) of each vehicle entry of a plan.json document that
+    has a whole sysid and finite coordinates (the others are left out)."""
+    vehicles = plan.get("vehicles")
+    return [(v.get("name"), v["sysid"], v["lat_deg"], v["lon_deg"], v["alt_m"])
+            for v in (vehicles if isinstance(vehicles, list) else ())
+            if isinstance(v, dict) and type(v.get("sysid")) is int
+            and all(_number(v.get(k)) for k in ("lat_deg", "lon_deg", "alt_m"))]
+
+
+def plan_document_geojson(plan: dict[str, Any]) -> dict[str, Any]:
+    """The map layers a plan.json document holds, as a GeoJSON FeatureCollection: cluster
+    centres, each vehicle's footprint and position (``pipeline.plan_geojson`` adds the targets of
+    a fresh plan to these). plan.json does not hold the targets, so there are no target points;
+    entries without the fields a feature needs are left out."""
+    feats: list[dict[str, Any]] = []
+    clusters = plan.get("clusters")
+    items = clusters.get("items") if isinstance(clusters, dict) else None
+    for entry in items if isinstance(items, list) else ():
+        if not (isinstance(entry, dict) and _number(entry.get("lat_deg"))
+                and _number(entry.get("lon_deg"))):
+            continue
+        feats.append({"type": "Feature",
+                      "geometry": {"type": "Point", "coordinates": [entry["lon_deg"], entry["lat_deg"]]},
+                      "properties": {"kind": "cluster_center", "cluster": entry.get("index"),
+                                     "size": entry.get("size"),
+                                     "name": f"cluster {entry.get('index')} centre "
+                                             f"({entry.get('size')} targets)"}})
+    vehicles = plan.get("vehicles")
+    for v in vehicles if isinstance(vehicles, list) else ():
+        if not isinstance(v, dict):
+            continue
+        ring = v.get("footprint_lonlat_deg")
+        if isinstance(ring, list) and len(ring) >= 4:
+            feats.append({"type": "Feature",
+                          "geometry": {"type": "Polygon", "coordinates": [ring]},
+                          "properties": {"kind": "footprint", "vehicle": v.get("name"),
+                                         "sysid": v.get("sysid"), "cluster": v.get("cluster"),
+                                         "name": f"{v.get('name')} footprint",
+                                         "style": {"color": "#000000", "weight": 2, "fill": False}}})
+        if _number(v.get("lat_deg")) and _number(v.get("lon_deg")):
+            yaw = v.get("yaw_deg")
+            feats.append({"type": "Feature",
+                          "geometry": {"type": "Point", "coordinates": [v["lon_deg"], v["lat_deg"]]},
+                          "properties": {"kind": "vehicle", "vehicle": v.get("name"), "sysid": v.get("sysid"),
+                                         "name": f"{v.get('name')} (sysid {v.get('sysid')})"
+                                                 + (f" yaw {yaw:.0f} deg" if _number(yaw) else ""),
+                                         "yaw_deg": yaw, "alt_m": v.get("alt_m"),
+                                         "gimbal_pitch_deg": v.get("gimbal_pitch_deg")}})
+    return {"type": "FeatureCollection", "features": feats}

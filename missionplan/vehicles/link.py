@@ -22,9 +22,9 @@ Every frame sent or received goes to ``sink.frame(direction, sysid, raw, msg_nam
 time_ns)``: the whole frame bytes plus the decoded fields.
 
 Labels: a sysid is unique only within a link, so where a run's sysids repeat, each link has a
-``label`` (``LinkPool.label``; chosen by ``operations.link_labels``) and its sink is the one
-``sink.for_link(label)`` gives (the recorder's records under ``/link/<label>/...``); a sink
-without ``for_link`` is wrapped in ``LabelledSink``, which adds ``link`` to every event.
+``label`` (``LinkPool.label``; chosen by ``run.link_labels``) and its sink is the one the run's
+sink gives it, ``sink.for_link(label)`` (a ``run.RunSink``: the recorder files it under
+``/link/<label>/...``). Connection strings are parsed by ``run.parse_connection``.
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set first)
 
 from ..errors import InputError, LinkError  # noqa: E402
+from ..run import RunSink, parse_connection  # noqa: E402
 from ..types import EventSink, NullSink  # noqa: E402
 
 if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "1.0") != "2.0":
@@ -53,10 +54,7 @@ if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "1.0") != "2.0":
 
 mavlink = mavutil.mavlink
 
-__all__ = ["Frame", "LabelledSink", "Link", "LinkPool", "load_signing_key", "autopilot_name", "SCHEMES",
-           "mavlink", "sink_for_link"]
-
-SCHEMES = ("udpin", "udpout", "tcp")
+__all__ = ["Frame", "Link", "LinkPool", "load_signing_key", "autopilot_name", "mavlink"]
 
 _AUTOPILOTS = {
     mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot",
@@ -114,25 +112,6 @@ class Frame:
     signed: bool
 
 
-def _parse_conn(conn: str) -> tuple[str, str, int]:
-    scheme, sep, rest = str(conn).partition(":")
-    if not sep or scheme not in SCHEMES:
-        raise LinkError(f"bad connection string '{conn}': expected udpin:HOST:PORT, "
-                        f"udpout:HOST:PORT or tcp:HOST:PORT")
-    host, sep, port_text = rest.rpartition(":")
-    if not sep or not host:
-        raise LinkError(f"bad connection string '{conn}': expected {scheme}:HOST:PORT")
-    try:
-        port = int(port_text)
-    except ValueError as exc:
-        raise LinkError(f"bad connection string '{conn}': port '{port_text}' is not a number"
-                        ) from exc
-    lowest = 0 if scheme == "udpin" else 1
-    if not lowest <= port <= 65535:
-        raise LinkError(f"bad connection string '{conn}': port {port} outside {lowest}..65535")
-    return scheme, host, port
-
-
 def _fields_of(msg: Any) -> dict[str, Any]:
     d = msg.to_dict()
     d.pop("mavpackettype", None)
@@ -183,7 +162,7 @@ class Link:
     def open(cls, conn: str, *, signing_key: bytes | None = None, sink: EventSink | None = None,
              source_system: int = 255, source_component: int = 190,
              heartbeat_interval_s: float = 1.0) -> "Link":
-        scheme, host, port = _parse_conn(conn)
+        scheme, host, port = parse_connection(conn)
         if signing_key is not None and len(signing_key) != 32:
             raise LinkError(f"signing key for {conn} must be 32 bytes, got {len(signing_key)}")
         device = f"{scheme}:{host}:{port}"
@@ -249,7 +228,7 @@ class Link:
             self._mav.seq = (self._mav.seq + 1) % 256
             self._write(buf, sysid)
             self.stats["tx"] += 1
-        if not isinstance(self.sink, NullSink):
+        if type(self.sink) is not NullSink:          # nothing to encode for a run without a record
             self.sink.frame("tx", int(sysid), buf, msg_name.upper(), _fields_of(msg),
                             time.time_ns())
         return buf
@@ -450,41 +429,13 @@ class Link:
         return f"udpout:{host}:{port}"
 
 
-class LabelledSink:
-    """A sink of one labelled link around a sink that knows nothing of links: frames go through
-    as they are, every event's payload gets ``"link": label``."""
-
-    def __init__(self, sink: EventSink, label: str):
-        self.sink = sink
-        self.label = label
-
-    def frame(self, direction, sysid, raw, msg_name, fields, time_ns) -> None:
-        self.sink.frame(direction, sysid, raw, msg_name, fields, time_ns)
-
-    def event(self, topic, payload, time_ns=None) -> None:
-        if isinstance(payload, dict):
-            payload = {**payload, "link": self.label}
-        self.sink.event(topic, payload, time_ns)
-
-
-def sink_for_link(sink: EventSink, label: str | None) -> EventSink:
-    """What a link labelled ``label`` reports to: ``sink`` itself for an unlabelled link or a
-    NullSink, ``sink.for_link(label)`` where the sink has it (the recorder), else a
-    ``LabelledSink``."""
-    if label is None or isinstance(sink, NullSink):
-        return sink
-    for_link = getattr(sink, "for_link", None)
-    if callable(for_link):
-        return for_link(label)
-    return LabelledSink(sink, label)
-
-
 class LinkPool:
     """Links opened once per connection string and shared by every phase of a run
     (autopilot detection, upload, flight), closed together. ``label(conn, label)`` names the
-    link of a connection string before it opens (where the run's sysids repeat)."""
+    link of a connection string before it opens (where the run's sysids repeat); its sink is
+    then ``sink.for_link(label)``."""
 
-    def __init__(self, *, signing_key: bytes | None = None, sink: EventSink | None = None):
+    def __init__(self, *, signing_key: bytes | None = None, sink: RunSink | None = None):
         self.signing_key = signing_key
         self.sink = sink if sink is not None else NullSink()
         self._links: dict[str, Link] = {}
@@ -497,7 +448,7 @@ class LinkPool:
         link = self._links.get(conn)
         if link is not None:
             link.label = label
-            link.sink = sink_for_link(self.sink, label)
+            link.sink = self._sink_for(label)
 
     def get(self, conn: str) -> Link:
         """The open link for ``conn`` (raises the LinkError it failed to open with, every time)."""
@@ -507,7 +458,7 @@ class LinkPool:
         if link is None:
             label = self._labels.get(conn)
             try:
-                link = Link.open(conn, signing_key=self.signing_key, sink=sink_for_link(self.sink, label))
+                link = Link.open(conn, signing_key=self.signing_key, sink=self._sink_for(label))
             except LinkError as exc:
                 self._failed[conn] = exc
                 raise
@@ -515,10 +466,13 @@ class LinkPool:
             self._links[conn] = link
         return link
 
-    def set_sink(self, sink: EventSink) -> None:
+    def _sink_for(self, label: str | None) -> EventSink:
+        return self.sink if label is None else self.sink.for_link(label)
+
+    def set_sink(self, sink: RunSink) -> None:
         self.sink = sink
         for link in self._links.values():
-            link.sink = sink_for_link(sink, link.label)
+            link.sink = self._sink_for(link.label)
 
     def close(self) -> None:
         for link in self._links.values():
@@ -530,11 +484,3 @@ class LinkPool:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def check_connection_string(conn: str, what: str = "--connect") -> None:
-    """Raise InputError (a usage error, exit 2) when ``conn`` is not a connection string we open."""
-    try:
-        _parse_conn(conn)
-    except LinkError as exc:
-        raise InputError(f"{what}: {exc}") from exc

@@ -1,4 +1,4 @@
-"""Deployment poses -> MAVLink mission items per autopilot profile, and the Mission JSON codec.
+"""Deployment poses -> MAVLink mission items per autopilot profile.
 
 Pure: no I/O. The mission files (WPL 110, QGroundControl .plan, the export) are in
 ``missionfiles``; comparing a downloaded mission with the one sent is in ``readback``.
@@ -60,10 +60,9 @@ from pymavlink.dialects.v20.ardupilotmega import (
     MAV_FRAME_GLOBAL_TERRAIN_ALT, MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, MAV_FRAME_MISSION,
     MAV_MISSION_TYPE_MISSION, MAV_TYPE_QUADROTOR)
 
-from ..errors import InputError, PlanFileError
-from ..types import Mission, MissionItem, VehiclePose
+from ..errors import InputError
+from ..types import AUTOPILOTS, NAN, Mission, MissionItem, VehiclePose
 
-AUTOPILOTS = ("ardupilot", "px4")
 
 # MAVLink numbers and names come from pymavlink's generated dialect. ardupilotmega includes
 # common.xml and is the dialect the link loads, so a command that talks to a vehicle pays for it
@@ -83,7 +82,6 @@ FRAME_ALIASES = {
     MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: MAV_FRAME_GLOBAL_TERRAIN_ALT,
 }
 
-NAN = float("nan")
 YAW_PARAM4_COMMANDS = frozenset({MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LOITER_UNLIM,
                                  MAV_CMD_NAV_LOITER_TIME, MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_LAND})
 _ARDUPILOT_HOLD_MAX_S = 65535          # AP_Mission keeps hold/loiter times in a uint16
@@ -231,89 +229,6 @@ def build_mission(pose: VehiclePose, *, autopilot: str, home_lat_deg: float, hom
     return Mission(vehicle=pose.name, sysid=pose.sysid, autopilot=autopilot, items=tuple(items),
                    home_lat_deg=h_lat, home_lon_deg=h_lon, home_alt_m=h_alt)
 
-
-
-# --------------------------------------------------------------------------- JSON round trip
-
-
-def json_number(value: float) -> float | None:
-    """A float for JSON: NaN becomes None (null)."""
-    v = float(value)
-    return None if math.isnan(v) else v
-
-
-def get_key(obj: Any, key: str, kind, where: str):
-    """``obj[key]`` checked to be of ``kind`` (float/int accept JSON numbers); PlanFileError
-    naming ``where.key`` otherwise."""
-    if not isinstance(obj, dict):
-        raise PlanFileError(f"{where}: expected an object")
-    if key not in obj:
-        raise PlanFileError(f"{where}: missing key '{key}'")
-    value = obj[key]
-    if kind is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise PlanFileError(f"{where}.{key}: expected a number, got {value!r}")
-    elif kind is int:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value):
-            raise PlanFileError(f"{where}.{key}: expected an integer, got {value!r}")
-        value = int(value)
-    elif not isinstance(value, kind):
-        raise PlanFileError(f"{where}.{key}: expected {kind.__name__}, got {value!r}")
-    return value
-
-
-_ITEM_INT_FIELDS = ("seq", "frame", "command", "current", "autocontinue", "x", "y", "mission_type")
-_ITEM_FLOAT_FIELDS = ("param1", "param2", "param3", "param4", "z")
-
-
-def mission_to_dict(m: Mission) -> dict:
-    """A JSON-able dict of the mission (NaN params become None), for plan.json and MCAP."""
-    return {
-        "vehicle": m.vehicle,
-        "sysid": m.sysid,
-        "autopilot": m.autopilot,
-        "home_lat_deg": m.home_lat_deg,
-        "home_lon_deg": m.home_lon_deg,
-        "home_alt_m": m.home_alt_m,
-        "items": [{k: (json_number(getattr(it, k)) if k in _ITEM_FLOAT_FIELDS else getattr(it, k))
-                   for k in MissionItem.__dataclass_fields__} for it in m.items],
-    }
-
-
-def mission_from_dict(d: dict, where: str = "mission") -> Mission:
-    """Inverse of ``mission_to_dict``; PlanFileError naming the field on anything malformed."""
-    if not isinstance(d, dict):
-        raise PlanFileError(f"{where}: expected an object, got {type(d).__name__}")
-    vehicle = get_key(d, "vehicle", str, where)
-    w = f"{where} '{vehicle}'"
-    sysid = get_key(d, "sysid", int, w)
-    autopilot = get_key(d, "autopilot", str, w)
-    if autopilot not in AUTOPILOTS:
-        raise PlanFileError(f"{w}.autopilot: unknown autopilot {autopilot!r}")
-    home = [float(get_key(d, k, float, w)) for k in ("home_lat_deg", "home_lon_deg")]
-    home_alt = float(get_key(d, "home_alt_m", float, w)) if "home_alt_m" in d else 0.0
-    items = []
-    for i, raw in enumerate(get_key(d, "items", list, w)):
-        iw = f"{w}.items[{i}]"
-        values: dict[str, Any] = {}
-        for k in _ITEM_INT_FIELDS:
-            if k == "mission_type" and k not in (raw if isinstance(raw, dict) else {}):
-                values[k] = MAV_MISSION_TYPE_MISSION
-                continue
-            values[k] = get_key(raw, k, int, iw)
-        for k in _ITEM_FLOAT_FIELDS:
-            v = raw.get(k, 0.0) if isinstance(raw, dict) else None
-            if v is None:
-                values[k] = NAN
-            elif isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise PlanFileError(f"{iw}.{k}: expected a number or null, got {v!r}")
-            else:
-                values[k] = float(v)
-        if values["seq"] != i:
-            raise PlanFileError(f"{iw}.seq: {values['seq']} out of order, expected {i}")
-        items.append(MissionItem(**values))
-    return Mission(vehicle=vehicle, sysid=sysid, autopilot=autopilot, items=tuple(items),
-                   home_lat_deg=home[0], home_lon_deg=home[1], home_alt_m=home_alt)
 
 
 # --------------------------------------------------------------------------- text

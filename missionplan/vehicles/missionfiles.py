@@ -27,12 +27,12 @@ from decimal import Decimal
 from pathlib import Path
 from typing import Any
 
+from ..codec import get_key, json_number
 from ..errors import InputError, PlanFileError
 from ..files import write_atomic
 from .mission import (FRAME_ALIASES, MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4, MAV_CMD_NAV_WAYPOINT,
                       MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_MISSION_TYPE_MISSION,
-                      MAV_TYPE_QUADROTOR, NAN, check_autopilot, deg_e7, get_key, has_location,
-                      json_number, make_item)
+                      MAV_TYPE_QUADROTOR, NAN, check_autopilot, deg_e7, has_location, make_item)
 from ..types import Mission, MissionItem
 
 

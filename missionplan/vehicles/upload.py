@@ -1,7 +1,9 @@
 """Mission transfer over real links: a whole fleet at once, plus download and clear.
 
-``upload_fleet`` opens one ``Link`` per distinct connection string and runs one select loop
-over all of them in the calling thread (``missionplan.vehicles.driver``). Every vehicle is an
+The runners here are the façade's (``operations.GroundStation``), not an API of their own:
+``upload_missions`` takes the run's vehicles over the links of a ``link.LinkPool`` (one ``Link``
+per distinct connection string) and runs one select loop over all of them in the calling thread
+(``missionplan.vehicles.driver``). Every vehicle is an
 ``UploadJob`` -- a step machine (heartbeat -> upload -> read-back -> done) around the pure
 transfers of ``missionplan.vehicles.transfer``, fed messages and an injected clock, so tests drive it
 with a fake clock -- and the loop feeds each job the frames of its sysid and ticks its
@@ -35,13 +37,12 @@ from .driver import drive
 from .link import Link, autopilot_name, mavlink
 from .transfer import (TRANSIENT_CODES, ClearTransfer, DownloadTransfer, TransferOutcome,
                        UploadTransfer)
+from ..run import RunVehicle
 from ..types import EventSink, Mission, MissionItem, NullSink, UploadResult
 
-__all__ = ["upload_fleet", "upload_on_link", "upload_with_pool", "download_mission", "clear_mission",
-           "detect_autopilot", "detect_autopilots", "format_result", "TransferSettings", "UploadJob",
-           "HeartbeatWait", "UploadInterrupted"]
+__all__ = ["format_result", "TransferSettings", "UploadJob", "HeartbeatWait", "UploadInterrupted"]
 
-Progress = Callable[[int, str], None]
+Progress = Callable[[Any, str], None]        # (what the job was told names its vehicle, text)
 
 
 @dataclass(frozen=True)
@@ -383,73 +384,37 @@ def run_jobs(groups: Sequence[tuple[Link, Sequence[Any]]]) -> None:
         raise
 
 
-def upload_fleet(missions: Sequence[Mission], connections: str | Mapping[int, str], *,
-                 signing_key: bytes | None = None, sink: EventSink | None = None,
-                 heartbeat_timeout_s: float = 10.0, verify: bool = True,
-                 progress: Progress | None = None,
-                 settings: TransferSettings | None = None,
-                 labels: Mapping[str, str] | None = None) -> list[UploadResult]:
-    """Upload every mission at once; one ``UploadResult`` per mission, in the same order.
-
-    ``connections`` is one connection string for all vehicles (routed by sysid) or a
-    mapping vehicle name (or sysid) -> connection string (vehicles with equal strings share one
-    link; a sysid is unique within its link). ``labels`` (vehicle name -> link label, see
-    ``operations.link_labels``) labels the links, for runs whose sysids repeat.
-    ``progress(sysid, text)`` is called from the calling thread, as things happen.
-    Never raises for a vehicle's failure: it is in that vehicle's result.
-    """
-    from .link import LinkPool
-
-    with LinkPool(signing_key=signing_key, sink=sink) as pool:
-        for m in missions if labels else ():
-            conn = connection_for(connections, m.vehicle, m.sysid)
-            if conn is not None and m.vehicle in labels:
-                pool.label(conn, labels[m.vehicle])
-        return upload_with_pool(pool, missions, connections, heartbeat_timeout_s=heartbeat_timeout_s,
-                                verify=verify, progress=progress, settings=settings)
-
-
-def connection_for(connections: str | Mapping[Any, str], vehicle: str, sysid: int) -> str | None:
-    """The connection string of one vehicle: the one string for all, else the mapping's entry
-    for its name, else for its sysid (sysids are unique only within a link; names always are)."""
-    if isinstance(connections, str):
-        return connections
-    conn = connections.get(vehicle)
-    return conn if conn is not None else connections.get(sysid)
-
-
-def upload_with_pool(pool: Any, missions: Sequence[Mission], connections: str | Mapping[Any, str], *,
-                     heartbeat_timeout_s: float = 10.0, verify: bool = True,
-                     progress: Progress | None = None,
-                     settings: TransferSettings | None = None,
-                     progress_by_name: bool = False) -> list[UploadResult]:
-    """``upload_fleet`` over the links of a ``link.LinkPool`` (kept open for what follows).
-    ``connections`` maps vehicle names (or sysids) to connection strings. ``progress`` hears
-    ``(sysid, text)``, or ``(vehicle name, text)`` with ``progress_by_name`` (a sysid names a
-    vehicle only within its link)."""
+def upload_missions(pool: Any, missions: Sequence[tuple[RunVehicle, Mission]], *,
+                    heartbeat_timeout_s: float = 10.0, verify: bool = True,
+                    progress: Progress | None = None,
+                    settings: TransferSettings | None = None) -> list[UploadResult]:
+    """Upload every (vehicle of the run, its mission) at once over the links of a
+    ``link.LinkPool`` (kept open for what follows); one ``UploadResult`` per mission, in the same
+    order. ``progress`` hears ``(vehicle, text)`` from the calling thread, as things happen.
+    Never raises for a vehicle's failure: it is in that vehicle's result. Ctrl-C raises
+    ``UploadInterrupted`` with every vehicle's result so far."""
     settings = settings or TransferSettings()
     results: dict[str, UploadResult] = {}
     groups: dict[int, tuple[Link, dict[int, UploadJob]]] = {}
     jobs: list[UploadJob] = []
-    for m in missions:
-        conn = connection_for(connections, m.vehicle, m.sysid)
-        if conn is None:
+    for v, m in missions:
+        if v.connection is None:
             results[m.vehicle] = UploadResult(m.vehicle, m.sysid, False, len(m.items), 0, 0.0, False,
                                               f"{m.vehicle}: no connection given for sysid {m.sysid}")
             continue
         try:
-            link = pool.get(conn)
+            link = pool.get(v.connection)
         except LinkError as exc:
             results[m.vehicle] = UploadResult(m.vehicle, m.sysid, False, len(m.items), 0, 0.0, False,
                                               f"{m.vehicle}: {exc}")
             continue
         on_link = groups.setdefault(id(link), (link, {}))[1]
         if m.sysid in on_link:
-            raise TransferError(f"two missions for sysid {m.sysid} on {conn} ({on_link[m.sysid].mission.vehicle}"
-                                f" and {m.vehicle}): one mission per vehicle, sysids unique per link")
+            raise TransferError(f"two missions for sysid {m.sysid} on {v.connection} "
+                                f"({on_link[m.sysid].mission.vehicle} and {m.vehicle}): one mission per "
+                                "vehicle, sysids unique per link")
         job = job_on_link(m, link, settings=settings, verify=verify,
-                          heartbeat_timeout_s=heartbeat_timeout_s, progress=progress,
-                          progress_key=m.vehicle if progress_by_name else None)
+                          heartbeat_timeout_s=heartbeat_timeout_s, progress=progress, progress_key=v)
         on_link[m.sysid] = job
         jobs.append(job)
     run_groups = [(link, list(by_sysid.values())) for link, by_sysid in groups.values()]
@@ -458,10 +423,10 @@ def upload_with_pool(pool: Any, missions: Sequence[Mission], connections: str | 
     except KeyboardInterrupt as exc:
         for j in jobs:
             results[j.mission.vehicle] = _unfinished(j)
-        raise UploadInterrupted([results[m.vehicle] for m in missions if m.vehicle in results]) from exc
+        raise UploadInterrupted([results[m.vehicle] for _, m in missions if m.vehicle in results]) from exc
     for j in jobs:
         results[j.mission.vehicle] = _unfinished(j)
-    return [results[m.vehicle] for m in missions]
+    return [results[m.vehicle] for _, m in missions]
 
 
 class UploadInterrupted(KeyboardInterrupt):
@@ -472,54 +437,26 @@ class UploadInterrupted(KeyboardInterrupt):
         self.results = results
 
 
-def upload_on_link(link: Link | Mapping[int, Link], missions: Sequence[Mission], *,
-                   verify: bool = True, heartbeat_timeout_s: float = 10.0,
-                   progress: Progress | None = None,
-                   settings: TransferSettings | None = None) -> list[UploadResult]:
-    """Upload ``missions`` over links that are already open, in the calling thread.
-
-    ``link`` is one link for every vehicle, or a mapping vehicle name (or sysid) -> link. Same
-    contract as ``upload_fleet``; the links stay open. Events go to each link's sink.
-    """
-    links = {m.vehicle: link if isinstance(link, Link) else link.get(m.vehicle) or link[m.sysid]
-             for m in missions}
-    return upload_with_pool(_OpenLinks(links), missions, {name: name for name in links},
-                            heartbeat_timeout_s=heartbeat_timeout_s, verify=verify, progress=progress,
-                            settings=settings)
-
-
-class _OpenLinks:
-    """Links already open, by vehicle name, in the shape of a ``LinkPool`` (``get``)."""
-
-    def __init__(self, links: Mapping[str, Link]):
-        self._links = links
-
-    def get(self, name: str) -> Link:
-        return self._links[name]
-
-
-def detect_autopilots(pool: Any, connections: str | Mapping[Any, str], vehicles: Sequence[tuple[str, int]], *,
+def detect_autopilots(pool: Any, vehicles: Sequence[RunVehicle], *,
                       heartbeat_timeout_s: float = 10.0) -> dict[str, str | LinkError]:
-    """Every vehicle's autopilot from its HEARTBEAT, all at once: for each (name, sysid), name ->
-    autopilot name, or the LinkError saying why not (a silent vehicle fails alone, after its own
-    timeout)."""
+    """Every vehicle's autopilot from its HEARTBEAT, all at once: vehicle name -> autopilot name,
+    or the LinkError saying why not (a silent vehicle fails alone, after its own timeout)."""
     out: dict[str, str | LinkError] = {}
     groups: dict[int, tuple[Link, list[HeartbeatWait]]] = {}
     waits: list[tuple[str, HeartbeatWait]] = []
-    for name, sysid in vehicles:
-        conn = connection_for(connections, name, sysid)
-        if conn is None:
-            out[name] = LinkError(f"no connection given for {name} (sysid {sysid})")
+    for v in vehicles:
+        if v.connection is None:
+            out[v.name] = LinkError(f"no connection given for {v.name} (sysid {v.sysid})")
             continue
         try:
-            link = pool.get(conn)
+            link = pool.get(v.connection)
         except LinkError as exc:
-            out[name] = exc
+            out[v.name] = exc
             continue
-        w = HeartbeatWait(sysid, now=time.monotonic, timeout_s=heartbeat_timeout_s,
+        w = HeartbeatWait(v.sysid, now=time.monotonic, timeout_s=heartbeat_timeout_s,
                           connection=link.connection, why_silent=link.silence_reason)
         groups.setdefault(id(link), (link, []))[1].append(w)
-        waits.append((name, w))
+        waits.append((v.name, w))
     drive(list(groups.values()))
     for name, w in waits:
         out[name] = w.autopilot if w.autopilot is not None else LinkError(w.error or "no heartbeat")
@@ -558,14 +495,6 @@ def _one_vehicle(connection: str, sysid: int, signing_key: bytes | None,
     return link, autopilot, sink
 
 
-def detect_autopilot(connection: str, sysid: int, *, signing_key: bytes | None = None,
-                     sink: EventSink | None = None, heartbeat_timeout_s: float = 10.0) -> str:
-    """'ardupilot' | 'px4' (or 'generic' / 'unknown(N)') from the vehicle's HEARTBEAT."""
-    link, autopilot, _ = _one_vehicle(connection, sysid, signing_key, sink, heartbeat_timeout_s)
-    link.close()
-    return autopilot
-
-
 def _transfer_with_retries(connection: str, sysid: int, kind: type, phase: str, *,
                            signing_key: bytes | None, sink: EventSink | None, heartbeat_timeout_s: float,
                            settings: TransferSettings | None) -> tuple[Any, str]:
@@ -592,14 +521,6 @@ def _transfer_with_retries(connection: str, sysid: int, kind: type, phase: str, 
 
 
 def download_mission(connection: str, sysid: int, *, signing_key: bytes | None = None,
-                     sink: EventSink | None = None, heartbeat_timeout_s: float = 10.0,
-                     settings: TransferSettings | None = None) -> list[MissionItem]:
-    """The mission stored on vehicle ``sysid`` (raises LinkError / TransferError)."""
-    return download_with_autopilot(connection, sysid, signing_key=signing_key, sink=sink,
-                                   heartbeat_timeout_s=heartbeat_timeout_s, settings=settings)[1]
-
-
-def download_with_autopilot(connection: str, sysid: int, *, signing_key: bytes | None = None,
                             sink: EventSink | None = None, heartbeat_timeout_s: float = 10.0,
                             settings: TransferSettings | None = None) -> tuple[str, list[MissionItem]]:
     """(autopilot from the HEARTBEAT, mission items) of vehicle ``sysid``, over one link."""

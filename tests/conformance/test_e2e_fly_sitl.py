@@ -58,7 +58,7 @@ def demo_plan(tmp_path_factory) -> Path:
 @pytest.mark.sitl
 @pytest.mark.timeout(900)
 def test_fly_the_demo_plan_on_four_arducopter_sitl_instances(tmp_path, sitl_tools, demo_plan):
-    from missionplan.log.recording import read_log
+    from missionplan.log.reader import read_log
 
     binary = sitl_tools.ardupilot_binary()
     env = dict(os.environ, PYTHONPATH=str(REPO))

@@ -7,8 +7,8 @@ import pytest
 
 from missionplan.vehicles.mission import build_mission
 from missionplan.vehicles.readback import compare_readback
+from missionplan import operations as ops
 from missionplan.types import VehiclePose
-from missionplan.vehicles.upload import download_mission, upload_fleet
 from sitl import mock_vehicle as mock
 
 pytestmark = [pytest.mark.interop, pytest.mark.timeout(120)]
@@ -52,7 +52,7 @@ def test_mavsdk_uploads_to_and_downloads_from_our_mock(mavsdk_gcs, item_equal, a
         theirs = _from_mavsdk(raw.download_mission())
         assert compare_readback(sent.items, theirs, autopilot) is None
         # Our downloader reads the very same items MAVSDK read.
-        ours = download_mission(vehicle.connection_string, 7)
+        ours = ops.download(vehicle.connection_string, 7).items
         assert len(ours) == len(theirs)
         assert all(item_equal(a, b) for a, b in zip(ours, theirs)), (ours, theirs)
         assert all(item_equal(a, b) for a, b in zip(ours, vehicle.mission_as_downloaded()))
@@ -64,7 +64,8 @@ def test_mavsdk_downloads_what_our_uploader_put_there(mavsdk_gcs, item_equal, au
 
     with mock.MockVehicle(8, autopilot=autopilot) as vehicle:
         sent = _mission(8, autopilot, 33.0)
-        (r,) = upload_fleet([sent], vehicle.connection_string)
+        with ops.GroundStation(vehicle.connection_string) as gs:
+            (r,) = gs.upload([sent])
         assert r.ok and r.verified, r
         url = vehicle.connection_string.replace("udpout:", "udpout://", 1)
         theirs = _from_mavsdk(MissionRaw(mavsdk_gcs(url, 8)).download_mission())

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from missionplan.vehicles.mission import build_mission
-from missionplan.types import VehiclePose
-from missionplan.vehicles.upload import download_mission, upload_fleet
+from missionplan import operations as ops
+from missionplan.types import NullSink, VehiclePose
 
 pytestmark = [pytest.mark.interop, pytest.mark.timeout(120)]
 
@@ -27,15 +27,13 @@ def test_mavsdk_vehicle_receives_exactly_our_items(mavsdk_vehicles, free_port, i
     mission = _mission(1, autopilot)
     events = []
 
-    class Sink:
-        def frame(self, *a):
-            pass
-
+    class Sink(NullSink):
         def event(self, topic, payload, time_ns=None):
             events.append((topic, payload))
 
-    results = upload_fleet([mission], f"udpin:127.0.0.1:{port}", heartbeat_timeout_s=10,
-                           sink=Sink())
+    conn, options = f"udpin:127.0.0.1:{port}", ops.LinkOptions(heartbeat_timeout_s=10)
+    with ops.GroundStation(conn, options=options, recorder=Sink()) as gs:
+        results = gs.upload([mission])
     assert results[0].ok and results[0].verified, results[0]
     assert vehicle.got.wait(5), "MAVSDK never reported an incoming mission"
     result, received = vehicle.missions[-1]
@@ -48,7 +46,7 @@ def test_mavsdk_vehicle_receives_exactly_our_items(mavsdk_vehicles, free_port, i
     (res,) = [p for t, p in events if t == "upload_result"]
     assert res["ok"] and res["verified"] and res["autopilot"] == "generic"
     # And MAVSDK serves it back to our downloader unchanged.
-    back = download_mission(f"udpin:127.0.0.1:{port}", 1, heartbeat_timeout_s=10)
+    back = ops.download(conn, 1, options=options).items
     assert len(back) == len(mission.items)
     assert all(item_equal(a, b) for a, b in zip(mission.items, back))
 
@@ -57,7 +55,8 @@ def test_two_mavsdk_vehicles_share_one_udpin_link(mavsdk_vehicles, free_port, it
     port = free_port()
     vehicles = {s: mavsdk_vehicles(s, f"udpout://127.0.0.1:{port}") for s in (2, 3)}
     missions = [_mission(2, "px4", yaw_deg=10.0), _mission(3, "px4", yaw_deg=200.0)]
-    results = upload_fleet(missions, f"udpin:127.0.0.1:{port}", heartbeat_timeout_s=10)
+    with ops.GroundStation(f"udpin:127.0.0.1:{port}", options=ops.LinkOptions(heartbeat_timeout_s=10)) as gs:
+        results = gs.upload(missions)
     assert [r.ok and r.verified for r in results] == [True, True], results
     for m in missions:
         v = vehicles[m.sysid]

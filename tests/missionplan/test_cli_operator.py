@@ -177,7 +177,7 @@ def test_ctrl_c_during_upload_says_what_each_vehicle_was_left_with(plan_json, tm
 
 
 def test_an_upload_log_holds_the_plans_map_channels(plan_json, tmp_path, capsys):
-    from missionplan.log.recording import read_log
+    from missionplan.log.reader import read_log
 
     vs = [MockVehicle(s, autopilot="ardupilot").start() for s in (1, 2, 3, 4)]
     log = tmp_path / "upload.mcap"

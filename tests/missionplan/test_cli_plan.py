@@ -252,11 +252,12 @@ def _small_plan(tmp_path, names):
 
 
 def test_replanning_removes_the_previous_plans_files_and_only_those(tmp_path):
-    from missionplan.planning.pipeline import OUTPUTS_MANIFEST, write_outputs
+    from missionplan.operations import write_plan
+    from missionplan.planning.pipeline import OUTPUTS_MANIFEST
 
     out = tmp_path / "plans"
     first, first_missions = _small_plan(tmp_path, ["ear1", "ear2"])
-    written = write_outputs(first, out, missions=first_missions, picture=True)
+    written = write_plan(first, out, missions=first_missions, picture=True)
     assert sorted(p.name for p in written) == ["ear1.plan", "ear1.waypoints", "ear2.plan", "ear2.waypoints",
                                                "plan.geojson", "plan.json", "plan.png"]
     assert written.removed == []
@@ -266,7 +267,7 @@ def test_replanning_removes_the_previous_plans_files_and_only_those(tmp_path):
     (out / "sub").mkdir()
 
     second, second_missions = _small_plan(tmp_path, ["cam1", "cam2"])
-    written = write_outputs(second, out, missions=second_missions, picture=False)
+    written = write_plan(second, out, missions=second_missions, picture=False)
     new = ["cam1.plan", "cam1.waypoints", "cam2.plan", "cam2.waypoints", "plan.geojson", "plan.json"]
     assert sorted(p.name for p in written) == new
     assert sorted(p.name for p in written.removed) == ["ear1.plan", "ear1.waypoints", "ear2.plan",
@@ -279,21 +280,23 @@ def test_replanning_removes_the_previous_plans_files_and_only_those(tmp_path):
 
 
 def test_replanning_a_folder_from_before_the_manifest_uses_its_plan_json(tmp_path):
-    from missionplan.planning.pipeline import OUTPUTS_MANIFEST, write_outputs
+    from missionplan.operations import write_plan
+    from missionplan.planning.pipeline import OUTPUTS_MANIFEST
 
     out = tmp_path / "plans"
     first, first_missions = _small_plan(tmp_path, ["ear1", "ear2"])
-    write_outputs(first, out, missions=first_missions, picture=False)
+    write_plan(first, out, missions=first_missions, picture=False)
     (out / OUTPUTS_MANIFEST).unlink()                # as an older missionplan left it
     (out / "ear3.plan").write_text("not in that plan")
     second, second_missions = _small_plan(tmp_path, ["cam1", "cam2"])
-    written = write_outputs(second, out, missions=second_missions, picture=False)
+    written = write_plan(second, out, missions=second_missions, picture=False)
     assert sorted(p.name for p in written.removed) == ["ear1.plan", "ear1.waypoints", "ear2.plan", "ear2.waypoints"]
     assert (out / "ear3.plan").read_text() == "not in that plan"
 
 
 def test_a_manifest_never_removes_what_a_plan_cannot_have_written(tmp_path):
-    from missionplan.planning.pipeline import OUTPUTS_MANIFEST, write_outputs
+    from missionplan.operations import write_plan
+    from missionplan.planning.pipeline import OUTPUTS_MANIFEST
 
     out = tmp_path / "plans"
     out.mkdir()
@@ -303,7 +306,7 @@ def test_a_manifest_never_removes_what_a_plan_cannot_have_written(tmp_path):
     (out / OUTPUTS_MANIFEST).write_text(json.dumps({"format": "missionplan.outputs", "version": 1, "files": [
         "thesis.docx", "../outside.plan", ".hidden.plan", "/etc/passwd", 7, None]}))
     result, missions = _small_plan(tmp_path, ["cam1"])
-    written = write_outputs(result, out, missions=missions, picture=False)
+    written = write_plan(result, out, missions=missions, picture=False)
     assert written.removed == []
     assert (out / "thesis.docx").exists() and (out / ".hidden.plan").exists() and (tmp_path / "outside.plan").exists()
 
@@ -312,16 +315,16 @@ def test_a_failed_replan_leaves_the_previous_plan_as_it_was(tmp_path):
     import dataclasses
 
     from missionplan.errors import InputError
-    from missionplan.planning.pipeline import write_outputs
+    from missionplan.operations import write_plan
 
     out = tmp_path / "plans"
     first, first_missions = _small_plan(tmp_path, ["ear1", "ear2"])
-    write_outputs(first, out, missions=first_missions, picture=False)
+    write_plan(first, out, missions=first_missions, picture=False)
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     second, second_missions = _small_plan(tmp_path, ["cam1", "cam2"])
     bad = [second_missions[0], dataclasses.replace(second_missions[1], vehicle="../evil")]
     with pytest.raises(InputError, match="cannot be used as a file name"):
-        write_outputs(second, out, missions=bad, picture=False)
+        write_plan(second, out, missions=bad, picture=False)
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert not list(tmp_path.rglob(".missionplan-*.tmp"))
 
@@ -349,14 +352,15 @@ def test_download_out_over_udp_writes_short_float32_numbers_with_the_usual_mode(
 
     from missionplan.vehicles.mission import build_mission
     from missionplan.types import VehiclePose
-    from missionplan.vehicles.upload import upload_fleet
+    from missionplan.operations import GroundStation
 
     pose = VehiclePose("uav4", 4, "camera", 0, 0.0, 0.0, 0.0, 47.3979, 8.5456, 30.0, 38.544, -45.0, 1.0)
     mission = build_mission(pose, autopilot="ardupilot", home_lat_deg=47.397, home_lon_deg=8.545)
     v = MockVehicle(4, autopilot="ardupilot")
     v.start()
     try:
-        (r,) = upload_fleet([mission], v.connection_string)
+        with GroundStation(v.connection_string) as gs:
+            (r,) = gs.upload([mission])
         assert r.ok
         out = tmp_path / "uav4.waypoints"
         assert main(["download", "--connect", v.connection_string, "--sysid", "4", "--out", str(out)]) == 0

@@ -3,6 +3,9 @@
 import io
 
 from missionplan.console import VehicleProgress
+from missionplan.run import Run, RunVehicle, VehicleRow
+
+UAV1, UAV2 = RunVehicle("uav1", 1), RunVehicle("uav2", 2)
 
 
 class Clock:
@@ -14,15 +17,15 @@ class Clock:
 
 def test_plain_lines_show_new_reasons_not_every_count_and_flying_at_most_every_period():
     buf, clock = io.StringIO(), Clock()
-    vp = VehicleProgress({1: "uav1", 2: "uav2"}, stream=buf, tty=False, clock=clock, plain_every_s=10.0)
+    vp = VehicleProgress([UAV1, UAV2], stream=buf, tty=False, clock=clock, plain_every_s=10.0)
     for i in range(5):
         clock.t += 1
-        vp(1, f"waiting to be ready ({i} s): PreArm: Need Position Estimate")
-    vp(1, "waiting to be ready (6 s): PreArm: Gyros inconsistent")
-    vp(2, "waiting to be ready (6 s): PreArm: Gyros inconsistent")
+        vp(UAV1, f"waiting to be ready ({i} s): PreArm: Need Position Estimate")
+    vp(UAV1, "waiting to be ready (6 s): PreArm: Gyros inconsistent")
+    vp(UAV2, "waiting to be ready (6 s): PreArm: Gyros inconsistent")
     for i in range(30):
         clock.t += 1
-        vp(1, f"flying: item 2, {100 - i} m from the pose")
+        vp(UAV1, f"flying: item 2, {100 - i} m from the pose")
     lines = buf.getvalue().splitlines()
     assert lines[:3] == ["  uav1 sysid 1: waiting to be ready (0 s): PreArm: Need Position Estimate",
                          "  uav1 sysid 1: waiting to be ready (6 s): PreArm: Gyros inconsistent",
@@ -33,12 +36,12 @@ def test_plain_lines_show_new_reasons_not_every_count_and_flying_at_most_every_p
 
 def test_terminal_block_is_redrawn_in_place():
     buf, clock = io.StringIO(), Clock()
-    vp = VehicleProgress({1: "uav1", 2: "uav2"}, stream=buf, tty=True, clock=clock, refresh_s=0.2)
-    vp(1, "arming")
+    vp = VehicleProgress([UAV1, UAV2], stream=buf, tty=True, clock=clock, refresh_s=0.2)
+    vp(UAV1, "arming")
     clock.t += 0.1
-    vp(2, "arming")                      # within the refresh period: not drawn yet
+    vp(UAV2, "arming")                   # within the refresh period: not drawn yet
     clock.t += 0.2
-    vp(2, "flying: item 2, 5.0 m from the pose")
+    vp(UAV2, "flying: item 2, 5.0 m from the pose")
     vp.finish()
     out = buf.getvalue()
     assert out.count("\x1b[2F") == 2                 # moved back over the two lines, twice
@@ -74,17 +77,19 @@ def test_vehicles_of_one_sysid_on_two_links_have_a_line_each():
     buf, clock = io.StringIO(), Clock()
     ms = [Mission("a1", 1, "px4", (), 0.0, 0.0), Mission("b1", 1, "px4", (), 0.0, 0.0),
           Mission("a2", 2, "px4", (), 0.0, 0.0)]
-    vp = VehicleProgress.for_vehicles(ms, {"a1": "north", "b1": "south", "a2": "north"}, stream=buf, tty=True,
-                                      clock=clock, refresh_s=0.0)
-    vp("b1", "arming")
-    vp("a1", "flying: item 2, 5.0 m from the pose")
+    run = Run.of([VehicleRow("a1", 1, "north"), VehicleRow("b1", 1, "south"), VehicleRow("a2", 2, "north")])
+    a1, b1, a2 = run.vehicles
+    vp = VehicleProgress(run.vehicles, stream=buf, tty=True, clock=clock, refresh_s=0.0)
+    vp(b1, "arming")
+    vp(a1, "flying: item 2, 5.0 m from the pose")
     vp.finish()
     last = buf.getvalue().rsplit("\x1b[3F", 1)[1].splitlines()
     assert [line.replace("\x1b[2K", "").split()[:2] for line in last] == [["a1", "north:1"], ["b1", "south:1"],
                                                                           ["a2", "north:2"]]
     assert "arming" in last[1] and "flying" in last[0] and "waiting" in last[2]
     plain = io.StringIO()
-    vp = VehicleProgress.for_vehicles(ms[:2], stream=plain, tty=False)      # no labels: sysid
-    vp("a1", "arming")
-    vp("b1", "arming")
+    a1, b1 = Run.of(ms[:2]).vehicles                    # one link: no labels, the sysid
+    vp = VehicleProgress([a1, b1], stream=plain, tty=False)
+    vp(a1, "arming")
+    vp(b1, "arming")
     assert plain.getvalue().splitlines() == ["  a1 sysid 1: arming", "  b1 sysid 1: arming"]

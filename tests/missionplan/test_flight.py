@@ -12,8 +12,7 @@ from missionplan.geo import horizontal_distance_m
 from missionplan.vehicles.mission import build_mission
 from missionplan.operations import GroundStation
 from missionplan.planning.planfile import read_plan
-from missionplan.log.recording import read_log
-from missionplan.vehicles.upload import upload_fleet
+from missionplan.log.reader import read_log
 from sitl.mock_vehicle import MockVehicle
 
 REPO = Path(__file__).resolve().parents[2]
@@ -89,9 +88,9 @@ def test_refused_arm_and_lost_link_are_reported_and_others_finish(demo_plan):
         conns = {v.sysid: v.connection_string for v in vehicles}
         missions = [build_mission(p, autopilot="ardupilot", home_lat_deg=dep.home_lat_deg,
                                   home_lon_deg=dep.home_lon_deg) for p in dep.poses]
-        assert all(r.ok for r in upload_fleet(missions, conns))
         settings = FlightSettings(timeout_s=120, ready_timeout_s=120.0, arm_retry_s=0.5, link_timeout_s=3.0)
         with GroundStation(conns) as gs:
+            assert all(r.ok for r in gs.upload(missions))
             results = {r.sysid: r for r in gs.fly(dep, missions, settings)}
     finally:
         for v in vehicles:
@@ -122,8 +121,8 @@ def test_wrong_mission_shows_as_wrong_heading(demo_plan):
     dep1 = replace(dep, poses=(pose,))
     (v,) = _vehicles(dep1)
     try:
-        assert upload_fleet([m], {v.sysid: v.connection_string})[0].ok
         with GroundStation({v.sysid: v.connection_string}) as gs:
+            assert gs.upload([m])[0].ok
             (r,) = gs.fly(dep1, [m], FlightSettings(timeout_s=8))
     finally:
         v.stop()

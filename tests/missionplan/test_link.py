@@ -347,13 +347,15 @@ def test_udpin_forged_sysid_cannot_take_the_route_away_from_the_vehicle():
         forger.close()
 
 
-def test_a_labelled_link_reports_to_its_labels_sink():
-    from missionplan.vehicles.link import LabelledSink, LinkPool, sink_for_link
+def test_a_labelled_link_reports_to_the_sink_its_run_gives_it():
+    from missionplan.vehicles.link import LinkPool
     from missionplan.types import NullSink
 
-    class Plain:
+    class RunRecord(NullSink):
+        """A run's sink: a labelled link gets the sink ``for_link`` gives (here: one per label)."""
+
         def __init__(self):
-            self.frames, self.events = [], []
+            self.frames, self.events, self.of_link = [], [], {}
 
         def frame(self, *a):
             self.frames.append(a)
@@ -361,28 +363,20 @@ def test_a_labelled_link_reports_to_its_labels_sink():
         def event(self, topic, payload, time_ns=None):
             self.events.append((topic, payload))
 
-    class Labelling(Plain):
         def for_link(self, label):
-            return ("for", label)
+            return self.of_link.setdefault(label, RunRecord())
 
     null = NullSink()
-    assert sink_for_link(null, "north") is null
-    plain = Plain()
-    assert sink_for_link(plain, None) is plain
-    assert sink_for_link(Labelling(), "north") == ("for", "north")
-    wrapped = sink_for_link(plain, "north")
-    assert isinstance(wrapped, LabelledSink)
-    wrapped.event("link_rejected", {"reason": "x"})
-    wrapped.frame("rx", 1, b"", "HEARTBEAT", {}, 0)
-    assert plain.events == [("link_rejected", {"reason": "x", "link": "north"})] and len(plain.frames) == 1
-    with LinkPool(sink=plain) as pool:
+    assert null.for_link("north") is null            # a run without a record: nothing, on every link
+    record = RunRecord()
+    with LinkPool(sink=record) as pool:
         pool.label("udpin:127.0.0.1:0", "south")
         a = pool.get("udpin:127.0.0.1:0")
         b = pool.get("udpout:127.0.0.1:9")
-        assert a.label == "south" and isinstance(a.sink, LabelledSink) and a.sink.label == "south"
-        assert b.label is None and b.sink is plain
-        other = Plain()
+        assert a.label == "south" and a.sink is record.of_link["south"]
+        assert b.label is None and b.sink is record
+        other = RunRecord()
         pool.set_sink(other)
-        assert a.sink.sink is other and b.sink is other
+        assert a.sink is other.of_link["south"] and b.sink is other
         pool.label("udpout:127.0.0.1:9", "east")          # a link already open takes its label
-        assert b.label == "east" and b.sink.label == "east"
+        assert b.label == "east" and b.sink is other.of_link["east"]

@@ -19,6 +19,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from missionplan import codec as C
 from missionplan.vehicles import mission as M
 from missionplan.vehicles import missionfiles as F
 from missionplan.errors import InputError, PlanFileError
@@ -104,10 +105,10 @@ def test_exports_match_goldens(name, tmp_path):
     produced = {
         ".waypoints": wpl_structure(written[0].read_text()),
         ".plan": json.loads(written[1].read_text()),
-        ".json": json.loads(json.dumps(M.mission_to_dict(mission), allow_nan=False)),
+        ".json": json.loads(json.dumps(C.mission_to_dict(mission), allow_nan=False)),
     }
     texts = {".waypoints": written[0].read_text(), ".plan": written[1].read_text(),
-             ".json": json.dumps(M.mission_to_dict(mission), indent=2, allow_nan=False) + "\n"}
+             ".json": json.dumps(C.mission_to_dict(mission), indent=2, allow_nan=False) + "\n"}
     for ext, value in produced.items():
         golden = GOLDEN / f"{name}{ext}"
         if REGEN:
@@ -128,7 +129,7 @@ def test_goldens_read_back_to_the_mission(name):
     ap = mission.autopilot
     assert keys(F.read_wpl((GOLDEN / f"{name}.waypoints").read_text(), autopilot=ap)) == keys(mission.items)
     assert keys(F.read_qgc_plan((GOLDEN / f"{name}.plan").read_text())) == keys(mission.items)
-    assert keys(M.mission_from_dict(json.loads((GOLDEN / f"{name}.json").read_text())).items) == keys(mission.items)
+    assert keys(C.mission_from_dict(json.loads((GOLDEN / f"{name}.json").read_text())).items) == keys(mission.items)
 
 
 def test_wpl_layout():
@@ -194,7 +195,7 @@ def test_round_trips_are_exact(p, hold, autopilot, home):
     plan_text = json.dumps(F.to_qgc_plan(m), allow_nan=False)
     assert_same_items(F.read_qgc_plan(json.loads(plan_text)), m.items)
     assert_same_items(F.read_qgc_plan(plan_text), m.items)
-    back = M.mission_from_dict(json.loads(json.dumps(M.mission_to_dict(m), allow_nan=False)))
+    back = C.mission_from_dict(json.loads(json.dumps(C.mission_to_dict(m), allow_nan=False)))
     assert keys(back.items) == keys(m.items)
     assert (back.vehicle, back.sysid, back.autopilot, back.home_lat_deg, back.home_lon_deg, back.home_alt_m) == (
         m.vehicle, m.sysid, m.autopilot, m.home_lat_deg, m.home_lon_deg, m.home_alt_m)
@@ -357,15 +358,15 @@ def test_bad_plan_text_names_the_line():
 
 
 def test_bad_mission_dict_names_the_field():
-    d = M.mission_to_dict(case_mission("cam-px4"))
+    d = C.mission_to_dict(case_mission("cam-px4"))
     d["items"][2]["param1"] = "steep"
     with pytest.raises(PlanFileError, match=r"mission 'cam-px4'.items\[2\].param1: expected a number"):
-        M.mission_from_dict(d)
-    d = M.mission_to_dict(case_mission("cam-px4"))
+        C.mission_from_dict(d)
+    d = C.mission_to_dict(case_mission("cam-px4"))
     del d["items"][1]["x"]
     with pytest.raises(PlanFileError, match=r"items\[1\]: missing key 'x'"):
-        M.mission_from_dict(d)
-    d = M.mission_to_dict(case_mission("cam-px4"))
+        C.mission_from_dict(d)
+    d = C.mission_to_dict(case_mission("cam-px4"))
     d["autopilot"] = "inav"
     with pytest.raises(PlanFileError, match="unknown autopilot 'inav'"):
-        M.mission_from_dict(d)
+        C.mission_from_dict(d)

@@ -15,12 +15,10 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from missionplan.errors import LogFormatError, RecordingError
-from missionplan.log.recording import (
-    LOG_SCHEMA_VERSION,
-    SCHEMAS,
-    Recorder,
-    read_log,
-)
+from missionplan.log.reader import read_log
+from missionplan.log.topics import LOG_SCHEMA_VERSION, SCHEMAS
+from missionplan.log.writer import Recorder
+from missionplan.run import VehicleKey
 from missionplan.types import Mission, MissionItem, UploadResult
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -82,14 +80,14 @@ def _full_recording(path: Path) -> dict:
         rec.record_inputs(inputs)
         rec.record_plan(plan)
         rec.record_geo(geo)
-        rec.record_pose(1, 47.3977, 8.5456, 30.0, time_ns=t0)
+        rec.record_pose(VehicleKey(1), 47.3977, 8.5456, 30.0, time_ns=t0)
         rec.record_mission(mission)
         for f in frames:
             rec.frame(*f)
         rec.event("mission_ack", {"sysid": 1, "type": 0, "result": "ACCEPTED"}, time_ns=t0 + 10)
         rec.event("upload_result", result)
         rec.event("telemetry", {"sysid": 1, "lat_deg": 47.39, "lon_deg": 8.54, "alt_m": 12.0})
-        rec.record_telemetry(1, 47.391, 8.541, 13.0)
+        rec.record_telemetry(VehicleKey(1), 47.391, 8.541, 13.0)
         rec.event("link_rejected", {"reason": "bad crc"})
     return {"mission": mission, "frames": frames, "geo": geo, "plan": plan, "inputs": inputs,
             "result": result, "t0": t0}

@@ -12,14 +12,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from missionplan.log.recording import read_log
+from missionplan.log.reader import read_log
 
 REPO = Path(__file__).resolve().parents[2]
 
 # The child records frames, reports each flush on stdout, then waits to be killed.
 CHILD = textwrap.dedent("""
     import sys, time
-    from missionplan.log.recording import Recorder
+    from missionplan.log.writer import Recorder
     path, mode, n_flushed, n_after = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
     rec = Recorder(path, command_line=["child"], flush_interval_s=(0.02 if mode == "stream" else None))
     rec.record_plan({"format": "missionplan.plan", "vehicles": []})
@@ -104,7 +104,7 @@ def test_sigkill_while_streaming_recovers_a_prefix_at_least_to_the_last_flush(tm
 def test_a_recorder_left_open_is_closed_at_interpreter_exit(tmp_path):
     path = tmp_path / "forgot.mcap"
     code = ("import sys, time\n"
-            "from missionplan.log.recording import Recorder\n"
+            "from missionplan.log.writer import Recorder\n"
             "rec = Recorder(sys.argv[1], command_line=['child'], flush_interval_s=None)\n"
             "rec.frame('tx', 1, b'\\xfd' + bytes(11), 'HEARTBEAT', {}, time.time_ns())\n")
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))

@@ -14,7 +14,10 @@ from missionplan import operations as ops
 from missionplan import replay
 from missionplan.console import VehicleProgress
 from missionplan.errors import InputError, RecordingError
-from missionplan.log.recording import LOG_SCHEMA_VERSION, Recorder, VehicleKey, read_log
+from missionplan.log.reader import read_log
+from missionplan.log.topics import LOG_SCHEMA_VERSION
+from missionplan.log.writer import Recorder
+from missionplan.run import VehicleKey
 from missionplan.types import Deployment, GeoOrigin, Mission, VehiclePose
 from sitl.fleet import MockFleet
 
@@ -87,9 +90,9 @@ def test_labelled_frames_events_and_missions_go_to_their_links_topics(tmp_path):
         north.event("mission_ack", {"vehicle": "a1", "sysid": 1, "type": 0})
         south.event("upload_result", {"vehicle": "b1", "sysid": 1, "ok": True})
         south.event("link_rejected", {"reason": "bad crc"})
-        north.record_telemetry(1, 33.0, -117.0, 20.0)
-        rec.record_missions([m, replace(m, vehicle="b1")], links={"a1": "north", "b1": "south"})
-        rec.record_pose(1, 33.0, -117.0, 20.0, link="south")
+        rec.record_telemetry(VehicleKey(1, "north"), 33.0, -117.0, 20.0)
+        rec.record_missions([(VehicleKey(1, "north"), m), (VehicleKey(1, "south"), replace(m, vehicle="b1"))])
+        rec.record_pose(VehicleKey(1, "south"), 33.0, -117.0, 20.0)
     log = read_log(path)
     assert log.schema_version == LOG_SCHEMA_VERSION == 2
     assert {"/link/north/vehicle/1/mavlink/tx", "/link/south/vehicle/1/mavlink/rx", "/vehicle/1/mavlink/rx",
@@ -135,13 +138,14 @@ def two_link_log(tmp_path_factory):
     out = io.StringIO()
     try:
         n_conn, s_conn = north.connection_strings()[1], south.connection_strings()[1]
-        conns = ops.parse_connections([f"north={n_conn}", f"south={s_conn}"], dep)
-        links = ops.link_labels(dep.poses, conns)
-        progress = VehicleProgress.for_vehicles(dep.poses, links, stream=out, tty=False)
-        with Recorder(path, command_line=["missionplan", "upload"]) as rec:
-            rec.record_plan_document(_plan_doc(dep), links=links)
-            rep = ops.upload(dep, conns, policy=ops.MissionPolicy(autopilot="px4"), recorder=rec,
-                             progress=progress)
+        run = ops.Run.connect([f"north={n_conn}", f"south={s_conn}"], dep,
+                              policy=ops.MissionPolicy(autopilot="px4"))
+        assert run.labels == {"a1": "north", "a2": "north", "b1": "south", "b2": "south"}
+        progress = VehicleProgress(run.vehicles, stream=out, tty=False)
+        with ops.GroundStation(run, progress=progress, log=path, command_line=["missionplan", "upload"]) as gs:
+            gs.record_plan_document(_plan_doc(dep))
+            missions, silent = gs.missions_for(dep)
+            rep = ops.UploadReport(tuple(missions), tuple(gs.upload(missions, failed=silent)))
         assert rep.ok, rep.results
         held = {"a1": north.vehicle(1).mission, "b1": south.vehicle(1).mission}
     finally:
@@ -250,7 +254,7 @@ def test_reupload_by_vehicle_name_keeps_the_links_apart_in_the_new_log(two_link_
         conns = {"a1": north.connection_strings()[1], "a2": north.connection_strings()[2],
                  "b1": south.connection_strings()[1], "b2": south.connection_strings()[2]}
         with Recorder(tmp_path / "re.mcap", command_line=["t"]) as rec:
-            results = replay.reupload(path, conns, sink=rec, sysids=["north:1", "b1"])
+            results = replay.reupload(path, conns, recorder=rec, sysids=["north:1", "b1"])
         assert [r.vehicle for r in results] == ["a1", "b1"] and all(r.ok for r in results), results
     finally:
         north.stop()
@@ -271,9 +275,9 @@ def test_fly_two_vehicles_of_one_sysid_each_on_its_own_topic(tmp_path):
     dep = _dep(_pose("uav1", 1, lat=33.6592), _pose("uav2", 1, lat=33.6588))
     path = tmp_path / "fly.mcap"
     out = io.StringIO()
-    links = ops.link_labels(dep.poses, {p.name: p.name for p in dep.poses})
-    assert links == {"uav1": "uav1", "uav2": "uav2"}
-    progress = VehicleProgress.for_vehicles(dep.poses, links, stream=out, tty=False)
+    run = ops.Run.one_link_each(dep)             # the simulated fleet: a link per vehicle
+    assert run.labels == {"uav1": "uav1", "uav2": "uav2"}
+    progress = VehicleProgress(run.vehicles, stream=out, tty=False)
     with Recorder(path, command_line=["t"]) as rec:
         report = ops.fly_simulated(dep, speedup=40.0, recorder=rec, progress=progress,
                                    settings=ops.FlightSettings(timeout_s=60))

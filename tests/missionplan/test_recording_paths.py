@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 
 from missionplan.errors import InputError
-from missionplan.log.recording import Recorder, check_log_path, read_log
+from missionplan.log.reader import read_log
+from missionplan.log.writer import Recorder, check_log_path
 
 REPO = Path(__file__).resolve().parents[2]
 CSV = "id,lat,lon\n1,47.1,8.2\n2,47.2,8.3\n"

@@ -10,7 +10,10 @@ import pytest
 
 from missionplan import geo
 from missionplan.planning.fleet import default_fleet
-from missionplan.log.recording import Recorder, plan_document_geojson, read_log
+from missionplan import operations as ops
+from missionplan.log.reader import read_log
+from missionplan.log.writer import Recorder
+from missionplan.planning.planfile import plan_document_geojson
 from missionplan.types import GeoOrigin, Targets
 
 
@@ -37,8 +40,8 @@ def test_a_log_written_from_plan_json_has_the_plan_geo_and_poses(tmp_path, fresh
 
     doc = _as_plan_json(fresh_plan.plan)
     path = tmp_path / "upload.mcap"
-    with Recorder(path, command_line=["missionplan", "upload", "plan.json"]) as rec:
-        rec.record_plan_document(doc)
+    with ops.GroundStation(log=path, command_line=["missionplan", "upload", "plan.json"]) as gs:
+        gs.record_plan_document(doc)
     log = read_log(path)
     assert log.plan == doc
     assert log.schemas_by_topic["/plan/geo"] == "foxglove.GeoJSON"
@@ -50,7 +53,7 @@ def test_a_log_written_from_plan_json_has_the_plan_geo_and_poses(tmp_path, fresh
     kinds = [f["properties"]["kind"] for f in layers["features"]]
     n = len(fresh_plan.deployment.poses)
     assert kinds.count("vehicle") == kinds.count("footprint") == n and kinds.count("cluster_center") == 4
-    # one LocationFix per planned vehicle, where record_plan_result puts it for a fresh plan
+    # one LocationFix per planned vehicle, where GroundStation.record_plan puts it for a fresh plan
     fixes = {m.data["frame_id"]: m.data for m in log.messages["/plan/poses"]}
     assert log.schemas_by_topic["/plan/poses"] == "foxglove.LocationFix"
     assert set(fixes) == {f"vehicle/{p.sysid}" for p in fresh_plan.deployment.poses}
@@ -68,8 +71,8 @@ def test_a_sparse_plan_document_still_gets_its_vehicles_on_the_map(tmp_path):
     assert [(f["properties"]["kind"], f["geometry"]["coordinates"]) for f in layers["features"]] == [
         ("vehicle", [8.2, 47.1])]
     path = tmp_path / "sparse.mcap"
-    with Recorder(path, command_line=["x"]) as rec:
-        rec.record_plan_document(doc)
+    with Recorder(path, command_line=["x"]) as rec, ops.GroundStation(recorder=rec) as gs:
+        gs.record_plan_document(doc)
     log = read_log(path)
     assert json.loads(log.last("/plan/geo")["geojson"]) == layers
     assert [m.data["frame_id"] for m in log.messages["/plan/poses"]] == ["vehicle/1"]

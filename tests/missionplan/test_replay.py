@@ -15,7 +15,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from missionplan import replay
 from missionplan.errors import InputError, LinkError, LogFormatError
-from missionplan.log.recording import Recorder, read_log
+from missionplan.log.reader import read_log
+from missionplan.log.writer import Recorder
 from missionplan.types import Mission, MissionItem, UploadResult
 
 

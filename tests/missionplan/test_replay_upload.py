@@ -18,9 +18,10 @@ import pytest
 
 from missionplan import replay
 from missionplan.vehicles.mission import build_mission
-from missionplan.log.recording import Recorder, read_log
+from missionplan.log.reader import read_log
+from missionplan.log.writer import Recorder
 from missionplan.types import VehiclePose
-from missionplan.vehicles.upload import upload_fleet
+from missionplan import operations as ops
 from sitl.mock_vehicle import MockVehicle
 
 REPO = Path(__file__).resolve().parents[2]
@@ -52,10 +53,9 @@ def _wait_for(predicate, timeout_s: float = 10.0) -> bool:
 
 
 def _record_upload(path: Path, missions, vehicles):
-    with Recorder(path, command_line=["missionplan", "upload"]) as rec:
-        for m in missions:
-            rec.record_mission(m)
-        results = upload_fleet(missions, {v.sysid: v.connection_string for v in vehicles}, sink=rec)
+    conns = {v.sysid: v.connection_string for v in vehicles}
+    with ops.GroundStation(conns, log=path, command_line=["missionplan", "upload"]) as gs:
+        results = gs.upload(missions)             # recorded: the missions, then every frame
     assert all(r.ok and r.verified for r in results), results
     return results
 
@@ -96,7 +96,7 @@ def test_reupload_of_a_log_stores_the_same_missions_and_records_again(tmp_path):
     again = tmp_path / "again.mcap"
     with MockVehicle(1, autopilot="ardupilot") as a, MockVehicle(2, autopilot="px4") as b, \
             Recorder(again, command_line=["missionplan", "replay", "--reupload"]) as rec:
-        results = replay.reupload(first, {1: a.connection_string, 2: b.connection_string}, sink=rec)
+        results = replay.reupload(first, {1: a.connection_string, 2: b.connection_string}, recorder=rec)
         assert [r.ok and r.verified for r in results] == [True, True], results
         assert {1: _items(a.mission), 2: _items(b.mission)} == stored
     log = read_log(again)
@@ -113,9 +113,8 @@ CHILD = textwrap.dedent("""
     from sitl.mock_vehicle import MockVehicle
     from sitl.faults import FaultConfig, MISSION_MESSAGES
     from missionplan.vehicles.mission import build_mission
-    from missionplan.log.recording import Recorder
+    from missionplan.operations import GroundStation
     from missionplan.types import VehiclePose
-    from missionplan.vehicles.upload import upload_fleet
     path, seed = sys.argv[1], int(sys.argv[2])
     def mission(sysid):
         pose = VehiclePose(f"uav{sysid}", sysid, "camera", 0, 0.0, 0.0, 0.0, 33.6405 + 0.0004 * sysid,
@@ -125,12 +124,11 @@ CHILD = textwrap.dedent("""
     fast = MockVehicle(1).start()
     slow = MockVehicle(2, faults=FaultConfig(seed=seed, delay_s=(0.4, 0.5),
                                              only_msgs=MISSION_MESSAGES)).start()
-    rec = Recorder(path, command_line=["child"])
+    gs = GroundStation({1: fast.connection_string, 2: slow.connection_string}, log=path,
+                       command_line=["child"])
     ms = [mission(1), mission(2)]
-    for m in ms:
-        rec.record_mission(m)
     print("uploading", flush=True)
-    upload_fleet(ms, {1: fast.connection_string, 2: slow.connection_string}, sink=rec)
+    gs.upload(ms)
     print("finished", flush=True)
     time.sleep(60)
 """)
@@ -168,7 +166,8 @@ def test_sigkill_mid_upload_keeps_the_finished_vehicle_and_it_still_replays(tmp_
     # What was recovered of vehicle 1 is enough to do its upload again, frame by frame.
     expected = None
     with MockVehicle(1) as reference:
-        upload_fleet([log.missions()[0]], reference.connection_string)
+        with ops.GroundStation(reference.connection_string) as gs:
+            gs.upload([log.missions()[0]])
         expected = _items(reference.mission)
     with MockVehicle(1) as fresh:
         replay.send_to(path, fresh.connection_string, direction="tx", sysid=1, speed=4.0)

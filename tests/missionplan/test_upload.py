@@ -9,9 +9,9 @@ import pytest
 from missionplan.errors import LinkError, TransferError
 from missionplan.vehicles.mission import build_mission
 from missionplan.vehicles.readback import compare_readback
-from missionplan.types import VehiclePose
-from missionplan.vehicles.upload import (TransferSettings, clear_mission, detect_autopilot,
-                                download_mission, format_result, upload_fleet)
+from missionplan import operations as ops
+from missionplan.types import NullSink, VehiclePose
+from missionplan.vehicles.upload import TransferSettings, format_result
 from sitl.fleet import MockFleet
 from sitl.mock_vehicle import MockVehicle
 
@@ -20,7 +20,7 @@ pytestmark = pytest.mark.timeout(120)
 FAST = TransferSettings(timeout_s=0.5, item_timeout_s=0.1)
 
 
-class Sink:
+class Sink(NullSink):
     def __init__(self) -> None:
         self.frames: list[tuple] = []
         self.events: list[tuple[str, dict]] = []
@@ -33,6 +33,13 @@ class Sink:
 
     def of(self, topic):
         return [p for t, p in self.events if t == topic]
+
+
+def upload(missions, connections, *, recorder=None, progress=None, settings=None, **options):
+    """Built missions uploaded as a user uploads them: through the façade's ground station."""
+    options = ops.LinkOptions(transfer=settings, **options)
+    with ops.GroundStation(connections, options=options, recorder=recorder, progress=progress) as gs:
+        return gs.upload(missions)
 
 
 def mission_for(sysid: int, autopilot: str, *, yaw_deg: float = 123.0, hold_s=None):
@@ -69,7 +76,7 @@ def test_single_vehicle_upload_is_verified_and_stored(vehicles, autopilot, hold_
     v = vehicles(1, autopilot)
     m = mission_for(1, autopilot, hold_s=hold_s)
     sink = Sink()
-    (r,) = upload_fleet([m], v.connection_string, sink=sink, heartbeat_timeout_s=10)
+    (r,) = upload([m], v.connection_string, recorder=sink, heartbeat_timeout_s=10)
     assert r.ok and r.verified and r.error is None and r.items == len(m.items), r
     assert holds(v, m) is None
     line = format_result(r)
@@ -94,7 +101,7 @@ def test_fleet_both_profiles_shared_or_own_ports(shared_port):
         assert (len(set(conns.values())) == 1) == shared_port
         missions = [mission_for(s, fleet.vehicle(s).autopilot) for s in sorted(conns)]
         progress = []
-        results = upload_fleet(missions, conns, progress=lambda s, t: progress.append((s, t)))
+        results = upload(missions, conns, progress=lambda v, t: progress.append((v.sysid, t)))
         assert [r.sysid for r in results] == [m.sysid for m in missions]
         assert all(r.ok and r.verified for r in results), [format_result(r) for r in results]
         for m in missions:
@@ -108,21 +115,21 @@ def test_signing_end_to_end_and_refusals(vehicles, tmp_path):
     v = vehicles(1, "px4", signing_key=key)
     m = mission_for(1, "px4")
     sink = Sink()
-    (r,) = upload_fleet([m], v.connection_string, signing_key=key, sink=sink)
+    (r,) = upload([m], v.connection_string, signing_key=key, recorder=sink)
     assert r.ok and r.verified, format_result(r)
     assert holds(v, m) is None
     # Without our key the vehicle ignores us; with a wrong key we ignore the vehicle.
-    (r,) = upload_fleet([mission_for(1, "px4", yaw_deg=1.0)], v.connection_string,
+    (r,) = upload([mission_for(1, "px4", yaw_deg=1.0)], v.connection_string,
                         heartbeat_timeout_s=1.5, settings=FAST)
     assert not r.ok and "sysid 1" in r.error
     assert holds(v, m) is None
-    (r,) = upload_fleet([mission_for(1, "px4", yaw_deg=2.0)], v.connection_string,
+    (r,) = upload([mission_for(1, "px4", yaw_deg=2.0)], v.connection_string,
                         signing_key=b"\x07" * 32, heartbeat_timeout_s=1.5, settings=FAST)
     assert not r.ok and r.error.startswith("no heartbeat from sysid 1")
     assert holds(v, m) is None
     # An unsigned vehicle is not trusted by a signing uploader.
     u = vehicles(2, "px4")
-    (r,) = upload_fleet([mission_for(2, "px4")], u.connection_string, signing_key=key,
+    (r,) = upload([mission_for(2, "px4")], u.connection_string, signing_key=key,
                         heartbeat_timeout_s=1.5)
     assert r.error == (f"no heartbeat from sysid 2 on {u.connection_string} within 1.5 s: its "
                        "heartbeats arrive unsigned and are refused (check --signing-key: both ends "
@@ -132,27 +139,28 @@ def test_signing_end_to_end_and_refusals(vehicles, tmp_path):
 def test_download_clear_and_detect(vehicles):
     v = vehicles(4, "px4")
     m = mission_for(4, "px4")
-    assert detect_autopilot(v.connection_string, 4) == "px4"
-    (r,) = upload_fleet([m], v.connection_string)
+    with ops.GroundStation(v.connection_string, vehicles=[m]) as gs:
+        assert gs.detect_autopilots() == {"uav4": "px4"}
+    (r,) = upload([m], v.connection_string)
     assert r.ok
-    items = download_mission(v.connection_string, 4)
-    assert compare_readback(m.items, items, "px4") is None
-    clear_mission(v.connection_string, 4)
-    assert download_mission(v.connection_string, 4) == []
+    got = ops.download(v.connection_string, 4)
+    assert got.autopilot == "px4" and compare_readback(m.items, list(got.items), "px4") is None
+    ops.clear(v.connection_string, 4)
+    assert ops.download(v.connection_string, 4).items == ()
     with pytest.raises(LinkError, match="no heartbeat from sysid 9"):
-        download_mission(v.connection_string, 9, heartbeat_timeout_s=1)
+        ops.download(v.connection_string, 9, options=ops.LinkOptions(heartbeat_timeout_s=1))
 
 
 def test_profile_mismatch_is_refused_before_upload(vehicles):
     v = vehicles(1, "px4")
-    (r,) = upload_fleet([mission_for(1, "ardupilot")], v.connection_string)
+    (r,) = upload([mission_for(1, "ardupilot")], v.connection_string)
     assert not r.ok and "px4 autopilot but its mission was built for ardupilot" in r.error
 
 
 def test_duplicate_sysids_and_missing_connection():
     with pytest.raises(TransferError, match="two missions for sysid 1"):
-        upload_fleet([mission_for(1, "px4"), mission_for(1, "px4")], "udpout:127.0.0.1:9")
-    (r,) = upload_fleet([mission_for(5, "px4")], {6: "udpout:127.0.0.1:9"})
+        upload([mission_for(1, "px4"), mission_for(1, "px4")], "udpout:127.0.0.1:9")
+    (r,) = upload([mission_for(5, "px4")], {6: "udpout:127.0.0.1:9"})
     assert not r.ok and "no connection given for sysid 5" in r.error
-    (r,) = upload_fleet([mission_for(5, "px4")], "serial:/dev/null")
+    (r,) = upload([mission_for(5, "px4")], "serial:/dev/null")
     assert not r.ok and "bad connection string" in r.error

@@ -9,8 +9,9 @@ import pytest
 
 from missionplan.vehicles.mission import build_mission
 from missionplan.vehicles.readback import compare_readback
-from missionplan.types import VehiclePose
-from missionplan.vehicles.upload import TransferSettings, format_result, upload_fleet
+from missionplan import operations as ops
+from missionplan.types import NullSink, VehiclePose
+from missionplan.vehicles.upload import TransferSettings, format_result
 from sitl.faults import FaultConfig
 from sitl.fleet import MockFleet
 from sitl.mock_vehicle import MockVehicle
@@ -20,7 +21,7 @@ pytestmark = pytest.mark.timeout(120)
 FAST = TransferSettings(timeout_s=0.5, item_timeout_s=0.1)
 
 
-class Sink:
+class Sink(NullSink):
     def __init__(self) -> None:
         self.frames: list[tuple] = []
         self.events: list[tuple[str, dict]] = []
@@ -33,6 +34,13 @@ class Sink:
 
     def of(self, topic):
         return [p for t, p in self.events if t == topic]
+
+
+def upload(missions, connections, *, recorder=None, progress=None, settings=None, **options):
+    """Built missions uploaded as a user uploads them: through the façade's ground station."""
+    options = ops.LinkOptions(transfer=settings, **options)
+    with ops.GroundStation(connections, options=options, recorder=recorder, progress=progress) as gs:
+        return gs.upload(missions)
 
 
 def mission_for(sysid: int, autopilot: str, *, yaw_deg: float = 123.0, hold_s=None):
@@ -70,7 +78,7 @@ def test_lossy_link_upload_still_verified(vehicles, seed, autopilot):
                          delay_s=(0.0, 0.01))
     v = vehicles(1, autopilot, faults=faults)
     m = mission_for(1, autopilot)
-    (r,) = upload_fleet([m], v.connection_string, settings=FAST)
+    (r,) = upload([m], v.connection_string, settings=FAST)
     assert r.ok and r.verified, f"seed {seed}: {format_result(r)}"
     assert holds(v, m) is None, f"seed {seed}: {holds(v, m)}"
 
@@ -80,7 +88,7 @@ def test_lost_final_ack_is_decided_by_read_back(vehicles, autopilot):
     v = vehicles(1, autopilot, faults=FaultConfig(seed=5, lose_final_ack=True))
     m = mission_for(1, autopilot)
     sink = Sink()
-    (r,) = upload_fleet([m], v.connection_string, sink=sink, settings=FAST)
+    (r,) = upload([m], v.connection_string, recorder=sink, settings=FAST)
     assert r.ok and r.verified and r.retries >= 1, format_result(r)
     assert holds(v, m) is None
     codes = [p["code"] for p in sink.of("transfer") if p["phase"] == "upload"]
@@ -91,7 +99,7 @@ def test_no_space_right_after_boot_is_retried(vehicles):
     v = vehicles(1, "ardupilot", boot_no_space_s=3.0)
     m = mission_for(1, "ardupilot")
     sink = Sink()
-    (r,) = upload_fleet([m], v.connection_string, sink=sink)
+    (r,) = upload([m], v.connection_string, recorder=sink)
     assert r.ok and r.verified, format_result(r)
     assert "NO_SPACE" in [p["result"] for p in sink.of("mission_ack")]
 
@@ -100,7 +108,7 @@ def test_no_space_right_after_boot_is_retried(vehicles):
 def test_nacked_upload_is_never_reported_as_success(vehicles, autopilot):
     v = vehicles(1, autopilot, faults=FaultConfig(seed=3, nack_item_prob=1.0))
     new = mission_for(1, autopilot, yaw_deg=200.0)
-    (r,) = upload_fleet([new], v.connection_string, settings=FAST)
+    (r,) = upload([new], v.connection_string, settings=FAST)
     assert not r.ok and not r.verified
     assert "uav1" in r.error and "sysid 1" in r.error and "ERROR" in r.error, r.error
     assert "\n" not in r.error
@@ -115,17 +123,16 @@ def test_dead_vehicle_fails_with_exact_message_and_does_not_hold_others_up():
                     mission_for(3, "px4")]
         done_at = {}
         t0 = time.monotonic()
-        results = upload_fleet(
+        results = upload(
             missions, conn, heartbeat_timeout_s=2.0,
-            progress=lambda s, t: done_at.setdefault(s, time.monotonic() - t0)
+            progress=lambda v, t: done_at.setdefault(v.sysid, time.monotonic() - t0)
             if t.startswith("uploaded") or "FAILED" in t else None)
         wall = time.monotonic() - t0
     ok, dead = results[:2], results[2]
     assert all(r.ok and r.verified for r in ok), [format_result(r) for r in ok]
     # The message word for word (a short timeout here; the default is checked below).
     assert not dead.ok and dead.error == f"no heartbeat from sysid 3 on {conn} within 2 s"
-    import inspect
-    assert inspect.signature(upload_fleet).parameters["heartbeat_timeout_s"].default == 10.0
+    assert ops.LinkOptions().heartbeat_timeout_s == 10.0
     # The live vehicles finished (and said so) before the dead one was given up, and that one
     # only after the whole timeout. Order and lower bounds only: an upper bound on wall time
     # fails on a busy machine.
@@ -138,7 +145,7 @@ def test_slow_vehicle_does_not_hold_up_a_fast_one(vehicles):
     fast_v = vehicles(1, "px4")
     slow_v = vehicles(2, "px4", faults=FaultConfig(seed=9, delay_s=(0.15, 0.2)))
     conns = {1: fast_v.connection_string, 2: slow_v.connection_string}
-    fast, slow = upload_fleet([mission_for(1, "px4"), mission_for(2, "px4")], conns)
+    fast, slow = upload([mission_for(1, "px4"), mission_for(2, "px4")], conns)
     assert fast.ok and slow.ok, (format_result(fast), format_result(slow))
     assert fast.elapsed_s < slow.elapsed_s
     assert holds(fast_v, mission_for(1, "px4")) is None
@@ -149,5 +156,5 @@ def test_truncate_on_count_with_nack_leaves_a_failure_not_a_success(vehicles):
     v = vehicles(1, "ardupilot", truncate_on_count=True,
                  faults=FaultConfig(seed=21, nack_item_prob=0.5))
     m = mission_for(1, "ardupilot")
-    (r,) = upload_fleet([m], v.connection_string, settings=FAST)
+    (r,) = upload([m], v.connection_string, settings=FAST)
     assert r.ok == (holds(v, m) is None), format_result(r)

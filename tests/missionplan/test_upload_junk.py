@@ -10,11 +10,12 @@ import time
 
 import pytest
 
-from missionplan.vehicles.link import Link, mavlink
+from missionplan import operations as ops
+from missionplan.vehicles.link import mavlink
 from missionplan.vehicles.mission import build_mission
 from missionplan.vehicles.readback import compare_readback
 from missionplan.types import VehiclePose
-from missionplan.vehicles.upload import TransferSettings, upload_on_link
+from missionplan.vehicles.upload import TransferSettings
 from sitl import mock_vehicle as mock
 
 pytestmark = pytest.mark.timeout(120)
@@ -58,7 +59,10 @@ def test_junk_and_forged_frames_never_make_a_corrupted_upload_succeed(signed):
                            30.0, 90.0 * s, -45.0, 1.0)
         missions.append(build_mission(pose, autopilot=ap, home_lat_deg=47.397,
                                       home_lon_deg=8.545))
-    link = Link.open("udpin:127.0.0.1:0", signing_key=key)
+    conn = "udpin:127.0.0.1:0"
+    gs = ops.GroundStation(conn, options=ops.LinkOptions(
+        signing_key=key, transfer=TransferSettings(timeout_s=0.5, item_timeout_s=0.1)))
+    link = gs.pool.get(conn)                  # the station's one link, kept open across uploads
     addr = link.local_address
     vehicles = {m.sysid: mock.MockVehicle(m.sysid, autopilot=m.autopilot, gcs=addr,
                                           signing_key=key).start() for m in missions}
@@ -77,8 +81,7 @@ def test_junk_and_forged_frames_never_make_a_corrupted_upload_succeed(signed):
         link.wait_heartbeat(1, 10)
         sprayer.start()
         while sprayer.is_alive() or not results:
-            rnd = upload_on_link(link, missions,
-                                 settings=TransferSettings(timeout_s=0.5, item_timeout_s=0.1))
+            rnd = gs.upload(missions)
             for r, m in zip(rnd, missions):
                 if r.ok:
                     diff = compare_readback(m.items, vehicles[m.sysid].mission, m.autopilot)
@@ -86,7 +89,7 @@ def test_junk_and_forged_frames_never_make_a_corrupted_upload_succeed(signed):
             results += rnd
     finally:
         sprayer.join()
-        link.close()
+        gs.close()
         for v in vehicles.values():
             v.stop()
     assert link.stats["rejected"] > 0, f"seed {seed}"

@@ -10,7 +10,7 @@ over repeats.
 Part 2, when ``sitl.fleet`` is available: a fleet upload (with read-back verification) to N
 mock vehicles sharing one loopback port and one link, with and without a Recorder as the sink,
 in the same run, alternating which goes first; the vehicles run in a child process (as real
-vehicles are elsewhere) and, the worst case, in this process, sharing its interpreter. Two times per run: the whole ``upload_fleet``
+vehicles are elsewhere) and, the worst case, in this process, sharing its interpreter. Two times per run: the whole ``GroundStation.upload``
 call (heartbeat wait, upload, read-back) and the mission protocol alone (first MISSION_COUNT
 sent to last MISSION_ACK seen); medians, the median ratio of back-to-back pairs, the time the
 link threads spent inside the recorder as a share of the protocol time, and the time to close
@@ -35,9 +35,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
-from missionplan.log.reader import read_log
+from missionplan.log.reader import read_log  # noqa: E402
 from missionplan.log.writer import Recorder  # noqa: E402
-from missionplan.types import Mission, VehiclePose  # noqa: E402
+from missionplan.types import Mission, NullSink, VehiclePose  # noqa: E402
 
 
 def _frames():
@@ -121,7 +121,7 @@ def read_cost_ms(tmp: Path, n_frames: int, repeats: int) -> tuple[float, float]:
     return out[0], out[1]
 
 
-class Stopwatch:
+class Stopwatch(NullSink):
     """An EventSink in front of another (a Recorder, or nothing): it notes when the mission
     protocol starts (first MISSION_COUNT sent) and ends (last MISSION_ACK), and adds up the
     time spent inside the inner sink, from every thread."""
@@ -211,7 +211,7 @@ class _Fleet:
 
 def fleet_upload(tmp: Path, n_vehicles: int, repeats: int, where: str):
     """Alternating runs without and with recording; wall and protocol times per mode."""
-    from missionplan.vehicles.upload import upload_fleet
+    from missionplan.operations import GroundStation
 
     missions = _missions(n_vehicles)
     wall = {"without": [], "with": []}
@@ -227,7 +227,8 @@ def fleet_upload(tmp: Path, n_vehicles: int, repeats: int, where: str):
                     if mode == "with" else None
                 watch = Stopwatch(rec)
                 t0 = time.perf_counter()
-                results = upload_fleet(missions, conn, sink=watch)
+                with GroundStation(conn, recorder=watch) as station:
+                    results = station.upload(missions)
                 dt = time.perf_counter() - t0
                 if rec is not None:
                     t1 = time.perf_counter()
@@ -278,7 +279,7 @@ def main(argv=None) -> int:
         notes = []
         for where, label in (("process", "another process"), ("inprocess", "this process")):
             wall, protocol, share, frames, close_s = fleet_upload(tmp, args.vehicles, args.repeats, where)
-            for what, data in (("whole upload_fleet call", wall), ("protocol, 1st COUNT..last ACK", protocol)):
+            for what, data in (("whole upload call", wall), ("protocol, 1st COUNT..last ACK", protocol)):
                 a, b = statistics.median(data["without"]), statistics.median(data["with"])
                 # runs r without and with are back to back: the median of the pairs' ratios is
                 # robust to the machine's load drifting during the benchmark

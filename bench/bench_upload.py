@@ -4,7 +4,7 @@ Three tables, all on loopback against ``sitl.mock_vehicle`` vehicles (one port e
 
 1. Fleet upload of 10 vehicles (5 ArduPilot, 5 PX4 profile), missions built by
    ``mission.build_mission`` from 10 seeded poses: median wall time over repeats of
-   - ours, cold: ``upload_fleet`` (opens the links, waits for HEARTBEATs, uploads, reads back);
+   - ours, cold: a new ``GroundStation`` (opens the links, waits for HEARTBEATs, uploads, reads back);
    - ours, warm: links already open and HEARTBEATs heard, upload without and with read-back;
    - MAVSDK (``mavsdk`` 4.x mission_raw, bundled libcmavsdk): warm (systems discovered,
      ``upload_mission_async`` to all at once) and cold (new instance, connect, discover,
@@ -33,11 +33,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from missionplan.vehicles.link import Link, mavlink  # noqa: E402
+from missionplan.operations import GroundStation, LinkOptions  # noqa: E402
+from missionplan.vehicles.link import mavlink  # noqa: E402
 from missionplan.vehicles.mission import build_mission  # noqa: E402
 from missionplan.vehicles.readback import compare_readback  # noqa: E402
 from missionplan.types import VehiclePose  # noqa: E402
-from missionplan.vehicles.upload import upload_fleet, upload_on_link  # noqa: E402
 from sitl.faults import FaultConfig  # noqa: E402
 from sitl.mock_vehicle import MockVehicle  # noqa: E402
 
@@ -134,8 +134,16 @@ class MavsdkGcs:
         self.mavsdk.destroy()
 
 
-def warm_upload(links: dict[int, Link], missions, verify: bool) -> list:
-    return upload_on_link(links, missions, verify=verify)
+def warm_upload(station: GroundStation, missions, verify: bool) -> list:
+    """An upload over the station's links, open already."""
+    station.options = LinkOptions(verify=verify)
+    return station.upload(missions)
+
+
+def cold_upload(missions, conns) -> list:
+    """An upload from scratch: open the links, wait for the HEARTBEATs, upload, read back."""
+    with GroundStation(conns) as station:
+        return station.upload(missions)
 
 
 def bench_speed(seed: int, repeats: int) -> None:
@@ -147,19 +155,18 @@ def bench_speed(seed: int, repeats: int) -> None:
                                       "mavsdk_cold")}
     failures: list[str] = []
     try:
-        links = {s: Link.open(c) for s, c in conns.items()}
-        for s, link in links.items():
-            link.wait_heartbeat(s, 10)
+        station = GroundStation(conns, vehicles=missions)
+        assert all(isinstance(ap, str) for ap in station.detect_autopilots().values())
         gcs = MavsdkGcs(conns)
         for r in range(repeats):
             order = ["ours", "mavsdk"] if r % 2 == 0 else ["mavsdk", "ours"]
             for who in order:
                 if who == "ours":
                     t0 = time.perf_counter()
-                    res = warm_upload(links, missions, verify=False)
+                    res = warm_upload(station, missions, verify=False)
                     times["warm_noverify"].append(time.perf_counter() - t0)
                     t0 = time.perf_counter()
-                    res += warm_upload(links, missions, verify=True)
+                    res += warm_upload(station, missions, verify=True)
                     times["warm_verify"].append(time.perf_counter() - t0)
                     failures += [x.error for x in res if not x.ok]
                 else:
@@ -168,14 +175,13 @@ def bench_speed(seed: int, repeats: int) -> None:
                     times["mavsdk_warm"].append(time.perf_counter() - t0)
                     failures += [f"MAVSDK {x}" for x in res if x != "SUCCESS"]
         gcs.close()
-        for link in links.values():
-            link.close()
+        station.close()
         for r in range(repeats):
             order = ["ours", "mavsdk"] if r % 2 == 0 else ["mavsdk", "ours"]
             for who in order:
                 t0 = time.perf_counter()
                 if who == "ours":
-                    res = upload_fleet(missions, conns)
+                    res = cold_upload(missions, conns)
                     times["cold"].append(time.perf_counter() - t0)
                     failures += [x.error for x in res if not x.ok]
                 else:
@@ -197,7 +203,7 @@ def bench_speed(seed: int, repeats: int) -> None:
         ["ours, warm, with read-back", f"{med['warm_verify'] * 1e3:.1f}",
          f"{med['warm_verify'] / med['mavsdk_warm']:.2f}"],
         ["MAVSDK mission_raw, warm", f"{med['mavsdk_warm'] * 1e3:.1f}", "1.00"],
-        ["ours, cold (upload_fleet)", f"{med['cold'] * 1e3:.1f}",
+        ["ours, cold (a new GroundStation)", f"{med['cold'] * 1e3:.1f}",
          f"{med['cold'] / med['mavsdk_cold']:.2f}"],
         ["MAVSDK, cold (connect + discover)", f"{med['mavsdk_cold'] * 1e3:.1f}", "1.00"],
     ]
@@ -226,8 +232,7 @@ def bench_loss(seed: int, uploads: int, rates: list[float]) -> None:
                 faults=FaultConfig(seed=base + m.sysid, drop_rx=rate, drop_tx=rate)).start()
                 for m in missions}
             try:
-                results = upload_fleet(missions, {s: v.connection_string
-                                                  for s, v in vehicles.items()})
+                results = cold_upload(missions, {s: v.connection_string for s, v in vehicles.items()})
             finally:
                 for v in vehicles.values():
                     v.stop()
@@ -297,7 +302,8 @@ def bench_junk(seed: int, n_datagrams: int) -> None:
         key = bytes(range(32)) if signed else None
         rng = random.Random(seed)
         missions = missions_for(seed + 7, 4)
-        link = Link.open("udpin:127.0.0.1:0", signing_key=key)
+        station = GroundStation("udpin:127.0.0.1:0", options=LinkOptions(signing_key=key))
+        link = station.pool.get("udpin:127.0.0.1:0")
         host, port = link.local_address
         vehicles = {m.sysid: MockVehicle(m.sysid, autopilot=m.autopilot, gcs=(host, port),
                                          signing_key=key).start() for m in missions}
@@ -323,7 +329,7 @@ def bench_junk(seed: int, n_datagrams: int) -> None:
             link.wait_heartbeat(missions[0].sysid, 10)
             sprayer.start()
             while sprayer.is_alive():
-                round_results = upload_on_link(link, missions)
+                round_results = station.upload(missions)
                 results += round_results
                 # Right after each round: every vehicle reported ok holds exactly the plan.
                 corrupted += sum(1 for r in round_results if r.ok and compare_readback(
@@ -336,7 +342,7 @@ def bench_junk(seed: int, n_datagrams: int) -> None:
             sprayer.join()
             wall = time.perf_counter() - t0
             rejected = link.stats["rejected"]
-            link.close()
+            station.close()
             for v in vehicles.values():
                 v.stop()
         ok = [r for r in results if r.ok]

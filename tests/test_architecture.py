@@ -103,3 +103,41 @@ def test_big_modules_say_why():
                 head = "\n".join(lines[:60]).lower()
                 assert "lines" in head and ("why" in head or "reason" in head or "kept whole" in head), \
                     f"{p.relative_to(REPO)} has {len(lines)} lines and no reason at its top"
+
+
+def test_the_layers_import_downwards_only():
+    graph, _ = _graph()
+
+    def deps(package: str) -> set[str]:
+        return {d for m, ds in graph.items() if m == package or m.startswith(package + ".") for d in ds}
+
+    up = ("missionplan.operations", "missionplan.replay", "missionplan.cli", "missionplan.demo")
+    assert not {d for d in deps("missionplan.planning") if d.startswith(up + ("missionplan.vehicles",
+                                                                              "missionplan.log"))}
+    # the log's writer sits below the vehicles and the façade: the log imports neither
+    assert not {d for d in deps("missionplan.log") if d.startswith(up + ("missionplan.vehicles",
+                                                                         "missionplan.planning"))}
+    assert not {d for d in deps("missionplan.vehicles") if d.startswith(up)}
+    # the shared modules at the bottom import only each other; the run model only types and errors
+    shared = {f"missionplan.{m}" for m in ("types", "errors", "files", "geo", "console", "run", "codec")}
+    for m in shared:
+        assert graph[m] <= shared, (m, graph[m] - shared)
+    assert graph["missionplan.run"] <= {"missionplan.types", "missionplan.errors"}
+    assert graph["missionplan"] == set()                 # the API is re-exported lazily
+
+
+def test_the_facade_imports_the_simulator_only_where_it_starts_a_simulated_fleet():
+    tree = ast.parse((REPO / "missionplan" / "operations.py").read_text(encoding="utf-8"))
+    where = set()
+
+    def visit(node, scope):
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            names = [node.module or ""] if isinstance(node, ast.ImportFrom) else [a.name for a in node.names]
+            if any(n.split(".")[0] == "sitl" for n in names):
+                where.add(".".join(scope) or "<module>")
+        inner = scope + [node.name] if isinstance(node, (ast.ClassDef, ast.FunctionDef)) else scope
+        for child in ast.iter_child_nodes(node):
+            visit(child, inner)
+
+    visit(tree, [])
+    assert where == {"SimulatedFleet.start"}, where

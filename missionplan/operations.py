@@ -181,6 +181,7 @@ class GroundStation:
         self.recorder: RunSink = recorder if recorder is not None else NullSink()
         self._log: Any = None                  # the Recorder this station opened, and closes
         self.pool = LinkPool(signing_key=self.options.signing_key, sink=self.recorder)
+        self._silent_for_s: dict[str, float] = {}     # vehicle -> how long its HEARTBEAT was awaited
         if self.run is not None:
             self._label_links()
         elif vehicles is not None:
@@ -306,9 +307,11 @@ class GroundStation:
         silent: dict[str, str] = {}
         open_ = [run.find(p.name) for p in deployment.poses if policy.profile_for(p) is None]
         if open_ and run.connections is not None:
+            t0 = time.monotonic()
             for name, ap in self.detect_autopilots([v for v in open_ if v is not None]).items():
                 if isinstance(ap, LinkError):
                     silent[name] = str(ap)
+                    self._silent_for_s[name] = time.monotonic() - t0
                 else:
                     detected[name] = ap
         return build_missions(deployment, policy, detected), silent
@@ -337,7 +340,8 @@ class GroundStation:
                                    verify=self.options.verify, progress=self.progress, **kw)
         except UploadInterrupted as exc:
             by_name = {r.vehicle: r for r in exc.results}
-            exc.results = [by_name.get(m.vehicle) or _not_tried(m, failed.get(m.vehicle, "not uploaded"))
+            exc.results = [by_name.get(m.vehicle) or _not_tried(m, failed.get(m.vehicle, "not uploaded"),
+                                                                self._silent_for_s.get(m.vehicle, 0.0))
                            for m in missions]
             raise
         by_name = {r.vehicle: r for r in done}
@@ -345,7 +349,7 @@ class GroundStation:
         for v, m in pairs:
             r = by_name.get(m.vehicle)
             if r is None:
-                r = _not_tried(m, failed[m.vehicle])
+                r = _not_tried(m, failed[m.vehicle], self._silent_for_s.get(m.vehicle, 0.0))
                 self._sink(v).event("upload_result", {**asdict(r), "autopilot": None, "connection": v.connection})
             results.append(r)
         return results
@@ -420,8 +424,9 @@ class GroundStation:
             return report
 
 
-def _not_tried(m: Mission, why: str) -> UploadResult:
-    return UploadResult(m.vehicle, m.sysid, False, len(m.items), 0, 0.0, False, " ".join(str(why).split()))
+def _not_tried(m: Mission, why: str, elapsed_s: float = 0.0) -> UploadResult:
+    """The result of a vehicle never uploaded to; ``elapsed_s``: how long it was waited for."""
+    return UploadResult(m.vehicle, m.sysid, False, len(m.items), 0, elapsed_s, False, " ".join(str(why).split()))
 
 
 # --------------------------------------------------------------------------- simulated fleets

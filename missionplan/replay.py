@@ -133,7 +133,7 @@ def _upload_text(result: dict[str, Any] | None) -> str:
     if result.get("ok"):
         text = f"ok, {result.get('items', '?')} items"
         if "retries" in result:
-            text += f", {result['retries']} retries"
+            text += f", {result['retries']} {'retry' if result['retries'] == 1 else 'retries'}"
         if isinstance(result.get("elapsed_s"), (int, float)):
             text += f", {result['elapsed_s']:.2f} s"
         text += ", verified" if result.get("verified") else ", not verified"
@@ -151,7 +151,7 @@ def _inputs_text(inputs: dict[str, Any]) -> str:
     if name:
         text = f"targets {name}"
         if isinstance(targets, dict) and isinstance(targets.get("count"), int):
-            text += f" ({targets['count']} targets"
+            text += f" ({targets['count']} target{'' if targets['count'] == 1 else 's'}"
             text += f", sha256 {str(sha)[:12]}…)" if sha else ")"
         elif sha:
             text += f" (sha256 {str(sha)[:12]}…)"
@@ -388,6 +388,14 @@ def export(path: str | Path, out_dir: str | Path, *, sysid: Any = None, vehicle:
     if not missions:
         raise LogFormatError(f"{log.path}: no missions recorded (nothing to export)")
     out = Path(out_dir)
+    from .files import check_replaceable
+
+    # never over the log being read nor over a file missionplan did not write
+    outputs = [(f"{m.vehicle}.waypoints", "wpl") for m in missions] + \
+        [(f"{m.vehicle}.plan", "qgc-plan") for m in missions] + \
+        ([("plan.json", "plan-json")] if log.plan is not None and only is None else [])
+    for name, kind in outputs:
+        check_replaceable(out / name, "--export", (kind,), inputs=[path])
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -12,7 +12,10 @@ log stores: (sysid, link label).
 **Connections.** ``--connect`` values become one connection string for every vehicle (routed by
 sysid) or a connection string per vehicle name (:func:`parse_connections`); from Python, a
 string or a mapping vehicle name (or sysid) -> string. Connection strings follow pymavlink:
-``udpin:HOST:PORT``, ``udpout:HOST:PORT``, ``tcp:HOST:PORT`` (:func:`parse_connection`).
+``udpin:HOST:PORT``, ``udpout:HOST:PORT``, ``tcp:HOST:PORT``, and a serial port as MAVProxy and
+pymavlink write it: ``/dev/ttyUSB0``, ``/dev/ttyUSB0,57600`` or ``serial:/dev/ttyUSB0:57600``
+(the device may itself hold ':' as ``/dev/serial/by-path/`` names do; 57600 baud unless given, the
+rate of SiK and RFD900 radios) (:func:`parse_connection`).
 
 **Link labels** (:func:`link_labels`). A sysid is unique only within a link. Where a run's sysids
 repeat (several links, e.g. SITL instances that all are sysid 1), every link of the run gets a
@@ -32,18 +35,23 @@ Imports only the shared types and errors.
 
 from __future__ import annotations
 
+import os
 import re
+import stat
 from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Iterable, Mapping, NamedTuple, Protocol, Sequence
 
 from .errors import InputError, LinkError
 from .types import AUTOPILOTS, Deployment, EventSink, Mission, VehiclePose
 
-__all__ = ["LINK_LABEL_RE", "SCHEMES", "MissionPolicy", "Progress", "Run", "RunSink", "RunVehicle",
-           "VehicleKey", "VehicleRow", "check_connection_string", "connection_for", "link_labels",
-           "parse_connection", "parse_connections", "vehicle_rows"]
+__all__ = ["LINK_LABEL_RE", "SCHEMES", "SERIAL_BAUD_DEFAULT", "MissionPolicy", "Progress", "Run", "RunSink",
+           "RunVehicle", "VehicleKey", "VehicleRow", "check_connection_string", "connection_for",
+           "link_labels", "parse_connection", "parse_connections", "parse_serial", "serial_device_problem",
+           "vehicle_rows"]
 
-SCHEMES = ("udpin", "udpout", "tcp")
+SCHEMES = ("udpin", "udpout", "tcp", "serial")
+_FORMS = ("udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device "
+          "(/dev/ttyUSB0, /dev/ttyUSB0,BAUD or serial:DEVICE:BAUD)")
 LINK_LABEL_RE = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$")    # a link label: one topic level
 
 
@@ -51,11 +59,14 @@ LINK_LABEL_RE = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$")    # a link label:
 
 
 def parse_connection(conn: str) -> tuple[str, str, int]:
-    """(scheme, host, port) of a connection string; LinkError naming it when it is not one we open."""
+    """(scheme, host, port) of a connection string -- for a serial port ("serial", device,
+    baud); LinkError naming it when it is not one we open."""
+    serial = parse_serial(conn)
+    if serial is not None:
+        return serial
     scheme, sep, rest = str(conn).partition(":")
     if not sep or scheme not in SCHEMES:
-        raise LinkError(f"bad connection string '{conn}': expected udpin:HOST:PORT, "
-                        f"udpout:HOST:PORT or tcp:HOST:PORT")
+        raise LinkError(f"bad connection string '{conn}': expected {_FORMS}")
     host, sep, port_text = rest.rpartition(":")
     if not sep or not host:
         raise LinkError(f"bad connection string '{conn}': expected {scheme}:HOST:PORT")
@@ -71,11 +82,59 @@ def parse_connection(conn: str) -> tuple[str, str, int]:
 
 
 def check_connection_string(conn: str, what: str = "--connect") -> None:
-    """Raise InputError (a usage error, exit 2) when ``conn`` is not a connection string we open."""
+    """Raise InputError (a usage error, exit 2) when ``conn`` is not a connection string we open,
+    or names a serial device that does not exist (or is not a device)."""
     try:
-        parse_connection(conn)
+        scheme, device, _ = parse_connection(conn)
     except LinkError as exc:
         raise InputError(f"{what}: {exc}") from exc
+    if scheme == "serial":
+        why = serial_device_problem(device)
+        if why is not None:
+            raise InputError(f"{what} {conn}: {why}")
+
+
+SERIAL_BAUD_DEFAULT = 57600
+
+
+def parse_serial(conn: str) -> tuple[str, str, int] | None:
+    """("serial", device, baud) for the serial forms, None for anything else."""
+    text = str(conn)
+    if text.startswith("serial:"):
+        device, baud_text = text[len("serial:"):], ""
+        head, sep, tail = device.rpartition(":")
+        if sep and tail.isdigit():
+            device, baud_text = head, tail
+    elif text.startswith("/"):
+        device, baud_text = text, ""
+        head, sep, tail = text.rpartition(",")
+        if sep and not os.path.exists(text):
+            device, baud_text = head, tail
+    else:
+        return None
+    if not device:
+        raise LinkError(f"bad connection string '{conn}': no serial device (e.g. serial:/dev/ttyUSB0:57600)")
+    baud = SERIAL_BAUD_DEFAULT
+    if baud_text:
+        if not baud_text.isdigit() or not 50 <= int(baud_text) <= 12_000_000:
+            raise LinkError(f"bad connection string '{conn}': baud rate '{baud_text}' is not a whole "
+                            "number in 50..12000000 (e.g. 57600)")
+        baud = int(baud_text)
+    return "serial", device, baud
+
+
+def serial_device_problem(device: str) -> str | None:
+    """Why ``device`` cannot be a serial port (missing, a folder, a regular file), else None."""
+    try:
+        st = os.stat(device)
+    except FileNotFoundError:
+        return (f"no such serial device {device} (is the radio or autopilot plugged in? "
+                "ls /dev/serial/by-id/)")
+    except OSError as exc:
+        return f"cannot use {device}: {exc.strerror or exc}"
+    if not stat.S_ISCHR(st.st_mode):
+        return f"{device} is not a serial device (not a character device)"
+    return None
 
 
 def connection_for(connections: str | Mapping[Any, str], vehicle: str, sysid: int) -> str | None:
@@ -231,7 +290,7 @@ def parse_connections(values: Sequence[str], vehicles: Deployment | Iterable[Any
     given: dict[str, str] = {}
     for v in values:
         key, sep, conn = v.partition("=")
-        if not sep or not conn or ":" not in conn:
+        if not sep or not conn or (":" not in conn and not conn.startswith("/")):
             raise InputError(f"{option} {v!r}: expected CONN or NAME=CONN (e.g. uav1=udpout:127.0.0.1:14550)")
         if key in by_name:
             targets = [by_name[key]]

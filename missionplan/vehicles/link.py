@@ -9,6 +9,11 @@ A ``Link`` is one connection, opened from a pymavlink-style connection string:
   listening there) and accept frames from that address only. We send a GCS HEARTBEAT once a
   second so the vehicle learns our address.
 * ``tcp:HOST:PORT`` -- we connect to a TCP server (ArduPilot SITL's 5760).
+* a serial port -- a telemetry radio (SiK, RFD900) or an autopilot on USB: ``/dev/ttyUSB0``,
+  ``/dev/ttyUSB0,57600`` (MAVProxy's form) or ``serial:/dev/ttyUSB0:57600``; 57600 baud unless
+  given. Opened through pymavlink's ``mavserial`` (pyserial); the bytes are a stream, as on TCP,
+  and the vehicles behind it are routed by sysid. A device that does not exist is refused by
+  ``run.check_connection_string`` (InputError) and by ``Link.open`` (LinkError).
 
 Frames are MAVLink 2 (``MAVLINK20=1`` is set before pymavlink is imported). Messages are
 routed by the sender's sysid; ``recv`` hands back ``Frame`` objects. Each UDP datagram is
@@ -30,6 +35,7 @@ sink gives it, ``sink.for_link(label)`` (a ``run.RunSink``: the recorder files i
 from __future__ import annotations
 
 import collections
+import errno
 import hashlib
 import os
 import select
@@ -45,7 +51,8 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set first)
 
 from ..errors import InputError, LinkError  # noqa: E402
-from ..run import RunSink, parse_connection  # noqa: E402
+from ..run import RunSink, parse_connection, serial_device_problem  # noqa: E402
+from .serialport import SerialPort  # noqa: E402
 from ..types import EventSink, NullSink  # noqa: E402
 
 if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "1.0") != "2.0":
@@ -55,6 +62,8 @@ if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "1.0") != "2.0":
 mavlink = mavutil.mavlink
 
 __all__ = ["Frame", "Link", "LinkPool", "load_signing_key", "autopilot_name", "mavlink"]
+
+_STREAMS = ("tcp", "serial")            # byte streams: frames may span reads
 
 _AUTOPILOTS = {
     mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot",
@@ -112,6 +121,28 @@ class Frame:
     signed: bool
 
 
+def _open_serial(conn: str, device: str, baud: int, source_system: int, source_component: int) -> Any:
+    why = serial_device_problem(device)
+    if why is not None:
+        raise LinkError(f"cannot open {conn}: {why}")
+    try:
+        f = mavutil.mavserial(device, baud=baud, source_system=source_system,
+                              source_component=source_component)
+    except (OSError, ValueError) as exc:      # serial.SerialException is an OSError
+        err = getattr(exc, "errno", None)
+        if err in (errno.EACCES, errno.EPERM):
+            why = "permission denied (on Linux: add yourself to the 'dialout' group, then log in again)"
+        elif err == errno.EBUSY:
+            why = "the device is busy (another program has it open?)"
+        elif "configure port" in str(exc) or err == errno.ENOTTY:
+            why = f"{device} is not a serial port ({exc})"
+        else:
+            why = str(getattr(exc, "strerror", None) or exc)
+        raise LinkError(f"cannot open {conn}: {why}") from exc
+    f.port = SerialPort(f.port, device, baud)
+    return f
+
+
 def _fields_of(msg: Any) -> dict[str, Any]:
     d = msg.to_dict()
     d.pop("mavpackettype", None)
@@ -167,7 +198,9 @@ class Link:
             raise LinkError(f"signing key for {conn} must be 32 bytes, got {len(signing_key)}")
         device = f"{scheme}:{host}:{port}"
         try:
-            if scheme == "tcp":
+            if scheme == "serial":
+                f = _open_serial(conn, host, port, source_system, source_component)
+            elif scheme == "tcp":
                 f = mavutil.mavlink_connection(device, source_system=source_system,
                                                source_component=source_component, retries=0)
             else:
@@ -250,7 +283,7 @@ class Link:
         except BlockingIOError:
             self.stats["tx_dropped"] += 1    # socket buffer full: like a lost datagram
         except OSError as exc:
-            if self.scheme == "tcp":
+            if self.scheme in _STREAMS:
                 raise LinkError(f"{self.connection}: send to sysid {sysid} failed: "
                                 f"{exc.strerror or exc}") from exc
             self.stats["tx_error"] += 1      # e.g. ECONNREFUSED from an earlier datagram
@@ -303,7 +336,7 @@ class Link:
         out: list[Frame] = []
         for _ in range(10_000):          # bounded: never spin forever on a flood
             try:
-                if self.scheme == "tcp":
+                if self.scheme in _STREAMS:
                     data = self._sock.recv(_UDP_MAX)
                     addr = None
                     if data == b"":

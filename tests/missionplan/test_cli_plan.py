@@ -160,7 +160,7 @@ def test_more_vehicles_than_clusters_reports_idle(tmp_path):
 @pytest.mark.parametrize("content, expect", [
     ("", "geo.csv: file is empty"),
     ("lat,lon\n33.1,-117.2\n33.2,abc\n", "geo.csv, row 3, column 'lon': 'abc' is not a number"),
-    ("lat,lon\n33.1,-117.2\n", "1 targets for 4 vehicles"),
+    ("lat,lon\n33.1,-117.2\n", "1 target for 4 vehicles"),
     ("lat,lon\n95,1\n", "row 2, column 'lat'"),
 ])
 def test_bad_targets_exit_2_no_output(tmp_path, content, expect):
@@ -177,7 +177,7 @@ def test_bad_targets_exit_2_no_output(tmp_path, content, expect):
 def test_bad_fleet_exit_2(tmp_path):
     f = tmp_path / "fleet.toml"
     f.write_text("[[vehicle]]\nname='a'\naltitude_m=30\nwings=2\n[vehicle.camera]\n")
-    r = run_cli("plan", "--fleet", f, "--out", tmp_path / "out", "--no-log", cwd=tmp_path)
+    r = run_cli("plan", "--targets", bundled_targets_path(), "--fleet", f, "--out", tmp_path / "out", "--no-log", cwd=tmp_path)
     assert r.returncode == 2
     assert "key 'vehicle[1].wings': unknown key" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "out").exists()
@@ -192,6 +192,20 @@ def test_usage_error_exit_2(tmp_path):
     assert r.returncode == 2 and "argument --sysid: must be in 1..254" in r.stderr
 
 
+@pytest.mark.parametrize("args, line", [
+    (("plan", "--clusters", "many"), "argument --clusters: expected a whole number, got 'many' "
+                                     "(see missionplan plan --help)"),
+    (("upload",), "the following arguments are required: PLAN_JSON, --connect (see missionplan upload --help)"),
+    (("plan", "--bogus", "x"), "unrecognized arguments: --bogus x (see missionplan plan --help)"),
+    (("bogus",), "argument COMMAND: invalid choice: 'bogus'"),
+    (("fly", "p.json"), "one of the arguments --sim --sitl --connect is required (see missionplan fly --help)"),
+])
+def test_argument_errors_are_the_one_documented_line(tmp_path, args, line):
+    r = run_cli(*args, cwd=tmp_path)
+    assert r.returncode == 2 and r.stdout == "" and r.stderr.count("\n") == 1, r.stderr
+    assert r.stderr.startswith(f"missionplan: error: {line}") and "usage:" not in r.stderr
+
+
 @pytest.mark.parametrize("conn", ["foo:127.0.0.1:14550", "udpout:127.0.0.1:99999", "udpout:127.0.0.1", ""])
 def test_bad_connection_string_is_a_usage_error(tmp_path, conn):
     r = run_cli("clear", "--connect", conn, cwd=tmp_path)
@@ -199,9 +213,17 @@ def test_bad_connection_string_is_a_usage_error(tmp_path, conn):
     assert r.stderr.startswith("missionplan: error: --connect: bad connection string") and "Traceback" not in r.stderr
 
 
+def test_plan_without_targets_is_refused_in_one_line_pointing_at_the_demo(tmp_path):
+    r = run_cli("plan", "--out", tmp_path / "p", "--no-log", cwd=tmp_path)
+    assert r.returncode == 2 and r.stdout == "" and r.stderr.count("\n") == 1, r.stdout + r.stderr
+    assert r.stderr.startswith("missionplan: error: plan: give --targets CSV")
+    assert "missionplan demo-targets" in r.stderr and "missionplan demo" in r.stderr
+    assert not (tmp_path / "p").exists() and not (tmp_path / "logs").exists()
+
+
 def test_out_that_is_a_file_or_missing_folder(tmp_path):
     (tmp_path / "afile").write_text("x")
-    r = run_cli("plan", "--out", tmp_path / "afile", "--no-log", cwd=tmp_path)
+    r = run_cli("plan", "--targets", bundled_targets_path(), "--out", tmp_path / "afile", "--no-log", cwd=tmp_path)
     assert r.returncode == 2 and "--out" in r.stderr and "is not a folder" in r.stderr
     r = run_cli("demo-targets", "--out", tmp_path, cwd=tmp_path)
     assert r.returncode == 2 and "is a directory" in r.stderr
@@ -216,6 +238,24 @@ def test_duplicate_targets_are_infeasible_in_one_line(tmp_path):
         r = run_cli("plan", "--targets", p, "--out", tmp_path / "o", "--no-log", *extra, cwd=tmp_path)
         assert r.returncode == 3, r.stderr
         assert r.stderr.count("\n") == 1 and str(p) in r.stderr and "collapse" in r.stderr
+
+
+def test_summaries_count_in_the_singular():
+    from missionplan.errors import InfeasibleError
+    from missionplan.planning.fleet import DEFAULT_CAMERA, default_fleet, parse_fleet
+    from missionplan.planning.pipeline import plan, summary_lines
+    from missionplan.planning.targets import parse_targets
+
+    one = parse_fleet({"vehicle": [{"name": "uav1", "sysid": 1, "altitude_m": 30, "camera": dict(DEFAULT_CAMERA)}]})
+    three = parse_targets("lat,lon\n33.66,-117.85\n33.66,-117.8501\n33.70,-117.80\n", "three.csv")
+    lines = summary_lines(plan(three, one, seed=0, workers=1, clusters=2))
+    assert lines[0].startswith("planned 1 vehicle(s) over 3 targets in K = 2 clusters,"), lines
+    assert "  cluster 1 (1 target): no drone" in lines
+    single = parse_targets("lat,lon\n33.66,-117.85\n", "one.csv")
+    assert summary_lines(plan(single, one, seed=0, workers=1))[0].startswith(
+        "planned 1 vehicle(s) over 1 target in K = 1 cluster,")
+    with pytest.raises(InfeasibleError, match="^one.csv: 1 target for 4 vehicles;"):
+        plan(single, default_fleet())
 
 
 def test_help_imports_nothing_heavy():
@@ -330,8 +370,8 @@ def test_a_failed_replan_leaves_the_previous_plan_as_it_was(tmp_path):
 
 
 @pytest.mark.parametrize("args, needle", [
-    (["plan", "--out", "/proc/plans", "--no-log"], "--out /proc/plans: cannot create files in /proc"),
-    (["plan", "--out", "{tmp}/somefile/sub", "--no-log"], "--out {tmp}/somefile/sub: {tmp}/somefile is a file"),
+    (["plan", "--targets", str(bundled_targets_path()), "--out", "/proc/plans", "--no-log"], "--out /proc/plans: cannot create files in /proc"),
+    (["plan", "--targets", str(bundled_targets_path()), "--out", "{tmp}/somefile/sub", "--no-log"], "--out {tmp}/somefile/sub: {tmp}/somefile is a file"),
     (["demo-targets", "--out", "/proc/x.csv"], "--out /proc/x.csv: cannot create files in /proc"),
     # checked before connecting: port 9 (discard) never answers, so a late check would wait out a timeout
     (["download", "--connect", "udpout:127.0.0.1:9", "--sysid", "1", "--out", "/proc/x.wp"],

@@ -68,7 +68,7 @@ def test_the_vehicles_a_run_is_made_from():
 def test_connection_strings():
     assert parse_connection("udpin:0.0.0.0:0") == ("udpin", "0.0.0.0", 0)
     assert parse_connection("tcp:127.0.0.1:5760") == ("tcp", "127.0.0.1", 5760)
-    for bad, why in (("serial:/dev/ttyUSB0", "expected udpin:HOST:PORT"), ("udpout:127.0.0.1:0", "outside 1..65535"),
+    for bad, why in (("ftp:host:21", "expected udpin:HOST:PORT"), ("udpout:127.0.0.1:0", "outside 1..65535"),
                      ("tcp:host:x", "port 'x' is not a number"), ("udpin::14550", "expected udpin:HOST:PORT")):
         with pytest.raises(LinkError, match=why):
             parse_connection(bad)

@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -417,7 +417,8 @@ class GroundStation:
         if self.run is None:
             self.run = Run.one_link_each(deployment, policy=self.policy)
         with SimulatedFleet(deployment, sitl=sitl, binary=binary, speedup=speedup, policy=self.policy,
-                            signing_key=self.options.signing_key, say=say, **sitl_options) as fleet:
+                            signing_key=self.options.signing_key, say=say or (lambda _text: None),
+                            sitl_options=sitl_options) as fleet:
             self.connect(fleet.connections)
             report = self.upload_and_fly(deployment, settings, on_uploaded=on_uploaded)
             fleet.keep_logs_of(report)
@@ -432,30 +433,28 @@ def _not_tried(m: Mission, why: str, elapsed_s: float = 0.0) -> UploadResult:
 # --------------------------------------------------------------------------- simulated fleets
 
 
+@dataclass
 class SimulatedFleet:
     """Vehicles started on this machine for a deployment, one per pose (its sysid and profile):
     our simulated vehicles on loopback (``sitl`` None: ``sitl.mock_vehicle``), or real SITL
     instances (``sitl`` 'ardupilot' | 'px4': ``sitl.bridge.launch_sitl``, which takes ``binary``
     and ``sitl_options`` such as ``run_dir``, ``params``, ``instance_params``). A context manager:
-    started on entering (``connections``: vehicle name -> connection string; every vehicle on a
-    link of its own, as ``Run.one_link_each`` lays out), stopped on leaving. ``keep_logs_of(report)``
-    marks the SITL instances whose vehicle failed, so that their logs are kept and reported."""
+    started on entering (``connections``: vehicle name, or sysid for SITL, -> connection string;
+    every vehicle on a link of its own, as ``Run.one_link_each`` lays out), stopped on leaving.
+    ``keep_logs_of(report)`` marks the SITL instances whose vehicle failed, so that their logs are
+    kept and reported."""
 
-    def __init__(self, deployment: Deployment, *, sitl: str | None = None, binary: str | None = None,
-                 speedup: float = 20.0, policy: MissionPolicy | None = None,
-                 signing_key: bytes | None = None, say: Callable[[str], None] | None = None,
-                 **sitl_options: Any):
-        self.deployment = deployment
-        self.sitl = sitl
-        self.binary = binary
-        self.speedup = speedup
-        self.policy = policy or MissionPolicy()
-        self.signing_key = signing_key
-        self.say = say or (lambda _text: None)
-        self.sitl_options = sitl_options
-        self.connections: dict[Any, str] = {}
-        self._stoppable: list[Any] = []
-        self._failed: dict[int, str] = {}
+    deployment: Deployment
+    sitl: str | None = None
+    binary: str | None = None
+    speedup: float = 20.0
+    policy: MissionPolicy = field(default_factory=MissionPolicy)
+    signing_key: bytes | None = None
+    say: Callable[[str], None] = lambda _text: None
+    sitl_options: dict[str, Any] = field(default_factory=dict)
+    connections: dict[Any, str] = field(default_factory=dict, init=False)
+    _stoppable: list[Any] = field(default_factory=list, init=False)
+    _failed: dict[int, str] = field(default_factory=dict, init=False)
 
     def start(self) -> "SimulatedFleet":
         """Start the vehicles (the one function of this module that imports ``sitl``)."""

@@ -152,20 +152,23 @@ def test_a_hold_chosen_when_planning_holds_that_long_and_returns_when_flown_late
             (m,) = [m for k, m in read.vehicle_missions().items() if k.sysid == p.sysid]
             assert [(it.command, it.param1) for it in m.items[-2:]] == [
                 (MAV_CMD_NAV_LOITER_TIME, hold_s), (MAV_CMD_NAV_RETURN_TO_LAUNCH, 0.0)]
-        # then, on each vehicle's own clock: the last moment at its pose, and back on the ground
+        # then the vehicles' own telemetry (stamped with their clock, so a slow test thread
+        # cannot shift it): the last position at the pose, until every one is on the ground
+        from missionplan.vehicles.link import Link
+
         left_s = {p.sysid: None for p in dep.poses}
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            for p in dep.poses:
-                v = fleet.vehicle(p.sysid)
-                t, s = v.flight.time_s, v.state
-                if geo.horizontal_distance_m(s.lat_deg, s.lon_deg, p.lat_deg, p.lon_deg) <= 1.0 \
-                        and abs(s.alt_m - p.alt_m) <= 1.0:
-                    left_s[p.sysid] = t
-            states = [fleet.vehicle(p.sysid).state for p in dep.poses]
-            if all(s.landed and not s.armed for s in states):
-                break
-            time.sleep(0.01)
+        pose_of = {p.sysid: p for p in dep.poses}
+        with Link.open(fleet.connection_strings()[1]) as watch:
+            deadline = time.monotonic() + 120
+            while time.monotonic() < deadline:
+                for f in watch.recv(0.2):
+                    p = pose_of.get(f.sysid)
+                    if p is not None and f.msg_name == "GLOBAL_POSITION_INT" and geo.horizontal_distance_m(
+                            f.fields["lat"] / 1e7, f.fields["lon"] / 1e7, p.lat_deg, p.lon_deg) <= 1.0 \
+                            and abs(f.fields["relative_alt"] / 1000 - p.alt_m) <= 1.0:
+                        left_s[f.sysid] = f.fields["time_boot_ms"] / 1000
+                if all(fleet.vehicle(s).state.landed and not fleet.vehicle(s).state.armed for s in pose_of):
+                    break
         homes = {p.sysid: fleet.vehicle(p.sysid).state for p in dep.poses}
     finally:
         fleet.stop()
@@ -173,9 +176,10 @@ def test_a_hold_chosen_when_planning_holds_that_long_and_returns_when_flown_late
         (flown,) = read.vehicle_events("flight_result", vehicle=VehicleKey(p.sysid))
         assert flown.data["ok"], flown.data
         held_s = left_s[p.sysid] - _arrived_at_s(read, VehicleKey(p.sysid), p)
-        # the planned hold (arrival and departure seen at the telemetry rate, a 1 m radius), plus
-        # the turn to the planned heading before the loiter item starts
-        assert hold_s - 2.0 <= held_s <= hold_s + 15.0, (p.name, held_s)
+        # the planned hold, seen within 1 m of the pose at the telemetry rate (the vehicle counts
+        # its hold from its own acceptance radius: measured 88.7 s of 90), plus the turn to the
+        # planned heading before the loiter item starts; not the endless loiter of a lost policy
+        assert hold_s - 5.0 <= held_s <= hold_s + 15.0, (p.name, held_s)
         s = homes[p.sysid]
         assert s.landed and not s.armed, (p.name, s)
         assert geo.horizontal_distance_m(s.lat_deg, s.lon_deg, dep.home_lat_deg, dep.home_lon_deg) < 3.0

@@ -199,7 +199,7 @@ def cmd_plan(args) -> int:
               f"{', plan.png' if not args.no_picture else ''}, per-vehicle .waypoints and .plan)")
         if log_path is not None:
             gs.open_log(log_path, _command_line(args))
-        gs.record_plan(result)
+            gs.record_plan(result)
         return _upload_and_report(gs, missions, silent) if args.upload else 0
     finally:
         gs.close()
@@ -235,7 +235,8 @@ def cmd_upload(args) -> int:
     gs = GroundStation(Run.of(dep, connections, policy=policy), options=options, progress=_progress(args),
                        log=log_path, command_line=_command_line(args))
     try:
-        gs.record_plan_document(plan)
+        if log_path is not None:
+            gs.record_plan_document(plan)
         missions, silent = gs.missions_for(dep)
         return _upload_and_report(gs, missions, silent)
     finally:
@@ -417,7 +418,8 @@ def _fly_and_report(args, dep, *, policy, options, mode: str, log_path, record, 
     gs = GroundStation(run, options=options, progress=_progress(args) or live, log=log_path,
                        command_line=_command_line(args))
     try:
-        record(gs)
+        if gs.log_path is not None:
+            record(gs)
         if mode == "connect":
             report = gs.upload_and_fly(dep, settings, on_uploaded=uploaded)
         else:

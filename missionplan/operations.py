@@ -200,7 +200,8 @@ class GroundStation:
     def connect(self, connections: Connections) -> Run:
         """Connect a run made before its vehicles were started (``Run.one_link_each``), keeping
         its vehicles' link labels."""
-        assert self.run is not None, "connect() is for a run made already"
+        if self.run is None:
+            raise ValueError("GroundStation.connect: the station has no run yet (give it vehicles)")
         self.run, self._connections = self.run.connected(connections), connections
         self._label_links()
         return self.run

@@ -25,6 +25,7 @@ from .errors import InputError, LinkError, LogFormatError
 from .log.reader import Log, RecordedFrame, read_log
 from .log.topics import vehicle_prefix
 from .run import VehicleKey
+from .vehicles.mavlink_names import MAV_MISSION_RESULT
 
 # --------------------------------------------------------------------------- formatting helpers
 
@@ -44,17 +45,9 @@ def _size(n: int) -> str:
     return f"{n / (1024 * 1024):.1f} MiB"
 
 
-_MISSION_RESULT = {
-    0: "ACCEPTED", 1: "ERROR", 2: "UNSUPPORTED_FRAME", 3: "UNSUPPORTED", 4: "NO_SPACE",
-    5: "INVALID", 6: "INVALID_PARAM1", 7: "INVALID_PARAM2", 8: "INVALID_PARAM3",
-    9: "INVALID_PARAM4", 10: "INVALID_PARAM5_X", 11: "INVALID_PARAM6_Y", 12: "INVALID_PARAM7",
-    13: "INVALID_SEQUENCE", 14: "DENIED", 15: "OPERATION_CANCELLED",
-}
-
-
 def _result_name(value: Any) -> str:
     try:
-        return _MISSION_RESULT.get(int(value), str(value))
+        return MAV_MISSION_RESULT.get(int(value), str(value))
     except (TypeError, ValueError):
         return str(value)
 

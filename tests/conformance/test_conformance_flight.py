@@ -7,7 +7,10 @@ from __future__ import annotations
 import math
 import time
 
+import pytest
 from pymavlink import mavutil
+
+pytestmark = pytest.mark.slow                 # flights at speed-up, on either target
 
 M = mavutil.mavlink
 GUIDED, AUTO, RTL = 4, 3, 6                   # ArduCopter custom_mode numbers

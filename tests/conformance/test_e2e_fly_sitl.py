@@ -16,6 +16,8 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -44,15 +46,11 @@ def _planned(mission) -> dict:
 
 
 @pytest.fixture(scope="module")
-def demo_plan(tmp_path_factory) -> Path:
-    """The demo plan (4 vehicles), planned once for this module (not at all without SITL)."""
+def demo_plan(request) -> Path:
+    """The shared demo plan's plan.json (4 vehicles; not planned at all without SITL)."""
     if not os.environ.get("MISSIONPLAN_ARDUPILOT_BIN"):
         pytest.skip("MISSIONPLAN_ARDUPILOT_BIN is not set: no ArduCopter SITL binary here")
-    out_dir = tmp_path_factory.mktemp("demo") / "p"
-    code, out = _run([sys.executable, "-m", "missionplan.cli", "plan", "--out", str(out_dir),
-                      "--no-log", "--no-picture"], dict(os.environ, PYTHONPATH=str(REPO)), 300)
-    assert code == 0, out
-    return out_dir / "plan.json"
+    return request.getfixturevalue("demo_plan_dir") / "plan.json"
 
 
 @pytest.mark.sitl

@@ -11,7 +11,7 @@ from missionplan.types import VehiclePose
 from missionplan.vehicles.upload import download_mission, upload_fleet
 from sitl import mock_vehicle as mock
 
-pytestmark = [pytest.mark.interop, pytest.mark.timeout(120)]
+pytestmark = [pytest.mark.interop, pytest.mark.slow, pytest.mark.timeout(120)]
 
 
 def _mission(sysid: int, autopilot: str, yaw_deg: float):

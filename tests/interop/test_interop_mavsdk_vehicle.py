@@ -8,7 +8,7 @@ from missionplan.vehicles.mission import build_mission
 from missionplan.types import VehiclePose
 from missionplan.vehicles.upload import download_mission, upload_fleet
 
-pytestmark = [pytest.mark.interop, pytest.mark.timeout(120)]
+pytestmark = [pytest.mark.interop, pytest.mark.slow, pytest.mark.timeout(120)]
 
 
 def _mission(sysid: int, autopilot: str, *, yaw_deg: float = 45.0):

@@ -23,10 +23,9 @@ def run_cli(*args, cwd, timeout=300):
 
 
 @pytest.fixture(scope="module")
-def plan_json(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("op")
-    assert main(["plan", "--out", str(tmp / "plans"), "--no-log", "--no-picture"]) == 0
-    return tmp / "plans" / "plan.json"
+def plan_json(demo_plan_dir):
+    """The shared demo plan's plan.json (read only)."""
+    return demo_plan_dir / "plan.json"
 
 
 def _free_udp_port() -> int:
@@ -141,6 +140,7 @@ def test_udpin_detection_is_concurrent_and_a_silent_vehicle_fails_alone(plan_jso
     assert "no heartbeat from sysid 4" in out
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_ctrl_c_during_upload_says_what_each_vehicle_was_left_with(plan_json, tmp_path):
     import signal

@@ -31,17 +31,13 @@ def test_bundled_demo_equals_generator():
 
 
 @pytest.fixture(scope="module")
-def demo_plan(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("plan")
-    assert main(["demo-targets", "--out", str(tmp / "geo.csv")]) == 0
-    out = tmp / "plans"
-    code = main(["plan", "--targets", str(tmp / "geo.csv"), "--out", str(out), "--no-log", "--seed", "3"])
-    assert code == 0
-    return tmp, out, json.loads((out / "plan.json").read_text())
+def demo_plan(demo_plan_dir):
+    """The shared demo plan (``missionplan plan --out DIR --no-log``): its folder and plan.json."""
+    return demo_plan_dir, json.loads((demo_plan_dir / "plan.json").read_text())
 
 
 def test_plan_outputs(demo_plan):
-    tmp, out, plan = demo_plan
+    out, plan = demo_plan
     names = sorted(p.name for p in out.iterdir())
     assert {"plan.json", "plan.geojson", "plan.png"} <= set(names)
     for v in ("uav1", "uav2", "uav3", "uav4"):
@@ -77,15 +73,15 @@ def _umask() -> int:
 
 
 def test_plan_outputs_get_the_usual_mode(demo_plan):
-    _, out, _ = demo_plan
+    out, _ = demo_plan
     expected = 0o666 & ~_umask()
     modes = {p.name: stat.S_IMODE(p.stat().st_mode) for p in out.iterdir()}
     assert modes and all(m == expected for m in modes.values()), modes
 
 
-def test_demo_targets_file_gets_the_usual_mode(demo_plan):
-    tmp, _, _ = demo_plan
-    assert stat.S_IMODE((tmp / "geo.csv").stat().st_mode) == 0o666 & ~_umask()
+def test_demo_targets_file_gets_the_usual_mode(tmp_path):
+    assert main(["demo-targets", "--out", str(tmp_path / "geo.csv")]) == 0
+    assert stat.S_IMODE((tmp_path / "geo.csv").stat().st_mode) == 0o666 & ~_umask()
 
 
 def test_plan_vehicle_sits_on_its_footprint(demo_plan):
@@ -93,7 +89,7 @@ def test_plan_vehicle_sits_on_its_footprint(demo_plan):
     from missionplan import geo
     from missionplan.types import GeoOrigin
 
-    _, _, plan = demo_plan
+    _, plan = demo_plan
     for v in plan["vehicles"]:
         o = GeoOrigin(v["lat_deg"], v["lon_deg"])
         ring = np.array(v["footprint_lonlat_deg"][:-1])
@@ -105,10 +101,10 @@ def test_plan_vehicle_sits_on_its_footprint(demo_plan):
 
 
 def test_same_seed_same_plan(demo_plan, tmp_path):
-    tmp, out, plan = demo_plan
+    out, plan = demo_plan
     out2 = tmp_path / "again"
-    assert main(["plan", "--targets", str(tmp / "geo.csv"), "--out", str(out2), "--no-log", "--seed", "3",
-                 "--no-picture"]) == 0
+    # the shared plan's arguments (default targets and seed), planned again in another folder
+    assert main(["plan", "--out", str(out2), "--no-log", "--no-picture"]) == 0
     again = json.loads((out2 / "plan.json").read_text())
     for key in ("vehicles", "clusters", "coverage", "total_cost", "cost_matrix"):
         assert again[key] == plan[key]
@@ -209,6 +205,7 @@ def test_out_that_is_a_file_or_missing_folder(tmp_path):
     assert r.returncode == 2 and "does not exist" in r.stderr
 
 
+@pytest.mark.slow
 def test_duplicate_targets_are_infeasible_in_one_line(tmp_path):
     p = tmp_path / "same.csv"
     p.write_text("lat,lon\n" + "33.1,-117.2\n" * 50)

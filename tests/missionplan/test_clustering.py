@@ -87,6 +87,7 @@ def grid_blobs(seed, side, n, sd=8.0):
     return blobs(seed, centers, n=n, sd=sd), len(centers)
 
 
+@pytest.mark.slow
 def test_large_path_finds_grid_blobs_and_is_deterministic(monkeypatch):
     import missionplan.planning.clustering as c
 

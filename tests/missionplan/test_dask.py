@@ -35,6 +35,7 @@ def comparable(plan):
     return {k: v for k, v in plan.items() if k != "timings_s"}
 
 
+@pytest.mark.slow
 def test_plan_on_dask_equals_local_plan(cluster, mixed_fleet):
     from missionplan.planning.pipeline import plan
 
@@ -48,6 +49,7 @@ def test_plan_on_dask_equals_local_plan(cluster, mixed_fleet):
     assert comparable(local.plan) == comparable(remote.plan)
 
 
+@pytest.mark.slow
 def test_screened_duplicates_on_dask_equal_the_pool(cluster, mixed_fleet):
     from distributed import Client
 
@@ -66,6 +68,7 @@ def test_screened_duplicates_on_dask_equal_the_pool(cluster, mixed_fleet):
     assert rd.task_bytes and all(b > 0 for b in rd.task_bytes)
 
 
+@pytest.mark.slow
 def test_unreachable_scheduler_is_one_line_input_error(monkeypatch, mixed_fleet):
     import socket
 
@@ -101,6 +104,7 @@ def test_cli_start_up_imports_no_dask():
     assert r.returncode == 0 and r.stdout.strip() == "", (r.stdout, r.stderr)
 
 
+@pytest.mark.slow
 def test_weighted_targets_screened_on_dask_equal_the_pool(cluster, mixed_fleet):
     f = mixed_fleet([MODELS[i % len(MODELS)] for i in range(8)], name="d")
     rng = np.random.default_rng(7)
@@ -169,6 +173,7 @@ def test_allocator_leaves_a_process_without_the_variables_alone(monkeypatch):
     assert fake.calls == []
 
 
+@pytest.mark.slow
 def test_match_task_in_a_dask_worker_does_not_fault_its_arrays_in_afresh(cluster):
     if swarm._libc() is None:
         pytest.skip("not glibc")

@@ -27,11 +27,9 @@ def run_cli(*args, cwd):
 
 
 @pytest.fixture(scope="module")
-def demo_plan(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("fly")
-    r = run_cli("plan", "--out", tmp / "plans", "--no-log", "--no-picture", cwd=tmp)
-    assert r.returncode == 0, r.stderr
-    return tmp, tmp / "plans" / "plan.json"
+def plan_path(demo_plan_dir):
+    """The shared demo plan's plan.json (read only)."""
+    return demo_plan_dir / "plan.json"
 
 
 def test_angle_error():
@@ -41,13 +39,13 @@ def test_angle_error():
     assert horizontal_distance_m(33.0, -117.0, 33.0 + 1e-5, -117.0) == pytest.approx(1.11, abs=0.01)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
-def test_fly_sim_ends_within_1m_and_2deg_and_log_replays(demo_plan, autopilot):
-    tmp, plan_path = demo_plan
-    log = tmp / f"fly-{autopilot}.mcap"
+def test_fly_sim_ends_within_1m_and_2deg_and_log_replays(plan_path, autopilot, tmp_path):
+    log = tmp_path / f"fly-{autopilot}.mcap"
     r = run_cli("fly", plan_path, "--sim", "--speedup", SPEEDUP, "--autopilot", autopilot, "--log", log,
-                "--timeout-s", 120, cwd=tmp)
+                "--timeout-s", 120, cwd=tmp_path)
     assert r.returncode == 0, r.stdout + r.stderr
     plan, dep = read_plan(plan_path)
     rows = [line.split() for line in r.stdout.splitlines() if "holding pose" in line]
@@ -65,7 +63,7 @@ def test_fly_sim_ends_within_1m_and_2deg_and_log_replays(demo_plan, autopilot):
         att = [f for f in rec.frames(pose.sysid, "rx") if f.msg_name == "ATTITUDE"][-1]
         import math
         assert abs(angle_error_deg(math.degrees(att.fields["yaw"]) % 360, pose.yaw_deg)) < 2.0
-    s = run_cli("replay", log, cwd=tmp)
+    s = run_cli("replay", log, cwd=tmp_path)
     assert s.returncode == 0 and s.stdout.count("holding pose after") == 4
 
 
@@ -79,9 +77,9 @@ def _vehicles(dep, special=None):
     return vs
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
-def test_refused_arm_and_lost_link_are_reported_and_others_finish(demo_plan):
-    _, plan_path = demo_plan
+def test_refused_arm_and_lost_link_are_reported_and_others_finish(plan_path):
     _, dep = read_plan(plan_path)
     sysids = [p.sysid for p in dep.poses]
     vehicles = _vehicles(dep, {sysids[0]: {"refuse_arm": True}, sysids[1]: {"link_loss_at_s": 40.0}})
@@ -105,13 +103,13 @@ def test_refused_arm_and_lost_link_are_reported_and_others_finish(demo_plan):
         assert results[s].position_error_m < 1.0 and abs(results[s].heading_error_deg) < 2.0
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
-def test_wrong_mission_shows_as_wrong_heading(demo_plan):
+def test_wrong_mission_shows_as_wrong_heading(plan_path):
     """A PX4-style mission (yaw only in param4) flown by an ArduPilot vehicle never turns to the
     planned heading, so the flight is not reported as holding its pose."""
     from dataclasses import replace
 
-    _, plan_path = demo_plan
     _, dep = read_plan(plan_path)
     pose = dep.poses[0]
     # the ArduPilot mission without its CONDITION_YAW item
@@ -130,6 +128,7 @@ def test_wrong_mission_shows_as_wrong_heading(demo_plan):
     assert not r.ok and "did not hold its pose" in r.error
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_short_hold_then_return_counts_as_held_and_plan_options_carry_over(tmp_path):
     r = run_cli("plan", "--out", tmp_path / "p", "--no-log", "--no-picture", "--hold-s", "5", "--autopilot", "px4",

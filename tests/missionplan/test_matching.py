@@ -96,6 +96,7 @@ def test_global_recovers_the_pose_of_noisy_resampled_targets(angle_deg):
     assert np.linalg.norm(m.translation_enu_m - d) < 4.0, (seed, m.translation_enu_m)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("angle_deg", [-100.0, 35.0])
 def test_global_on_a_cluster_big_enough_for_the_finer_warm_start(angle_deg):
     """From WARM_FINE_MIN_POINTS the full-size solves are warm-started by a finer coreset."""
@@ -271,6 +272,7 @@ def test_heavy_weights_pull_the_pose():
     assert m.translation_enu_m[0] > 100.0, m   # the heavy half wins
 
 
+@pytest.mark.slow
 def test_unequal_sizes_use_the_normalised_measures():
     rng = np.random.default_rng(34)
     t = elongated(60, rng)
@@ -286,6 +288,7 @@ def test_unequal_sizes_use_the_normalised_measures():
 # --------------------------------------------------------------------------- fast, auto
 
 
+@pytest.mark.slow
 def test_fast_on_a_large_cluster_is_close_to_exact():
     seed = 41
     rng = np.random.default_rng(seed)
@@ -438,6 +441,7 @@ def test_match_matrix_solves_every_pair_with_n_equal_m():
             assert again.cost == m.cost and again.heading_enu_rad == m.heading_enu_rad
 
 
+@pytest.mark.slow
 def test_match_matrix_is_deterministic_and_independent_of_workers(monkeypatch):
     cl = clusters(62)
     samplers = [Sampler(20.0), Sampler(35.0), Sampler(50.0)]
@@ -538,6 +542,7 @@ def test_stratify_cells_hold_equal_counts_and_keep_the_mean():
         matching.stratify(pts[:40], 37)
 
 
+@pytest.mark.slow
 def test_stratified_samples_fit_the_density_better_than_single_draws():
     """Scored on an independent high-resolution draw, stratified poses cost less than the
     poses fitted to one draw of n (the draw-to-draw noise moves the best pose)."""

@@ -171,6 +171,7 @@ def mavproxy_upload(path: Path, workdir: Path, timeout_s: float = 30.0) -> list:
     return [items[i] for i in range(count)]
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("autopilot", M.AUTOPILOTS)
 def test_mavproxy_uploads_our_waypoints_exactly(autopilot, tmp_path):
@@ -193,6 +194,7 @@ def test_mavproxy_uploads_our_waypoints_exactly(autopilot, tmp_path):
     assert R.compare_readback(mission.items, received, autopilot) is None
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_mavproxy_truncates_plain_seven_decimal_coordinates(tmp_path):
     """Why the files carry a quarter-unit bias: without it MAVProxy lands 1e-7 deg off."""

@@ -186,6 +186,7 @@ def test_summary_lines_name_vehicles_and_clusters_without_a_drone():
     assert lines[-1].startswith("coverage: ") and "expected detections" in lines[-1]
 
 
+@pytest.mark.slow
 def test_wide_area_screens_a_window_about_each_vehicle():
     """Clusters 15 km apart: the grid over the whole area would be too coarse for a 15 m
     camera's footprint, so each vehicle screens a window about itself and still improves."""

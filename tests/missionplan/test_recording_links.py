@@ -297,14 +297,10 @@ def test_fly_two_vehicles_of_one_sysid_each_on_its_own_topic(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def two_link_plan(tmp_path_factory):
+def two_link_plan(tmp_path_factory, demo_plan_dir):
     """The default plan, its four vehicles as sysids 1 and 2 on links north and south."""
-    from missionplan.cli import main
-
-    tmp = tmp_path_factory.mktemp("plan2")
-    assert main(["plan", "--out", str(tmp / "plans"), "--no-log", "--no-picture"]) == 0
-    path = tmp / "plans" / "plan.json"
-    doc = json.loads(path.read_text())
+    doc = json.loads((demo_plan_dir / "plan.json").read_text())
+    path = tmp_path_factory.mktemp("plan2") / "plan.json"
     for i, v in enumerate(doc["vehicles"]):
         v["sysid"], v["link"] = 1 + i % 2, ("north", "south")[i // 2]
     path.write_text(json.dumps(doc))
@@ -338,6 +334,7 @@ def test_cli_upload_over_two_links_records_and_shows_each_vehicle(two_link_plan,
         assert row.split()[1] == name and "verified" in row
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_cli_fly_sim_with_repeated_sysids_flies_and_shows_every_vehicle(two_link_plan, tmp_path, capsys):
     from missionplan.cli import main

@@ -44,6 +44,7 @@ def test_duplicates_share_the_first_vehicles_match_and_others_are_unchanged(mixe
     assert np.array_equal(again.costs, mm.costs)
 
 
+@pytest.mark.slow
 def test_pool_and_single_process_agree(mixed_fleet):
     f = mixed_fleet([(30, -40), (15, -40), (30, -40), ("ear", 60)])
     cl = clusters_of(1, 8, n=1700)
@@ -53,6 +54,7 @@ def test_pool_and_single_process_agree(mixed_fleet):
     assert np.array_equal(a.costs, b.costs)
 
 
+@pytest.mark.slow
 def test_screening_assigns_only_solved_pairs_at_their_exact_cost(mixed_fleet):
     models = [(15, -40), (30, -40), (45, -40), (60, -40), (15, -60), (30, -60), ("ear", 50), ("ear", 90)]
     f = mixed_fleet([models[i % len(models)] for i in range(24)])
@@ -134,6 +136,7 @@ def test_transport_pairs_solve_the_vehicle_assignment():
         assert np.all(per_model == (np.array(counts) if sum(counts) <= k else per_model))
 
 
+@pytest.mark.slow
 def test_sparse_rounds_assign_solved_pairs_only(monkeypatch, mixed_fleet):
     models = [(15, -40), (30, -40), (45, -40), (60, -40), (15, -60), ("ear", 50)]
     f = mixed_fleet([models[i % len(models)] for i in range(18)])

@@ -15,6 +15,7 @@ from bench_swarm_upload import _free_base_port, swarm  # noqa: E402
 from missionplan import operations as ops  # noqa: E402
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_300_vehicles_on_two_links_receive_and_verify_their_missions():
     dep, n_links = swarm(300)

@@ -103,6 +103,7 @@ def test_fleet_both_profiles_shared_or_own_ports(shared_port):
         assert any("verified" in t for _, t in progress)
 
 
+@pytest.mark.slow
 def test_signing_end_to_end_and_refusals(vehicles, tmp_path):
     key = bytes(range(1, 33))
     v = vehicles(1, "px4", signing_key=key)

@@ -63,6 +63,7 @@ def vehicles():
         v.stop()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [11, 12, 13])
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
 def test_lossy_link_upload_still_verified(vehicles, seed, autopilot):
@@ -87,6 +88,7 @@ def test_lost_final_ack_is_decided_by_read_back(vehicles, autopilot):
     assert codes[0] in ("ACK_LOST", "SUCCESS"), codes
 
 
+@pytest.mark.slow
 def test_no_space_right_after_boot_is_retried(vehicles):
     v = vehicles(1, "ardupilot", boot_no_space_s=3.0)
     m = mission_for(1, "ardupilot")
@@ -107,6 +109,7 @@ def test_nacked_upload_is_never_reported_as_success(vehicles, autopilot):
     assert holds(v, new) is not None
 
 
+@pytest.mark.slow
 def test_dead_vehicle_fails_with_exact_message_and_does_not_hold_others_up():
     fleet = MockFleet(2, shared_port=True, autopilot=["px4", "ardupilot"])
     with fleet:
@@ -134,6 +137,7 @@ def test_dead_vehicle_fails_with_exact_message_and_does_not_hold_others_up():
     assert wall >= done_at[3]
 
 
+@pytest.mark.slow
 def test_slow_vehicle_does_not_hold_up_a_fast_one(vehicles):
     fast_v = vehicles(1, "px4")
     slow_v = vehicles(2, "px4", faults=FaultConfig(seed=9, delay_s=(0.15, 0.2)))

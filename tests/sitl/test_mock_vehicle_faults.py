@@ -75,6 +75,7 @@ def test_fault_config_rejects_nonsense(bad):
         FaultConfig(seed=1, **bad)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
 @pytest.mark.parametrize("seed", [1, 2])
 def test_lossy_upload_still_stores_exactly_the_mission(autopilot, seed, gcs_factory, helpers):
@@ -260,6 +261,7 @@ def test_sim_main_runs_until_ctrl_c():
     assert "stopped" in rest
 
 
+@pytest.mark.slow
 def test_sim_main_puts_the_fleet_at_a_given_home_with_a_plans_sysids(tmp_path):
     """``missionplan sim`` backend: home (lat, lon) and sysids reach every vehicle, seen over UDP."""
     import socket

@@ -240,6 +240,7 @@ def test_mission_flown_at_speedup_ends_on_pose_and_heading(autopilot, gcs_factor
         assert v.stats["handler_errors"] == 0, v.last_error
 
 
+@pytest.mark.slow
 def test_ardupilot_ignores_waypoint_param4_over_the_wire(gcs_factory, helpers):
     """The same PX4-style mission (yaw in param4) on ArduPilot ends facing the track."""
     h = helpers
@@ -280,6 +281,7 @@ def test_refuse_arm(autopilot, code, gcs_factory):
         assert not v.state.armed
 
 
+@pytest.mark.slow
 def test_arming_waits_for_gps_and_ekf(gcs_factory):
     with MockVehicle(1, autopilot="ardupilot", ready_after_s=30.0, speedup=20.0) as v:
         g = gcs_factory(v.address)
@@ -294,6 +296,7 @@ def test_arming_waits_for_gps_and_ekf(gcs_factory):
         assert g.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
 
 
+@pytest.mark.slow
 def test_link_loss_at_a_given_time_and_restore(gcs_factory, helpers):
     items = helpers.deployment_mission("px4", north_m=800.0, east_m=0.0)
     with MockVehicle(1, autopilot="px4", speedup=20.0, link_loss_at_s=20.0) as v:
@@ -319,6 +322,7 @@ def test_link_loss_at_a_given_time_and_restore(gcs_factory, helpers):
         assert v.mission == items
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
 def test_modes_by_command_and_set_mode_message(autopilot, gcs_factory, helpers):
     with MockVehicle(1, autopilot=autopilot, speedup=20.0, ready_after_s=2.0) as v:

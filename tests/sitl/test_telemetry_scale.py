@@ -24,6 +24,7 @@ def _position_rate_hz(scale: float, seconds: float = 2.0) -> float:
         v.stop()
 
 
+@pytest.mark.slow
 def test_scaled_streams_send_fewer_positions():
     full, fifth = _position_rate_hz(1.0), _position_rate_hz(5.0)
     assert full >= 3 * fifth and fifth >= 0.5, (full, fifth)

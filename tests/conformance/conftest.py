@@ -453,10 +453,9 @@ def _sitl_child(binary: str, scenario: Callable[[Link, VehicleInfo], Any], optio
         fleet.stop()
 
 
-@pytest.fixture(params=[pytest.param(t, marks=pytest.mark.slow) if t == "ardupilot" else t
-                        for t in TARGETS])
+@pytest.fixture(params=[t if t == "sim" else pytest.param(t, marks=pytest.mark.slow) for t in TARGETS])
 def target(request) -> str:
-    """The vehicle a scenario runs on; the real SITL ("ardupilot") only in the slow tier."""
+    """The vehicle a scenario runs on; a real SITL only in the slow tier."""
     return request.param
 
 

@@ -32,15 +32,16 @@ def _digest(folder: Path) -> str:
 
 @pytest.fixture(scope="session")
 def demo_plan_dir(tmp_path_factory) -> Path:
-    """The output folder of ``missionplan plan --out DIR --no-log``: the bundled 1,000 demo
-    targets, the default fleet (uav1..uav4), seed 0, with plan.json, plan.geojson, plan.png and
-    each vehicle's .waypoints and .plan.
+    """The output folder of ``missionplan plan --targets <the bundled demo targets> --out DIR
+    --no-log``: the 1,000 demo targets, the default fleet (uav1..uav4), seed 0, with plan.json,
+    plan.geojson, plan.png and each vehicle's .waypoints and .plan.
 
     Planned once per test run: the xdist workers take a file lock in the run's temp folder, and
     the first one plans while the others wait. The folder is shared, so a test reads it and never
     writes into it (copy what you change, write logs to ``tmp_path``); each worker checks at the
     end of the session that nothing in it changed."""
     from missionplan.cli import main
+    from missionplan.demo import bundled_targets_path
 
     run_dir = _run_dir(tmp_path_factory)
     out = run_dir / "demo-plan"
@@ -49,7 +50,7 @@ def demo_plan_dir(tmp_path_factory) -> Path:
         fcntl.flock(lock, fcntl.LOCK_EX)
         try:
             if not done.exists():
-                argv = ["plan", "--out", str(out), "--no-log"]
+                argv = ["plan", "--targets", str(bundled_targets_path()), "--out", str(out), "--no-log"]
                 code = main(argv)
                 assert code == 0, f"missionplan {' '.join(argv)} exited {code}"
                 done.write_text(_digest(out))

@@ -10,10 +10,12 @@ from pathlib import Path
 import pytest
 
 from missionplan.cli import main
+from missionplan.demo import bundled_targets_path
 from sitl.fleet import MockFleet
 from sitl.mock_vehicle import MockVehicle
 
 REPO = Path(__file__).resolve().parents[2]
+DEMO = str(bundled_targets_path())
 
 
 def run_cli(*args, cwd, timeout=300):
@@ -59,14 +61,14 @@ def test_log_never_replaces_the_plan_it_uploads(plan_json, tmp_path, capsys):
 
 
 def test_bad_upload_connection_is_refused_before_planning(tmp_path, capsys):
-    code = main(["plan", "--out", str(tmp_path / "p"), "--no-log", "--upload", "foo:bar"])
+    code = main(["plan", "--targets", DEMO, "--out", str(tmp_path / "p"), "--no-log", "--upload", "foo:bar"])
     err = capsys.readouterr().err
     assert code == 2 and "--upload" in err and err.count("\n") == 1
     assert not (tmp_path / "p").exists()
 
 
 @pytest.mark.parametrize("argv", [
-    ["plan", "--out", "/proc/plans", "--no-log"],
+    ["plan", "--targets", DEMO, "--out", "/proc/plans", "--no-log"],
     ["demo-targets", "--out", "/proc/x.csv"],
     ["download", "--connect", "udpout:127.0.0.1:9", "--out", "/proc/x.wp"],
 ])
@@ -79,7 +81,7 @@ def test_unwritable_outputs_are_usage_errors(argv, capsys):
 def test_plan_out_below_a_file_is_a_usage_error(tmp_path, capsys):
     f = tmp_path / "somefile"
     f.write_text("x")
-    assert main(["plan", "--out", str(f / "sub"), "--no-log"]) == 2
+    assert main(["plan", "--targets", DEMO, "--out", str(f / "sub"), "--no-log"]) == 2
     assert "--out" in capsys.readouterr().err
 
 
@@ -91,7 +93,7 @@ def test_same_vehicle_connected_twice_is_refused(plan_json, capsys):
 
 
 def test_debug_and_verbose_after_the_command(tmp_path, capsys):
-    assert main(["plan", "--out", str(tmp_path / "p"), "--no-log", "--no-picture", "-v", "--debug"]) == 0
+    assert main(["plan", "--targets", DEMO, "--out", str(tmp_path / "p"), "--no-log", "--no-picture", "-v", "--debug"]) == 0
     with pytest.raises(Exception):
         # --debug after the command shows the traceback instead of the one line
         main(["upload", str(tmp_path / "missing.json"), "--connect", "udpout:127.0.0.1:9", "--debug"])
@@ -172,7 +174,7 @@ def test_ctrl_c_during_upload_says_what_each_vehicle_was_left_with(plan_json, tm
     assert "uav1 sysid 1: ok, 6 items" in out and "verified" in out
     assert "may now be partial" in out
     assert "1 of 4 vehicle(s) uploaded and verified before the interrupt" in out
-    assert "warning: uav3 sysid 3: its mission may be partial" in err
+    assert "missionplan: warning: uav3 sysid 3: its mission may be partial" in err and "error: warning" not in err
     assert "Traceback" not in err
 
 
@@ -197,3 +199,56 @@ def test_an_upload_log_holds_the_plans_map_channels(plan_json, tmp_path, capsys)
     assert {"footprint", "vehicle", "cluster_center"} <= kinds
     poses = rec.messages["/plan/poses"]
     assert len(poses) == 4 and {p.data["frame_id"] for p in poses} == {f"vehicle/{s}" for s in (1, 2, 3, 4)}
+
+
+def test_sim_vehicles_with_a_plan_runs_the_first_n_of_its_vehicles(plan_json, tmp_path):
+    import signal
+
+    p = subprocess.Popen([sys.executable, "-m", "missionplan.cli", "sim", "--vehicles", "3", "--plan",
+                          str(plan_json), "--port", "0"], cwd=tmp_path, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(REPO)))
+    lines = []
+    try:
+        for line in p.stdout:
+            lines.append(line)
+            if "simulated fleet running" in line:
+                break
+    finally:
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=30)
+    running = [ln for ln in lines if ln.startswith("sysid")]
+    assert [ln.split()[1] for ln in running] == ["1", "2", "3"], "".join(lines) + err
+    assert lines[0].startswith(f"the first 3 of the 4 vehicles of {plan_json} (uav1, uav2, uav3)")
+
+
+def test_sim_more_vehicles_than_the_plan_has_is_refused(plan_json, tmp_path):
+    r = run_cli("sim", "--vehicles", "5", "--plan", plan_json, "--port", "0", cwd=tmp_path, timeout=60)
+    assert r.returncode == 2 and r.stdout == "" and r.stderr.count("\n") == 1, r.stdout + r.stderr
+    assert r.stderr.startswith(f"missionplan: error: sim --plan {plan_json}: --vehicles 5, but the plan has 4 vehicles")
+
+
+def test_an_interrupted_upload_warns_as_a_warning_not_an_error(capsys):
+    from missionplan import cli
+    from missionplan.types import UploadResult
+    from missionplan.vehicles.upload import UploadInterrupted
+
+    exc = UploadInterrupted([UploadResult("uav1", 1, True, 6, 0, 0.4, True),
+                             UploadResult("uav2", 2, False, 6, 0, 0.4, False, "interrupted after 3 of 6 "
+                                          "items: the mission on the vehicle may now be partial")])
+    assert cli._interrupted_upload(exc) == 130
+    out, err = capsys.readouterr()
+    assert "1 of 2 vehicle(s) uploaded and verified before the interrupt" in out
+    assert err.splitlines() == ["missionplan: warning: uav2 sysid 2: its mission may be partial: upload it "
+                                "again before flying", "missionplan: error: interrupted"]
+
+
+def test_a_vehicle_silent_in_the_heartbeat_wait_reports_the_time_it_was_waited_for(plan_json, capsys):
+    import re
+
+    code = main(["upload", str(plan_json), "--no-log", "--heartbeat-timeout-s", "1",
+                 "--connect", f"udpout:127.0.0.1:{_free_udp_port()}"])
+    out = capsys.readouterr().out
+    failed = [ln for ln in out.splitlines() if ": FAILED, " in ln]
+    assert code == 4 and len(failed) == 4, out
+    for line in failed:               # waited out the 1 s timeout, not "0.00 s"
+        assert float(re.search(r"retries, ([0-9.]+) s: no heartbeat", line).group(1)) >= 1.0, line

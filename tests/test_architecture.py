@@ -6,6 +6,7 @@ type-only import is still an arrow of the picture).
 """
 
 import ast
+import functools
 import re
 from pathlib import Path
 
@@ -75,6 +76,7 @@ def _from_module(path: Path, node: ast.ImportFrom) -> str:
     return f"{base}.{node.module}" if node.module else base
 
 
+@functools.cache                       # one parse of each file per test run (none is changed)
 def _tree(path: Path) -> ast.Module:
     return ast.parse(path.read_text(encoding="utf-8"))
 

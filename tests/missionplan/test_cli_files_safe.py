@@ -90,6 +90,7 @@ def test_plan_never_writes_over_its_inputs_in_out(tmp_path, capsys):
     _one_error(capsys, f"--out {fleet}: is {fleet}, an input of this run")
 
 
+@pytest.mark.slow
 def test_plan_replaces_its_own_outputs_but_not_a_foreign_file_there(tmp_path, capsys):
     out = tmp_path / "plans"
     argv = ["plan", "--targets", DEMO, "--out", str(out), "--no-log", "--no-picture"]

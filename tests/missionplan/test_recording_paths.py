@@ -90,6 +90,7 @@ def test_the_recorder_itself_never_replaces_a_file_that_is_not_a_log(tmp_path, o
     assert read_log(tmp_path / "again.mcap").complete
 
 
+@pytest.mark.slow
 def test_a_log_in_a_folder_that_does_not_exist_is_refused_and_no_folder_made(tmp_path):
     _refused(tmp_path / "new" / "deeper" / "run.mcap", (), f"folder {tmp_path / 'new' / 'deeper'} does not exist")
     assert not (tmp_path / "new").exists()

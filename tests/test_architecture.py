@@ -6,6 +6,7 @@ type-only import is still an arrow of the picture).
 """
 
 import ast
+import functools
 import re
 from pathlib import Path
 
@@ -34,24 +35,11 @@ LAYERS = {
     "missionplan.vehicles": ("missionplan.planning", "missionplan.operations"),
     "missionplan.log": ("missionplan.operations", "missionplan.planning", "missionplan.vehicles"),
 }
-#: Arrows against the layers that stay, and why.
-LAYER_EXCEPTIONS = {
-    ("missionplan.planning.pipeline", "missionplan.vehicles.missionfiles"):
-        "write_outputs writes the mission exports it is handed (.waypoints, .plan) into the same "
-        "staged folder as plan.json, which replaces the old outputs in one step; the import is "
-        "made only when missions are given",
-}
-#: Layer rules the tree still breaks while other work of issue 16 is under way.
-LAYERS_PENDING = {
-    "missionplan.log": "the log's writer moves below vehicles/ and recording.py is split "
-                       "(issue 16): until then recording.py stores missions with "
-                       "vehicles.mission's codec",
-}
-#: Modules over MAX_LINES while they are being split elsewhere.
-SPLIT_PENDING = {
-    "missionplan/log/recording.py": "recording.py (seven jobs) is being split into topics/schemas, "
-                                    "writer and reader/recovery (issue 16)",
-}
+#: Arrows against the layers that stay, and why (none now: the mission exports a plan folder holds
+#: are written by the façade, operations.write_plan, through pipeline.write_outputs' ``exports``).
+LAYER_EXCEPTIONS: dict[tuple[str, str], str] = {}
+#: Layer rules the tree still breaks while other work is under way (none now).
+LAYERS_PENDING: dict[str, str] = {}
 
 
 def _module_name(path: Path) -> str:
@@ -75,6 +63,7 @@ def _from_module(path: Path, node: ast.ImportFrom) -> str:
     return f"{base}.{node.module}" if node.module else base
 
 
+@functools.cache                       # one parse of each file per test run (none is changed)
 def _tree(path: Path) -> ast.Module:
     return ast.parse(path.read_text(encoding="utf-8"))
 
@@ -236,14 +225,8 @@ def _lines(path: Path) -> int:
 
 def test_no_module_over_850_lines():
     big = {str(p.relative_to(REPO)): n for p in _modules().values()
-           if (n := _lines(p)) > MAX_LINES and str(p.relative_to(REPO)) not in SPLIT_PENDING}
+           if (n := _lines(p)) > MAX_LINES}
     assert not big, f"modules over {MAX_LINES} lines: {big}"
-
-
-@pytest.mark.xfail(strict=False, reason="; ".join(SPLIT_PENDING.values()))
-def test_modules_being_split_are_under_850_lines():
-    big = {f: _lines(REPO / f) for f in SPLIT_PENDING if (REPO / f).exists()}
-    assert all(n <= MAX_LINES for n in big.values()), big
 
 
 # --------------------------------------------------------------------------- layers
@@ -268,3 +251,31 @@ def test_every_layer_exception_is_still_an_import():
     graph, _ = _graph()
     stale = [pair for pair in LAYER_EXCEPTIONS if pair[1] not in graph.get(pair[0], ())]
     assert not stale, f"layer exceptions no longer needed: {stale}"
+
+
+def test_the_shared_modules_import_only_each_other():
+    """The bottom of missionplan/: the run model only the types and errors, and missionplan
+    itself nothing (its API is re-exported lazily)."""
+    graph, _ = _graph()
+    shared = {f"missionplan.{m}" for m in ("types", "errors", "files", "geo", "console", "run", "codec")}
+    for m in sorted(shared):
+        assert graph[m] <= shared, (m, graph[m] - shared)
+    assert graph["missionplan.run"] <= {"missionplan.types", "missionplan.errors"}
+    assert graph["missionplan"] == set()
+
+
+def test_the_facade_imports_the_simulator_only_where_it_starts_a_simulated_fleet():
+    tree = ast.parse((REPO / "missionplan" / "operations.py").read_text(encoding="utf-8"))
+    where = set()
+
+    def visit(node, scope):
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            names = [node.module or ""] if isinstance(node, ast.ImportFrom) else [a.name for a in node.names]
+            if any(n.split(".")[0] == "sitl" for n in names):
+                where.add(".".join(scope) or "<module>")
+        inner = scope + [node.name] if isinstance(node, (ast.ClassDef, ast.FunctionDef)) else scope
+        for child in ast.iter_child_nodes(node):
+            visit(child, inner)
+
+    visit(tree, [])
+    assert where == {"SimulatedFleet.start"}, where

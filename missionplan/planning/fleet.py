@@ -13,9 +13,8 @@ from typing import Any
 
 from ..errors import FleetError
 from ..files import input_file_problem
-from ..types import FleetSpec, VehicleSpec
+from ..types import AUTOPILOTS, FleetSpec, VehicleSpec
 
-AUTOPILOTS = ("ardupilot", "px4")
 
 TOP_KEYS = {"vehicle", "home", "autopilot", "altitude_reference"}
 HOME_KEYS = {"lat", "lon", "lat_deg", "lon_deg", "alt_m"}

@@ -31,17 +31,14 @@ def test_bundled_demo_equals_generator():
 
 
 @pytest.fixture(scope="module")
-def demo_plan(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("plan")
-    assert main(["demo-targets", "--out", str(tmp / "geo.csv")]) == 0
-    out = tmp / "plans"
-    code = main(["plan", "--targets", str(tmp / "geo.csv"), "--out", str(out), "--no-log", "--seed", "3"])
-    assert code == 0
-    return tmp, out, json.loads((out / "plan.json").read_text())
+def demo_plan(demo_plan_dir):
+    """The shared demo plan (``missionplan plan --targets <bundled> --out DIR --no-log``): its
+    folder and plan.json."""
+    return demo_plan_dir, json.loads((demo_plan_dir / "plan.json").read_text())
 
 
 def test_plan_outputs(demo_plan):
-    tmp, out, plan = demo_plan
+    out, plan = demo_plan
     names = sorted(p.name for p in out.iterdir())
     assert {"plan.json", "plan.geojson", "plan.png"} <= set(names)
     for v in ("uav1", "uav2", "uav3", "uav4"):
@@ -77,15 +74,15 @@ def _umask() -> int:
 
 
 def test_plan_outputs_get_the_usual_mode(demo_plan):
-    _, out, _ = demo_plan
+    out, _ = demo_plan
     expected = 0o666 & ~_umask()
     modes = {p.name: stat.S_IMODE(p.stat().st_mode) for p in out.iterdir()}
     assert modes and all(m == expected for m in modes.values()), modes
 
 
-def test_demo_targets_file_gets_the_usual_mode(demo_plan):
-    tmp, _, _ = demo_plan
-    assert stat.S_IMODE((tmp / "geo.csv").stat().st_mode) == 0o666 & ~_umask()
+def test_demo_targets_file_gets_the_usual_mode(tmp_path):
+    assert main(["demo-targets", "--out", str(tmp_path / "geo.csv")]) == 0
+    assert stat.S_IMODE((tmp_path / "geo.csv").stat().st_mode) == 0o666 & ~_umask()
 
 
 def test_plan_vehicle_sits_on_its_footprint(demo_plan):
@@ -93,7 +90,7 @@ def test_plan_vehicle_sits_on_its_footprint(demo_plan):
     from missionplan import geo
     from missionplan.types import GeoOrigin
 
-    _, _, plan = demo_plan
+    _, plan = demo_plan
     for v in plan["vehicles"]:
         o = GeoOrigin(v["lat_deg"], v["lon_deg"])
         ring = np.array(v["footprint_lonlat_deg"][:-1])
@@ -105,9 +102,10 @@ def test_plan_vehicle_sits_on_its_footprint(demo_plan):
 
 
 def test_same_seed_same_plan(demo_plan, tmp_path):
-    tmp, out, plan = demo_plan
+    out, plan = demo_plan
     out2 = tmp_path / "again"
-    assert main(["plan", "--targets", str(tmp / "geo.csv"), "--out", str(out2), "--no-log", "--seed", "3",
+    # the shared plan's arguments (the bundled targets, the default seed), planned again elsewhere
+    assert main(["plan", "--targets", str(bundled_targets_path()), "--out", str(out2), "--no-log",
                  "--no-picture"]) == 0
     again = json.loads((out2 / "plan.json").read_text())
     for key in ("vehicles", "clusters", "coverage", "total_cost", "cost_matrix"):
@@ -231,6 +229,7 @@ def test_out_that_is_a_file_or_missing_folder(tmp_path):
     assert r.returncode == 2 and "does not exist" in r.stderr
 
 
+@pytest.mark.slow
 def test_duplicate_targets_are_infeasible_in_one_line(tmp_path):
     p = tmp_path / "same.csv"
     p.write_text("lat,lon\n" + "33.1,-117.2\n" * 50)
@@ -292,11 +291,12 @@ def _small_plan(tmp_path, names):
 
 
 def test_replanning_removes_the_previous_plans_files_and_only_those(tmp_path):
-    from missionplan.planning.pipeline import OUTPUTS_MANIFEST, write_outputs
+    from missionplan.operations import write_plan
+    from missionplan.planning.pipeline import OUTPUTS_MANIFEST
 
     out = tmp_path / "plans"
     first, first_missions = _small_plan(tmp_path, ["ear1", "ear2"])
-    written = write_outputs(first, out, missions=first_missions, picture=True)
+    written = write_plan(first, out, missions=first_missions, picture=True)
     assert sorted(p.name for p in written) == ["ear1.plan", "ear1.waypoints", "ear2.plan", "ear2.waypoints",
                                                "plan.geojson", "plan.json", "plan.png"]
     assert written.removed == []
@@ -306,7 +306,7 @@ def test_replanning_removes_the_previous_plans_files_and_only_those(tmp_path):
     (out / "sub").mkdir()
 
     second, second_missions = _small_plan(tmp_path, ["cam1", "cam2"])
-    written = write_outputs(second, out, missions=second_missions, picture=False)
+    written = write_plan(second, out, missions=second_missions, picture=False)
     new = ["cam1.plan", "cam1.waypoints", "cam2.plan", "cam2.waypoints", "plan.geojson", "plan.json"]
     assert sorted(p.name for p in written) == new
     assert sorted(p.name for p in written.removed) == ["ear1.plan", "ear1.waypoints", "ear2.plan",
@@ -319,21 +319,23 @@ def test_replanning_removes_the_previous_plans_files_and_only_those(tmp_path):
 
 
 def test_replanning_a_folder_from_before_the_manifest_uses_its_plan_json(tmp_path):
-    from missionplan.planning.pipeline import OUTPUTS_MANIFEST, write_outputs
+    from missionplan.operations import write_plan
+    from missionplan.planning.pipeline import OUTPUTS_MANIFEST
 
     out = tmp_path / "plans"
     first, first_missions = _small_plan(tmp_path, ["ear1", "ear2"])
-    write_outputs(first, out, missions=first_missions, picture=False)
+    write_plan(first, out, missions=first_missions, picture=False)
     (out / OUTPUTS_MANIFEST).unlink()                # as an older missionplan left it
     (out / "ear3.plan").write_text("not in that plan")
     second, second_missions = _small_plan(tmp_path, ["cam1", "cam2"])
-    written = write_outputs(second, out, missions=second_missions, picture=False)
+    written = write_plan(second, out, missions=second_missions, picture=False)
     assert sorted(p.name for p in written.removed) == ["ear1.plan", "ear1.waypoints", "ear2.plan", "ear2.waypoints"]
     assert (out / "ear3.plan").read_text() == "not in that plan"
 
 
 def test_a_manifest_never_removes_what_a_plan_cannot_have_written(tmp_path):
-    from missionplan.planning.pipeline import OUTPUTS_MANIFEST, write_outputs
+    from missionplan.operations import write_plan
+    from missionplan.planning.pipeline import OUTPUTS_MANIFEST
 
     out = tmp_path / "plans"
     out.mkdir()
@@ -343,7 +345,7 @@ def test_a_manifest_never_removes_what_a_plan_cannot_have_written(tmp_path):
     (out / OUTPUTS_MANIFEST).write_text(json.dumps({"format": "missionplan.outputs", "version": 1, "files": [
         "thesis.docx", "../outside.plan", ".hidden.plan", "/etc/passwd", 7, None]}))
     result, missions = _small_plan(tmp_path, ["cam1"])
-    written = write_outputs(result, out, missions=missions, picture=False)
+    written = write_plan(result, out, missions=missions, picture=False)
     assert written.removed == []
     assert (out / "thesis.docx").exists() and (out / ".hidden.plan").exists() and (tmp_path / "outside.plan").exists()
 
@@ -352,16 +354,16 @@ def test_a_failed_replan_leaves_the_previous_plan_as_it_was(tmp_path):
     import dataclasses
 
     from missionplan.errors import InputError
-    from missionplan.planning.pipeline import write_outputs
+    from missionplan.operations import write_plan
 
     out = tmp_path / "plans"
     first, first_missions = _small_plan(tmp_path, ["ear1", "ear2"])
-    write_outputs(first, out, missions=first_missions, picture=False)
+    write_plan(first, out, missions=first_missions, picture=False)
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     second, second_missions = _small_plan(tmp_path, ["cam1", "cam2"])
     bad = [second_missions[0], dataclasses.replace(second_missions[1], vehicle="../evil")]
     with pytest.raises(InputError, match="cannot be used as a file name"):
-        write_outputs(second, out, missions=bad, picture=False)
+        write_plan(second, out, missions=bad, picture=False)
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert not list(tmp_path.rglob(".missionplan-*.tmp"))
 
@@ -389,14 +391,15 @@ def test_download_out_over_udp_writes_short_float32_numbers_with_the_usual_mode(
 
     from missionplan.vehicles.mission import build_mission
     from missionplan.types import VehiclePose
-    from missionplan.vehicles.upload import upload_fleet
+    from missionplan.operations import GroundStation
 
     pose = VehiclePose("uav4", 4, "camera", 0, 0.0, 0.0, 0.0, 47.3979, 8.5456, 30.0, 38.544, -45.0, 1.0)
     mission = build_mission(pose, autopilot="ardupilot", home_lat_deg=47.397, home_lon_deg=8.545)
     v = MockVehicle(4, autopilot="ardupilot")
     v.start()
     try:
-        (r,) = upload_fleet([mission], v.connection_string)
+        with GroundStation(v.connection_string) as gs:
+            (r,) = gs.upload([mission])
         assert r.ok
         out = tmp_path / "uav4.waypoints"
         assert main(["download", "--connect", v.connection_string, "--sysid", "4", "--out", str(out)]) == 0

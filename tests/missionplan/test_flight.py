@@ -13,8 +13,7 @@ from missionplan.geo import horizontal_distance_m
 from missionplan.vehicles.mission import build_mission
 from missionplan.operations import GroundStation
 from missionplan.planning.planfile import read_plan
-from missionplan.log.recording import read_log
-from missionplan.vehicles.upload import upload_fleet
+from missionplan.log.reader import read_log
 from sitl.mock_vehicle import MockVehicle
 
 REPO = Path(__file__).resolve().parents[2]
@@ -28,11 +27,9 @@ def run_cli(*args, cwd):
 
 
 @pytest.fixture(scope="module")
-def demo_plan(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("fly")
-    r = run_cli("plan", "--targets", bundled_targets_path(), "--out", tmp / "plans", "--no-log", "--no-picture", cwd=tmp)
-    assert r.returncode == 0, r.stderr
-    return tmp, tmp / "plans" / "plan.json"
+def plan_path(demo_plan_dir):
+    """The shared demo plan's plan.json (read only)."""
+    return demo_plan_dir / "plan.json"
 
 
 def test_angle_error():
@@ -42,13 +39,13 @@ def test_angle_error():
     assert horizontal_distance_m(33.0, -117.0, 33.0 + 1e-5, -117.0) == pytest.approx(1.11, abs=0.01)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
-def test_fly_sim_ends_within_1m_and_2deg_and_log_replays(demo_plan, autopilot):
-    tmp, plan_path = demo_plan
-    log = tmp / f"fly-{autopilot}.mcap"
+def test_fly_sim_ends_within_1m_and_2deg_and_log_replays(plan_path, autopilot, tmp_path):
+    log = tmp_path / f"fly-{autopilot}.mcap"
     r = run_cli("fly", plan_path, "--sim", "--speedup", SPEEDUP, "--autopilot", autopilot, "--log", log,
-                "--timeout-s", 120, cwd=tmp)
+                "--timeout-s", 120, cwd=tmp_path)
     assert r.returncode == 0, r.stdout + r.stderr
     plan, dep = read_plan(plan_path)
     rows = [line.split() for line in r.stdout.splitlines() if "holding pose" in line]
@@ -66,7 +63,7 @@ def test_fly_sim_ends_within_1m_and_2deg_and_log_replays(demo_plan, autopilot):
         att = [f for f in rec.frames(pose.sysid, "rx") if f.msg_name == "ATTITUDE"][-1]
         import math
         assert abs(angle_error_deg(math.degrees(att.fields["yaw"]) % 360, pose.yaw_deg)) < 2.0
-    s = run_cli("replay", log, cwd=tmp)
+    s = run_cli("replay", log, cwd=tmp_path)
     assert s.returncode == 0 and s.stdout.count("holding pose after") == 4
 
 
@@ -80,9 +77,9 @@ def _vehicles(dep, special=None):
     return vs
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
-def test_refused_arm_and_lost_link_are_reported_and_others_finish(demo_plan):
-    _, plan_path = demo_plan
+def test_refused_arm_and_lost_link_are_reported_and_others_finish(plan_path):
     _, dep = read_plan(plan_path)
     sysids = [p.sysid for p in dep.poses]
     vehicles = _vehicles(dep, {sysids[0]: {"refuse_arm": True}, sysids[1]: {"link_loss_at_s": 40.0}})
@@ -90,9 +87,9 @@ def test_refused_arm_and_lost_link_are_reported_and_others_finish(demo_plan):
         conns = {v.sysid: v.connection_string for v in vehicles}
         missions = [build_mission(p, autopilot="ardupilot", home_lat_deg=dep.home_lat_deg,
                                   home_lon_deg=dep.home_lon_deg) for p in dep.poses]
-        assert all(r.ok for r in upload_fleet(missions, conns))
         settings = FlightSettings(timeout_s=120, ready_timeout_s=120.0, arm_retry_s=0.5, link_timeout_s=3.0)
         with GroundStation(conns) as gs:
+            assert all(r.ok for r in gs.upload(missions))
             results = {r.sysid: r for r in gs.fly(dep, missions, settings)}
     finally:
         for v in vehicles:
@@ -106,13 +103,13 @@ def test_refused_arm_and_lost_link_are_reported_and_others_finish(demo_plan):
         assert results[s].position_error_m < 1.0 and abs(results[s].heading_error_deg) < 2.0
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
-def test_wrong_mission_shows_as_wrong_heading(demo_plan):
+def test_wrong_mission_shows_as_wrong_heading(plan_path):
     """A PX4-style mission (yaw only in param4) flown by an ArduPilot vehicle never turns to the
     planned heading, so the flight is not reported as holding its pose."""
     from dataclasses import replace
 
-    _, plan_path = demo_plan
     _, dep = read_plan(plan_path)
     pose = dep.poses[0]
     # the ArduPilot mission without its CONDITION_YAW item
@@ -123,14 +120,15 @@ def test_wrong_mission_shows_as_wrong_heading(demo_plan):
     dep1 = replace(dep, poses=(pose,))
     (v,) = _vehicles(dep1)
     try:
-        assert upload_fleet([m], {v.sysid: v.connection_string})[0].ok
         with GroundStation({v.sysid: v.connection_string}) as gs:
+            assert gs.upload([m])[0].ok
             (r,) = gs.fly(dep1, [m], FlightSettings(timeout_s=8))
     finally:
         v.stop()
     assert not r.ok and "did not hold its pose" in r.error
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_short_hold_then_return_counts_as_held_and_plan_options_carry_over(tmp_path):
     r = run_cli("plan", "--targets", bundled_targets_path(), "--out", tmp_path / "p", "--no-log", "--no-picture", "--hold-s", "5", "--autopilot", "px4",

@@ -56,7 +56,7 @@ def terrain_plan(tmp_path_factory) -> tuple[Path, Path]:
 @pytest.mark.sitl
 @pytest.mark.timeout(1200)
 def test_fly_over_the_demo_terrain_on_arducopter_sitl(tmp_path, sitl_tools, terrain_plan):
-    from missionplan.log.recording import read_log
+    from missionplan.log.reader import read_log
     from missionplan.planning.terrain import open_dem
 
     dem_path, plan_json = terrain_plan

@@ -24,6 +24,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
+
+from .interface import Vehicle
 
 LSF = 0.011131884502145034          # LOCATION_SCALING_FACTOR: metres per 1e-7 degree
 LSF_INV = 89.83204953368922         # LOCATION_SCALING_FACTOR_INV
@@ -160,7 +163,7 @@ class TerrainPart:
     ("Arm: waiting for terrain data", one of the flight model's ``arm_checks``) while a
     terrain-relative mission lacks them."""
 
-    def __init__(self, vehicle: Any, spacing_m: int = 100):
+    def __init__(self, vehicle: Vehicle, spacing_m: int = 100):
         self.v = vehicle
         self.db = TerrainClient(spacing_m)
         self.db.want(vehicle.home_lat_deg, vehicle.home_lon_deg)

@@ -3,7 +3,6 @@ vertical datum, the plan's ENU grid, and the one-line errors for bad inputs."""
 
 from __future__ import annotations
 
-import math
 import subprocess
 import sys
 from pathlib import Path

@@ -390,6 +390,10 @@ def _flight_settings(args):
     kw = {"timeout_s": args.timeout_s}
     if getattr(args, "ready_timeout_s", None) is not None:
         kw["ready_timeout_s"] = args.ready_timeout_s
+    if getattr(args, "ignore_home", False):
+        kw["home_tolerance_m"] = None
+    elif getattr(args, "home_tolerance_m", None) is not None:
+        kw["home_tolerance_m"] = args.home_tolerance_m
     return FlightSettings(**kw)
 
 
@@ -688,6 +692,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"vehicles already running: {CONN_FORMS}; repeat NAME=CONN per vehicle")
     p.add_argument("--sitl-bin", metavar="PATH", help="SITL binary for --sitl (default: $MISSIONPLAN_<KIND>_BIN or PATH)")
     _add_flight_flags(p, speedup_default=20.0)
+    p.add_argument("--home-tolerance-m", type=_positive, default=50.0, metavar="M",
+                   help="refuse to arm a vehicle whose own home (HOME_POSITION) is over M metres from "
+                        "the plan's home (default 50)")
+    p.add_argument("--ignore-home", action="store_true",
+                   help="fly vehicles whatever home they report (no home check)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"],
                    help="mission profile (default: as planned, else the fleet file, else the HEARTBEAT)")
     p.add_argument("--hold-s", type=_positive, metavar="S", help="hold S seconds, then return (default: as planned)")

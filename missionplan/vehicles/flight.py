@@ -20,6 +20,11 @@ The way through, per vehicle::
   the pre-arm health bit of SYS_STATUS, where sent. It gives up after ``ready_timeout_s`` of
   *vehicle* time (from the ``time_boot_ms`` of its telemetry; wall time where none is sent)
   and the error quotes the autopilot's last reason.
+* **Home check.** Before arming, the vehicle's own home (HOME_POSITION, asked for with
+  REQUEST_MESSAGE while it has not come) must be within ``home_tolerance_m`` of the plan's home
+  (altitudes are relative to home, and the poses were planned from it): a vehicle beyond it
+  fails alone, unarmed, with both positions and the distance; one that never reports a home
+  is not ready. ``home_tolerance_m`` None: not checked.
 * **ArduCopter sequence** (measured on ArduCopter 4.7 SITL): GUIDED, arm, NAV_TAKEOFF in
   GUIDED straight after the arm is accepted (an armed copter left on the ground disarms
   itself), then AUTO, which runs the mission from its takeoff item. A vehicle that disarms
@@ -61,6 +66,8 @@ MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_MISSION_START = 300
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512
+MSG_ID_HOME_POSITION = 242
 MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW = 1000
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_MODE_FLAG_SAFETY_ARMED = 128
@@ -106,6 +113,7 @@ TELEMETRY_RATES_HZ = {
     1: 2.0,      # SYS_STATUS
     24: 2.0,     # GPS_RAW_INT
     193: 2.0,    # EKF_STATUS_REPORT (ArduPilot)
+    242: 0.5,    # HOME_POSITION (the home check before arming)
 }
 MIN_RETRY_WALL_S = 0.2
 _READY_PREFIXES = ("PreArm:", "Arm:", "Preflight Fail", "Arming denied", "Preflight", "Mode change")
@@ -144,6 +152,7 @@ class FlightSettings:
     command_timeout_s: float = 1.5    # wall s without a COMMAND_ACK before a command is re-sent
     link_timeout_s: float = 5.0       # wall s of silence = lost link
     rearm_attempts: int = 3           # times a vehicle may disarm on the ground and be re-armed
+    home_tolerance_m: float | None = 50.0   # reported home vs the plan's home; None: not checked
 
 
 @dataclass(frozen=True)
@@ -182,6 +191,8 @@ class _Telemetry:
     gps: str | None = None
     ekf: str | None = None
     prearm_ok: bool | None = None             # SYS_STATUS pre-arm health bit, where sent
+    home_lat_deg: float | None = None         # HOME_POSITION, as the vehicle reported it
+    home_lon_deg: float | None = None
 
 
 Send = Callable[[str, dict[str, Any]], None]
@@ -369,12 +380,39 @@ class Flyer:
             bit = MAV_SYS_STATUS_PREARM_CHECK
             if int(f.get("onboard_control_sensors_present", 0)) & bit:
                 t.prearm_ok = bool(int(f.get("onboard_control_sensors_health", 0)) & bit)
+        elif msg_name == "HOME_POSITION":
+            try:
+                t.home_lat_deg, t.home_lon_deg = float(f["latitude"]) / 1e7, float(f["longitude"]) / 1e7
+            except (KeyError, TypeError, ValueError):
+                return
+            if self.state in (FlightStep.WAIT_HEARTBEAT, FlightStep.READY_WAIT, FlightStep.GUIDED,
+                              FlightStep.ARMING):
+                self._check_home()
         elif msg_name == "COMMAND_ACK":
             self._on_ack(int(f.get("command", -1)), int(f.get("result", -1)))
+
+    def _home_checked(self) -> bool:
+        return self.settings.home_tolerance_m is None or self.t.home_lat_deg is not None
+
+    def _check_home(self) -> None:
+        """Refuse a vehicle whose reported home is beyond the tolerance from the plan's home
+        (altitudes are relative to home, and the poses were planned from the plan's home)."""
+        tol = self.settings.home_tolerance_m
+        if tol is None or self.t.home_lat_deg is None:
+            return
+        m = self.mission
+        d = horizontal_distance_m(self.t.home_lat_deg, self.t.home_lon_deg, m.home_lat_deg, m.home_lon_deg)
+        if d > tol:
+            self._finish(False, f"{self.pose.name} sysid {self.sysid}: its home "
+                                f"{self.t.home_lat_deg:.7f},{self.t.home_lon_deg:.7f} is {d:,.0f} m from the "
+                                f"plan's home {m.home_lat_deg:.7f},{m.home_lon_deg:.7f} (tolerance {tol:g} m): "
+                                "not armed")
 
     def _ready_reason(self) -> str:
         """What the vehicle is waiting for, in its own words where it said any."""
         parts = []
+        if not self._home_checked():
+            parts.append("no home position reported yet (HOME_POSITION)")
         if self.t.prearm_text:
             parts.append(self.t.prearm_text)
         elif self.t.prearm_ok is False:
@@ -518,6 +556,13 @@ class Flyer:
         self._last_try, self._last_try_vehicle = now, vnow
         if waited > 0 or self._last_ready_reason:
             self.say(f"waiting to be ready ({waited:.0f} s): {self._ready_reason()}")
+        if not self._home_checked():
+            # the home is checked before arming: ask for it (no ACK awaited; it comes, or not)
+            self.send("COMMAND_LONG", dict(target_system=self.sysid, target_component=1,
+                                           command=MAV_CMD_REQUEST_MESSAGE, confirmation=0,
+                                           param1=float(MSG_ID_HOME_POSITION), param2=0.0, param3=0.0,
+                                           param4=0.0, param5=0.0, param6=0.0, param7=0.0))
+            return
         if self.autopilot == "ardupilot" and self.t.custom_mode != COPTER_MODE_GUIDED:
             self.state = FlightStep.GUIDED
             self._command(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_MODE_GUIDED)

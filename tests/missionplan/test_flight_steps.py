@@ -31,6 +31,7 @@ class Harness:
         self.sent = []
         self.status = []
         self.mission = build_mission(POSE, autopilot=autopilot, home_lat_deg=33.659, home_lon_deg=-117.849)
+        settings.setdefault("home_tolerance_m", None)      # the hand-played vehicle sends no home
         self.fl = Flyer(POSE, self.mission, now=self.clock, send=lambda n, f: self.sent.append((n, dict(f))),
                         settings=FlightSettings(**settings), progress=lambda s, t: self.status.append(t))
         self.autopilot = autopilot
@@ -114,7 +115,10 @@ def test_constants_match_the_dialect():
     assert flight.MAV_AUTOPILOT_PX4 == m.MAV_AUTOPILOT_PX4
     ids = {m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, m.MAVLINK_MSG_ID_ATTITUDE,
            m.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS, m.MAVLINK_MSG_ID_MISSION_CURRENT,
-           m.MAVLINK_MSG_ID_SYS_STATUS, m.MAVLINK_MSG_ID_GPS_RAW_INT, m.MAVLINK_MSG_ID_EKF_STATUS_REPORT}
+           m.MAVLINK_MSG_ID_SYS_STATUS, m.MAVLINK_MSG_ID_GPS_RAW_INT, m.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
+           m.MAVLINK_MSG_ID_HOME_POSITION}
+    assert flight.MAV_CMD_REQUEST_MESSAGE == m.MAV_CMD_REQUEST_MESSAGE
+    assert flight.MSG_ID_HOME_POSITION == m.MAVLINK_MSG_ID_HOME_POSITION
     assert set(flight.TELEMETRY_RATES_HZ) == ids
 
 
@@ -325,3 +329,43 @@ def test_results_and_events_carry_the_step_by_its_plain_name():
     states = [p["state"] for kind, p in sink.events if kind == "flight_status"]
     assert states and all(type(s) is str for s in states) and "ready_wait" in states
     assert [p["state"] for kind, p in sink.events if kind == "flight_result"] == ["ready_wait"]
+
+
+def _home(h, lat_deg, lon_deg):
+    h.fl.handle("HOME_POSITION", {"latitude": round(lat_deg * 1e7), "longitude": round(lon_deg * 1e7),
+                                  "altitude": 10_000})
+
+
+def test_a_home_beyond_the_tolerance_fails_the_vehicle_before_arming_with_both_positions():
+    h = Harness(home_tolerance_m=50.0)
+    h.heartbeat()
+    h.advance(1.0)
+    # no home yet: it is asked for, and the vehicle is not armed
+    assert any(f["command"] == flight.MAV_CMD_REQUEST_MESSAGE and f["param1"] == 242.0
+               for n, f in h.sent if n == "COMMAND_LONG")
+    assert not h.commands(flight.MAV_CMD_COMPONENT_ARM_DISARM) and not h.commands(flight.MAV_CMD_DO_SET_MODE)
+    _home(h, 33.659 + 0.018, -117.849)           # ~2 km north of the plan's home
+    r = h.fl.result
+    assert r is not None and not r.ok and r.state == "ready_wait"
+    assert "33.6770000,-117.8490000" in r.error and "33.6590000,-117.8490000" in r.error
+    assert "1,996 m from the plan's home" in r.error and "tolerance 50 m" in r.error and "not armed" in r.error
+    assert not h.commands(flight.MAV_CMD_COMPONENT_ARM_DISARM)
+
+
+def test_a_home_within_the_tolerance_flies_and_no_check_flies_anyway():
+    h = Harness(home_tolerance_m=50.0)
+    h.heartbeat()
+    _home(h, 33.659 + 0.0002, -117.849)          # ~22 m off
+    _to_flying(h)
+    h2 = Harness(home_tolerance_m=None)          # --ignore-home
+    h2.heartbeat()
+    _home(h2, 33.659 + 0.018, -117.849)
+    _to_flying(h2)
+
+
+def test_a_vehicle_that_never_reports_its_home_is_not_ready_and_says_so():
+    h = Harness(home_tolerance_m=50.0, ready_timeout_s=10.0, arm_retry_s=1.0)
+    h.heartbeat()
+    h.advance(12.0)
+    r = h.fl.result
+    assert r is not None and not r.ok and "not ready to arm" in r.error and "HOME_POSITION" in r.error

@@ -135,6 +135,57 @@ def _interrupted_upload(exc) -> int:
     return 130
 
 
+def _on_flight_interrupt(args, live):
+    """What the operator chooses on Ctrl-C during a flight: every vehicle's state on screen, a
+    warning naming those in the air, then --on-interrupt, else asked on a terminal, else hold."""
+    from .vehicles.flight import format_vehicle_now
+
+    def choose(now) -> str:
+        if live is not None:
+            live.finish()
+        _info("")
+        _info("interrupted; the vehicles now:")
+        for v in now:
+            _info("  " + format_vehicle_now(v))
+        flying = [v for v in now if v.in_air]
+        armed = [v for v in now if v.armed]
+        if flying:
+            _warn(f"{len(flying)} vehicle(s) in the air: {', '.join(f'{v.vehicle} sysid {v.sysid}' for v in flying)}")
+        if not armed:
+            return "hold"
+        choice = args.on_interrupt
+        if choice is None and sys.stdin.isatty():
+            try:
+                answer = input(f"return the {len(armed)} armed vehicle(s) to launch (RTL) [r], or leave "
+                               "them as they are, holding [h]? [h] ").strip().lower()
+            except EOFError:
+                answer = ""
+            choice = "rtl" if answer in ("r", "rtl", "return") else "hold"
+        return choice or "hold"
+
+    return choose
+
+
+def _interrupted_flight(exc) -> int:
+    """After Ctrl-C during a flight and the choice: what was done, exit 130."""
+    if exc.choice == "rtl":
+        for r in exc.returns:
+            _info(f"  {r.vehicle} sysid {r.sysid}: {r.text}" if r.ok
+                  else f"  {r.vehicle} sysid {r.sysid}: NOT RETURNING: {r.text}")
+        bad = [r for r in exc.returns if not r.ok]
+        if bad:
+            _warn(f"{len(bad)} vehicle(s) did not confirm the return: "
+                  f"{', '.join(f'{r.vehicle} sysid {r.sysid}' for r in bad)}; take control of them")
+        _info(f"told {len(exc.returns)} vehicle(s) to return to launch (RTL)")
+    else:
+        flying = [v for v in exc.now if v.armed]
+        if flying:
+            _warn(f"left as they are (holding or continuing their missions): "
+                  f"{', '.join(f'{v.vehicle} sysid {v.sysid}' for v in flying)}")
+    _err("interrupted")
+    return 130
+
+
 def _progress(args):
     """Per-vehicle progress lines with -v, else None: ``uav1 sysid 1: ...`` (``a1 north:1: ...``
     on a labelled link), as the operations report by vehicle of the run."""
@@ -403,7 +454,7 @@ def _fly_and_report(args, dep, *, policy, options, mode: str, log_path, record, 
     the arrival table."""
     from .console import VehicleProgress
     from .operations import GroundStation, Run
-    from .vehicles.flight import arrival_table, format_flight
+    from .vehicles.flight import FlightInterrupted, arrival_table, format_flight
     from .vehicles.upload import UploadInterrupted
 
     if mode == "sitl":
@@ -420,7 +471,7 @@ def _fly_and_report(args, dep, *, policy, options, mode: str, log_path, record, 
         _info(f"flying {sum(r.ok for r in rep.results)} vehicle(s)")
 
     gs = GroundStation(run, options=options, progress=_progress(args) or live, log=log_path,
-                       command_line=_command_line(args))
+                       command_line=_command_line(args), on_interrupt=_on_flight_interrupt(args, live))
     try:
         if gs.log_path is not None:
             record(gs)
@@ -447,6 +498,8 @@ def _fly_and_report(args, dep, *, policy, options, mode: str, log_path, record, 
         return 0
     except UploadInterrupted as exc:
         return _interrupted_upload(exc)
+    except FlightInterrupted as exc:
+        return _interrupted_flight(exc)
     finally:
         gs.close()
         _say_log(gs.log_path)
@@ -555,6 +608,9 @@ def _add_link_flags(p) -> None:
 
 
 def _add_flight_flags(p, *, speedup_default: float) -> None:
+    p.add_argument("--on-interrupt", choices=["hold", "rtl"],
+                   help="on Ctrl-C with vehicles armed: 'hold' leaves them as they are, 'rtl' tells them "
+                        "to return to launch (default: asked on a terminal, else hold)")
     p.add_argument("--speedup", type=_positive, default=speedup_default,
                    help=f"simulation speed-up for --sim and --sitl (default {speedup_default:g})")
     p.add_argument("--timeout-s", type=_positive, default=300.0,

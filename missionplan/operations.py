@@ -46,7 +46,7 @@ from .errors import InputError, LinkError
 from .run import (MissionPolicy, Progress, Run, RunSink, RunVehicle, VehicleKey, connection_for,
                   link_labels, parse_connections)
 from .types import AUTOPILOTS, Deployment, Mission, MissionItem, NullSink, UploadResult
-from .vehicles.flight import FlightResult, FlightSettings, Flyer
+from .vehicles.flight import FlightInterrupted, FlightResult, FlightSettings, Flyer, Returner, VehicleNow
 
 __all__ = ["MissionPolicy", "LinkOptions", "FlightSettings", "UploadReport", "FlightReport", "DownloadResult",
            "GroundStation", "Run", "RunVehicle", "SimulatedFleet", "build_missions", "write_plan", "upload",
@@ -159,6 +159,10 @@ class GroundStation:
     run's vehicles are ``vehicles`` (poses, missions, ...: ``run.vehicle_rows``), else those of the
     first call that names them; ``run`` is the run model then, made once.
 
+    ``on_interrupt``: on Ctrl-C during a flight, hears where every vehicle is (``VehicleNow``)
+    and answers 'rtl' (those armed are told to return to launch) or 'hold' (left as they are,
+    the default); ``fly`` then raises ``FlightInterrupted``, the links still open.
+
     The record: ``log`` (a path: the station opens the MCAP log there, with ``command_line``, and
     closes it when it closes), or a ``recorder`` the caller keeps (a ``run.RunSink``), else none.
     """
@@ -166,8 +170,11 @@ class GroundStation:
     def __init__(self, connections: Connections | Run | None = None, *, vehicles: Any = None,
                  policy: MissionPolicy | None = None, options: LinkOptions | None = None,
                  recorder: RunSink | None = None, log: str | os.PathLike | None = None,
-                 command_line: Sequence[str] = (), progress: Progress | None = None):
+                 command_line: Sequence[str] = (), progress: Progress | None = None,
+                 on_interrupt: Callable[[list[VehicleNow]], str] | None = None):
         from .vehicles.link import LinkPool
+
+        self.on_interrupt = on_interrupt
 
         self.run: Run | None = None
         if isinstance(connections, Run):
@@ -388,13 +395,43 @@ class GroundStation:
         try:
             drive(list(groups.values()))
         except KeyboardInterrupt:
-            for fl in flyers:
-                if not fl.done:
-                    fl.fail("interrupted: the vehicle is left as it is (it may be flying)")
-            raise
+            self._interrupted(flyers, results, missions, {id(fl): link for link, fls in groups.values()
+                                                          for fl in fls})
         for fl in flyers:
             results[fl.pose.name] = fl.result
         return [results[m.vehicle] for m in missions]
+
+    def _interrupted(self, flyers: list[Flyer], results: dict[str, FlightResult],
+                     missions: Sequence[Mission], link_of: dict[int, Any]) -> None:
+        """Ctrl-C during ``fly``: every vehicle's state, the operator's choice (``on_interrupt``),
+        the return of those armed if so chosen; raises ``FlightInterrupted``."""
+        from .vehicles.driver import drive
+
+        now = [fl.now_state() for fl in flyers]
+        for fl in flyers:
+            if not fl.done:
+                fl.fail("interrupted: the vehicle is left as it is (it may be flying)")
+            results[fl.pose.name] = fl.result
+        choice = "hold"
+        if self.on_interrupt is not None:
+            choice = self.on_interrupt(now)
+            if choice not in ("hold", "rtl"):
+                raise ValueError(f"on_interrupt answered {choice!r}: expected 'hold' or 'rtl'")
+        self.recorder.event("flight_interrupted", {"choice": choice, "vehicles": [asdict(v) for v in now]})
+        returns: list[Returner] = []
+        if choice == "rtl":
+            groups: dict[int, tuple[Any, list[Returner]]] = {}
+            for fl, v in zip(flyers, now):
+                if not v.armed:
+                    continue
+                link = link_of[id(fl)]
+                r = Returner(v.vehicle, v.sysid, v.autopilot, now=time.monotonic,
+                             send=(lambda n, f, _l=link, _s=v.sysid: _l.send(_s, n, **f)), sink=link.sink)
+                groups.setdefault(id(link), (link, []))[1].append(r)
+                returns.append(r)
+            drive(list(groups.values()))
+        raise FlightInterrupted([results[m.vehicle] for m in missions if m.vehicle in results], now, choice,
+                                returns)
 
     def upload_and_fly(self, deployment: Deployment, settings: FlightSettings | None = None, *,
                        on_uploaded: Callable[[UploadReport], None] | None = None) -> FlightReport:

@@ -55,7 +55,8 @@ from ..geo import horizontal_distance_m
 from ..types import EventSink, Mission, NullSink, VehiclePose
 from .mavlink_names import MAV_RESULT
 
-__all__ = ["FlightSettings", "FlightResult", "FlightStep", "Flyer", "angle_error_deg",
+__all__ = ["FlightSettings", "FlightResult", "FlightStep", "Flyer", "VehicleNow", "Returner",
+           "FlightInterrupted", "format_vehicle_now", "angle_error_deg",
            "gimbal_pitch_from_quaternion_deg", "format_flight", "arrival_table"]
 
 # MAVLink numbers (common.xml / ardupilotmega.xml). This module needs no pymavlink: it is a
@@ -81,6 +82,9 @@ RESULT_NOT_NOW = (1, 2, 4)          # the autopilot may accept later: keep waiti
 COPTER_MODE_AUTO = 3
 COPTER_MODE_GUIDED = 4
 COPTER_MODES = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND"}
+COPTER_MODE_RTL = 6
+PX4_MAIN_MODE_AUTO, PX4_AUTO_RTL = 4, 5          # PX4 custom_mode: main mode byte 2, sub mode byte 3
+AIRBORNE_M = 1.0                                  # above home by more: in the air
 
 
 class FlightStep(enum.Enum):
@@ -97,6 +101,9 @@ class FlightStep(enum.Enum):
     ARRIVED = "arrived"                    # the pose held (done, ok)
     FAILED = "failed"                      # done, not ok
 
+
+# the steps of a vehicle armed and taking off or flying
+_AIRBORNE_STEPS = (FlightStep.TAKEOFF, FlightStep.AUTO, FlightStep.STARTING, FlightStep.FLYING, FlightStep.ARRIVED)
 
 # after arming, a refusal of these is final: (command, state) -> what was refused
 _AFTER_ARMING = {(MAV_CMD_NAV_TAKEOFF, FlightStep.TAKEOFF): "takeoff",
@@ -314,6 +321,14 @@ class Flyer:
             error=None if ok else " ".join(str(error).split()), note=note)
         self.state = FlightStep.ARRIVED if ok else FlightStep.FAILED
         self.sink.event("flight_result", self.result.to_dict())
+
+    def now_state(self) -> "VehicleNow":
+        """Where this vehicle is now, as far as its telemetry says (for an interrupted run)."""
+        t = self.t
+        # armed as its HEARTBEAT said, or as its ACK said since (a HEARTBEAT may not have come yet)
+        armed = t.armed or (self._armed_at is not None and self.state in _AIRBORNE_STEPS)
+        return VehicleNow(self.pose.name, self.sysid, self.state.value, armed, t.rel_alt_m,
+                          _mode_name(self.autopilot, t.custom_mode), self.autopilot or self.mission.autopilot)
 
     def fail(self, message: str) -> None:
         """End this flight as failed (the driver's link broke, or the run was interrupted)."""
@@ -607,6 +622,132 @@ class Flyer:
         eta = f", ETA {pos / speed:.0f} s" if speed > 0.5 and pos > s.arrive_radius_m else ""
         self.say(f"flying: item {t.mission_seq}, {pos:.1f} m from the pose, alt {t.rel_alt_m or 0:.1f} m, "
                  f"heading off {abs(hdg):.1f} deg{gim_text}{eta}")
+
+
+# --------------------------------------------------------------------------- interrupted
+
+
+def _mode_name(autopilot: str | None, custom_mode: int | None) -> str | None:
+    if custom_mode is None:
+        return None
+    if autopilot == "px4":
+        main, sub = (int(custom_mode) >> 16) & 0xFF, (int(custom_mode) >> 24) & 0xFF
+        if main == PX4_MAIN_MODE_AUTO:
+            return {2: "AUTO.TAKEOFF", 3: "AUTO.LOITER", 4: "AUTO.MISSION", 5: "AUTO.RTL",
+                    6: "AUTO.LAND"}.get(sub, f"AUTO.{sub}")
+        return {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 6: "OFFBOARD", 7: "STABILIZED"}.get(main, f"mode {main}")
+    return COPTER_MODES.get(int(custom_mode), f"mode {custom_mode}")
+
+
+def _is_rtl(autopilot: str | None, custom_mode: int | None) -> bool:
+    return _mode_name(autopilot, custom_mode) in ("RTL", "AUTO.RTL")
+
+
+@dataclass(frozen=True)
+class VehicleNow:
+    """A vehicle's state when the run was interrupted: its step, armed, altitude, mode."""
+
+    vehicle: str
+    sysid: int
+    state: str
+    armed: bool
+    alt_m: float | None
+    mode: str | None
+    autopilot: str
+
+    @property
+    def in_air(self) -> bool:
+        """Armed and above home, taking off or flying, or with no altitude heard (it may be flying)."""
+        return self.armed and (self.alt_m is None or self.alt_m > AIRBORNE_M
+                               or self.state in {s.value for s in _AIRBORNE_STEPS})
+
+
+def format_vehicle_now(v: VehicleNow) -> str:
+    where = ("in the air" if v.in_air else "armed on the ground" if v.armed else "not armed")
+    alt = f", altitude {v.alt_m:.1f} m" if v.alt_m is not None else ""
+    mode = f", mode {v.mode}" if v.mode else ""
+    return f"{v.vehicle} sysid {v.sysid}: {v.state}, {where}{alt}{mode}"
+
+
+class FlightInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a flight: ``now`` says where each vehicle was, ``choice`` what was done
+    ('hold': left as they were; 'rtl': told to return), ``returns`` each return's outcome."""
+
+    def __init__(self, results: list[FlightResult], now: list[VehicleNow], choice: str,
+                 returns: list["Returner"] | None = None):
+        super().__init__("interrupted")
+        self.results, self.now, self.choice, self.returns = results, now, choice, list(returns or [])
+
+
+@dataclass
+class Returner:
+    """Tell one vehicle to return to launch (MAV_CMD_NAV_RETURN_TO_LAUNCH: the autopilot's RTL),
+    re-sent until acknowledged; done once its HEARTBEAT shows the RTL mode (or ``confirm_s``
+    after an accepting ACK), failed after ``timeout_s``. A step machine like ``Flyer``."""
+
+    vehicle: str
+    sysid: int
+    autopilot: str
+    now: Now
+    send: Send
+    sink: EventSink = field(default_factory=NullSink)
+    timeout_s: float = 5.0
+    resend_s: float = 1.0
+    confirm_s: float = 2.0
+    ok: bool | None = None
+    text: str = ""
+
+    def __post_init__(self) -> None:
+        self._started = self.now()
+        self._accepted_at: float | None = None
+        self._sent_at = -math.inf
+        self._send()
+
+    @property
+    def done(self) -> bool:
+        return self.ok is not None
+
+    def deadline(self) -> float:
+        return self.now() + 0.05
+
+    def _send(self) -> None:
+        self._sent_at = self.now()
+        self.send("COMMAND_LONG", dict(target_system=self.sysid, target_component=1,
+                                       command=MAV_CMD_NAV_RETURN_TO_LAUNCH, confirmation=0, param1=0.0,
+                                       param2=0.0, param3=0.0, param4=0.0, param5=0.0, param6=0.0, param7=0.0))
+
+    def _end(self, ok: bool, text: str) -> None:
+        if self.ok is None:
+            self.ok, self.text = ok, text
+            self.sink.event("flight_return", {"vehicle": self.vehicle, "sysid": self.sysid, "ok": ok,
+                                              "text": text})
+
+    def handle(self, msg_name: str, f: Mapping[str, Any]) -> None:
+        if self.done:
+            return
+        if msg_name == "COMMAND_ACK" and int(f.get("command", -1)) == MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            result = int(f.get("result", -1))
+            if result == 0:
+                self._accepted_at = self._accepted_at or self.now()
+            elif result not in (5,):                       # IN_PROGRESS: wait
+                self._end(False, f"return refused: {MAV_RESULT.get(result, result)}")
+        elif msg_name == "HEARTBEAT" and _is_rtl(self.autopilot, f.get("custom_mode")):
+            self._end(True, f"returning (mode {_mode_name(self.autopilot, f.get('custom_mode'))})")
+
+    def tick(self) -> None:
+        if self.done:
+            return
+        now = self.now()
+        if self._accepted_at is not None:
+            if now - self._accepted_at > self.confirm_s:
+                self._end(True, "return accepted")
+        elif now - self._started > self.timeout_s:
+            self._end(False, f"no answer to the return command within {self.timeout_s:g} s")
+        elif now - self._sent_at > self.resend_s:
+            self._send()
+
+    def fail(self, message: str) -> None:
+        self._end(False, message)
 
 
 # --------------------------------------------------------------------------- reporting

@@ -43,3 +43,62 @@ def test_fly_refuses_vehicles_whose_home_is_2_km_from_the_plans(plan_json, capsy
     assert err.count("\n") == 1 and "flight failed for 4 of 4" in err, err
     assert f"{lat + 0.018:.7f},{lon:.7f}" in err and f"from the plan's home {lat:.7f},{lon:.7f}" in err
     assert "tolerance 50 m" in err and "not armed" in err
+
+
+def _fly_and_interrupt(plan_json, tmp_path, *extra):
+    log = tmp_path / "fly.mcap"
+    argv = [sys.executable, "-m", "missionplan.cli", "-v", "fly", str(plan_json), "--sim", "--log", str(log),
+            *extra]
+    p = subprocess.Popen(argv, cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(REPO)))
+    seen = []
+    try:
+        for line in p.stdout:          # interrupt once two vehicles fly their missions
+            seen.append(line)
+            if sum("mission started" in ln for ln in seen) >= 2:
+                break
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=90)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    return p.returncode, "".join(seen) + out, err, log
+
+
+def _states(out):
+    block = out.split("interrupted; the vehicles now:\n", 1)[1].splitlines()[:4]
+    return {ln.split()[0]: ln for ln in block if ln.startswith("  uav")}
+
+
+@pytest.mark.timeout(180)
+def test_ctrl_c_during_fly_shows_every_vehicle_and_rtl_tells_those_armed_to_return(plan_json, tmp_path):
+    from missionplan.log.reader import read_log
+
+    code, out, err, log = _fly_and_interrupt(plan_json, tmp_path, "--on-interrupt", "rtl")
+    assert code == 130, out + err
+    states = _states(out)
+    assert sorted(states) == ["uav1", "uav2", "uav3", "uav4"], out
+    in_air = [name for name, ln in states.items() if "in the air" in ln]
+    assert in_air and f"vehicle(s) in the air: " in err and all(n in err for n in in_air), err
+    assert "told" in out and "to return to launch (RTL)" in out
+    assert "missionplan: error: interrupted" in err and "Traceback" not in err
+    rec = read_log(log)
+    for name in in_air:
+        sysid = int(name[3:])
+        sent = [f for f in rec.frames(sysid, "tx") if f.msg_name == "COMMAND_LONG" and f.fields.get("command") == 20]
+        assert sent, f"no RETURN_TO_LAUNCH sent to {name}"
+        modes = [f.fields.get("custom_mode") for f in rec.frames(sysid, "rx") if f.msg_name == "HEARTBEAT"]
+        assert 6 in modes, (name, modes[-5:])            # ArduCopter RTL, as the vehicle reported it
+
+
+@pytest.mark.timeout(180)
+def test_ctrl_c_during_fly_without_a_terminal_leaves_them_holding(plan_json, tmp_path):
+    from missionplan.log.reader import read_log
+
+    code, out, err, log = _fly_and_interrupt(plan_json, tmp_path)
+    assert code == 130, out + err
+    states = _states(out)
+    assert len(states) == 4
+    assert "left as they are" in err and "Traceback" not in err
+    rec = read_log(log)
+    assert not any(f.msg_name == "COMMAND_LONG" and f.fields.get("command") == 20 for f in rec.frames(direction="tx"))

@@ -37,6 +37,7 @@ class VehicleProgress:
         self._printed_at: dict[str, float] = {}
         self._drawn = 0
         self._drawn_at = -1e18
+        self._dirty = False              # updated since the block was last drawn
 
     @staticmethod
     def _state_of(text: str) -> str:
@@ -54,6 +55,7 @@ class VehicleProgress:
         key = vehicle.name
         self.names.setdefault(key, vehicle.label)
         self.lines[key] = text
+        self._dirty = True
         now = self.clock()
         if self.tty:
             if now - self._drawn_at >= self.refresh_s:
@@ -76,11 +78,15 @@ class VehicleProgress:
         self.stream.flush()
         self._drawn = len(self.lines)
         self._drawn_at = now
+        self._dirty = False
 
     def finish(self) -> None:
-        """Draw the last state of every vehicle (terminal) so the block ends complete."""
-        if self.tty and self.lines:
+        """Draw the last state of every vehicle (terminal) so the block ends complete, and
+        leave it there: what is printed after it stays, and later updates start a new block
+        below (they never move up over the lines printed in between)."""
+        if self.tty and self.lines and (self._dirty or self._drawn):
             self._draw(self.clock())
+        self._drawn = 0
 
 
 class StageProgress:

@@ -318,22 +318,46 @@ def summary(path: str | Path, *, sysid: Any = None, vehicle: Any = None, log: Lo
                      f"{last:>8}  {ack_text:<24} {_upload_text(result)}")
     if not keys:
         lines.append("no vehicle traffic recorded")
-    flown = [(key, log.vehicle_events("flight_result", vehicle=key)) for key in keys]
-    flown = [(key, ev[-1].data) for key, ev in flown if ev]
-    if flown:
-        lines.append("")
-        lines.append("flight:")
-        for key, r in flown:
-            fixes = len(log.messages.get(vehicle_prefix(key) + "/position", ()))
-            who = f"sysid {key.sysid}" if key.link is None else str(key)
-            if r.get("ok"):
-                lines.append(f"  {who} {r.get('vehicle', '')}: holding pose after {r['elapsed_s']:.1f} s, "
-                             f"position error {r['position_error_m']:.2f} m, heading error "
-                             f"{r['heading_error_deg']:+.2f} deg ({fixes} position fixes)")
-            else:
-                lines.append(f"  {who} {r.get('vehicle', '')}: FAILED ({r.get('state')}): {r.get('error')} "
-                             f"({fixes} position fixes)")
+    lines.extend(_flight_lines(log, keys))
     return "\n".join(lines)
+
+
+def _flight_lines(log: Log, keys: list[VehicleKey]) -> list[str]:
+    """The flight block: each flown vehicle's result with the columns ``fly`` printed (position,
+    altitude, heading and gimbal errors), else its last recorded state (a run cut off or
+    interrupted records no result)."""
+    from .vehicles.flight import NONE
+
+    def num(r: dict, k: str, fmt: str) -> str:
+        v = r.get(k)
+        return NONE if v is None else format(v, fmt)
+
+    out = []
+    for key in keys:
+        results = log.vehicle_events("flight_result", vehicle=key)
+        statuses = log.vehicle_events("flight_status", vehicle=key)
+        if not results and not statuses:
+            continue
+        fixes = len(log.messages.get(vehicle_prefix(key) + "/position", ()))
+        who = f"sysid {key.sysid}" if key.link is None else str(key)
+        if results:
+            r = results[-1].data
+            gim = "" if r.get("gimbal_error_deg") is None else f", gimbal error {r['gimbal_error_deg']:+.2f} deg"
+            errors = (f"position error {num(r, 'position_error_m', '.2f')} m, altitude error "
+                      f"{num(r, 'alt_error_m', '+.2f')} m, heading error {num(r, 'heading_error_deg', '+.2f')} deg"
+                      f"{gim}")
+            if r.get("ok"):
+                note = f"; {r['note']}" if r.get("note") else ""
+                out.append(f"  {who} {r.get('vehicle', '')}: holding pose after {r.get('elapsed_s', 0):.1f} s, "
+                           f"{errors} ({fixes} position fixes{note})")
+            else:
+                out.append(f"  {who} {r.get('vehicle', '')}: FAILED ({r.get('state')}): {r.get('error')}; "
+                           f"{errors} ({fixes} position fixes)")
+        else:
+            st = statuses[-1].data
+            out.append(f"  {who} {st.get('vehicle', '')}: no flight result recorded (the run was cut off); "
+                       f"last state {st.get('state')}: {st.get('text')} ({fixes} position fixes)")
+    return ["", "flight:", *out] if out else []
 
 
 # --------------------------------------------------------------------------- messages

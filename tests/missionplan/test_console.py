@@ -93,3 +93,22 @@ def test_vehicles_of_one_sysid_on_two_links_have_a_line_each():
     vp(a1, "arming")
     vp(b1, "arming")
     assert plain.getvalue().splitlines() == ["  a1 sysid 1: arming", "  b1 sysid 1: arming"]
+
+
+def test_lines_printed_after_finish_are_never_overwritten_by_a_later_block():
+    buf, clock = io.StringIO(), Clock()
+    vp = VehicleProgress([UAV1, UAV2], stream=buf, tty=True, clock=clock, refresh_s=0.2)
+    vp(UAV1, "uploading 3/6")
+    clock.t += 1
+    vp(UAV2, "uploading 5/6")
+    vp.finish()
+    buf.write("  uav1 sysid 1: ok, 6 items, verified\n  uav2 sysid 2: ok, 6 items, verified\n")
+    clock.t += 1
+    vp(UAV1, "waiting to be ready (3 s)")
+    after = buf.getvalue().split("verified\n")[-1]
+    assert "\x1b[" in after and "F" not in after.split("\x1b[2K")[0], repr(after)   # no cursor-up first
+    clock.t += 1
+    vp(UAV2, "armed")
+    vp.finish()
+    tail = buf.getvalue().split("verified\n")[-1]
+    assert tail.count("\x1b[2F") == 2 and tail.rstrip().endswith("armed")   # this block redrawn in place

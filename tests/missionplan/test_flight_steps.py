@@ -369,3 +369,25 @@ def test_a_vehicle_that_never_reports_its_home_is_not_ready_and_says_so():
     h.advance(12.0)
     r = h.fl.result
     assert r is not None and not r.ok and "not ready to arm" in r.error and "HOME_POSITION" in r.error
+
+
+def test_a_vehicle_that_never_armed_has_no_pose_error_and_the_table_says_so():
+    from missionplan.types import UploadResult
+    from missionplan.vehicles.flight import arrival_table
+
+    h = Harness(ready_timeout_s=5.0, arm_retry_s=1.0)
+    h.heartbeat()
+    # no GPS fix: the autopilot reports 0,0 (12,562 km from the pose)
+    h.fl.handle("GLOBAL_POSITION_INT", {"lat": 0, "lon": 0, "relative_alt": 0, "alt": 0, "hdg": 0})
+    h.fl.handle("ATTITUDE", {"yaw": 0.0, "roll": 0.0, "pitch": 0.0})
+    for _ in range(10):
+        h.advance(1.0)
+        if h.fl.done:
+            break
+        h.ack(h.commands()[-1], 4)
+    r = h.fl.result
+    assert r is not None and not r.ok and "not ready to arm" in r.error
+    assert r.position_error_m is None and r.alt_error_m is None and r.heading_error_deg is None
+    table = arrival_table([h.mission], [UploadResult("uav1", 1, True, 6, 0, 0.1, True)], [r])
+    row = table.splitlines()[1]
+    assert "12" not in row.split("FAILED (ready_wait)")[1].split()[0] and row.count("\u2013") >= 4, table

@@ -470,3 +470,27 @@ def test_options_of_another_mode_are_refused_before_any_work(fleet_log, tmp_path
         assert code == 2, (args, out, err)
         _one_error_line(err, expect)
     assert not (tmp_path / "out").exists() and not (tmp_path / "new.mcap").exists()
+
+
+def test_summary_shows_the_columns_fly_showed_and_each_vehicles_last_state(tmp_path):
+    from missionplan.vehicles.flight import FlightResult
+
+    path = tmp_path / "fly.mcap"
+    with Recorder(path, command_line=["missionplan", "fly"]) as rec:
+        rec.event("flight_status", {"vehicle": "uav1", "sysid": 1, "state": "flying", "text": "mission started"})
+        rec.event("flight_result", FlightResult("uav1", 1, True, "arrived", 0.42, -0.31, 1.2, -40.5, -0.5,
+                                                elapsed_s=12.0).to_dict())
+        rec.event("flight_status", {"vehicle": "uav2", "sysid": 2, "state": "ready_wait",
+                                    "text": "waiting to be ready (5 s): PreArm: Need Position Estimate"})
+        rec.event("flight_result", FlightResult("uav2", 2, False, "ready_wait", error="uav2 sysid 2: not ready "
+                                                "to arm after 5 s").to_dict())
+        rec.event("flight_status", {"vehicle": "uav3", "sysid": 3, "state": "flying",
+                                    "text": "flying: item 3, 40.2 m from the pose, alt 30.0 m"})
+    text = replay.summary(path)
+    flight = text.split("flight:\n", 1)[1].splitlines()
+    uav1 = next(ln for ln in flight if "uav1" in ln)
+    assert "altitude error -0.31 m" in uav1 and "gimbal error -0.50 deg" in uav1 and "position error 0.42 m" in uav1
+    uav2 = next(ln for ln in flight if "uav2" in ln)
+    assert "FAILED (ready_wait)" in uav2 and "position error \u2013 m" in uav2
+    uav3 = next(ln for ln in flight if "uav3" in ln)
+    assert "no flight result recorded" in uav3 and "last state flying: flying: item 3, 40.2 m" in uav3

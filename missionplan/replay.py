@@ -259,6 +259,14 @@ def summary(path: str | Path, *, sysid: Any = None, vehicle: Any = None, log: Lo
     if log.recovered:
         lines.append(f"recovered: {log.message_count} messages from the first {log.recovered_bytes} of "
                      f"{log.file_bytes} bytes (the recording was cut off; later data is lost)")
+    if log.skipped_chunks:
+        spans = ", ".join(f"bytes {a}-{b}" for a, b in log.skipped_chunks)
+        orphans = (f"; {log.skipped_messages} later messages whose channel it defined are lost too"
+                   if log.skipped_messages else "")
+        n = len(log.skipped_chunks)
+        lines.append(f"damaged: skipped {n} chunk{'' if n == 1 else 's'} ({spans}) that failed "
+                     f"their check; the messages in {'it' if n == 1 else 'them'} are lost, the rest was read"
+                     f"{orphans}")
     start, end = log.start_ns, log.end_ns
     if start is not None and end is not None:
         lines.append(f"time: {_utc(start)} -> {_utc(end)} ({(end - start) / 1e9:.3f} s)")

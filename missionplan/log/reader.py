@@ -91,6 +91,8 @@ class Log:
     file_bytes: int
     message_count: int
     schemas_by_topic: dict[str, str] = field(default_factory=dict)
+    skipped_chunks: tuple[tuple[int, int], ...] = ()   # (first byte, end byte) of damaged chunks not read
+    skipped_messages: int = 0       # messages read whose channel was defined only in a skipped chunk
 
     # -- metadata
     @property
@@ -274,8 +276,10 @@ class _Reader(StreamReader):
     stock reader only skips padding when they fall short, and would read on into the next
     record)."""
 
-    def __init__(self, src: _File):
-        super().__init__(src, validate_crcs=True, record_size_limit=None)
+    def __init__(self, src: _File, *, resumed: bool = False):
+        # resumed past a damaged chunk: no magic to read here, and (as mcap does then) no data
+        # section CRC to check, since the reader has not seen the whole data section
+        super().__init__(src, skip_magic=resumed, validate_crcs=True, record_size_limit=None)
         self._src = src
 
     def _read_record(self, opcode: int, length: int):
@@ -352,6 +356,26 @@ def _check_truncation(p: Path, fh, exc: BaseException, *, src: _File, good: int,
     raise LogFormatError(f"{p}: corrupt MCAP: malformed {what} at byte {good} ({why})") from exc
 
 
+def _damaged_chunk_end(fh, exc: BaseException, *, src: _File, at: int, header_seen: bool,
+                       data_end_seen: bool) -> int | None:
+    """Where the damaged chunk starting at byte ``at`` ends, when the failure is its content (a
+    CRC mismatch, a decompression or decoding error) and the chunk itself was read whole, so the
+    records after it can be read; else None."""
+    if not header_seen or data_end_seen or isinstance(exc, UnsupportedCompressionError) or src.hit_end:
+        return None
+    if isinstance(exc, CRCValidationError) and not isinstance(exc.record, Chunk):
+        return None                  # the data section's CRC: no chunk to skip
+    if isinstance(exc, CRCValidationError) and exc.record.compression not in _KNOWN_COMPRESSIONS:
+        return None
+    fh.seek(at)
+    if fh.read(1) != bytes([Opcode.CHUNK]):
+        return None
+    end = _record_end(fh, at, src.size)
+    if end is None or end != src.pos or end >= src.size:
+        return None
+    return end
+
+
 def read_log(path: str | os.PathLike) -> Log:
     """Read a missionplan MCAP log, recovering a truncated one.
 
@@ -398,6 +422,7 @@ def _read_open_log(p: Path, fh) -> Log:
                            and int.from_bytes(tail[1:9], "little") == 20)
     fh.seek(0)
     src = _File(fh, n)
+    skipped: list[tuple[int, int]] = []
 
     header: Header | None = None
     schemas: dict[int, Schema] = {}
@@ -409,39 +434,55 @@ def _read_open_log(p: Path, fh) -> Log:
     data_end_seen = False
     complete = False                # footer and closing magic read
     good = 0                        # end of the last complete record
-    try:
-        for record in _Reader(src).records:
-            good = src.pos
-            if header is None:
-                if not isinstance(record, Header):
-                    raise LogFormatError(f"{p}: corrupt MCAP: the first record is not a header")
-                header = record
-            elif isinstance(record, Message):
-                if not data_end_seen:
-                    raw_messages.append(record)
-            elif isinstance(record, Channel):
-                if not data_end_seen:
-                    channels.setdefault(record.id, record)
-            elif isinstance(record, Schema):
-                if not data_end_seen:
-                    schemas.setdefault(record.id, record)
-            elif isinstance(record, Metadata):
-                metadata.setdefault(record.name, dict(record.metadata))
-            elif isinstance(record, DataEnd):
-                data_end_seen = True
-            elif isinstance(record, Statistics):
-                statistics = record
-            elif isinstance(record, Footer):
-                footer = record
-            # indexes, summary offsets, attachments: not needed
-        complete = True
-    except LogFormatError:
-        raise
-    except (McapError, ValueError, *_decoder_errors()) as exc:
-        # Raises unless the file simply stops there (then it is read up to `good`).
-        _check_truncation(p, fh, exc, src=src, good=good, header_seen=header is not None,
-                          footer_seen=footer is not None, data_end_seen=data_end_seen,
-                          claims_complete=claims_complete)
+    summary_channels: dict[int, Channel] = {}
+    summary_schemas: dict[int, Schema] = {}
+    resumed = False
+    while True:
+        try:
+            for record in _Reader(src, resumed=resumed).records:
+                good = src.pos
+                if header is None:
+                    if not isinstance(record, Header):
+                        raise LogFormatError(f"{p}: corrupt MCAP: the first record is not a header")
+                    header = record
+                elif isinstance(record, Message):
+                    if not data_end_seen:
+                        raw_messages.append(record)
+                elif isinstance(record, Channel):
+                    (summary_channels if data_end_seen else channels).setdefault(record.id, record)
+                elif isinstance(record, Schema):
+                    (summary_schemas if data_end_seen else schemas).setdefault(record.id, record)
+                elif isinstance(record, Metadata):
+                    metadata.setdefault(record.name, dict(record.metadata))
+                elif isinstance(record, DataEnd):
+                    data_end_seen = True
+                elif isinstance(record, Statistics):
+                    statistics = record
+                elif isinstance(record, Footer):
+                    footer = record
+                # indexes, summary offsets, attachments: not needed
+            complete = True
+        except LogFormatError:
+            raise
+        except (McapError, ValueError, *_decoder_errors()) as exc:
+            end = _damaged_chunk_end(fh, exc, src=src, at=good, header_seen=header is not None,
+                                     data_end_seen=data_end_seen)
+            if end is not None:
+                # a chunk read whole whose content is damaged: skip it, read on after it
+                skipped.append((good, end))
+                fh.seek(end)
+                src.pos = good = end
+                resumed = True
+                continue
+            # Raises unless the file simply stops there (then it is read up to `good`).
+            _check_truncation(p, fh, exc, src=src, good=good, header_seen=header is not None,
+                              footer_seen=footer is not None, data_end_seen=data_end_seen,
+                              claims_complete=claims_complete)
+        break
+    for cid, ch in summary_channels.items():        # what a skipped chunk defined, from the summary
+        channels.setdefault(cid, ch)
+    for sid, sch in summary_schemas.items():
+        schemas.setdefault(sid, sch)
     assert header is not None       # the first record read is a Header, or the read raised
 
     if footer is not None and footer.summary_crc:
@@ -473,7 +514,7 @@ def _read_open_log(p: Path, fh) -> Log:
     if version < 1:
         raise LogFormatError(f"{p}: corrupt metadata: log_schema_version {version}")
 
-    if complete and statistics is not None and statistics.message_count != len(raw_messages):
+    if complete and not skipped and statistics is not None and statistics.message_count != len(raw_messages):
         raise LogFormatError(f"{p}: corrupt MCAP: the summary counts {statistics.message_count} "
                              f"messages, the data section holds {len(raw_messages)}")
 
@@ -492,8 +533,12 @@ def _read_open_log(p: Path, fh) -> Log:
 
     messages: dict[str, list[LogMessage]] = {}
     schemas_by_topic: dict[str, str] = {}
+    orphans = 0
     for msg in raw_messages:
         ch = channels.get(msg.channel_id)
+        if ch is None and skipped:
+            orphans += 1            # its channel was defined in a skipped chunk only
+            continue
         if ch is None:
             raise LogFormatError(f"{p}: message refers to unknown channel id {msg.channel_id}")
         try:
@@ -519,7 +564,7 @@ def _read_open_log(p: Path, fh) -> Log:
     return Log(path=p, library=header.library, schema_version=version, metadata=metadata,
                messages=messages, complete=complete, recovered=recovered,
                recovered_bytes=min(read_upto, n), file_bytes=n, message_count=len(raw_messages),
-               schemas_by_topic=schemas_by_topic)
+               schemas_by_topic=schemas_by_topic, skipped_chunks=tuple(skipped), skipped_messages=orphans)
 
 
 def is_missionplan_log(fh, size: int) -> bool:

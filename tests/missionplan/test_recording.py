@@ -396,12 +396,7 @@ def test_corrupt_chunk_summary_and_length_fail_in_one_line(tmp_path):
     data = path.read_bytes()
     chunks = _chunk_offsets(data)
     assert chunks
-    cases = {
-        "chunk payload": _flip(data, chunks[-1] + 9 + 50),
-        # start, end, uncompressed size (8 bytes each), then the CRC of the uncompressed records
-        "chunk crc": _flip(data, chunks[0] + 9 + 24),
-        # the same in a truncated file, where no data-section CRC backs it up
-        "chunk crc, truncated": _flip(data, chunks[0] + 9 + 24)[:chunks[-1]],
+    cases = {       # (a damaged chunk's content is skipped: test_a_damaged_chunk_is_skipped_...)
         "summary": _flip(data, len(data) - 8 - 29 - 12),
         "record length": data[:chunks[0] + 1] + struct.pack("<Q", 1 << 40) + data[chunks[0] + 9:],
     }
@@ -411,6 +406,44 @@ def test_corrupt_chunk_summary_and_length_fail_in_one_line(tmp_path):
         with pytest.raises(LogFormatError) as info:
             read_log(bad_path)
         assert "corrupt" in _one_line(info.value, bad_path), what
+
+
+def _numbered_chunks(path: Path, n: int = 60) -> list[int]:
+    with Recorder(path, command_line=["x"], flush_interval_s=None) as rec:
+        for i in range(n):
+            rec.frame("tx", 1 + i % 3, bytes([0xFD]) + i.to_bytes(2, "little") * 5, "X", {"i": i},
+                      1_700_000_000_000_000_000 + i)
+            if i % 5 == 4:
+                rec.flush()                                  # 12 chunks of 5 frames
+    return list(range(n))
+
+
+@pytest.mark.parametrize("where", ["payload", "crc field"])
+def test_a_damaged_chunk_is_skipped_and_the_chunks_around_it_are_read(tmp_path, where):
+    from missionplan import replay
+
+    path = tmp_path / "run.mcap"
+    full = _numbered_chunks(path)
+    data = path.read_bytes()
+    chunks = _chunk_offsets(data)
+    assert len(chunks) >= 10
+    k = 4
+    # start, end, uncompressed size (8 bytes each), then the CRC of the uncompressed records
+    at = chunks[k] + 9 + (24 if where == "crc field" else 50)
+    for bad, cut in ((_flip(data, at), None), (_flip(data, at)[:chunks[-1]], chunks[-1])):   # whole, and cut
+        bad_path = tmp_path / "bad.mcap"
+        bad_path.write_bytes(bad)
+        log = read_log(bad_path)
+        got = [f.fields["i"] for f in log.frames()]
+        end = chunks[k] + 9 + int.from_bytes(data[chunks[k] + 1:chunks[k] + 9], "little")   # its message indexes follow
+        assert log.skipped_chunks == ((chunks[k], end),), log.skipped_chunks
+        assert got and got[0] == 0 and got[-1] > 40 and set(got) < set(full)
+        lost = sorted(set(full) - set(got))
+        assert 1 <= len(lost) <= 10 and lost == list(range(lost[0], lost[-1] + 1))   # one chunk's worth
+        text = replay.summary(bad_path)
+        assert f"damaged: skipped 1 chunk (bytes {chunks[k]}-{end}" in text, text
+        if cut is not None:
+            assert log.recovered
 
 
 def test_a_record_shorter_than_its_fields_is_corrupt_even_in_a_truncated_log(tmp_path):

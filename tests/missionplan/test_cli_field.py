@@ -102,3 +102,33 @@ def test_ctrl_c_during_fly_without_a_terminal_leaves_them_holding(plan_json, tmp
     assert "left as they are" in err and "Traceback" not in err
     rec = read_log(log)
     assert not any(f.msg_name == "COMMAND_LONG" and f.fields.get("command") == 20 for f in rec.frames(direction="tx"))
+
+
+@pytest.mark.timeout(180)
+def test_replay_of_a_fly_log_cut_by_sigkill_shows_each_vehicles_last_state(plan_json, tmp_path):
+    from missionplan import replay
+
+    log = tmp_path / "fly.mcap"
+    argv = [sys.executable, "-m", "missionplan.cli", "-v", "fly", str(plan_json), "--sim", "--log", str(log)]
+    p = subprocess.Popen(argv, cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(REPO)))
+    seen = []
+    try:
+        for line in p.stdout:
+            seen.append(line)
+            if sum("mission started" in ln for ln in seen) >= 2:
+                break
+        import time
+
+        time.sleep(2.0)            # past the recorder's flush interval: the flight so far is on disk
+        p.send_signal(signal.SIGKILL)
+        p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    text = replay.summary(log)
+    flight = text.split("flight:\n", 1)[1].splitlines()
+    for n in (1, 2, 3, 4):
+        line = next((ln for ln in flight if f"uav{n}" in ln), None)
+        assert line is not None, text
+        assert "no flight result recorded" in line and "last state" in line, line

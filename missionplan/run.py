@@ -35,6 +35,7 @@ Imports only the shared types and errors.
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 import stat
@@ -421,9 +422,16 @@ class Run:
         return replace(self, connections=connections, vehicles=tuple(
             replace(v, connection=connection_for(connections, v.name, v.sysid)) for v in self.vehicles))
 
+    @functools.cached_property
+    def _by_name(self) -> dict[str, RunVehicle]:
+        out: dict[str, RunVehicle] = {}
+        for v in self.vehicles:
+            out.setdefault(v.name, v)
+        return out
+
     def find(self, name: str) -> RunVehicle | None:
         """The vehicle of this name, or None."""
-        return next((v for v in self.vehicles if v.name == name), None)
+        return self._by_name.get(name)
 
     def key_of(self, name: str, sysid: int) -> VehicleKey:
         """Where the log files a vehicle: this run's vehicle of that name, else the plain sysid."""

@@ -95,6 +95,7 @@ def test_a_plan_written_through_the_api_carries_its_policy_and_reads_back_as_it(
                                 "autopilot_by_vehicle": {"uav1": "ardupilot", "uav2": "ardupilot"}}
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_demo_plan_json_carries_its_policy_block(tmp_path, capsys):
     from missionplan.cli import main
@@ -125,6 +126,7 @@ def _arrived_at_s(log, vehicle, pose) -> float:
     raise AssertionError(f"{vehicle}: never at its pose in the log")
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_a_hold_chosen_when_planning_holds_that_long_and_returns_when_flown_later(tmp_path, capsys):
     """Planned in Python with hold_s, written, flown later with ``missionplan fly`` (vehicles that
@@ -195,6 +197,7 @@ def _readme_snippet() -> str:
     return code
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_the_readme_python_lines_plan_upload_and_fly_on_the_simulated_fleet(tmp_path, monkeypatch):
     from missionplan.demo import DEMO_ORIGIN, write_demo_targets

@@ -259,6 +259,14 @@ def summary(path: str | Path, *, sysid: Any = None, vehicle: Any = None, log: Lo
     if log.recovered:
         lines.append(f"recovered: {log.message_count} messages from the first {log.recovered_bytes} of "
                      f"{log.file_bytes} bytes (the recording was cut off; later data is lost)")
+    if log.skipped_chunks:
+        spans = ", ".join(f"bytes {a}-{b}" for a, b in log.skipped_chunks)
+        orphans = (f"; {log.skipped_messages} later messages whose channel it defined are lost too"
+                   if log.skipped_messages else "")
+        n = len(log.skipped_chunks)
+        lines.append(f"damaged: skipped {n} chunk{'' if n == 1 else 's'} ({spans}) that failed "
+                     f"their check; the messages in {'it' if n == 1 else 'them'} are lost, the rest was read"
+                     f"{orphans}")
     start, end = log.start_ns, log.end_ns
     if start is not None and end is not None:
         lines.append(f"time: {_utc(start)} -> {_utc(end)} ({(end - start) / 1e9:.3f} s)")
@@ -318,22 +326,46 @@ def summary(path: str | Path, *, sysid: Any = None, vehicle: Any = None, log: Lo
                      f"{last:>8}  {ack_text:<24} {_upload_text(result)}")
     if not keys:
         lines.append("no vehicle traffic recorded")
-    flown = [(key, log.vehicle_events("flight_result", vehicle=key)) for key in keys]
-    flown = [(key, ev[-1].data) for key, ev in flown if ev]
-    if flown:
-        lines.append("")
-        lines.append("flight:")
-        for key, r in flown:
-            fixes = len(log.messages.get(vehicle_prefix(key) + "/position", ()))
-            who = f"sysid {key.sysid}" if key.link is None else str(key)
-            if r.get("ok"):
-                lines.append(f"  {who} {r.get('vehicle', '')}: holding pose after {r['elapsed_s']:.1f} s, "
-                             f"position error {r['position_error_m']:.2f} m, heading error "
-                             f"{r['heading_error_deg']:+.2f} deg ({fixes} position fixes)")
-            else:
-                lines.append(f"  {who} {r.get('vehicle', '')}: FAILED ({r.get('state')}): {r.get('error')} "
-                             f"({fixes} position fixes)")
+    lines.extend(_flight_lines(log, keys))
     return "\n".join(lines)
+
+
+def _flight_lines(log: Log, keys: list[VehicleKey]) -> list[str]:
+    """The flight block: each flown vehicle's result with the columns ``fly`` printed (position,
+    altitude, heading and gimbal errors), else its last recorded state (a run cut off or
+    interrupted records no result)."""
+    from .vehicles.flight import NONE
+
+    def num(r: dict, k: str, fmt: str) -> str:
+        v = r.get(k)
+        return NONE if v is None else format(v, fmt)
+
+    out = []
+    for key in keys:
+        results = log.vehicle_events("flight_result", vehicle=key)
+        statuses = log.vehicle_events("flight_status", vehicle=key)
+        if not results and not statuses:
+            continue
+        fixes = len(log.messages.get(vehicle_prefix(key) + "/position", ()))
+        who = f"sysid {key.sysid}" if key.link is None else str(key)
+        if results:
+            r = results[-1].data
+            gim = "" if r.get("gimbal_error_deg") is None else f", gimbal error {r['gimbal_error_deg']:+.2f} deg"
+            errors = (f"position error {num(r, 'position_error_m', '.2f')} m, altitude error "
+                      f"{num(r, 'alt_error_m', '+.2f')} m, heading error {num(r, 'heading_error_deg', '+.2f')} deg"
+                      f"{gim}")
+            if r.get("ok"):
+                note = f"; {r['note']}" if r.get("note") else ""
+                out.append(f"  {who} {r.get('vehicle', '')}: holding pose after {r.get('elapsed_s', 0):.1f} s, "
+                           f"{errors} ({fixes} position fixes{note})")
+            else:
+                out.append(f"  {who} {r.get('vehicle', '')}: FAILED ({r.get('state')}): {r.get('error')}; "
+                           f"{errors} ({fixes} position fixes)")
+        else:
+            st = statuses[-1].data
+            out.append(f"  {who} {st.get('vehicle', '')}: no flight result recorded (the run was cut off); "
+                       f"last state {st.get('state')}: {st.get('text')} ({fixes} position fixes)")
+    return ["", "flight:", *out] if out else []
 
 
 # --------------------------------------------------------------------------- messages

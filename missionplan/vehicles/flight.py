@@ -22,6 +22,14 @@ The way through, per vehicle::
   ``missionplan.vehicles.terrain_server``, fills it). It gives up after ``ready_timeout_s`` of
   *vehicle* time (from the ``time_boot_ms`` of its telemetry; wall time where none is sent)
   and the error quotes the autopilot's last reason.
+* **Home check.** Before arming, the vehicle's own home (HOME_POSITION, asked for with
+  REQUEST_MESSAGE while it has not come) must be within ``home_tolerance_m`` of the plan's home
+  (altitudes are relative to home, and the poses were planned from it): a vehicle beyond it
+  fails alone, unarmed, with both positions and the distance; one that never reports a home
+  is not ready. ``home_tolerance_m`` None: not checked. For a mission over a DEM (terrain-relative
+  or AMSL items) its home altitude must also be within ``home_alt_tolerance_m`` of the plan's
+  (the ground's at home): measured on ArduCopter, a home 604 m below the served terrain made the
+  vehicle believe itself 604 m under the ground.
 * **ArduCopter sequence** (measured on ArduCopter 4.7 SITL): GUIDED, arm, NAV_TAKEOFF in
   GUIDED straight after the arm is accepted (an armed copter left on the ground disarms
   itself), then AUTO, which runs the mission from its takeoff item. A vehicle that disarms
@@ -52,7 +60,8 @@ from ..geo import horizontal_distance_m
 from ..types import EventSink, Mission, NullSink, VehiclePose
 from .mavlink_names import MAV_RESULT
 
-__all__ = ["FlightSettings", "FlightResult", "FlightStep", "Flyer", "angle_error_deg",
+__all__ = ["FlightSettings", "FlightResult", "FlightStep", "Flyer", "VehicleNow", "Returner",
+           "FlightInterrupted", "format_vehicle_now", "angle_error_deg",
            "gimbal_pitch_from_quaternion_deg", "format_flight", "arrival_table"]
 
 # MAVLink numbers (common.xml / ardupilotmega.xml). This module needs no pymavlink: it is a
@@ -63,8 +72,11 @@ MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_MISSION_START = 300
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512
+MSG_ID_HOME_POSITION = 242
 MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW = 1000
 TERRAIN_FRAMES = (10, 11)           # MAV_FRAME_GLOBAL_TERRAIN_ALT(_INT)
+AMSL_FRAMES = (0, 5)                # MAV_FRAME_GLOBAL(_INT)
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
@@ -77,6 +89,9 @@ RESULT_NOT_NOW = (1, 2, 4)          # the autopilot may accept later: keep waiti
 COPTER_MODE_AUTO = 3
 COPTER_MODE_GUIDED = 4
 COPTER_MODES = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND"}
+COPTER_MODE_RTL = 6
+PX4_MAIN_MODE_AUTO, PX4_AUTO_RTL = 4, 5          # PX4 custom_mode: main mode byte 2, sub mode byte 3
+AIRBORNE_M = 1.0                                  # above home by more: in the air
 
 
 class FlightStep(enum.Enum):
@@ -94,6 +109,9 @@ class FlightStep(enum.Enum):
     FAILED = "failed"                      # done, not ok
 
 
+# the steps of a vehicle armed and taking off or flying
+_AIRBORNE_STEPS = (FlightStep.TAKEOFF, FlightStep.AUTO, FlightStep.STARTING, FlightStep.FLYING, FlightStep.ARRIVED)
+
 # after arming, a refusal of these is final: (command, state) -> what was refused
 _AFTER_ARMING = {(MAV_CMD_NAV_TAKEOFF, FlightStep.TAKEOFF): "takeoff",
                  (MAV_CMD_DO_SET_MODE, FlightStep.AUTO): "AUTO mode",
@@ -109,6 +127,7 @@ TELEMETRY_RATES_HZ = {
     1: 2.0,      # SYS_STATUS
     24: 2.0,     # GPS_RAW_INT
     193: 2.0,    # EKF_STATUS_REPORT (ArduPilot)
+    242: 0.5,    # HOME_POSITION (the home check before arming)
 }
 MIN_RETRY_WALL_S = 0.2
 _READY_PREFIXES = ("PreArm:", "Arm:", "Preflight Fail", "Arming denied", "Preflight", "Mode change")
@@ -147,6 +166,8 @@ class FlightSettings:
     command_timeout_s: float = 1.5    # wall s without a COMMAND_ACK before a command is re-sent
     link_timeout_s: float = 5.0       # wall s of silence = lost link
     rearm_attempts: int = 3           # times a vehicle may disarm on the ground and be re-armed
+    home_tolerance_m: float | None = 50.0   # reported home vs the plan's home; None: not checked
+    home_alt_tolerance_m: float | None = 10.0   # ... its altitude, for missions over a DEM
 
 
 @dataclass(frozen=True)
@@ -186,6 +207,9 @@ class _Telemetry:
     ekf: str | None = None
     prearm_ok: bool | None = None             # SYS_STATUS pre-arm health bit, where sent
     terrain: tuple[int, int] | None = None    # TERRAIN_REPORT (pending, loaded)
+    home_lat_deg: float | None = None         # HOME_POSITION, as the vehicle reported it
+    home_lon_deg: float | None = None
+    home_alt_m: float | None = None           # its altitude, AMSL
 
 
 Send = Callable[[str, dict[str, Any]], None]
@@ -298,6 +322,8 @@ class Flyer:
         if self.result is not None:
             return
         pos, alt, hdg, gim = at if at is not None else self.errors()
+        if not ok and self._armed_at is None:
+            pos = alt = hdg = gim = None        # never armed: it has no pose error (nor a fix, maybe)
         state = (FlightStep.ARRIVED if ok else self.state).value
         self.result = FlightResult(
             vehicle=self.pose.name, sysid=self.sysid, ok=ok, state=state, position_error_m=pos,
@@ -307,6 +333,14 @@ class Flyer:
             error=None if ok else " ".join(str(error).split()), note=note)
         self.state = FlightStep.ARRIVED if ok else FlightStep.FAILED
         self.sink.event("flight_result", self.result.to_dict())
+
+    def now_state(self) -> "VehicleNow":
+        """Where this vehicle is now, as far as its telemetry says (for an interrupted run)."""
+        t = self.t
+        # armed as its HEARTBEAT said, or as its ACK said since (a HEARTBEAT may not have come yet)
+        armed = t.armed or (self._armed_at is not None and self.state in _AIRBORNE_STEPS)
+        return VehicleNow(self.pose.name, self.sysid, self.state.value, armed, t.rel_alt_m,
+                          _mode_name(self.autopilot, t.custom_mode), self.autopilot or self.mission.autopilot)
 
     def fail(self, message: str) -> None:
         """End this flight as failed (the driver's link broke, or the run was interrupted)."""
@@ -373,14 +407,53 @@ class Flyer:
             bit = MAV_SYS_STATUS_PREARM_CHECK
             if int(f.get("onboard_control_sensors_present", 0)) & bit:
                 t.prearm_ok = bool(int(f.get("onboard_control_sensors_health", 0)) & bit)
+        elif msg_name == "HOME_POSITION":
+            try:
+                t.home_lat_deg, t.home_lon_deg = float(f["latitude"]) / 1e7, float(f["longitude"]) / 1e7
+                t.home_alt_m = float(f["altitude"]) / 1000.0 if "altitude" in f else None
+            except (KeyError, TypeError, ValueError):
+                return
+            if self.state in (FlightStep.WAIT_HEARTBEAT, FlightStep.READY_WAIT, FlightStep.GUIDED,
+                              FlightStep.ARMING):
+                self._check_home()
         elif msg_name == "COMMAND_ACK":
             self._on_ack(int(f.get("command", -1)), int(f.get("result", -1)))
         elif msg_name == "TERRAIN_REPORT":
             t.terrain = (int(f.get("pending", 0)), int(f.get("loaded", 0)))
 
+    def _home_checked(self) -> bool:
+        return self.settings.home_tolerance_m is None or self.t.home_lat_deg is not None
+
+    def _check_home(self) -> None:
+        """Refuse a vehicle whose reported home is beyond the tolerance from the plan's home
+        (altitudes are relative to home, and the poses were planned from the plan's home)."""
+        tol = self.settings.home_tolerance_m
+        if tol is None or self.t.home_lat_deg is None:
+            return
+        m = self.mission
+        d = horizontal_distance_m(self.t.home_lat_deg, self.t.home_lon_deg, m.home_lat_deg, m.home_lon_deg)
+        if d > tol:
+            self._finish(False, f"{self.pose.name} sysid {self.sysid}: its home "
+                                f"{self.t.home_lat_deg:.7f},{self.t.home_lon_deg:.7f} is {d:,.0f} m from the "
+                                f"plan's home {m.home_lat_deg:.7f},{m.home_lon_deg:.7f} (tolerance {tol:g} m): "
+                                "not armed")
+            return
+        # over a DEM (terrain-relative or AMSL items) the home's altitude must be the ground's too
+        atol = self.settings.home_alt_tolerance_m
+        if atol is not None and self.t.home_alt_m is not None and any(
+                it.frame in TERRAIN_FRAMES + AMSL_FRAMES and it.seq > 0 for it in m.items):
+            dz = self.t.home_alt_m - m.home_alt_m
+            if abs(dz) > atol:
+                self._finish(False, f"{self.pose.name} sysid {self.sysid}: its home altitude "
+                                    f"{self.t.home_alt_m:.1f} m AMSL is {dz:+.1f} m off the plan's home ground "
+                                    f"{m.home_alt_m:.1f} m AMSL (tolerance {atol:g} m): its terrain-relative and "
+                                    "AMSL altitudes would be off by that much; not armed")
+
     def _ready_reason(self) -> str:
         """What the vehicle is waiting for, in its own words where it said any."""
         parts = []
+        if not self._home_checked():
+            parts.append("no home position reported yet (HOME_POSITION)")
         if self.t.prearm_text:
             parts.append(self.t.prearm_text)
         elif self.t.prearm_ok is False:
@@ -531,13 +604,18 @@ class Flyer:
         vnow = self._vehicle_now()
         if vnow - self._last_try_vehicle < s.arm_retry_s or now - self._last_try < MIN_RETRY_WALL_S:
             return
-        if self._needs_terrain() and not self._terrain_ready():
-            self._last_try, self._last_try_vehicle = now, vnow
-            self.say(f"waiting to be ready ({waited:.0f} s): {self._ready_reason()}")
-            return
         self._last_try, self._last_try_vehicle = now, vnow
         if waited > 0 or self._last_ready_reason:
             self.say(f"waiting to be ready ({waited:.0f} s): {self._ready_reason()}")
+        if not self._home_checked():
+            # the home is checked before arming: ask for it (no ACK awaited; it comes, or not)
+            self.send("COMMAND_LONG", dict(target_system=self.sysid, target_component=1,
+                                           command=MAV_CMD_REQUEST_MESSAGE, confirmation=0,
+                                           param1=float(MSG_ID_HOME_POSITION), param2=0.0, param3=0.0,
+                                           param4=0.0, param5=0.0, param6=0.0, param7=0.0))
+            return
+        if self._needs_terrain() and not self._terrain_ready():
+            return                                   # the terrain server fills it (the reason says so)
         if self.autopilot == "ardupilot" and self.t.custom_mode != COPTER_MODE_GUIDED:
             self.state = FlightStep.GUIDED
             self._command(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_MODE_GUIDED)
@@ -584,7 +662,139 @@ class Flyer:
                  f"heading off {abs(hdg):.1f} deg{gim_text}{eta}")
 
 
+# --------------------------------------------------------------------------- interrupted
+
+
+def _mode_name(autopilot: str | None, custom_mode: int | None) -> str | None:
+    if custom_mode is None:
+        return None
+    if autopilot == "px4":
+        main, sub = (int(custom_mode) >> 16) & 0xFF, (int(custom_mode) >> 24) & 0xFF
+        if main == PX4_MAIN_MODE_AUTO:
+            return {2: "AUTO.TAKEOFF", 3: "AUTO.LOITER", 4: "AUTO.MISSION", 5: "AUTO.RTL",
+                    6: "AUTO.LAND"}.get(sub, f"AUTO.{sub}")
+        return {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 6: "OFFBOARD", 7: "STABILIZED"}.get(main, f"mode {main}")
+    return COPTER_MODES.get(int(custom_mode), f"mode {custom_mode}")
+
+
+def _is_rtl(autopilot: str | None, custom_mode: int | None) -> bool:
+    return _mode_name(autopilot, custom_mode) in ("RTL", "AUTO.RTL")
+
+
+@dataclass(frozen=True)
+class VehicleNow:
+    """A vehicle's state when the run was interrupted: its step, armed, altitude, mode."""
+
+    vehicle: str
+    sysid: int
+    state: str
+    armed: bool
+    alt_m: float | None
+    mode: str | None
+    autopilot: str
+
+    @property
+    def in_air(self) -> bool:
+        """Armed and above home, taking off or flying, or with no altitude heard (it may be flying)."""
+        return self.armed and (self.alt_m is None or self.alt_m > AIRBORNE_M
+                               or self.state in {s.value for s in _AIRBORNE_STEPS})
+
+
+def format_vehicle_now(v: VehicleNow) -> str:
+    where = ("in the air" if v.in_air else "armed on the ground" if v.armed else "not armed")
+    alt = f", altitude {v.alt_m:.1f} m" if v.alt_m is not None else ""
+    mode = f", mode {v.mode}" if v.mode else ""
+    return f"{v.vehicle} sysid {v.sysid}: {v.state}, {where}{alt}{mode}"
+
+
+class FlightInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a flight: ``now`` says where each vehicle was, ``choice`` what was done
+    ('hold': left as they were; 'rtl': told to return), ``returns`` each return's outcome."""
+
+    def __init__(self, results: list[FlightResult], now: list[VehicleNow], choice: str,
+                 returns: list["Returner"] | None = None):
+        super().__init__("interrupted")
+        self.results, self.now, self.choice, self.returns = results, now, choice, list(returns or [])
+
+
+@dataclass
+class Returner:
+    """Tell one vehicle to return to launch (MAV_CMD_NAV_RETURN_TO_LAUNCH: the autopilot's RTL),
+    re-sent until acknowledged; done once its HEARTBEAT shows the RTL mode (or ``confirm_s``
+    after an accepting ACK), failed after ``timeout_s``. A step machine like ``Flyer``."""
+
+    vehicle: str
+    sysid: int
+    autopilot: str
+    now: Now
+    send: Send
+    sink: EventSink = field(default_factory=NullSink)
+    timeout_s: float = 5.0
+    resend_s: float = 1.0
+    confirm_s: float = 2.0
+    ok: bool | None = None
+    text: str = ""
+
+    def __post_init__(self) -> None:
+        self._started = self.now()
+        self._accepted_at: float | None = None
+        self._sent_at = -math.inf
+        self._send()
+
+    @property
+    def done(self) -> bool:
+        return self.ok is not None
+
+    def deadline(self) -> float:
+        return self.now() + 0.05
+
+    def _send(self) -> None:
+        self._sent_at = self.now()
+        self.send("COMMAND_LONG", dict(target_system=self.sysid, target_component=1,
+                                       command=MAV_CMD_NAV_RETURN_TO_LAUNCH, confirmation=0, param1=0.0,
+                                       param2=0.0, param3=0.0, param4=0.0, param5=0.0, param6=0.0, param7=0.0))
+
+    def _end(self, ok: bool, text: str) -> None:
+        if self.ok is None:
+            self.ok, self.text = ok, text
+            self.sink.event("flight_return", {"vehicle": self.vehicle, "sysid": self.sysid, "ok": ok,
+                                              "text": text})
+
+    def handle(self, msg_name: str, f: Mapping[str, Any]) -> None:
+        if self.done:
+            return
+        if msg_name == "COMMAND_ACK" and int(f.get("command", -1)) == MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            result = int(f.get("result", -1))
+            if result == 0:
+                self._accepted_at = self._accepted_at or self.now()
+            elif result not in (5,):                       # IN_PROGRESS: wait
+                self._end(False, f"return refused: {MAV_RESULT.get(result, result)}")
+        elif msg_name == "HEARTBEAT" and _is_rtl(self.autopilot, f.get("custom_mode")):
+            self._end(True, f"returning (mode {_mode_name(self.autopilot, f.get('custom_mode'))})")
+
+    def tick(self) -> None:
+        if self.done:
+            return
+        now = self.now()
+        if self._accepted_at is not None:
+            if now - self._accepted_at > self.confirm_s:
+                self._end(True, "return accepted")
+        elif now - self._started > self.timeout_s:
+            self._end(False, f"no answer to the return command within {self.timeout_s:g} s")
+        elif now - self._sent_at > self.resend_s:
+            self._send()
+
+    def fail(self, message: str) -> None:
+        self._end(False, message)
+
+
 # --------------------------------------------------------------------------- reporting
+
+NONE = "\u2013"      # an en dash: where a value does not exist
+
+
+def _num(value: float | None, fmt: str) -> str:
+    return NONE if value is None else format(value, fmt)
 
 
 def format_flight(r: FlightResult) -> str:
@@ -592,14 +802,15 @@ def format_flight(r: FlightResult) -> str:
         gim = (f", gimbal error {r.gimbal_error_deg:+.2f} deg" if r.gimbal_error_deg is not None else "")
         note = f" ({r.note})" if r.note else ""
         return (f"  {r.vehicle} sysid {r.sysid}: holding pose after {r.elapsed_s:.1f} s, position error "
-                f"{r.position_error_m:.2f} m, altitude error {r.alt_error_m:+.2f} m, heading error "
-                f"{r.heading_error_deg:+.2f} deg{gim}{note}")
+                f"{_num(r.position_error_m, '.2f')} m, altitude error {_num(r.alt_error_m, '+.2f')} m, "
+                f"heading error {_num(r.heading_error_deg, '+.2f')} deg{gim}{note}")
     return f"  FAILED: {r.error}"
 
 
 def arrival_table(missions, uploads, flights) -> str:
     """One row per vehicle: profile, upload outcome, flight outcome and the pose errors (by
-    vehicle name: a sysid names a vehicle only within its link)."""
+    vehicle name: a sysid names a vehicle only within its link); "\u2013" where a value does not
+    exist (not flown, never armed, no gimbal)."""
     flown = {r.vehicle: r for r in flights}
     rows = [("vehicle", "sysid", "autopilot", "upload", "flight", "pos err m", "alt err m", "yaw err deg",
              "gimbal err deg", "ready s", "time s")]
@@ -607,15 +818,15 @@ def arrival_table(missions, uploads, flights) -> str:
         f = flown.get(m.vehicle)
         up = f"ok, {u.items} items{'' if u.verified else ', unverified'}" if u.ok else "FAILED"
         if f is None:
-            fl, pos, alt, yaw, gim, rdy, t = "not flown", "-", "-", "-", "-", "-", "-"
+            fl, pos, alt, yaw, gim, rdy, t = "not flown", NONE, NONE, NONE, NONE, NONE, NONE
         else:
             fl = "holding pose" if f.ok else f"FAILED ({f.state})"
-            pos = f"{f.position_error_m:.2f}" if f.position_error_m is not None else "-"
-            alt = f"{f.alt_error_m:+.2f}" if f.alt_error_m is not None else "-"
-            yaw = f"{f.heading_error_deg:+.2f}" if f.heading_error_deg is not None else "-"
+            pos = _num(f.position_error_m, ".2f")
+            alt = _num(f.alt_error_m, "+.2f")
+            yaw = _num(f.heading_error_deg, "+.2f")
             gim = (f"{f.gimbal_error_deg:+.2f}" if f.gimbal_error_deg is not None
-                   else ("no telemetry" if f.ok and f.note and "gimbal" in f.note else "-"))
-            rdy = f"{f.ready_after_s:.0f}" if f.ready_after_s is not None else "-"
+                   else ("no telemetry" if f.ok and f.note and "gimbal" in f.note else NONE))
+            rdy = _num(f.ready_after_s, ".0f")
             t = f"{f.elapsed_s:.1f}"
         rows.append((m.vehicle, str(m.sysid), m.autopilot, up, fl, pos, alt, yaw, gim, rdy, t))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]

@@ -254,33 +254,51 @@ def test_blocks_the_dem_does_not_cover_are_counted_not_sent():
     assert 0 < len(data) < 56 and srv.status.blocks_unavailable == 56 - len(data)
 
 
-def test_a_terrain_mission_waits_for_the_terrain_before_arming():
-    clock, sent = Clock(), []
-    mission = build_mission(POSE, autopilot="ardupilot", home_lat_deg=HOME[0], home_lon_deg=HOME[1],
-                            altitude_frame="terrain")
-    status = []
-    fl = Flyer(POSE, mission, now=clock, send=lambda n, f: sent.append((n, dict(f))),
-               settings=FlightSettings(), progress=lambda k, t: status.append(t))
-    boot = [10.0]
+class TerrainHarness:
+    """A flyer of a terrain-relative mission (home 584 m AMSL) on a fake clock."""
 
-    def step(report=None):
-        clock.t += 0.5
-        boot[0] += 2.5
-        fl.handle("SYSTEM_TIME", {"time_boot_ms": int(boot[0] * 1000)})
+    def __init__(self):
+        self.clock, self.sent, self.status = Clock(), [], []
+        self.mission = build_mission(POSE, autopilot="ardupilot", home_lat_deg=HOME[0], home_lon_deg=HOME[1],
+                                     home_alt_m=HOME_AMSL, altitude_frame="terrain")
+        self.fl = Flyer(POSE, self.mission, now=self.clock, send=lambda n, f: self.sent.append((n, dict(f))),
+                        settings=FlightSettings(), progress=lambda k, t: self.status.append(t))
+        self.boot = 10.0
+
+    def step(self, report=None, home_alt_m=HOME_AMSL):
+        self.clock.t += 0.5
+        self.boot += 2.5
+        fl = self.fl
+        fl.handle("SYSTEM_TIME", {"time_boot_ms": int(self.boot * 1000)})
         fl.handle("HEARTBEAT", {"autopilot": 3, "base_mode": 1, "custom_mode": 4, "type": 2})
+        fl.handle("HOME_POSITION", {"latitude": round(HOME[0] * 1e7), "longitude": round(HOME[1] * 1e7),
+                                    "altitude": round(home_alt_m * 1000)})
         if report is not None:
             fl.handle("TERRAIN_REPORT", {"pending": report[0], "loaded": report[1]})
         fl.tick()
 
-    def arms():
-        return [f for n, f in sent if n == "COMMAND_LONG" and f["command"] == 400]
+    def arms(self):
+        return [f for n, f in self.sent if n == "COMMAND_LONG" and f["command"] == 400]
 
+
+def test_a_terrain_mission_waits_for_the_terrain_before_arming():
+    h = TerrainHarness()
     for _ in range(6):
-        step((12, 0))
-    assert not arms() and "terrain: 12 blocks pending, 0 loaded" in status[-1]
-    step((0, 56))
-    step((0, 56))
-    assert arms()
+        h.step((12, 0))
+    assert not h.arms() and "terrain: 12 blocks pending, 0 loaded" in h.status[-1]
+    h.step((0, 56))
+    h.step((0, 56))
+    assert h.arms()
+
+
+def test_a_vehicle_whose_home_altitude_is_off_the_ground_is_not_armed():
+    # measured on ArduCopter: home given as 30 m AMSL under terrain served at 634 m
+    h = TerrainHarness()
+    for _ in range(4):
+        h.step((0, 56), home_alt_m=30.0)
+    r = h.fl.result
+    assert r is not None and not r.ok and not h.arms()
+    assert "home altitude 30.0 m AMSL is -554.0 m off the plan's home ground 584.0 m AMSL" in r.error
 
 
 # --------------------------------------------------------------------------- end to end (simulated)

@@ -191,7 +191,7 @@ def cmd_plan(args) -> int:
     # every argument is checked before the first expensive step
     _check_out_dir(args.out)
     targets_path = _targets_path(args)
-    log_path = _log_path(args, "plan", inputs=[targets_path, args.fleet, args.signing_key])
+    log_path = _log_path(args, "plan", inputs=[targets_path, args.fleet, args.signing_key, args.airspace])
     link_options = _link_options(args)
     if args.upload:
         from .vehicles.link import check_connection_string
@@ -205,10 +205,12 @@ def cmd_plan(args) -> int:
 
     targets = read_targets(targets_path)
     fleet = read_fleet(args.fleet) if args.fleet else default_fleet()
+    airspace = _read_airspace(args)
     stages = StageProgress.for_terminal()
     try:
         result = plan(targets, fleet, seed=args.seed, clusters=args.clusters, matcher=args.matcher,
-                      workers=args.workers, objective=args.objective, dask=args.dask, progress=stages)
+                      workers=args.workers, objective=args.objective, dask=args.dask, progress=stages,
+                      airspace=airspace)
     finally:
         if stages is not None:
             stages.done()
@@ -246,6 +248,15 @@ def cmd_plan(args) -> int:
     finally:
         if gs is not None:
             gs.close()
+
+
+def _read_airspace(args):
+    """``--airspace FILE`` (GeoJSON or QGroundControl .plan) read and checked, or None."""
+    if not getattr(args, "airspace", None):
+        return None
+    from .planning.airspace import read_airspace
+
+    return read_airspace(args.airspace, margin_m=getattr(args, "margin_m", None))
 
 
 def cmd_demo_targets(args) -> int:
@@ -570,6 +581,25 @@ def _count(text: str) -> int:
     return v
 
 
+def _add_airspace_flags(p) -> None:
+    p.add_argument("--airspace", metavar="FILE",
+                   help="zones to plan around: a GeoJSON FeatureCollection (inclusion/exclusion polygons and "
+                        "circles, rally points, max_alt_m, margin_m) or a QGroundControl .plan (geoFence, "
+                        "rallyPoints)")
+    p.add_argument("--margin-m", type=_non_negative, metavar="M",
+                   help="distance poses and transit keep from every zone edge (default: the file's, else 2)")
+
+
+def _non_negative(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not v >= 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return v
+
+
 def _add_log_flags(p) -> None:
     p.add_argument("--log", metavar="PATH", help="MCAP log to write (default logs/<UTC time>-<command>.mcap)")
     p.add_argument("--no-log", action="store_true", help="do not record an MCAP log")
@@ -630,6 +660,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hold-s", type=_positive, metavar="S",
                    help="hold the pose S seconds, then return to launch (default: loiter until told otherwise)")
     p.add_argument("--no-picture", action="store_true", help="skip plan.png")
+    _add_airspace_flags(p)
     p.add_argument("--upload", metavar="CONN", help="upload the missions right after planning")
     _add_link_flags(p)
     _add_log_flags(p)

@@ -66,3 +66,42 @@ def write_demo_targets(path, seed: int = 0) -> int:
     lat, lon = demo_targets_wgs84(seed)
     write_targets_csv(path, lat, lon, ids=[f"t{k + 1:04d}" for k in range(len(lat))])
     return len(lat)
+
+
+# ENU metres about DEMO_ORIGIN: the demo area fenced in, a mast where the crowd's best pose would
+# be, a road through the crescent's, a pond between home and the crowd, two rally points.
+DEMO_ZONES_ENU = {
+    "field": ("inclusion", [(-400.0, -320.0), (400.0, -320.0), (400.0, 420.0), (-400.0, 420.0)]),
+    "mast": ("exclusion", (283.0, -217.0), 40.0),
+    "road": ("exclusion", [(-10.0, 115.0), (95.0, 115.0), (95.0, 215.0), (-10.0, 215.0)]),
+    "pond": ("exclusion", [(90.0, -60.0), (175.0, -40.0), (195.0, -135.0), (110.0, -155.0)]),
+}
+DEMO_RALLY_ENU = {"r1": ((-50.0, -30.0), 20.0), "r2": ((60.0, 60.0), 25.0)}
+
+
+def demo_airspace(max_alt_m: float | None = 80.0, margin_m: float = 5.0) -> dict:
+    """The demo's airspace as a GeoJSON FeatureCollection (``plan --airspace``'s input)."""
+    from . import geo
+
+    def lonlat(xy):
+        lat, lon = geo.from_enu_ground(DEMO_ORIGIN, [xy])
+        return [round(float(lon[0]), 8), round(float(lat[0]), 8)]
+
+    feats = []
+    for name, zone in DEMO_ZONES_ENU.items():
+        kind = zone[0]
+        if isinstance(zone[1], list):
+            ring = [lonlat(p) for p in zone[1]]
+            geom = {"type": "Polygon", "coordinates": [ring + [ring[0]]]}
+            props = {"kind": kind, "name": name}
+        else:
+            geom = {"type": "Point", "coordinates": lonlat(zone[1])}
+            props = {"kind": kind, "name": name, "radius_m": zone[2]}
+        feats.append({"type": "Feature", "properties": props, "geometry": geom})
+    for name, (xy, alt) in DEMO_RALLY_ENU.items():
+        feats.append({"type": "Feature", "properties": {"kind": "rally", "name": name, "alt_m": alt},
+                      "geometry": {"type": "Point", "coordinates": lonlat(xy)}})
+    top = {"margin_m": margin_m}
+    if max_alt_m is not None:
+        top["max_alt_m"] = max_alt_m
+    return {"type": "FeatureCollection", "properties": top, "features": feats}

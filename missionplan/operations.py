@@ -141,10 +141,28 @@ def build_missions(deployment: Deployment, policy: MissionPolicy,
         if profile is None:
             seen = detected.get(pose.name)
             profile = seen if seen in AUTOPILOTS else policy.fallback_autopilot
-        out.append(build_mission(pose, autopilot=profile, home_lat_deg=deployment.home_lat_deg,
-                                 home_lon_deg=deployment.home_lon_deg,
-                                 home_alt_m=float(deployment.origin.alt_m), hold_s=policy.hold_s))
+        legs = deployment.transit.for_vehicle(pose.name) if deployment.transit is not None else None
+        m = build_mission(pose, autopilot=profile, home_lat_deg=deployment.home_lat_deg,
+                          home_lon_deg=deployment.home_lon_deg,
+                          home_alt_m=float(deployment.origin.alt_m), hold_s=policy.hold_s,
+                          via_out=legs.outbound if legs is not None else (),
+                          via_in=legs.inbound if legs is not None else ())
+        out.append(_with_airspace(m, deployment))
     return out
+
+
+def _with_airspace(m: Mission, deployment: Deployment) -> Mission:
+    """The mission with the deployment's fence and rally points, checked against the rules of
+    its autopilot before anything is sent (InputError naming the vehicle); as it is without."""
+    if deployment.airspace is None:
+        return m
+    from .vehicles.fence import check_fence, fence_items, rally_items
+
+    fence, rally = fence_items(deployment.airspace), rally_items(deployment.airspace, m.autopilot)
+    check_fence(fence, rally, m.autopilot, home_lat_deg=deployment.home_lat_deg,
+                home_lon_deg=deployment.home_lon_deg, margin_m=deployment.airspace.margin_m,
+                where=f"vehicle '{m.vehicle}' ({m.autopilot}) fence")
+    return replace(m, fence=fence, rally=rally)
 
 
 def parse_connections(values: Sequence[str], deployment: Deployment | Sequence[Any], *,
@@ -547,22 +565,26 @@ def fly_sitl(deployment: Deployment, *, kind: str, binary: str | None = None, sp
 
 
 def download(connection: str, sysid: int, *, options: LinkOptions | None = None,
-             recorder: Any = None) -> DownloadResult:
-    """The mission stored on vehicle ``sysid`` and its autopilot (raises LinkError / TransferError)."""
+             recorder: Any = None, mission_type: int = 0) -> DownloadResult:
+    """The mission (``mission_type`` 1: fence, 2: rally points) stored on vehicle ``sysid`` and
+    its autopilot (raises LinkError / TransferError)."""
     from .vehicles.upload import download_with_autopilot
 
     o = options or LinkOptions()
     kw = {} if o.transfer is None else {"settings": o.transfer}
     autopilot, items = download_with_autopilot(connection, sysid, signing_key=o.signing_key, sink=recorder,
-                                               heartbeat_timeout_s=o.heartbeat_timeout_s, **kw)
+                                               heartbeat_timeout_s=o.heartbeat_timeout_s,
+                                               mission_type=mission_type, **kw)
     return DownloadResult(sysid, autopilot, tuple(items))
 
 
-def clear(connection: str, sysid: int, *, options: LinkOptions | None = None, recorder: Any = None) -> None:
-    """Empty vehicle ``sysid``'s mission (raises LinkError / TransferError)."""
+def clear(connection: str, sysid: int, *, options: LinkOptions | None = None, recorder: Any = None,
+          mission_type: int = 0) -> None:
+    """Empty vehicle ``sysid``'s mission (``mission_type`` 1: fence, 2: rally points; raises
+    LinkError / TransferError)."""
     from .vehicles.upload import clear_mission
 
     o = options or LinkOptions()
     kw = {} if o.transfer is None else {"settings": o.transfer}
     clear_mission(connection, sysid, signing_key=o.signing_key, sink=recorder,
-                  heartbeat_timeout_s=o.heartbeat_timeout_s, **kw)
+                  heartbeat_timeout_s=o.heartbeat_timeout_s, mission_type=mission_type, **kw)

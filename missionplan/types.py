@@ -158,6 +158,94 @@ class VehiclePose:
     link: str | None = None      # the vehicle's named link (fleet.toml), None: the default link
 
 
+# --------------------------------------------------------------------------- airspace and transit
+
+
+@dataclass(frozen=True)
+class Zone:
+    """One zone of an airspace file, in WGS84 as written: a polygon (``vertices_lat_lon_deg``,
+    not closed) or a circle (``center_lat_lon_deg`` and ``radius_m``)."""
+
+    name: str
+    kind: str                    # 'inclusion' | 'exclusion'
+    vertices_lat_lon_deg: tuple[tuple[float, float], ...] = ()
+    center_lat_lon_deg: tuple[float, float] | None = None
+    radius_m: float | None = None
+
+    @property
+    def is_circle(self) -> bool:
+        return self.center_lat_lon_deg is not None
+
+
+@dataclass(frozen=True)
+class RallyPoint:
+    """Where a failsafe return goes (MAV_CMD_NAV_RALLY_POINT); ``alt_m`` above home."""
+
+    name: str
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+
+@dataclass(frozen=True)
+class AirspaceSpec:
+    """An airspace as read from its file (``planning.airspace``): zones, rally points, the
+    ceiling (metres above home, as ArduPilot's FENCE_ALT_MAX; None: none) and the margin every
+    pose and transit leg keeps from the zones' edges."""
+
+    zones: tuple[Zone, ...] = ()
+    rally: tuple[RallyPoint, ...] = ()
+    max_alt_m: float | None = None
+    margin_m: float = 2.0
+    source: str = "<airspace>"
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """A via point of a transit leg. ``reason``: why it is there ('around': the corner of a
+    zone's margin on the shortest path around it; 'margin': leaving a zone's margin the pad
+    stands in; other stages add their own, e.g. a climb over terrain)."""
+
+    x_enu_m: float
+    y_enu_m: float
+    alt_m: float                 # above home
+    lat_deg: float
+    lon_deg: float
+    reason: str = "around"
+
+
+@dataclass(frozen=True)
+class VehicleTransit:
+    """One vehicle's way from its pad to its pose and back. ``outbound``/``inbound`` are the via
+    points between the two ends (empty: the straight leg is clear)."""
+
+    name: str
+    pad_enu_m: tuple[float, float]
+    pad_lat_deg: float
+    pad_lon_deg: float
+    alt_m: float                          # transit altitude above home
+    outbound: tuple[Waypoint, ...] = ()
+    inbound: tuple[Waypoint, ...] = ()
+    length_m: float = 0.0                 # the outbound path, pad to pose
+    straight_m: float = 0.0               # the straight leg it replaces
+    clearance_m: float | None = None      # least distance of the path to a zone (None: no zones)
+
+
+@dataclass(frozen=True)
+class Transit:
+    """The transit stage's plan: per deployed vehicle its legs; ``predicted_min_separation_m``
+    between vehicles in transit (None until a stage predicts it)."""
+
+    vehicles: tuple[VehicleTransit, ...] = ()
+    predicted_min_separation_m: float | None = None
+
+    def for_vehicle(self, name: str) -> VehicleTransit | None:
+        return next((v for v in self.vehicles if v.name == name), None)
+
+
+# --------------------------------------------------------------------------- deployment
+
+
 @dataclass(frozen=True)
 class Deployment:
     origin: GeoOrigin
@@ -171,6 +259,10 @@ class Deployment:
     #: ``deployment.vehicle_coverage``'s figures when the deployment was planned here (from the
     #: footprint index that gave the two fields above); None when read from a plan file.
     vehicle_stats: Any = field(default=None, compare=False, repr=False)
+    #: the transit stage's legs (``Transit``) and the airspace planned in (``AirspaceSpec``),
+    #: from which the missions get their via points, fence and rally points; None: open sky
+    transit: Any = field(default=None, compare=False, repr=False)
+    airspace: Any = field(default=None, compare=False, repr=False)
 
 
 # --------------------------------------------------------------------------- missions
@@ -204,6 +296,10 @@ class Mission:
     home_lat_deg: float
     home_lon_deg: float
     home_alt_m: float = 0.0      # AMSL of home, used only for the WPL home row
+    #: mission_type 1 / 2 items, uploaded and verified in the same job as the mission; ()
+    #: empties the vehicle's fence / rally points, None leaves them as they are
+    fence: tuple[MissionItem, ...] | None = None
+    rally: tuple[MissionItem, ...] | None = None
 
 
 # --------------------------------------------------------------------------- upload
@@ -219,6 +315,8 @@ class UploadResult:
     elapsed_s: float
     verified: bool
     error: str | None = None     # one line when not ok
+    fence_items: int | None = None   # fence / rally items uploaded in the same job (None: not sent)
+    rally_items: int | None = None
 
 
 class EventSink(Protocol):

@@ -345,6 +345,10 @@ def plan_document_geojson(plan: dict[str, Any]) -> dict[str, Any]:
                                                  + (f" yaw {yaw:.0f} deg" if _number(yaw) else ""),
                                          "yaw_deg": yaw, "alt_m": v.get("alt_m"),
                                          "gimbal_pitch_deg": v.get("gimbal_pitch_deg")}})
+    if "airspace" in plan or "transit" in plan:          # zones, rally points, transit paths
+        from ..planning.airspace import plan_features
+
+        feats += plan_features(plan)
     return {"type": "FeatureCollection", "features": feats}
 
 

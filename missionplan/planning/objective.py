@@ -36,6 +36,13 @@ no random choice is made.
 
 ``local_search`` is the plain baseline the bench compares with: the same rounds with the
 compass search only, from given poses.
+
+**Admissible poses only.** With ``admissible`` (a callable: (n, 2) ENU positions -> (n,) bool,
+the airspace's region), the search space is the admissible positions: screening cells whose
+position is not admissible are no candidates, compass moves onto them are not taken, and
+candidate poses outside are dropped. Starting from admissible poses (the constrained
+earth-mover matches), every pose the search visits, and so the result, is admissible. Only the
+position is constrained: the footprint may reach into a zone.
 """
 
 from __future__ import annotations
@@ -118,10 +125,13 @@ class _Vehicle:
 
 
 class _Problem:
-    def __init__(self, sensors: Sequence, xy: np.ndarray, weights: np.ndarray, workers: int = 1):
+    def __init__(self, sensors: Sequence, xy: np.ndarray, weights: np.ndarray, workers: int = 1,
+                 admissible=None):
         from scipy.spatial import cKDTree
 
         self.workers = max(1, int(workers))      # threads of the screening FFTs
+        self.admissible = admissible             # (n, 2) positions -> (n,) bool, or None
+        self._masks: dict[tuple, np.ndarray] = {}
         self.xy = np.asarray(xy, dtype=float)
         self.w = np.asarray(weights, dtype=float)
         self.tree = cKDTree(self.xy)
@@ -137,6 +147,29 @@ class _Problem:
         self.evaluations = 0
         lo, hi = self.xy.min(axis=0), self.xy.max(axis=0)
         self.lo, self.hi = lo, hi
+
+    def allowed(self, poses: Sequence[Pose]) -> np.ndarray:
+        """(n,) bool: may a vehicle stand at each pose's position."""
+        if self.admissible is None or not len(poses):
+            return np.ones(len(poses), dtype=bool)
+        return np.asarray(self.admissible(np.asarray([p[:2] for p in poses], dtype=float)), dtype=bool)
+
+    def _grid_mask(self, origin: np.ndarray, cell: float, shape) -> np.ndarray | None:
+        """Admissible screening cells (cell centres), cached per grid."""
+        if self.admissible is None:
+            return None
+        key = (float(origin[0]), float(origin[1]), cell, tuple(shape))
+        hit = self._masks.get(key)
+        if hit is None:
+            gx = origin[0] + (np.arange(shape[0]) + 0.5) * cell
+            gy = origin[1] + (np.arange(shape[1]) + 0.5) * cell
+            xx, yy = np.meshgrid(gx, gy, indexing="ij")
+            hit = np.asarray(self.admissible(np.column_stack([xx.ravel(), yy.ravel()])),
+                             dtype=bool).reshape(shape)
+            if len(self._masks) > 8:
+                self._masks.clear()
+            self._masks[key] = hit
+        return hit
 
     def near(self, centre: np.ndarray, radius: float) -> np.ndarray:
         return np.asarray(self.tree.query_ball_point(centre, radius), dtype=np.int64)
@@ -175,6 +208,8 @@ class _Problem:
                 break
             body = np.concatenate([_rot_t(pts - (mx, my), mh) for mx, my, mh in moves])
             values = (self.vehicles[i].sensor.qos(body).reshape(len(moves), -1) @ uu)
+            if self.admissible is not None:
+                values = np.where(self.allowed(moves), values, -np.inf)
             self.evaluations += len(moves)
             k = int(np.argmax(values))
             if values[k] > best * (1.0 + 1e-12) + 1e-12:
@@ -226,6 +261,9 @@ class _Problem:
                           workers=self.workers)
         # the best over headings per cell; which heading, only at the peaks picked below
         best = corr.max(axis=0)
+        mask = self._grid_mask(origin, cell, shape)
+        if mask is not None:
+            best[~mask] = -np.inf
         # non-maximum suppression: distinct positions at least a footprint radius apart
         out: list[Pose] = []
         flat = best.ravel()
@@ -335,6 +373,8 @@ def _ascent(problem: _Problem, poses: list[Pose | None], candidates, *, screen: 
                 step_m = 2.0 * problem.vehicles[i].radius / SCREEN_CELLS
             step_rad = math.pi / SCREEN_HEADINGS
             starts: list[Pose] = []
+            if options and problem.admissible is not None:
+                options = [o for o, ok in zip(options, problem.allowed(options)) if ok]
             if options:
                 scores = problem.gains(i, options, u)
                 order = np.argsort(-scores, kind="stable")
@@ -389,7 +429,8 @@ def _check(sensors, xy, weights) -> tuple[np.ndarray, np.ndarray]:
 def maximise_detections(sensors: Sequence, xy_enu_m, weights, start: dict[int, Pose],
                         *, labels: np.ndarray, k: int, centres_enu_m: np.ndarray,
                         candidates: Sequence[Sequence[Pose]] | None = None,
-                        max_rounds: int = MAX_ROUNDS, workers: int = 1) -> DetectionResult:
+                        max_rounds: int = MAX_ROUNDS, workers: int = 1,
+                        admissible=None) -> DetectionResult:
     """Poses of every vehicle that maximise the fleet's weighted expected detections.
 
     ``sensors[i]`` is vehicle ``i``'s sensor model, ``start`` its earth-mover pose (vehicles
@@ -397,16 +438,19 @@ def maximise_detections(sensors: Sequence, xy_enu_m, weights, start: dict[int, P
     earth-mover pose on every cluster). ``labels``/``k``/``centres_enu_m`` are the clusters,
     used to name the cluster each vehicle is sent to: the one whose targets it detects most
     (by weight). Every vehicle ends deployed. ``workers``: threads of the screening FFTs
-    (the result does not depend on it).
+    (the result does not depend on it). ``admissible``: where a vehicle may stand (see the
+    module doc); the starts and candidates are then expected admissible (those that are not
+    are left out).
     """
     xy, w = _check(sensors, xy_enu_m, weights)
-    problem = _Problem(sensors, xy, w, workers)
+    problem = _Problem(sensors, xy, w, workers, admissible)
     poses: list[Pose | None] = [start.get(i) for i in range(len(sensors))]
     start_value = _State(problem, poses).objective()
     poses, rounds, state = _ascent(problem, poses, candidates, screen=True, max_rounds=max_rounds)
     for i, pose in enumerate(poses):     # a vehicle that adds nothing anywhere keeps its start
         if pose is None:
             fallback = (list(candidates[i]) if candidates is not None else []) or [(0.0, 0.0, 0.0)]
+            fallback = [f for f, ok in zip(fallback, problem.allowed(fallback)) if ok] or fallback
             poses[i] = fallback[0]
             state.set(i, poses[i])
     cluster_of = _clusters_of(problem, state, poses, np.asarray(labels), k, np.asarray(centres_enu_m))
@@ -437,12 +481,14 @@ def expected_detections(sensors: Sequence, xy_enu_m, weights, poses: dict[int, P
     return _State(problem, [poses.get(i) for i in range(len(sensors))]).objective()
 
 
-def detections_assignment(sensors: Sequence, targets, clusters, matrix, emd_assignment, *, workers: int = 1):
+def detections_assignment(sensors: Sequence, targets, clusters, matrix, emd_assignment, *, workers: int = 1,
+                          admissible=None):
     """The ``detections`` stage of a plan: (Assignment, poses, DetectionResult).
 
     ``targets`` is the ``LocalTargets``, ``clusters`` the ``Clusters``, ``matrix`` the
     ``MatchMatrix`` and ``emd_assignment`` the earth-mover ``Assignment`` whose poses are the
-    start. Every vehicle is deployed; ``cost`` totals C* of the clusters named.
+    start. Every vehicle is deployed; ``cost`` totals C* of the clusters named. ``admissible``:
+    where a vehicle may stand (``matrix`` then holds the constrained matches, whose poses are).
     """
     from ..types import Assignment
 
@@ -456,7 +502,7 @@ def detections_assignment(sensors: Sequence, targets, clusters, matrix, emd_assi
     res = maximise_detections(sensors, targets.xy_enu_m, targets.weight, start,
                               labels=clusters.labels, k=clusters.k,
                               centres_enu_m=clusters.centers_enu_m, candidates=candidates,
-                              workers=workers)
+                              workers=workers, admissible=admissible)
     total = float(sum(matrix.costs[i, j] for i, j in res.cluster_of.items()))
     assignment = Assignment(cluster_of=dict(res.cluster_of), idle=(), uncovered=res.uncovered,
                             total_cost=total)

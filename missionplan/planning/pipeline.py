@@ -1,7 +1,11 @@
 """Chains the stages and decides policy. Stages never import each other; this module does.
 
     Targets -> LocalTargets -> Clusters --+
-    FleetSpec -> SensorModels ------------+-> MatchMatrix -> Assignment -> Deployment -> plan.json
+    FleetSpec -> SensorModels ------------+-> MatchMatrix -> Assignment -> Deployment -> Transit -> plan.json
+
+The world (``planning.world``: the airspace, ``planning.airspace``) is made once the local frame
+is known and shapes the match (``planning.constrained``), the detections search and the
+transit; with zones, the same plan is also made without them, for the detections they cost.
 """
 
 from __future__ import annotations
@@ -39,6 +43,9 @@ class PlanResult:
     objective_requested: str = "emd"       # as asked: 'auto' | 'detections' | 'emd'
     detections: Any = None                 # objective.DetectionResult with 'detections'
     swarm: Any = None                      # swarm.SwarmReport of the match stage
+    world: Any = None                      # world.World the plan was made in
+    free: Any = None                       # with zones: the Deployment planned without them
+    constrained: list = field(default_factory=list)   # constrained.ConstrainedPair per moved match
 
 
 def localise(targets: Targets, fleet: FleetSpec) -> tuple[LocalTargets, float, float]:
@@ -65,12 +72,14 @@ def localise(targets: Targets, fleet: FleetSpec) -> tuple[LocalTargets, float, f
 def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | None = None,
          matcher: str = "auto", workers: int | None = None,
          objective: str = "auto", dask: str | None = None,
-         progress: Callable[[str], None] | None = None) -> PlanResult:
+         progress: Callable[[str], None] | None = None, airspace=None) -> PlanResult:
     """Plan a deployment. ``objective``: 'detections' (maximise the fleet's expected
     detections, starting from the earth-mover poses), 'emd' (the paper's: assignment on the
     earth-mover costs, poses from the matches) or 'auto' (detections up to
     ``objective.AUTO_DETECTIONS_MAX_VEHICLES`` vehicles, emd above; the plan records which ran).
-    ``progress(text)`` hears each stage as it starts (the CLI shows it on a terminal)."""
+    ``progress(text)`` hears each stage as it starts (the CLI shows it on a terminal).
+    ``airspace``: an ``AirspaceSpec`` (``planning.airspace.read_airspace``) to plan around;
+    None: open sky."""
     say = progress or (lambda _text: None)
     from .assignment import assign
     from .clustering import cluster_targets
@@ -87,6 +96,8 @@ def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | N
         raise InfeasibleError(f"{targets.source}: {len(targets)} targets for {n} vehicles; "
                               "need at least as many targets as vehicles")
     local, home_lat, home_lon = localise(targets, fleet)
+    world = _world(local, home_lat, home_lon, fleet, airspace)
+    zoned = bool(getattr(world.airspace, "zones", ()))
     timings["project"] = time.perf_counter() - t0
 
     t = time.perf_counter()
@@ -112,29 +123,85 @@ def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | N
     say(f"matching {n} vehicle(s) to {cl.k} clusters")
     matrix, swarm_report = match_fleet([v.sensor for v in fleet.vehicles], clusters_xy, clusters_w,
                                        method=matcher, seed=seed, workers=workers, dask=dask)
+    free_matrix, constrained = matrix, []
+    if zoned:
+        from .constrained import constrain_matrix
+
+        say("constraining the matches to the airspace")
+        matrix, constrained = constrain_matrix(free_matrix, [v.sensor for v in fleet.vehicles], clusters_xy,
+                                               clusters_w, world.airspace, seed=seed)
     timings["match"] = time.perf_counter() - t
 
     t = time.perf_counter()
     say("assigning vehicles to clusters" + (" and refining poses for detections"
                                             if objective == "detections" else ""))
-    assignment = assign(matrix.costs)
-    poses_enu, detections = None, None
-    if objective == "detections":
-        from .objective import detections_assignment
+    n_workers = workers if workers is not None else (os.cpu_count() or 1)
 
-        assignment, poses_enu, detections = detections_assignment(
-            [v.sensor for v in fleet.vehicles], local, cl, matrix, assignment,
-            workers=workers if workers is not None else (os.cpu_count() or 1))
-    deployment = deploy(fleet, local, matrix, assignment, home_lat_deg=home_lat, home_lon_deg=home_lon,
-                        poses_enu=poses_enu, clusters_labels=cl.labels, k=cl.k)
+    def assign_and_deploy(mm, admissible):
+        asg = assign(mm.costs)
+        poses, det = None, None
+        if objective == "detections":
+            from .objective import detections_assignment
+
+            asg, poses, det = detections_assignment([v.sensor for v in fleet.vehicles], local, cl, mm, asg,
+                                                    workers=n_workers, admissible=admissible)
+        dep = deploy(fleet, local, mm, asg, home_lat_deg=home_lat, home_lon_deg=home_lon,
+                     poses_enu=poses, clusters_labels=cl.labels, k=cl.k)
+        return asg, dep, det
+
+    assignment, deployment, detections = assign_and_deploy(
+        matrix, world.airspace.admissible_xy if zoned else None)
     timings["assign_deploy"] = time.perf_counter() - t
+    free = None
+    if zoned:
+        t = time.perf_counter()
+        say("planning without the zones, for comparison")
+        _check_admissible(world.airspace, deployment)
+        free = assign_and_deploy(free_matrix, None)[1]
+        timings["unconstrained"] = time.perf_counter() - t
+    if airspace is not None or not world.is_flat_and_open:
+        from dataclasses import replace
+
+        from .transit import plan_transit
+
+        t = time.perf_counter()
+        deployment = replace(deployment, transit=plan_transit(deployment, world.airspace),
+                             airspace=airspace)
+        timings["transit"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0
     result = PlanResult(targets=targets, local=local, fleet=fleet, clusters=cl, matrix=matrix,
                         assignment=assignment, deployment=deployment, seed=seed, matcher=matcher,
                         timings_s=timings, objective=objective, objective_requested=requested,
-                        detections=detections, swarm=swarm_report)
+                        detections=detections, swarm=swarm_report, world=world, free=free,
+                        constrained=constrained)
     result.plan = plan_dict(result, clusters_requested=clusters)
     return result
+
+
+def _world(local: LocalTargets, home_lat: float, home_lon: float, fleet: FleetSpec, airspace):
+    """The plan's world: the airspace in the local frame, the vehicles' altitudes checked
+    against its ceiling (InfeasibleError naming the vehicle)."""
+    from .world import World
+
+    if airspace is None:
+        return World()
+    from .airspace import ZoneAirspace
+
+    home = geo.to_enu_xy(local.origin, [home_lat], [home_lon])[0]
+    extent = float(np.abs(local.xy_enu_m).max()) if len(local) else 0.0
+    zones = ZoneAirspace.build(airspace, local.origin, (float(home[0]), float(home[1])), extent)
+    for v in fleet.vehicles:
+        zones.check_altitude(v.name, v.altitude_m)
+    return World(airspace=zones)
+
+
+def _check_admissible(airspace, deployment: Deployment) -> None:
+    """Every pose planned is admissible (the search guarantees it; a bug if not)."""
+    xy = np.array([[p.x_enu_m, p.y_enu_m] for p in deployment.poses]).reshape(-1, 2)
+    ok = airspace.admissible_xy(xy)
+    if not ok.all():
+        bad = deployment.poses[int(np.flatnonzero(~ok)[0])]
+        raise InfeasibleError(f"vehicle '{bad.name}': no admissible pose found for it")
 
 
 def footprint_wgs84(result: PlanResult, vehicle_index: int) -> list[list[float]]:
@@ -176,7 +243,7 @@ def plan_dict(result: PlanResult, *, clusters_requested: int | None) -> dict[str
         entry["notes"] = list(result.fleet.vehicles[i].sensor.notes)
         entry["footprint_lonlat_deg"] = footprint_wgs84(result, i)
         vehicles.append(entry)
-    return {
+    out = {
         "format": PLAN_FORMAT,
         "version": PLAN_VERSION,
         "generator": f"missionplan {__version__}",
@@ -213,6 +280,62 @@ def plan_dict(result: PlanResult, *, clusters_requested: int | None) -> dict[str
         "total_cost": d.total_cost,
         "timings_s": {k: round(v, 4) for k, v in result.timings_s.items()},
     }
+    if d.airspace is not None or d.transit is not None:
+        _airspace_dict(result, out)
+    return out
+
+
+def _airspace_dict(result: PlanResult, out: dict[str, Any]) -> None:
+    """plan.json's airspace and transit blocks, and each vehicle's clearance and transit."""
+    from .airspace import spec_to_dict
+    from .transit import transit_to_dict
+
+    d = result.deployment
+    zones = getattr(result.world, "airspace", None) if result.world is not None else None
+    if d.airspace is not None:
+        block = spec_to_dict(d.airspace)
+        out["inputs"]["airspace"] = {"file": d.airspace.source, "zones": len(d.airspace.zones),
+                                     "rally": len(d.airspace.rally)}
+        region = getattr(zones, "region", None)
+        block["admissible_area_m2"] = float(region.area) if region is not None and zones.zones else None
+        free = result.free
+        if free is not None:
+            stats_free = free.vehicle_stats["fleet"]
+            stats = out["coverage"]
+            block["unconstrained"] = {
+                "expected_detections": free.expected_detections,
+                "weighted_expected_detections": stats_free["weighted_expected_detections"],
+                "fraction_inside": free.coverage_fraction,
+                "detections_lost": free.expected_detections - d.expected_detections,
+                "weighted_detections_lost": stats_free["weighted_expected_detections"]
+                - stats["weighted_expected_detections"],
+                "poses": {p.name: {"cluster": p.cluster, "lat_deg": p.lat_deg, "lon_deg": p.lon_deg,
+                                   "x_enu_m": p.x_enu_m, "y_enu_m": p.y_enu_m, "yaw_deg": p.yaw_deg}
+                          for p in free.poses}}
+            block["constrained_matches"] = [
+                {"model": c.model, "cluster": c.cluster, "free_cost_m2": c.free_cost, "cost_m2": c.cost,
+                 "moved_m": c.moved_m, "evaluations": c.evaluations} for c in result.constrained]
+        out["airspace"] = block
+    if d.transit is not None:
+        out["transit"] = transit_to_dict(d.transit)
+    free_pose = {p.name: p for p in (result.free.poses if result.free is not None else ())}
+    for entry in out["vehicles"]:
+        name = entry["name"]
+        info: dict[str, Any] = {}
+        if zones is not None and getattr(zones, "zones", ()):
+            clearance, nearest = zones.clearance_m(np.array([[entry["x_enu_m"], entry["y_enu_m"]]]))
+            info["clearance_m"] = float(clearance[0])
+            info["nearest_zone"] = nearest[0]
+            fp = free_pose.get(name)
+            if fp is not None:
+                info["moved_from_unconstrained_m"] = float(np.hypot(entry["x_enu_m"] - fp.x_enu_m,
+                                                                    entry["y_enu_m"] - fp.y_enu_m))
+        vt = d.transit.for_vehicle(name) if d.transit is not None else None
+        if vt is not None:
+            info["transit"] = {"via_points": len(vt.outbound), "length_m": vt.length_m,
+                               "straight_m": vt.straight_m, "clearance_m": vt.clearance_m}
+        if info:
+            entry["airspace"] = info
 
 
 _PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
@@ -248,6 +371,9 @@ def plan_geojson(result: PlanResult) -> dict[str, Any]:
                                      "name": f"{v['name']} (sysid {v['sysid']}) yaw {v['yaw_deg']:.0f} deg",
                                      "yaw_deg": v["yaw_deg"], "alt_m": v["alt_m"],
                                      "gimbal_pitch_deg": v["gimbal_pitch_deg"]}})
+    from .airspace import plan_features
+
+    feats += plan_features(result.plan)
     return {"type": "FeatureCollection", "features": feats}
 
 
@@ -397,4 +523,37 @@ def summary_lines(result: PlanResult) -> list[str]:
     if weighted is not None and bool(np.any(result.local.weight != 1.0)):
         line += f" ({weighted:.1f} weighted)"
     out.append(line)
+    out += _airspace_lines(result)
+    return out
+
+
+def _airspace_lines(result: PlanResult) -> list[str]:
+    """The summary's airspace part: the zones, each vehicle's clearance and transit, and the
+    detections the zones cost against the plan without them."""
+    from .airspace import describe_spec
+
+    dep = result.deployment
+    if dep.airspace is None:
+        return []
+    out = [describe_spec(dep.airspace)]
+    for v in result.plan.get("vehicles", []):
+        info = v.get("airspace") or {}
+        parts = []
+        if "clearance_m" in info:
+            parts.append(f"clearance {info['clearance_m']:.1f} m (from '{info['nearest_zone']}')")
+        if "moved_from_unconstrained_m" in info:
+            parts.append(f"{info['moved_from_unconstrained_m']:.1f} m from its unconstrained pose")
+        tr = info.get("transit")
+        if tr is not None:
+            via = tr["via_points"]
+            parts.append(f"transit {tr['length_m']:.0f} m" + (
+                f" via {via} point(s) around the zones (straight {tr['straight_m']:.0f} m)" if via else " straight"))
+        if parts:
+            out.append(f"  {v['name']}: " + ", ".join(parts))
+    unc = (result.plan.get("airspace") or {}).get("unconstrained")
+    if unc is not None:
+        lost = unc["detections_lost"]
+        base = unc["expected_detections"]
+        out.append(f"  the zones cost {lost:.1f} expected detections: {dep.expected_detections:.1f} against "
+                   f"{base:.1f} unconstrained ({100 * lost / base if base > 0 else 0.0:.1f}%)")
     return out

@@ -53,16 +53,44 @@ def deployment_from_plan(plan: dict, path: str = "<plan>") -> Deployment:
             poses.append(VehiclePose(**{f: v[f] for f in POSE_FIELDS},
                                      **{f: v[f] for f in OPTIONAL_POSE_FIELDS if v.get(f) is not None}))
         cov = plan.get("coverage", {})
+        airspace, transit = _airspace_and_transit(plan, path)
         return Deployment(origin=origin, home_lat_deg=float(home["lat_deg"]),
                           home_lon_deg=float(home["lon_deg"]), poses=tuple(poses),
                           idle=tuple(plan.get("idle", ())),
                           coverage_fraction=float(cov.get("fraction_inside", float("nan"))),
                           expected_detections=float(cov.get("expected_detections", float("nan"))),
-                          total_cost=float(plan.get("total_cost", float("nan"))))
+                          total_cost=float(plan.get("total_cost", float("nan"))),
+                          transit=transit, airspace=airspace)
     except PlanFileError:
         raise
     except (KeyError, TypeError, ValueError) as exc:
         raise PlanFileError(f"{path}: malformed plan ({type(exc).__name__}: {exc})") from exc
+
+
+def _airspace_and_transit(plan: dict, path: str):
+    """The plan's airspace (``AirspaceSpec``) and transit (``Transit``) blocks, None where absent."""
+    from .airspace import spec_from_dict
+    from .transit import transit_from_dict
+
+    airspace = transit = None
+    for key, read in (("airspace", spec_from_dict), ("transit", transit_from_dict)):
+        block = plan.get(key)
+        if block is None:
+            continue
+        try:
+            value = read(block)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise PlanFileError(f"{path}: {key}: malformed ({type(exc).__name__}: {exc})") from exc
+        if key == "airspace":
+            airspace = value
+        else:
+            transit = value
+    if transit is not None:
+        names = {v["name"] for v in plan["vehicles"]}
+        unknown = [v.name for v in transit.vehicles if v.name not in names]
+        if unknown:
+            raise PlanFileError(f"{path}: transit: vehicle '{unknown[0]}' is not in the plan")
+    return airspace, transit
 
 
 def read_plan(path: str | Path) -> tuple[dict, Deployment]:

@@ -9,6 +9,44 @@ from pathlib import Path
 import numpy as np
 
 
+def _draw_airspace(ax, result) -> None:
+    """Zones (exclusion filled red, inclusion outlined green, the region's edge dotted), rally
+    points and the transit paths."""
+    from matplotlib.patches import Polygon
+
+    world = getattr(result, "world", None)
+    zones = getattr(getattr(world, "airspace", None), "zones", ())
+    for g in zones:
+        xy = np.asarray(g.shape.exterior.coords)
+        if g.zone.kind == "exclusion":
+            ax.add_patch(Polygon(xy, closed=True, facecolor="tab:red", alpha=0.25, edgecolor="tab:red",
+                                 linewidth=1.0))
+        else:
+            ax.add_patch(Polygon(xy, closed=True, fill=False, edgecolor="tab:green", linewidth=1.5))
+        c = xy.mean(axis=0) if g.centre is None else g.centre
+        ax.text(c[0], c[1], g.zone.name, fontsize=7, color="darkred" if g.zone.kind == "exclusion"
+                else "darkgreen", ha="center", va="center")
+    region = getattr(getattr(world, "airspace", None), "region", None)
+    if zones and region is not None:
+        for ring in [region.exterior, *region.interiors]:
+            xy = np.asarray(ring.coords)
+            ax.plot(xy[:, 0], xy[:, 1], linestyle=":", color="grey", linewidth=0.8)
+    for xy, r in zip(getattr(getattr(world, "airspace", None), "rally_enu_m", ()),
+                     getattr(result.deployment.airspace, "rally", ()) or ()):
+        ax.plot([xy[0]], [xy[1]], marker="*", color="tab:green", markersize=11)
+        ax.text(xy[0], xy[1], f"  rally {r.name}", fontsize=7, color="darkgreen", va="top")
+    transit = result.deployment.transit
+    for pose in result.deployment.poses:
+        vt = transit.for_vehicle(pose.name) if transit is not None else None
+        if vt is None:
+            continue
+        pts = np.array([vt.pad_enu_m] + [(w.x_enu_m, w.y_enu_m) for w in vt.outbound]
+                       + [(pose.x_enu_m, pose.y_enu_m)])
+        ax.plot(pts[:, 0], pts[:, 1], linestyle="--", color="dimgrey", linewidth=0.9)
+        if len(pts) > 2:
+            ax.plot(pts[1:-1, 0], pts[1:-1, 1], linestyle="none", marker=".", color="dimgrey")
+
+
 def render_plan(result, path: str | Path, *, max_samples: int = 400) -> Path:
     import matplotlib
 
@@ -47,6 +85,7 @@ def render_plan(result, path: str | Path, *, max_samples: int = 400) -> Path:
         label = f"  {pose.name} ({pose.alt_m:g} m, {pose.yaw_deg:.0f}°"
         label += f", E[det] {det:.0f})" if det is not None else ")"
         ax.text(d[0], d[1], label, fontsize=8, color="darkred", va="bottom")
+    _draw_airspace(ax, result)
     d = result.deployment
     title = (f"{len(xy)} targets, K = {result.clusters.k}, {len(d.poses)} vehicles, objective "
              f"{getattr(result, 'objective', 'emd')} — {100 * d.coverage_fraction:.1f}% inside a "

@@ -41,6 +41,9 @@ seq 0  NAV_WAYPOINT home placeholder, frame 0     --
 * ArduPilot: every unused parameter is 0, never NaN. PX4: NaN only where PX4 reads it as "unset"
   (takeoff yaw, gimbal rates).
 * Exactly one item has ``current = 1``: seq 0. ``autocontinue`` is 1 everywhere. mission_type 0.
+* Transit (``via_out`` / ``via_in``, from the transit stage): a NAV_WAYPOINT per via point
+  (frame 3, at the point's altitude; PX4: param4 NaN, keep the heading) between the take-off and the waypoint at the pose, and,
+  with ``hold_s``, between the loiter and the return to launch, so neither leg crosses a zone.
 """
 
 from __future__ import annotations
@@ -163,12 +166,14 @@ def make_item(seq: int, frame: int, command: int, params=(0.0, 0.0, 0.0, 0.0), x
 
 def build_mission(pose: VehiclePose, *, autopilot: str, home_lat_deg: float, home_lon_deg: float,
                   home_alt_m: float = 0.0, hold_s: float | None = None,
-                  takeoff_alt_m: float | None = None) -> Mission:
+                  takeoff_alt_m: float | None = None, via_out=(), via_in=()) -> Mission:
     """The deployment mission of one vehicle in the given autopilot profile (see module doc).
 
     ``hold_s`` None: loiter at the pose until told otherwise; else loiter ``hold_s`` seconds
     (whole seconds on ArduPilot, >= 1) and return to launch. ``takeoff_alt_m`` defaults to the
-    pose altitude. Raises InputError naming the vehicle for an unusable pose or argument.
+    pose altitude. ``via_out``/``via_in``: the transit's via points (``types.Waypoint``, anything
+    with ``lat_deg``, ``lon_deg``, ``alt_m``) on the way out and, with ``hold_s``, back. Raises
+    InputError naming the vehicle for an unusable pose or argument.
     """
     where = f"vehicle '{pose.name}'"
     check_autopilot(autopilot, where)
@@ -203,9 +208,18 @@ def build_mission(pose: VehiclePose, *, autopilot: str, home_lat_deg: float, hom
     def add(frame, command, params=(0.0, 0.0, 0.0, 0.0), x=0, y=0, z=0.0):
         items.append(make_item(len(items), frame, command, params, x, y, z))
 
+    def via(points, what):
+        for k, w in enumerate(points):
+            vw = f"{where} {what}[{k}]"
+            add(rel, MAV_CMD_NAV_WAYPOINT, (0.0, 0.0, 0.0, NAN if autopilot == "px4" else 0.0),
+                x=deg_e7(_finite(w.lat_deg, "lat_deg", vw, lo=-90.0, hi=90.0)),
+                y=deg_e7(_finite(w.lon_deg, "lon_deg", vw, lo=-180.0, hi=180.0)),
+                z=_finite(w.alt_m, "alt_m", vw, positive=True))
+
     if autopilot == "ardupilot":
         add(MAV_FRAME_GLOBAL, MAV_CMD_NAV_WAYPOINT, x=hx, y=hy, z=h_alt)       # home placeholder
         add(rel, MAV_CMD_NAV_TAKEOFF, z=to_alt_m)
+        via(via_out, "via_out")
         add(rel, MAV_CMD_NAV_WAYPOINT, x=x, y=y, z=alt_m)
         add(MAV_FRAME_MISSION, MAV_CMD_CONDITION_YAW, (yaw_deg, 0.0, 0.0, 0.0))
         if pitch_deg is not None:
@@ -215,9 +229,11 @@ def build_mission(pose: VehiclePose, *, autopilot: str, home_lat_deg: float, hom
             add(rel, MAV_CMD_NAV_LOITER_UNLIM, x=x, y=y, z=alt_m)
         else:
             add(rel, MAV_CMD_NAV_LOITER_TIME, (hold, 0.0, 0.0, 0.0), x=x, y=y, z=alt_m)
+            via(via_in, "via_in")
             add(MAV_FRAME_MISSION, MAV_CMD_NAV_RETURN_TO_LAUNCH)
     else:
         add(rel, MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, NAN), x=hx, y=hy, z=to_alt_m)
+        via(via_out, "via_out")
         add(rel, MAV_CMD_NAV_WAYPOINT, (0.0, 0.0, 0.0, yaw_deg), x=x, y=y, z=alt_m)
         if pitch_deg is not None:
             add(MAV_FRAME_MISSION, MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
@@ -226,6 +242,7 @@ def build_mission(pose: VehiclePose, *, autopilot: str, home_lat_deg: float, hom
             add(rel, MAV_CMD_NAV_LOITER_UNLIM, (0.0, 0.0, 0.0, yaw_deg), x=x, y=y, z=alt_m)
         else:
             add(rel, MAV_CMD_NAV_LOITER_TIME, (hold, 0.0, 0.0, yaw_deg), x=x, y=y, z=alt_m)
+            via(via_in, "via_in")
             add(MAV_FRAME_MISSION, MAV_CMD_NAV_RETURN_TO_LAUNCH)
 
     return Mission(vehicle=pose.name, sysid=pose.sysid, autopilot=autopilot, items=tuple(items),
@@ -275,9 +292,14 @@ def mission_to_dict(m: Mission) -> dict:
         "home_lat_deg": m.home_lat_deg,
         "home_lon_deg": m.home_lon_deg,
         "home_alt_m": m.home_alt_m,
-        "items": [{k: (json_number(getattr(it, k)) if k in _ITEM_FLOAT_FIELDS else getattr(it, k))
-                   for k in MissionItem.__dataclass_fields__} for it in m.items],
+        "items": _items_to_list(m.items),
+        **{k: _items_to_list(getattr(m, k)) for k in ("fence", "rally") if getattr(m, k) is not None},
     }
+
+
+def _items_to_list(items) -> list[dict]:
+    return [{k: (json_number(getattr(it, k)) if k in _ITEM_FLOAT_FIELDS else getattr(it, k))
+             for k in MissionItem.__dataclass_fields__} for it in items]
 
 
 def mission_from_dict(d: dict, where: str = "mission") -> Mission:
@@ -292,13 +314,21 @@ def mission_from_dict(d: dict, where: str = "mission") -> Mission:
         raise PlanFileError(f"{w}.autopilot: unknown autopilot {autopilot!r}")
     home = [float(get_key(d, k, float, w)) for k in ("home_lat_deg", "home_lon_deg")]
     home_alt = float(get_key(d, "home_alt_m", float, w)) if "home_alt_m" in d else 0.0
+    items = _items_from_list(get_key(d, "items", list, w), f"{w}.items", MAV_MISSION_TYPE_MISSION)
+    extra = {k: _items_from_list(get_key(d, k, list, w), f"{w}.{k}", mission_type)
+             for k, mission_type in (("fence", 1), ("rally", 2)) if k in d}
+    return Mission(vehicle=vehicle, sysid=sysid, autopilot=autopilot, items=items,
+                   home_lat_deg=home[0], home_lon_deg=home[1], home_alt_m=home_alt, **extra)
+
+
+def _items_from_list(raws: list, where: str, mission_type: int) -> tuple[MissionItem, ...]:
     items = []
-    for i, raw in enumerate(get_key(d, "items", list, w)):
-        iw = f"{w}.items[{i}]"
+    for i, raw in enumerate(raws):
+        iw = f"{where}[{i}]"
         values: dict[str, Any] = {}
         for k in _ITEM_INT_FIELDS:
             if k == "mission_type" and k not in (raw if isinstance(raw, dict) else {}):
-                values[k] = MAV_MISSION_TYPE_MISSION
+                values[k] = mission_type
                 continue
             values[k] = get_key(raw, k, int, iw)
         for k in _ITEM_FLOAT_FIELDS:
@@ -311,9 +341,10 @@ def mission_from_dict(d: dict, where: str = "mission") -> Mission:
                 values[k] = float(v)
         if values["seq"] != i:
             raise PlanFileError(f"{iw}.seq: {values['seq']} out of order, expected {i}")
+        if values["mission_type"] != mission_type:
+            raise PlanFileError(f"{iw}.mission_type: {values['mission_type']}, expected {mission_type}")
         items.append(MissionItem(**values))
-    return Mission(vehicle=vehicle, sysid=sysid, autopilot=autopilot, items=tuple(items),
-                   home_lat_deg=home[0], home_lon_deg=home[1], home_alt_m=home_alt)
+    return tuple(items)
 
 
 # --------------------------------------------------------------------------- text

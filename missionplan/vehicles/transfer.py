@@ -184,7 +184,9 @@ Now = Callable[[], float]
 
 
 def validate_items(items: Sequence[MissionItem], mission_type: int = 0) -> tuple[str, str] | None:
-    """(code, message) for the first reason these items cannot be uploaded, else None."""
+    """(code, message) for the first reason these items cannot be uploaded, else None. A
+    mission (type 0) has exactly one current item; fence (1) and rally (2) items need none (their
+    own rules are ``vehicles.fence.check_fence``, checked when they are built)."""
     if len(items) == 0:
         return "EMPTY_MISSION", "the mission has no items (use clear to empty a vehicle)"
     if len(items) > 65535:
@@ -193,7 +195,7 @@ def validate_items(items: Sequence[MissionItem], mission_type: int = 0) -> tuple
         if it.seq != i:
             return "SEQUENCE_GAP", f"item {i} has seq {it.seq}; seqs must run 0..{len(items) - 1}"
     currents = [it.seq for it in items if it.current]
-    if len(currents) != 1:
+    if len(currents) != 1 and mission_type == 0:          # fence and rally items have no current
         return "CURRENT_INVALID", (f"exactly one item must be current, found {len(currents)}"
                                    + (f" (seqs {currents[:5]})" if currents else ""))
     for it in items:

@@ -13,7 +13,9 @@ Ctrl-C during an upload ends every unfinished job with what it left on the vehic
 carrying every vehicle's result.
 
 Every upload is verified by downloading the mission back and comparing it with
-``readback.compare_readback`` (per autopilot profile). A vehicle is reported ``ok`` only
+``readback.compare_readback`` (per autopilot profile); a mission's fence and rally points
+(``Mission.fence``/``.rally``, mission_type 1/2) follow it in the same job, verified the same
+way (``fence.compare_fence_readback``; an empty list is sent as a clear of that type). A vehicle is reported ``ok`` only
 when its read-back matches (or, with ``verify=False``, when it acknowledged with
 ACCEPTED). A lost final ACK is never taken as success: the read-back decides.
 
@@ -53,16 +55,19 @@ class TransferSettings:
     no_space_patience_s: float = 4.0
 
 
-def _compare(sent: Sequence[MissionItem], received: Sequence[MissionItem],
-             autopilot: str) -> str | None:
+def _compare(sent: Sequence[MissionItem], received: Sequence[MissionItem], autopilot: str,
+             mission_type: int = 0) -> str | None:
+    from .fence import compare_fence_readback
     from .readback import compare_readback
-    return compare_readback(sent, received, autopilot)
+    return compare_readback(sent, received, autopilot) if mission_type == 0 else compare_fence_readback(sent, received)
 
 
 def format_result(r: UploadResult) -> str:
     """The one result line per vehicle, as the CLI prints it."""
     head = f"{r.vehicle} sysid {r.sysid}: "
-    stats = f"{r.items} items, {r.retries} retries, {r.elapsed_s:.2f} s"
+    extra = "".join(f" + {n} {what}" for n, what in ((r.fence_items, "fence"), (r.rally_items, "rally"))
+                    if n is not None)
+    stats = f"{r.items} items{extra}, {r.retries} retries, {r.elapsed_s:.2f} s"
     if r.ok:
         return head + f"ok, {stats}, " + ("verified" if r.verified else "not verified")
     return head + f"FAILED, {stats}: {r.error}"
@@ -170,6 +175,9 @@ class UploadJob:
         self.result: UploadResult | None = None
         self.items_sent_ever = False      # something of the new mission reached the vehicle
         self._last_progress = ""
+        self.parts = [(0, tuple(mission.items))] + [       # (mission_type, items), in order
+            (mt, tuple(items)) for mt, items in ((1, mission.fence), (2, mission.rally)) if items is not None]
+        self.part = 0
 
     @property
     def sysid(self) -> int:
@@ -207,21 +215,37 @@ class UploadJob:
         t.start()
         return t
 
+    @property
+    def _what(self) -> str:     # the part being sent, for messages
+        return ("", "fence ", "rally ")[self.parts[self.part][0]]
+
     def _start_upload(self) -> None:
         self.phase = "upload"
         self.attempt += 1
-        self.transfer = self._new(UploadTransfer, items=self.mission.items,
-                                  no_space_patience_s=self.settings.no_space_patience_s)
-        self._say(f"uploading {len(self.mission.items)} items"
+        mission_type, items = self.parts[self.part]
+        if items:
+            self.transfer = self._new(UploadTransfer, items=items, mission_type=mission_type,
+                                      no_space_patience_s=self.settings.no_space_patience_s)
+        else:                           # an empty fence / rally list: clear that type
+            self.transfer = self._new(ClearTransfer, mission_type=mission_type)
+        self._say(f"uploading {len(items)} {self._what}items"
                   + (f" (attempt {self.attempt})" if self.attempt > 1 else ""))
         self._after_step()
 
     def _start_verify(self) -> None:
         self.phase = "verify"
         self.verify_attempt += 1
-        self.transfer = self._new(DownloadTransfer)
-        self._say("reading back")
+        self.transfer = self._new(DownloadTransfer, mission_type=self.parts[self.part][0])
+        self._say(f"reading back{' the ' + self._what.strip() if self._what else ''}")
         self._after_step()
+
+    def _next_part(self) -> bool:
+        """Start the next part (fence, rally) after a verified one; False when none is left."""
+        if self.part + 1 >= len(self.parts):
+            return False
+        self.part, self.attempt, self.verify_attempt = self.part + 1, 0, 0
+        self._start_upload()
+        return True
 
     def _finish(self, ok: bool, error: str | None, verified: bool, *, interrupted: bool = False) -> None:
         if self.done:
@@ -235,7 +259,9 @@ class UploadJob:
             vehicle=self.mission.vehicle, sysid=self.sysid, ok=ok,
             items=len(self.mission.items), retries=self.retries,
             elapsed_s=self.now() - self.started, verified=verified,
-            error=None if ok else " ".join(str(error).split()))
+            error=None if ok else " ".join(str(error).split()),
+            fence_items=None if self.mission.fence is None else len(self.mission.fence),
+            rally_items=None if self.mission.rally is None else len(self.mission.rally))
         payload = asdict(self.result)
         payload["autopilot"] = self.autopilot
         payload["connection"] = self.connection
@@ -300,44 +326,47 @@ class UploadJob:
         if t is None:
             return
         if not t.done:
-            if self.phase == "upload":
-                n = len(self.mission.items)
-                self._say(f"uploading {min(n, t.items_sent)}/{n}")
+            if self.phase == "upload" and isinstance(t, UploadTransfer):
+                n = len(t.items)
+                self._say(f"uploading {self._what}{min(n, t.items_sent)}/{n}")
             return
         out: TransferOutcome = t.result
         self.retries += out.retries
         self.sink.event("transfer", {"vehicle": self.mission.vehicle, "sysid": self.sysid,
                                      "phase": self.phase, "ok": out.ok, "code": out.code,
-                                     "message": out.message, "retries": out.retries})
+                                     "message": out.message, "retries": out.retries,
+                                     "mission_type": self.parts[self.part][0]})
         if self.phase == "upload":
             self.upload_outcome = out
             if out.ok or out.needs_verification:
                 if self.verify or out.needs_verification:
                     self.verify_attempt = 0
                     self._start_verify()
-                else:
+                elif not self._next_part():
                     self._finish(True, None, False)
             elif out.code in TRANSIENT_CODES and self.attempt < self.settings.attempts:
                 self.retries += 1
                 self._start_upload()
             else:
-                self._finish(False, f"{self.mission.vehicle}: {out.message}", False)
+                self._finish(False, f"{self.mission.vehicle}: {self._what}{out.message}", False)
         elif self.phase == "verify":
             if not out.ok:
                 if out.code in TRANSIENT_CODES and self.verify_attempt < self.settings.attempts:
                     self.retries += 1
                     self._start_verify()
                 else:
-                    self._finish(False, f"{self.mission.vehicle}: read-back failed: "
+                    self._finish(False, f"{self.mission.vehicle}: {self._what}read-back failed: "
                                  f"{out.message}", False)
                 return
             assert t.items is not None
+            mission_type, sent = self.parts[self.part]
             try:
-                diff = _compare(self.mission.items, t.items, self.mission.autopilot)
+                diff = _compare(sent, t.items, self.mission.autopilot, mission_type)
             except Exception as exc:  # noqa: BLE001 - report, never crash the whole fleet
                 diff = f"read-back could not be compared: {type(exc).__name__}: {exc}"
             if diff is None:
-                self._finish(True, None, True)
+                if not self._next_part():
+                    self._finish(True, None, True)
                 return
             acked = self.upload_outcome is not None and self.upload_outcome.ok
             if self.attempt < self.settings.attempts:
@@ -346,7 +375,7 @@ class UploadJob:
                 return
             why = ("vehicle acknowledged but read-back differs" if acked
                    else "final ACK lost and read-back differs")
-            self._finish(False, f"{self.mission.vehicle} (sysid {self.sysid}): {why}: {diff}",
+            self._finish(False, f"{self.mission.vehicle} (sysid {self.sysid}): {self._what}{why}: {diff}",
                          False)
 
 
@@ -568,7 +597,7 @@ def detect_autopilot(connection: str, sysid: int, *, signing_key: bytes | None =
 
 def _transfer_with_retries(connection: str, sysid: int, kind: type, phase: str, *,
                            signing_key: bytes | None, sink: EventSink | None, heartbeat_timeout_s: float,
-                           settings: TransferSettings | None) -> tuple[Any, str]:
+                           settings: TransferSettings | None, mission_type: int = 0) -> tuple[Any, str]:
     """Run one download or clear on its own link, again while the failure is transient;
     returns the finished transfer and the autopilot named by the vehicle's HEARTBEAT."""
     s = settings or TransferSettings()
@@ -579,7 +608,7 @@ def _transfer_with_retries(connection: str, sysid: int, kind: type, phase: str, 
             t = kind(target_sysid=sysid, now=time.monotonic,
                      send=lambda n, f: link.send(sysid, n, **f),
                      timeout_s=s.timeout_s, item_timeout_s=s.item_timeout_s,
-                     retries=s.retries, own_sysid=link.source_system)
+                     retries=s.retries, own_sysid=link.source_system, mission_type=mission_type)
             last = _run_one(link, t, sysid, sink, phase)
             if last.ok:
                 return t, autopilot
@@ -593,26 +622,27 @@ def _transfer_with_retries(connection: str, sysid: int, kind: type, phase: str, 
 
 def download_mission(connection: str, sysid: int, *, signing_key: bytes | None = None,
                      sink: EventSink | None = None, heartbeat_timeout_s: float = 10.0,
-                     settings: TransferSettings | None = None) -> list[MissionItem]:
-    """The mission stored on vehicle ``sysid`` (raises LinkError / TransferError)."""
-    return download_with_autopilot(connection, sysid, signing_key=signing_key, sink=sink,
-                                   heartbeat_timeout_s=heartbeat_timeout_s, settings=settings)[1]
+                     settings: TransferSettings | None = None, mission_type: int = 0) -> list[MissionItem]:
+    """The mission (``mission_type`` 1: fence, 2: rally) of vehicle ``sysid`` (LinkError / TransferError)."""
+    return download_with_autopilot(connection, sysid, signing_key=signing_key, sink=sink, settings=settings,
+                                   heartbeat_timeout_s=heartbeat_timeout_s, mission_type=mission_type)[1]
 
 
 def download_with_autopilot(connection: str, sysid: int, *, signing_key: bytes | None = None,
                             sink: EventSink | None = None, heartbeat_timeout_s: float = 10.0,
-                            settings: TransferSettings | None = None) -> tuple[str, list[MissionItem]]:
-    """(autopilot from the HEARTBEAT, mission items) of vehicle ``sysid``, over one link."""
-    t, autopilot = _transfer_with_retries(connection, sysid, DownloadTransfer, "download",
-                                          signing_key=signing_key, sink=sink,
-                                          heartbeat_timeout_s=heartbeat_timeout_s, settings=settings)
+                            settings: TransferSettings | None = None,
+                            mission_type: int = 0) -> tuple[str, list[MissionItem]]:
+    """(autopilot from the HEARTBEAT, items of ``mission_type``) of vehicle ``sysid``, over one link."""
+    t, autopilot = _transfer_with_retries(connection, sysid, DownloadTransfer, "download", signing_key=signing_key,
+                                          sink=sink, heartbeat_timeout_s=heartbeat_timeout_s, settings=settings,
+                                          mission_type=mission_type)
     assert t.items is not None
     return autopilot, t.items
 
 
 def clear_mission(connection: str, sysid: int, *, signing_key: bytes | None = None,
                   sink: EventSink | None = None, heartbeat_timeout_s: float = 10.0,
-                  settings: TransferSettings | None = None) -> None:
-    """Empty vehicle ``sysid``'s mission (raises LinkError / TransferError)."""
-    _transfer_with_retries(connection, sysid, ClearTransfer, "clear", signing_key=signing_key,
-                           sink=sink, heartbeat_timeout_s=heartbeat_timeout_s, settings=settings)
+                  settings: TransferSettings | None = None, mission_type: int = 0) -> None:
+    """Empty vehicle ``sysid``'s mission (``mission_type`` 1: fence, 2: rally) (LinkError / TransferError)."""
+    _transfer_with_retries(connection, sysid, ClearTransfer, "clear", signing_key=signing_key, sink=sink,
+                           heartbeat_timeout_s=heartbeat_timeout_s, settings=settings, mission_type=mission_type)

@@ -302,7 +302,17 @@ def cmd_download(args) -> int:
     check_connection_string(args.connect)
     if args.out:
         _check_out_file(args.out)
-    got = download(args.connect, args.sysid, options=_link_options(args))
+        if args.type != "mission":
+            raise InputError(f"--out writes a mission (WPL 110); a {args.type} is printed (leave out --out)")
+    got = download(args.connect, args.sysid, options=_link_options(args), mission_type=_mission_type(args))
+    if args.type != "mission":
+        from .vehicles.fence import describe_fence_item
+
+        if not got.items:
+            _info(f"sysid {args.sysid} ({got.autopilot}) has no {args.type} items")
+        for it in got.items:
+            _info(describe_fence_item(it))
+        return 0
     if not args.out:
         from .vehicles.mission import YAW_PARAM4_COMMANDS, describe_item
 
@@ -326,9 +336,15 @@ def cmd_clear(args) -> int:
     from .operations import clear
 
     check_connection_string(args.connect)
-    clear(args.connect, args.sysid, options=_link_options(args))
-    _info(f"cleared the mission of sysid {args.sysid}")
+    clear(args.connect, args.sysid, options=_link_options(args), mission_type=_mission_type(args))
+    _info(f"cleared the {args.type} of sysid {args.sysid}")
     return 0
+
+
+def _mission_type(args) -> int:
+    from .vehicles.fence import MISSION_TYPES
+
+    return MISSION_TYPES[args.type]
 
 
 def _parse_latlon(text: str, what: str) -> tuple[float, float]:
@@ -495,7 +511,9 @@ def cmd_fly(args) -> int:
             find_binary(args.sitl, args.sitl_bin)
         except SitlError as exc:
             raise InputError(str(exc)) from exc
-    policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s)
+    policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s, fence=args.fence)
+    if policy.fence and dep.airspace is None:
+        raise InputError(f"--fence: {args.plan} has no airspace to fence (plan it with --airspace)")
     recorder = _open_recorder(args, log_path)
     try:
         mode = "sim" if args.sim else "sitl" if args.sitl else "connect"
@@ -519,9 +537,9 @@ def cmd_demo(args) -> int:
 
     t0 = time.monotonic()
     _check_out_dir(args.out)
-    log_path = _log_path(args, "demo")
+    log_path = _log_path(args, "demo", inputs=[args.airspace])
     targets = read_targets(str(bundled_targets_path()))
-    result = plan(targets, default_fleet(), seed=args.seed)
+    result = plan(targets, default_fleet(), seed=args.seed, airspace=_read_airspace(args))
     dep = result.deployment
     policy = MissionPolicy(autopilot=args.autopilot)
     missions = build_missions(dep, policy)
@@ -579,6 +597,11 @@ def _count(text: str) -> int:
     if v < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
     return v
+
+
+def _add_type_flag(p, what: str) -> None:
+    p.add_argument("--type", choices=["mission", "fence", "rally"], default="mission",
+                   help=f"what to {what}: the mission (default), the fence or the rally points")
 
 
 def _add_airspace_flags(p) -> None:
@@ -686,12 +709,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", required=True, metavar="CONN", help="udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT")
     p.add_argument("--sysid", type=_sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
     p.add_argument("--out", metavar="FILE", help="write QGC WPL 110 (.waypoints); default: print")
+    _add_type_flag(p, "download")
     _add_link_flags(p)
     p.set_defaults(func=cmd_download)
 
     p = add("clear", "clear a vehicle's mission")
     p.add_argument("--connect", required=True, metavar="CONN", help="udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT")
     p.add_argument("--sysid", type=_sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
+    _add_type_flag(p, "clear")
     _add_link_flags(p)
     p.set_defaults(func=cmd_clear)
 
@@ -737,6 +762,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--autopilot", choices=["ardupilot", "px4"],
                    help="mission profile (default: as planned, else the fleet file, else the HEARTBEAT)")
     p.add_argument("--hold-s", type=_positive, metavar="S", help="hold S seconds, then return (default: as planned)")
+    p.add_argument("--fence", action="store_true", default=None,
+                   help="switch the uploaded fence on before arming (ArduPilot FENCE_ENABLE, PX4 GF_ACTION; "
+                        "default: the fleet file's 'fence' key)")
     _add_link_flags(p)
     _add_log_flags(p)
     p.set_defaults(func=cmd_fly)
@@ -746,6 +774,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot",
                    help="profile of the simulated fleet (default ardupilot)")
+    _add_airspace_flags(p)
     _add_flight_flags(p, speedup_default=20.0)
     _add_log_flags(p)
     p.set_defaults(func=cmd_demo)

@@ -56,6 +56,7 @@ class MissionPolicy:
     autopilot: str | None = None          # forced for every vehicle
     hold_s: float | None = None           # hold the pose, then return; None: loiter
     fallback_autopilot: str = "ardupilot"
+    fence: bool = False                   # enable the uploaded fence before arming (``fly``)
 
     def __post_init__(self) -> None:
         for name in ("autopilot", "fallback_autopilot"):
@@ -65,11 +66,14 @@ class MissionPolicy:
 
     @classmethod
     def from_plan(cls, plan: Mapping[str, Any] | None, *, autopilot: str | None = None,
-                  hold_s: float | None = None) -> "MissionPolicy":
-        """The policy of a plan.json's ``missions`` block, with explicit choices on top."""
+                  hold_s: float | None = None, fence: bool | None = None) -> "MissionPolicy":
+        """The policy of a plan.json's ``missions`` block (the fence: its fleet's ``fence``
+        key), with explicit choices on top."""
         saved = (plan or {}).get("missions") or {}
+        fleet = ((plan or {}).get("inputs") or {}).get("fleet") or {}
         return cls(autopilot=autopilot or saved.get("autopilot"),
-                   hold_s=hold_s if hold_s is not None else saved.get("hold_s"))
+                   hold_s=hold_s if hold_s is not None else saved.get("hold_s"),
+                   fence=bool(fleet.get("fence", False)) if fence is None else bool(fence))
 
     def profile_for(self, pose: VehiclePose) -> str | None:
         """The profile decided without asking the vehicle, or None (ask its HEARTBEAT)."""
@@ -421,6 +425,43 @@ class GroundStation:
             results.append(r)
         return results
 
+    # ---------------------------------------------------------------- parameters
+    def enable_fences(self, deployment: Deployment, missions: Sequence[Mission]) -> dict[str, Any]:
+        """Switch on each vehicle's uploaded fence (``fence.fence_parameters`` of the deployment's
+        airspace) through the parameter protocol, all at once, each read back from PARAM_VALUE.
+        Returns vehicle name -> ``params.ParamOutcome``."""
+        from .vehicles.driver import drive
+        from .vehicles.fence import fence_parameters
+        from .vehicles.params import ParamOutcome, ParamWrite
+
+        self.label_links(deployment.poses)
+        out: dict[str, Any] = {}
+        groups: dict[int, tuple[Any, list]] = {}
+        for m in missions:
+            conn = self._conn(m.vehicle, m.sysid)
+            try:
+                if conn is None:
+                    raise LinkError(f"no connection given for sysid {m.sysid}")
+                link = self.pool.get(conn)
+            except LinkError as exc:
+                out[m.vehicle] = ParamOutcome(False, f"{m.vehicle}: {exc}")
+                continue
+            w = ParamWrite(fence_parameters(deployment.airspace, m.autopilot), sysid=m.sysid, now=time.monotonic,
+                           send=(lambda n, f, _l=link, _s=m.sysid: _l.send(_s, n, **f)),
+                           encoding="bytewise" if m.autopilot == "px4" else "cast",
+                           name=f"{m.vehicle} sysid {m.sysid} fence parameters")
+            groups.setdefault(id(link), (link, []))[1].append((m, w))
+        drive([(link, [w for _, w in pairs]) for link, pairs in groups.values()])
+        for link, pairs in groups.values():
+            for m, w in pairs:
+                out[m.vehicle] = w.result
+                self._sink(m.vehicle).event("fence_parameters", {"vehicle": m.vehicle, "sysid": m.sysid,
+                                                                 "ok": w.result.ok, "message": w.result.message,
+                                                                 "values": w.result.values})
+                if self.progress is not None:
+                    self.progress(m.vehicle, w.result.message if not w.result.ok else "fence enabled")
+        return out
+
     # ---------------------------------------------------------------- flight
     def fly(self, deployment: Deployment, missions: Sequence[Mission],
             settings: FlightSettings | None = None) -> list[FlightResult]:
@@ -486,8 +527,11 @@ def fly(deployment: Deployment, connections: str | Mapping[str | int, str], *,
         settings: FlightSettings | None = None, recorder: Any = None,
         progress: Progress | None = None, on_uploaded: Callable[[UploadReport], None] | None = None
         ) -> FlightReport:
-    """Upload (verified), then fly every vehicle whose upload succeeded to its pose."""
+    """Upload (verified), then fly every vehicle whose upload succeeded to its pose (with
+    ``policy.fence``, its fence switched on first)."""
     policy = policy or MissionPolicy()
+    if policy.fence and deployment.airspace is None:
+        raise InputError("fence: the plan has no airspace to fence (plan it with --airspace)")
     with GroundStation(connections, options=options, recorder=recorder, progress=progress,
                        vehicles=deployment.poses) as gs:
         missions, silent = gs.missions_for(deployment, policy)
@@ -495,7 +539,13 @@ def fly(deployment: Deployment, connections: str | Mapping[str | int, str], *,
         if on_uploaded is not None:
             on_uploaded(UploadReport(tuple(missions), tuple(uploads)))
         flyable = [m for m, r in zip(missions, uploads) if r.ok]
-        flights = gs.fly(deployment, flyable, settings) if flyable else []
+        refused: list[FlightResult] = []
+        if policy.fence and flyable:
+            outcomes = gs.enable_fences(deployment, flyable)
+            refused = [FlightResult(m.vehicle, m.sysid, False, "fence", error=outcomes[m.vehicle].message)
+                       for m in flyable if not outcomes[m.vehicle].ok]
+            flyable = [m for m in flyable if outcomes[m.vehicle].ok]
+        flights = (gs.fly(deployment, flyable, settings) if flyable else []) + refused
     return FlightReport(tuple(missions), tuple(uploads), tuple(flights))
 
 

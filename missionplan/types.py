@@ -96,6 +96,7 @@ class FleetSpec:
     home_lon_deg: float | None = None
     autopilot: str | None = None
     source: str = "<default fleet>"
+    fence: bool = False                    # switch the uploaded fence on before arming
 
 
 # --------------------------------------------------------------------------- matching

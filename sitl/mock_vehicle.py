@@ -47,7 +47,9 @@ Where things live (the vehicle side, split along its jobs):
   model's stepping and readiness (``sitl.readiness``).
 - ``sitl.endpoint`` — the UDP socket, signing, parsing, routing by sysid, timers.
 - ``sitl.mission_server`` — the mission protocol base and the profile table;
-  ``sitl.profile_ardupilot`` / ``sitl.profile_px4`` — each autopilot's item rules and server.
+  ``sitl.profile_ardupilot`` / ``sitl.profile_px4`` — each autopilot's item rules and server;
+  ``sitl.geofence`` — fence and rally transfers (mission_type 1, 2) and the fence pre-arm check;
+  ``sitl.params`` — the parameter protocol (``.params``: name -> value).
 - ``sitl.commands`` — commands and flight modes; ``sitl.telemetry`` — the streams.
 - ``sitl.kinematics`` — the flight model; ``sitl.faults`` — seeded link faults;
   ``sitl.cnum`` — the C casts of the autopilots' storage; ``sitl.errors`` — our errors.
@@ -81,6 +83,8 @@ from .faults import FaultConfig, FaultInjector
 from .kinematics import FlightModel, KinematicLimits, VehicleState
 from .mission_server import MissionServer
 from .profile_ardupilot import ArduPilotMissionServer, ardupilot_accept
+from .geofence import TypedStore, breach_reason
+from .params import ParamStore
 from .profile_px4 import PX4MissionServer, px4_accept, px4_download_view, px4_wrap_yaw_deg
 from .telemetry import TelemetryMixin
 
@@ -179,6 +183,10 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
                                        else PX4MissionServer(self))
         self._flight = self._make_flight(ready_after_s)
         self.ready_after_s = self._flight.ready_after_s
+        self._typed = {t: TypedStore(self, t) for t in (M.MAV_MISSION_TYPE_FENCE, M.MAV_MISSION_TYPE_RALLY)}
+        self._params = ParamStore(self)
+        self._flight.readiness.fence_check = lambda: breach_reason(
+            self._typed[M.MAV_MISSION_TYPE_FENCE], self._flight.state.lat_deg, self._flight.state.lon_deg)
         self._booting = False
         self._home_sent = False
 
@@ -235,6 +243,23 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
             return [dataclasses.replace(srv.download_item(i, int_mode),
                                         current=1 if i == srv.current_seq else 0)
                     for i in range(srv.count)]
+
+    @property
+    def fence(self) -> list[MissionItem]:
+        """The stored fence items (as a download returns them)."""
+        with self._lock():
+            return self._typed[M.MAV_MISSION_TYPE_FENCE].snapshot()
+
+    @property
+    def rally(self) -> list[MissionItem]:
+        """The stored rally points (as a download returns them)."""
+        with self._lock():
+            return self._typed[M.MAV_MISSION_TYPE_RALLY].snapshot()
+
+    @property
+    def params(self) -> dict[str, float]:
+        with self._lock():
+            return {k: v[0] for k, v in self._params.values.items()}
 
     @property
     def stats(self) -> dict[str, int]:
@@ -337,7 +362,12 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
             if not self._targets_me(msg, mission=True):
                 self._count("ignored_messages")
                 return
-            srv = self._server
+            mt = int(getattr(msg, "mission_type", 0) or 0)
+            srv = self._typed.get(mt, self._server)
+            if name == "MISSION_CLEAR_ALL" and mt == M.MAV_MISSION_TYPE_ALL:
+                for store in self._typed.values():
+                    store.receiving = False
+                    store.items, store.active = [], []
             if name == "MISSION_COUNT":
                 srv.on_count(msg, src, now_s)
             elif name == "MISSION_ITEM_INT":
@@ -371,6 +401,9 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
                 return
             self._on_set_mode_msg(msg, src)
             return
+        if name in ("PARAM_SET", "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST"):
+            self._params.on_message(msg, src)
+            return
         # HEARTBEAT and everything else from a GCS: nothing to do.
 
     def _tick(self, now_wall: float) -> None:
@@ -386,6 +419,8 @@ class MockVehicle(CommandsMixin, TelemetryMixin):
         if self._silent:
             return
         self._server.tick(now_s)
+        for store in self._typed.values():
+            store.tick(now_s)
         if now_s >= self._next_heartbeat:
             # 1 Hz of vehicle time, as the autopilots send it (at most 20 Hz of wall time)
             self._next_heartbeat = now_s + max(0.05, 1.0 / self.speedup)

@@ -10,6 +10,11 @@ answered FAILED with one ``Arm: ...`` STATUSTEXT per failing check, and every 30
 disabled (SITL ``SIM_GPS1_ENABLE 0``) the GPS reports fix 1 with 3 satellites, home is never
 set, and position modes are refused with ``Arm: GPS 1: Bad fix`` for ever.
 
+The fence (``fence_enabled``, set through the parameter protocol, ``sitl.params``): ArduCopter
+refuses to arm with ``Arm: Fence requires position`` until its position is good (its periodic
+pre-arm text: ``PreArm: Fence enabled, need position estimate``, measured on 4.7 SITL), then
+with ``fence_check``'s reason while the vehicle stands outside its fence.
+
 ``ready_after_s`` stretches or shrinks the whole timeline (every event at the same fraction of
 it), so a test can make a vehicle ready in a fraction of a second of vehicle time, and the
 speed-up scales it further in wall time. PX4 keeps one step: not ready, then ready.
@@ -58,6 +63,8 @@ class Readiness:
         self.ready_after_s = max(0.0, float(ready_after_s))
         self.gps_enabled = bool(gps_enabled)
         self._next_prearm_s = self._at(_PREARM_PERIOD)
+        self.fence_enabled = False
+        self.fence_check = None      # () -> the fence's pre-arm reason ("Vehicle breaching ..."), or None
 
     def _at(self, fraction: float) -> float:
         return fraction * self.ready_after_s
@@ -114,6 +121,11 @@ class Readiness:
                 out.append("Arm: AHRS: waiting for home")
             elif not self.position_ok(t_s):
                 out.append("Arm: Need Position Estimate")
+        if self.fence_enabled:
+            if not self.position_ok(t_s):
+                out.append("Arm: Fence requires position")
+            elif self.fence_check is not None and (why := self.fence_check()):
+                out.append("Arm: " + why)
         return out
 
     def prearm_due(self, t_s: float, mode: str, armed: bool) -> str | None:
@@ -122,4 +134,6 @@ class Readiness:
             return None
         self._next_prearm_s = t_s + self._at(_PREARM_PERIOD)
         reasons = [] if armed else self.arm_reasons(t_s, mode)
+        if reasons and reasons[-1] == "Arm: Fence requires position":
+            return "PreArm: Fence enabled, need position estimate"
         return "PreArm: " + reasons[-1][len("Arm: "):] if reasons else None

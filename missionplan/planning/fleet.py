@@ -16,7 +16,7 @@ from ..types import FleetSpec, VehicleSpec
 
 AUTOPILOTS = ("ardupilot", "px4")
 
-TOP_KEYS = {"vehicle", "home", "autopilot"}
+TOP_KEYS = {"vehicle", "home", "autopilot", "fence"}
 HOME_KEYS = {"lat", "lon", "lat_deg", "lon_deg", "alt_m"}
 VEHICLE_KEYS = {"name", "sysid", "altitude_m", "autopilot", "link", "camera", "acoustic"}
 CAMERA_KEYS = {"image_width_px", "image_height_px", "focal_length_mm", "sensor_width_mm",
@@ -109,6 +109,10 @@ def build_sensor(path: str, where: str, kind: str, table: dict, altitude_m: floa
 
 def parse_fleet(data: dict, path: str = "<fleet>") -> FleetSpec:
     _check_keys(path, "", data, TOP_KEYS)
+    fence = data.get("fence", False)
+    if not isinstance(fence, bool):
+        raise FleetError(path, f"must be true or false (switch the uploaded fence on before arming), "
+                         f"got {fence!r}", key="fence")
     autopilot = data.get("autopilot")
     if autopilot is not None and autopilot not in AUTOPILOTS:
         raise FleetError(path, f"must be one of {', '.join(AUTOPILOTS)}, got {autopilot!r}", key="autopilot")
@@ -189,7 +193,7 @@ def parse_fleet(data: dict, path: str = "<fleet>") -> FleetSpec:
             raise FleetError(path, f"link {link!r} is also the name of vehicle[{names[link]}]",
                              key=f"vehicle[{first}].link")
     return FleetSpec(vehicles=tuple(vehicles), home_lat_deg=home_lat, home_lon_deg=home_lon,
-                     autopilot=autopilot, source=path)
+                     autopilot=autopilot, source=path, fence=fence)
 
 
 def read_fleet(path: str | Path) -> FleetSpec:
@@ -223,6 +227,8 @@ def fleet_to_dict(fleet: FleetSpec) -> dict:
     out: dict[str, Any] = {"source": fleet.source, "autopilot": fleet.autopilot, "vehicle": []}
     if fleet.home_lat_deg is not None:
         out["home"] = {"lat": fleet.home_lat_deg, "lon": fleet.home_lon_deg}
+    if fleet.fence:
+        out["fence"] = True
     for v in fleet.vehicles:
         entry = {"name": v.name, "sysid": v.sysid, "altitude_m": v.altitude_m, "autopilot": v.autopilot}
         if v.link is not None:

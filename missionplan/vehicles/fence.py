@@ -72,11 +72,13 @@ def _item(seq: int, command: int, mission_type: int, frame: int, x: int, y: int,
 
 
 def fence_items(spec: AirspaceSpec | None) -> tuple[MissionItem, ...]:
-    """The zones of an airspace as fence items (mission_type 1), in the file's order."""
+    """The zones of an airspace as fence items (mission_type 1): the polygons, then the circles,
+    each in the file's order (the order QGroundControl's .plan holds them in, so an exported
+    .plan reads back to these very items)."""
     if spec is None:
         return ()
     out: list[MissionItem] = []
-    for z in spec.zones:
+    for z in sorted(spec.zones, key=lambda z: z.is_circle):
         inclusion = z.kind == "inclusion"
         if z.is_circle:
             lat, lon = z.center_lat_lon_deg
@@ -225,6 +227,37 @@ def compare_fence_readback(sent: Sequence[MissionItem], received: Sequence[Missi
     return None
 
 
+def _deg(value_e7: int) -> float:
+    """degE7 -> degrees a quarter unit away from zero (as ``missionfiles`` writes positions), so
+    readers that round and readers that truncate get the same integer back."""
+    return (int(value_e7) + (0.25 if value_e7 >= 0 else -0.25)) / 1e7
+
+
+def qgc_geofence(fence: Sequence[MissionItem]) -> dict:
+    """Fence items as QGroundControl's .plan ``geoFence`` (version 2): polygons and circles."""
+    polygons, circles = [], []
+    k = 0
+    while k < len(fence):
+        it = fence[k]
+        c = int(it.command)
+        if c in POLYGON_COMMANDS:
+            n = int(it.param1)
+            polygons.append({"inclusion": c == POLYGON_INCLUSION, "version": 1,
+                             "polygon": [[_deg(v.x), _deg(v.y)] for v in fence[k:k + n]]})
+            k += n
+            continue
+        if c in CIRCLE_COMMANDS:
+            circles.append({"circle": {"center": [_deg(it.x), _deg(it.y)], "radius": float(it.param1)},
+                            "inclusion": c == CIRCLE_INCLUSION, "version": 1})
+        k += 1
+    return {"circles": circles, "polygons": polygons, "version": 2}
+
+
+def qgc_rally_points(rally: Sequence[MissionItem]) -> dict:
+    """Rally items as QGroundControl's .plan ``rallyPoints`` (version 2): [lat, lon, alt]."""
+    return {"points": [[_deg(r.x), _deg(r.y), float(r.z)] for r in rally], "version": 2}
+
+
 def fence_parameters(spec: AirspaceSpec | None, autopilot: str) -> list[tuple[str, float, int]]:
     """(name, value, MAV_PARAM_TYPE) to set, in order, to enable the fence on ``autopilot``."""
     if spec is None:
@@ -240,3 +273,22 @@ def fence_parameters(spec: AirspaceSpec | None, autopilot: str) -> list[tuple[st
         return out
     return [("GF_ACTION", 3.0, PARAM_INT32),
             ("GF_MAX_VER_DIST", float(ceiling) if ceiling is not None else 0.0, PARAM_REAL32)]
+
+
+def describe_fence_item(item) -> str:
+    """One line for a fence or rally item, e.g. 'seq 0 FENCE_CIRCLE_EXCLUSION lat 33.6570000 lon
+    -117.8464000 radius 40 m'."""
+    c = int(item.command)
+    x, y = item.x, item.y
+    if isinstance(x, float) or isinstance(y, float):
+        lat, lon = float(x), float(y)
+    else:
+        lat, lon = x / 1e7, y / 1e7
+    head = f"seq {int(item.seq)} {COMMAND_NAMES.get(c, f'MAV_CMD {c}')} lat {lat:.7f} lon {lon:.7f}"
+    if c in POLYGON_COMMANDS:
+        return f"{head} (polygon of {float(item.param1):g} vertices)"
+    if c in CIRCLE_COMMANDS:
+        return f"{head} radius {float(item.param1):g} m"
+    if c == RALLY_POINT:
+        return f"{head} alt {float(item.z):g} m"
+    return head

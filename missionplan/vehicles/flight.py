@@ -60,6 +60,8 @@ MAV_CMD_MISSION_START = 300
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW = 1000
+MAV_CMD_NAV_LOITER_UNLIM = 17
+_LOITER_COMMANDS = (MAV_CMD_NAV_LOITER_UNLIM, 19)          # and NAV_LOITER_TIME
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
@@ -510,7 +512,11 @@ class Flyer:
             return
         pos, alt, hdg, gim = self.errors()
         last_seq = len(self.mission.items) - 1
-        at_end = t.mission_seq is None or t.mission_seq >= max(0, last_seq - 1)
+        # the loiter at the pose: transit via points may follow it (the way back, before the RTL)
+        loiter = max((i for i, it in enumerate(self.mission.items) if it.command in _LOITER_COMMANDS),
+                     default=last_seq)
+        unlimited = self.mission.items[loiter].command == MAV_CMD_NAV_LOITER_UNLIM if self.mission.items else True
+        at_end = t.mission_seq is None or t.mission_seq >= max(0, loiter - 1 if unlimited else loiter)
         pose_ok = (pos <= s.arrive_radius_m and abs(alt) <= s.arrive_alt_m
                    and abs(hdg) <= s.arrive_heading_deg and at_end)
         gimbal_ok = self._gimbal_planned is None or gim is None or abs(gim) <= s.arrive_gimbal_deg
@@ -530,7 +536,7 @@ class Flyer:
                 self._finish(True)
             return
         returning = (self.mission.items[-1].command == MAV_CMD_NAV_RETURN_TO_LAUNCH
-                     and t.mission_seq == last_seq)
+                     and t.mission_seq is not None and t.mission_seq > loiter)
         if returning and self._held_errors is not None:
             # A hold shorter than the window: it held its pose, then went home as planned.
             self._finish(True, at=self._held_errors, note="held its pose, then returned as planned")

@@ -242,6 +242,7 @@ def to_qgc_plan(mission: Mission) -> dict:
     positions, biased as in WPL). For ArduPilot the seq-0 home placeholder is not an item: it
     becomes ``plannedHomePosition`` and QGroundControl (or ``read_qgc_plan``) puts it back at
     seq 0 on upload, as ArduPilot expects. For PX4 ``plannedHomePosition`` is the mission home.
+    The mission's fence and rally points go to ``geoFence`` / ``rallyPoints`` (``vehicles.fence``).
     """
     check_autopilot(mission.autopilot, f"vehicle '{mission.vehicle}'")
     items = list(mission.items)
@@ -271,9 +272,11 @@ def to_qgc_plan(mission: Mission) -> dict:
             entry["Altitude"] = _plan_number(it.z)
             entry["AltitudeMode"] = _ALTITUDE_MODE.get(FRAME_ALIASES.get(it.frame, it.frame), 1)
         out_items.append(entry)
+    from .fence import qgc_geofence, qgc_rally_points
+
     return {
         "fileType": "Plan",
-        "geoFence": {"circles": [], "polygons": [], "version": 2},
+        "geoFence": qgc_geofence(mission.fence or ()),
         "groundStation": "missionplan",
         "mission": {
             "cruiseSpeed": 15,
@@ -285,7 +288,7 @@ def to_qgc_plan(mission: Mission) -> dict:
             "vehicleType": MAV_TYPE_QUADROTOR,
             "version": 2,
         },
-        "rallyPoints": {"points": [], "version": 2},
+        "rallyPoints": qgc_rally_points(mission.rally or ()),
         "version": 1,
     }
 

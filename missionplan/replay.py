@@ -122,6 +122,34 @@ def _plan_lines(plan: dict[str, Any], sysid: int | None = None, name: str | None
                          f"yaw {float(v['yaw_deg']):.1f} deg")
         except (KeyError, TypeError, ValueError):
             lines.append(f"  {v.get('name', '?')} (sysid {v.get('sysid', '?')})")
+    return lines + _airspace_lines(plan)
+
+
+def _airspace_lines(plan: dict[str, Any]) -> list[str]:
+    """The plan's zones and rally points, one line each (nothing for a plan without airspace)."""
+    block = plan.get("airspace")
+    if not isinstance(block, dict):
+        return []
+    zones = [z for z in block.get("zones") or () if isinstance(z, dict)]
+    rally = [r for r in block.get("rally") or () if isinstance(r, dict)]
+    ceiling = block.get("max_alt_m")
+    lines = [f"airspace: {len(zones)} zone(s), {len(rally)} rally point(s), "
+             + (f"ceiling {ceiling:g} m" if isinstance(ceiling, (int, float)) else "no ceiling")
+             + (f", margin {block['margin_m']:g} m" if isinstance(block.get("margin_m"), (int, float)) else "")]
+    for z in zones:
+        if "radius_m" in z:
+            c = z.get("center_lat_lon_deg") or ("?", "?")
+            shape = f"circle of {z['radius_m']:g} m at {c[0]} {c[1]}"
+        else:
+            shape = f"polygon of {len(z.get('vertices_lat_lon_deg') or ())} vertices"
+        lines.append(f"  {z.get('kind', '?')} zone {z.get('name', '?')}: {shape}")
+    for r in rally:
+        lines.append(f"  rally point {r.get('name', '?')}: {r.get('lat_deg')} {r.get('lon_deg')}, "
+                     f"alt {r.get('alt_m')} m")
+    unc = block.get("unconstrained")
+    if isinstance(unc, dict) and isinstance(unc.get("detections_lost"), (int, float)):
+        lines.append(f"  detections lost to the zones: {unc['detections_lost']:.1f} of "
+                     f"{unc.get('expected_detections', float('nan')):.1f}")
     return lines
 
 
@@ -130,6 +158,9 @@ def _upload_text(result: dict[str, Any] | None) -> str:
         return "-"
     if result.get("ok"):
         text = f"ok, {result.get('items', '?')} items"
+        for key in ("fence_items", "rally_items"):
+            if isinstance(result.get(key), int):
+                text += f" + {result[key]} {key.split('_')[0]}"
         if "retries" in result:
             text += f", {result['retries']} retries"
         if isinstance(result.get("elapsed_s"), (int, float)):

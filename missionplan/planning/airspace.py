@@ -35,9 +35,9 @@ edge, and at or below the ceiling (above home, as FENCE_ALT_MAX). In ENU metres,
 margin: ``region = inclusions.buffer(-d) - exclusions.buffer(d)``, taken as the connected part
 a vehicle can reach from home (a zone that cuts the area in two leaves the far side
 unreachable). Shapely approximates arcs by chords; buffers use ``d / cos(pi / 4q)`` with ``q``
-segments a quarter circle, and circles are circumscribed polygons (exclusion) or inscribed ones
-(inclusion), so a point of the region, and any segment inside it, is at least ``d`` from every
-zone. The transit stage plans its legs inside the same region.
+segments a quarter circle (and a centimetre more), and circles are circumscribed polygons
+(exclusion) or inscribed ones (inclusion), so a point of the region, and any segment inside it,
+is at least ``d`` from every zone. The transit stage plans its legs inside the same region.
 
 A camera may look into a zone it may not enter: only the vehicle's position is constrained.
 """
@@ -64,6 +64,7 @@ QUAD_SEGS = 4                    # buffer arcs: segments per quarter circle
 CIRCLE_VERTICES = 48             # a circle zone as a polygon of this many vertices
 _INFLATE = 1.0 / math.cos(math.pi / (4 * QUAD_SEGS))
 _INSIDE_M = 0.01                 # projected points land this far inside the region
+_SLACK_M = 0.01                  # buffers reach this much further (float and degree round-off)
 
 
 # --------------------------------------------------------------------------- reading
@@ -468,7 +469,7 @@ class ZoneAirspace:
                 if not shape.is_valid:        # valid in degrees, crossing once projected: refuse
                     raise InputError(f"{spec.source}: zone '{z.name}' is self-intersecting")
                 geoms.append(ZoneGeometry(z, shape))
-        d = float(spec.margin_m) * _INFLATE
+        d = float(spec.margin_m) * _INFLATE + (_SLACK_M if spec.margin_m > 0 else 0.0)
         home = Point(*home_enu_m)
         inclusions = [g for g in geoms if g.zone.kind == "inclusion"]
         exclusions = [g for g in geoms if g.zone.kind == "exclusion"]

@@ -115,10 +115,11 @@ class TinyGCS:
                                                 it.param4, it.x, it.y, it.z, it.mission_type)
 
     def upload(self, items: list[MissionItem], target: int = 1, timeout_s: float = 5.0,
-               retries: int = 5, on_request: Callable[[Any], bool] | None = None) -> dict:
+               retries: int = 5, on_request: Callable[[Any], bool] | None = None,
+               mission_type: int = 0) -> dict:
         """Upload and return {'ack': type or None, 'requests': [(type, seq)], 'acks': [...]}."""
         self.flush()
-        self.send(self.mav.mission_count_encode(target, 1, len(items), 0))
+        self.send(self.mav.mission_count_encode(target, 1, len(items), mission_type))
         requests: list[tuple[str, int]] = []
         acks: list[int] = []
         deadline = time.monotonic() + timeout_s
@@ -133,7 +134,7 @@ class TinyGCS:
                     tries += 1
                     resend_at = time.monotonic() + 1.5
                     if last_sent is None:
-                        self.send(self.mav.mission_count_encode(target, 1, len(items), 0))
+                        self.send(self.mav.mission_count_encode(target, 1, len(items), mission_type))
                     else:
                         self.send(last_sent)
                 continue
@@ -151,10 +152,10 @@ class TinyGCS:
                 resend_at = time.monotonic() + 1.5
         return {"ack": None, "requests": requests, "acks": acks}
 
-    def download(self, target: int = 1, use_int: bool = True, timeout_s: float = 5.0
-                 ) -> list[Any] | None:
+    def download(self, target: int = 1, use_int: bool = True, timeout_s: float = 5.0,
+                 mission_type: int = 0) -> list[Any] | None:
         self.flush()
-        self.send(self.mav.mission_request_list_encode(target, 1, 0))
+        self.send(self.mav.mission_request_list_encode(target, 1, mission_type))
         cnt = self.wait("MISSION_COUNT", 2.0, cond=lambda m: m.get_srcSystem() == target)
         if cnt is None:
             return None
@@ -164,9 +165,9 @@ class TinyGCS:
             got = None
             for _ in range(5):
                 if use_int:
-                    self.send(self.mav.mission_request_int_encode(target, 1, seq, 0))
+                    self.send(self.mav.mission_request_int_encode(target, 1, seq, mission_type))
                 else:
-                    self.send(self.mav.mission_request_encode(target, 1, seq, 0))
+                    self.send(self.mav.mission_request_encode(target, 1, seq, mission_type))
                 got = self.wait(want, 0.5, cond=lambda m: m.seq == seq
                                 and m.get_srcSystem() == target)
                 if got is not None:
@@ -174,12 +175,12 @@ class TinyGCS:
             if got is None:
                 return None
             out.append(got)
-        self.send(self.mav.mission_ack_encode(target, 1, M.MAV_MISSION_ACCEPTED, 0))
+        self.send(self.mav.mission_ack_encode(target, 1, M.MAV_MISSION_ACCEPTED, mission_type))
         return out
 
-    def clear(self, target: int = 1) -> int | None:
+    def clear(self, target: int = 1, mission_type: int = 0) -> int | None:
         self.flush()
-        self.send(self.mav.mission_clear_all_encode(target, 1, 0))
+        self.send(self.mav.mission_clear_all_encode(target, 1, mission_type))
         ack = self.wait("MISSION_ACK", 2.0, cond=lambda m: m.get_srcSystem() == target)
         return None if ack is None else ack.type
 

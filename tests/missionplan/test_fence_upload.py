@@ -1,0 +1,118 @@
+"""Fence and rally points uploaded in the mission's job and verified by read-back, download and
+clear by type, and ``fly --fence`` on the simulated fleet (real UDP on loopback)."""
+
+import dataclasses
+import json
+
+import pytest
+
+from missionplan import operations as ops
+from missionplan.cli import main
+from missionplan.demo import bundled_targets_path, demo_airspace
+from missionplan.planning.airspace import parse_airspace
+from missionplan.planning.fleet import default_fleet
+from missionplan.planning.pipeline import plan
+from missionplan.planning.targets import read_targets
+from missionplan.vehicles.fence import fence_items, rally_items
+from sitl.mock_vehicle import MockVehicle
+
+
+@pytest.fixture(scope="module")
+def zoned():
+    spec = parse_airspace(demo_airspace(), "zones.geojson")
+    return plan(read_targets(str(bundled_targets_path())), default_fleet(), airspace=spec)
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_fence_and_rally_go_with_the_mission_and_are_verified(zoned, autopilot):
+    dep = zoned.deployment
+    pose = dep.poses[1]
+    one = dataclasses.replace(dep, poses=(pose,))
+    with MockVehicle(pose.sysid, autopilot=autopilot, home_lat_deg=dep.home_lat_deg,
+                     home_lon_deg=dep.home_lon_deg) as v:
+        report = ops.upload(one, v.connection_string, policy=ops.MissionPolicy(autopilot=autopilot, hold_s=5))
+        (r,) = report.results
+        assert r.ok and r.verified, r.error
+        assert (r.fence_items, r.rally_items) == (13, 2)
+        (m,) = report.missions
+        assert [(i.command, i.x, i.y) for i in v.fence] == [(i.command, i.x, i.y) for i in fence_items(dep.airspace)]
+        assert [(i.x, i.y, i.z) for i in v.rally] == [(i.x, i.y, i.z) for i in rally_items(dep.airspace, autopilot)]
+        # the transit's via points are in the stored mission, out and back
+        via = dep.transit.for_vehicle(pose.name).outbound
+        stored = {(i.x, i.y) for i in v.mission if i.command == 16}
+        assert via and all((round(w.lat_deg * 1e7), round(w.lon_deg * 1e7)) in stored for w in via)
+
+
+def test_a_refused_fence_fails_the_upload_naming_the_fence(zoned):
+    dep = zoned.deployment
+    pose = dep.poses[0]
+    one = dataclasses.replace(dep, poses=(pose,))
+    with MockVehicle(pose.sysid, autopilot="ardupilot", home_lat_deg=dep.home_lat_deg,
+                     home_lon_deg=dep.home_lon_deg) as v:
+        v._typed[1].max_items = 5                     # room for less than this fence
+        report = ops.upload(one, v.connection_string, policy=ops.MissionPolicy(autopilot="ardupilot"))
+        (r,) = report.results
+        assert not r.ok and "fence upload to sysid" in r.error and "NO_SPACE" in r.error
+        assert len(v.mission) > 0 and v.fence == []
+
+
+def test_a_plan_without_airspace_leaves_the_vehicles_fence_alone():
+    plain = plan(read_targets(str(bundled_targets_path())), default_fleet())
+    dep = dataclasses.replace(plain.deployment, poses=plain.deployment.poses[:1])
+    (m,) = ops.build_missions(dep, ops.MissionPolicy())
+    assert m.fence is None and m.rally is None
+
+
+def _write_plan(tmp_path, extra=()):
+    zones = tmp_path / "zones.geojson"
+    zones.write_text(json.dumps(demo_airspace()))
+    out = tmp_path / "plans"
+    assert main(["plan", "--out", str(out), "--no-log", "--no-picture", "--airspace", str(zones), *extra]) == 0
+    return out / "plan.json"
+
+
+def test_fly_sim_with_the_fence_switched_on(tmp_path, capsys):
+    plan_json = _write_plan(tmp_path)
+    log = tmp_path / "fly.mcap"
+    code = main(["fly", str(plan_json), "--sim", "--fence", "--speedup", "10",
+                 "--log", str(log)])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "+ 13 fence + 2 rally" in out
+    from missionplan.log.recording import read_log
+
+    events = [m.data for m in read_log(log).iter_messages() if m.topic.endswith("fence_parameters")]
+    assert len(events) == 4 and all(e["ok"] and e["values"]["FENCE_ENABLE"] == 1.0 for e in events)
+    assert all(e["values"]["FENCE_ALT_MAX"] == 80.0 for e in events)
+    # replay lists the zones and the rally points
+    assert main(["replay", str(log)]) == 0
+    text = capsys.readouterr().out
+    assert "airspace: 4 zone(s), 2 rally point(s), ceiling 80 m, margin 5 m" in text
+    assert "exclusion zone mast: circle of 40 m" in text and "rally point r2" in text
+
+
+def test_fly_fence_needs_an_airspace(tmp_path, capsys):
+    out = tmp_path / "plans"
+    assert main(["plan", "--out", str(out), "--no-log", "--no-picture"]) == 0
+    assert main(["fly", str(out / "plan.json"), "--sim", "--fence", "--no-log"]) == 2
+    assert "has no airspace to fence" in capsys.readouterr().err
+
+
+def test_download_and_clear_name_the_type(zoned, capsys):
+    dep = zoned.deployment
+    pose = dep.poses[0]
+    one = dataclasses.replace(dep, poses=(pose,))
+    with MockVehicle(pose.sysid, autopilot="ardupilot", home_lat_deg=dep.home_lat_deg,
+                     home_lon_deg=dep.home_lon_deg) as v:
+        assert ops.upload(one, v.connection_string, policy=ops.MissionPolicy(autopilot="ardupilot")).ok
+        conn = v.connection_string
+        assert main(["download", "--connect", conn, "--sysid", str(pose.sysid), "--type", "fence"]) == 0
+        lines = capsys.readouterr().out.strip().splitlines()
+        assert len(lines) == 13 and lines[-1].startswith("seq 12 FENCE_CIRCLE_EXCLUSION") and "radius 40 m" in lines[-1]
+        assert main(["download", "--connect", conn, "--sysid", str(pose.sysid), "--type", "rally"]) == 0
+        assert capsys.readouterr().out.count("RALLY_POINT") == 2
+        assert main(["clear", "--connect", conn, "--sysid", str(pose.sysid), "--type", "fence"]) == 0
+        assert "cleared the fence of sysid" in capsys.readouterr().out
+        assert v.fence == [] and len(v.rally) == 2 and len(v.mission) > 0
+        assert main(["download", "--connect", conn, "--sysid", str(pose.sysid), "--type", "fence"]) == 0
+        assert "has no fence items" in capsys.readouterr().out

@@ -93,9 +93,18 @@ def read_airspace(path: str | Path, *, margin_m: float | None = None,
     return parse_airspace(data, str(p), margin_m=margin_m, max_alt_m=max_alt_m)
 
 
+def require_shapely() -> None:
+    """InputError (exit 2) saying how to install shapely, when it is not installed."""
+    try:
+        import shapely  # noqa: F401
+    except ImportError as exc:
+        raise InputError("airspace: zones need shapely (pip install 'missionplan[airspace]')") from exc
+
+
 def parse_airspace(data: Any, path: str = "<airspace>", *, margin_m: float | None = None,
                    max_alt_m: float | None = None) -> AirspaceSpec:
     """A parsed GeoJSON FeatureCollection or QGroundControl .plan -> AirspaceSpec."""
+    require_shapely()
     if isinstance(data, dict) and data.get("type") == "FeatureCollection":
         spec = _parse_geojson(data, path)
     elif isinstance(data, dict) and data.get("fileType") == "Plan":
@@ -449,6 +458,7 @@ class ZoneAirspace:
         reaches from the origin (the box standing for "everywhere" without an inclusion zone).
         InfeasibleError naming the zone for home outside the inclusion area or inside an
         exclusion zone, no admissible position left, or an inadmissible rally point."""
+        require_shapely()
         import shapely
         from shapely import Point, Polygon, box
         from shapely.ops import unary_union

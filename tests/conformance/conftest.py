@@ -327,14 +327,16 @@ class Link:
                                          msg_id, 1e6 / hz, 0, 0, 0, 0, 0)
 
     # --- mission transfer (MISSION_ITEM_INT for every request, as a ground station should)
-    def upload(self, items: list[tuple], timeout_s: float = 10.0) -> int | None:
+    def upload(self, items: list[tuple], timeout_s: float = 10.0, mission_type: int = 0) -> int | None:
         """items: (frame, command, p1, p2, p3, p4, x, y, z); the final MISSION_ACK type."""
         self.flush()
-        self.m.mav.mission_count_send(self.sysid, 1, len(items), 0)
+        self.m.mav.mission_count_send(self.sysid, 1, len(items), mission_type)
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             msg = self.wait({"MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK"}, 0.5)
             if msg is None:
+                continue
+            if getattr(msg, "mission_type", 0) != mission_type:
                 continue
             if msg.get_type() == "MISSION_ACK":
                 if msg.type == M.MAV_MISSION_INVALID_SEQUENCE:
@@ -342,7 +344,7 @@ class Link:
                 return msg.type
             fr, cmd, p1, p2, p3, p4, x, y, z = items[msg.seq]
             self.m.mav.mission_item_int_send(self.sysid, 1, msg.seq, fr, cmd, 0, 1, p1, p2, p3,
-                                             p4, x, y, z, 0)
+                                             p4, x, y, z, mission_type)
         return None
 
     def upload_retrying(self, items: list[tuple], vehicle: VehicleInfo,
@@ -357,30 +359,40 @@ class Link:
             time.sleep(0.05)
         return acks
 
-    def download(self, timeout_s: float = 10.0) -> list[Any] | None:
+    def download(self, timeout_s: float = 10.0, mission_type: int = 0) -> list[Any] | None:
         self.flush()
-        self.m.mav.mission_request_list_send(self.sysid, 1, 0)
-        cnt = self.wait("MISSION_COUNT", 3.0)
+        self.m.mav.mission_request_list_send(self.sysid, 1, mission_type)
+        cnt = self.wait("MISSION_COUNT", 3.0, cond=lambda m: getattr(m, "mission_type", 0) == mission_type)
         if cnt is None:
             return None
         out = []
         for seq in range(cnt.count):
             got = None
             for _ in range(5):
-                self.m.mav.mission_request_int_send(self.sysid, 1, seq, 0)
-                got = self.wait("MISSION_ITEM_INT", 1.0, cond=lambda m, s=seq: m.seq == s)
+                self.m.mav.mission_request_int_send(self.sysid, 1, seq, mission_type)
+                got = self.wait("MISSION_ITEM_INT", 1.0, cond=lambda m, s=seq: m.seq == s
+                                and getattr(m, "mission_type", 0) == mission_type)
                 if got is not None:
                     break
             assert got is not None, f"no MISSION_ITEM_INT {seq} in the download"
             out.append(got)
-        self.m.mav.mission_ack_send(self.sysid, 1, M.MAV_MISSION_ACCEPTED, 0)
+        self.m.mav.mission_ack_send(self.sysid, 1, M.MAV_MISSION_ACCEPTED, mission_type)
         return out
 
-    def clear(self) -> int | None:
+    def clear(self, mission_type: int = 0) -> int | None:
         self.flush()
-        self.m.mav.mission_clear_all_send(self.sysid, 1, 0)
-        ack = self.wait("MISSION_ACK", 3.0)
+        self.m.mav.mission_clear_all_send(self.sysid, 1, mission_type)
+        ack = self.wait("MISSION_ACK", 3.0, cond=lambda m: getattr(m, "mission_type", 0) == mission_type)
         return None if ack is None else ack.type
+
+    def set_param(self, name: str, value: float, param_type: int, timeout_s: float = 3.0) -> Any | None:
+        """PARAM_SET, then the vehicle's PARAM_VALUE of that name (None if none came)."""
+        for _ in range(3):
+            self.m.mav.param_set_send(self.sysid, 1, name.encode(), value, param_type)
+            got = self.wait("PARAM_VALUE", timeout_s / 3, cond=lambda m: m.param_id == name)
+            if got is not None:
+                return got
+        return None
 
     # --- commands and modes
     def command(self, command: int, *params: float, timeout_s: float = 3.0) -> int | None:
@@ -485,10 +497,10 @@ def run_on(target, tmp_path):
 @pytest.fixture
 def sitl_tools():
     """For end-to-end tests that drive the CLI: ``.ardupilot_binary()`` (skips without the
-    binary or a namespace), ``.in_fresh_netns(fn, *args, timeout_s=...)`` and
-    ``.netns_unavailable_reason()``."""
+    binary or a namespace), ``.in_fresh_netns(fn, *args, timeout_s=...)``,
+    ``.netns_unavailable_reason()`` and ``.Link`` (the suite's pymavlink ground station)."""
     import types
 
     return types.SimpleNamespace(ardupilot_binary=ardupilot_binary_or_skip,
                                  in_fresh_netns=in_fresh_netns,
-                                 netns_unavailable_reason=netns_unavailable_reason)
+                                 netns_unavailable_reason=netns_unavailable_reason, Link=Link)

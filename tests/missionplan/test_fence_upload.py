@@ -116,3 +116,34 @@ def test_download_and_clear_name_the_type(zoned, capsys):
         assert v.fence == [] and len(v.rally) == 2 and len(v.mission) > 0
         assert main(["download", "--connect", conn, "--sysid", str(pose.sysid), "--type", "fence"]) == 0
         assert "has no fence items" in capsys.readouterr().out
+
+
+def test_the_fleet_file_can_switch_the_fence_on(tmp_path):
+    from missionplan.planning.fleet import parse_fleet
+    from missionplan.errors import FleetError
+
+    fleet = tmp_path / "fleet.toml"
+    fleet.write_text('fence = true\n\n[[vehicle]]\nname = "a"\naltitude_m = 30\n'
+                     '[vehicle.camera]\nimage_width_px = 4000\nimage_height_px = 3000\nfocal_length_mm = 4.5\n'
+                     'sensor_width_mm = 6.17\nsensor_height_mm = 4.55\npitch_deg = -40\n')
+    plan_json = _write_plan(tmp_path, ["--fleet", str(fleet)])
+    planned = json.loads(plan_json.read_text())
+    assert planned["inputs"]["fleet"]["fence"] is True
+    assert ops.MissionPolicy.from_plan(planned).fence is True
+    assert ops.MissionPolicy.from_plan(planned, fence=False).fence is False
+    with pytest.raises(FleetError, match="key 'fence': must be true or false"):
+        parse_fleet({"fence": "yes", "vehicle": []}, "f.toml")
+
+
+def test_the_logs_map_channel_shows_zones_rally_points_and_transit(zoned, tmp_path):
+    from missionplan.log.recording import Recorder, read_log, plan_document_geojson
+
+    kinds = [f["properties"]["kind"] for f in plan_document_geojson(zoned.plan)["features"]]
+    assert kinds.count("exclusion_zone") == 3 and kinds.count("rally_point") == 2 and kinds.count("transit") == 4
+    path = tmp_path / "p.mcap"
+    with Recorder(path, command_line=["test"]) as rec:
+        rec.record_plan_document(zoned.plan)
+    geo = read_log(path).last("/plan/geo")
+    text = json.loads(geo["geojson"])
+    names = {f["properties"].get("zone") for f in text["features"]}
+    assert {"field", "mast", "road", "pond"} <= names

@@ -297,3 +297,27 @@ def test_mavsdk_mission_planner_importer_reads_our_waypoint_rows(autopilot, tmp_
         assert (imported[0].x, imported[0].y, imported[0].z) == (rows[0].x, rows[0].y, rows[0].z)
         imported = [dataclasses.replace(i, seq=i.seq - 1) for i in imported[1:]]
     assert_same_rows(imported, rows)
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("autopilot", M.AUTOPILOTS)
+def test_mavsdk_qgc_importer_reads_our_fence_and_rally_points(autopilot, tmp_path):
+    """The .plan's geoFence and rallyPoints, read by MAVSDK's import_qgroundcontrol_mission,
+    are our fence and rally items (it orders polygons before circles, as we emit them)."""
+    from missionplan.demo import demo_airspace
+    from missionplan.planning.airspace import parse_airspace
+    from missionplan.vehicles.fence import fence_items, rally_items
+
+    spec = parse_airspace(demo_airspace(), "zones.geojson")
+    mission = dataclasses.replace(trap_mission(autopilot, 20.0), fence=fence_items(spec),
+                                  rally=rally_items(spec, autopilot))
+    plan_path = F.write_exports([mission], tmp_path)[1]
+    with mavsdk_mission_raw(autopilot) as mission_raw:
+        data = mission_raw.import_qgroundcontrol_mission(str(plan_path))
+    fence, rally = as_items(data.geofence_items), as_items(data.rally_items)
+    assert len(fence) == 13 and len(rally) == 2
+    for got, want in ((fence, mission.fence), (rally, mission.rally)):      # MAVSDK leaves autocontinue 0
+        assert_same_rows([dataclasses.replace(i, current=0, autocontinue=0) for i in got],
+                         [dataclasses.replace(i, current=0, autocontinue=0) for i in want])
+    # the mission itself is unchanged by carrying them
+    assert R.compare_readback(mission.items, as_items(data.mission_items), autopilot) is None

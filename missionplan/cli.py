@@ -32,11 +32,20 @@ EXIT_CODES = """exit codes:
   130  interrupted (Ctrl-C)
 
 guarantees: a log never replaces an input of the run or a file that is not a missionplan
-log; a silent or failing vehicle fails alone; a failed upload is never reported as success."""
+log; no output replaces an input, or (without --force) a file missionplan did not write; a
+silent or failing vehicle fails alone; a failed upload is never reported as success."""
+
+
+CONN_FORMS = ("udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, or a serial port (telemetry radio, USB): "
+              "/dev/ttyUSB0, /dev/ttyUSB0,57600 or serial:/dev/ttyUSB0:57600 (57600 baud by default)")
 
 
 def _err(msg: str) -> None:
     print(f"{PROG}: error: {msg}", file=sys.stderr)
+
+
+def _warn(msg: str) -> None:
+    print(f"{PROG}: warning: {msg}", file=sys.stderr)
 
 
 def _info(msg: str) -> None:
@@ -63,37 +72,27 @@ def _log_path(args, kind: str, inputs=()) -> Path | None:
     never replaces an input of the run nor a file that is not a missionplan log."""
     if getattr(args, "no_log", False):
         return None
-    from .log.recording import Recorder, check_log_path
+    from .log.writer import Recorder, check_log_path
 
     path = Path(args.log) if getattr(args, "log", None) else Recorder.default_path("logs", kind)
     check_log_path(path, [p for p in inputs if p])
     return path
 
 
-def _open_recorder(args, path: Path | str | None, inputs=()):
-    """The recorder for this run: ``path`` from ``_log_path``, or a command name (the log path
-    is then chosen and checked here)."""
-    if isinstance(path, str):
-        path = _log_path(args, path, inputs)
-    if path is None:
-        return None
-    from .log.recording import Recorder
-
-    return Recorder(path, command_line=[PROG] + list(args.argv))
+def _command_line(args) -> list[str]:
+    return [PROG] + list(args.argv)
 
 
-def _close_recorder(recorder) -> None:
-    if recorder is not None:
-        recorder.close()
-        _info(f"log: {recorder.path}")
+def _say_log(path) -> None:
+    if path is not None:
+        _info(f"log: {path}")
 
 
 def _targets_path(args) -> str:
     if args.targets:
         return args.targets
-    from .demo import bundled_targets_path
-
-    return str(bundled_targets_path())
+    raise InputError("plan: give --targets CSV (the bundled demo targets: missionplan demo-targets "
+                     "--out geo.csv, then --targets geo.csv; the whole demo: missionplan demo)")
 
 
 def _link_options(args):
@@ -131,46 +130,17 @@ def _interrupted_upload(exc) -> int:
     done = [r for r in exc.results if r.ok]
     _info(f"{len(done)} of {len(exc.results)} vehicle(s) uploaded and verified before the interrupt")
     for r in partial:
-        _err(f"warning: {r.vehicle} sysid {r.sysid}: its mission may be partial: upload it again "
-             "before flying")
+        _warn(f"{r.vehicle} sysid {r.sysid}: its mission may be partial: upload it again before flying")
     _err("interrupted")
     return 130
 
 
-def _progress(args, vehicles=(), links=None):
-    """Per-vehicle progress lines with -v, else None. The operations report by vehicle name;
-    a line reads ``uav1 sysid 1: ...`` (``a1 north:1: ...`` on a labelled link)."""
+def _progress(args):
+    """Per-vehicle progress lines with -v, else None: ``uav1 sysid 1: ...`` (``a1 north:1: ...``
+    on a labelled link), as the operations report by vehicle of the run."""
     if not args.verbose:
         return None
-    from .console import vehicle_label
-
-    links = links or {}
-    label = {v.name: vehicle_label(v.name, v.sysid, links.get(v.name)) for v in vehicles}
-    return lambda key, text: _info(f"  {label.get(key) or f'sysid {key}'}: {text}")
-
-
-def _link_labels(dep, connections=None, mode: str = "connect") -> dict:
-    """Vehicle name -> link label of a run (``{}`` when its sysids are unique)."""
-    from .operations import link_labels
-
-    if mode == "sim":           # fly_simulated gives every vehicle a link of its own
-        connections = {p.name: p.name for p in dep.poses}
-    elif mode == "sitl":        # SITL instances need distinct sysids
-        return {}
-    return link_labels(dep.poses, connections)
-
-
-def record_plan_result(recorder, result, links=None) -> None:
-    """Inputs, plan, GeoJSON and planned poses of a fresh plan, to the MCAP log (``links``:
-    vehicle name -> link label, where the run's sysids repeat)."""
-    from .planning.pipeline import plan_geojson
-
-    links = links or {}
-    recorder.record_inputs(result.plan["inputs"])
-    recorder.record_plan(result.plan)
-    recorder.record_geo(plan_geojson(result))
-    for p in result.deployment.poses:
-        recorder.record_pose(p.sysid, p.lat_deg, p.lon_deg, p.alt_m, link=links.get(p.name))
+    return lambda vehicle, text: _info(f"  {vehicle.label}: {text}")
 
 
 def _upload_and_report(gs, missions, silent) -> int:
@@ -189,22 +159,24 @@ def _upload_and_report(gs, missions, silent) -> int:
 
 def cmd_plan(args) -> int:
     # every argument is checked before the first expensive step
-    _check_out_dir(args.out)
     targets_path = _targets_path(args)
+    _check_out_dir(args.out)
     log_path = _log_path(args, "plan", inputs=[targets_path, args.fleet, args.signing_key, args.airspace])
     link_options = _link_options(args)
     if args.upload:
-        from .vehicles.link import check_connection_string
+        from .run import check_connection_string
 
         check_connection_string(args.upload, "--upload")
     from .console import StageProgress
+    from .operations import GroundStation, MissionPolicy, Run
     from .planning.fleet import default_fleet, read_fleet
-    from .operations import GroundStation, MissionPolicy, build_missions, parse_connections
-    from .planning.pipeline import plan, summary_lines, write_outputs
+    from .planning.pipeline import check_outputs, plan, summary_lines
     from .planning.targets import read_targets
 
     targets = read_targets(targets_path)
     fleet = read_fleet(args.fleet) if args.fleet else default_fleet()
+    check_outputs(args.out, [v.name for v in fleet.vehicles], picture=not args.no_picture,
+                  inputs=[targets_path, args.fleet, args.signing_key, args.airspace], force=args.force)
     airspace = _read_airspace(args)
     stages = StageProgress.for_terminal()
     try:
@@ -216,38 +188,24 @@ def cmd_plan(args) -> int:
             stages.done()
     dep = result.deployment
     policy = MissionPolicy(autopilot=args.autopilot, hold_s=args.hold_s)
-    gs = None
-    silent: dict[str, str] = {}
+    # with --upload the profile may come from the vehicles' HEARTBEAT: asked first (all at once),
+    # so that the exported files are exactly the missions that get uploaded
+    run = Run.connect([args.upload], dep, policy=policy) if args.upload else Run.of(dep, policy=policy)
+    gs = GroundStation(run, options=link_options, progress=_progress(args))
     try:
-        if args.upload:
-            # the profile may come from the vehicles' HEARTBEAT: ask first (all at once), so
-            # the exported files are exactly the missions that get uploaded
-            gs = GroundStation(parse_connections([args.upload], dep), options=link_options,
-                               progress=_progress(args, dep.poses), vehicles=dep.poses)
-            missions, silent = gs.missions_for(dep, policy)
-        else:
-            missions = build_missions(dep, policy)
-        result.plan["missions"] = {"autopilot": args.autopilot, "hold_s": args.hold_s,
-                                   "autopilot_by_vehicle": {m.vehicle: m.autopilot for m in missions}}
-        written = write_outputs(result, args.out, missions=missions, picture=not args.no_picture)
+        missions, silent = gs.missions_for(dep)
+        written = gs.write_plan(result, args.out, missions=missions, picture=not args.no_picture)
         for line in summary_lines(result):
             _info(line)
         _info(f"wrote {len(written)} files to {args.out}/ (plan.json, plan.geojson"
               f"{', plan.png' if not args.no_picture else ''}, per-vehicle .waypoints and .plan)")
-        recorder = _open_recorder(args, log_path)
-        try:
-            if recorder is not None:
-                # the fleet's named links label the poses where its sysids repeat
-                record_plan_result(recorder, result, gs.labels if gs is not None else _link_labels(dep))
-            if gs is None:
-                return 0
-            gs.attach_recorder(recorder)
-            return _upload_and_report(gs, missions, silent)
-        finally:
-            _close_recorder(recorder)
+        if log_path is not None:
+            gs.open_log(log_path, _command_line(args))
+            gs.record_plan(result)
+        return _upload_and_report(gs, missions, silent) if args.upload else 0
     finally:
-        if gs is not None:
-            gs.close()
+        gs.close()
+        _say_log(gs.log_path)
 
 
 def _read_airspace(args):
@@ -263,6 +221,9 @@ def cmd_demo_targets(args) -> int:
     from .demo import write_demo_targets
 
     _check_out_file(args.out)
+    from .files import check_replaceable
+
+    check_replaceable(args.out, "--out", ("targets-csv",), force=args.force)
     n = write_demo_targets(args.out, seed=args.seed)
     _info(f"wrote {n} demo targets to {args.out}")
     return 0
@@ -275,35 +236,37 @@ def _read_plan(args):
 
 
 def cmd_upload(args) -> int:
-    from .operations import GroundStation, MissionPolicy, parse_connections
+    from .operations import GroundStation, MissionPolicy, Run, parse_connections
 
     log_path = _log_path(args, "upload", inputs=[args.plan, args.signing_key])
     options = _link_options(args)
     plan, dep = _read_plan(args)
     connections = parse_connections(args.connect, dep)
     policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s)
-    links = _link_labels(dep, connections)
-    recorder = _open_recorder(args, log_path)
+    gs = GroundStation(Run.of(dep, connections, policy=policy), options=options, progress=_progress(args),
+                       log=log_path, command_line=_command_line(args))
     try:
-        if recorder is not None:
-            recorder.record_plan_document(plan, links=links)
-        with GroundStation(connections, options=options, recorder=recorder, vehicles=dep.poses,
-                           progress=_progress(args, dep.poses, links)) as gs:
-            missions, silent = gs.missions_for(dep, policy)
-            return _upload_and_report(gs, missions, silent)
+        if log_path is not None:
+            gs.record_plan_document(plan)
+        missions, silent = gs.missions_for(dep)
+        return _upload_and_report(gs, missions, silent)
     finally:
-        _close_recorder(recorder)
+        gs.close()
+        _say_log(gs.log_path)
 
 
 def cmd_download(args) -> int:
-    from .vehicles.link import check_connection_string
     from .operations import download
+    from .run import check_connection_string
 
     check_connection_string(args.connect)
     if args.out:
+        from .files import check_replaceable
+
         _check_out_file(args.out)
         if args.type != "mission":
             raise InputError(f"--out writes a mission (WPL 110); a {args.type} is printed (leave out --out)")
+        check_replaceable(args.out, "--out", ("wpl",), inputs=[args.signing_key], force=args.force)
     got = download(args.connect, args.sysid, options=_link_options(args), mission_type=_mission_type(args))
     if args.type != "mission":
         from .vehicles.fence import describe_fence_item
@@ -332,8 +295,8 @@ def cmd_download(args) -> int:
 
 
 def cmd_clear(args) -> int:
-    from .vehicles.link import check_connection_string
     from .operations import clear
+    from .run import check_connection_string
 
     check_connection_string(args.connect)
     clear(args.connect, args.sysid, options=_link_options(args), mission_type=_mission_type(args))
@@ -373,22 +336,29 @@ def cmd_sim(args) -> int:
         from .operations import MissionPolicy
 
         plan, dep = _read_plan(args)
-        sysids = [p.sysid for p in dep.poses]
+        poses = list(dep.poses)
+        if args.vehicles is not None and args.vehicles > len(poses):
+            raise InputError(f"sim --plan {args.plan}: --vehicles {args.vehicles}, but the plan has "
+                             f"{len(poses)} vehicle{'' if len(poses) == 1 else 's'}")
+        poses = poses[:args.vehicles]     # the first N of the plan's vehicles (default: all)
+        sysids = [p.sysid for p in poses]
         if len(set(sysids)) != len(sysids):
             raise InputError(f"sim --plan {args.plan}: the plan's sysids repeat across links; run one "
                              "sim per link")
         policy = MissionPolicy.from_plan(plan)
         kw.update(home=(dep.home_lat_deg, dep.home_lon_deg), home_alt_m=float(dep.origin.alt_m),
-                  sysids=sysids, autopilots=[policy.profile_for(p) or args.autopilot for p in dep.poses])
-        _info(f"{len(sysids)} vehicle(s) of {args.plan} at its home {dep.home_lat_deg:.7f},"
-              f"{dep.home_lon_deg:.7f}")
-    return sim_main(vehicles=args.vehicles, port=args.port, autopilot=args.autopilot, gcs=args.gcs,
+                  sysids=sysids, autopilots=[policy.profile_for(p) or args.autopilot for p in poses])
+        which = (f"{len(poses)} vehicle(s)" if len(poses) == len(dep.poses)
+                 else f"the first {len(poses)} of the {len(dep.poses)} vehicles")
+        _info(f"{which} of {args.plan} ({', '.join(p.name for p in poses)}) at its home "
+              f"{dep.home_lat_deg:.7f},{dep.home_lon_deg:.7f}")
+    return sim_main(vehicles=args.vehicles or 4, port=args.port, autopilot=args.autopilot, gcs=args.gcs,
                     speedup=args.speedup, telemetry_period_scale=args.telemetry_scale, **kw)
 
 
 def cmd_replay(args) -> int:
     from . import replay
-    from .log.recording import read_log
+    from .log.reader import read_log
 
     # every option applies to the mode it belongs to, or is refused, before any work
     if args.speed is not None and not args.to:
@@ -396,11 +366,11 @@ def cmd_replay(args) -> int:
     if (args.log or args.no_log) and not args.reupload:
         raise InputError("--log and --no-log apply only to --reupload (the other modes write no log)")
     if args.to:
-        from .vehicles.link import check_connection_string
+        from .run import check_connection_string
 
         check_connection_string(args.to, "--to")
     if args.reupload and args.log and not args.no_log:
-        from .log.recording import check_log_path
+        from .log.writer import check_log_path
 
         check_log_path(args.log, [args.log_file])     # the log being read is an input
     log = read_log(args.log_file)
@@ -417,24 +387,21 @@ def cmd_replay(args) -> int:
                            log=log)
         _info(f"sent {n} recorded frames to {args.to}")
     elif args.reupload:
-        from .log.recording import Recorder
+        from .log.writer import Recorder
 
         sysids = [vehicle] if vehicle is not None else None
         conns = replay.reupload_connections(log, args.reupload, sysids)
         # nothing to upload, a vehicle without a link, or one sysid from two links for one
         # --reupload link: say so first
         replay.reupload_missions(log, conns, sysids)
-        recorder = None
+        path = None
         if not args.no_log:
             path = Path(args.log) if args.log else Recorder.default_path("logs", "reupload")
-            recorder = Recorder(path, command_line=[PROG] + list(args.argv))
         try:
-            results = replay.reupload(args.log_file, conns, log=log, sink=recorder,
-                                      sysids=sysids)
+            results = replay.reupload(args.log_file, conns, log=log, sysids=sysids, record_to=path,
+                                      command_line=_command_line(args))
         finally:
-            if recorder is not None:
-                recorder.close()
-                _info(f"log: {recorder.path}")
+            _say_log(path)
         return 0 if _print_results(results) else _failed(results, "re-upload")
     elif args.messages:
         for line in replay.messages(args.log_file, vehicle=vehicle, log=log):
@@ -453,15 +420,20 @@ def _flight_settings(args):
     return FlightSettings(**kw)
 
 
-def _fly_and_report(args, dep, *, policy, options, recorder, mode: str, connections=None) -> int:
-    from . import operations as ops
+def _fly_and_report(args, dep, *, policy, options, mode: str, log_path, record, connections=None) -> int:
+    """Fly ``dep`` through the façade, on --connect vehicles, our simulated fleet ('sim') or SITL
+    ('sitl'), recording to ``log_path`` (``record(station)`` first puts the plan there); print
+    the arrival table."""
     from .console import VehicleProgress
+    from .operations import GroundStation, Run
     from .vehicles.flight import arrival_table, format_flight
     from .vehicles.upload import UploadInterrupted
 
-    links = _link_labels(dep, connections, mode)
-    live = VehicleProgress.for_vehicles(dep.poses, links) if not args.verbose else None
-    progress = _progress(args, dep.poses, links) or live
+    if mode == "sitl":
+        policy = policy.forcing(args.sitl)
+    # a simulated fleet gives every vehicle a link of its own, connected once it has started
+    run = Run.of(dep, connections, policy=policy) if mode == "connect" else Run.one_link_each(dep, policy=policy)
+    live = VehicleProgress(run.vehicles) if not args.verbose else None
     settings = _flight_settings(args)
 
     def uploaded(rep) -> None:
@@ -470,31 +442,37 @@ def _fly_and_report(args, dep, *, policy, options, recorder, mode: str, connecti
         _print_results(rep.results)
         _info(f"flying {sum(r.ok for r in rep.results)} vehicle(s)")
 
-    common = dict(policy=policy, options=options, settings=settings, recorder=recorder,
-                  progress=progress, on_uploaded=uploaded)
+    gs = GroundStation(run, options=options, progress=_progress(args) or live, log=log_path,
+                       command_line=_command_line(args))
     try:
-        if mode == "sim":
-            report = ops.fly_simulated(dep, speedup=args.speedup, on_started=_info, **common)
-        elif mode == "sitl":
-            run_dir = Path(recorder.path).with_suffix("") if recorder is not None else None
-            report = ops.fly_sitl(dep, kind=args.sitl, binary=args.sitl_bin, speedup=args.speedup,
-                                  on_started=_info, run_dir=run_dir, **common)
+        if gs.log_path is not None:
+            record(gs)
+        if mode == "connect":
+            report = gs.upload_and_fly(dep, settings, on_uploaded=uploaded)
         else:
-            report = ops.fly(dep, connections, **common)
+            sitl = {}
+            if mode == "sitl":
+                sitl = dict(sitl=args.sitl, binary=args.sitl_bin,
+                            run_dir=gs.log_path.with_suffix("") if gs.log_path is not None else None)
+            report = gs.fly_simulated(dep, settings, speedup=args.speedup, say=_info, on_uploaded=uploaded,
+                                      **sitl)
+        if live is not None:
+            live.finish()
+        for r in report.flights:
+            if not r.ok:
+                _info(format_flight(r))
+        _info("")
+        _info(arrival_table(report.missions, report.uploads, report.flights))
+        if not all(r.ok for r in report.uploads):
+            return _failed(report.uploads, "upload")
+        if not all(r.ok for r in report.flights):
+            return _failed(report.flights, "flight")
+        return 0
     except UploadInterrupted as exc:
         return _interrupted_upload(exc)
-    if live is not None:
-        live.finish()
-    for r in report.flights:
-        if not r.ok:
-            _info(format_flight(r))
-    _info("")
-    _info(arrival_table(report.missions, report.uploads, report.flights))
-    if not all(r.ok for r in report.uploads):
-        return _failed(report.uploads, "upload")
-    if not all(r.ok for r in report.flights):
-        return _failed(report.flights, "flight")
-    return 0
+    finally:
+        gs.close()
+        _say_log(gs.log_path)
 
 
 def cmd_fly(args) -> int:
@@ -514,15 +492,9 @@ def cmd_fly(args) -> int:
     policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s, fence=args.fence)
     if policy.fence and dep.airspace is None:
         raise InputError(f"--fence: {args.plan} has no airspace to fence (plan it with --airspace)")
-    recorder = _open_recorder(args, log_path)
-    try:
-        mode = "sim" if args.sim else "sitl" if args.sitl else "connect"
-        if recorder is not None:
-            recorder.record_plan_document(plan, links=_link_labels(dep, connections, mode))
-        return _fly_and_report(args, dep, policy=policy, options=options, recorder=recorder, mode=mode,
-                               connections=connections)
-    finally:
-        _close_recorder(recorder)
+    mode = "sim" if args.sim else "sitl" if args.sitl else "connect"
+    return _fly_and_report(args, dep, policy=policy, options=options, mode=mode, log_path=log_path,
+                           connections=connections, record=lambda gs: gs.record_plan_document(plan))
 
 
 def cmd_demo(args) -> int:
@@ -530,30 +502,26 @@ def cmd_demo(args) -> int:
     import time
 
     from .demo import bundled_targets_path
+    from .operations import LinkOptions, MissionPolicy, write_plan
     from .planning.fleet import default_fleet
-    from .operations import LinkOptions, MissionPolicy, build_missions
-    from .planning.pipeline import plan, write_outputs
+    from .planning.pipeline import check_outputs, plan
     from .planning.targets import read_targets
 
     t0 = time.monotonic()
     _check_out_dir(args.out)
+    fleet = default_fleet()
+    check_outputs(args.out, [v.name for v in fleet.vehicles], force=args.force)
     log_path = _log_path(args, "demo", inputs=[args.airspace])
     targets = read_targets(str(bundled_targets_path()))
-    result = plan(targets, default_fleet(), seed=args.seed, airspace=_read_airspace(args))
+    result = plan(targets, fleet, seed=args.seed, airspace=_read_airspace(args))
     dep = result.deployment
     policy = MissionPolicy(autopilot=args.autopilot)
-    missions = build_missions(dep, policy)
-    written = write_outputs(result, args.out, missions=missions)
+    written = write_plan(result, args.out, policy=policy)
     _info(f"planned {len(dep.poses)} vehicles over {len(targets)} demo targets, K = {result.clusters.k}; "
           f"{100 * dep.coverage_fraction:.1f}% of targets inside a footprint")
     _info(f"picture: {args.out}/plan.png ({len(written)} files in {args.out}/)")
-    recorder = _open_recorder(args, log_path)
-    try:
-        if recorder is not None:
-            record_plan_result(recorder, result, _link_labels(dep, mode="sim"))
-        code = _fly_and_report(args, dep, policy=policy, options=LinkOptions(), recorder=recorder, mode="sim")
-    finally:
-        _close_recorder(recorder)
+    code = _fly_and_report(args, dep, policy=policy, options=LinkOptions(), mode="sim", log_path=log_path,
+                           record=lambda gs: gs.record_plan(result))
     _info(f"demo finished in {time.monotonic() - t0:.1f} s")
     return code
 
@@ -645,16 +613,24 @@ def _add_flight_flags(p, *, speedup_default: float) -> None:
                         "(default 120)")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with the one documented error line, ``missionplan: error: <message>`` (exit 2),
+    and where to look next instead of the usage block."""
+
+    def error(self, message: str):
+        self.exit(2, f"{PROG}: error: {' '.join(str(message).split())} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     # --debug and -v work before and after the command
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
     common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
                         help="show per-vehicle progress")
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog=PROG, epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Plan where sensor drones stand and look, turn the plan into MAVLink missions, "
-                    "upload them over UDP/TCP, fly them, and record everything to MCAP.")
+                    "upload them over UDP, TCP or a serial port, fly them, and record everything to MCAP.")
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     parser.add_argument("-v", "--verbose", action="store_true", help="show per-vehicle progress")
@@ -665,7 +641,8 @@ def build_parser() -> argparse.ArgumentParser:
                               formatter_class=argparse.RawDescriptionHelpFormatter)
 
     p = add("plan", "plan a deployment from a targets CSV and a fleet")
-    p.add_argument("--targets", metavar="CSV", help="targets CSV (lat, lon[, weight, id]); default: bundled demo")
+    p.add_argument("--targets", metavar="CSV", help="targets CSV (lat, lon[, weight, id]); required "
+                   "(missionplan demo-targets writes the bundled demo targets)")
     p.add_argument("--fleet", metavar="TOML", help="fleet file; default: 4 camera drones at 15/30/45/60 m")
     p.add_argument("--out", default="plans", metavar="DIR", help="output folder (default plans/)")
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
@@ -684,7 +661,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hold the pose S seconds, then return to launch (default: loiter until told otherwise)")
     p.add_argument("--no-picture", action="store_true", help="skip plan.png")
     _add_airspace_flags(p)
-    p.add_argument("--upload", metavar="CONN", help="upload the missions right after planning")
+    p.add_argument("--upload", metavar="CONN", help=f"upload the missions right after planning ({CONN_FORMS})")
+    p.add_argument("--force", action="store_true",
+                   help="replace files at the output paths that missionplan did not write (never an input)")
     _add_link_flags(p)
     _add_log_flags(p)
     p.set_defaults(func=cmd_plan)
@@ -692,12 +671,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("demo-targets", "write the bundled demo targets (1000 targets, 5 clusters)")
     p.add_argument("--out", default="geo.csv", metavar="CSV", help="file to write (default geo.csv)")
     p.add_argument("--seed", type=_seed, default=0, help="scenario seed (default 0: the bundled targets)")
+    p.add_argument("--force", action="store_true",
+                   help="replace files at the output paths that missionplan did not write (never an input)")
     p.set_defaults(func=cmd_demo_targets)
 
     p = add("upload", "upload a plan's missions to vehicles")
     p.add_argument("plan", metavar="PLAN_JSON")
     p.add_argument("--connect", action="append", required=True, metavar="[NAME=]CONN",
-                   help="udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT; repeat NAME=CONN per vehicle")
+                   help=f"{CONN_FORMS}; repeat NAME=CONN per vehicle")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"],
                    help="mission profile (default: as planned, else the fleet file, else the HEARTBEAT)")
     p.add_argument("--hold-s", type=_positive, metavar="S", help="hold S seconds, then return (default: as planned)")
@@ -706,23 +687,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_upload)
 
     p = add("download", "download a vehicle's mission")
-    p.add_argument("--connect", required=True, metavar="CONN", help="udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT")
+    p.add_argument("--connect", required=True, metavar="CONN", help=CONN_FORMS)
     p.add_argument("--sysid", type=_sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
     p.add_argument("--out", metavar="FILE", help="write QGC WPL 110 (.waypoints); default: print")
     _add_type_flag(p, "download")
+    p.add_argument("--force", action="store_true",
+                   help="replace files at the output paths that missionplan did not write (never an input)")
     _add_link_flags(p)
     p.set_defaults(func=cmd_download)
 
     p = add("clear", "clear a vehicle's mission")
-    p.add_argument("--connect", required=True, metavar="CONN", help="udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT")
+    p.add_argument("--connect", required=True, metavar="CONN", help=CONN_FORMS)
     p.add_argument("--sysid", type=_sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
     _add_type_flag(p, "clear")
     _add_link_flags(p)
     p.set_defaults(func=cmd_clear)
 
     p = add("sim", "run simulated MAVLink vehicles until Ctrl-C")
-    p.add_argument("--vehicles", type=_count, default=4,
-                   help="how many (default 4): sysids 1..N on PORT, 254 per port, further links on PORT+1, ...")
+    p.add_argument("--vehicles", type=_count,
+                   help="how many (default 4): sysids 1..N on PORT, 254 per port, further links on PORT+1, ...; "
+                        "with --plan the first N of the plan's vehicles (default all of them)")
     p.add_argument("--port", type=int, default=14550,
                    help="UDP port the vehicles listen on (default 14550; GCS: udpout:127.0.0.1:PORT)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot", help="profile (default ardupilot)")
@@ -756,7 +740,8 @@ def build_parser() -> argparse.ArgumentParser:
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--sim", action="store_true", help="fly on our own simulated fleet")
     g.add_argument("--sitl", choices=["ardupilot", "px4"], help="launch real SITL instances")
-    g.add_argument("--connect", action="append", metavar="[NAME=]CONN", help="vehicles already running")
+    g.add_argument("--connect", action="append", metavar="[NAME=]CONN",
+                   help=f"vehicles already running: {CONN_FORMS}; repeat NAME=CONN per vehicle")
     p.add_argument("--sitl-bin", metavar="PATH", help="SITL binary for --sitl (default: $MISSIONPLAN_<KIND>_BIN or PATH)")
     _add_flight_flags(p, speedup_default=20.0)
     p.add_argument("--autopilot", choices=["ardupilot", "px4"],
@@ -775,16 +760,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot",
                    help="profile of the simulated fleet (default ardupilot)")
     _add_airspace_flags(p)
+    p.add_argument("--force", action="store_true",
+                   help="replace files at the output paths that missionplan did not write (never an input)")
     _add_flight_flags(p, speedup_default=20.0)
     _add_log_flags(p)
     p.set_defaults(func=cmd_demo)
+    parser.commands = sub.choices        # command name -> its parser
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:       # named by the command's own parser, so the hint is its --help
+        sub = parser.commands.get(getattr(args, "command", None)) or parser
+        sub.error(f"unrecognized arguments: {' '.join(extra)}")
     args.argv = argv
     if not getattr(args, "func", None):
         parser.print_help()

@@ -36,17 +36,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from missionplan.types import MissionItem
 
 from .cnum import c_int, f32
+from .interface import Vehicle
 from .mission_server import item_from_msg
-
-if TYPE_CHECKING:
-    from .mock_vehicle import MockVehicle
 
 _POLY = (M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION)
 _CIRCLE = (M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, M.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION)
@@ -147,7 +145,7 @@ def breached(items: list[MissionItem], lat: float, lon: float) -> bool:
 class TypedStore:
     """One vehicle's fence or rally list and its side of the mission protocol for that type."""
 
-    def __init__(self, vehicle: "MockVehicle", mission_type: int, max_items: int = 255) -> None:
+    def __init__(self, vehicle: Vehicle, mission_type: int, max_items: int = 255) -> None:
         self.v = vehicle
         self.mission_type = int(mission_type)
         self.ap = vehicle.autopilot == "ardupilot"
@@ -167,18 +165,18 @@ class TypedStore:
     # --- replies
     def _ack(self, to, result: int) -> None:
         if result != M.MAV_MISSION_ACCEPTED:
-            self.v._count("nacks_sent")
-        self.v._send(self.v._mav.mission_ack_encode(to[0], to[1], result, self.mission_type))
+            self.v.tally("nacks_sent")
+        self.v.send(self.v.mav.mission_ack_encode(to[0], to[1], result, self.mission_type))
 
     def _request(self) -> None:
-        to, mav = self.partner, self.v._mav
-        self.last_request_s = self.v._now_s()
-        self.v._count("requests_sent")
+        to, mav = self.partner, self.v.mav
+        self.last_request_s = self.v.now_s()
+        self.v.tally("requests_sent")
         if self.ap:
             msg = mav.mission_request_encode(to[0], to[1], self.next_seq, self.mission_type)
         else:
             msg = mav.mission_request_int_encode(to[0], to[1], self.next_seq, self.mission_type)
-        self.v._send(msg)
+        self.v.send(msg)
 
     # --- item rules
     def _accept(self, it: MissionItem) -> tuple[int, MissionItem | None]:
@@ -224,13 +222,13 @@ class TypedStore:
             if self.ap:
                 problem = ardupilot_fence_problem(items)
                 if problem is not None:
-                    self.v._statustext(M.MAV_SEVERITY_WARNING, problem)
+                    self.v.statustext(M.MAV_SEVERITY_WARNING, problem)
                     return M.MAV_MISSION_ERROR
             self.items = list(items)
             self.active = self._px4_active(items) if not self.ap else list(items)
         else:
             self.items = list(items)
-        self.v._count("uploads_completed")
+        self.v.tally("uploads_completed")
         return M.MAV_MISSION_ACCEPTED
 
     def _px4_active(self, items: list[MissionItem]) -> list[MissionItem]:
@@ -243,7 +241,7 @@ class TypedStore:
             n = max(1, int(it.param1)) if it.command in _POLY else 1
             zone = items[k:k + n]
             if it.command in _POLY + _CIRCLE and breached(zone, *home):
-                self.v._statustext(M.MAV_SEVERITY_CRITICAL, "Geofence invalid, doesn't contain Home position")
+                self.v.statustext(M.MAV_SEVERITY_CRITICAL, "Geofence invalid, doesn't contain Home position")
             else:
                 keep += zone
             k += n
@@ -285,9 +283,9 @@ class TypedStore:
         if result != M.MAV_MISSION_ACCEPTED:
             self.receiving = False
             self._ack(src, result)
-            self.v._count("uploads_failed")
+            self.v.tally("uploads_failed")
             return
-        self.v._count("items_received")
+        self.v.tally("items_received")
         self.staging.append(stored)
         self.last_recv_s = now_s
         self.next_seq += 1
@@ -301,7 +299,7 @@ class TypedStore:
         if self.receiving:
             self._ack(src, M.MAV_MISSION_DENIED)
             return
-        self.v._send(self.v._mav.mission_count_encode(src[0], src[1], len(self.items), self.mission_type))
+        self.v.send(self.v.mav.mission_count_encode(src[0], src[1], len(self.items), self.mission_type))
 
     def on_request(self, msg, src, is_int, now_s):
         seq = int(msg.seq)
@@ -312,18 +310,18 @@ class TypedStore:
             self._ack(src, M.MAV_MISSION_INVALID_SEQUENCE if self.ap else M.MAV_MISSION_ERROR)
             return
         it = self.items[seq]
-        mav = self.v._mav
+        mav = self.v.mav
         frame = it.frame
         if not self.ap and is_int:
             frame = {M.MAV_FRAME_GLOBAL: M.MAV_FRAME_GLOBAL_INT,
                      M.MAV_FRAME_GLOBAL_RELATIVE_ALT: M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}.get(frame, frame)
-        self.v._count("items_sent")
+        self.v.tally("items_sent")
         if is_int:
-            self.v._send(mav.mission_item_int_encode(src[0], src[1], seq, frame, it.command, 0, it.autocontinue,
+            self.v.send(mav.mission_item_int_encode(src[0], src[1], seq, frame, it.command, 0, it.autocontinue,
                                                      it.param1, it.param2, it.param3, it.param4, it.x, it.y,
                                                      it.z, self.mission_type))
         else:
-            self.v._send(mav.mission_item_encode(src[0], src[1], seq, frame, it.command, 0, it.autocontinue,
+            self.v.send(mav.mission_item_encode(src[0], src[1], seq, frame, it.command, 0, it.autocontinue,
                                                  it.param1, it.param2, it.param3, it.param4, f32(it.x * 1e-7),
                                                  f32(it.y * 1e-7), it.z, self.mission_type))
 
@@ -346,13 +344,13 @@ class TypedStore:
             return
         if now_s - self.last_recv_s > self.give_up_s:
             self.receiving = False
-            self.v._count("uploads_failed")
+            self.v.tally("uploads_failed")
             if self.ap:
-                self.v._statustext(M.MAV_SEVERITY_WARNING, "Fence upload timeout" if self.mission_type == 1
+                self.v.statustext(M.MAV_SEVERITY_WARNING, "Fence upload timeout" if self.mission_type == 1
                                    else "Rally upload timeout")
                 self._ack(self.partner, M.MAV_MISSION_OPERATION_CANCELLED)
         elif now_s - self.last_request_s > self.request_retry_s:
-            self.v._count("rerequests")
+            self.v.tally("rerequests")
             self._request()
 
     # --- state for tests and the flight model

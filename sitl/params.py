@@ -12,14 +12,11 @@ pre-arm check in ``sitl.readiness`` on or off.
 from __future__ import annotations
 
 import struct
-from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from .cnum import c_int, f32
-
-if TYPE_CHECKING:
-    from .mock_vehicle import MockVehicle
+from .interface import Vehicle
 
 _INT8, _INT16, _INT32, _REAL32 = (M.MAV_PARAM_TYPE_INT8, M.MAV_PARAM_TYPE_INT16, M.MAV_PARAM_TYPE_INT32,
                                   M.MAV_PARAM_TYPE_REAL32)
@@ -42,7 +39,7 @@ PX4_DEFAULTS = {
 class ParamStore:
     """One vehicle's parameters (name -> (value, MAV_PARAM_TYPE)) and its protocol side."""
 
-    def __init__(self, vehicle: "MockVehicle") -> None:
+    def __init__(self, vehicle: Vehicle) -> None:
         self.v = vehicle
         self.bytewise = vehicle.autopilot == "px4"
         defaults = PX4_DEFAULTS if self.bytewise else ARDUPILOT_DEFAULTS
@@ -70,7 +67,7 @@ class ParamStore:
 
     def send_value(self, name: str, to=(0, 0)) -> None:
         value, ptype = self.values[name]
-        self.v._send(self.v._mav.param_value_encode(name.encode("ascii"), self._encode(value, ptype), ptype,
+        self.v.send(self.v.mav.param_value_encode(name.encode("ascii"), self._encode(value, ptype), ptype,
                                                     len(self.names), self.names.index(name)))
 
     @staticmethod
@@ -88,10 +85,10 @@ class ParamStore:
             pid = self._name(msg)
             entry = self.values.get(pid)
             if entry is None:
-                self.v._count("unknown_params")
+                self.v.tally("unknown_params")
                 return
             entry[0] = self._decode(float(msg.param_value), entry[1])
-            self.v._count("params_set")
+            self.v.tally("params_set")
             self._changed(pid)
             self.send_value(pid, src)
         elif name == "PARAM_REQUEST_READ":
@@ -104,7 +101,7 @@ class ParamStore:
                 self.send_value(pid, src)
 
     def _changed(self, name: str) -> None:
-        readiness = self.v._flight.readiness
+        readiness = self.v.flight.readiness
         if name == "FENCE_ENABLE":
             readiness.fence_enabled = bool(self.values[name][0])
         elif name == "GF_ACTION":

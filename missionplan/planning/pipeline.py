@@ -93,7 +93,8 @@ def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | N
     t0 = time.perf_counter()
     n = len(fleet.vehicles)
     if len(targets) < n:
-        raise InfeasibleError(f"{targets.source}: {len(targets)} targets for {n} vehicles; "
+        raise InfeasibleError(f"{targets.source}: {len(targets)} target{'' if len(targets) == 1 else 's'} for "
+                              f"{n} vehicles; "
                               "need at least as many targets as vehicles")
     local, home_lat, home_lon = localise(targets, fleet)
     world = _world(local, home_lat, home_lon, fleet, airspace)
@@ -343,7 +344,10 @@ _PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#
 
 
 def plan_geojson(result: PlanResult) -> dict[str, Any]:
-    """Targets (one MultiPoint per cluster), cluster centres, footprints and vehicle positions."""
+    """Targets (one MultiPoint per cluster), then the plan's own layers: cluster centres,
+    footprints and vehicle positions (``planfile.plan_document_geojson`` of ``result.plan``)."""
+    from .planfile import plan_document_geojson
+
     feats: list[dict[str, Any]] = []
     labels = result.clusters.labels
     for j in range(result.clusters.k):
@@ -354,27 +358,7 @@ def plan_geojson(result: PlanResult) -> dict[str, Any]:
                       "properties": {"kind": "targets", "cluster": j, "count": int(len(idx)),
                                      "name": f"cluster {j} targets",
                                      "style": {"color": _PALETTE[j % len(_PALETTE)], "weight": 2}}})
-    for entry in result.plan["clusters"]["items"]:
-        feats.append({"type": "Feature",
-                      "geometry": {"type": "Point", "coordinates": [entry["lon_deg"], entry["lat_deg"]]},
-                      "properties": {"kind": "cluster_center", "cluster": entry["index"], "size": entry["size"],
-                                     "name": f"cluster {entry['index']} centre ({entry['size']} targets)"}})
-    for v in result.plan["vehicles"]:
-        feats.append({"type": "Feature",
-                      "geometry": {"type": "Polygon", "coordinates": [v["footprint_lonlat_deg"]]},
-                      "properties": {"kind": "footprint", "vehicle": v["name"], "sysid": v["sysid"],
-                                     "cluster": v["cluster"], "name": f"{v['name']} footprint",
-                                     "style": {"color": "#000000", "weight": 2, "fill": False}}})
-        feats.append({"type": "Feature",
-                      "geometry": {"type": "Point", "coordinates": [v["lon_deg"], v["lat_deg"]]},
-                      "properties": {"kind": "vehicle", "vehicle": v["name"], "sysid": v["sysid"],
-                                     "name": f"{v['name']} (sysid {v['sysid']}) yaw {v['yaw_deg']:.0f} deg",
-                                     "yaw_deg": v["yaw_deg"], "alt_m": v["alt_m"],
-                                     "gimbal_pitch_deg": v["gimbal_pitch_deg"]}})
-    from .airspace import plan_features
-
-    feats += plan_features(result.plan)
-    return {"type": "FeatureCollection", "features": feats}
+    return {"type": "FeatureCollection", "features": feats + plan_document_geojson(result.plan)["features"]}
 
 
 OUTPUTS_MANIFEST = ".missionplan-outputs"     # in --out: the names the last plan wrote there
@@ -434,9 +418,37 @@ def _write_manifest(out: Path, names) -> None:
         {"format": _OUTPUTS_FORMAT, "version": 1, "files": sorted(names)}, indent=2) + "\n")
 
 
-def write_outputs(result: PlanResult, out_dir: str | Path, *, missions=None, picture: bool = True) -> OutputFiles:
-    """Write plan.json, plan.geojson, plan.png and per-vehicle exports, all or nothing, and
-    remove what the previous plan in that folder wrote that this one does not.
+_OUTPUT_KINDS = {"plan.json": ("plan-json",), "plan.geojson": ("geojson",), "plan.png": ("png",)}
+
+
+def check_outputs(out_dir: str | Path, vehicle_names, *, picture: bool = True, inputs=(),
+                  force: bool = False, what: str = "--out") -> None:
+    """Before any work: InputError (one line, exit 2) when a file ``write_outputs`` would write
+    into ``out_dir`` (plan.*, ``<vehicle>.waypoints`` / ``.plan`` of ``vehicle_names``) is one of
+    the run's ``inputs`` or an existing file missionplan did not write there (a targets CSV,
+    a fleet file, notes) -- unless ``force`` (never over an input)."""
+    from ..files import check_replaceable
+
+    out = Path(out_dir)
+    if not out.is_dir():
+        return
+    names = dict(_OUTPUT_KINDS)
+    if not picture:
+        names.pop("plan.png")
+    for v in vehicle_names:
+        names[f"{v}.waypoints"] = ("wpl",)
+        names[f"{v}.plan"] = ("qgc-plan",)
+    names[OUTPUTS_MANIFEST] = ("outputs",)
+    for name, kinds in names.items():
+        check_replaceable(out / name, what, kinds, inputs=inputs, force=force)
+
+
+def write_outputs(result: PlanResult, out_dir: str | Path, *,
+                  exports: Callable[[Path], object] | None = None, picture: bool = True) -> OutputFiles:
+    """Write plan.json, plan.geojson, plan.png and what ``exports(folder)`` writes (the
+    per-vehicle mission files), all or nothing, and remove what the previous plan in that folder
+    wrote that this one does not. The façade's writer of a plan (``operations.write_plan``)
+    puts the mission policy into ``result.plan`` and gives the exports; planning knows no missions.
 
     Everything is written into a temporary folder first (inside ``out_dir`` when it exists, else
     beside it); only when every file is complete are they moved into place, so a failure never
@@ -469,10 +481,8 @@ def write_outputs(result: PlanResult, out_dir: str | Path, *, missions=None, pic
             from .plot import render_plan
 
             render_plan(result, tmp / "plan.png")
-        if missions:
-            from ..vehicles.missionfiles import write_exports
-
-            write_exports(missions, tmp)
+        if exports is not None:
+            exports(tmp)
         names = sorted(f.name for f in tmp.iterdir())
         out.mkdir(parents=True, exist_ok=True)
         # Until the stale files are gone, the manifest names both plans' files, so that a run cut
@@ -503,8 +513,9 @@ def summary_lines(result: PlanResult) -> list[str]:
     cov = result.plan.get("coverage", {})
     by_name = {v["name"]: v for v in result.plan.get("vehicles", [])}
     sizes = np.bincount(result.clusters.labels, minlength=result.clusters.k)
-    out = [f"planned {len(dep.poses)} vehicle(s) over {len(result.targets)} targets in K = "
-           f"{result.clusters.k} clusters, objective {result.objective}"
+    m, k = len(result.targets), result.clusters.k
+    out = [f"planned {len(dep.poses)} vehicle(s) over {m} target{'' if m == 1 else 's'} in K = "
+           f"{k} cluster{'' if k == 1 else 's'}, objective {result.objective}"
            f"{' (auto)' if result.objective_requested == 'auto' else ''} "
            f"({result.timings_s.get('total', 0.0):.2f} s)"]
     for p in dep.poses:
@@ -516,7 +527,7 @@ def summary_lines(result: PlanResult) -> list[str]:
     for name in dep.idle:
         out.append(f"  {name}: idle (more vehicles than clusters)")
     for j in result.assignment.uncovered:
-        out.append(f"  cluster {j} ({int(sizes[j])} targets): no drone")
+        out.append(f"  cluster {j} ({int(sizes[j])} target{'' if sizes[j] == 1 else 's'}): no drone")
     line = (f"coverage: {100 * dep.coverage_fraction:.1f}% of targets inside a footprint, "
             f"{dep.expected_detections:.1f} expected detections")
     weighted = cov.get("weighted_expected_detections")

@@ -31,17 +31,14 @@ def test_bundled_demo_equals_generator():
 
 
 @pytest.fixture(scope="module")
-def demo_plan(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("plan")
-    assert main(["demo-targets", "--out", str(tmp / "geo.csv")]) == 0
-    out = tmp / "plans"
-    code = main(["plan", "--targets", str(tmp / "geo.csv"), "--out", str(out), "--no-log", "--seed", "3"])
-    assert code == 0
-    return tmp, out, json.loads((out / "plan.json").read_text())
+def demo_plan(demo_plan_dir):
+    """The shared demo plan (``missionplan plan --targets <bundled> --out DIR --no-log``): its
+    folder and plan.json."""
+    return demo_plan_dir, json.loads((demo_plan_dir / "plan.json").read_text())
 
 
 def test_plan_outputs(demo_plan):
-    tmp, out, plan = demo_plan
+    out, plan = demo_plan
     names = sorted(p.name for p in out.iterdir())
     assert {"plan.json", "plan.geojson", "plan.png"} <= set(names)
     for v in ("uav1", "uav2", "uav3", "uav4"):
@@ -77,15 +74,15 @@ def _umask() -> int:
 
 
 def test_plan_outputs_get_the_usual_mode(demo_plan):
-    _, out, _ = demo_plan
+    out, _ = demo_plan
     expected = 0o666 & ~_umask()
     modes = {p.name: stat.S_IMODE(p.stat().st_mode) for p in out.iterdir()}
     assert modes and all(m == expected for m in modes.values()), modes
 
 
-def test_demo_targets_file_gets_the_usual_mode(demo_plan):
-    tmp, _, _ = demo_plan
-    assert stat.S_IMODE((tmp / "geo.csv").stat().st_mode) == 0o666 & ~_umask()
+def test_demo_targets_file_gets_the_usual_mode(tmp_path):
+    assert main(["demo-targets", "--out", str(tmp_path / "geo.csv")]) == 0
+    assert stat.S_IMODE((tmp_path / "geo.csv").stat().st_mode) == 0o666 & ~_umask()
 
 
 def test_plan_vehicle_sits_on_its_footprint(demo_plan):
@@ -93,7 +90,7 @@ def test_plan_vehicle_sits_on_its_footprint(demo_plan):
     from missionplan import geo
     from missionplan.types import GeoOrigin
 
-    _, _, plan = demo_plan
+    _, plan = demo_plan
     for v in plan["vehicles"]:
         o = GeoOrigin(v["lat_deg"], v["lon_deg"])
         ring = np.array(v["footprint_lonlat_deg"][:-1])
@@ -105,9 +102,10 @@ def test_plan_vehicle_sits_on_its_footprint(demo_plan):
 
 
 def test_same_seed_same_plan(demo_plan, tmp_path):
-    tmp, out, plan = demo_plan
+    out, plan = demo_plan
     out2 = tmp_path / "again"
-    assert main(["plan", "--targets", str(tmp / "geo.csv"), "--out", str(out2), "--no-log", "--seed", "3",
+    # the shared plan's arguments (the bundled targets, the default seed), planned again elsewhere
+    assert main(["plan", "--targets", str(bundled_targets_path()), "--out", str(out2), "--no-log",
                  "--no-picture"]) == 0
     again = json.loads((out2 / "plan.json").read_text())
     for key in ("vehicles", "clusters", "coverage", "total_cost", "cost_matrix"):
@@ -160,7 +158,7 @@ def test_more_vehicles_than_clusters_reports_idle(tmp_path):
 @pytest.mark.parametrize("content, expect", [
     ("", "geo.csv: file is empty"),
     ("lat,lon\n33.1,-117.2\n33.2,abc\n", "geo.csv, row 3, column 'lon': 'abc' is not a number"),
-    ("lat,lon\n33.1,-117.2\n", "1 targets for 4 vehicles"),
+    ("lat,lon\n33.1,-117.2\n", "1 target for 4 vehicles"),
     ("lat,lon\n95,1\n", "row 2, column 'lat'"),
 ])
 def test_bad_targets_exit_2_no_output(tmp_path, content, expect):
@@ -177,7 +175,7 @@ def test_bad_targets_exit_2_no_output(tmp_path, content, expect):
 def test_bad_fleet_exit_2(tmp_path):
     f = tmp_path / "fleet.toml"
     f.write_text("[[vehicle]]\nname='a'\naltitude_m=30\nwings=2\n[vehicle.camera]\n")
-    r = run_cli("plan", "--fleet", f, "--out", tmp_path / "out", "--no-log", cwd=tmp_path)
+    r = run_cli("plan", "--targets", bundled_targets_path(), "--fleet", f, "--out", tmp_path / "out", "--no-log", cwd=tmp_path)
     assert r.returncode == 2
     assert "key 'vehicle[1].wings': unknown key" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "out").exists()
@@ -192,6 +190,20 @@ def test_usage_error_exit_2(tmp_path):
     assert r.returncode == 2 and "argument --sysid: must be in 1..254" in r.stderr
 
 
+@pytest.mark.parametrize("args, line", [
+    (("plan", "--clusters", "many"), "argument --clusters: expected a whole number, got 'many' "
+                                     "(see missionplan plan --help)"),
+    (("upload",), "the following arguments are required: PLAN_JSON, --connect (see missionplan upload --help)"),
+    (("plan", "--bogus", "x"), "unrecognized arguments: --bogus x (see missionplan plan --help)"),
+    (("bogus",), "argument COMMAND: invalid choice: 'bogus'"),
+    (("fly", "p.json"), "one of the arguments --sim --sitl --connect is required (see missionplan fly --help)"),
+])
+def test_argument_errors_are_the_one_documented_line(tmp_path, args, line):
+    r = run_cli(*args, cwd=tmp_path)
+    assert r.returncode == 2 and r.stdout == "" and r.stderr.count("\n") == 1, r.stderr
+    assert r.stderr.startswith(f"missionplan: error: {line}") and "usage:" not in r.stderr
+
+
 @pytest.mark.parametrize("conn", ["foo:127.0.0.1:14550", "udpout:127.0.0.1:99999", "udpout:127.0.0.1", ""])
 def test_bad_connection_string_is_a_usage_error(tmp_path, conn):
     r = run_cli("clear", "--connect", conn, cwd=tmp_path)
@@ -199,9 +211,17 @@ def test_bad_connection_string_is_a_usage_error(tmp_path, conn):
     assert r.stderr.startswith("missionplan: error: --connect: bad connection string") and "Traceback" not in r.stderr
 
 
+def test_plan_without_targets_is_refused_in_one_line_pointing_at_the_demo(tmp_path):
+    r = run_cli("plan", "--out", tmp_path / "p", "--no-log", cwd=tmp_path)
+    assert r.returncode == 2 and r.stdout == "" and r.stderr.count("\n") == 1, r.stdout + r.stderr
+    assert r.stderr.startswith("missionplan: error: plan: give --targets CSV")
+    assert "missionplan demo-targets" in r.stderr and "missionplan demo" in r.stderr
+    assert not (tmp_path / "p").exists() and not (tmp_path / "logs").exists()
+
+
 def test_out_that_is_a_file_or_missing_folder(tmp_path):
     (tmp_path / "afile").write_text("x")
-    r = run_cli("plan", "--out", tmp_path / "afile", "--no-log", cwd=tmp_path)
+    r = run_cli("plan", "--targets", bundled_targets_path(), "--out", tmp_path / "afile", "--no-log", cwd=tmp_path)
     assert r.returncode == 2 and "--out" in r.stderr and "is not a folder" in r.stderr
     r = run_cli("demo-targets", "--out", tmp_path, cwd=tmp_path)
     assert r.returncode == 2 and "is a directory" in r.stderr
@@ -209,6 +229,7 @@ def test_out_that_is_a_file_or_missing_folder(tmp_path):
     assert r.returncode == 2 and "does not exist" in r.stderr
 
 
+@pytest.mark.slow
 def test_duplicate_targets_are_infeasible_in_one_line(tmp_path):
     p = tmp_path / "same.csv"
     p.write_text("lat,lon\n" + "33.1,-117.2\n" * 50)
@@ -216,6 +237,24 @@ def test_duplicate_targets_are_infeasible_in_one_line(tmp_path):
         r = run_cli("plan", "--targets", p, "--out", tmp_path / "o", "--no-log", *extra, cwd=tmp_path)
         assert r.returncode == 3, r.stderr
         assert r.stderr.count("\n") == 1 and str(p) in r.stderr and "collapse" in r.stderr
+
+
+def test_summaries_count_in_the_singular():
+    from missionplan.errors import InfeasibleError
+    from missionplan.planning.fleet import DEFAULT_CAMERA, default_fleet, parse_fleet
+    from missionplan.planning.pipeline import plan, summary_lines
+    from missionplan.planning.targets import parse_targets
+
+    one = parse_fleet({"vehicle": [{"name": "uav1", "sysid": 1, "altitude_m": 30, "camera": dict(DEFAULT_CAMERA)}]})
+    three = parse_targets("lat,lon\n33.66,-117.85\n33.66,-117.8501\n33.70,-117.80\n", "three.csv")
+    lines = summary_lines(plan(three, one, seed=0, workers=1, clusters=2))
+    assert lines[0].startswith("planned 1 vehicle(s) over 3 targets in K = 2 clusters,"), lines
+    assert "  cluster 1 (1 target): no drone" in lines
+    single = parse_targets("lat,lon\n33.66,-117.85\n", "one.csv")
+    assert summary_lines(plan(single, one, seed=0, workers=1))[0].startswith(
+        "planned 1 vehicle(s) over 1 target in K = 1 cluster,")
+    with pytest.raises(InfeasibleError, match="^one.csv: 1 target for 4 vehicles;"):
+        plan(single, default_fleet())
 
 
 def test_help_imports_nothing_heavy():
@@ -252,11 +291,12 @@ def _small_plan(tmp_path, names):
 
 
 def test_replanning_removes_the_previous_plans_files_and_only_those(tmp_path):
-    from missionplan.planning.pipeline import OUTPUTS_MANIFEST, write_outputs
+    from missionplan.operations import write_plan
+    from missionplan.planning.pipeline import OUTPUTS_MANIFEST
 
     out = tmp_path / "plans"
     first, first_missions = _small_plan(tmp_path, ["ear1", "ear2"])
-    written = write_outputs(first, out, missions=first_missions, picture=True)
+    written = write_plan(first, out, missions=first_missions, picture=True)
     assert sorted(p.name for p in written) == ["ear1.plan", "ear1.waypoints", "ear2.plan", "ear2.waypoints",
                                                "plan.geojson", "plan.json", "plan.png"]
     assert written.removed == []
@@ -266,7 +306,7 @@ def test_replanning_removes_the_previous_plans_files_and_only_those(tmp_path):
     (out / "sub").mkdir()
 
     second, second_missions = _small_plan(tmp_path, ["cam1", "cam2"])
-    written = write_outputs(second, out, missions=second_missions, picture=False)
+    written = write_plan(second, out, missions=second_missions, picture=False)
     new = ["cam1.plan", "cam1.waypoints", "cam2.plan", "cam2.waypoints", "plan.geojson", "plan.json"]
     assert sorted(p.name for p in written) == new
     assert sorted(p.name for p in written.removed) == ["ear1.plan", "ear1.waypoints", "ear2.plan",
@@ -279,21 +319,23 @@ def test_replanning_removes_the_previous_plans_files_and_only_those(tmp_path):
 
 
 def test_replanning_a_folder_from_before_the_manifest_uses_its_plan_json(tmp_path):
-    from missionplan.planning.pipeline import OUTPUTS_MANIFEST, write_outputs
+    from missionplan.operations import write_plan
+    from missionplan.planning.pipeline import OUTPUTS_MANIFEST
 
     out = tmp_path / "plans"
     first, first_missions = _small_plan(tmp_path, ["ear1", "ear2"])
-    write_outputs(first, out, missions=first_missions, picture=False)
+    write_plan(first, out, missions=first_missions, picture=False)
     (out / OUTPUTS_MANIFEST).unlink()                # as an older missionplan left it
     (out / "ear3.plan").write_text("not in that plan")
     second, second_missions = _small_plan(tmp_path, ["cam1", "cam2"])
-    written = write_outputs(second, out, missions=second_missions, picture=False)
+    written = write_plan(second, out, missions=second_missions, picture=False)
     assert sorted(p.name for p in written.removed) == ["ear1.plan", "ear1.waypoints", "ear2.plan", "ear2.waypoints"]
     assert (out / "ear3.plan").read_text() == "not in that plan"
 
 
 def test_a_manifest_never_removes_what_a_plan_cannot_have_written(tmp_path):
-    from missionplan.planning.pipeline import OUTPUTS_MANIFEST, write_outputs
+    from missionplan.operations import write_plan
+    from missionplan.planning.pipeline import OUTPUTS_MANIFEST
 
     out = tmp_path / "plans"
     out.mkdir()
@@ -303,7 +345,7 @@ def test_a_manifest_never_removes_what_a_plan_cannot_have_written(tmp_path):
     (out / OUTPUTS_MANIFEST).write_text(json.dumps({"format": "missionplan.outputs", "version": 1, "files": [
         "thesis.docx", "../outside.plan", ".hidden.plan", "/etc/passwd", 7, None]}))
     result, missions = _small_plan(tmp_path, ["cam1"])
-    written = write_outputs(result, out, missions=missions, picture=False)
+    written = write_plan(result, out, missions=missions, picture=False)
     assert written.removed == []
     assert (out / "thesis.docx").exists() and (out / ".hidden.plan").exists() and (tmp_path / "outside.plan").exists()
 
@@ -312,23 +354,23 @@ def test_a_failed_replan_leaves_the_previous_plan_as_it_was(tmp_path):
     import dataclasses
 
     from missionplan.errors import InputError
-    from missionplan.planning.pipeline import write_outputs
+    from missionplan.operations import write_plan
 
     out = tmp_path / "plans"
     first, first_missions = _small_plan(tmp_path, ["ear1", "ear2"])
-    write_outputs(first, out, missions=first_missions, picture=False)
+    write_plan(first, out, missions=first_missions, picture=False)
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     second, second_missions = _small_plan(tmp_path, ["cam1", "cam2"])
     bad = [second_missions[0], dataclasses.replace(second_missions[1], vehicle="../evil")]
     with pytest.raises(InputError, match="cannot be used as a file name"):
-        write_outputs(second, out, missions=bad, picture=False)
+        write_plan(second, out, missions=bad, picture=False)
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert not list(tmp_path.rglob(".missionplan-*.tmp"))
 
 
 @pytest.mark.parametrize("args, needle", [
-    (["plan", "--out", "/proc/plans", "--no-log"], "--out /proc/plans: cannot create files in /proc"),
-    (["plan", "--out", "{tmp}/somefile/sub", "--no-log"], "--out {tmp}/somefile/sub: {tmp}/somefile is a file"),
+    (["plan", "--targets", str(bundled_targets_path()), "--out", "/proc/plans", "--no-log"], "--out /proc/plans: cannot create files in /proc"),
+    (["plan", "--targets", str(bundled_targets_path()), "--out", "{tmp}/somefile/sub", "--no-log"], "--out {tmp}/somefile/sub: {tmp}/somefile is a file"),
     (["demo-targets", "--out", "/proc/x.csv"], "--out /proc/x.csv: cannot create files in /proc"),
     # checked before connecting: port 9 (discard) never answers, so a late check would wait out a timeout
     (["download", "--connect", "udpout:127.0.0.1:9", "--sysid", "1", "--out", "/proc/x.wp"],
@@ -349,14 +391,15 @@ def test_download_out_over_udp_writes_short_float32_numbers_with_the_usual_mode(
 
     from missionplan.vehicles.mission import build_mission
     from missionplan.types import VehiclePose
-    from missionplan.vehicles.upload import upload_fleet
+    from missionplan.operations import GroundStation
 
     pose = VehiclePose("uav4", 4, "camera", 0, 0.0, 0.0, 0.0, 47.3979, 8.5456, 30.0, 38.544, -45.0, 1.0)
     mission = build_mission(pose, autopilot="ardupilot", home_lat_deg=47.397, home_lon_deg=8.545)
     v = MockVehicle(4, autopilot="ardupilot")
     v.start()
     try:
-        (r,) = upload_fleet([mission], v.connection_string)
+        with GroundStation(v.connection_string) as gs:
+            (r,) = gs.upload([mission])
         assert r.ok
         out = tmp_path / "uav4.waypoints"
         assert main(["download", "--connect", v.connection_string, "--sysid", "4", "--out", str(out)]) == 0

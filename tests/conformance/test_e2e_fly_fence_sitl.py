@@ -34,13 +34,14 @@ def _run(argv: list[str], env: dict, timeout_s: float) -> tuple[int, str]:
 def zoned_plan(tmp_path_factory) -> Path:
     if not os.environ.get("MISSIONPLAN_ARDUPILOT_BIN"):
         pytest.skip("MISSIONPLAN_ARDUPILOT_BIN is not set: no ArduCopter SITL binary here")
-    from missionplan.demo import demo_airspace
+    from missionplan.demo import bundled_targets_path, demo_airspace
 
     tmp = tmp_path_factory.mktemp("zoned")
     zones = tmp / "zones.geojson"
     zones.write_text(json.dumps(demo_airspace(margin_m=MARGIN_M)))
-    code, out = _run([sys.executable, "-m", "missionplan.cli", "plan", "--out", str(tmp / "p"), "--no-log",
-                      "--no-picture", "--airspace", str(zones), "--autopilot", "ardupilot"],
+    code, out = _run([sys.executable, "-m", "missionplan.cli", "plan", "--targets", str(bundled_targets_path()),
+                      "--out", str(tmp / "p"), "--no-log", "--no-picture", "--airspace", str(zones),
+                      "--autopilot", "ardupilot"],
                      dict(os.environ, PYTHONPATH=str(REPO)), 300)
     assert code == 0, out
     return tmp / "p" / "plan.json"
@@ -102,7 +103,7 @@ def _inside_exclusion(spec, lat: float, lon: float) -> str | None:
 @pytest.mark.sitl
 @pytest.mark.timeout(1200)
 def test_fly_fenced_plan_on_four_arducopter_sitl_instances(tmp_path, sitl_tools, zoned_plan):
-    from missionplan.log.recording import read_log
+    from missionplan.log.reader import read_log
     from missionplan.planning.planfile import read_plan
     from missionplan.vehicles.fence import fence_items, rally_items
 

@@ -11,10 +11,13 @@ from hypothesis import given, settings, strategies as st
 
 from missionplan import geo
 from missionplan.cli import main
+from missionplan.demo import bundled_targets_path
 from missionplan.demo import DEMO_ORIGIN, DEMO_ZONES_ENU, demo_airspace
 from missionplan.errors import InfeasibleError, InputError
 from missionplan.planning.airspace import ZoneAirspace, parse_airspace, read_airspace, spec_from_dict, spec_to_dict
 from missionplan.types import GeoOrigin
+
+PLAN = ["plan", "--targets", str(bundled_targets_path())]     # the bundled demo targets
 
 
 def _lonlat(x, y, origin=DEMO_ORIGIN):
@@ -110,7 +113,7 @@ def test_the_cli_refuses_a_malformed_zone_with_exit_2_and_writes_nothing(tmp_pat
     zones = tmp_path / "zones.geojson"
     zones.write_text(json.dumps(MALFORMED[0][0]))
     out = tmp_path / "plans"
-    assert main(["plan", "--out", str(out), "--no-log", "--airspace", str(zones)]) == 2
+    assert main([*PLAN, "--out", str(out), "--no-log", "--airspace", str(zones)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"missionplan: error: {zones}, feature 0 'lake': polygon has 2 vertices; a zone needs at least 3"]
     assert not out.exists()
@@ -144,7 +147,7 @@ def test_a_ceiling_below_a_vehicle_removes_its_poses(tmp_path, capsys):
     zones = tmp_path / "zones.geojson"
     zones.write_text(json.dumps(demo_airspace(max_alt_m=50.0)))
     out = tmp_path / "plans"
-    assert main(["plan", "--out", str(out), "--no-log", "--airspace", str(zones)]) == 3
+    assert main([*PLAN, "--out", str(out), "--no-log", "--airspace", str(zones)]) == 3
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"missionplan: error: {zones}: the ceiling of 50 m removes every admissible pose of vehicle "
                    "'uav4' (it flies at 60 m)"]

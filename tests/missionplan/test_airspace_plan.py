@@ -21,6 +21,8 @@ from missionplan.types import Deployment, GeoOrigin, VehiclePose
 
 MARGIN_M = 5.0
 
+PLAN = ["plan", "--targets", str(bundled_targets_path())]     # the bundled demo targets
+
 
 def _zone_shapes(origin):
     """The demo's zones from their definition, in the ENU frame about ``origin`` (the plan's:
@@ -147,7 +149,7 @@ def test_cli_plan_with_airspace_writes_zones_transit_and_missions(tmp_path):
     zones = tmp_path / "zones.geojson"
     zones.write_text(json.dumps(demo_airspace(margin_m=MARGIN_M)))
     out = tmp_path / "plans"
-    assert main(["plan", "--out", str(out), "--no-log", "--no-picture", "--airspace", str(zones),
+    assert main([*PLAN, "--out", str(out), "--no-log", "--no-picture", "--airspace", str(zones),
                  "--autopilot", "ardupilot", "--hold-s", "10"]) == 0
     planned = json.loads((out / "plan.json").read_text())
     assert planned["inputs"]["airspace"] == {"file": str(zones), "zones": 4, "rally": 2}

@@ -16,6 +16,8 @@ from missionplan.planning.targets import read_targets
 from missionplan.vehicles.fence import fence_items, rally_items
 from sitl.mock_vehicle import MockVehicle
 
+PLAN = ["plan", "--targets", str(bundled_targets_path())]     # the bundled demo targets
+
 
 @pytest.fixture(scope="module")
 def zoned():
@@ -67,7 +69,7 @@ def _write_plan(tmp_path, extra=()):
     zones = tmp_path / "zones.geojson"
     zones.write_text(json.dumps(demo_airspace()))
     out = tmp_path / "plans"
-    assert main(["plan", "--out", str(out), "--no-log", "--no-picture", "--airspace", str(zones), *extra]) == 0
+    assert main([*PLAN, "--out", str(out), "--no-log", "--no-picture", "--airspace", str(zones), *extra]) == 0
     return out / "plan.json"
 
 
@@ -79,7 +81,7 @@ def test_fly_sim_with_the_fence_switched_on(tmp_path, capsys):
     out = capsys.readouterr().out
     assert code == 0, out
     assert "+ 13 fence + 2 rally" in out
-    from missionplan.log.recording import read_log
+    from missionplan.log.reader import read_log
 
     events = [m.data for m in read_log(log).iter_messages() if m.topic.endswith("fence_parameters")]
     assert len(events) == 4 and all(e["ok"] and e["values"]["FENCE_ENABLE"] == 1.0 for e in events)
@@ -93,7 +95,7 @@ def test_fly_sim_with_the_fence_switched_on(tmp_path, capsys):
 
 def test_fly_fence_needs_an_airspace(tmp_path, capsys):
     out = tmp_path / "plans"
-    assert main(["plan", "--out", str(out), "--no-log", "--no-picture"]) == 0
+    assert main([*PLAN, "--out", str(out), "--no-log", "--no-picture"]) == 0
     assert main(["fly", str(out / "plan.json"), "--sim", "--fence", "--no-log"]) == 2
     assert "has no airspace to fence" in capsys.readouterr().err
 
@@ -136,13 +138,15 @@ def test_the_fleet_file_can_switch_the_fence_on(tmp_path):
 
 
 def test_the_logs_map_channel_shows_zones_rally_points_and_transit(zoned, tmp_path):
-    from missionplan.log.recording import Recorder, read_log, plan_document_geojson
+    from missionplan.log.reader import read_log
+    from missionplan.planning.planfile import plan_document_geojson
 
     kinds = [f["properties"]["kind"] for f in plan_document_geojson(zoned.plan)["features"]]
     assert kinds.count("exclusion_zone") == 3 and kinds.count("rally_point") == 2 and kinds.count("transit") == 4
     path = tmp_path / "p.mcap"
-    with Recorder(path, command_line=["test"]) as rec:
-        rec.record_plan_document(zoned.plan)
+    with ops.GroundStation() as gs:
+        gs.open_log(path, ["test"])
+        gs.record_plan_document(zoned.plan)
     geo = read_log(path).last("/plan/geo")
     text = json.loads(geo["geojson"])
     names = {f["properties"].get("zone") for f in text["features"]}

@@ -127,7 +127,7 @@ def test_every_channel_round_trips(tmp_path):
     assert acks[0].log_time_ns == w["t0"] + 10
     assert log.last("/vehicle/1/upload_result") == {
         "vehicle": "uav1", "sysid": 1, "ok": True, "items": 4, "retries": 0, "elapsed_s": 0.25,
-        "verified": True, "error": None}
+        "verified": True, "error": None, "fence_items": None, "rally_items": None}
     positions = log.messages["/vehicle/1/position"]
     assert [(p.data["latitude"], p.data["altitude"]) for p in positions] == [(47.39, 12.0), (47.391, 13.0)]
     assert log.last("/run/link_rejected") == {"reason": "bad crc"}

@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parents[2]
 MARGIN_M = 5.0
 

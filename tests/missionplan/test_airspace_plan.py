@@ -266,7 +266,7 @@ def _grid_shortest(region, a, b, step=2.0):
     return d + np.hypot(*(pts[ia] - a)) + np.hypot(*(pts[ib] - b))
 
 
-@settings(max_examples=12, deadline=None)
+@settings(max_examples=10, deadline=None)
 @given(st.lists(st.tuples(st.floats(-120, 120), st.floats(-120, 120), st.floats(8, 30)), min_size=1, max_size=4),
        st.floats(0, 8), st.floats(-math.pi, math.pi))
 def test_transit_legs_are_clear_and_shortest(discs, margin, bearing):

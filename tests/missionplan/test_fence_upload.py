@@ -73,6 +73,7 @@ def _write_plan(tmp_path, extra=()):
     return out / "plan.json"
 
 
+@pytest.mark.slow
 def test_fly_sim_with_the_fence_switched_on(tmp_path, capsys):
     plan_json = _write_plan(tmp_path)
     log = tmp_path / "fly.mcap"

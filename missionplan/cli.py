@@ -212,7 +212,7 @@ def cmd_plan(args) -> int:
     # every argument is checked before the first expensive step
     targets_path = _targets_path(args)
     _check_out_dir(args.out)
-    log_path = _log_path(args, "plan", inputs=[targets_path, args.fleet, args.signing_key])
+    log_path = _log_path(args, "plan", inputs=[targets_path, args.fleet, args.signing_key, args.airspace])
     link_options = _link_options(args)
     if args.upload:
         from .run import check_connection_string
@@ -227,11 +227,13 @@ def cmd_plan(args) -> int:
     targets = read_targets(targets_path)
     fleet = read_fleet(args.fleet) if args.fleet else default_fleet()
     check_outputs(args.out, [v.name for v in fleet.vehicles], picture=not args.no_picture,
-                  inputs=[targets_path, args.fleet, args.signing_key], force=args.force)
+                  inputs=[targets_path, args.fleet, args.signing_key, args.airspace], force=args.force)
+    airspace = _read_airspace(args)
     stages = StageProgress.for_terminal()
     try:
         result = plan(targets, fleet, seed=args.seed, clusters=args.clusters, matcher=args.matcher,
-                      workers=args.workers, objective=args.objective, dask=args.dask, progress=stages)
+                      workers=args.workers, objective=args.objective, dask=args.dask, progress=stages,
+                      airspace=airspace)
     finally:
         if stages is not None:
             stages.done()
@@ -255,6 +257,15 @@ def cmd_plan(args) -> int:
     finally:
         gs.close()
         _say_log(gs.log_path)
+
+
+def _read_airspace(args):
+    """``--airspace FILE`` (GeoJSON or QGroundControl .plan) read and checked, or None."""
+    if not getattr(args, "airspace", None):
+        return None
+    from .planning.airspace import read_airspace
+
+    return read_airspace(args.airspace, margin_m=getattr(args, "margin_m", None))
 
 
 def cmd_demo_targets(args) -> int:
@@ -304,8 +315,18 @@ def cmd_download(args) -> int:
         from .files import check_replaceable
 
         _check_out_file(args.out)
+        if args.type != "mission":
+            raise InputError(f"--out writes a mission (WPL 110); a {args.type} is printed (leave out --out)")
         check_replaceable(args.out, "--out", ("wpl",), inputs=[args.signing_key], force=args.force)
-    got = download(args.connect, args.sysid, options=_link_options(args))
+    got = download(args.connect, args.sysid, options=_link_options(args), mission_type=_mission_type(args))
+    if args.type != "mission":
+        from .vehicles.fence import describe_fence_item
+
+        if not got.items:
+            _info(f"sysid {args.sysid} ({got.autopilot}) has no {args.type} items")
+        for it in got.items:
+            _info(describe_fence_item(it))
+        return 0
     if not args.out:
         from .vehicles.mission import YAW_PARAM4_COMMANDS, describe_item
 
@@ -329,9 +350,15 @@ def cmd_clear(args) -> int:
     from .run import check_connection_string
 
     check_connection_string(args.connect)
-    clear(args.connect, args.sysid, options=_link_options(args))
-    _info(f"cleared the mission of sysid {args.sysid}")
+    clear(args.connect, args.sysid, options=_link_options(args), mission_type=_mission_type(args))
+    _info(f"cleared the {args.type} of sysid {args.sysid}")
     return 0
+
+
+def _mission_type(args) -> int:
+    from .vehicles.fence import MISSION_TYPES
+
+    return MISSION_TYPES[args.type]
 
 
 def _parse_latlon(text: str, what: str) -> tuple[float, float]:
@@ -519,7 +546,9 @@ def cmd_fly(args) -> int:
             find_binary(args.sitl, args.sitl_bin)
         except SitlError as exc:
             raise InputError(str(exc)) from exc
-    policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s)
+    policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s, fence=args.fence)
+    if policy.fence and dep.airspace is None:
+        raise InputError(f"--fence: {args.plan} has no airspace to fence (plan it with --airspace)")
     mode = "sim" if args.sim else "sitl" if args.sitl else "connect"
     return _fly_and_report(args, dep, policy=policy, options=options, mode=mode, log_path=log_path,
                            connections=connections, record=lambda gs: gs.record_plan_document(plan))
@@ -539,9 +568,9 @@ def cmd_demo(args) -> int:
     _check_out_dir(args.out)
     fleet = default_fleet()
     check_outputs(args.out, [v.name for v in fleet.vehicles], force=args.force)
-    log_path = _log_path(args, "demo")
+    log_path = _log_path(args, "demo", inputs=[args.airspace])
     targets = read_targets(str(bundled_targets_path()))
-    result = plan(targets, fleet, seed=args.seed)
+    result = plan(targets, fleet, seed=args.seed, airspace=_read_airspace(args))
     dep = result.deployment
     policy = MissionPolicy(autopilot=args.autopilot)
     written = write_plan(result, args.out, policy=policy)
@@ -592,6 +621,30 @@ def _count(text: str) -> int:
     v = _int(text)
     if v < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    return v
+
+
+def _add_type_flag(p, what: str) -> None:
+    p.add_argument("--type", choices=["mission", "fence", "rally"], default="mission",
+                   help=f"what to {what}: the mission (default), the fence or the rally points")
+
+
+def _add_airspace_flags(p) -> None:
+    p.add_argument("--airspace", metavar="FILE",
+                   help="zones to plan around: a GeoJSON FeatureCollection (inclusion/exclusion polygons and "
+                        "circles, rally points, max_alt_m, margin_m) or a QGroundControl .plan (geoFence, "
+                        "rallyPoints)")
+    p.add_argument("--margin-m", type=_non_negative, metavar="M",
+                   help="distance poses and transit keep from every zone edge (default: the file's, else 2)")
+
+
+def _non_negative(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not v >= 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
     return v
 
 
@@ -667,6 +720,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hold-s", type=_positive, metavar="S",
                    help="hold the pose S seconds, then return to launch (default: loiter until told otherwise)")
     p.add_argument("--no-picture", action="store_true", help="skip plan.png")
+    _add_airspace_flags(p)
     p.add_argument("--upload", metavar="CONN", help=f"upload the missions right after planning ({CONN_FORMS})")
     p.add_argument("--force", action="store_true",
                    help="replace files at the output paths that missionplan did not write (never an input)")
@@ -696,6 +750,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", required=True, metavar="CONN", help=CONN_FORMS)
     p.add_argument("--sysid", type=_sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
     p.add_argument("--out", metavar="FILE", help="write QGC WPL 110 (.waypoints); default: print")
+    _add_type_flag(p, "download")
     p.add_argument("--force", action="store_true",
                    help="replace files at the output paths that missionplan did not write (never an input)")
     _add_link_flags(p)
@@ -704,6 +759,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("clear", "clear a vehicle's mission")
     p.add_argument("--connect", required=True, metavar="CONN", help=CONN_FORMS)
     p.add_argument("--sysid", type=_sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
+    _add_type_flag(p, "clear")
     _add_link_flags(p)
     p.set_defaults(func=cmd_clear)
 
@@ -756,6 +812,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--autopilot", choices=["ardupilot", "px4"],
                    help="mission profile (default: as planned, else the fleet file, else the HEARTBEAT)")
     p.add_argument("--hold-s", type=_positive, metavar="S", help="hold S seconds, then return (default: as planned)")
+    p.add_argument("--fence", action="store_true", default=None,
+                   help="switch the uploaded fence on before arming (ArduPilot FENCE_ENABLE, PX4 GF_ACTION; "
+                        "default: the fleet file's 'fence' key)")
     _add_link_flags(p)
     _add_log_flags(p)
     p.set_defaults(func=cmd_fly)
@@ -765,6 +824,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot",
                    help="profile of the simulated fleet (default ardupilot)")
+    _add_airspace_flags(p)
     p.add_argument("--force", action="store_true",
                    help="replace files at the output paths that missionplan did not write (never an input)")
     _add_flight_flags(p, speedup_default=20.0)

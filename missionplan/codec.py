@@ -48,7 +48,8 @@ _ITEM_FLOAT_FIELDS = ("param1", "param2", "param3", "param4", "z")
 
 
 def mission_to_dict(m: Mission) -> dict:
-    """A JSON-able dict of the mission (NaN params become None), for plan.json and MCAP."""
+    """A JSON-able dict of the mission (NaN params become None), for plan.json and MCAP; its
+    fence and rally items under ``fence`` / ``rally`` where it carries them."""
     return {
         "vehicle": m.vehicle,
         "sysid": m.sysid,
@@ -56,9 +57,14 @@ def mission_to_dict(m: Mission) -> dict:
         "home_lat_deg": m.home_lat_deg,
         "home_lon_deg": m.home_lon_deg,
         "home_alt_m": m.home_alt_m,
-        "items": [{k: (json_number(getattr(it, k)) if k in _ITEM_FLOAT_FIELDS else getattr(it, k))
-                   for k in MissionItem.__dataclass_fields__} for it in m.items],
+        "items": _items_to_list(m.items),
+        **{k: _items_to_list(getattr(m, k)) for k in ("fence", "rally") if getattr(m, k) is not None},
     }
+
+
+def _items_to_list(items) -> list[dict]:
+    return [{k: (json_number(getattr(it, k)) if k in _ITEM_FLOAT_FIELDS else getattr(it, k))
+             for k in MissionItem.__dataclass_fields__} for it in items]
 
 
 def mission_from_dict(d: dict, where: str = "mission") -> Mission:
@@ -73,13 +79,21 @@ def mission_from_dict(d: dict, where: str = "mission") -> Mission:
         raise PlanFileError(f"{w}.autopilot: unknown autopilot {autopilot!r}")
     home = [float(get_key(d, k, float, w)) for k in ("home_lat_deg", "home_lon_deg")]
     home_alt = float(get_key(d, "home_alt_m", float, w)) if "home_alt_m" in d else 0.0
+    items = _items_from_list(get_key(d, "items", list, w), f"{w}.items", MAV_MISSION_TYPE_MISSION)
+    extra = {k: _items_from_list(get_key(d, k, list, w), f"{w}.{k}", mission_type)
+             for k, mission_type in (("fence", 1), ("rally", 2)) if k in d}
+    return Mission(vehicle=vehicle, sysid=sysid, autopilot=autopilot, items=items,
+                   home_lat_deg=home[0], home_lon_deg=home[1], home_alt_m=home_alt, **extra)
+
+
+def _items_from_list(raws: list, where: str, mission_type: int) -> tuple[MissionItem, ...]:
     items = []
-    for i, raw in enumerate(get_key(d, "items", list, w)):
-        iw = f"{w}.items[{i}]"
+    for i, raw in enumerate(raws):
+        iw = f"{where}[{i}]"
         values: dict[str, Any] = {}
         for k in _ITEM_INT_FIELDS:
             if k == "mission_type" and k not in (raw if isinstance(raw, dict) else {}):
-                values[k] = MAV_MISSION_TYPE_MISSION
+                values[k] = mission_type
                 continue
             values[k] = get_key(raw, k, int, iw)
         for k in _ITEM_FLOAT_FIELDS:
@@ -92,9 +106,10 @@ def mission_from_dict(d: dict, where: str = "mission") -> Mission:
                 values[k] = float(v)
         if values["seq"] != i:
             raise PlanFileError(f"{iw}.seq: {values['seq']} out of order, expected {i}")
+        if values["mission_type"] != mission_type:
+            raise PlanFileError(f"{iw}.mission_type: {values['mission_type']}, expected {mission_type}")
         items.append(MissionItem(**values))
-    return Mission(vehicle=vehicle, sysid=sysid, autopilot=autopilot, items=tuple(items),
-                   home_lat_deg=home[0], home_lon_deg=home[1], home_alt_m=home_alt)
+    return tuple(items)
 
 
 __all__ = ["get_key", "json_number", "mission_from_dict", "mission_to_dict"]

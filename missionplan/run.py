@@ -230,6 +230,7 @@ class MissionPolicy:
     autopilot: str | None = None          # forced for every vehicle
     hold_s: float | None = None           # hold the pose, then return; None: loiter
     fallback_autopilot: str = "ardupilot"
+    fence: bool = False                   # switch the uploaded fence on before arming (``fly``)
 
     def __post_init__(self) -> None:
         for name in ("autopilot", "fallback_autopilot"):
@@ -239,11 +240,14 @@ class MissionPolicy:
 
     @classmethod
     def from_plan(cls, plan: Mapping[str, Any] | None, *, autopilot: str | None = None,
-                  hold_s: float | None = None) -> "MissionPolicy":
-        """The policy of a plan.json's ``missions`` block, with explicit choices on top."""
+                  hold_s: float | None = None, fence: bool | None = None) -> "MissionPolicy":
+        """The policy of a plan.json's ``missions`` block (the fence: its fleet's ``fence`` key),
+        with explicit choices on top."""
         saved = (plan or {}).get("missions") or {}
+        fleet = ((plan or {}).get("inputs") or {}).get("fleet") or {}
         return cls(autopilot=autopilot or saved.get("autopilot"),
-                   hold_s=hold_s if hold_s is not None else saved.get("hold_s"))
+                   hold_s=hold_s if hold_s is not None else saved.get("hold_s"),
+                   fence=bool(fleet.get("fence", False)) if fence is None else bool(fence))
 
     def profile_for(self, pose: VehiclePose) -> str | None:
         """The profile decided without asking the vehicle, or None (ask its HEARTBEAT)."""

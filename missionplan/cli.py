@@ -3,9 +3,8 @@
 Start-up imports only the standard library: every command imports what it needs when it
 runs, so ``missionplan --help`` stays fast. Nothing imports this module.
 
-Why it is over 600 lines, kept whole: one short function per command plus the argparse
-parser (about a third of the file); splitting the parser from its commands would spread each
-command's flags and behaviour over two files.
+One short function per command and the parser that names them; the argument types and the
+flags several commands share are in :mod:`missionplan.cliargs`.
 
 Exit codes: 0 ok, 1 internal bug, 2 usage or input error, 3 planning infeasible,
 4 vehicle or link failure, 5 recording failure, 130 interrupted.
@@ -20,7 +19,8 @@ from pathlib import Path
 from . import __version__
 from .errors import InputError, MissionPlanError
 
-PROG = "missionplan"
+from .cliargs import (PROG, Parser, add_airspace_flags, add_flight_flags, add_link_flags, add_log_flags,
+                      add_type_flag, count, positive, seed, sysid)
 
 EXIT_CODES = """exit codes:
   0    ok
@@ -586,108 +586,13 @@ def cmd_demo(args) -> int:
 # --------------------------------------------------------------------------- parser
 
 
-def _int(text: str) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-
-
-def _seed(text: str) -> int:
-    v = _int(text)
-    if not 0 <= v < 2**32:
-        raise argparse.ArgumentTypeError(f"must be a whole number in 0..{2**32 - 1}, got {text}")
-    return v
-
-
-def _sysid(text: str) -> int:
-    v = _int(text)
-    if not 1 <= v <= 254:
-        raise argparse.ArgumentTypeError(f"must be in 1..254, got {text}")
-    return v
-
-
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not v > 0 or v != v or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
-    return v
-
-
-def _count(text: str) -> int:
-    v = _int(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
-    return v
-
-
-def _add_type_flag(p, what: str) -> None:
-    p.add_argument("--type", choices=["mission", "fence", "rally"], default="mission",
-                   help=f"what to {what}: the mission (default), the fence or the rally points")
-
-
-def _add_airspace_flags(p) -> None:
-    p.add_argument("--airspace", metavar="FILE",
-                   help="zones to plan around: a GeoJSON FeatureCollection (inclusion/exclusion polygons and "
-                        "circles, rally points, max_alt_m, margin_m) or a QGroundControl .plan (geoFence, "
-                        "rallyPoints)")
-    p.add_argument("--margin-m", type=_non_negative, metavar="M",
-                   help="distance poses and transit keep from every zone edge (default: the file's, else 2)")
-
-
-def _non_negative(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not v >= 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
-    return v
-
-
-def _add_log_flags(p) -> None:
-    p.add_argument("--log", metavar="PATH", help="MCAP log to write (default logs/<UTC time>-<command>.mcap)")
-    p.add_argument("--no-log", action="store_true", help="do not record an MCAP log")
-
-
-def _add_link_flags(p) -> None:
-    p.add_argument("--signing-key", metavar="FILE",
-                   help="MAVLink 2 signing key: a file with 32 raw bytes, or a passphrase (hashed as MAVProxy does)")
-    p.add_argument("--heartbeat-timeout-s", type=_positive, default=10.0, metavar="S",
-                   help="how long to wait for a vehicle's HEARTBEAT (default 10)")
-
-
-def _add_flight_flags(p, *, speedup_default: float) -> None:
-    p.add_argument("--on-interrupt", choices=["hold", "rtl"],
-                   help="on Ctrl-C with vehicles armed: 'hold' leaves them as they are, 'rtl' tells them "
-                        "to return to launch (default: asked on a terminal, else hold)")
-    p.add_argument("--speedup", type=_positive, default=speedup_default,
-                   help=f"simulation speed-up for --sim and --sitl (default {speedup_default:g})")
-    p.add_argument("--timeout-s", type=_positive, default=300.0,
-                   help="per vehicle: seconds from arming to holding the pose (default 300)")
-    p.add_argument("--ready-timeout-s", type=_positive, default=120.0, metavar="S",
-                   help="per vehicle: vehicle seconds to wait for the autopilot to be ready to arm "
-                        "(default 120)")
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse with the one documented error line, ``missionplan: error: <message>`` (exit 2),
-    and where to look next instead of the usage block."""
-
-    def error(self, message: str):
-        self.exit(2, f"{PROG}: error: {' '.join(str(message).split())} (see {self.prog} --help)\n")
-
-
 def build_parser() -> argparse.ArgumentParser:
     # --debug and -v work before and after the command
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
     common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
                         help="show per-vehicle progress")
-    parser = _Parser(
+    parser = Parser(
         prog=PROG, epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Plan where sensor drones stand and look, turn the plan into MAVLink missions, "
                     "upload them over UDP, TCP or a serial port, fly them, and record everything to MCAP.")
@@ -705,11 +610,11 @@ def build_parser() -> argparse.ArgumentParser:
                    "(missionplan demo-targets writes the bundled demo targets)")
     p.add_argument("--fleet", metavar="TOML", help="fleet file; default: 4 camera drones at 15/30/45/60 m")
     p.add_argument("--out", default="plans", metavar="DIR", help="output folder (default plans/)")
-    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
-    p.add_argument("--clusters", type=_count, metavar="K", help="fix the number of clusters (default: silhouette)")
+    p.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
+    p.add_argument("--clusters", type=count, metavar="K", help="fix the number of clusters (default: silhouette)")
     p.add_argument("--matcher", default="auto", choices=["auto", "global", "fast", "paper", "exhaustive"],
                    help="matching method (default auto; 'paper' is the paper's single-start ICP)")
-    p.add_argument("--workers", type=_count, metavar="N", help="processes for matching (default: all cores)")
+    p.add_argument("--workers", type=count, metavar="N", help="processes for matching (default: all cores)")
     p.add_argument("--objective", choices=["auto", "detections", "emd"], default="auto",
                    help="what the plan maximises: the fleet's expected detections ('detections'), the "
                         "paper's earth-mover objective exactly as published ('emd'), or 'auto' (default): "
@@ -717,20 +622,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dask", metavar="SCHEDULER", help="send the match work to a Dask cluster, e.g. "
                    "tcp://scheduler.example:8786 (default: a local process pool)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], help="mission profile (default: fleet, else HEARTBEAT)")
-    p.add_argument("--hold-s", type=_positive, metavar="S",
+    p.add_argument("--hold-s", type=positive, metavar="S",
                    help="hold the pose S seconds, then return to launch (default: loiter until told otherwise)")
     p.add_argument("--no-picture", action="store_true", help="skip plan.png")
-    _add_airspace_flags(p)
+    add_airspace_flags(p)
     p.add_argument("--upload", metavar="CONN", help=f"upload the missions right after planning ({CONN_FORMS})")
     p.add_argument("--force", action="store_true",
                    help="replace files at the output paths that missionplan did not write (never an input)")
-    _add_link_flags(p)
-    _add_log_flags(p)
+    add_link_flags(p)
+    add_log_flags(p)
     p.set_defaults(func=cmd_plan)
 
     p = add("demo-targets", "write the bundled demo targets (1000 targets, 5 clusters)")
     p.add_argument("--out", default="geo.csv", metavar="CSV", help="file to write (default geo.csv)")
-    p.add_argument("--seed", type=_seed, default=0, help="scenario seed (default 0: the bundled targets)")
+    p.add_argument("--seed", type=seed, default=0, help="scenario seed (default 0: the bundled targets)")
     p.add_argument("--force", action="store_true",
                    help="replace files at the output paths that missionplan did not write (never an input)")
     p.set_defaults(func=cmd_demo_targets)
@@ -741,38 +646,38 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"{CONN_FORMS}; repeat NAME=CONN per vehicle")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"],
                    help="mission profile (default: as planned, else the fleet file, else the HEARTBEAT)")
-    p.add_argument("--hold-s", type=_positive, metavar="S", help="hold S seconds, then return (default: as planned)")
-    _add_link_flags(p)
-    _add_log_flags(p)
+    p.add_argument("--hold-s", type=positive, metavar="S", help="hold S seconds, then return (default: as planned)")
+    add_link_flags(p)
+    add_log_flags(p)
     p.set_defaults(func=cmd_upload)
 
     p = add("download", "download a vehicle's mission")
     p.add_argument("--connect", required=True, metavar="CONN", help=CONN_FORMS)
-    p.add_argument("--sysid", type=_sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
+    p.add_argument("--sysid", type=sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
     p.add_argument("--out", metavar="FILE", help="write QGC WPL 110 (.waypoints); default: print")
-    _add_type_flag(p, "download")
+    add_type_flag(p, "download")
     p.add_argument("--force", action="store_true",
                    help="replace files at the output paths that missionplan did not write (never an input)")
-    _add_link_flags(p)
+    add_link_flags(p)
     p.set_defaults(func=cmd_download)
 
     p = add("clear", "clear a vehicle's mission")
     p.add_argument("--connect", required=True, metavar="CONN", help=CONN_FORMS)
-    p.add_argument("--sysid", type=_sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
-    _add_type_flag(p, "clear")
-    _add_link_flags(p)
+    p.add_argument("--sysid", type=sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
+    add_type_flag(p, "clear")
+    add_link_flags(p)
     p.set_defaults(func=cmd_clear)
 
     p = add("sim", "run simulated MAVLink vehicles until Ctrl-C")
-    p.add_argument("--vehicles", type=_count,
+    p.add_argument("--vehicles", type=count,
                    help="how many (default 4): sysids 1..N on PORT, 254 per port, further links on PORT+1, ...; "
                         "with --plan the first N of the plan's vehicles (default all of them)")
     p.add_argument("--port", type=int, default=14550,
                    help="UDP port the vehicles listen on (default 14550; GCS: udpout:127.0.0.1:PORT)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot", help="profile (default ardupilot)")
     p.add_argument("--gcs", metavar="HOST:PORT", help="also send to a GCS listening there (GCS: udpin:)")
-    p.add_argument("--speedup", type=_positive, default=1.0, help="simulation speed-up (default 1)")
-    p.add_argument("--telemetry-scale", type=_positive, default=1.0, metavar="S",
+    p.add_argument("--speedup", type=positive, default=1.0, help="simulation speed-up (default 1)")
+    p.add_argument("--telemetry-scale", type=positive, default=1.0, metavar="S",
                    help="multiply every telemetry period by S (5: position at 1 Hz), e.g. for swarms")
     p.add_argument("--home", metavar="LAT,LON", help="where the vehicles stand at start (degrees)")
     p.add_argument("--plan", metavar="PLAN_JSON", help="start at this plan's home")
@@ -790,9 +695,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--reupload", metavar="CONN", action="append",
                    help="upload the recorded missions again (recorded to a new log): CONN for every "
                         "vehicle, or repeated LINK=CONN / NAME=CONN (a recorded link label or a vehicle name)")
-    p.add_argument("--speed", type=_positive, metavar="X",
+    p.add_argument("--speed", type=positive, metavar="X",
                    help="time scale for --to: recorded spacing / X (default 1)")
-    _add_log_flags(p)
+    add_log_flags(p)
     p.set_defaults(func=cmd_replay)
 
     p = add("fly", "upload, arm, take off and fly a plan; report pose errors")
@@ -803,32 +708,32 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--connect", action="append", metavar="[NAME=]CONN",
                    help=f"vehicles already running: {CONN_FORMS}; repeat NAME=CONN per vehicle")
     p.add_argument("--sitl-bin", metavar="PATH", help="SITL binary for --sitl (default: $MISSIONPLAN_<KIND>_BIN or PATH)")
-    _add_flight_flags(p, speedup_default=20.0)
-    p.add_argument("--home-tolerance-m", type=_positive, default=50.0, metavar="M",
+    add_flight_flags(p, speedup_default=20.0)
+    p.add_argument("--home-tolerance-m", type=positive, default=50.0, metavar="M",
                    help="refuse to arm a vehicle whose own home (HOME_POSITION) is over M metres from "
                         "the plan's home (default 50)")
     p.add_argument("--ignore-home", action="store_true",
                    help="fly vehicles whatever home they report (no home check)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"],
                    help="mission profile (default: as planned, else the fleet file, else the HEARTBEAT)")
-    p.add_argument("--hold-s", type=_positive, metavar="S", help="hold S seconds, then return (default: as planned)")
+    p.add_argument("--hold-s", type=positive, metavar="S", help="hold S seconds, then return (default: as planned)")
     p.add_argument("--fence", action="store_true", default=None,
                    help="switch the uploaded fence on before arming (ArduPilot FENCE_ENABLE, PX4 GF_ACTION; "
                         "default: the fleet file's 'fence' key)")
-    _add_link_flags(p)
-    _add_log_flags(p)
+    add_link_flags(p)
+    add_log_flags(p)
     p.set_defaults(func=cmd_fly)
 
     p = add("demo", "bundled targets -> plan -> simulated fleet -> upload -> fly -> log")
     p.add_argument("--out", default="plans", metavar="DIR", help="output folder (default plans/)")
-    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot",
                    help="profile of the simulated fleet (default ardupilot)")
-    _add_airspace_flags(p)
+    add_airspace_flags(p)
     p.add_argument("--force", action="store_true",
                    help="replace files at the output paths that missionplan did not write (never an input)")
-    _add_flight_flags(p, speedup_default=20.0)
-    _add_log_flags(p)
+    add_flight_flags(p, speedup_default=20.0)
+    add_log_flags(p)
     p.set_defaults(func=cmd_demo)
     parser.commands = sub.choices        # command name -> its parser
     return parser

@@ -18,6 +18,7 @@ dead vehicle never holds the others up. A link that breaks fails the machines on
 
 from __future__ import annotations
 
+import math
 import select
 import time
 from typing import Any, Protocol, Sequence
@@ -44,7 +45,12 @@ class Step(Protocol):
 
 
 def drive(groups: Sequence[tuple[Link, Sequence[Any]]], *, max_wait_s: float = 0.05) -> None:
-    """Run every step machine until all are done (see the module doc)."""
+    """Run every step machine until all are done (see the module doc).
+
+    One pass of the loop: tick the machines whose deadline has come or that were just handed
+    frames, sleep in one ``select`` over every link until a frame or the nearest deadline,
+    then read only the links that have something (the others just keep their heartbeat).
+    """
     live: list[tuple[Link, dict[int, Any], list[Any]]] = []
     for link, steps in groups:
         by_sysid = {s.sysid: s for s in steps}
@@ -54,32 +60,49 @@ def drive(groups: Sequence[tuple[Link, Sequence[Any]]], *, max_wait_s: float = 0
             if hb is not None and not s.done:
                 s.handle("HEARTBEAT", dict(hb))
         live.append((link, by_sysid, list(steps)))
+    touched: set[int] = set()                 # id() of machines handed frames since their tick
+    due: dict[int, float] = {}                # id() -> the deadline it gave after its last tick
     while live:
-        waits = []
+        now = time.monotonic()
+        nearest = math.inf
         for entry in list(live):
-            link, _, steps = entry
-            for s in steps:
-                if not s.done:
+            pending = False
+            for s in entry[2]:
+                if s.done:
+                    continue
+                k = id(s)
+                d = due.get(k, -math.inf)
+                if d <= now or k in touched:
                     s.tick()
-            pending = [s for s in steps if not s.done]
+                    if s.done:
+                        continue
+                    due[k] = d = s.deadline()
+                pending = True
+                if d < nearest:
+                    nearest = d
             if not pending:
                 live.remove(entry)
-                continue
-            waits.append(min(s.deadline() for s in pending))
+        touched.clear()
         if not live:
             break
-        wait = min(max(min(waits) - time.monotonic(), 0.0), max_wait_s)
+        wait = min(max(nearest - time.monotonic(), 0.0), max_wait_s)
+        if any(entry[0].pending for entry in live):
+            wait = 0.0
         try:
-            select.select([g[0] for g in live], [], [], wait)
+            readable = set(select.select([g[0] for g in live], [], [], wait)[0])
         except (OSError, ValueError):
-            pass                          # a closed socket: its recv below says why
+            readable = {g[0] for g in live}   # a closed socket: its recv below says why
         for entry in list(live):
             link, by_sysid, steps = entry
             try:
-                for fr in link.recv(0.0):    # recv also keeps our GCS heartbeat going
+                if link not in readable and not link.pending:
+                    link.keepalive()          # what recv does first: our GCS heartbeat
+                    continue
+                for fr in link.recv(0.0):
                     s = by_sysid.get(fr.sysid)
                     if s is not None and not s.done:
                         s.handle(fr.msg_name, fr.fields)
+                        touched.add(id(s))
             except LinkError as exc:
                 for s in steps:
                     if not s.done:

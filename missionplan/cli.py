@@ -184,10 +184,80 @@ def _upload_and_report(gs, missions, silent) -> int:
     return 0 if _print_results(results) else _failed(results, "upload")
 
 
+# --------------------------------------------------------------------------- a plan's process
+
+
+def _fresh_process() -> bool:
+    """This process is the command itself (``missionplan plan ...``), not a program that called
+    ``main`` (tests, scripts): nothing numeric imported yet, no other thread."""
+    import threading
+
+    return "numpy" not in sys.modules and threading.active_count() == 1
+
+
+def _lean_plan_imports() -> None:
+    """Import what a plan uses and skip what it does not (``missionplan.imports``): K-means
+    without the rest of sklearn.cluster, sklearn.metrics and sklearn.preprocessing, POT's exact
+    solver without the rest of POT (which imports all of sklearn.cluster and scipy.stats),
+    scipy.optimize's assignment solver without the rest of scipy.optimize, scipy.stats left
+    unloaded unless something reads it. Halves the imports of a demo plan; a package skipped
+    here runs its ``__init__`` as soon as anything needs a name of it, and a step that does not
+    fit this library version is skipped (its modules then import as usual)."""
+    from .imports import defer, import_leaf
+
+    def step(fn) -> None:
+        try:
+            fn()
+        except ImportError:
+            pass
+
+    def optimize() -> None:
+        lsap = import_leaf("scipy.optimize._lsap")
+        defer("scipy.optimize", linear_sum_assignment=lsap.linear_sum_assignment)
+
+    def preprocessing() -> None:
+        # sklearn.metrics.pairwise takes only ``normalize`` from sklearn.preprocessing
+        data = import_leaf("sklearn.preprocessing._data")
+        defer("sklearn.preprocessing", normalize=data.normalize)
+
+    step(optimize)
+    step(lambda: defer("scipy.stats"))
+    step(preprocessing)
+    step(lambda: import_leaf("sklearn.cluster._kmeans", skip=("sklearn.metrics",)))
+    step(lambda: import_leaf("ot.lp.emd_wrap", skip=("ot",)))
+
+
+def _start_plan_process(picture: bool):
+    """In a fresh process: thread pools sized to the idle cores, the picture process forked
+    (before numpy: it imports matplotlib while the plan is computed), lean imports. Returns the
+    picture worker (None: draw in this process)."""
+    if not _fresh_process():
+        return None
+    from .imports import limit_threads
+
+    limit_threads()
+    worker = None
+    if picture:
+        from .planning.plot import PictureWorker
+
+        worker = PictureWorker.start()
+    _lean_plan_imports()
+    return worker
+
+
 # --------------------------------------------------------------------------- commands
 
 
 def cmd_plan(args) -> int:
+    worker = _start_plan_process(picture=not args.no_picture)
+    try:
+        return _plan_command(args, worker)
+    finally:
+        if worker is not None:
+            worker.close()
+
+
+def _plan_command(args, worker) -> int:
     # every argument is checked before the first expensive step
     _check_out_dir(args.out)
     targets_path = _targets_path(args)
@@ -212,6 +282,7 @@ def cmd_plan(args) -> int:
     finally:
         if stages is not None:
             stages.done()
+    render = worker.draw(result) if worker is not None and not args.no_picture else None
     dep = result.deployment
     policy = MissionPolicy(autopilot=args.autopilot, hold_s=args.hold_s)
     gs = None
@@ -227,7 +298,8 @@ def cmd_plan(args) -> int:
             missions = build_missions(dep, policy)
         result.plan["missions"] = {"autopilot": args.autopilot, "hold_s": args.hold_s,
                                    "autopilot_by_vehicle": {m.vehicle: m.autopilot for m in missions}}
-        written = write_outputs(result, args.out, missions=missions, picture=not args.no_picture)
+        written = write_outputs(result, args.out, missions=missions, picture=not args.no_picture,
+                                render=render)
         for line in summary_lines(result):
             _info(line)
         _info(f"wrote {len(written)} files to {args.out}/ (plan.json, plan.geojson"

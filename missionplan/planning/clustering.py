@@ -44,7 +44,9 @@ def _kmeans(xy: np.ndarray, weight: np.ndarray, k: int, seed: int, n_init: int |
     """K-means (k-means++ starts, Lloyd); returns (labels, centres, inertia)."""
     import warnings
 
-    from sklearn.cluster import KMeans
+    # the module itself: sklearn.cluster's __init__ imports every clustering algorithm (the
+    # CLI imports this module without it, see missionplan.imports)
+    from sklearn.cluster._kmeans import KMeans
     from sklearn.exceptions import ConvergenceWarning
 
     if n_init is None:
@@ -242,7 +244,7 @@ class _NeighbourSilhouette:
 
 def _cluster_large(targets: LocalTargets, *, n_vehicles: int, k: int | None, k_max: int | None,
                    seed: int) -> Clusters:
-    from sklearn.cluster import kmeans_plusplus
+    from sklearn.cluster._kmeans import kmeans_plusplus
 
     xy = targets.xy_enu_m
     w = targets.weight

@@ -308,7 +308,8 @@ def _write_manifest(out: Path, names) -> None:
         {"format": _OUTPUTS_FORMAT, "version": 1, "files": sorted(names)}, indent=2) + "\n")
 
 
-def write_outputs(result: PlanResult, out_dir: str | Path, *, missions=None, picture: bool = True) -> OutputFiles:
+def write_outputs(result: PlanResult, out_dir: str | Path, *, missions=None, picture: bool = True,
+                  render: Callable[[PlanResult, Path], Any] | None = None) -> OutputFiles:
     """Write plan.json, plan.geojson, plan.png and per-vehicle exports, all or nothing, and
     remove what the previous plan in that folder wrote that this one does not.
 
@@ -318,6 +319,8 @@ def write_outputs(result: PlanResult, out_dir: str | Path, *, missions=None, pic
     plan into the folder removes those of them it does not write again (a folder from before the
     manifest: the files its plan.json implies), and never touches any other file. Returns the
     written paths (``.removed``: the removed ones). InputError when the folder cannot be written.
+    ``render(result, path)`` draws plan.png: ``plot.render_plan`` unless given (the CLI gives
+    its picture process's, which has been drawing since the plan was computed).
     """
     from ..errors import InputError
     from ..files import write_atomic
@@ -339,14 +342,14 @@ def write_outputs(result: PlanResult, out_dir: str | Path, *, missions=None, pic
     try:
         write_atomic(tmp / "plan.json", dumps(result.plan))
         write_atomic(tmp / "plan.geojson", dumps(plan_geojson(result)))
-        if picture:
-            from .plot import render_plan
-
-            render_plan(result, tmp / "plan.png")
         if missions:
             from ..vehicles.missionfiles import write_exports
 
             write_exports(missions, tmp)
+        if picture:
+            if render is None:
+                from .plot import render_plan as render
+            render(result, tmp / "plan.png")
         names = sorted(f.name for f in tmp.iterdir())
         out.mkdir(parents=True, exist_ok=True)
         # Until the stale files are gone, the manifest names both plans' files, so that a run cut

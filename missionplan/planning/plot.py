@@ -1,27 +1,46 @@
 """The plan picture (like the paper's Fig. 9/10): targets coloured by cluster, each deployed
 footprint with its QoS samples at its pose, the vehicle position and a heading arrow.
-Drawn in the local ENU frame (metres east/north of the plan origin)."""
+Drawn in the local ENU frame (metres east/north of the plan origin).
+
+``PictureWorker`` draws it in a process of its own: forked by the CLI before the planning
+imports, it imports matplotlib while the plan is computed and renders while the other outputs
+are written (matplotlib's import and the drawing are about half of a demo plan's time). This
+module imports neither numpy nor matplotlib at its top, so the fork happens before either.
+"""
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 from pathlib import Path
+from typing import Any, Callable
 
-import numpy as np
+
+def _matplotlib():
+    # A Figure on the Agg canvas, not pyplot: no global backend switch, no figure registry (so
+    # it can render in a thread or a worker process), and pyplot's import is not paid.
+    from matplotlib import colormaps
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Polygon
+
+    return colormaps, FigureCanvasAgg, Figure, Polygon
 
 
 def render_plan(result, path: str | Path, *, max_samples: int = 400) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Polygon
+    import numpy as np
 
     from .deployment import body_to_enu
 
+    colormaps, FigureCanvasAgg, Figure, Polygon = _matplotlib()
+
     xy = result.local.xy_enu_m
     labels = result.clusters.labels
-    cmap = plt.get_cmap("tab10" if result.clusters.k <= 10 else "tab20")
-    fig, ax = plt.subplots(figsize=(9, 7.5), dpi=110)
+    cmap = colormaps["tab10" if result.clusters.k <= 10 else "tab20"]
+    fig = Figure(figsize=(9, 7.5), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
     for j in range(result.clusters.k):
         pts = xy[labels == j]
         ax.scatter(pts[:, 0], pts[:, 1], s=6, color=cmap(j % cmap.N), alpha=0.75, linewidths=0,
@@ -63,5 +82,111 @@ def render_plan(result, path: str | Path, *, max_samples: int = 400) -> Path:
     fig.tight_layout()
     out = Path(path)
     fig.savefig(out)
-    plt.close(fig)
     return out
+
+
+# ---------------------------------------------------------------------- the worker process
+
+
+def _worker_main(conn: Any) -> None:
+    """The picture process: import what drawing needs, then draw each (result, path) sent."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)       # Ctrl-C is the parent's to handle
+    try:
+        _matplotlib()
+        from . import deployment  # noqa: F401  (what render_plan imports, ready before it runs)
+    except Exception:  # noqa: BLE001 - render_plan raises it again, where it is reported
+        pass
+    while True:
+        try:
+            job = conn.recv()
+        except (EOFError, OSError):
+            return
+        if job is None:
+            return
+        result, path = job
+        try:
+            render_plan(result, path)
+            reply: tuple = ("ok", None)
+        except BaseException as exc:  # noqa: BLE001 - handed back to the parent as it is
+            reply = ("error", exc)
+        try:
+            conn.send(reply)
+        except Exception:  # noqa: BLE001 - an exception that does not pickle: its words
+            conn.send(("error", RuntimeError(f"{type(reply[1]).__name__}: {reply[1]}")))
+
+
+class PictureWorker:
+    """plan.png drawn by a forked process (see the module doc). ``start()`` gives None where
+    processes cannot be forked; ``draw(result)`` hands the plan over and returns the function
+    ``write_outputs`` calls to put the finished picture at its path (drawing it here if the
+    worker is gone)."""
+
+    def __init__(self, process: Any, conn: Any):
+        self._process = process
+        self._conn = conn
+
+    @classmethod
+    def start(cls) -> "PictureWorker | None":
+        import multiprocessing
+
+        try:
+            ctx = multiprocessing.get_context("fork")
+            ours, theirs = ctx.Pipe()
+            process = ctx.Process(target=_worker_main, args=(theirs,), name="missionplan-picture",
+                                  daemon=True)
+            process.start()
+        except (ValueError, OSError):
+            return None
+        theirs.close()
+        return cls(process, ours)
+
+    def draw(self, result: Any) -> Callable[[Any, Path], None]:
+        """Start drawing ``result``; the returned ``save(result, path)`` waits for it."""
+        fd, tmp = tempfile.mkstemp(prefix="missionplan-", suffix=".png")
+        os.close(fd)
+        try:
+            self._conn.send((result, tmp))
+            sent = True
+        except (OSError, ValueError):
+            sent = False
+
+        def save(result_: Any, path: Path) -> None:
+            try:
+                reply = self._reply() if sent else None
+                if reply is None:                  # the worker is gone: draw it here
+                    render_plan(result_, path)
+                    return
+                status, exc = reply
+                if status != "ok":
+                    raise exc
+                shutil.move(tmp, path)
+            finally:
+                if os.path.exists(tmp):
+                    os.unlink(tmp)
+
+        return save
+
+    def _reply(self) -> tuple | None:
+        try:
+            return self._conn.recv()
+        except (EOFError, OSError):
+            return None
+
+    def close(self) -> None:
+        try:
+            self._conn.send(None)
+        except (OSError, ValueError):
+            pass
+        self._conn.close()
+        self._process.join(timeout=5)
+        if self._process.is_alive():
+            self._process.terminate()
+            self._process.join(timeout=5)
+
+    def __enter__(self) -> "PictureWorker":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

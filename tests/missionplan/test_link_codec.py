@@ -1,4 +1,4 @@
-"""The link's own packing and parsing of scalar MAVLink 2 frames, byte for byte against pymavlink."""
+"""The codec of the link's hot path (vehicles.codec), byte for byte against pymavlink."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import time
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from missionplan.vehicles.codec import Codec
 from missionplan.vehicles.link import Link, mavlink
 
 pytestmark = pytest.mark.timeout(120)
@@ -55,9 +56,11 @@ def _same(a, b) -> bool:
     return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
 
 
+_CODEC = Codec(mavlink)
+
+
 def _codec():
-    from missionplan.vehicles import link
-    return link._CODEC
+    return _CODEC
 
 
 @settings(max_examples=400, deadline=None, derandomize=True)

@@ -44,9 +44,7 @@ def _kmeans(xy: np.ndarray, weight: np.ndarray, k: int, seed: int, n_init: int |
     """K-means (k-means++ starts, Lloyd); returns (labels, centres, inertia)."""
     import warnings
 
-    # the module itself: sklearn.cluster's __init__ imports every clustering algorithm (the
-    # CLI imports this module without it, see missionplan.imports)
-    from sklearn.cluster._kmeans import KMeans
+    from sklearn.cluster import KMeans
     from sklearn.exceptions import ConvergenceWarning
 
     if n_init is None:
@@ -244,7 +242,7 @@ class _NeighbourSilhouette:
 
 def _cluster_large(targets: LocalTargets, *, n_vehicles: int, k: int | None, k_max: int | None,
                    seed: int) -> Clusters:
-    from sklearn.cluster._kmeans import kmeans_plusplus
+    from sklearn.cluster import kmeans_plusplus
 
     xy = targets.xy_enu_m
     w = targets.weight
@@ -303,12 +301,13 @@ def _cluster(targets: LocalTargets, *, n_vehicles: int, k: int | None, k_max: in
     xy = targets.xy_enu_m
     m = len(xy)
     if m < n_vehicles:
-        raise InfeasibleError(f"{m} targets for {n_vehicles} vehicles: need at least one target per vehicle")
+        raise InfeasibleError(f"{m} target{'' if m == 1 else 's'} for {n_vehicles} vehicles: need at least one "
+                              "target per vehicle")
     if k is not None:
         if k < 1:
             raise InputError(f"--clusters must be >= 1, got {k}")
         if k > m:
-            raise InputError(f"--clusters {k} is more than the {m} targets")
+            raise InputError(f"--clusters {k} is more than the {m} target{'' if m == 1 else 's'}")
         labels, centers, _ = _kmeans(xy, targets.weight, k, seed)
         score = _silhouette(xy, labels, seed) if 1 < k < m else None
         return _finish(labels, centers, k, score, {k: score} if score is not None else {}, xy, targets.weight)

@@ -1,7 +1,9 @@
 """Mission transfer over real links: a whole fleet at once, plus download and clear.
 
-``upload_fleet`` opens one ``Link`` per distinct connection string and runs one select loop
-over all of them in the calling thread (``missionplan.vehicles.driver``). Every vehicle is an
+The runners here are the façade's (``operations.GroundStation``), not an API of their own:
+``upload_missions`` takes the run's vehicles over the links of a ``link.LinkPool`` (one ``Link``
+per distinct connection string) and runs one select loop over all of them in the calling thread
+(``missionplan.vehicles.driver``). Every vehicle is an
 ``UploadJob`` -- a step machine (heartbeat -> upload -> read-back -> done) around the pure
 transfers of ``missionplan.vehicles.transfer``, fed messages and an injected clock, so tests drive it
 with a fake clock -- and the loop feeds each job the frames of its sysid and ticks its
@@ -26,6 +28,7 @@ vehicle, ``transfer`` when a transfer ends; frames go through the link.
 
 from __future__ import annotations
 
+import enum
 import time
 from dataclasses import asdict, dataclass
 from typing import Any, Callable, Mapping, Sequence
@@ -35,13 +38,13 @@ from .driver import drive
 from .link import Link, autopilot_name, mavlink
 from .transfer import (TRANSIENT_CODES, ClearTransfer, DownloadTransfer, TransferOutcome,
                        UploadTransfer)
+from ..run import RunVehicle
 from ..types import EventSink, Mission, MissionItem, NullSink, UploadResult
 
-__all__ = ["upload_fleet", "upload_on_link", "upload_with_pool", "download_mission", "clear_mission",
-           "detect_autopilot", "detect_autopilots", "format_result", "TransferSettings", "UploadJob",
-           "HeartbeatWait", "UploadInterrupted"]
+__all__ = ["format_result", "TransferSettings", "UploadJob", "UploadStep", "HeartbeatWait", "HeartbeatStep",
+           "UploadInterrupted"]
 
-Progress = Callable[[int, str], None]
+Progress = Callable[[Any, str], None]        # (what the job was told names its vehicle, text)
 
 
 @dataclass(frozen=True)
@@ -62,7 +65,8 @@ def _compare(sent: Sequence[MissionItem], received: Sequence[MissionItem],
 def format_result(r: UploadResult) -> str:
     """The one result line per vehicle, as the CLI prints it."""
     head = f"{r.vehicle} sysid {r.sysid}: "
-    stats = f"{r.items} items, {r.retries} retries, {r.elapsed_s:.2f} s"
+    stats = (f"{r.items} item{'' if r.items == 1 else 's'}, {r.retries} "
+             f"{'retry' if r.retries == 1 else 'retries'}, {r.elapsed_s:.2f} s")
     if r.ok:
         return head + f"ok, {stats}, " + ("verified" if r.verified else "not verified")
     return head + f"FAILED, {stats}: {r.error}"
@@ -86,6 +90,23 @@ def _heartbeat_autopilot(fields: Mapping[str, Any]) -> str | None:
     return None if ap == _INVALID_AUTOPILOT else autopilot_name(ap)
 
 
+class HeartbeatStep(enum.Enum):
+    """Where a ``HeartbeatWait`` is."""
+
+    WAITING = "waiting"
+    HEARD = "heard"                  # ``autopilot`` is set
+    FAILED = "failed"                # ``error`` is set
+
+
+class UploadStep(enum.Enum):
+    """Where an ``UploadJob`` is (its ``phase``; events carry the value)."""
+
+    HEARTBEAT = "heartbeat"          # waiting for the vehicle's HEARTBEAT
+    UPLOAD = "upload"                # an upload transfer runs
+    VERIFY = "verify"                # a download of what the vehicle stored runs
+    DONE = "done"                    # ``result`` is set
+
+
 class HeartbeatWait:
     """Wait for one vehicle's HEARTBEAT (a step machine for ``driver.drive``).
 
@@ -102,12 +123,13 @@ class HeartbeatWait:
         self.connection = connection
         self.why_silent = why_silent
         self.started = now()
+        self.step = HeartbeatStep.WAITING
         self.autopilot: str | None = None
         self.error: str | None = None
 
     @property
     def done(self) -> bool:
-        return self.autopilot is not None or self.error is not None
+        return self.step is not HeartbeatStep.WAITING
 
     def deadline(self) -> float:
         return self.started + self.timeout_s
@@ -115,15 +137,18 @@ class HeartbeatWait:
     def handle(self, msg_name: str, fields: Mapping[str, Any]) -> None:
         if msg_name == "HEARTBEAT" and not self.done:
             self.autopilot = _heartbeat_autopilot(fields)
+            if self.autopilot is not None:
+                self.step = HeartbeatStep.HEARD
 
     def tick(self) -> None:
         if not self.done and self.now() >= self.started + self.timeout_s:
-            self.error = no_heartbeat_message(self.sysid, self.connection, self.timeout_s,
-                                              self.why_silent)
+            self.fail(no_heartbeat_message(self.sysid, self.connection, self.timeout_s,
+                                           self.why_silent))
 
     def fail(self, message: str) -> None:
         if not self.done:
             self.error = message
+            self.step = HeartbeatStep.FAILED
 
 
 def no_heartbeat_message(sysid: int, connection: str, timeout_s: float,
@@ -159,7 +184,7 @@ class UploadJob:
         self.progress_key = mission.sysid if progress_key is None else progress_key
         self.connection = connection
         self.why_silent = why_silent
-        self.phase = "heartbeat"
+        self.phase = UploadStep.HEARTBEAT
         self.transfer: Any = None
         self.attempt = 0
         self.verify_attempt = 0
@@ -180,7 +205,7 @@ class UploadJob:
         return self.result is not None
 
     def deadline(self) -> float:
-        if self.phase == "heartbeat":
+        if self.phase is UploadStep.HEARTBEAT:
             return self.started + self.heartbeat_timeout_s
         d = self.transfer.deadline if self.transfer is not None else None
         return d if d is not None else self.now()
@@ -195,7 +220,7 @@ class UploadJob:
 
     # -- transitions
     def _send(self, name: str, fields: dict[str, Any]) -> None:
-        if name == "MISSION_COUNT" and self.phase == "upload":
+        if name == "MISSION_COUNT" and self.phase is UploadStep.UPLOAD:
             self.items_sent_ever = True
         self._send_fn(name, fields)
 
@@ -208,7 +233,7 @@ class UploadJob:
         return t
 
     def _start_upload(self) -> None:
-        self.phase = "upload"
+        self.phase = UploadStep.UPLOAD
         self.attempt += 1
         self.transfer = self._new(UploadTransfer, items=self.mission.items,
                                   no_space_patience_s=self.settings.no_space_patience_s)
@@ -217,7 +242,7 @@ class UploadJob:
         self._after_step()
 
     def _start_verify(self) -> None:
-        self.phase = "verify"
+        self.phase = UploadStep.VERIFY
         self.verify_attempt += 1
         self.transfer = self._new(DownloadTransfer)
         self._say("reading back")
@@ -230,7 +255,7 @@ class UploadJob:
         if t is not None and not t.done:
             t.cancel()
         self.transfer = None
-        self.phase = "done"
+        self.phase = UploadStep.DONE
         self.result = UploadResult(
             vehicle=self.mission.vehicle, sysid=self.sysid, ok=ok,
             items=len(self.mission.items), retries=self.retries,
@@ -251,9 +276,9 @@ class UploadJob:
         """The run was stopped (Ctrl-C): end now, saying what state the vehicle is left in."""
         if self.done:
             return
-        if self.items_sent_ever and self.phase == "upload":
+        if self.items_sent_ever and self.phase is UploadStep.UPLOAD:
             why = "interrupted during upload: the vehicle's mission may now be partial"
-        elif self.phase == "verify":
+        elif self.phase is UploadStep.VERIFY:
             why = "interrupted while reading back: the mission was sent but is not verified"
         else:
             why = "interrupted before upload: the vehicle's mission is unchanged"
@@ -264,8 +289,9 @@ class UploadJob:
         if self.done:
             return
         if msg_name == "MISSION_ACK":
-            self.sink.event("mission_ack", _ack_payload(fields, self.sysid, self.mission.vehicle, self.phase))
-        if self.phase == "heartbeat":
+            self.sink.event("mission_ack", _ack_payload(fields, self.sysid, self.mission.vehicle,
+                                                         self.phase.value))
+        if self.phase is UploadStep.HEARTBEAT:
             if msg_name == "HEARTBEAT":
                 ap = _heartbeat_autopilot(fields)
                 if ap is not None:
@@ -278,8 +304,9 @@ class UploadJob:
         self.autopilot = autopilot
         want = self.mission.autopilot
         if autopilot in ("ardupilot", "px4") and want in ("ardupilot", "px4") and want != autopilot:
-            self._finish(False, f"{self.mission.vehicle} (sysid {self.sysid}) reports a "
-                         f"{autopilot} autopilot but its mission was built for "
+            self._finish(False, f"{self.mission.vehicle} (sysid {self.sysid}) reports "
+                         f"{'an' if autopilot == 'ardupilot' else 'a'} {autopilot} autopilot but its "
+                         "mission was built for "
                          f"{want} (use --autopilot {autopilot})", False)
             return
         self._start_upload()
@@ -287,7 +314,7 @@ class UploadJob:
     def tick(self) -> None:
         if self.done:
             return
-        if self.phase == "heartbeat":
+        if self.phase is UploadStep.HEARTBEAT:
             if self.now() >= self.started + self.heartbeat_timeout_s:
                 self._finish(False, no_heartbeat_message(self.sysid, self.connection,
                                                          self.heartbeat_timeout_s, self.why_silent), False)
@@ -300,16 +327,16 @@ class UploadJob:
         if t is None:
             return
         if not t.done:
-            if self.phase == "upload":
+            if self.phase is UploadStep.UPLOAD:
                 n = len(self.mission.items)
                 self._say(f"uploading {min(n, t.items_sent)}/{n}")
             return
         out: TransferOutcome = t.result
         self.retries += out.retries
         self.sink.event("transfer", {"vehicle": self.mission.vehicle, "sysid": self.sysid,
-                                     "phase": self.phase, "ok": out.ok, "code": out.code,
+                                     "phase": self.phase.value, "ok": out.ok, "code": out.code,
                                      "message": out.message, "retries": out.retries})
-        if self.phase == "upload":
+        if self.phase is UploadStep.UPLOAD:
             self.upload_outcome = out
             if out.ok or out.needs_verification:
                 if self.verify or out.needs_verification:
@@ -322,7 +349,7 @@ class UploadJob:
                 self._start_upload()
             else:
                 self._finish(False, f"{self.mission.vehicle}: {out.message}", False)
-        elif self.phase == "verify":
+        elif self.phase is UploadStep.VERIFY:
             if not out.ok:
                 if out.code in TRANSIENT_CODES and self.verify_attempt < self.settings.attempts:
                     self.retries += 1
@@ -383,73 +410,37 @@ def run_jobs(groups: Sequence[tuple[Link, Sequence[Any]]]) -> None:
         raise
 
 
-def upload_fleet(missions: Sequence[Mission], connections: str | Mapping[int, str], *,
-                 signing_key: bytes | None = None, sink: EventSink | None = None,
-                 heartbeat_timeout_s: float = 10.0, verify: bool = True,
-                 progress: Progress | None = None,
-                 settings: TransferSettings | None = None,
-                 labels: Mapping[str, str] | None = None) -> list[UploadResult]:
-    """Upload every mission at once; one ``UploadResult`` per mission, in the same order.
-
-    ``connections`` is one connection string for all vehicles (routed by sysid) or a
-    mapping vehicle name (or sysid) -> connection string (vehicles with equal strings share one
-    link; a sysid is unique within its link). ``labels`` (vehicle name -> link label, see
-    ``operations.link_labels``) labels the links, for runs whose sysids repeat.
-    ``progress(sysid, text)`` is called from the calling thread, as things happen.
-    Never raises for a vehicle's failure: it is in that vehicle's result.
-    """
-    from .link import LinkPool
-
-    with LinkPool(signing_key=signing_key, sink=sink) as pool:
-        for m in missions if labels else ():
-            conn = connection_for(connections, m.vehicle, m.sysid)
-            if conn is not None and m.vehicle in labels:
-                pool.label(conn, labels[m.vehicle])
-        return upload_with_pool(pool, missions, connections, heartbeat_timeout_s=heartbeat_timeout_s,
-                                verify=verify, progress=progress, settings=settings)
-
-
-def connection_for(connections: str | Mapping[Any, str], vehicle: str, sysid: int) -> str | None:
-    """The connection string of one vehicle: the one string for all, else the mapping's entry
-    for its name, else for its sysid (sysids are unique only within a link; names always are)."""
-    if isinstance(connections, str):
-        return connections
-    conn = connections.get(vehicle)
-    return conn if conn is not None else connections.get(sysid)
-
-
-def upload_with_pool(pool: Any, missions: Sequence[Mission], connections: str | Mapping[Any, str], *,
-                     heartbeat_timeout_s: float = 10.0, verify: bool = True,
-                     progress: Progress | None = None,
-                     settings: TransferSettings | None = None,
-                     progress_by_name: bool = False) -> list[UploadResult]:
-    """``upload_fleet`` over the links of a ``link.LinkPool`` (kept open for what follows).
-    ``connections`` maps vehicle names (or sysids) to connection strings. ``progress`` hears
-    ``(sysid, text)``, or ``(vehicle name, text)`` with ``progress_by_name`` (a sysid names a
-    vehicle only within its link)."""
+def upload_missions(pool: Any, missions: Sequence[tuple[RunVehicle, Mission]], *,
+                    heartbeat_timeout_s: float = 10.0, verify: bool = True,
+                    progress: Progress | None = None,
+                    settings: TransferSettings | None = None) -> list[UploadResult]:
+    """Upload every (vehicle of the run, its mission) at once over the links of a
+    ``link.LinkPool`` (kept open for what follows); one ``UploadResult`` per mission, in the same
+    order. ``progress`` hears ``(vehicle, text)`` from the calling thread, as things happen.
+    Never raises for a vehicle's failure: it is in that vehicle's result. Ctrl-C raises
+    ``UploadInterrupted`` with every vehicle's result so far."""
     settings = settings or TransferSettings()
     results: dict[str, UploadResult] = {}
     groups: dict[int, tuple[Link, dict[int, UploadJob]]] = {}
     jobs: list[UploadJob] = []
-    for m in missions:
-        conn = connection_for(connections, m.vehicle, m.sysid)
-        if conn is None:
+    for v, m in missions:
+        if v.connection is None:
             results[m.vehicle] = UploadResult(m.vehicle, m.sysid, False, len(m.items), 0, 0.0, False,
                                               f"{m.vehicle}: no connection given for sysid {m.sysid}")
             continue
         try:
-            link = pool.get(conn)
+            link = pool.get(v.connection)
         except LinkError as exc:
             results[m.vehicle] = UploadResult(m.vehicle, m.sysid, False, len(m.items), 0, 0.0, False,
                                               f"{m.vehicle}: {exc}")
             continue
         on_link = groups.setdefault(id(link), (link, {}))[1]
         if m.sysid in on_link:
-            raise TransferError(f"two missions for sysid {m.sysid} on {conn} ({on_link[m.sysid].mission.vehicle}"
-                                f" and {m.vehicle}): one mission per vehicle, sysids unique per link")
+            raise TransferError(f"two missions for sysid {m.sysid} on {v.connection} "
+                                f"({on_link[m.sysid].mission.vehicle} and {m.vehicle}): one mission per "
+                                "vehicle, sysids unique per link")
         job = job_on_link(m, link, settings=settings, verify=verify,
-                          heartbeat_timeout_s=heartbeat_timeout_s, progress=progress,
-                          progress_key=m.vehicle if progress_by_name else None)
+                          heartbeat_timeout_s=heartbeat_timeout_s, progress=progress, progress_key=v)
         on_link[m.sysid] = job
         jobs.append(job)
     run_groups = [(link, list(by_sysid.values())) for link, by_sysid in groups.values()]
@@ -458,10 +449,10 @@ def upload_with_pool(pool: Any, missions: Sequence[Mission], connections: str | 
     except KeyboardInterrupt as exc:
         for j in jobs:
             results[j.mission.vehicle] = _unfinished(j)
-        raise UploadInterrupted([results[m.vehicle] for m in missions if m.vehicle in results]) from exc
+        raise UploadInterrupted([results[m.vehicle] for _, m in missions if m.vehicle in results]) from exc
     for j in jobs:
         results[j.mission.vehicle] = _unfinished(j)
-    return [results[m.vehicle] for m in missions]
+    return [results[m.vehicle] for _, m in missions]
 
 
 class UploadInterrupted(KeyboardInterrupt):
@@ -472,54 +463,26 @@ class UploadInterrupted(KeyboardInterrupt):
         self.results = results
 
 
-def upload_on_link(link: Link | Mapping[int, Link], missions: Sequence[Mission], *,
-                   verify: bool = True, heartbeat_timeout_s: float = 10.0,
-                   progress: Progress | None = None,
-                   settings: TransferSettings | None = None) -> list[UploadResult]:
-    """Upload ``missions`` over links that are already open, in the calling thread.
-
-    ``link`` is one link for every vehicle, or a mapping vehicle name (or sysid) -> link. Same
-    contract as ``upload_fleet``; the links stay open. Events go to each link's sink.
-    """
-    links = {m.vehicle: link if isinstance(link, Link) else link.get(m.vehicle) or link[m.sysid]
-             for m in missions}
-    return upload_with_pool(_OpenLinks(links), missions, {name: name for name in links},
-                            heartbeat_timeout_s=heartbeat_timeout_s, verify=verify, progress=progress,
-                            settings=settings)
-
-
-class _OpenLinks:
-    """Links already open, by vehicle name, in the shape of a ``LinkPool`` (``get``)."""
-
-    def __init__(self, links: Mapping[str, Link]):
-        self._links = links
-
-    def get(self, name: str) -> Link:
-        return self._links[name]
-
-
-def detect_autopilots(pool: Any, connections: str | Mapping[Any, str], vehicles: Sequence[tuple[str, int]], *,
+def detect_autopilots(pool: Any, vehicles: Sequence[RunVehicle], *,
                       heartbeat_timeout_s: float = 10.0) -> dict[str, str | LinkError]:
-    """Every vehicle's autopilot from its HEARTBEAT, all at once: for each (name, sysid), name ->
-    autopilot name, or the LinkError saying why not (a silent vehicle fails alone, after its own
-    timeout)."""
+    """Every vehicle's autopilot from its HEARTBEAT, all at once: vehicle name -> autopilot name,
+    or the LinkError saying why not (a silent vehicle fails alone, after its own timeout)."""
     out: dict[str, str | LinkError] = {}
     groups: dict[int, tuple[Link, list[HeartbeatWait]]] = {}
     waits: list[tuple[str, HeartbeatWait]] = []
-    for name, sysid in vehicles:
-        conn = connection_for(connections, name, sysid)
-        if conn is None:
-            out[name] = LinkError(f"no connection given for {name} (sysid {sysid})")
+    for v in vehicles:
+        if v.connection is None:
+            out[v.name] = LinkError(f"no connection given for {v.name} (sysid {v.sysid})")
             continue
         try:
-            link = pool.get(conn)
+            link = pool.get(v.connection)
         except LinkError as exc:
-            out[name] = exc
+            out[v.name] = exc
             continue
-        w = HeartbeatWait(sysid, now=time.monotonic, timeout_s=heartbeat_timeout_s,
+        w = HeartbeatWait(v.sysid, now=time.monotonic, timeout_s=heartbeat_timeout_s,
                           connection=link.connection, why_silent=link.silence_reason)
         groups.setdefault(id(link), (link, []))[1].append(w)
-        waits.append((name, w))
+        waits.append((v.name, w))
     drive(list(groups.values()))
     for name, w in waits:
         out[name] = w.autopilot if w.autopilot is not None else LinkError(w.error or "no heartbeat")
@@ -558,14 +521,6 @@ def _one_vehicle(connection: str, sysid: int, signing_key: bytes | None,
     return link, autopilot, sink
 
 
-def detect_autopilot(connection: str, sysid: int, *, signing_key: bytes | None = None,
-                     sink: EventSink | None = None, heartbeat_timeout_s: float = 10.0) -> str:
-    """'ardupilot' | 'px4' (or 'generic' / 'unknown(N)') from the vehicle's HEARTBEAT."""
-    link, autopilot, _ = _one_vehicle(connection, sysid, signing_key, sink, heartbeat_timeout_s)
-    link.close()
-    return autopilot
-
-
 def _transfer_with_retries(connection: str, sysid: int, kind: type, phase: str, *,
                            signing_key: bytes | None, sink: EventSink | None, heartbeat_timeout_s: float,
                            settings: TransferSettings | None) -> tuple[Any, str]:
@@ -592,14 +547,6 @@ def _transfer_with_retries(connection: str, sysid: int, kind: type, phase: str, 
 
 
 def download_mission(connection: str, sysid: int, *, signing_key: bytes | None = None,
-                     sink: EventSink | None = None, heartbeat_timeout_s: float = 10.0,
-                     settings: TransferSettings | None = None) -> list[MissionItem]:
-    """The mission stored on vehicle ``sysid`` (raises LinkError / TransferError)."""
-    return download_with_autopilot(connection, sysid, signing_key=signing_key, sink=sink,
-                                   heartbeat_timeout_s=heartbeat_timeout_s, settings=settings)[1]
-
-
-def download_with_autopilot(connection: str, sysid: int, *, signing_key: bytes | None = None,
                             sink: EventSink | None = None, heartbeat_timeout_s: float = 10.0,
                             settings: TransferSettings | None = None) -> tuple[str, list[MissionItem]]:
     """(autopilot from the HEARTBEAT, mission items) of vehicle ``sysid``, over one link."""

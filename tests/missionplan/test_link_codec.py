@@ -1,4 +1,4 @@
-"""The codec of the link's hot path (vehicles.codec), byte for byte against pymavlink."""
+"""The codec of the link's hot path (vehicles.frames), byte for byte against pymavlink."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import time
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from missionplan.vehicles.codec import Codec
+from missionplan.vehicles.frames import Codec
 from missionplan.vehicles.link import Link, mavlink
 
 pytestmark = pytest.mark.timeout(120)

@@ -3,12 +3,20 @@
 Three tables, all on loopback against ``sitl.mock_vehicle`` vehicles (one port each):
 
 1. Fleet upload of 10 vehicles (5 ArduPilot, 5 PX4 profile), missions built by
-   ``mission.build_mission`` from 10 seeded poses: median wall time over repeats of
+   ``mission.build_mission`` from 10 seeded poses, the vehicles in this process and (a second
+   table) in a process of their own: median wall time over repeats of
    - ours, cold: a new ``GroundStation`` (opens the links, waits for HEARTBEATs, uploads, reads back);
    - ours, warm: links already open and HEARTBEATs heard, upload without and with read-back;
    - MAVSDK (``mavsdk`` 4.x mission_raw, bundled libcmavsdk): warm (systems discovered,
      ``upload_mission_async`` to all at once) and cold (new instance, connect, discover,
-     upload); ratios ours / MAVSDK. Same mocks, same missions, same run, order alternating.
+     upload); ratios ours / MAVSDK. Same mocks (a fleet for each uploader: a simulated vehicle
+     sends every frame to every ground station it has heard, so a shared fleet feeds each
+     uploader the other's traffic -- ``--shared-fleet`` measures that), same missions, same
+     run, order alternating.
+   The simulated vehicles are Python: in this process they share the GIL with our uploader but
+   not with MAVSDK's C++ threads, so there the table charges our uploader for the vehicles'
+   time; in their own process (as a real vehicle is) both uploaders meet the same vehicles on
+   equal terms. The vehicles' own CPU per upload is printed under each table.
 2. Loss sweep 0/10/20/30 % dropped in both directions (seeded per vehicle), N uploads per
    rate in fleets of 10: success rate, median and worst per-vehicle time, and the number of
    uploads reported successful whose vehicle holds something else than the plan (checked on
@@ -18,6 +26,8 @@ Three tables, all on loopback against ``sitl.mock_vehicle`` vehicles (one port e
    no corrupted mission reported as success.
 
     python3 bench/bench_upload.py [--quick] [--repeats 5] [--uploads 50] [--seed 1]
+                                  [--only speed|loss|junk] [--vehicles here|apart|both]
+                                  [--shared-fleet]
 """
 
 from __future__ import annotations
@@ -146,25 +156,115 @@ def cold_upload(missions, conns) -> list:
         return station.upload(missions)
 
 
-def bench_speed(seed: int, repeats: int) -> None:
+class VehiclesHere:
+    """The simulated vehicles as threads of this process (they share its GIL with the uploader
+    under test: MAVSDK's C++ threads do not, ours do)."""
+
+    def __init__(self, seed: int):
+        self.missions = missions_for(seed)
+        self.vehicles = start_vehicles(self.missions)
+        self.conns = {s: v.connection_string for s, v in self.vehicles.items()}
+
+    def wrong(self) -> list[int]:
+        return [m.sysid for m in self.missions
+                if compare_readback(m.items, self.vehicles[m.sysid].mission, m.autopilot)]
+
+    def cpu_s(self) -> float:
+        return sum(_thread_cpu_s(t.native_id) for t in threading.enumerate()
+                   if t.name.startswith("mock-vehicle"))
+
+    def close(self) -> None:
+        for v in self.vehicles.values():
+            v.stop()
+
+
+class VehiclesApart:
+    """The same vehicles in a process of their own (as real vehicles are): ``--serve SEED``."""
+
+    def __init__(self, seed: int):
+        import json
+        import subprocess
+
+        self.proc = subprocess.Popen([sys.executable, __file__, "--serve", str(seed)],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        self.conns = {int(k): v for k, v in json.loads(self.proc.stdout.readline()).items()}
+
+    def _ask(self, what: str):
+        import json
+
+        self.proc.stdin.write(what + "\n")
+        self.proc.stdin.flush()
+        return json.loads(self.proc.stdout.readline())
+
+    def wrong(self) -> list[int]:
+        return self._ask("wrong")
+
+    def cpu_s(self) -> float:
+        return float(self._ask("cpu"))
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        self.proc.wait(timeout=30)
+
+
+def _thread_cpu_s(tid: int) -> float:
+    try:
+        with open(f"/proc/self/task/{tid}/schedstat") as f:
+            return int(f.read().split()[0]) / 1e9
+    except OSError:
+        return 0.0
+
+
+def serve(seed: int) -> int:
+    """The vehicles of ``VehiclesApart``: connection strings on stdout, then answer 'wrong' (the
+    vehicles not holding their mission) and 'cpu' (their threads' CPU seconds) until stdin ends."""
+    import json
+
+    here = VehiclesHere(seed)
+    print(json.dumps(here.conns), flush=True)
+    try:
+        for line in sys.stdin:
+            answer = here.wrong() if line.strip() == "wrong" else here.cpu_s()
+            print(json.dumps(answer), flush=True)
+    finally:
+        here.close()
+    return 0
+
+
+def bench_speed(seed: int, repeats: int, where: str = "here", shared: bool = False) -> None:
+    """The speed table, the vehicles in this process (``here``) or in their own (``apart``).
+
+    Each uploader has a fleet of its own (the same vehicles, missions and placement) unless
+    ``shared``: a simulated vehicle sends every frame to every ground station it has heard, so on
+    one shared fleet each upload also fills the other uploader's sockets. MAVSDK's receive
+    threads take that traffic as it comes, in the background on the other core, while ours
+    (which reads its links during an operation) finds it queued at the start of its next timed
+    upload."""
+    make = VehiclesHere if where == "here" else VehiclesApart
+    ours_fleet = make(seed)
+    fleet = ours_fleet
+    mavsdk_fleet = ours_fleet if shared else make(seed)
     missions = missions_for(seed)
-    vehicles = start_vehicles(missions)
-    conns = {s: v.connection_string for s, v in vehicles.items()}
+    conns = ours_fleet.conns
     times: dict[str, list[float]] = {k: [] for k in
                                      ("cold", "warm_noverify", "warm_verify", "mavsdk_warm",
                                       "mavsdk_cold")}
+    vcpu: dict[str, list[float]] = {"ours": [], "mavsdk": []}
     failures: list[str] = []
     try:
         station = GroundStation(conns, vehicles=missions)
         assert all(isinstance(ap, str) for ap in station.detect_autopilots().values())
-        gcs = MavsdkGcs(conns)
+        gcs = MavsdkGcs(mavsdk_fleet.conns)
         for r in range(repeats):
             order = ["ours", "mavsdk"] if r % 2 == 0 else ["mavsdk", "ours"]
             for who in order:
+                fleet = ours_fleet if who == "ours" else mavsdk_fleet
+                c0 = fleet.cpu_s()
                 if who == "ours":
                     t0 = time.perf_counter()
                     res = warm_upload(station, missions, verify=False)
                     times["warm_noverify"].append(time.perf_counter() - t0)
+                    vcpu["ours"].append(fleet.cpu_s() - c0)
                     t0 = time.perf_counter()
                     res += warm_upload(station, missions, verify=True)
                     times["warm_verify"].append(time.perf_counter() - t0)
@@ -173,6 +273,7 @@ def bench_speed(seed: int, repeats: int) -> None:
                     t0 = time.perf_counter()
                     res = gcs.upload(missions)
                     times["mavsdk_warm"].append(time.perf_counter() - t0)
+                    vcpu["mavsdk"].append(fleet.cpu_s() - c0)
                     failures += [f"MAVSDK {x}" for x in res if x != "SUCCESS"]
         gcs.close()
         station.close()
@@ -185,16 +286,16 @@ def bench_speed(seed: int, repeats: int) -> None:
                     times["cold"].append(time.perf_counter() - t0)
                     failures += [x.error for x in res if not x.ok]
                 else:
-                    g = MavsdkGcs(conns)
+                    g = MavsdkGcs(mavsdk_fleet.conns)
                     res = g.upload(missions)
                     times["mavsdk_cold"].append(time.perf_counter() - t0)
                     g.close()
                     failures += [f"MAVSDK {x}" for x in res if x != "SUCCESS"]
-        wrong = [m.sysid for m in missions
-                 if compare_readback(m.items, vehicles[m.sysid].mission, m.autopilot)]
+        wrong = sorted(set(ours_fleet.wrong()) | set(mavsdk_fleet.wrong()))
     finally:
-        for v in vehicles.values():
-            v.stop()
+        ours_fleet.close()
+        if mavsdk_fleet is not ours_fleet:
+            mavsdk_fleet.close()
     med = {k: statistics.median(v) for k, v in times.items()}
     n_items = sum(len(m.items) for m in missions)
     rows = [
@@ -207,10 +308,15 @@ def bench_speed(seed: int, repeats: int) -> None:
          f"{med['cold'] / med['mavsdk_cold']:.2f}"],
         ["MAVSDK, cold (connect + discover)", f"{med['mavsdk_cold'] * 1e3:.1f}", "1.00"],
     ]
+    place = ("vehicles in this process (sharing its GIL with our uploader, not with MAVSDK's C++)"
+             if where == "here" else "vehicles in a process of their own")
+    place += ", one fleet shared by both uploaders" if shared else ", a fleet for each uploader"
     table(f"Fleet upload, {len(missions)} vehicles, {n_items} items, median of {repeats} "
-          f"(seed {seed})", ["uploader", "median ms", "ratio to MAVSDK"], rows)
+          f"(seed {seed}), {place}", ["uploader", "median ms", "ratio to MAVSDK"], rows)
     print(f"failures: {len(failures)} {failures[:3]}; vehicles not holding the plan at the "
-          f"end: {wrong}")
+          f"end: {wrong}; the vehicles' CPU per warm upload without read-back: ours "
+          f"{statistics.median(vcpu['ours']) * 1e3:.1f} ms, MAVSDK's "
+          f"{statistics.median(vcpu['mavsdk']) * 1e3:.1f} ms")
 
 
 # ---------------------------------------------------------------------- 2. loss sweep
@@ -363,12 +469,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--datagrams", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--only", choices=["speed", "loss", "junk"], default=None)
+    ap.add_argument("--vehicles", choices=["here", "apart", "both"], default="both",
+                    help="speed table: the simulated vehicles in this process, in their own, or "
+                         "one table each (default)")
+    ap.add_argument("--shared-fleet", action="store_true",
+                    help="speed table: both uploaders on one fleet (each then also receives the "
+                         "other's traffic)")
+    ap.add_argument("--serve", type=int, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
+    if a.serve is not None:
+        return serve(a.serve)
     repeats = a.repeats or (3 if a.quick else 7)
     uploads = a.uploads or (10 if a.quick else 50)
     datagrams = 300 if a.quick and a.datagrams == 1000 else a.datagrams
     if a.only in (None, "speed"):
-        bench_speed(a.seed, repeats)
+        for where in (["here", "apart"] if a.vehicles == "both" else [a.vehicles]):
+            bench_speed(a.seed, repeats, where, shared=a.shared_fleet)
     if a.only in (None, "loss"):
         bench_loss(a.seed, uploads, [0.0, 0.1, 0.2, 0.3])
     if a.only in (None, "junk"):

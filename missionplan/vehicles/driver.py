@@ -48,8 +48,9 @@ def drive(groups: Sequence[tuple[Link, Sequence[Any]]], *, max_wait_s: float = 0
     """Run every step machine until all are done (see the module doc).
 
     One pass of the loop: tick the machines whose deadline has come or that were just handed
-    frames, sleep in one ``select`` over every link until a frame or the nearest deadline,
-    then read only the links that have something (the others just keep their heartbeat).
+    frames, send the GCS heartbeats that are due, sleep in one ``select`` over every link until
+    a frame or the nearest deadline, then read one datagram from each link that has one (a
+    syscall fewer per link and pass than reading until a read finds nothing).
     """
     live: list[tuple[Link, dict[int, Any], list[Any]]] = []
     for link, steps in groups:
@@ -86,8 +87,17 @@ def drive(groups: Sequence[tuple[Link, Sequence[Any]]], *, max_wait_s: float = 0
         if not live:
             break
         wait = min(max(nearest - time.monotonic(), 0.0), max_wait_s)
-        if any(entry[0].pending for entry in live):
-            wait = 0.0
+        for entry in list(live):
+            try:
+                # our GCS heartbeat before sleeping: a vehicle behind udpout learns our address
+                # from it, so the first pass must not wait for an answer before sending it
+                entry[0].keepalive()
+            except LinkError as exc:
+                _fail(entry, live, exc)
+            if entry[0].pending:
+                wait = 0.0
+        if not live:
+            break
         try:
             readable = set(select.select([g[0] for g in live], [], [], wait)[0])
         except (OSError, ValueError):
@@ -96,15 +106,20 @@ def drive(groups: Sequence[tuple[Link, Sequence[Any]]], *, max_wait_s: float = 0
             link, by_sysid, steps = entry
             try:
                 if link not in readable and not link.pending:
-                    link.keepalive()          # what recv does first: our GCS heartbeat
                     continue
-                for fr in link.recv(0.0):
+                for fr in link.recv_ready():
                     s = by_sysid.get(fr.sysid)
                     if s is not None and not s.done:
                         s.handle(fr.msg_name, fr.fields)
                         touched.add(id(s))
             except LinkError as exc:
-                for s in steps:
-                    if not s.done:
-                        s.fail(str(exc))
-                live.remove(entry)
+                _fail(entry, live, exc)
+
+
+def _fail(entry: tuple, live: list, exc: LinkError) -> None:
+    """A link broke: the machines on it fail, the others go on."""
+    for s in entry[2]:
+        if not s.done:
+            s.fail(str(exc))
+    if entry in live:
+        live.remove(entry)

@@ -350,6 +350,19 @@ class Link:
                     return []
             return self._read_available()
 
+    def recv_ready(self) -> list[Frame]:
+        """The frames of one datagram (UDP) or one read (a stream) that ``select`` found ready,
+        plus any kept back: no read that would find nothing (the driver's next ``select`` over
+        all its links says whether more is waiting). Sends our GCS HEARTBEAT when one is due."""
+        with self._lock:
+            if self._closed:
+                raise LinkError(f"link {self.connection} is closed")
+            self._maybe_heartbeat()
+            out = list(self._backlog)
+            self._backlog.clear()
+            out.extend(self._read_available(1))
+            return out
+
     def keepalive(self) -> None:
         """Send our GCS HEARTBEAT if one is due (what ``recv`` does first)."""
         with self._lock:
@@ -361,11 +374,11 @@ class Link:
         """Frames are kept for the next ``recv`` (heard while waiting for a heartbeat)."""
         return bool(self._backlog)
 
-    def _read_available(self) -> list[Frame]:
+    def _read_available(self, reads: int = 10_000) -> list[Frame]:
         out: list[Frame] = []
         sock = self._sock
         stream = self.scheme in _STREAMS
-        for _ in range(10_000):          # bounded: never spin forever on a flood
+        for _ in range(reads):           # bounded: never spin forever on a flood
             try:
                 if stream:
                     data = sock.recv(_UDP_MAX)

@@ -203,11 +203,11 @@ def _lean_plan_imports() -> None:
 
 
 def _start_plan_process(picture: bool):
-    """In a fresh process: thread pools sized to the idle cores, the picture process forked
-    (before numpy: it imports matplotlib while the plan is computed), lean imports. Returns the
-    picture worker (None: draw in this process)."""
+    """In a fresh process: thread pools sized to the idle cores and the picture process forked
+    (before numpy: it imports matplotlib while the plan is computed). Returns (fresh, the picture
+    worker or None: draw in this process)."""
     if not _fresh_process():
-        return None
+        return False, None
     from .imports import limit_threads
 
     limit_threads()
@@ -216,23 +216,22 @@ def _start_plan_process(picture: bool):
         from .planning.plot import PictureWorker
 
         worker = PictureWorker.start()
-    _lean_plan_imports()
-    return worker
+    return True, worker
 
 
 # --------------------------------------------------------------------------- commands
 
 
 def cmd_plan(args) -> int:
-    worker = _start_plan_process(picture=not args.no_picture)
+    fresh, worker = _start_plan_process(picture=not args.no_picture)
     try:
-        return _plan_command(args, worker)
+        return _plan_command(args, worker, lean=fresh)
     finally:
         if worker is not None:
             worker.close()
 
 
-def _plan_command(args, worker) -> int:
+def _plan_command(args, worker, *, lean: bool = False) -> int:
     # every argument is checked before the first expensive step
     targets_path = _targets_path(args)
     _check_out_dir(args.out)
@@ -252,6 +251,8 @@ def _plan_command(args, worker) -> int:
     fleet = read_fleet(args.fleet) if args.fleet else default_fleet()
     check_outputs(args.out, [v.name for v in fleet.vehicles], picture=not args.no_picture,
                   inputs=[targets_path, args.fleet, args.signing_key], force=args.force)
+    if lean:
+        _lean_plan_imports()
     stages = StageProgress.for_terminal()
     try:
         result = plan(targets, fleet, seed=args.seed, clusters=args.clusters, matcher=args.matcher,

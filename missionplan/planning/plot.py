@@ -127,6 +127,7 @@ class PictureWorker:
     def __init__(self, process: Any, conn: Any):
         self._process = process
         self._conn = conn
+        self._drew = False
 
     @classmethod
     def start(cls) -> "PictureWorker | None":
@@ -147,6 +148,7 @@ class PictureWorker:
         """Start drawing ``result``; the returned ``save(result, path)`` waits for it."""
         fd, tmp = tempfile.mkstemp(prefix="missionplan-", suffix=".png")
         os.close(fd)
+        self._drew = True
         try:
             self._conn.send((result, tmp))
             sent = True
@@ -176,6 +178,9 @@ class PictureWorker:
             return None
 
     def close(self) -> None:
+        """End the process: at once when it never got a plan (the command failed before)."""
+        if not self._drew:
+            self._process.terminate()
         try:
             self._conn.send(None)
         except (OSError, ValueError):

@@ -138,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
                         label, row, tree, argv, env, _ = cases[i]
                         out = work / f"out{i}"
                         shutil.rmtree(out, ignore_errors=True)
-                        args = argv or ["plan", "--targets", str(csv), "--out", str(out), "--no-log"]
+                        args = argv or ["plan", "--targets", str(csv), "--out", str(out)]
                         w, c = run(tree, args, env, work)
                         walls[i].append(w)
                         cpus[i].append(c)

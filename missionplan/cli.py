@@ -205,10 +205,49 @@ def _upload_and_report(gs, missions, silent) -> int:
     return 0 if _print_results(results) else _failed(results, "upload")
 
 
+# --------------------------------------------------------------------------- a plan's process
+
+
+def _fresh_process() -> bool:
+    """This process is the command itself (``missionplan plan ...``), not a program that called
+    ``main`` (tests, scripts): nothing numeric imported yet, no other thread."""
+    import threading
+
+    return "numpy" not in sys.modules and threading.active_count() == 1
+
+
+
+
+def _start_plan_process(picture: bool):
+    """In a fresh process: thread pools sized to the idle cores and the picture process forked
+    (before numpy: it imports matplotlib while the plan is computed). Returns (fresh, the picture
+    worker or None: draw in this process)."""
+    if not _fresh_process():
+        return False, None
+    from .imports import limit_threads
+
+    limit_threads()
+    worker = None
+    if picture:
+        from .planning.plot import PictureWorker
+
+        worker = PictureWorker.start()
+    return True, worker
+
+
 # --------------------------------------------------------------------------- commands
 
 
 def cmd_plan(args) -> int:
+    fresh, worker = _start_plan_process(picture=not args.no_picture)
+    try:
+        return _plan_command(args, worker, lean=fresh)
+    finally:
+        if worker is not None:
+            worker.close()
+
+
+def _plan_command(args, worker, *, lean: bool = False) -> int:
     # every argument is checked before the first expensive step
     targets_path = _targets_path(args)
     _check_out_dir(args.out)
@@ -229,6 +268,10 @@ def cmd_plan(args) -> int:
     check_outputs(args.out, [v.name for v in fleet.vehicles], picture=not args.no_picture,
                   inputs=[targets_path, args.fleet, args.signing_key, args.airspace], force=args.force)
     airspace = _read_airspace(args)
+    if lean:
+        from .imports import lean_plan_imports
+
+        lean_plan_imports()
     stages = StageProgress.for_terminal()
     try:
         result = plan(targets, fleet, seed=args.seed, clusters=args.clusters, matcher=args.matcher,
@@ -237,6 +280,7 @@ def cmd_plan(args) -> int:
     finally:
         if stages is not None:
             stages.done()
+    render = worker.draw(result) if worker is not None and not args.no_picture else None
     dep = result.deployment
     policy = MissionPolicy(autopilot=args.autopilot, hold_s=args.hold_s)
     # with --upload the profile may come from the vehicles' HEARTBEAT: asked first (all at once),
@@ -245,7 +289,8 @@ def cmd_plan(args) -> int:
     gs = GroundStation(run, options=link_options, progress=_progress(args))
     try:
         missions, silent = gs.missions_for(dep)
-        written = gs.write_plan(result, args.out, missions=missions, picture=not args.no_picture)
+        written = gs.write_plan(result, args.out, missions=missions, picture=not args.no_picture,
+                                render=render)
         for line in summary_lines(result):
             _info(line)
         _info(f"wrote {len(written)} files to {args.out}/ (plan.json, plan.geojson"

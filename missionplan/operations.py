@@ -148,20 +148,22 @@ def _with_airspace(m: Mission, deployment: Deployment) -> Mission:
 
 
 def write_plan(result: Any, out_dir: str | os.PathLike, *, policy: MissionPolicy | None = None,
-               missions: Sequence[Mission] | None = None, picture: bool = True) -> Any:
+               missions: Sequence[Mission] | None = None, picture: bool = True,
+               render: Callable[[Any, Path], object] | None = None) -> Any:
     """Write a plan (a ``pipeline.PlanResult``) into ``out_dir`` with its mission policy:
     plan.json (its ``missions`` block: ``MissionPolicy.plan_block``), plan.geojson, plan.png and
     each vehicle's mission as ``<vehicle>.waypoints`` and ``<vehicle>.plan``, all or nothing
     (``pipeline.write_outputs``). ``missions``: the missions to export (default: built by the
-    policy without asking any vehicle). Returns the written paths (``.removed``: the files of the
-    previous plan in that folder that this one did not write again)."""
+    policy without asking any vehicle). ``render``: who draws plan.png (``pipeline.write_outputs``).
+    Returns the written paths (``.removed``: the files of the previous plan in that folder that
+    this one did not write again)."""
     from .planning.pipeline import write_outputs
     from .vehicles.missionfiles import write_exports
 
     policy = policy or MissionPolicy()
     missions = list(missions) if missions is not None else build_missions(result.deployment, policy)
     result.plan["missions"] = policy.plan_block(missions)
-    return write_outputs(result, out_dir, picture=picture,
+    return write_outputs(result, out_dir, picture=picture, render=render,
                          exports=(lambda folder: write_exports(missions, folder)) if missions else None)
 
 
@@ -343,9 +345,11 @@ class GroundStation:
         return build_missions(deployment, policy, detected), silent
 
     def write_plan(self, result: Any, out_dir: str | os.PathLike, *,
-                   missions: Sequence[Mission] | None = None, picture: bool = True) -> Any:
+                   missions: Sequence[Mission] | None = None, picture: bool = True,
+                   render: Callable[[Any, Path], object] | None = None) -> Any:
         """:func:`write_plan` with the station's policy."""
-        return write_plan(result, out_dir, policy=self.policy, missions=missions, picture=picture)
+        return write_plan(result, out_dir, policy=self.policy, missions=missions, picture=picture,
+                          render=render)
 
     # ---------------------------------------------------------------- upload
     def upload(self, missions: Sequence[Mission], *, failed: Mapping[str, str] | None = None

@@ -444,7 +444,8 @@ def check_outputs(out_dir: str | Path, vehicle_names, *, picture: bool = True, i
 
 
 def write_outputs(result: PlanResult, out_dir: str | Path, *,
-                  exports: Callable[[Path], object] | None = None, picture: bool = True) -> OutputFiles:
+                  exports: Callable[[Path], object] | None = None, picture: bool = True,
+                  render: Callable[[PlanResult, Path], object] | None = None) -> OutputFiles:
     """Write plan.json, plan.geojson, plan.png and what ``exports(folder)`` writes (the
     per-vehicle mission files), all or nothing, and remove what the previous plan in that folder
     wrote that this one does not. The façade's writer of a plan (``operations.write_plan``)
@@ -456,6 +457,8 @@ def write_outputs(result: PlanResult, out_dir: str | Path, *,
     plan into the folder removes those of them it does not write again (a folder from before the
     manifest: the files its plan.json implies), and never touches any other file. Returns the
     written paths (``.removed``: the removed ones). InputError when the folder cannot be written.
+    ``render(result, path)`` draws plan.png: ``plot.render_plan`` unless given (the CLI gives
+    its picture process's, which has been drawing since the plan was computed).
     """
     from ..errors import InputError
     from ..files import write_atomic
@@ -477,12 +480,12 @@ def write_outputs(result: PlanResult, out_dir: str | Path, *,
     try:
         write_atomic(tmp / "plan.json", dumps(result.plan))
         write_atomic(tmp / "plan.geojson", dumps(plan_geojson(result)))
-        if picture:
-            from .plot import render_plan
-
-            render_plan(result, tmp / "plan.png")
         if exports is not None:
             exports(tmp)
+        if picture:
+            if render is None:
+                from .plot import render_plan as render
+            render(result, tmp / "plan.png")
         names = sorted(f.name for f in tmp.iterdir())
         out.mkdir(parents=True, exist_ok=True)
         # Until the stale files are gone, the manifest names both plans' files, so that a run cut

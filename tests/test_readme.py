@@ -2,7 +2,8 @@
 
 Every ```shell / ```sh / ```bash / ```console block and every ```python block of README.md is
 extracted and run, in README order, in one temporary folder that holds the bundled demo targets
-as ``geo.csv`` and the README's own fleet file as ``fleet.toml``. A ``missionplan ...`` line runs
+as ``geo.csv``, the README's own fleet file as ``fleet.toml`` and its airspace example as
+``zones.geojson``. A ``missionplan ...`` line runs
 as ``python -m missionplan.cli ...``; an address the README gives for the simulated fleet
 (``127.0.0.1:14550``) is replaced by a simulated fleet on a port the kernel picked, and the
 ground-station port ``127.0.0.1:14551`` by a free one. ``missionplan sim`` runs until Ctrl-C:
@@ -193,6 +194,8 @@ def test_every_readme_example_runs(tmp_path):
     write_demo_targets(tmp_path / "geo.csv")
     (fleet_toml,) = re.findall(r"```toml\n(.*?)```", text.split("### Fleet: `fleet.toml`", 1)[1], flags=re.S)[:1]
     (tmp_path / "fleet.toml").write_text(fleet_toml, encoding="utf-8")
+    zones = re.findall(r"```json\n(.*?)```", text.split("### Airspace", 1)[1], flags=re.S)[0]
+    (tmp_path / "zones.geojson").write_text(zones, encoding="utf-8")
     session = Session(tmp_path)
     ran, skipped = [], []
     try:

@@ -31,6 +31,7 @@ def _matplotlib():
 def _draw_airspace(ax, result) -> None:
     """Zones (exclusion filled red, inclusion outlined green, the region's edge dotted), rally
     points and the transit paths."""
+    import numpy as np
     from matplotlib.patches import Polygon
 
     world = getattr(result, "world", None)

@@ -3,9 +3,8 @@
 Start-up imports only the standard library: every command imports what it needs when it
 runs, so ``missionplan --help`` stays fast. Nothing imports this module.
 
-Why it is over 600 lines, kept whole: one short function per command plus the argparse
-parser (about a third of the file); splitting the parser from its commands would spread each
-command's flags and behaviour over two files.
+One short function per command and the parser that names them; the argument types and the
+flags several commands share are in :mod:`missionplan.cliargs`.
 
 Exit codes: 0 ok, 1 internal bug, 2 usage or input error, 3 planning infeasible,
 4 vehicle or link failure, 5 recording failure, 130 interrupted.
@@ -20,7 +19,9 @@ from pathlib import Path
 from . import __version__
 from .errors import InputError, MissionPlanError
 
-PROG = "missionplan"
+from .cliargs import (PROG, Parser, add_airspace_flags, add_flight_flags, add_link_flags, add_log_flags,
+                      add_terrain_flags,
+                      add_type_flag, count, positive, seed, sysid)
 
 EXIT_CODES = """exit codes:
   0    ok
@@ -205,14 +206,53 @@ def _upload_and_report(gs, missions, silent) -> int:
     return 0 if _print_results(results) else _failed(results, "upload")
 
 
+# --------------------------------------------------------------------------- a plan's process
+
+
+def _fresh_process() -> bool:
+    """This process is the command itself (``missionplan plan ...``), not a program that called
+    ``main`` (tests, scripts): nothing numeric imported yet, no other thread."""
+    import threading
+
+    return "numpy" not in sys.modules and threading.active_count() == 1
+
+
+
+
+def _start_plan_process(picture: bool):
+    """In a fresh process: thread pools sized to the idle cores and the picture process forked
+    (before numpy: it imports matplotlib while the plan is computed). Returns (fresh, the picture
+    worker or None: draw in this process)."""
+    if not _fresh_process():
+        return False, None
+    from .imports import limit_threads
+
+    limit_threads()
+    worker = None
+    if picture:
+        from .planning.plot import PictureWorker
+
+        worker = PictureWorker.start()
+    return True, worker
+
+
 # --------------------------------------------------------------------------- commands
 
 
 def cmd_plan(args) -> int:
+    fresh, worker = _start_plan_process(picture=not args.no_picture)
+    try:
+        return _plan_command(args, worker, lean=fresh)
+    finally:
+        if worker is not None:
+            worker.close()
+
+
+def _plan_command(args, worker, *, lean: bool = False) -> int:
     # every argument is checked before the first expensive step
     targets_path = _targets_path(args)
     _check_out_dir(args.out)
-    log_path = _log_path(args, "plan", inputs=[targets_path, args.fleet, args.signing_key])
+    log_path = _log_path(args, "plan", inputs=[targets_path, args.fleet, args.signing_key, args.airspace])
     link_options = _link_options(args)
     if args.upload:
         from .run import check_connection_string
@@ -223,31 +263,37 @@ def cmd_plan(args) -> int:
     from .planning.fleet import default_fleet, read_fleet
     from .planning.pipeline import check_outputs, plan, summary_lines
     from .planning.targets import read_targets
-    from .planning.terrain import open_dem
 
     targets = read_targets(targets_path)
     fleet = read_fleet(args.fleet) if args.fleet else default_fleet()
     check_outputs(args.out, [v.name for v in fleet.vehicles], picture=not args.no_picture,
-                  inputs=[targets_path, args.fleet, args.signing_key, args.terrain], force=args.force)
-    dem = open_dem(args.terrain) if args.terrain else None
+                  inputs=[targets_path, args.fleet, args.signing_key, args.airspace, args.terrain], force=args.force)
+    airspace = _read_airspace(args)
+    dem = terrain_source(args.terrain) if args.terrain else None          # the DEM's heights
+    if lean:
+        from .imports import lean_plan_imports
+
+        lean_plan_imports()
     stages = StageProgress.for_terminal()
     try:
         result = plan(targets, fleet, seed=args.seed, clusters=args.clusters, matcher=args.matcher,
-                      workers=args.workers, objective=args.objective, dask=args.dask, terrain=dem,
-                      progress=stages)
+                      workers=args.workers, objective=args.objective, dask=args.dask, progress=stages,
+                      airspace=airspace, terrain=dem.dem if dem is not None else None)
     finally:
         if stages is not None:
             stages.done()
+    render = worker.draw(result) if worker is not None and not args.no_picture else None
     dep = result.deployment
     policy = MissionPolicy(autopilot=args.autopilot, hold_s=args.hold_s, altitude_frame=args.altitude_frame,
-                           terrain=terrain_source(dem) if dem is not None else None)
+                           terrain=dem)
     # with --upload the profile may come from the vehicles' HEARTBEAT: asked first (all at once),
     # so that the exported files are exactly the missions that get uploaded
     run = Run.connect([args.upload], dep, policy=policy) if args.upload else Run.of(dep, policy=policy)
     gs = GroundStation(run, options=link_options, progress=_progress(args))
     try:
         missions, silent = gs.missions_for(dep)
-        written = gs.write_plan(result, args.out, missions=missions, picture=not args.no_picture)
+        written = gs.write_plan(result, args.out, missions=missions, picture=not args.no_picture,
+                                render=render)
         for line in summary_lines(result):
             _info(line)
         _info(f"wrote {len(written)} files to {args.out}/ (plan.json, plan.geojson"
@@ -259,6 +305,15 @@ def cmd_plan(args) -> int:
     finally:
         gs.close()
         _say_log(gs.log_path)
+
+
+def _read_airspace(args):
+    """``--airspace FILE`` (GeoJSON or QGroundControl .plan) read and checked, or None."""
+    if not getattr(args, "airspace", None):
+        return None
+    from .planning.airspace import read_airspace
+
+    return read_airspace(args.airspace, margin_m=getattr(args, "margin_m", None))
 
 
 def cmd_demo_targets(args) -> int:
@@ -274,11 +329,9 @@ def cmd_demo_targets(args) -> int:
 
 
 def cmd_demo_terrain(args) -> int:
-    from .demo import check_demo_dem_path, write_demo_dem
+    from .demo import demo_terrain
 
-    _check_out_file(args.out)
-    check_demo_dem_path(args.out, "--out", force=args.force)
-    _info(f"wrote the {write_demo_dem(args.out)} to {args.out}")
+    demo_terrain("", args.out, force=args.force, say=_info, file=True)
     return 0
 
 
@@ -319,8 +372,18 @@ def cmd_download(args) -> int:
         from .files import check_replaceable
 
         _check_out_file(args.out)
+        if args.type != "mission":
+            raise InputError(f"--out writes a mission (WPL 110); a {args.type} is printed (leave out --out)")
         check_replaceable(args.out, "--out", ("wpl",), inputs=[args.signing_key], force=args.force)
-    got = download(args.connect, args.sysid, options=_link_options(args))
+    got = download(args.connect, args.sysid, options=_link_options(args), mission_type=_mission_type(args))
+    if args.type != "mission":
+        from .vehicles.fence import describe_fence_item
+
+        if not got.items:
+            _info(f"sysid {args.sysid} ({got.autopilot}) has no {args.type} items")
+        for it in got.items:
+            _info(describe_fence_item(it))
+        return 0
     if not args.out:
         from .vehicles.mission import YAW_PARAM4_COMMANDS, describe_item
 
@@ -344,9 +407,15 @@ def cmd_clear(args) -> int:
     from .run import check_connection_string
 
     check_connection_string(args.connect)
-    clear(args.connect, args.sysid, options=_link_options(args))
-    _info(f"cleared the mission of sysid {args.sysid}")
+    clear(args.connect, args.sysid, options=_link_options(args), mission_type=_mission_type(args))
+    _info(f"cleared the {args.type} of sysid {args.sysid}")
     return 0
+
+
+def _mission_type(args) -> int:
+    from .vehicles.fence import MISSION_TYPES
+
+    return MISSION_TYPES[args.type]
 
 
 def _parse_latlon(text: str, what: str) -> tuple[float, float]:
@@ -510,9 +579,7 @@ def _fly_and_report(args, dep, *, policy, options, mode: str, log_path, record, 
                 _info(format_flight(r))
         _info("")
         _info(arrival_table(report.missions, report.uploads, report.flights))
-        from .vehicles.terrain_server import terrain_lines
-
-        for line in terrain_lines(report.terrain, {p.name: p.agl_m for p in dep.poses}):
+        for line in report.terrain_lines(dep):
             _info("  " + line)
         if not all(r.ok for r in report.uploads):
             return _failed(report.uploads, "upload")
@@ -542,10 +609,11 @@ def cmd_fly(args) -> int:
             find_binary(args.sitl, args.sitl_bin)
         except SitlError as exc:
             raise InputError(str(exc)) from exc
-    policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s,
-                                     altitude_frame=args.altitude_frame,
-                                     terrain=plan_terrain(plan, args.terrain, where=args.plan,
-                                                          required=args.altitude_frame != "relative"))
+    terrain = plan_terrain(plan, args.terrain, where=args.plan, required=args.altitude_frame != "relative")
+    policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s, fence=args.fence,
+                                     altitude_frame=args.altitude_frame, terrain=terrain)
+    if policy.fence and dep.airspace is None:
+        raise InputError(f"--fence: {args.plan} has no airspace to fence (plan it with --airspace)")
     mode = "sim" if args.sim else "sitl" if args.sitl else "connect"
     return _fly_and_report(args, dep, policy=policy, options=options, mode=mode, log_path=log_path,
                            connections=connections, record=lambda gs: gs.record_plan_document(plan))
@@ -555,7 +623,7 @@ def cmd_demo(args) -> int:
     """Bundled targets -> plan -> simulated fleet on loopback -> upload -> fly -> MCAP + PNG."""
     import time
 
-    from .demo import bundled_targets_path
+    from .demo import bundled_targets_path, demo_terrain
     from .operations import LinkOptions, MissionPolicy, terrain_source, write_plan
     from .planning.fleet import default_fleet
     from .planning.pipeline import check_outputs, plan
@@ -565,14 +633,10 @@ def cmd_demo(args) -> int:
     _check_out_dir(args.out)
     fleet = default_fleet()
     check_outputs(args.out, [v.name for v in fleet.vehicles], force=args.force)
-    log_path = _log_path(args, "demo")
+    log_path = _log_path(args, "demo", inputs=[args.airspace])
     targets = read_targets(str(bundled_targets_path()))
-    dem = None
-    if args.terrain is not None:
-        from .demo import demo_terrain
-
-        dem = demo_terrain(args.terrain, args.out, force=args.force, say=_info)
-    result = plan(targets, fleet, seed=args.seed, terrain=dem)
+    dem = None if args.terrain is None else demo_terrain(args.terrain, args.out, force=args.force, say=_info)
+    result = plan(targets, fleet, seed=args.seed, airspace=_read_airspace(args), terrain=dem)
     dep = result.deployment
     policy = MissionPolicy(autopilot=args.autopilot, terrain=terrain_source(dem) if dem is not None else None)
     written = write_plan(result, args.out, policy=policy)
@@ -588,91 +652,13 @@ def cmd_demo(args) -> int:
 # --------------------------------------------------------------------------- parser
 
 
-def _int(text: str) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-
-
-def _seed(text: str) -> int:
-    v = _int(text)
-    if not 0 <= v < 2**32:
-        raise argparse.ArgumentTypeError(f"must be a whole number in 0..{2**32 - 1}, got {text}")
-    return v
-
-
-def _sysid(text: str) -> int:
-    v = _int(text)
-    if not 1 <= v <= 254:
-        raise argparse.ArgumentTypeError(f"must be in 1..254, got {text}")
-    return v
-
-
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not v > 0 or v != v or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
-    return v
-
-
-def _count(text: str) -> int:
-    v = _int(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
-    return v
-
-
-def _add_terrain_flags(p) -> None:
-    p.add_argument("--terrain", metavar="DEM", help="the ground: a GeoTIFF DEM in any CRS or SRTM .hgt "
-                   "tile(s), a file or a folder (heights above the EGM96 geoid unless it says otherwise)")
-    p.add_argument("--altitude-frame", choices=["terrain", "amsl", "relative"],
-                   help="mission altitudes over a DEM (default terrain on ArduPilot, amsl on PX4)")
-
-
-def _add_log_flags(p) -> None:
-    p.add_argument("--log", metavar="PATH", help="MCAP log to write (default logs/<UTC time>-<command>.mcap)")
-    p.add_argument("--no-log", action="store_true", help="do not record an MCAP log")
-
-
-def _add_link_flags(p) -> None:
-    p.add_argument("--signing-key", metavar="FILE",
-                   help="MAVLink 2 signing key: a file with 32 raw bytes, or a passphrase (hashed as MAVProxy does)")
-    p.add_argument("--heartbeat-timeout-s", type=_positive, default=10.0, metavar="S",
-                   help="how long to wait for a vehicle's HEARTBEAT (default 10)")
-
-
-def _add_flight_flags(p, *, speedup_default: float) -> None:
-    p.add_argument("--on-interrupt", choices=["hold", "rtl"],
-                   help="on Ctrl-C with vehicles armed: 'hold' leaves them as they are, 'rtl' tells them "
-                        "to return to launch (default: asked on a terminal, else hold)")
-    p.add_argument("--speedup", type=_positive, default=speedup_default,
-                   help=f"simulation speed-up for --sim and --sitl (default {speedup_default:g})")
-    p.add_argument("--timeout-s", type=_positive, default=300.0,
-                   help="per vehicle: seconds from arming to holding the pose (default 300)")
-    p.add_argument("--ready-timeout-s", type=_positive, default=120.0, metavar="S",
-                   help="per vehicle: vehicle seconds to wait for the autopilot to be ready to arm "
-                        "(default 120)")
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse with the one documented error line, ``missionplan: error: <message>`` (exit 2),
-    and where to look next instead of the usage block."""
-
-    def error(self, message: str):
-        self.exit(2, f"{PROG}: error: {' '.join(str(message).split())} (see {self.prog} --help)\n")
-
-
 def build_parser() -> argparse.ArgumentParser:
     # --debug and -v work before and after the command
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
     common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
                         help="show per-vehicle progress")
-    parser = _Parser(
+    parser = Parser(
         prog=PROG, epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Plan where sensor drones stand and look, turn the plan into MAVLink missions, "
                     "upload them over UDP, TCP or a serial port, fly them, and record everything to MCAP.")
@@ -690,11 +676,11 @@ def build_parser() -> argparse.ArgumentParser:
                    "(missionplan demo-targets writes the bundled demo targets)")
     p.add_argument("--fleet", metavar="TOML", help="fleet file; default: 4 camera drones at 15/30/45/60 m")
     p.add_argument("--out", default="plans", metavar="DIR", help="output folder (default plans/)")
-    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
-    p.add_argument("--clusters", type=_count, metavar="K", help="fix the number of clusters (default: silhouette)")
+    p.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
+    p.add_argument("--clusters", type=count, metavar="K", help="fix the number of clusters (default: silhouette)")
     p.add_argument("--matcher", default="auto", choices=["auto", "global", "fast", "paper", "exhaustive"],
                    help="matching method (default auto; 'paper' is the paper's single-start ICP)")
-    p.add_argument("--workers", type=_count, metavar="N", help="processes for matching (default: all cores)")
+    p.add_argument("--workers", type=count, metavar="N", help="processes for matching (default: all cores)")
     p.add_argument("--objective", choices=["auto", "detections", "emd"], default="auto",
                    help="what the plan maximises: the fleet's expected detections ('detections'), the "
                         "paper's earth-mover objective exactly as published ('emd'), or 'auto' (default): "
@@ -702,20 +688,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dask", metavar="SCHEDULER", help="send the match work to a Dask cluster, e.g. "
                    "tcp://scheduler.example:8786 (default: a local process pool)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], help="mission profile (default: fleet, else HEARTBEAT)")
-    p.add_argument("--hold-s", type=_positive, metavar="S",
+    p.add_argument("--hold-s", type=positive, metavar="S",
                    help="hold the pose S seconds, then return to launch (default: loiter until told otherwise)")
     p.add_argument("--no-picture", action="store_true", help="skip plan.png")
+    add_airspace_flags(p)
     p.add_argument("--upload", metavar="CONN", help=f"upload the missions right after planning ({CONN_FORMS})")
     p.add_argument("--force", action="store_true",
                    help="replace files at the output paths that missionplan did not write (never an input)")
-    _add_terrain_flags(p)
-    _add_link_flags(p)
-    _add_log_flags(p)
+    add_terrain_flags(p)
+    add_link_flags(p)
+    add_log_flags(p)
     p.set_defaults(func=cmd_plan)
 
     p = add("demo-targets", "write the bundled demo targets (1000 targets, 5 clusters)")
     p.add_argument("--out", default="geo.csv", metavar="CSV", help="file to write (default geo.csv)")
-    p.add_argument("--seed", type=_seed, default=0, help="scenario seed (default 0: the bundled targets)")
+    p.add_argument("--seed", type=seed, default=0, help="scenario seed (default 0: the bundled targets)")
     p.add_argument("--force", action="store_true",
                    help="replace files at the output paths that missionplan did not write (never an input)")
     p.set_defaults(func=cmd_demo_targets)
@@ -726,37 +713,39 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"{CONN_FORMS}; repeat NAME=CONN per vehicle")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"],
                    help="mission profile (default: as planned, else the fleet file, else the HEARTBEAT)")
-    p.add_argument("--hold-s", type=_positive, metavar="S", help="hold S seconds, then return (default: as planned)")
-    _add_terrain_flags(p)
-    _add_link_flags(p)
-    _add_log_flags(p)
+    p.add_argument("--hold-s", type=positive, metavar="S", help="hold S seconds, then return (default: as planned)")
+    add_terrain_flags(p)
+    add_link_flags(p)
+    add_log_flags(p)
     p.set_defaults(func=cmd_upload)
 
     p = add("download", "download a vehicle's mission")
     p.add_argument("--connect", required=True, metavar="CONN", help=CONN_FORMS)
-    p.add_argument("--sysid", type=_sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
+    p.add_argument("--sysid", type=sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
     p.add_argument("--out", metavar="FILE", help="write QGC WPL 110 (.waypoints); default: print")
+    add_type_flag(p, "download")
     p.add_argument("--force", action="store_true",
                    help="replace files at the output paths that missionplan did not write (never an input)")
-    _add_link_flags(p)
+    add_link_flags(p)
     p.set_defaults(func=cmd_download)
 
     p = add("clear", "clear a vehicle's mission")
     p.add_argument("--connect", required=True, metavar="CONN", help=CONN_FORMS)
-    p.add_argument("--sysid", type=_sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
-    _add_link_flags(p)
+    p.add_argument("--sysid", type=sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
+    add_type_flag(p, "clear")
+    add_link_flags(p)
     p.set_defaults(func=cmd_clear)
 
     p = add("sim", "run simulated MAVLink vehicles until Ctrl-C")
-    p.add_argument("--vehicles", type=_count,
+    p.add_argument("--vehicles", type=count,
                    help="how many (default 4): sysids 1..N on PORT, 254 per port, further links on PORT+1, ...; "
                         "with --plan the first N of the plan's vehicles (default all of them)")
     p.add_argument("--port", type=int, default=14550,
                    help="UDP port the vehicles listen on (default 14550; GCS: udpout:127.0.0.1:PORT)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot", help="profile (default ardupilot)")
     p.add_argument("--gcs", metavar="HOST:PORT", help="also send to a GCS listening there (GCS: udpin:)")
-    p.add_argument("--speedup", type=_positive, default=1.0, help="simulation speed-up (default 1)")
-    p.add_argument("--telemetry-scale", type=_positive, default=1.0, metavar="S",
+    p.add_argument("--speedup", type=positive, default=1.0, help="simulation speed-up (default 1)")
+    p.add_argument("--telemetry-scale", type=positive, default=1.0, metavar="S",
                    help="multiply every telemetry period by S (5: position at 1 Hz), e.g. for swarms")
     p.add_argument("--home", metavar="LAT,LON", help="where the vehicles stand at start (degrees)")
     p.add_argument("--plan", metavar="PLAN_JSON", help="start at this plan's home")
@@ -775,9 +764,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--reupload", metavar="CONN", action="append",
                    help="upload the recorded missions again (recorded to a new log): CONN for every "
                         "vehicle, or repeated LINK=CONN / NAME=CONN (a recorded link label or a vehicle name)")
-    p.add_argument("--speed", type=_positive, metavar="X",
+    p.add_argument("--speed", type=positive, metavar="X",
                    help="time scale for --to: recorded spacing / X (default 1)")
-    _add_log_flags(p)
+    add_log_flags(p)
     p.set_defaults(func=cmd_replay)
 
     p = add("fly", "upload, arm, take off and fly a plan; report pose errors")
@@ -788,32 +777,35 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--connect", action="append", metavar="[NAME=]CONN",
                    help=f"vehicles already running: {CONN_FORMS}; repeat NAME=CONN per vehicle")
     p.add_argument("--sitl-bin", metavar="PATH", help="SITL binary for --sitl (default: $MISSIONPLAN_<KIND>_BIN or PATH)")
-    _add_flight_flags(p, speedup_default=20.0)
-    p.add_argument("--home-tolerance-m", type=_positive, default=50.0, metavar="M",
+    add_flight_flags(p, speedup_default=20.0)
+    p.add_argument("--home-tolerance-m", type=positive, default=50.0, metavar="M",
                    help="refuse to arm a vehicle whose own home (HOME_POSITION) is over M metres from "
                         "the plan's home (default 50)")
     p.add_argument("--ignore-home", action="store_true",
                    help="fly vehicles whatever home they report (no home check)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"],
                    help="mission profile (default: as planned, else the fleet file, else the HEARTBEAT)")
-    p.add_argument("--hold-s", type=_positive, metavar="S", help="hold S seconds, then return (default: as planned)")
-    _add_terrain_flags(p)
-    _add_link_flags(p)
-    _add_log_flags(p)
+    p.add_argument("--hold-s", type=positive, metavar="S", help="hold S seconds, then return (default: as planned)")
+    p.add_argument("--fence", action="store_true", default=None,
+                   help="switch the uploaded fence on before arming (ArduPilot FENCE_ENABLE, PX4 GF_ACTION; "
+                        "default: the fleet file's 'fence' key)")
+    add_terrain_flags(p)
+    add_link_flags(p)
+    add_log_flags(p)
     p.set_defaults(func=cmd_fly)
 
     p = add("demo", "bundled targets -> plan -> simulated fleet -> upload -> fly -> log")
     p.add_argument("--out", default="plans", metavar="DIR", help="output folder (default plans/)")
-    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot",
                    help="profile of the simulated fleet (default ardupilot)")
+    add_airspace_flags(p)
     p.add_argument("--force", action="store_true",
                    help="replace files at the output paths that missionplan did not write (never an input)")
-    p.add_argument("--terrain", nargs="?", const="", metavar="DEM",
-                   help="plan and fly over terrain: this DEM, or with no value the synthetic demo "
-                        "terrain (a 60 m hill under one cluster; made up, written to OUT/demo_dem.tif)")
-    _add_flight_flags(p, speedup_default=20.0)
-    _add_log_flags(p)
+    p.add_argument("--terrain", nargs="?", const="", metavar="DEM", help="over terrain: this DEM, or with no "
+                   "value the synthetic demo terrain (a 60 m hill; made up, written to OUT/demo_dem.tif)")
+    add_flight_flags(p, speedup_default=20.0)
+    add_log_flags(p)
     p.set_defaults(func=cmd_demo)
 
     p = add("demo-terrain", "write the synthetic demo terrain (a GeoTIFF DEM; not real terrain)")

@@ -116,19 +116,24 @@ def check_demo_dem_path(path, what: str = "--out", *, force: bool = False) -> No
                      "replaces only files it wrote (give another path, remove the file, or --force)")
 
 
-def demo_terrain(dem: str, out_dir, *, force: bool = False, say=lambda _text: None):
+def demo_terrain(dem: str, out, *, force: bool = False, say=lambda _text: None, file: bool = False):
     """``demo --terrain [DEM]``: that DEM opened, or with "" the synthetic demo DEM written to
-    ``out_dir/demo_dem.tif`` (said through ``say``) and opened."""
+    ``out/demo_dem.tif`` (``file``: to the file ``out``, ``demo-terrain``), said through ``say``,
+    and opened. It replaces only a demo DEM this module wrote, unless ``force``."""
     from pathlib import Path
 
     from .planning.terrain import open_dem
 
     if dem:
         return open_dem(dem)
-    path = Path(out_dir) / "demo_dem.tif"
+    path = Path(out) if file else Path(out) / "demo_dem.tif"
+    if file:
+        from .files import check_writable_file
+
+        check_writable_file(str(path), "--out")
     check_demo_dem_path(path, "--out", force=force)
     path.parent.mkdir(parents=True, exist_ok=True)
-    say(f"terrain: {write_demo_dem(path)}, written to {path}")
+    say(f"wrote the {write_demo_dem(path)} to {path}")
     return open_dem(path)
 
 
@@ -164,3 +169,42 @@ def write_demo_dem(path) -> str:
     return (f"synthetic demo terrain (not real terrain): ground {DEMO_GROUND_AMSL_M:g} m AMSL with a "
             f"{DEMO_HILL_M:g} m hill under the dense crowd, {2 * half / 1000:g} km square, {s:g} m, "
             f"{DEMO_DEM_CRS}")
+
+
+# ENU metres about DEMO_ORIGIN: the demo area fenced in, a mast where the crowd's best pose would
+# be, a road through the crescent's, a pond between home and the crowd, two rally points.
+DEMO_ZONES_ENU = {
+    "field": ("inclusion", [(-400.0, -320.0), (400.0, -320.0), (400.0, 420.0), (-400.0, 420.0)]),
+    "mast": ("exclusion", (283.0, -217.0), 40.0),
+    "road": ("exclusion", [(-10.0, 115.0), (95.0, 115.0), (95.0, 215.0), (-10.0, 215.0)]),
+    "pond": ("exclusion", [(90.0, -60.0), (175.0, -40.0), (195.0, -135.0), (110.0, -155.0)]),
+}
+DEMO_RALLY_ENU = {"r1": ((-50.0, -30.0), 20.0), "r2": ((60.0, 60.0), 25.0)}
+
+
+def demo_airspace(max_alt_m: float | None = 80.0, margin_m: float = 5.0) -> dict:
+    """The demo's airspace as a GeoJSON FeatureCollection (``plan --airspace``'s input)."""
+    from . import geo
+
+    def lonlat(xy):
+        lat, lon = geo.from_enu_ground(DEMO_ORIGIN, [xy])
+        return [round(float(lon[0]), 8), round(float(lat[0]), 8)]
+
+    feats = []
+    for name, zone in DEMO_ZONES_ENU.items():
+        kind = zone[0]
+        if isinstance(zone[1], list):
+            ring = [lonlat(p) for p in zone[1]]
+            geom = {"type": "Polygon", "coordinates": [ring + [ring[0]]]}
+            props = {"kind": kind, "name": name}
+        else:
+            geom = {"type": "Point", "coordinates": lonlat(zone[1])}
+            props = {"kind": kind, "name": name, "radius_m": zone[2]}
+        feats.append({"type": "Feature", "properties": props, "geometry": geom})
+    for name, (xy, alt) in DEMO_RALLY_ENU.items():
+        feats.append({"type": "Feature", "properties": {"kind": "rally", "name": name, "alt_m": alt},
+                      "geometry": {"type": "Point", "coordinates": lonlat(xy)}})
+    top = {"margin_m": margin_m}
+    if max_alt_m is not None:
+        top["max_alt_m"] = max_alt_m
+    return {"type": "FeatureCollection", "properties": top, "features": feats}

@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -97,6 +97,13 @@ class FlightReport:
     def ok(self) -> bool:
         return all(r.ok for r in self.uploads) and all(r.ok for r in self.flights)
 
+    def terrain_lines(self, deployment: Deployment) -> list[str]:
+        """One line per vehicle served terrain: what it reported and how high above the DEM it
+        stood at the end, against its planned AGL."""
+        from .vehicles.terrain_server import terrain_lines
+
+        return terrain_lines(self.terrain, {p.name: p.agl_m for p in deployment.poses})
+
 
 @dataclass(frozen=True)
 class DownloadResult:
@@ -144,11 +151,29 @@ def build_missions(deployment: Deployment, policy: MissionPolicy,
             if terrain_alt is None:
                 raise InputError(f"vehicle '{pose.name}': the DEM ({policy.terrain.label}) does not cover "
                                  "the terrain grid around its pose or home")
-        out.append(build_mission(pose, autopilot=profile, home_lat_deg=deployment.home_lat_deg,
-                                 home_lon_deg=deployment.home_lon_deg,
-                                 home_alt_m=float(deployment.origin.alt_m), hold_s=policy.hold_s,
-                                 altitude_frame=frame, terrain_alt_m=terrain_alt))
+        legs = deployment.transit.for_vehicle(pose.name) if deployment.transit is not None else None
+        m = build_mission(pose, autopilot=profile, home_lat_deg=deployment.home_lat_deg,
+                          home_lon_deg=deployment.home_lon_deg,
+                          home_alt_m=float(deployment.origin.alt_m), hold_s=policy.hold_s,
+                          via_out=legs.outbound if legs is not None else (),
+                          via_in=legs.inbound if legs is not None else (),
+                          altitude_frame=frame, terrain_alt_m=terrain_alt)
+        out.append(_with_airspace(m, deployment))
     return out
+
+
+def _with_airspace(m: Mission, deployment: Deployment) -> Mission:
+    """The mission with the deployment's fence and rally points, checked against the rules of
+    its autopilot before anything is sent (InputError naming the vehicle); as it is without."""
+    if deployment.airspace is None:
+        return m
+    from .vehicles.fence import check_fence, fence_items, rally_items
+
+    fence, rally = fence_items(deployment.airspace), rally_items(deployment.airspace, m.autopilot)
+    check_fence(fence, rally, m.autopilot, home_lat_deg=deployment.home_lat_deg,
+                home_lon_deg=deployment.home_lon_deg, margin_m=deployment.airspace.margin_m,
+                where=f"vehicle '{m.vehicle}' ({m.autopilot}) fence")
+    return replace(m, fence=fence, rally=rally)
 
 
 def terrain_source(dem: Any):
@@ -160,7 +185,7 @@ def terrain_source(dem: Any):
         from .planning.terrain import open_dem
 
         dem = open_dem(dem)
-    return TerrainSource(dem.height_amsl_m, label=dem.source)
+    return TerrainSource(dem.height_amsl_m, label=dem.source, dem=dem)
 
 
 def plan_terrain(plan: Mapping[str, Any], dem_path: Any = None, *, where: str = "the plan",
@@ -188,20 +213,22 @@ def plan_terrain(plan: Mapping[str, Any], dem_path: Any = None, *, where: str = 
 
 
 def write_plan(result: Any, out_dir: str | os.PathLike, *, policy: MissionPolicy | None = None,
-               missions: Sequence[Mission] | None = None, picture: bool = True) -> Any:
+               missions: Sequence[Mission] | None = None, picture: bool = True,
+               render: Callable[[Any, Path], object] | None = None) -> Any:
     """Write a plan (a ``pipeline.PlanResult``) into ``out_dir`` with its mission policy:
     plan.json (its ``missions`` block: ``MissionPolicy.plan_block``), plan.geojson, plan.png and
     each vehicle's mission as ``<vehicle>.waypoints`` and ``<vehicle>.plan``, all or nothing
     (``pipeline.write_outputs``). ``missions``: the missions to export (default: built by the
-    policy without asking any vehicle). Returns the written paths (``.removed``: the files of the
-    previous plan in that folder that this one did not write again)."""
+    policy without asking any vehicle). ``render``: who draws plan.png (``pipeline.write_outputs``).
+    Returns the written paths (``.removed``: the files of the previous plan in that folder that
+    this one did not write again)."""
     from .planning.pipeline import write_outputs
     from .vehicles.missionfiles import write_exports
 
     policy = policy or MissionPolicy()
     missions = list(missions) if missions is not None else build_missions(result.deployment, policy)
     result.plan["missions"] = policy.plan_block(missions, result.deployment)
-    return write_outputs(result, out_dir, picture=picture,
+    return write_outputs(result, out_dir, picture=picture, render=render,
                          exports=(lambda folder: write_exports(missions, folder)) if missions else None)
 
 
@@ -384,9 +411,11 @@ class GroundStation:
         return build_missions(deployment, policy, detected), silent
 
     def write_plan(self, result: Any, out_dir: str | os.PathLike, *,
-                   missions: Sequence[Mission] | None = None, picture: bool = True) -> Any:
+                   missions: Sequence[Mission] | None = None, picture: bool = True,
+                   render: Callable[[Any, Path], object] | None = None) -> Any:
         """:func:`write_plan` with the station's policy."""
-        return write_plan(result, out_dir, policy=self.policy, missions=missions, picture=picture)
+        return write_plan(result, out_dir, policy=self.policy, missions=missions, picture=picture,
+                          render=render)
 
     # ---------------------------------------------------------------- upload
     def upload(self, missions: Sequence[Mission], *, failed: Mapping[str, str] | None = None
@@ -420,6 +449,43 @@ class GroundStation:
                 self._sink(v).event("upload_result", {**asdict(r), "autopilot": None, "connection": v.connection})
             results.append(r)
         return results
+
+    # ---------------------------------------------------------------- parameters
+    def enable_fences(self, deployment: Deployment, missions: Sequence[Mission]) -> dict[str, Any]:
+        """Switch on each vehicle's uploaded fence (``fence.fence_parameters`` of the deployment's
+        airspace) through the parameter protocol, all at once, each read back from PARAM_VALUE.
+        Returns vehicle name -> ``params.ParamOutcome``."""
+        from .vehicles.driver import drive
+        from .vehicles.fence import fence_parameters
+        from .vehicles.params import ParamOutcome, ParamWrite
+
+        self.run_of(deployment.poses)
+        out: dict[str, Any] = {}
+        groups: dict[int, tuple[Any, list]] = {}
+        for m in missions:
+            v = self._vehicle(m)
+            try:
+                if v.connection is None:
+                    raise LinkError(f"no connection given for sysid {m.sysid}")
+                link = self.pool.get(v.connection)
+            except LinkError as exc:
+                out[m.vehicle] = ParamOutcome(False, f"{m.vehicle}: {exc}")
+                continue
+            w = ParamWrite(fence_parameters(deployment.airspace, m.autopilot), sysid=m.sysid, now=time.monotonic,
+                           send=(lambda n, f, _l=link, _s=m.sysid: _l.send(_s, n, **f)),
+                           encoding="bytewise" if m.autopilot == "px4" else "cast",
+                           name=f"{m.vehicle} sysid {m.sysid} fence parameters")
+            groups.setdefault(id(link), (link, []))[1].append((v, m, w))
+        drive([(link, [w for _, _, w in rows]) for link, rows in groups.values()])
+        for link, rows in groups.values():
+            for v, m, w in rows:
+                out[m.vehicle] = w.result
+                self._sink(v).event("fence_parameters", {"vehicle": m.vehicle, "sysid": m.sysid,
+                                                         "ok": w.result.ok, "message": w.result.message,
+                                                         "values": w.result.values})
+                if self.progress is not None:
+                    self.progress(v, w.result.message if not w.result.ok else "fence enabled")
+        return out
 
     # ---------------------------------------------------------------- flight
     def fly(self, deployment: Deployment, missions: Sequence[Mission],
@@ -506,13 +572,22 @@ class GroundStation:
     def upload_and_fly(self, deployment: Deployment, settings: FlightSettings | None = None, *,
                        on_uploaded: Callable[[UploadReport], None] | None = None) -> FlightReport:
         """Missions by the policy, uploaded (verified), then every vehicle whose upload
-        succeeded flown to its pose."""
+        succeeded flown to its pose (with the policy's ``fence``, its fence switched on first:
+        :meth:`enable_fences`; a vehicle that refuses fails alone, in state 'fence')."""
+        if self.policy.fence and deployment.airspace is None:
+            raise InputError("fence: the plan has no airspace to fence (plan it with --airspace)")
         missions, silent = self.missions_for(deployment)
         uploads = self.upload(missions, failed=silent)
         if on_uploaded is not None:
             on_uploaded(UploadReport(tuple(missions), tuple(uploads)))
         flyable = [m for m, r in zip(missions, uploads) if r.ok]
-        flights = self.fly(deployment, flyable, settings) if flyable else []
+        refused: list[FlightResult] = []
+        if self.policy.fence and flyable:
+            outcomes = self.enable_fences(deployment, flyable)
+            refused = [FlightResult(m.vehicle, m.sysid, False, "fence", error=outcomes[m.vehicle].message)
+                       for m in flyable if not outcomes[m.vehicle].ok]
+            flyable = [m for m in flyable if outcomes[m.vehicle].ok]
+        flights = (self.fly(deployment, flyable, settings) if flyable else []) + refused
         terrain = {name: _with_agl(st, self.policy.terrain) for name, st in self.terrain_status.items()}
         return FlightReport(tuple(missions), tuple(uploads), tuple(flights), terrain)
 
@@ -680,23 +755,26 @@ def fly_sitl(deployment: Deployment, *, kind: str, binary: str | None = None, sp
 
 
 def download(connection: str, sysid: int, *, options: LinkOptions | None = None,
-             recorder: RunSink | None = None) -> DownloadResult:
-    """The mission stored on vehicle ``sysid`` and its autopilot (raises LinkError / TransferError)."""
+             recorder: RunSink | None = None, mission_type: int = 0) -> DownloadResult:
+    """The mission (``mission_type`` 1: fence, 2: rally points) stored on vehicle ``sysid`` and
+    its autopilot (raises LinkError / TransferError)."""
     from .vehicles.upload import download_mission
 
     o = options or LinkOptions()
     kw = {} if o.transfer is None else {"settings": o.transfer}
     autopilot, items = download_mission(connection, sysid, signing_key=o.signing_key, sink=recorder,
-                                        heartbeat_timeout_s=o.heartbeat_timeout_s, **kw)
+                                        heartbeat_timeout_s=o.heartbeat_timeout_s, mission_type=mission_type,
+                                        **kw)
     return DownloadResult(sysid, autopilot, tuple(items))
 
 
 def clear(connection: str, sysid: int, *, options: LinkOptions | None = None,
-          recorder: RunSink | None = None) -> None:
-    """Empty vehicle ``sysid``'s mission (raises LinkError / TransferError)."""
+          recorder: RunSink | None = None, mission_type: int = 0) -> None:
+    """Empty vehicle ``sysid``'s mission (``mission_type`` 1: fence, 2: rally points; raises
+    LinkError / TransferError)."""
     from .vehicles.upload import clear_mission
 
     o = options or LinkOptions()
     kw = {} if o.transfer is None else {"settings": o.transfer}
     clear_mission(connection, sysid, signing_key=o.signing_key, sink=recorder,
-                  heartbeat_timeout_s=o.heartbeat_timeout_s, **kw)
+                  heartbeat_timeout_s=o.heartbeat_timeout_s, mission_type=mission_type, **kw)

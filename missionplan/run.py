@@ -230,6 +230,7 @@ class MissionPolicy:
     autopilot: str | None = None          # forced for every vehicle
     hold_s: float | None = None           # hold the pose, then return; None: loiter
     fallback_autopilot: str = "ardupilot"
+    fence: bool = False                   # switch the uploaded fence on before arming (``fly``)
     altitude_frame: str | None = None     # 'terrain' | 'amsl' | 'relative'; None: by the plan
     terrain: Any = None                   # vehicles.terrain_server.TerrainSource (the DEM's heights)
     terrain_spacing_m: int = 100          # the vehicles' TERRAIN_SPACING (ArduPilot's default)
@@ -244,12 +245,15 @@ class MissionPolicy:
 
     @classmethod
     def from_plan(cls, plan: Mapping[str, Any] | None, *, autopilot: str | None = None,
-                  hold_s: float | None = None, altitude_frame: str | None = None,
-                  terrain: Any = None) -> "MissionPolicy":
-        """The policy of a plan.json's ``missions`` block, with explicit choices on top."""
+                  hold_s: float | None = None, fence: bool | None = None,
+                  altitude_frame: str | None = None, terrain: Any = None) -> "MissionPolicy":
+        """The policy of a plan.json's ``missions`` block (the fence: its fleet's ``fence`` key),
+        with explicit choices on top."""
         saved = (plan or {}).get("missions") or {}
+        fleet = ((plan or {}).get("inputs") or {}).get("fleet") or {}
         return cls(autopilot=autopilot or saved.get("autopilot"),
                    hold_s=hold_s if hold_s is not None else saved.get("hold_s"),
+                   fence=bool(fleet.get("fence", False)) if fence is None else bool(fence),
                    altitude_frame=altitude_frame or saved.get("altitude_frame"), terrain=terrain)
 
     def frame_for(self, pose: VehiclePose, profile: str) -> str:

@@ -1,7 +1,13 @@
 """Chains the stages and decides policy. Stages never import each other; this module does.
 
     Targets -> LocalTargets -> Clusters --+
-    FleetSpec -> SensorModels ------------+-> MatchMatrix -> Assignment -> Deployment -> plan.json
+    FleetSpec -> SensorModels ------------+-> MatchMatrix -> Assignment -> Deployment -> Transit -> plan.json
+
+The world (``planning.world``: the airspace, ``planning.airspace``; the ground, a DEM's,
+``planning.terrain``) is made once the local frame is known and shapes the match
+(``planning.constrained``; over a DEM a second match on the terrain footprints), the detections
+search and the transit; with zones, the same plan is also made without them, for the detections
+they cost.
 """
 
 from __future__ import annotations
@@ -39,8 +45,16 @@ class PlanResult:
     objective_requested: str = "emd"       # as asked: 'auto' | 'detections' | 'emd'
     detections: Any = None                 # objective.DetectionResult with 'detections'
     swarm: Any = None                      # swarm.SwarmReport of the match stage
-    ground: Any = None                     # terrain.DemGround over a DEM, None on flat ground
-    terrain: Any = None                    # terrain.DemInfo of that DEM
+    terrain: Any = None                    # terrain.DemInfo of the DEM planned over, None on flat ground
+
+    @property
+    def ground(self):
+        """The ground of the plan's world when it is a DEM's (``terrain.DemGround``), else None."""
+        g = getattr(self.world, "ground", None)
+        return g if self.terrain is not None else None
+    world: Any = None                      # world.World the plan was made in
+    free: Any = None                       # with zones: the Deployment planned without them
+    constrained: list = field(default_factory=list)   # constrained.ConstrainedPair per moved match
 
 
 def localise(targets: Targets, fleet: FleetSpec, terrain=None) -> tuple[LocalTargets, float, float]:
@@ -74,13 +88,15 @@ def localise(targets: Targets, fleet: FleetSpec, terrain=None) -> tuple[LocalTar
 
 def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | None = None,
          matcher: str = "auto", workers: int | None = None,
-         objective: str = "auto", dask: str | None = None, terrain=None,
-         progress: Callable[[str], None] | None = None) -> PlanResult:
+         objective: str = "auto", dask: str | None = None,
+         progress: Callable[[str], None] | None = None, airspace=None, terrain=None) -> PlanResult:
     """Plan a deployment. ``objective``: 'detections' (maximise the fleet's expected
     detections, starting from the earth-mover poses), 'emd' (the paper's: assignment on the
     earth-mover costs, poses from the matches) or 'auto' (detections up to
     ``objective.AUTO_DETECTIONS_MAX_VEHICLES`` vehicles, emd above; the plan records which ran).
     ``progress(text)`` hears each stage as it starts (the CLI shows it on a terminal).
+    ``airspace``: an ``AirspaceSpec`` (``planning.airspace.read_airspace``) to plan around;
+    None: open sky.
 
     ``terrain``: a ``terrain.Dem`` (``terrain.open_dem``), None for flat ground. Over a DEM the
     origin's altitude is the ground's at home, every vehicle's ``altitude_m`` is above the
@@ -88,8 +104,8 @@ def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | N
     matcher samples each sensor's footprint on the terrain at its earth-mover pose (a second
     match, see ``_terrain_matches``), the detections objective and the coverage figures score
     poses on the terrain (slopes, slant range, ridges hiding targets), and each pose gets its
-    ground height, AGL and the altitude to climb to before its transit leg where the straight
-    leg from home would pass closer than ``terrain.DEFAULT_CLEARANCE_M`` to the ground."""
+    ground height, AGL and the altitude to climb to before its transit where the legs would pass
+    closer than ``terrain.DEFAULT_CLEARANCE_M`` to the ground."""
     say = progress or (lambda _text: None)
     from .assignment import assign
     from .clustering import cluster_targets
@@ -107,11 +123,13 @@ def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | N
                               f"{n} vehicles; "
                               "need at least as many targets as vehicles")
     local, home_lat, home_lon = localise(targets, fleet, terrain)
-    ground = None
     references = [v.altitude_reference for v in fleet.vehicles]
+    ground = None
     if terrain is not None:
         say("reading the terrain")
         ground = _ground_for(terrain, fleet, local)
+    world = _world(local, home_lat, home_lon, fleet, airspace, ground)
+    zoned = bool(getattr(world.airspace, "zones", ()))
     timings["project"] = time.perf_counter() - t0
 
     t = time.perf_counter()
@@ -137,6 +155,13 @@ def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | N
     say(f"matching {n} vehicle(s) to {cl.k} clusters")
     matrix, swarm_report = match_fleet([v.sensor for v in fleet.vehicles], clusters_xy, clusters_w,
                                        method=matcher, seed=seed, workers=workers, dask=dask)
+    free_matrix, constrained = matrix, []
+    if zoned:
+        from .constrained import constrain_matrix
+
+        say("constraining the matches to the airspace")
+        matrix, constrained = constrain_matrix(free_matrix, [v.sensor for v in fleet.vehicles], clusters_xy,
+                                               clusters_w, world.airspace, seed=seed)
     if ground is not None:
         say("matching again on the terrain")
         matrix = _terrain_matches(fleet, matrix, clusters_xy, clusters_w, ground, references,
@@ -146,29 +171,79 @@ def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | N
     t = time.perf_counter()
     say("assigning vehicles to clusters" + (" and refining poses for detections"
                                             if objective == "detections" else ""))
-    assignment = assign(matrix.costs)
-    poses_enu, detections = None, None
-    if objective == "detections":
-        from .objective import detections_assignment
+    n_workers = workers if workers is not None else (os.cpu_count() or 1)
 
-        assignment, poses_enu, detections = detections_assignment(
-            [v.sensor for v in fleet.vehicles], local, cl, matrix, assignment,
-            workers=workers if workers is not None else (os.cpu_count() or 1),
-            ground=ground, references=references)
-    deployment = deploy(fleet, local, matrix, assignment, home_lat_deg=home_lat, home_lon_deg=home_lon,
-                        poses_enu=poses_enu, clusters_labels=cl.labels, k=cl.k,
-                        ground=ground, references=references)
-    if ground is not None:
-        deployment = _check_terrain_poses(deployment, ground)
+    def assign_and_deploy(mm, admissible):
+        asg = assign(mm.costs)
+        poses, det = None, None
+        if objective == "detections":
+            from .objective import detections_assignment
+
+            asg, poses, det = detections_assignment([v.sensor for v in fleet.vehicles], local, cl, mm, asg,
+                                                    workers=n_workers, admissible=admissible,
+                                                    ground=ground, references=references)
+        dep = deploy(fleet, local, mm, asg, home_lat_deg=home_lat, home_lon_deg=home_lon,
+                     poses_enu=poses, clusters_labels=cl.labels, k=cl.k, ground=ground,
+                     references=references)
+        return asg, dep, det
+
+    assignment, deployment, detections = assign_and_deploy(
+        matrix, world.airspace.admissible_xy if zoned else None)
     timings["assign_deploy"] = time.perf_counter() - t
+    free = None
+    if zoned:
+        t = time.perf_counter()
+        say("planning without the zones, for comparison")
+        _check_admissible(world.airspace, deployment)
+        free = assign_and_deploy(free_matrix, None)[1]
+        timings["unconstrained"] = time.perf_counter() - t
+    if airspace is not None or not world.is_flat_and_open:
+        from dataclasses import replace
+
+        from .transit import plan_transit
+
+        t = time.perf_counter()
+        deployment = replace(deployment, transit=plan_transit(deployment, world.airspace),
+                             airspace=airspace)
+        if ground is not None:
+            deployment = _check_terrain_poses(deployment, ground)
+        timings["transit"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0
     result = PlanResult(targets=targets, local=local, fleet=fleet, clusters=cl, matrix=matrix,
                         assignment=assignment, deployment=deployment, seed=seed, matcher=matcher,
                         timings_s=timings, objective=objective, objective_requested=requested,
-                        detections=detections, swarm=swarm_report, ground=ground,
-                        terrain=terrain.info if terrain is not None else None)
+                        detections=detections, swarm=swarm_report, world=world, free=free,
+                        constrained=constrained, terrain=terrain.info if terrain is not None else None)
     result.plan = plan_dict(result, clusters_requested=clusters)
     return result
+
+
+def _world(local: LocalTargets, home_lat: float, home_lon: float, fleet: FleetSpec, airspace,
+           ground=None):
+    """The plan's world: the airspace in the local frame, the vehicles' altitudes checked
+    against its ceiling (InfeasibleError naming the vehicle), and the ground (a DEM's, or flat)."""
+    from .world import FlatGround, World
+
+    ground = ground if ground is not None else FlatGround()
+    if airspace is None:
+        return World(ground=ground)
+    from .airspace import ZoneAirspace
+
+    home = geo.to_enu_xy(local.origin, [home_lat], [home_lon])[0]
+    extent = float(np.abs(local.xy_enu_m).max()) if len(local) else 0.0
+    zones = ZoneAirspace.build(airspace, local.origin, (float(home[0]), float(home[1])), extent)
+    for v in fleet.vehicles:
+        zones.check_altitude(v.name, v.altitude_m)
+    return World(ground=ground, airspace=zones)
+
+
+def _check_admissible(airspace, deployment: Deployment) -> None:
+    """Every pose planned is admissible (the search guarantees it; a bug if not)."""
+    xy = np.array([[p.x_enu_m, p.y_enu_m] for p in deployment.poses]).reshape(-1, 2)
+    ok = airspace.admissible_xy(xy)
+    if not ok.all():
+        bad = deployment.poses[int(np.flatnonzero(~ok)[0])]
+        raise InfeasibleError(f"vehicle '{bad.name}': no admissible pose found for it")
 
 
 def _ground_for(terrain, fleet: FleetSpec, local: LocalTargets):
@@ -228,32 +303,46 @@ def _terrain_matches(fleet: FleetSpec, matrix: MatchMatrix, clusters_xy, cluster
 
 
 def _check_terrain_poses(deployment: Deployment, ground) -> Deployment:
-    """Every pose over known ground and clear of it; each pose's transit altitude (a climb
-    before the leg from home where the straight leg would pass too close to the ground)."""
+    """Every pose over known ground and clear of it; where its transit (pad, via points, pose:
+    ``planning.transit``) would pass closer than the margin to the ground, the climb before it:
+    the pose's ``transit_alt_m``, and its ``VehicleTransit`` at that altitude (via points too)."""
     from dataclasses import replace
 
-    from .terrain import DEFAULT_CLEARANCE_M, check_covered, climb_first_needed, leg_clearance_m
+    from .terrain import DEFAULT_CLEARANCE_M, check_covered, climb_for_path
 
     poses = deployment.poses
     check_covered(ground, [[p.x_enu_m, p.y_enu_m] for p in poses], [p.name for p in poses], "the pose of")
-    out = []
+    out, legs = [], []
     for p in poses:
         if p.agl_m is not None and p.agl_m < MIN_AGL_M:
             raise InfeasibleError(
                 f"vehicle {p.name}: altitude {p.alt_m:g} m above home is {p.agl_m:+.1f} m above the ground "
                 f"at its pose ({p.lat_deg:.6f}, {p.lon_deg:.6f}, ground {p.ground_amsl_m:.1f} m AMSL); "
                 f"use altitude_reference = \"ground\" or a higher altitude_m")
-        xy = (p.x_enu_m, p.y_enu_m)
-        clear = leg_clearance_m(ground, (0.0, 0.0), p.alt_m, xy, p.alt_m)
-        transit = None
-        if clear < DEFAULT_CLEARANCE_M:
-            transit = climb_first_needed(ground, (0.0, 0.0), xy, p.alt_m, start_alt_m=p.alt_m,
-                                         margin_m=DEFAULT_CLEARANCE_M)
+        vt = deployment.transit.for_vehicle(p.name) if deployment.transit is not None else None
+        path = [vt.pad_enu_m, *[(w.x_enu_m, w.y_enu_m) for w in vt.outbound]] if vt is not None else [(0.0, 0.0)]
+        climb = climb_for_path(ground, path, (p.x_enu_m, p.y_enu_m), p.alt_m, start_alt_m=p.alt_m,
+                               margin_m=DEFAULT_CLEARANCE_M)
+        transit = climb if climb > p.alt_m + 1e-6 else None
         out.append(replace(p, transit_alt_m=transit))
-    return replace(deployment, poses=tuple(out))
+        if vt is not None and transit is not None:
+            vt = replace(vt, alt_m=transit, outbound=tuple(replace(w, alt_m=transit) for w in vt.outbound),
+                         inbound=tuple(replace(w, alt_m=transit) for w in vt.inbound))
+        legs.append(vt)
+    transit = (replace(deployment.transit, vehicles=tuple(v for v in legs if v is not None))
+               if deployment.transit is not None else None)
+    return replace(deployment, poses=tuple(out), transit=transit)
 
 
 MIN_AGL_M = 2.0
+
+
+def footprint_body(result: PlanResult, vehicle_index: int, pose) -> np.ndarray:
+    """A deployed vehicle's footprint polygon in its body frame: on the terrain under its pose
+    when the plan has a DEM, else the flat one."""
+    from .deployment import pose_footprint_body
+
+    return pose_footprint_body(result.fleet.vehicles[vehicle_index].sensor, pose, result.ground)
 
 
 def footprint_wgs84(result: PlanResult, vehicle_index: int) -> list[list[float]]:
@@ -266,14 +355,6 @@ def footprint_wgs84(result: PlanResult, vehicle_index: int) -> list[list[float]]
     lat, lon = geo.from_enu_ground(result.local.origin, enu)
     ring = [[round(float(a), 8), round(float(b), 8)] for a, b in zip(lon, lat)]
     return ring + [ring[0]]
-
-
-def footprint_body(result: PlanResult, vehicle_index: int, pose) -> np.ndarray:
-    """A deployed vehicle's footprint polygon in its body frame: on the terrain under its pose
-    when the plan has a DEM, else the flat one."""
-    from .deployment import pose_footprint_body
-
-    return pose_footprint_body(result.fleet.vehicles[vehicle_index].sensor, pose, result.ground)
 
 
 def plan_dict(result: PlanResult, *, clusters_requested: int | None) -> dict[str, Any]:
@@ -304,9 +385,9 @@ def plan_dict(result: PlanResult, *, clusters_requested: int | None) -> dict[str
         entry["footprint_lonlat_deg"] = footprint_wgs84(result, i)
         if pose.agl_m is not None:
             entry["amsl_m"] = float(d.origin.alt_m + pose.alt_m)
-            entry["transit"] = _transit_entry(result, pose)
+            entry["terrain_transit"] = _transit_entry(result, pose)
         vehicles.append(entry)
-    return {
+    out = {
         "format": PLAN_FORMAT,
         "version": PLAN_VERSION,
         "generator": f"missionplan {__version__}",
@@ -346,6 +427,62 @@ def plan_dict(result: PlanResult, *, clusters_requested: int | None) -> dict[str
         "total_cost": d.total_cost,
         "timings_s": {k: round(v, 4) for k, v in result.timings_s.items()},
     }
+    if d.airspace is not None or d.transit is not None:
+        _airspace_dict(result, out)
+    return out
+
+
+def _airspace_dict(result: PlanResult, out: dict[str, Any]) -> None:
+    """plan.json's airspace and transit blocks, and each vehicle's clearance and transit."""
+    from .airspace import spec_to_dict
+    from .transit import transit_to_dict
+
+    d = result.deployment
+    zones = getattr(result.world, "airspace", None) if result.world is not None else None
+    if d.airspace is not None:
+        block = spec_to_dict(d.airspace)
+        out["inputs"]["airspace"] = {"file": d.airspace.source, "zones": len(d.airspace.zones),
+                                     "rally": len(d.airspace.rally)}
+        region = getattr(zones, "region", None)
+        block["admissible_area_m2"] = float(region.area) if region is not None and zones.zones else None
+        free = result.free
+        if free is not None:
+            stats_free = free.vehicle_stats["fleet"]
+            stats = out["coverage"]
+            block["unconstrained"] = {
+                "expected_detections": free.expected_detections,
+                "weighted_expected_detections": stats_free["weighted_expected_detections"],
+                "fraction_inside": free.coverage_fraction,
+                "detections_lost": free.expected_detections - d.expected_detections,
+                "weighted_detections_lost": stats_free["weighted_expected_detections"]
+                - stats["weighted_expected_detections"],
+                "poses": {p.name: {"cluster": p.cluster, "lat_deg": p.lat_deg, "lon_deg": p.lon_deg,
+                                   "x_enu_m": p.x_enu_m, "y_enu_m": p.y_enu_m, "yaw_deg": p.yaw_deg}
+                          for p in free.poses}}
+            block["constrained_matches"] = [
+                {"model": c.model, "cluster": c.cluster, "free_cost_m2": c.free_cost, "cost_m2": c.cost,
+                 "moved_m": c.moved_m, "evaluations": c.evaluations} for c in result.constrained]
+        out["airspace"] = block
+    if d.transit is not None:
+        out["transit"] = transit_to_dict(d.transit)
+    free_pose = {p.name: p for p in (result.free.poses if result.free is not None else ())}
+    for entry in out["vehicles"]:
+        name = entry["name"]
+        info: dict[str, Any] = {}
+        if zones is not None and getattr(zones, "zones", ()):
+            clearance, nearest = zones.clearance_m(np.array([[entry["x_enu_m"], entry["y_enu_m"]]]))
+            info["clearance_m"] = float(clearance[0])
+            info["nearest_zone"] = nearest[0]
+            fp = free_pose.get(name)
+            if fp is not None:
+                info["moved_from_unconstrained_m"] = float(np.hypot(entry["x_enu_m"] - fp.x_enu_m,
+                                                                    entry["y_enu_m"] - fp.y_enu_m))
+        vt = d.transit.for_vehicle(name) if d.transit is not None else None
+        if vt is not None:
+            info["transit"] = {"via_points": len(vt.outbound), "length_m": vt.length_m,
+                               "straight_m": vt.straight_m, "clearance_m": vt.clearance_m}
+        if info:
+            entry["airspace"] = info
 
 
 def _terrain_entry(result: PlanResult) -> dict[str, Any]:
@@ -360,16 +497,20 @@ def _terrain_entry(result: PlanResult) -> dict[str, Any]:
 
 
 def _transit_entry(result: PlanResult, pose) -> dict[str, Any]:
-    """The straight leg from home at the takeoff altitude to the pose: its least height above
-    the ground, and the climb before it where that is below the margin."""
-    from .terrain import DEFAULT_CLEARANCE_M, leg_clearance_m
+    """The transit from the pad (home) through its via points to the pose: its least height
+    above the ground as flown (climbing first when needed) and flown level at the pose's altitude."""
+    from .terrain import DEFAULT_CLEARANCE_M, path_clearance_m
 
-    xy = (pose.x_enu_m, pose.y_enu_m)
+    d = result.deployment
+    vt = d.transit.for_vehicle(pose.name) if d.transit is not None else None
+    path = ([vt.pad_enu_m, *[(w.x_enu_m, w.y_enu_m) for w in vt.outbound]] if vt is not None
+            else [(0.0, 0.0)]) + [(pose.x_enu_m, pose.y_enu_m)]
     takeoff = pose.transit_alt_m if pose.transit_alt_m is not None else pose.alt_m
+    flown = [takeoff] * (len(path) - 1) + [pose.alt_m]
     return {"takeoff_alt_m": float(takeoff),
             "climb_first": pose.transit_alt_m is not None,
-            "clearance_m": leg_clearance_m(result.ground, (0.0, 0.0), takeoff, xy, pose.alt_m),
-            "straight_clearance_m": leg_clearance_m(result.ground, (0.0, 0.0), pose.alt_m, xy, pose.alt_m),
+            "clearance_m": path_clearance_m(result.ground, path, flown),
+            "straight_clearance_m": path_clearance_m(result.ground, path, [pose.alt_m] * len(path)),
             "margin_m": DEFAULT_CLEARANCE_M}
 
 
@@ -478,7 +619,8 @@ def check_outputs(out_dir: str | Path, vehicle_names, *, picture: bool = True, i
 
 
 def write_outputs(result: PlanResult, out_dir: str | Path, *,
-                  exports: Callable[[Path], object] | None = None, picture: bool = True) -> OutputFiles:
+                  exports: Callable[[Path], object] | None = None, picture: bool = True,
+                  render: Callable[[PlanResult, Path], object] | None = None) -> OutputFiles:
     """Write plan.json, plan.geojson, plan.png and what ``exports(folder)`` writes (the
     per-vehicle mission files), all or nothing, and remove what the previous plan in that folder
     wrote that this one does not. The façade's writer of a plan (``operations.write_plan``)
@@ -490,6 +632,8 @@ def write_outputs(result: PlanResult, out_dir: str | Path, *,
     plan into the folder removes those of them it does not write again (a folder from before the
     manifest: the files its plan.json implies), and never touches any other file. Returns the
     written paths (``.removed``: the removed ones). InputError when the folder cannot be written.
+    ``render(result, path)`` draws plan.png: ``plot.render_plan`` unless given (the CLI gives
+    its picture process's, which has been drawing since the plan was computed).
     """
     from ..errors import InputError
     from ..files import write_atomic
@@ -511,12 +655,12 @@ def write_outputs(result: PlanResult, out_dir: str | Path, *,
     try:
         write_atomic(tmp / "plan.json", dumps(result.plan))
         write_atomic(tmp / "plan.geojson", dumps(plan_geojson(result)))
-        if picture:
-            from .plot import render_plan
-
-            render_plan(result, tmp / "plan.png")
         if exports is not None:
             exports(tmp)
+        if picture:
+            if render is None:
+                from .plot import render_plan as render
+            render(result, tmp / "plan.png")
         names = sorted(f.name for f in tmp.iterdir())
         out.mkdir(parents=True, exist_ok=True)
         # Until the stale files are gone, the manifest names both plans' files, so that a run cut
@@ -571,4 +715,37 @@ def summary_lines(result: PlanResult) -> list[str]:
     if weighted is not None and bool(np.any(result.local.weight != 1.0)):
         line += f" ({weighted:.1f} weighted)"
     out.append(line)
+    out += _airspace_lines(result)
+    return out
+
+
+def _airspace_lines(result: PlanResult) -> list[str]:
+    """The summary's airspace part: the zones, each vehicle's clearance and transit, and the
+    detections the zones cost against the plan without them."""
+    from .airspace import describe_spec
+
+    dep = result.deployment
+    if dep.airspace is None:
+        return []
+    out = [describe_spec(dep.airspace)]
+    for v in result.plan.get("vehicles", []):
+        info = v.get("airspace") or {}
+        parts = []
+        if "clearance_m" in info:
+            parts.append(f"clearance {info['clearance_m']:.1f} m (from '{info['nearest_zone']}')")
+        if "moved_from_unconstrained_m" in info:
+            parts.append(f"{info['moved_from_unconstrained_m']:.1f} m from its unconstrained pose")
+        tr = info.get("transit")
+        if tr is not None:
+            via = tr["via_points"]
+            parts.append(f"transit {tr['length_m']:.0f} m" + (
+                f" via {via} point(s) around the zones (straight {tr['straight_m']:.0f} m)" if via else " straight"))
+        if parts:
+            out.append(f"  {v['name']}: " + ", ".join(parts))
+    unc = (result.plan.get("airspace") or {}).get("unconstrained")
+    if unc is not None:
+        lost = unc["detections_lost"]
+        base = unc["expected_detections"]
+        out.append(f"  the zones cost {lost:.1f} expected detections: {dep.expected_detections:.1f} against "
+                   f"{base:.1f} unconstrained ({100 * lost / base if base > 0 else 0.0:.1f}%)")
     return out

@@ -66,16 +66,44 @@ def deployment_from_plan(plan: dict, path: str = "<plan>") -> Deployment:
             poses.append(VehiclePose(**{f: v[f] for f in POSE_FIELDS},
                                      **{f: v[f] for f in OPTIONAL_POSE_FIELDS if v.get(f) is not None}))
         cov = plan.get("coverage", {})
+        airspace, transit = _airspace_and_transit(plan, path)
         return Deployment(origin=origin, home_lat_deg=float(home["lat_deg"]),
                           home_lon_deg=float(home["lon_deg"]), poses=tuple(poses),
                           idle=tuple(plan.get("idle", ())),
                           coverage_fraction=float(cov.get("fraction_inside", float("nan"))),
                           expected_detections=float(cov.get("expected_detections", float("nan"))),
-                          total_cost=float(plan.get("total_cost", float("nan"))))
+                          total_cost=float(plan.get("total_cost", float("nan"))),
+                          transit=transit, airspace=airspace)
     except PlanFileError:
         raise
     except (KeyError, TypeError, ValueError) as exc:
         raise PlanFileError(f"{path}: malformed plan ({type(exc).__name__}: {exc})") from exc
+
+
+def _airspace_and_transit(plan: dict, path: str):
+    """The plan's airspace (``AirspaceSpec``) and transit (``Transit``) blocks, None where absent."""
+    from .airspace import spec_from_dict
+    from .transit import transit_from_dict
+
+    airspace = transit = None
+    for key, read in (("airspace", spec_from_dict), ("transit", transit_from_dict)):
+        block = plan.get(key)
+        if block is None:
+            continue
+        try:
+            value = read(block)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise PlanFileError(f"{path}: {key}: malformed ({type(exc).__name__}: {exc})") from exc
+        if key == "airspace":
+            airspace = value
+        else:
+            transit = value
+    if transit is not None:
+        names = {v["name"] for v in plan["vehicles"]}
+        unknown = [v.name for v in transit.vehicles if v.name not in names]
+        if unknown:
+            raise PlanFileError(f"{path}: transit: vehicle '{unknown[0]}' is not in the plan")
+    return airspace, transit
 
 
 def read_plan(path: str | Path) -> tuple[dict, Deployment]:
@@ -124,7 +152,8 @@ def planned_positions(plan: dict[str, Any]) -> list[tuple[str | None, int, float
 
 def plan_document_geojson(plan: dict[str, Any]) -> dict[str, Any]:
     """The map layers a plan.json document holds, as a GeoJSON FeatureCollection: cluster
-    centres, each vehicle's footprint and position (``pipeline.plan_geojson`` adds the targets of
+    centres, each vehicle's footprint and position, and with an airspace its zones, rally points
+    and transit paths (``pipeline.plan_geojson`` adds the targets of
     a fresh plan to these). plan.json does not hold the targets, so there are no target points;
     entries without the fields a feature needs are left out."""
     feats: list[dict[str, Any]] = []
@@ -161,4 +190,8 @@ def plan_document_geojson(plan: dict[str, Any]) -> dict[str, Any]:
                                                  + (f" yaw {yaw:.0f} deg" if _number(yaw) else ""),
                                          "yaw_deg": yaw, "alt_m": v.get("alt_m"),
                                          "gimbal_pitch_deg": v.get("gimbal_pitch_deg")}})
+    if "airspace" in plan or "transit" in plan:          # zones, rally points, transit paths
+        from .airspace import plan_features
+
+        feats += plan_features(plan)
     return {"type": "FeatureCollection", "features": feats}

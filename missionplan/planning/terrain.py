@@ -25,8 +25,10 @@ is neglected. The grid is plain numpy, cheap to sample millions of times (footpr
 sight) and to pickle into the match workers.
 
 **Transit legs.** ``leg_clearance_m`` is the least height of a straight 3-D leg above the ground
-under it; ``climb_first_needed`` the altitude a vehicle must climb to at its launch point so that
-the straight leg from there to its pose keeps ``margin_m`` above the ground.
+under it (``path_clearance_m`` of a polyline); ``climb_first_needed`` the altitude a vehicle must
+climb to at its launch point so that the straight leg from there to its pose keeps ``margin_m``
+above the ground; ``climb_for_path`` the same for a transit's path (pad, via points around the
+zones at one altitude, then the pose): the terrain stage after ``planning.transit``.
 """
 
 from __future__ import annotations
@@ -515,3 +517,32 @@ def climb_first_needed(ground, start_xy, end_xy, end_alt_m: float, *, start_alt_
     inner = t < 1.0 - 1e-9
     need = (g[inner] + margin_m - t[inner] * end_alt_m) / (1.0 - t[inner])
     return float(max(start_alt_m, float(np.max(need)) if need.size else start_alt_m))
+
+
+def path_clearance_m(ground, points_xy, alts_m) -> float:
+    """The least height above the ground of the polyline through ``points_xy`` at ``alts_m``
+    (m above the origin; linear along each leg)."""
+    pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    alts = np.asarray(alts_m, dtype=float).reshape(-1)
+    if len(pts) == 1:
+        g = float(ground.height_m(pts)[0])
+        return float(alts[0] - g)
+    return min(leg_clearance_m(ground, pts[k], alts[k], pts[k + 1], alts[k + 1]) for k in range(len(pts) - 1))
+
+
+def climb_for_path(ground, points_xy, end_xy, end_alt_m: float, *, start_alt_m: float,
+                   margin_m: float = DEFAULT_CLEARANCE_M) -> float:
+    """The transit altitude A (>= ``start_alt_m``, m above the origin) for a path that climbs to
+    A at its first point, flies level at A through the others (a transit's pad and via points)
+    and then straight down (or up) to ``end_xy`` at ``end_alt_m``, keeping ``margin_m`` above the
+    ground everywhere (``climb_first_needed`` for the last leg)."""
+    pts = [tuple(map(float, p)) for p in np.asarray(points_xy, dtype=float).reshape(-1, 2)]
+    need = float(start_alt_m)
+    for a, b in zip(pts[:-1], pts[1:]):
+        _, g = _leg_samples(ground, a, b)
+        if not np.all(np.isfinite(g)):
+            raise InfeasibleError(f"{getattr(ground, 'source', 'the DEM')}: the transit leg from "
+                                  f"{tuple(np.round(a, 1))} to {tuple(np.round(b, 1))} m crosses ground outside "
+                                  "the DEM's coverage")
+        need = max(need, float(np.max(g)) + margin_m)
+    return climb_first_needed(ground, pts[-1], end_xy, end_alt_m, start_alt_m=need, margin_m=margin_m)

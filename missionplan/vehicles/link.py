@@ -52,6 +52,7 @@ from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set first)
 
 from ..errors import InputError, LinkError  # noqa: E402
 from ..run import RunSink, parse_connection, serial_device_problem  # noqa: E402
+from .frames import Codec, Decoded  # noqa: E402
 from .serialport import SerialPort  # noqa: E402
 from ..types import EventSink, NullSink  # noqa: E402
 
@@ -149,6 +150,9 @@ def _fields_of(msg: Any) -> dict[str, Any]:
     return d
 
 
+_CODEC = Codec(mavlink)   # unsigned scalar frames packed and parsed without pymavlink's parser
+
+
 class Link:
     """One MAVLink 2 connection shared by any number of vehicles (routed by sysid)."""
 
@@ -165,6 +169,10 @@ class Link:
         self.scheme = scheme
         self.sink = sink
         self.signing = signing_key is not None
+        # unsigned links pack frames themselves; UDP ones parse them too (a datagram holds
+        # whole frames; a byte stream (TCP, serial) is left to pymavlink's buffering parser)
+        self._fast_tx = signing_key is None
+        self._fast_rx = signing_key is None and scheme not in _STREAMS
         self.source_system = source_system
         self.source_component = source_component
         self.heartbeat_interval_s = heartbeat_interval_s
@@ -249,21 +257,29 @@ class Link:
     # ------------------------------------------------------------------ sending
     def send(self, sysid: int, msg_name: str, **fields: Any) -> bytes:
         """Encode and send one message meant for vehicle ``sysid``; returns the frame bytes."""
-        encoder = getattr(self._mav, msg_name.lower() + "_encode", None)
-        if encoder is None:
-            raise LinkError(f"unknown MAVLink message {msg_name} for sysid {sysid}")
-        msg = encoder(**fields)
+        name = msg_name.upper()
+        lay = _CODEC.by_name(name) if self._fast_tx else None
+        msg = None
+        if lay is None:
+            encoder = getattr(self._mav, msg_name.lower() + "_encode", None)
+            if encoder is None:
+                raise LinkError(f"unknown MAVLink message {msg_name} for sysid {sysid}")
+            msg = encoder(**fields)
         with self._lock:
             if self._closed:
                 raise LinkError(f"link {self.connection} is closed (sending {msg_name} to "
                                 f"sysid {sysid})")
-            buf = bytes(msg.pack(self._mav))
-            self._mav.seq = (self._mav.seq + 1) % 256
+            mav = self._mav
+            if lay is not None:
+                buf, fields = _CODEC.encode(lay, fields, mav.seq, mav.srcSystem, mav.srcComponent)
+            else:
+                buf = bytes(msg.pack(mav))
+            mav.seq = (mav.seq + 1) % 256
             self._write(buf, sysid)
             self.stats["tx"] += 1
         if type(self.sink) is not NullSink:          # nothing to encode for a run without a record
-            self.sink.frame("tx", int(sysid), buf, msg_name.upper(), _fields_of(msg),
-                            time.time_ns())
+            shown = {n: fields[n] for n in lay.fieldnames} if lay is not None else _fields_of(msg)
+            self.sink.frame("tx", int(sysid), buf, name, shown, time.time_ns())
         return buf
 
     def send_raw(self, data: bytes, sysid: int = 0) -> None:
@@ -313,7 +329,8 @@ class Link:
     def recv(self, timeout_s: float = 0.0) -> list[Frame]:
         """Frames received within ``timeout_s`` (at least one if any arrived; may be empty).
 
-        Sends our GCS HEARTBEAT when one is due.
+        Sends our GCS HEARTBEAT when one is due. With ``timeout_s`` 0 it only reads what is
+        already there (no ``select``: the driver has done that for all its links at once).
         """
         with self._lock:
             if self._closed:
@@ -324,25 +341,52 @@ class Link:
                 self._backlog.clear()
                 out.extend(self._read_available())
                 return out
-            try:
-                ready, _, _ = select.select([self._sock], [], [], max(0.0, timeout_s))
-            except (OSError, ValueError) as exc:
-                raise LinkError(f"{self.connection}: {exc}") from exc
-            if not ready:
-                return []
+            if timeout_s > 0:
+                try:
+                    ready, _, _ = select.select([self._sock], [], [], timeout_s)
+                except (OSError, ValueError) as exc:
+                    raise LinkError(f"{self.connection}: {exc}") from exc
+                if not ready:
+                    return []
             return self._read_available()
 
-    def _read_available(self) -> list[Frame]:
+    def recv_ready(self) -> list[Frame]:
+        """The frames of one datagram (UDP) or one read (a stream) that ``select`` found ready,
+        plus any kept back: no read that would find nothing (the driver's next ``select`` over
+        all its links says whether more is waiting). Sends our GCS HEARTBEAT when one is due."""
+        with self._lock:
+            if self._closed:
+                raise LinkError(f"link {self.connection} is closed")
+            self._maybe_heartbeat()
+            out = list(self._backlog)
+            self._backlog.clear()
+            out.extend(self._read_available(1))
+            return out
+
+    def keepalive(self) -> None:
+        """Send our GCS HEARTBEAT if one is due (what ``recv`` does first)."""
+        with self._lock:
+            if not self._closed:
+                self._maybe_heartbeat()
+
+    @property
+    def pending(self) -> bool:
+        """Frames are kept for the next ``recv`` (heard while waiting for a heartbeat)."""
+        return bool(self._backlog)
+
+    def _read_available(self, reads: int = 10_000) -> list[Frame]:
         out: list[Frame] = []
-        for _ in range(10_000):          # bounded: never spin forever on a flood
+        sock = self._sock
+        stream = self.scheme in _STREAMS
+        for _ in range(reads):           # bounded: never spin forever on a flood
             try:
-                if self.scheme in _STREAMS:
-                    data = self._sock.recv(_UDP_MAX)
+                if stream:
+                    data = sock.recv(_UDP_MAX)
                     addr = None
                     if data == b"":
                         raise LinkError(f"{self.connection}: connection closed by the vehicle")
                 else:
-                    data, addr = self._sock.recvfrom(_UDP_MAX)
+                    data, addr = sock.recvfrom(_UDP_MAX)
             except (BlockingIOError, InterruptedError):
                 break
             except ConnectionRefusedError:
@@ -357,6 +401,36 @@ class Link:
 
     def _parse(self, data: bytes, addr: tuple[str, int] | None) -> list[Frame]:
         now_ns = time.time_ns()
+        decoded: list[Decoded] = []
+        start = 0
+        if self._fast_rx:
+            decoded, start = _CODEC.decode(data)
+        if start < len(data):
+            decoded.extend(self._parse_slow(data[start:] if start else data, addr))
+        frames: list[Frame] = []
+        sink = None if type(self.sink) is NullSink else self.sink
+        for sysid, compid, name, fields, raw, signed in decoded:
+            if sysid == self.source_system and compid == self.source_component:
+                continue                  # our own frame reflected back
+            if self._peer is not None and addr != self._peer:
+                # udpout: only the address we send to speaks for the vehicles behind it.
+                self._reject(f"frame from {addr[0]}:{addr[1]}, not from {self._peer[0]}:"
+                             f"{self._peer[1]}", raw)
+                continue
+            if self.scheme == "udpin" and addr is not None and sysid != 0:
+                t = time.monotonic()
+                self._addrs_of.setdefault(sysid, {})[addr] = t
+                self._clients[addr] = t
+            if name == "HEARTBEAT" and fields.get("autopilot") != mavlink.MAV_AUTOPILOT_INVALID:
+                self.heartbeat_fields[sysid] = fields
+            self.stats["rx"] += 1
+            if sink is not None:
+                sink.frame("rx", sysid, raw, name, fields, now_ns)
+            frames.append(Frame(sysid, compid, name, fields, raw, now_ns, signed))
+        return frames
+
+    def _parse_slow(self, data: bytes, addr: tuple[str, int] | None) -> list[Decoded]:
+        """pymavlink's parser: signed frames, MAVLink 1, messages with arrays, and junk."""
         try:
             msgs = self._mav.parse_buffer(data) or []
         except Exception as exc:  # noqa: BLE001 - pymavlink raises bare Exceptions on junk
@@ -370,33 +444,15 @@ class Link:
             self._mav.buf = bytearray()
             self._mav.buf_index = 0
             self._mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-        frames: list[Frame] = []
+        out: list[Decoded] = []
         for m in msgs:
             name = m.get_type()
             if name == "BAD_DATA":
                 self._reject(getattr(m, "reason", "bad data"), bytes(m.get_msgbuf()))
                 continue
-            sysid, compid = m.get_srcSystem(), m.get_srcComponent()
-            if sysid == self.source_system and compid == self.source_component:
-                continue                  # our own frame reflected back
-            if self._peer is not None and addr != self._peer:
-                # udpout: only the address we send to speaks for the vehicles behind it.
-                self._reject(f"frame from {addr[0]}:{addr[1]}, not from {self._peer[0]}:"
-                             f"{self._peer[1]}", bytes(m.get_msgbuf()))
-                continue
-            if self.scheme == "udpin" and addr is not None and sysid != 0:
-                t = time.monotonic()
-                self._addrs_of.setdefault(sysid, {})[addr] = t
-                self._clients[addr] = t
-            raw = bytes(m.get_msgbuf())
-            fields = _fields_of(m)
-            signed = bool(getattr(m, "_signed", False))
-            if name == "HEARTBEAT" and fields.get("autopilot") != mavlink.MAV_AUTOPILOT_INVALID:
-                self.heartbeat_fields[sysid] = fields
-            self.stats["rx"] += 1
-            self.sink.frame("rx", sysid, raw, name, fields, now_ns)
-            frames.append(Frame(sysid, compid, name, fields, raw, now_ns, signed))
-        return frames
+            out.append((m.get_srcSystem(), m.get_srcComponent(), name, _fields_of(m),
+                        bytes(m.get_msgbuf()), bool(getattr(m, "_signed", False))))
+        return out
 
     def _reject(self, reason: str, data: bytes) -> None:
         self.stats["rejected"] += 1

@@ -41,15 +41,20 @@ seq 0  NAV_WAYPOINT home placeholder, frame 0     --
 * ArduPilot: every unused parameter is 0, never NaN. PX4: NaN only where PX4 reads it as "unset"
   (takeoff yaw, gimbal rates).
 * Exactly one item has ``current = 1``: seq 0. ``autocontinue`` is 1 everywhere. mission_type 0.
+* Transit (``via_out`` / ``via_in``, from the transit stage): a NAV_WAYPOINT per via point
+  (frame 3, at the point's altitude; PX4: param4 NaN, keep the heading) between the take-off and the waypoint at the pose, and,
+  with ``hold_s``, between the loiter and the return to launch, so neither leg crosses a zone.
 
 Altitude frames (``altitude_frame``): "relative" (frame 3, ``alt_m`` above home: flat ground,
 as above); over a DEM, "terrain" on ArduPilot (MAV_FRAME_GLOBAL_TERRAIN_ALT, 10, as frame 3 is
 sent for 6 and ArduPilot returns 10 on download: the waypoint and the loiter at ``terrain_alt_m``,
 by default the pose's ``agl_m``; the autopilot flies them above its own terrain data, which the
 ground station serves) and "amsl" (MAV_FRAME_GLOBAL, 0, ``home_alt_m + alt_m``: every located
-item, takeoff included; PX4 answers MAV_MISSION_UNSUPPORTED_FRAME for terrain frames, so its
-missions over a DEM are AMSL). The takeoff goes to ``takeoff_alt_m`` above home, by default the
-pose's ``transit_alt_m`` (a climb before the leg, see ``planning.terrain``) or its ``alt_m``.
+item, takeoff and via points included; PX4 answers MAV_MISSION_UNSUPPORTED_FRAME for terrain
+frames, so its missions over a DEM are AMSL). Via points of a terrain-frame mission stay relative
+to home, at the transit's altitude (which clears the ground). The takeoff goes to
+``takeoff_alt_m`` above home, by default the pose's ``transit_alt_m`` (a climb before the
+transit, see ``planning.terrain``) or its ``alt_m``.
 """
 
 from __future__ import annotations
@@ -173,14 +178,16 @@ ALTITUDE_FRAMES = ("relative", "terrain", "amsl")
 
 def build_mission(pose: VehiclePose, *, autopilot: str, home_lat_deg: float, home_lon_deg: float,
                   home_alt_m: float = 0.0, hold_s: float | None = None,
-                  takeoff_alt_m: float | None = None, altitude_frame: str = "relative",
-                  terrain_alt_m: float | None = None) -> Mission:
+                  takeoff_alt_m: float | None = None, via_out=(), via_in=(),
+                  altitude_frame: str = "relative", terrain_alt_m: float | None = None) -> Mission:
     """The deployment mission of one vehicle in the given autopilot profile (see module doc).
 
     ``hold_s`` None: loiter at the pose until told otherwise; else loiter ``hold_s`` seconds
     (whole seconds on ArduPilot, >= 1) and return to launch. ``takeoff_alt_m`` defaults to the
-    pose's transit altitude, else its altitude. ``altitude_frame`` and ``terrain_alt_m``: see the
-    module doc. Raises InputError naming the vehicle for an unusable pose or argument.
+    pose altitude. ``via_out``/``via_in``: the transit's via points (``types.Waypoint``, anything
+    with ``lat_deg``, ``lon_deg``, ``alt_m``) on the way out and, with ``hold_s``, back.
+    ``altitude_frame`` and ``terrain_alt_m``: see the module doc. Raises InputError naming the
+    vehicle for an unusable pose or argument.
     """
     where = f"vehicle '{pose.name}'"
     check_autopilot(autopilot, where)
@@ -227,19 +234,30 @@ def build_mission(pose: VehiclePose, *, autopilot: str, home_lat_deg: float, hom
     rel = MAV_FRAME_GLOBAL_RELATIVE_ALT
     to_frame, to_z = rel, to_alt_m                    # the takeoff
     pos, z = rel, alt_m                               # the waypoint and the loiter at the pose
+    via_frame, via_base = rel, 0.0                    # the transit's via points
     if altitude_frame == "terrain":
         pos, z = MAV_FRAME_GLOBAL_TERRAIN_ALT, terrain_alt_m
     elif altitude_frame == "amsl":
         to_frame, to_z = MAV_FRAME_GLOBAL, h_alt + to_alt_m
         pos, z = MAV_FRAME_GLOBAL, h_alt + alt_m
+        via_frame, via_base = MAV_FRAME_GLOBAL, h_alt
     items: list[MissionItem] = []
 
     def add(frame, command, params=(0.0, 0.0, 0.0, 0.0), x=0, y=0, z=0.0):
         items.append(make_item(len(items), frame, command, params, x, y, z))
 
+    def via(points, what):
+        for k, w in enumerate(points):
+            vw = f"{where} {what}[{k}]"
+            add(via_frame, MAV_CMD_NAV_WAYPOINT, (0.0, 0.0, 0.0, NAN if autopilot == "px4" else 0.0),
+                x=deg_e7(_finite(w.lat_deg, "lat_deg", vw, lo=-90.0, hi=90.0)),
+                y=deg_e7(_finite(w.lon_deg, "lon_deg", vw, lo=-180.0, hi=180.0)),
+                z=via_base + _finite(w.alt_m, "alt_m", vw, positive=True))
+
     if autopilot == "ardupilot":
         add(MAV_FRAME_GLOBAL, MAV_CMD_NAV_WAYPOINT, x=hx, y=hy, z=h_alt)       # home placeholder
         add(to_frame, MAV_CMD_NAV_TAKEOFF, z=to_z)
+        via(via_out, "via_out")
         add(pos, MAV_CMD_NAV_WAYPOINT, x=x, y=y, z=z)
         add(MAV_FRAME_MISSION, MAV_CMD_CONDITION_YAW, (yaw_deg, 0.0, 0.0, 0.0))
         if pitch_deg is not None:
@@ -249,9 +267,11 @@ def build_mission(pose: VehiclePose, *, autopilot: str, home_lat_deg: float, hom
             add(pos, MAV_CMD_NAV_LOITER_UNLIM, x=x, y=y, z=z)
         else:
             add(pos, MAV_CMD_NAV_LOITER_TIME, (hold, 0.0, 0.0, 0.0), x=x, y=y, z=z)
+            via(via_in, "via_in")
             add(MAV_FRAME_MISSION, MAV_CMD_NAV_RETURN_TO_LAUNCH)
     else:
         add(to_frame, MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, NAN), x=hx, y=hy, z=to_z)
+        via(via_out, "via_out")
         add(pos, MAV_CMD_NAV_WAYPOINT, (0.0, 0.0, 0.0, yaw_deg), x=x, y=y, z=z)
         if pitch_deg is not None:
             add(MAV_FRAME_MISSION, MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
@@ -260,6 +280,7 @@ def build_mission(pose: VehiclePose, *, autopilot: str, home_lat_deg: float, hom
             add(pos, MAV_CMD_NAV_LOITER_UNLIM, (0.0, 0.0, 0.0, yaw_deg), x=x, y=y, z=z)
         else:
             add(pos, MAV_CMD_NAV_LOITER_TIME, (hold, 0.0, 0.0, yaw_deg), x=x, y=y, z=z)
+            via(via_in, "via_in")
             add(MAV_FRAME_MISSION, MAV_CMD_NAV_RETURN_TO_LAUNCH)
 
     return Mission(vehicle=pose.name, sysid=pose.sysid, autopilot=autopilot, items=tuple(items),

@@ -98,6 +98,7 @@ class TerrainSource:
 
     height_amsl: Callable[[np.ndarray, np.ndarray], np.ndarray]
     label: str = "DEM"
+    dem: Any = field(default=None, repr=False)     # the planning.terrain.Dem it reads, when known
 
     def block(self, lat_e7: int, lon_e7: int, spacing_m: int, bit: int) -> list[int] | None:
         """The 16 heights (whole metres) of one TERRAIN_DATA, or None where the DEM has a gap."""

@@ -95,7 +95,7 @@ def test_plan_json_gives_each_pose_its_ground_agl_amsl_and_transit(plans, tmp_pa
     for v in doc["vehicles"]:
         assert v["amsl_m"] == pytest.approx(doc["origin"]["alt_m"] + v["alt_m"])
         assert v["amsl_m"] - v["ground_amsl_m"] == pytest.approx(v["agl_m"])
-        assert v["transit"]["clearance_m"] >= v["transit"]["margin_m"] - 1e-6
+        assert v["terrain_transit"]["clearance_m"] >= v["terrain_transit"]["margin_m"] - 1e-6
     _, dep = read_plan(tmp_path / "out" / "plan.json")
     assert [p.agl_m for p in dep.poses] == [p.agl_m for p in aware.deployment.poses]
     assert [p.ground_amsl_m for p in dep.poses] == [p.ground_amsl_m for p in aware.deployment.poses]

@@ -27,9 +27,12 @@ DEM (``ardupilot_terrain_alt_m``).
 
 ``TerrainServer`` (one per vehicle, on the driver loop beside the vehicle's flight; no socket,
 an injected clock and ``send``): asks for TERRAIN_REQUEST and TERRAIN_REPORT with
-SET_MESSAGE_INTERVAL, answers each request's bits once (a new request from the vehicle replaces
-the one being served, as MAVProxy does), at most ``rate_hz`` blocks a second, and keeps what the
-vehicle reports: ``pending``, ``loaded``, ``terrain_height_m``, ``current_height_m``. Blocks
+SET_MESSAGE_INTERVAL, answers each request's bits, at most ``rate_hz`` blocks a second, and keeps
+what the vehicle reports. A new request replaces the one being served, as MAVProxy does, but a
+block sent less than ``resend_s`` ago is not sent again: a vehicle at a simulation speed-up asks
+(every 2 s of its time) faster than a request's 56 blocks go out, and answering each request
+from its first bit would send the first blocks over and over and the last never (measured on
+ArduCopter SITL at --speedup 10). It keeps ``pending``, ``loaded``, ``terrain_height_m``, ``current_height_m``. Blocks
 the DEM does not cover are not sent (the vehicle keeps them pending, and the status says how
 many there were). It is done when ``done_when()`` says so (its vehicle's flight ended).
 
@@ -214,6 +217,7 @@ class TerrainServer:
     progress_key: Any = None
     rate_hz: float = 50.0
     request_hz: float = 1.0
+    resend_s: float = 2.0
     status: TerrainStatus = field(default_factory=TerrainStatus)
 
     def __post_init__(self) -> None:
@@ -222,6 +226,7 @@ class TerrainServer:
         self._queue: list[int] = []
         self._next_send = -math.inf
         self._failed: str | None = None
+        self._sent_at: dict[tuple[int, int, int, int], float] = {}   # (lat, lon, spacing, bit) -> s
         self._last_said = ""
         self._armed: bool | None = None
 
@@ -266,8 +271,10 @@ class TerrainServer:
             self.status.requests += 1
             req = (int(f["lat"]), int(f["lon"]), int(f["grid_spacing"]))
             mask = int(f["mask"])
+            now = self.now()
             self._request = req
-            self._queue = [b for b in range(56) if mask >> b & 1]
+            self._queue = [b for b in range(56) if mask >> b & 1
+                           and now - self._sent_at.get((*req, b), -math.inf) >= self.resend_s]
         elif msg_name == "GLOBAL_POSITION_INT":
             st = self.status
             if f.get("lat") or f.get("lon"):
@@ -301,5 +308,6 @@ class TerrainServer:
                 self.status.blocks_unavailable += 1
                 continue
             self.send("TERRAIN_DATA", dict(lat=lat, lon=lon, grid_spacing=spacing, gridbit=bit, data=data))
+            self._sent_at[(lat, lon, spacing, bit)] = now
             self.status.blocks_sent += 1
         self._next_send = now + 1.0 / self.rate_hz

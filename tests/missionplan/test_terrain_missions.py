@@ -219,12 +219,38 @@ def test_the_terrain_server_answers_each_set_bit_once_at_its_rate():
     clock.t += 1.0
     srv.tick()
     assert [f["gridbit"] for _, f in sent] == [5]
+    # asked again for a block sent a moment ago: not yet (the vehicle may not have read it)
+    sent.clear()
+    srv.handle("TERRAIN_REQUEST", {"lat": lat, "lon": lon, "grid_spacing": 100, "mask": 1 << 5 | 1 << 6})
+    clock.t += 0.5
+    srv.tick()
+    assert [f["gridbit"] for _, f in sent] == [6]
     srv.handle("TERRAIN_REPORT", {"pending": 0, "loaded": 56, "spacing": 100, "terrain_height": 600.0,
                                   "current_height": 15.0, "lat": lat, "lon": lon})
     assert srv.status.ready and "0 blocks pending, 56 loaded" in srv.status.text()
     assert not srv.done
     done["flag"] = True
     assert srv.done
+
+
+def test_requests_faster_than_a_grid_goes_out_still_get_every_block():
+    """A vehicle at a speed-up asks for its missing blocks every 0.2 s and holds a block only
+    0.6 s after it was sent (the link, its loop): at 50 blocks a second every one of the 56 still
+    arrives, each sent once (answered from its first missing bit, a request repeats the blocks
+    in flight and the last ones starve)."""
+    clock, sent = Clock(), []
+    srv = TerrainServer(1, SOURCE, now=clock, rate_hz=50.0,
+                        send=lambda n, f: sent.append((clock.t, f["gridbit"])) if n == "TERRAIN_DATA" else None)
+    lat, lon = 336_000_000, -1_178_600_000
+    for _ in range(15):                         # 3 s
+        held = {bit for t, bit in sent if clock.t - t >= 0.6}
+        mask = sum(1 << b for b in range(56) if b not in held)
+        srv.handle("TERRAIN_REQUEST", {"lat": lat, "lon": lon, "grid_spacing": 100, "mask": mask})
+        for _ in range(10):
+            clock.t += 0.02
+            srv.tick()
+    assert {bit for _, bit in sent} == set(range(56))
+    assert len(sent) == 56
 
 
 def test_a_grounded_vehicle_far_off_its_terrain_is_reported():

@@ -228,6 +228,17 @@ class Commands:
                 result, extra = M.MAV_RESULT_ACCEPTED, name
             else:
                 result = M.MAV_RESULT_UNSUPPORTED
+        elif cmd == M.MAV_CMD_RUN_PREARM_CHECKS:
+            # ArduCopter runs its pre-arm checks and reports each failing one as PreArm: text
+            # (armed: refused); the checks are those of the current mode
+            if fm.armed:
+                result = M.MAV_RESULT_TEMPORARILY_REJECTED
+            else:
+                result = M.MAV_RESULT_ACCEPTED
+                for reason in fm.arm_reasons():
+                    v.statustext(M.MAV_SEVERITY_CRITICAL,
+                                 "PreArm: " + reason.split(": ", 1)[1] if ap and reason.startswith("Arm: ")
+                                 else reason)
         elif cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             result, extra = M.MAV_RESULT_ACCEPTED, "AUTOPILOT_VERSION"
         elif cmd == M.MAV_CMD_GET_HOME_POSITION:

@@ -73,6 +73,7 @@ MAV_CMD_MISSION_START = 300
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
+MAV_CMD_RUN_PREARM_CHECKS = 401
 MSG_ID_HOME_POSITION = 242
 MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW = 1000
 TERRAIN_FRAMES = (10, 11)           # MAV_FRAME_GLOBAL_TERRAIN_ALT(_INT)
@@ -205,6 +206,8 @@ class _Telemetry:
     ground_speed_mps: float | None = None
     boot_s: float | None = None               # vehicle clock, from time_boot_ms
     prearm_text: str | None = None            # the latest PreArm:/Arm: STATUSTEXT
+    prearm_burst: list[str] = field(default_factory=list)   # the texts since the last check request
+    prearm_last_burst: list[str] = field(default_factory=list)  # those of the request before
     gps: str | None = None
     ekf: str | None = None
     prearm_ok: bool | None = None             # SYS_STATUS pre-arm health bit, where sent
@@ -255,6 +258,7 @@ class Flyer:
         self._held_errors = None
         self._last_status = ""
         self._last_ready_reason = None
+        self._prearm_asked = False                   # MAV_CMD_RUN_PREARM_CHECKS sent
         self._gimbal_planned = self._planned_gimbal_pitch()
 
     # ------------------------------------------------------------------ basics
@@ -396,6 +400,8 @@ class Flyer:
             text = str(f.get("text", "")).strip().rstrip("\x00")
             if text.startswith(_READY_PREFIXES):
                 t.prearm_text = text
+                if text not in t.prearm_burst:
+                    t.prearm_burst.append(text)
         elif msg_name == "GPS_RAW_INT":
             fix, sats = int(f.get("fix_type", 0)), int(f.get("satellites_visible", 255))
             names = {0: "no GPS", 1: "no fix", 2: "2D fix", 3: "3D fix", 4: "DGPS", 5: "RTK float",
@@ -456,7 +462,9 @@ class Flyer:
         parts = []
         if not self._home_checked():
             parts.append("no home position reported yet (HOME_POSITION)")
-        if self.t.prearm_text:
+        if self._prearm_asked:
+            parts.extend(self.t.prearm_burst or self.t.prearm_last_burst)
+        elif self.t.prearm_text:
             parts.append(self.t.prearm_text)
         elif self.t.prearm_ok is False:
             parts.append("pre-arm checks failing")
@@ -615,6 +623,14 @@ class Flyer:
                                            command=MAV_CMD_REQUEST_MESSAGE, confirmation=0,
                                            param1=float(MSG_ID_HOME_POSITION), param2=0.0, param3=0.0,
                                            param4=0.0, param5=0.0, param6=0.0, param7=0.0))
+            # no arm attempt before a home: ask the autopilot to run its pre-arm checks instead,
+            # so its reasons arrive now rather than only every 30 s (each request starts a new burst)
+            self.t.prearm_last_burst, self.t.prearm_burst = self.t.prearm_burst, []
+            self._prearm_asked = True
+            self.send("COMMAND_LONG", dict(target_system=self.sysid, target_component=1,
+                                           command=MAV_CMD_RUN_PREARM_CHECKS, confirmation=0,
+                                           param1=0.0, param2=0.0, param3=0.0, param4=0.0,
+                                           param5=0.0, param6=0.0, param7=0.0))
             return
         if self._needs_terrain() and not self._terrain_ready():
             return                                   # the terrain server fills it (the reason says so)

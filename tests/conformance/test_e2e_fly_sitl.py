@@ -120,7 +120,14 @@ def test_a_vehicle_that_never_gets_ready_is_reported_with_the_autopilots_reason(
     by = {s: (ok, state, err) for s, ok, state, err in flights}
     assert sorted(by) == sorted(sysids)
     ok, _, err = by[sysids[-1]]
-    assert not ok and err and "GPS 1: Bad fix" in err, by[sysids[-1]]
+    # no GPS: no home, so no arm attempt; the reason is the vehicle's own: the missing home, the
+    # fix from GPS_RAW_INT and the EKF's state. Asked to run its pre-arm checks, ArduCopter in its
+    # STABILIZE start mode passes them (the GPS check is for position modes), so no stale boot
+    # text ("PreArm: Gyros inconsistent") may stand in for the reason
+    assert not ok and err, by[sysids[-1]]
+    for words in ("no home position reported", "GPS no fix", "EKF has no absolute position"):
+        assert words in err, (words, err)
+    assert "PreArm" not in err, err
     assert all(by[s][0] for s in sysids[:-1]), by
     # the failed vehicle's instance keeps its logs in the run folder; the others are cleaned up
     kept = sorted(p.name for p in (tmp_path / "run").iterdir())

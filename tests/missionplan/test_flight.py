@@ -141,3 +141,32 @@ def test_short_hold_then_return_counts_as_held_and_plan_options_carry_over(tmp_p
     table = [line.split() for line in r.stdout.splitlines() if "holding pose" in line]
     assert len(table) == 4 and all(row[2] == "px4" for row in table)   # the plan's profile was used
     assert all(float(row[8]) < 1.0 and abs(float(row[10])) < 2.0 for row in table)   # pos err m, yaw err deg
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("booted", [True, False])
+def test_a_vehicle_without_gps_is_asked_to_run_its_checks_and_their_words_are_the_reason(plan_path, booted):
+    """No GPS: no home, so no arm attempt; MAV_CMD_RUN_PREARM_CHECKS brings the autopilot's
+    current PreArm texts into the reason (none once its STABILIZE checks pass, as ArduCopter
+    SITL does), beside the missing home and the GPS fix."""
+    _, dep = read_plan(plan_path)
+    pose = dep.poses[0]
+    v = MockVehicle(pose.sysid, autopilot="ardupilot", speedup=SPEEDUP, home_lat_deg=dep.home_lat_deg,
+                    home_lon_deg=dep.home_lon_deg, gps_enabled=False,
+                    ready_after_s=0.5 if booted else 10_000.0).start()
+    try:
+        mission = build_mission(pose, autopilot="ardupilot", home_lat_deg=dep.home_lat_deg,
+                                home_lon_deg=dep.home_lon_deg)
+        settings = FlightSettings(timeout_s=60, ready_timeout_s=20.0, arm_retry_s=1.0, link_timeout_s=5.0)
+        with GroundStation({v.sysid: v.connection_string}) as gs:
+            assert all(r.ok for r in gs.upload([mission]))
+            (result,) = gs.fly(dep.__class__(**{**dep.__dict__, "poses": [pose]}), [mission], settings)
+    finally:
+        v.stop()
+    assert not result.ok and result.state == "ready_wait", result
+    for words in ("not ready to arm after 20 s", "no home position reported", "GPS no "):
+        assert words in result.error, (words, result.error)
+    if booted:
+        assert "PreArm" not in result.error, result.error
+    else:
+        assert "PreArm: Accels inconsistent" in result.error, result.error

@@ -25,11 +25,23 @@ until commanded), ``SERVO9_FUNCTION 6`` (pan), ``SERVO10_FUNCTION 7`` (tilt),
 GIMBAL_DEVICE_ATTITUDE_STATUS and follows DO_GIMBAL_MANAGER_PITCHYAW (measured: -50 deg
 commanded, -50.1 deg reported 3 s later). ``gimbal=False`` leaves the mount out.
 
-PX4 (``px4``): instance ``i`` is started as ``px4 -i i -d ETC`` with
-``PX4_SYS_AUTOSTART=10040`` (SIH quadrotor, no external simulator), ``PX4_HOME_LAT/LON/ALT``
+PX4 (``px4``, measured with PX4 v1.16.0 SIH): instance ``i`` is started as ``px4 -i i -d ETC``
+with ``PX4_SYS_AUTOSTART=10040`` (SIH quadrotor, no external simulator), ``PX4_HOME_LAT/LON/ALT``
 and ``PX4_SIM_SPEED_FACTOR``; its offboard MAVLink stream goes to UDP ``14540 + i`` on
-loopback and its sysid is ``i + 1``. missionplan listens with ``udpin:127.0.0.1:14540+i``.
-(No PX4 SITL binary was available to run this path.)
+loopback and its sysid is ``i + 1`` (its start-up script sets ``MAV_SYS_ID`` from the
+instance). missionplan listens with ``udpin:127.0.0.1:14540+i``. Parameters go in as
+``PX4_PARAM_<NAME>=<value>`` environment variables, which PX4's start-up script sets before the
+airframe's defaults (so they win over them). PX4 keeps a lock and a socket per instance number
+in ``/tmp`` (``/tmp/px4_lock-<i>``): two runs of the same instance number on one machine, even
+in different network namespaces, collide (the second exits: "PX4 server already running").
+
+Gimbal on PX4: ``MNT_MODE_IN 4`` (MAVLink gimbal protocol v2, which starts PX4's gimbal
+manager) and ``MNT_MODE_OUT 0`` (AUX: the manager drives outputs itself; SIH simulates no
+gimbal). PX4 then reports GIMBAL_DEVICE_ATTITUDE_STATUS with the attitude it outputs, and
+follows a mission's DO_GIMBAL_MANAGER_PITCHYAW once the mission has given the autopilot
+primary control (DO_GIMBAL_MANAGER_CONFIGURE -2/-2, which PX4 missions built by
+``missionplan.vehicles.mission`` carry): the manager starts with no one in control and refuses
+the navigator's PITCHYAW otherwise (``src/modules/gimbal/input_mavlink.cpp``).
 
 Instances are stopped by their PIDs (SIGTERM, then SIGKILL after a grace period), and always
 on exit, even when launching fails half way. Readiness (EKF / GPS) is not waited for here;
@@ -65,6 +77,11 @@ ARDUPILOT_MOUNT_PARAMS: dict[str, float] = {
 #: A parameter that keeps an ArduCopter 4.7 SITL from ever getting a GPS fix, so it never
 #: becomes ready to arm ("SIM_GPS_DISABLE" of older versions does not exist in 4.7).
 ARDUPILOT_NO_GPS_PARAMS: dict[str, float] = {"SIM_GPS1_ENABLE": 0}
+#: PX4's gimbal manager on MAVLink gimbal protocol v2 input, AUX output (see the module doc).
+PX4_MOUNT_PARAMS: dict[str, float] = {"MNT_MODE_IN": 4, "MNT_MODE_OUT": 0}
+#: PX4 SIH's simulated GPS with fewer than 4 satellites reports no fix (sensor_gps_sim), so the
+#: vehicle never gets a position and never becomes ready.
+PX4_NO_GPS_PARAMS: dict[str, float] = {"SIM_GPS_USED": 0}
 
 
 def _usage_error(text: str) -> SitlError:
@@ -172,6 +189,15 @@ def _parm_text(params: Mapping[str, float]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def px4_param_env(params: Mapping[str, float]) -> dict[str, str]:
+    """``PX4_PARAM_<NAME>`` environment variables for PX4's start-up script (``rcS``)."""
+    out = {}
+    for line in _parm_text(params).splitlines() if params else ():
+        name, value = line.split()
+        out[f"PX4_PARAM_{name}"] = value
+    return out
+
+
 def plan_instances(kind: str, binary: str, sysids: list[int], *, home_lat_deg: float,
                    home_lon_deg: float, home_alt_m: float = 0.0, root: Path,
                    speedup: float = 1.0, gimbal: bool = True,
@@ -180,8 +206,9 @@ def plan_instances(kind: str, binary: str, sysids: list[int], *, home_lat_deg: f
                    ) -> list[SitlInstance]:
     """The instances to launch, one per sysid (not started); writes each instance's parm file.
 
-    ``params`` go to every ArduPilot instance, ``instance_params[sysid]`` to one (after the
-    mount parameters, so they can override them).
+    ``params`` go to every instance, ``instance_params[sysid]`` to one (after the mount
+    parameters, so they can override them): an ArduPilot parm file, PX4 ``PX4_PARAM_*``
+    environment variables.
     """
     speedup = _check_number("speedup", speedup)
     if speedup <= 0:
@@ -225,6 +252,10 @@ def plan_instances(kind: str, binary: str, sysids: list[int], *, home_lat_deg: f
                    "PX4_HOME_LON": f"{home_lon_deg:.7f}", "PX4_HOME_ALT": f"{home_alt_m:.1f}",
                    "PX4_SIMULATOR": "sihsim", "HEADLESS": "1",
                    "PX4_SIM_SPEED_FACTOR": f"{speedup:g}"}
+            merged = dict(PX4_MOUNT_PARAMS) if gimbal else {}
+            merged.update(params or {})
+            merged.update(extra.get(sysid, {}))
+            env.update(px4_param_env(merged))
             conn = f"udpin:127.0.0.1:{PX4_BASE_PORT + i}"
             out.append(SitlInstance(kind, i, sysid, argv, wd, conn, env=env))
         else:
@@ -364,9 +395,11 @@ def launch_sitl(deployment, *, kind: str, binary: str | None = None, speedup: fl
             ~4.5 s wall at 10 on an idle core).
         run_dir: the run's folder; instance ``i`` works in ``run_dir/<kind>-<i>``. None: a
             temporary folder, removed at stop unless an instance failed.
-        gimbal: configure the simulated servo mount (ArduPilot; see the module doc).
-        params / instance_params: extra ArduPilot parameters for every instance / by sysid
-            (e.g. ``{3: ARDUPILOT_NO_GPS_PARAMS}`` for a vehicle that never becomes ready).
+        gimbal: configure the simulated servo mount (ArduPilot) or PX4's gimbal manager (see
+            the module doc).
+        params / instance_params: extra parameters for every instance / by sysid (e.g.
+            ``{3: ARDUPILOT_NO_GPS_PARAMS}`` or ``{3: PX4_NO_GPS_PARAMS}`` for a vehicle that
+            never becomes ready).
         settle_s: wall seconds to wait before checking that no instance died at start.
         progress: called with one line per started instance and per kept log folder.
 

@@ -22,6 +22,10 @@ seq 0  NAV_WAYPOINT home placeholder, frame 0     --
        CONDITION_YAW frame 2: param1 yaw_deg,     -- (PX4 rejects CONDITION_YAW in missions)
        param2 0 (default rate), param3 0
        (shortest turn), param4 0 (absolute)
+       --                                         DO_GIMBAL_MANAGER_CONFIGURE frame 2 (with
+                                                  a gimbal pitch): param1/2 -2/-2 (the
+                                                  autopilot itself in primary control),
+                                                  param3/4 -1/-1 (secondary unchanged)
        DO_GIMBAL_MANAGER_PITCHYAW frame 2 (only   DO_GIMBAL_MANAGER_PITCHYAW frame 2: param1
        with a gimbal pitch): param1 pitch whole   pitch deg, param2 0, param3/param4 NaN
        degrees, param2 0, param3/4 0 (rates 0 =   (rates ignored), x = flags 12, z = 0
@@ -33,6 +37,10 @@ seq 0  NAV_WAYPOINT home placeholder, frame 0     --
 
 * CONDITION_YAW only acts when a navigation item follows it (ArduPilot runs DO/CONDITION items
   after the next navigation item starts), hence waypoint -> yaw -> gimbal -> loiter at the pose.
+* PX4's gimbal manager starts with no one in primary control and refuses a PITCHYAW from anyone
+  else, the mission (the autopilot itself) included (``src/modules/gimbal/input_mavlink.cpp``):
+  the PX4 mission first takes control with DO_GIMBAL_MANAGER_CONFIGURE, "-2: set itself in
+  control (for missions where the own sysid is still unknown)" in MAVLink's words.
 * Gimbal flags are ROLL_LOCK | PITCH_LOCK (4 | 8 = 12): pitch relative to the horizon, yaw
   relative to the vehicle (no YAW_LOCK), gimbal yaw 0 = look along the vehicle heading.
   ArduPilot stores pitch and yaw of this command as whole degrees (int8/int16) and reads only
@@ -52,7 +60,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from pymavlink.dialects.v20.ardupilotmega import (
     GIMBAL_MANAGER_FLAGS_PITCH_LOCK, GIMBAL_MANAGER_FLAGS_ROLL_LOCK, MAV_AUTOPILOT_ARDUPILOTMEGA,
-    MAV_AUTOPILOT_PX4, MAV_CMD_CONDITION_YAW,
+    MAV_AUTOPILOT_PX4, MAV_CMD_CONDITION_YAW, MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
     MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, MAV_CMD_NAV_LAND, MAV_CMD_NAV_LOITER_TIME,
     MAV_CMD_NAV_LOITER_TO_ALT, MAV_CMD_NAV_LOITER_TURNS, MAV_CMD_NAV_LOITER_UNLIM,
     MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL,
@@ -69,12 +77,15 @@ AUTOPILOTS = ("ardupilot", "px4")
 # common.xml and is the dialect the link loads, so a command that talks to a vehicle pays for it
 # once; ``missionplan --help`` never imports this module.
 GIMBAL_FLAGS = GIMBAL_MANAGER_FLAGS_ROLL_LOCK | GIMBAL_MANAGER_FLAGS_PITCH_LOCK
+#: DO_GIMBAL_MANAGER_CONFIGURE params 1-4: primary control to the autopilot itself (-2/-2),
+#: secondary control left unchanged (-1/-1).
+GIMBAL_TAKE_CONTROL = (-2.0, -2.0, -1.0, -1.0)
 
 # The commands our missions use; their names as the dialect spells them, without "MAV_CMD_".
 COMMAND_NAMES = {command: mavlink.enums["MAV_CMD"][command].name.removeprefix("MAV_CMD_") for command in (
     MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LOITER_UNLIM, MAV_CMD_NAV_LOITER_TURNS, MAV_CMD_NAV_LOITER_TIME,
     MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_NAV_LAND, MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_LOITER_TO_ALT,
-    MAV_CMD_CONDITION_YAW, MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW)}
+    MAV_CMD_CONDITION_YAW, MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE)}
 
 # Frames that mean the same thing for comparison (the _INT variants are deprecated aliases).
 FRAME_ALIASES = {
@@ -220,6 +231,7 @@ def build_mission(pose: VehiclePose, *, autopilot: str, home_lat_deg: float, hom
         add(rel, MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, NAN), x=hx, y=hy, z=to_alt_m)
         add(rel, MAV_CMD_NAV_WAYPOINT, (0.0, 0.0, 0.0, yaw_deg), x=x, y=y, z=alt_m)
         if pitch_deg is not None:
+            add(MAV_FRAME_MISSION, MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, GIMBAL_TAKE_CONTROL)
             add(MAV_FRAME_MISSION, MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
                 (pitch_deg, 0.0, NAN, NAN), x=GIMBAL_FLAGS)
         if hold is None:

@@ -124,7 +124,7 @@ def test_one_silent_vehicle_fails_alone_when_autopilots_are_detected(plan_json, 
             v.stop()
     out, err = capsys.readouterr()
     assert code == 4
-    assert sum("ok, 4 items" in line and "verified" in line for line in out.splitlines()) == 3, out
+    assert sum("ok, 5 items" in line and "verified" in line for line in out.splitlines()) == 3, out
     assert "uav4 sysid 4: FAILED" in out and "no heartbeat from sysid 4" in out
     assert "upload failed for 1 of 4 vehicle(s): uav4" in err
 

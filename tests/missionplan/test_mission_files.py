@@ -171,8 +171,9 @@ def test_qgc_plan_layout():
         expected = mission.items[1:] if firmware == 3 else mission.items
         assert [i["command"] for i in items] == [it.command for it in expected]
     px4 = F.to_qgc_plan(case_mission("cam-px4"))["mission"]["items"]
-    assert px4[0]["params"][3] is None and px4[2]["params"][2:4] == [None, None]
-    assert px4[2]["params"][4] == 12                                # gimbal flags, not degrees
+    assert px4[0]["params"][3] is None and px4[3]["params"][2:4] == [None, None]
+    assert px4[3]["params"][4] == 12                                # gimbal flags, not degrees
+    assert px4[2]["command"] == 1001 and px4[2]["params"][:4] == [-2.0, -2.0, -1.0, -1.0]
 
 
 # --------------------------------------------------------------------------- round trips

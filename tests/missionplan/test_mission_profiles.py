@@ -44,7 +44,7 @@ def test_constants_from_the_dialect_are_the_mavlink_numbers_the_profiles_rely_on
     spec = {"NAV_WAYPOINT": (16, True), "NAV_LOITER_UNLIM": (17, True), "NAV_LOITER_TURNS": (18, True),
             "NAV_LOITER_TIME": (19, True), "NAV_RETURN_TO_LAUNCH": (20, False), "NAV_LAND": (21, True),
             "NAV_TAKEOFF": (22, True), "NAV_LOITER_TO_ALT": (31, True), "CONDITION_YAW": (115, False),
-            "DO_GIMBAL_MANAGER_PITCHYAW": (1000, False)}
+            "DO_GIMBAL_MANAGER_PITCHYAW": (1000, False), "DO_GIMBAL_MANAGER_CONFIGURE": (1001, False)}
     assert M.COMMAND_NAMES == {number: name for name, (number, _) in spec.items()}
     for name, (number, location) in spec.items():
         assert getattr(M, f"MAV_CMD_{name}") == number, name
@@ -145,9 +145,14 @@ def test_ardupilot_has_no_nan_and_whole_second_times(hold_s):
 
 def test_px4_items_exactly():
     m = M.build_mission(pose(), autopilot="px4", **HOME)
-    assert commands(m) == [22, 16, 1000, 17]
+    assert commands(m) == [22, 16, 1001, 1000, 17]
     assert M.MAV_CMD_CONDITION_YAW not in commands(m)
-    takeoff, wp, gimbal, loiter = m.items
+    takeoff, wp, control, gimbal, loiter = m.items
+    # the autopilot takes primary control of PX4's gimbal manager (-2: itself), else PX4 refuses
+    # the mission's PITCHYAW; secondary control is left as it is (-1)
+    assert (control.frame, control.param1, control.param2, control.param3, control.param4) == \
+        (2, -2.0, -2.0, -1.0, -1.0)
+    assert (control.x, control.y, control.z) == (0, 0, 0.0)
     assert (takeoff.seq, takeoff.current, takeoff.frame) == (0, 1, 3)
     assert (takeoff.x, takeoff.y, takeoff.z) == (336400000, -1178450000, 30.0)
     assert math.isnan(takeoff.param4)                      # keep the current heading

@@ -1,10 +1,12 @@
 """Commands and flight modes of the simulated vehicles (a mixin of ``MockVehicle``).
 
 COMMAND_LONG and COMMAND_INT ARM_DISARM (force-disarm with param2 21196), NAV_TAKEOFF
-(ArduPilot: GUIDED, param7 above home; PX4: param7 AMSL, NaN = 2.5 m), MISSION_START,
+(ArduPilot: GUIDED, param7 above home; PX4: param7 AMSL, NaN = 2.5 m), MISSION_START (PX4:
+AUTO.MISSION and arm, DENIED without a valid mission, TEMPORARILY_REJECTED while not armable),
 DO_SET_MODE (ArduPilot: param2 = Copter mode; PX4: param2 main, param3 sub mode), SET_MODE
 (ArduPilot acks with command 11, PX4 with 176), NAV_RETURN_TO_LAUNCH, NAV_LAND, DO_REPOSITION
-(COMMAND_INT; PX4 also COMMAND_LONG), CONDITION_YAW (ArduPilot), DO_GIMBAL_MANAGER_PITCHYAW,
+(COMMAND_INT; PX4 also COMMAND_LONG), CONDITION_YAW (ArduPilot), DO_GIMBAL_MANAGER_PITCHYAW
+(PX4: from the one in primary control only), DO_GIMBAL_MANAGER_CONFIGURE (PX4),
 DO_MOUNT_CONTROL, DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT, REQUEST_MESSAGE,
 REQUEST_AUTOPILOT_CAPABILITIES, GET_HOME_POSITION, SET_MESSAGE_INTERVAL; anything else is
 acked UNSUPPORTED. ArduPilot also takes a MISSION_ITEM with current=2 as a guided go-to.
@@ -161,6 +163,14 @@ class CommandsMixin:
             result = M.MAV_RESULT_ACCEPTED if ok else fail
             if not ok:
                 self._statustext(M.MAV_SEVERITY_WARNING, reason)
+        elif cmd == M.MAV_CMD_MISSION_START and not ap:
+            # PX4: AUTO.MISSION and arm, through the arming checks (see FlightModel)
+            first = int(p1) if math.isfinite(p1) and p1 > 0 else None
+            outcome, texts = fm.px4_mission_start(first)
+            result = {"accepted": M.MAV_RESULT_ACCEPTED, "denied": M.MAV_RESULT_DENIED,
+                      "rejected": M.MAV_RESULT_TEMPORARILY_REJECTED}[outcome]
+            for line in texts:
+                self._statustext(M.MAV_SEVERITY_CRITICAL, line)
         elif cmd == M.MAV_CMD_MISSION_START:
             first = int(p1) if math.isfinite(p1) and p1 > 0 else None
             ok, reason = fm.mission_start(first)
@@ -188,7 +198,10 @@ class CommandsMixin:
                 ok, reason = fm.set_yaw(p1, p2, p3, bool(p4))
                 result = M.MAV_RESULT_ACCEPTED if ok else fail
         elif cmd == M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW:
-            fm.set_gimbal(p1, p2)
+            # PX4's gimbal manager takes it only from the one in primary control
+            result = M.MAV_RESULT_ACCEPTED if fm.set_gimbal(p1, p2, src) else M.MAV_RESULT_DENIED
+        elif cmd == M.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE and fm.gimbal_manager is not None:
+            fm.gimbal_manager.configure(p1, p2, src)
             result = M.MAV_RESULT_ACCEPTED
         elif cmd == M.MAV_CMD_DO_MOUNT_CONTROL:
             fm.set_gimbal(p1, p3)

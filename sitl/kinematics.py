@@ -59,6 +59,7 @@ from typing import Any, Sequence
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+from .profile_px4 import PX4GimbalManager
 from .readiness import Readiness
 
 EARTH_RADIUS_M = 6378137.0
@@ -74,6 +75,7 @@ CONDITION_YAW = M.MAV_CMD_CONDITION_YAW
 DO_JUMP, DO_CHANGE_SPEED = M.MAV_CMD_DO_JUMP, M.MAV_CMD_DO_CHANGE_SPEED
 DO_MOUNT_CONTROL, DO_GIMBAL_MANAGER_PITCHYAW = (M.MAV_CMD_DO_MOUNT_CONTROL,
                                                M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW)
+DO_GIMBAL_MANAGER_CONFIGURE = M.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE
 
 _NAV_CMDS = {NAV_WAYPOINT, NAV_LOITER_UNLIM, NAV_LOITER_TURNS, NAV_LOITER_TIME,
              NAV_RETURN_TO_LAUNCH, NAV_LAND, NAV_TAKEOFF, NAV_LOITER_TO_ALT, NAV_SPLINE_WAYPOINT,
@@ -182,6 +184,8 @@ class FlightModel:
         self.readiness = Readiness(autopilot, ready_after_s, gps_enabled)
         self.ready_after_s = self.readiness.ready_after_s
         self.gimbal_neutral = True           # mount at its default (neutral) target
+        # PX4: who may point the gimbal (None on ArduPilot: its mount takes any PITCHYAW)
+        self.gimbal_manager = PX4GimbalManager() if autopilot == "px4" else None
         self._after_condition: list[tuple[int, int]] = []   # DO items held by a CONDITION
         self.time_s = 0.0
         self.state = VehicleState(mode="STABILIZE" if autopilot == "ardupilot" else "AUTO.LOITER")
@@ -380,12 +384,19 @@ class FlightModel:
                 target = wrap360(angle)
             self._yaw = _Yaw("fixed", target, rate if rate > 0 else None, condition_pending=True,
                              condition_seq=seq)
+        elif c == DO_GIMBAL_MANAGER_CONFIGURE and self.gimbal_manager is not None:
+            self.gimbal_manager.configure(it.param1, it.param2, PX4GimbalManager.AUTOPILOT)
+        elif c == DO_GIMBAL_MANAGER_PITCHYAW and self.gimbal_manager is not None and \
+                not self.gimbal_manager.may_point(PX4GimbalManager.AUTOPILOT):
+            pass                                 # PX4: "GIMBAL_MANAGER_PITCHYAW ... denied"
         elif c == DO_GIMBAL_MANAGER_PITCHYAW:
             pitch = it.param1 if math.isfinite(it.param1) else self._gimbal_target[0]
             yaw = it.param2 if math.isfinite(it.param2) else self._gimbal_target[1]
             self._gimbal_target = (max(-90.0, min(30.0, pitch)), wrap180(yaw))
             self.gimbal_neutral = False
         elif c == DO_MOUNT_CONTROL:
+            if self.gimbal_manager is not None:      # PX4's navigator takes control for it
+                self.gimbal_manager.configure(-2, -2, PX4GimbalManager.AUTOPILOT)
             self._gimbal_target = (max(-90.0, min(30.0, it.param1)), wrap180(it.param3))
             self.gimbal_neutral = False
         elif c == DO_CHANGE_SPEED:
@@ -550,6 +561,28 @@ class FlightModel:
         self._start_mission(start)
         return True, ""
 
+    def px4_mission_start(self, first: int | None = None) -> tuple[str, list[str]]:
+        """PX4's MAV_CMD_MISSION_START (Commander.cpp): AUTO.MISSION *and arm*. Returns
+        ('accepted' | 'denied' | 'rejected', the STATUSTEXTs it sends): denied while there is no
+        valid mission (the navigator checks one only once home is set), rejected for now while
+        the mode or arming is refused."""
+        if not self._has_mission() or not self.readiness.home_set(self.time_s):
+            return "denied", ["Mission start denied! No valid mission"]
+        if first is not None and not -1 <= first < len(self.items):
+            return "denied", []
+        if self.state.mode != "AUTO.MISSION":
+            ok, _ = self.set_mode("AUTO.MISSION")
+            if not ok:
+                return "rejected", ["Switching to Mission is currently not available"]
+        if first is not None and first >= 0:
+            self.set_current(first)
+        ok, reason = self.arm()
+        if not ok:
+            return "rejected", reason.splitlines()
+        if not self.mission_running:
+            self._start_mission()
+        return "accepted", []
+
     def set_mode(self, mode: str) -> tuple[bool, str]:
         """Switch to a profile mode name ('GUIDED', 'AUTO', ... or 'AUTO.MISSION', ...)."""
         s = self.state
@@ -565,6 +598,11 @@ class FlightModel:
             return False, f"Mode change to {mode} failed: requires position"
         if self.autopilot == "ardupilot":
             self._mount_to_default()            # ArduCopter: a mode change resets the mount
+        elif s.mode == "AUTO.MISSION" and self.gimbal_manager is not None:
+            # PX4 MissionBase::on_inactivation: gimbal to neutral, the navigator's control released
+            if self.gimbal_manager.may_point(PX4GimbalManager.AUTOPILOT):
+                self._mount_to_default()
+            self.gimbal_manager.configure(-3, -3, PX4GimbalManager.AUTOPILOT)
         if mode in ("AUTO", "AUTO.MISSION"):
             if not self._has_mission():
                 return False, f"Mode change to {mode} failed: no mission"
@@ -626,11 +664,18 @@ class FlightModel:
         self._gimbal_target = (0.0, 0.0)
         self.gimbal_neutral = True
 
-    def set_gimbal(self, pitch_deg: float, yaw_deg: float) -> None:
+    def set_gimbal(self, pitch_deg: float, yaw_deg: float,
+                   source: tuple[int, int] | None = None) -> bool:
+        """Point the gimbal (a command); PX4 takes it only from the one in primary control of its
+        gimbal manager (``source``: the sender's (sysid, compid)). False when refused."""
+        if self.gimbal_manager is not None and source is not None and \
+                not self.gimbal_manager.may_point(source):
+            return False
         pitch = pitch_deg if math.isfinite(pitch_deg) else self._gimbal_target[0]
         yaw = yaw_deg if math.isfinite(yaw_deg) else self._gimbal_target[1]
         self._gimbal_target = (max(-90.0, min(30.0, pitch)), wrap180(yaw))
         self.gimbal_neutral = False
+        return True
 
     # ------------------------------------------------------------------ physics
     def step(self, dt_s: float) -> None:

@@ -9,21 +9,30 @@ clock and hand-made messages.
 The way through, per vehicle::
 
     wait_heartbeat -> ready_wait -> (ArduPilot) GUIDED -> arm -> takeoff (GUIDED) -> AUTO
-                                    (PX4)       arm -> MISSION_START
+                                    (PX4)       MISSION_START (arms)
                    -> flying -> arrived
 
 * **Readiness.** A real autopilot refuses to arm until its EKF has a GPS position (ArduCopter
   SITL: about 45 s of vehicle time after boot). The flyer tries GUIDED / arming every
   ``arm_retry_s`` while the autopilot refuses, and shows what it is waiting for in the
-  autopilot's own words: the latest ``PreArm:`` / ``Arm:`` STATUSTEXT (PX4: ``Preflight Fail``
-  / ``Arming denied``), the GPS fix from GPS_RAW_INT, the EKF state from EKF_STATUS_REPORT and
-  the pre-arm health bit of SYS_STATUS, where sent. It gives up after ``ready_timeout_s`` of
+  autopilot's own words: the latest ``PreArm:`` / ``Arm:`` STATUSTEXT (PX4: ``Arming denied``
+  / ``Mission start denied`` with the ``Preflight Fail`` text sent with it), the GPS fix from
+  GPS_RAW_INT, the EKF state from EKF_STATUS_REPORT and the pre-arm health bit of SYS_STATUS,
+  where sent. It gives up after ``ready_timeout_s`` of
   *vehicle* time (from the ``time_boot_ms`` of its telemetry; wall time where none is sent)
   and the error quotes the autopilot's last reason.
 * **ArduCopter sequence** (measured on ArduCopter 4.7 SITL): GUIDED, arm, NAV_TAKEOFF in
   GUIDED straight after the arm is accepted (an armed copter left on the ground disarms
   itself), then AUTO, which runs the mission from its takeoff item. A vehicle that disarms
   before it is airborne goes back to waiting for readiness.
+* **PX4 sequence** (PX4 v1.16 ``Commander.cpp``): MAV_CMD_MISSION_START switches to
+  AUTO.MISSION *and arms*, through the same arming checks as an arm command. It is DENIED while
+  the navigator has no valid mission (it checks an uploaded mission only once home is set:
+  "Mission start denied! No valid mission") and TEMPORARILY_REJECTED while arming is refused;
+  both mean "not yet" and the start is sent again every ``arm_retry_s`` of vehicle time, as an
+  arm is while ArduCopter refuses. One command that arms and starts leaves no armed-on-the-
+  ground gap for PX4's own disarm (COM_DISARM_PRFLT, 10 s of *its* clock: half a second of wall
+  time at speed-up 20).
 * **Arrival** is the pose held: within ``arrive_radius_m`` horizontally, ``arrive_alt_m``
   vertically, ``arrive_heading_deg`` of heading and, when the vehicle reports its gimbal
   (GIMBAL_DEVICE_ATTITUDE_STATUS), ``arrive_gimbal_deg`` of the planned pitch, for
@@ -89,7 +98,9 @@ TELEMETRY_RATES_HZ = {
     193: 2.0,    # EKF_STATUS_REPORT (ArduPilot)
 }
 MIN_RETRY_WALL_S = 0.2
-_READY_PREFIXES = ("PreArm:", "Arm:", "Preflight Fail", "Arming denied", "Preflight", "Mode change")
+_READY_PREFIXES = ("PreArm:", "Arm:", "Preflight Fail", "Arming denied", "Preflight", "Mode change",
+                   "Mission start denied", "Switching to")
+_DETAIL_PREFIX = "Preflight Fail"   # PX4 sends these before the one-line refusal
 
 
 def angle_error_deg(a_deg: float, b_deg: float) -> float:
@@ -160,6 +171,7 @@ class _Telemetry:
     ground_speed_mps: float | None = None
     boot_s: float | None = None               # vehicle clock, from time_boot_ms
     prearm_text: str | None = None            # the latest PreArm:/Arm: STATUSTEXT
+    detail_text: str | None = None            # the latest PX4 "Preflight Fail: ..." STATUSTEXT
     gps: str | None = None
     ekf: str | None = None
     prearm_ok: bool | None = None             # SYS_STATUS pre-arm health bit, where sent
@@ -337,6 +349,8 @@ class Flyer:
             text = str(f.get("text", "")).strip().rstrip("\x00")
             if text.startswith(_READY_PREFIXES):
                 t.prearm_text = text
+                if text.startswith(_DETAIL_PREFIX):
+                    t.detail_text = text
         elif msg_name == "GPS_RAW_INT":
             fix, sats = int(f.get("fix_type", 0)), int(f.get("satellites_visible", 255))
             names = {0: "no GPS", 1: "no fix", 2: "2D fix", 3: "3D fix", 4: "DGPS", 5: "RTK float",
@@ -357,7 +371,9 @@ class Flyer:
         """What the vehicle is waiting for, in its own words where it said any."""
         parts = []
         if self.t.prearm_text:
-            parts.append(self.t.prearm_text)
+            detail = self.t.detail_text
+            parts.append(self.t.prearm_text if detail in (None, self.t.prearm_text)
+                         else f"{self.t.prearm_text} ({detail})")
         elif self.t.prearm_ok is False:
             parts.append("pre-arm checks failing")
         for extra in (self.t.gps, self.t.ekf):
@@ -401,11 +417,12 @@ class Flyer:
                 self._arm()
             else:
                 self._refused("GUIDED mode", result)
-        elif command == MAV_CMD_COMPONENT_ARM_DISARM and self.state == "arming":
+        elif command in (MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_MISSION_START) and self.state == "arming":
             if result == 0:
                 self._on_armed()
             else:
-                self._refused("arming", result)
+                self._refused("arming" if command == MAV_CMD_COMPONENT_ARM_DISARM else "mission start",
+                              result)
         elif result != 0 and (command, self.state) in _AFTER_ARMING:
             self._finish(False, f"{self.pose.name} sysid {self.sysid}: {_AFTER_ARMING[command, self.state]} "
                                 f"{MAV_RESULT.get(result, result)}")
@@ -418,7 +435,10 @@ class Flyer:
 
     def _arm(self) -> None:
         self.state = "arming"
-        self._command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        if self.autopilot == "px4":
+            self._command(MAV_CMD_MISSION_START, 0.0, 0.0)      # arms too (see the module doc)
+        else:
+            self._command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
 
     def _on_armed(self) -> None:
         if self._ready_after_s is None:
@@ -428,6 +448,9 @@ class Flyer:
             self.state = "takeoff"
             self.say(f"armed after {self._ready_after_s:.0f} s; taking off (GUIDED)")
             self._command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, self._takeoff_alt_m())
+        elif self.autopilot == "px4":
+            self.say(f"armed after {self._ready_after_s:.0f} s by the mission start")
+            self._start_flying()
         else:
             self.state = "starting"
             self.say(f"armed after {self._ready_after_s:.0f} s; starting the mission")

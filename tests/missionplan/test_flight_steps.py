@@ -254,15 +254,54 @@ def test_disarm_on_the_ground_rearms_and_unsupported_is_final():
     assert h.fl.result is not None and "GUIDED mode UNSUPPORTED" in h.fl.result.error
 
 
-def test_px4_arms_and_starts_the_mission():
+def test_px4_starts_the_mission_which_arms_it():
     h = Harness(autopilot="px4")
     h.heartbeat()
     h.advance(0.1)
-    assert h.commands() == [flight.MAV_CMD_COMPONENT_ARM_DISARM]
-    h.ack(flight.MAV_CMD_COMPONENT_ARM_DISARM)
-    assert h.commands()[-1] == flight.MAV_CMD_MISSION_START
+    assert h.commands() == [flight.MAV_CMD_MISSION_START]     # no separate arm: PX4 arms on it
+    assert h.last_command()["param1"] == 0.0
     h.ack(flight.MAV_CMD_MISSION_START)
     assert h.fl.state == "flying"
+
+
+def test_px4_mission_start_refused_while_not_ready_is_sent_again_with_px4s_words():
+    """PX4 denies the start until its navigator holds a valid mission (home set), and rejects it
+    for now while arming is refused; both are waited out, one start per arm_retry_s of
+    vehicle time, and the wait shows PX4's texts (the Preflight Fail detail with the refusal)."""
+    h = Harness(autopilot="px4", speedup=20.0, arm_retry_s=2.0, ready_timeout_s=1000.0)
+    h.heartbeat()
+    h.advance(0.1)
+    h.fl.handle("STATUSTEXT", {"text": "Mission start denied! No valid mission", "severity": 2})
+    h.ack(flight.MAV_CMD_MISSION_START, 2)                    # DENIED
+    assert h.fl.state == "ready_wait" and h.fl.result is None
+    h.advance(0.3)
+    assert len(h.commands(flight.MAV_CMD_MISSION_START)) == 2
+    assert any("Mission start denied! No valid mission" in t for t in h.status), h.status
+    h.fl.handle("STATUSTEXT", {"text": "Preflight Fail: horizontal position unstable", "severity": 2})
+    h.fl.handle("STATUSTEXT", {"text": "Arming denied: Resolve system health failures first", "severity": 2})
+    h.ack(flight.MAV_CMD_MISSION_START, 1)                    # TEMPORARILY_REJECTED
+    h.advance(0.3)
+    assert len(h.commands(flight.MAV_CMD_MISSION_START)) == 3
+    assert any("Arming denied: Resolve system health failures first (Preflight Fail: horizontal "
+               "position unstable)" in t for t in h.status), h.status
+    h.ack(flight.MAV_CMD_MISSION_START)
+    assert h.fl.state == "flying"
+
+
+def test_px4_never_ready_fails_with_px4s_reason():
+    h = Harness(autopilot="px4", ready_timeout_s=6.0)
+    h.heartbeat()
+    for _ in range(40):
+        h.advance(0.5)
+        if h.fl.done:
+            break
+        if h.fl._pending is not None:
+            h.fl.handle("STATUSTEXT", {"text": "Mission start denied! No valid mission", "severity": 2})
+            h.ack(h.fl._pending, 2)
+    r = h.fl.result
+    assert r is not None and not r.ok
+    assert r.error.startswith("uav1 sysid 1: not ready to arm after 6 s: Mission start denied! No valid "
+                              "mission"), r.error
 
 
 def test_unanswered_command_is_sent_again():

@@ -224,8 +224,9 @@ def deployment_mission(autopilot: str, yaw_deg: float = 120.0, pitch_deg: float 
     else:
         items = [wp(0, *HOME, alt_m, command=22, p4=yaw_deg),
                  wp(1, lat, lon, alt_m, p4=yaw_deg),
-                 do(2, 1000, p1=pitch_deg),
-                 wp(3, lat, lon, alt_m, command=17, p4=yaw_deg)]
+                 do(2, 1001, p1=-2, p2=-2, p3=-1, p4=-1),            # gimbal control to itself
+                 do(3, 1000, p1=pitch_deg),
+                 wp(4, lat, lon, alt_m, command=17, p4=yaw_deg)]
     return items
 
 

@@ -7,7 +7,7 @@ Profiles — the behaviours below follow the autopilots' own mission code (ArduP
 ``mavlink/mavlink_mission.cpp``) and the facts measured on ArduCopter SITL in DESIGN.md.
 
 re-request / give up   1.0 s / 8 s without an item ->          0.25 s / 5 s without a message
-                       ACK OPERATION_CANCELLED                 (gives up silently)
+                       ACK OPERATION_CANCELLED                 (of vehicle time; gives up silently)
 out-of-order item      ACK INVALID_SEQUENCE, carries on        ignored silently
 item after the upload  ACK ERROR                               ACK ACCEPTED again if it is the
 (lost final ACK)                                               last item, else ACK ERROR

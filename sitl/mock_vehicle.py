@@ -59,7 +59,8 @@ does right after boot), and accept MISSION_COUNT 0 as a clear.
 
 Clocks: the mission protocol, heartbeats and telemetry run on the wall clock (what a ground
 station sees); the flight model and its timers (hold times, GPS/EKF ready delay,
-``link_loss_at_s``) run on a simulation clock ``speedup`` times faster.
+``link_loss_at_s``) and PX4's mission-protocol timeouts (as PX4's run on its own clock) run on
+a simulation clock ``speedup`` times faster.
 """
 
 from __future__ import annotations

@@ -126,8 +126,8 @@ def px4_download_view(raw: MissionItem, int_mode: bool) -> MissionItem:
 class PX4MissionServer(MissionServer):
     """MavlinkMissionManager (mavlink_mission.cpp), as PX4 behaves."""
 
-    request_retry_s = 0.25        # MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT
-    give_up_s = 5.0               # MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT
+    request_retry_s = 0.25        # MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT (vehicle seconds)
+    give_up_s = 5.0               # MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT (vehicle seconds)
 
     def __init__(self, vehicle):
         super().__init__(vehicle)
@@ -137,6 +137,9 @@ class PX4MissionServer(MissionServer):
         self.mission_type = 0
         self.last_sent_s = 0.0
         self.transfer_current = -1
+        # _int_mode{false}: a first upload's item 0 is asked for with MISSION_REQUEST; the mode
+        # then follows what the ground station last sent (ITEM_INT / REQUEST_INT: int mode)
+        self.int_mode = False
 
     def download_item(self, seq: int, int_mode: bool) -> MissionItem:
         return px4_download_view(self.committed[seq].raw, int_mode)
@@ -304,11 +307,20 @@ class PX4MissionServer(MissionServer):
         # idle: silently ignored, as PX4 does
 
     def on_ack(self, msg, src, now_s):
-        if src == self.partner and self.state == "sendlist" and \
-                int(msg.mission_type) == self.mission_type:
+        if src != self.partner:
+            return
+        if self.state == "sendlist" and int(msg.mission_type) == self.mission_type:
             if int(msg.type) == M.MAV_MISSION_ACCEPTED and self.transfer_seq == self.transfer_count:
                 self.v._count("download_acks")
             self.idle()
+        elif self.state == "getlist":
+            if int(msg.type) == M.MAV_MISSION_UNSUPPORTED:
+                # the ground station wants the other request: int <-> float, ask again (MAVSDK
+                # answers PX4's first MISSION_REQUEST so)
+                self.int_mode = not self.int_mode
+                self.send_request()
+            elif int(msg.type) == M.MAV_MISSION_OPERATION_CANCELLED:
+                self.idle()
 
     def on_clear_all(self, msg, src, now_s):
         mt = int(msg.mission_type)
@@ -333,15 +345,18 @@ class PX4MissionServer(MissionServer):
         self.v._count("ignored_messages")    # PX4 does not implement partial writes
 
     def tick(self, now_s):
-        if self.state == "getlist" and now_s - self.last_sent_s > self.request_retry_s:
-            if now_s - self.last_recv_s > self.give_up_s:
+        # PX4's timers run on its own clock (hrt, the simulation's time in SITL): at speed-up 20
+        # its 5 s are 0.25 s of wall time
+        retry_s, give_up_s = self.request_retry_s / self.v.speedup, self.give_up_s / self.v.speedup
+        if self.state == "getlist" and now_s - self.last_sent_s > retry_s:
+            if now_s - self.last_recv_s > give_up_s:
                 self.v._statustext(M.MAV_SEVERITY_CRITICAL, "Operation timeout")
                 self.idle()
                 self.upload_failed()
                 return
             self.v._count("rerequests")
             self.send_request()
-        elif self.state != "idle" and now_s - self.last_recv_s > self.give_up_s:
+        elif self.state != "idle" and now_s - self.last_recv_s > give_up_s:
             self.v._statustext(M.MAV_SEVERITY_CRITICAL, "Operation timeout")
             self.idle()
 

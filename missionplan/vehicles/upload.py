@@ -79,6 +79,8 @@ def _ack_payload(fields: Mapping[str, Any], sysid: int, vehicle: str, phase: str
 
 Now = Callable[[], float]
 Send = Callable[[str, dict[str, Any]], None]
+_TEXTS_KEPT = 3                       # the vehicle's last STATUSTEXTs quoted in a failure
+_READINESS_TEXTS = ("PreArm:", "Arm:", "Preflight", "Arming denied")   # not about the mission
 _INVALID_AUTOPILOT = mavlink.MAV_AUTOPILOT_INVALID   # a ground station's HEARTBEAT
 
 
@@ -171,6 +173,8 @@ class UploadJob:
         self.result: UploadResult | None = None
         self.items_sent_ever = False      # something of the new mission reached the vehicle
         self._last_progress = ""
+        self.vehicle_texts: list[str] = []   # the vehicle's STATUSTEXTs since the upload began
+        self._why_again = ""
 
     @property
     def sysid(self) -> int:
@@ -214,7 +218,7 @@ class UploadJob:
         self.transfer = self._new(UploadTransfer, items=self.mission.items,
                                   no_space_patience_s=self.settings.no_space_patience_s)
         self._say(f"uploading {len(self.mission.items)} items"
-                  + (f" (attempt {self.attempt})" if self.attempt > 1 else ""))
+                  + (f" (attempt {self.attempt}{self._why_again})" if self.attempt > 1 else ""))
         self._after_step()
 
     def _start_verify(self) -> None:
@@ -227,6 +231,8 @@ class UploadJob:
     def _finish(self, ok: bool, error: str | None, verified: bool, *, interrupted: bool = False) -> None:
         if self.done:
             return
+        if not ok and error is not None and self.vehicle_texts and not interrupted:
+            error = f"{error} (the vehicle said: {self._texts()})"
         t = self.transfer
         if t is not None and not t.done:
             t.cancel()
@@ -266,6 +272,10 @@ class UploadJob:
             return
         if msg_name == "MISSION_ACK":
             self.sink.event("mission_ack", _ack_payload(fields, self.sysid, self.mission.vehicle, self.phase))
+        if msg_name == "STATUSTEXT" and self.phase != "heartbeat":
+            text = " ".join(str(fields.get("text", "")).replace("\x00", "").split())
+            if text and not text.startswith(_READINESS_TEXTS) and text not in self.vehicle_texts[-_TEXTS_KEPT:]:
+                self.vehicle_texts.append(text)
         if self.phase == "heartbeat":
             if msg_name == "HEARTBEAT":
                 ap = _heartbeat_autopilot(fields)
@@ -274,6 +284,9 @@ class UploadJob:
             return
         self.transfer.handle(msg_name, fields)
         self._after_step()
+
+    def _texts(self) -> str:
+        return "; ".join(f'"{t}"' for t in self.vehicle_texts[-_TEXTS_KEPT:])
 
     def _on_heartbeat(self, autopilot: str) -> None:
         self.autopilot = autopilot
@@ -320,7 +333,11 @@ class UploadJob:
                 else:
                     self._finish(True, None, False)
             elif out.code in TRANSIENT_CODES and self.attempt < self.settings.attempts:
+                # the whole transfer again from MISSION_COUNT (PX4 drops a transfer whose items
+                # stop coming for 5 s of its own clock, then refuses the rest "No transfer")
                 self.retries += 1
+                self._why_again = f" after {out.code}" + (f"; the vehicle said: {self._texts()}"
+                                                          if self.vehicle_texts else "")
                 self._start_upload()
             else:
                 self._finish(False, f"{self.mission.vehicle}: {out.message}", False)

@@ -1,4 +1,4 @@
-"""One conformance suite, two vehicles: our simulated vehicle and the real ArduCopter SITL.
+"""One conformance suite, two vehicles per autopilot: our simulated vehicle and the real SITL.
 
 Every behaviour in this folder is a *scenario*: a function ``scenario(link, vehicle)`` that
 drives a vehicle through :class:`Link` (pymavlink only; none of missionplan's ground code)
@@ -13,8 +13,15 @@ test's parameter:
   child process inside a fresh network namespace that has only loopback (:func:`in_fresh_netns`).
   Skipped, saying why, without the binary or where no namespace can be made (needs root).
 
+PX4 (``test_conformance_px4.py``) has its own pair, ``run_on_px4``: ``sim`` (``MockVehicle``, PX4
+profile) and ``px4`` (PX4 SIH, ``$MISSIONPLAN_PX4_BIN``, one instance at ``PX4_SITL_SPEEDUP``), in
+a namespace the same way. PX4 keeps a lock per instance number in ``/tmp``, shared by every
+namespace on the machine, so the PX4 scenarios of parallel test workers take turns
+(:func:`px4_machine_lock`).
+
 Timeouts are in *vehicle* seconds (``vehicle.wall_s(...)`` converts with the speed-up), so the
-same scenario holds at any speed-up.
+same scenario holds at any speed-up. PX4 SIH runs in lock-step and only *up to* its speed factor
+on a busy machine, so its scenarios wait on the vehicle's own clock (``Link.pump_vehicle_s``).
 """
 
 from __future__ import annotations
@@ -43,9 +50,12 @@ from pymavlink import mavutil  # noqa: E402
 M = mavutil.mavlink
 
 TARGETS = ("sim", "ardupilot")
+PX4_TARGETS = ("sim", "px4")
 HOME = (33.6405, -117.8443, 12.5)            # lat, lon, alt AMSL (m)
 SITL_SPEEDUP = 10.0
 SIM_SPEEDUP = 20.0
+PX4_SITL_SPEEDUP = 10.0
+PX4_LOCK_PATH = "/tmp/missionplan-px4-sitl.lock"
 
 # ----------------------------------------------------------------------------- network namespace
 
@@ -180,6 +190,32 @@ def ardupilot_binary_or_skip() -> str:
     return path
 
 
+def px4_binary_or_skip() -> str:
+    path = os.environ.get("MISSIONPLAN_PX4_BIN")
+    if not path:
+        pytest.skip("MISSIONPLAN_PX4_BIN is not set: no PX4 SITL binary here")
+    if not (os.path.isfile(path) and os.access(path, os.X_OK)):
+        pytest.skip(f"MISSIONPLAN_PX4_BIN={path} is not an executable file")
+    reason = netns_unavailable_reason()
+    if reason:
+        pytest.skip(f"real SITL needs a loopback-only network namespace: {reason}")
+    return path
+
+
+class px4_machine_lock:
+    """Hold the machine-wide turn for PX4 SITL instances (an flock on ``PX4_LOCK_PATH``): PX4's
+    own per-instance lock and socket live in ``/tmp``, outside any network namespace."""
+
+    def __enter__(self) -> "px4_machine_lock":
+        self._fd = os.open(PX4_LOCK_PATH, os.O_RDWR | os.O_CREAT, 0o666)
+        fcntl.flock(self._fd, fcntl.LOCK_EX)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        fcntl.flock(self._fd, fcntl.LOCK_UN)
+        os.close(self._fd)
+
+
 # ----------------------------------------------------------------------------- a small GCS
 
 
@@ -308,6 +344,24 @@ class Link:
         """The vehicle's own clock (time_boot_ms of its latest GLOBAL_POSITION_INT)."""
         gpi = self.last.get("GLOBAL_POSITION_INT")
         return None if gpi is None else gpi.time_boot_ms / 1000.0
+
+    def pump_vehicle_s(self, vehicle_s: float, cond: Callable[[], bool] | None = None,
+                       wall_cap_s: float | None = None) -> bool:
+        """Receive until ``cond()`` holds (True) or the vehicle's own clock has run ``vehicle_s``
+        (False); never longer than ``wall_cap_s`` wall seconds (default: real time plus 10 s,
+        the slowest a lock-stepped SITL runs)."""
+        cap = time.monotonic() + (vehicle_s + 10.0 if wall_cap_s is None else wall_cap_s)
+        start = self.vehicle_time_s()
+        while time.monotonic() < cap:
+            if cond is not None and cond():
+                return True
+            now = self.vehicle_time_s()
+            if start is None:
+                start = now
+            elif now is not None and now - start >= vehicle_s:
+                break
+            self._pump(0.02)
+        return bool(cond is not None and cond())
 
     def wait_booted(self, vehicle: "VehicleInfo") -> bool:
         """Until the autopilot says "ArduPilot Ready" (the end of its start-up)."""
@@ -482,13 +536,76 @@ def run_on(target, tmp_path):
     return run
 
 
+def _start_sim_px4(options: dict) -> tuple[str, Callable[[], None], VehicleInfo]:
+    from sitl.mock_vehicle import MockVehicle
+
+    kw = dict(options)
+    never_ready = kw.pop("never_ready", False)
+    v = MockVehicle(1, autopilot="px4", speedup=SIM_SPEEDUP, home_lat_deg=HOME[0],
+                    home_lon_deg=HOME[1], home_alt_m=HOME[2], gps_enabled=not never_ready, **kw)
+    v.start()
+    return v.connection_string, v.stop, VehicleInfo("sim", 1, SIM_SPEEDUP, HOME, options)
+
+
+def _px4_child(binary: str, scenario: Callable[[Link, VehicleInfo], Any], options: dict,
+               root: str) -> Any:
+    from sitl.bridge import PX4_NO_GPS_PARAMS, start_fleet
+
+    per = {1: PX4_NO_GPS_PARAMS} if options.get("never_ready") else None
+    with px4_machine_lock():
+        fleet = start_fleet("px4", [1], binary=binary, home_lat_deg=HOME[0], home_lon_deg=HOME[1],
+                            home_alt_m=HOME[2], root=root, settle_s=0.0, speedup=PX4_SITL_SPEEDUP,
+                            instance_params=per)
+        link = None
+        try:
+            link = Link(fleet.connection_strings()[1], 1)
+            info = VehicleInfo("px4", 1, PX4_SITL_SPEEDUP, HOME, options)
+            return scenario(link, info)
+        except BaseException:
+            fleet.mark_failed(1, "failed a conformance scenario")
+            raise
+        finally:
+            if link is not None:
+                link.close()
+            fleet.stop()
+
+
+@pytest.fixture(params=PX4_TARGETS)
+def px4_target(request) -> str:
+    return request.param
+
+
+@pytest.fixture
+def run_on_px4(px4_target, tmp_path):
+    """run_on_px4(scenario, **options): the scenario on this test's PX4 target (``sim``: our
+    simulated PX4; ``px4``: PX4 SIH). ``never_ready=True``: no GPS fix (SIH ``SIM_GPS_USED 0``,
+    mock ``gps_enabled``); other keys go to ``MockVehicle`` only."""
+
+    def run(scenario: Callable[[Link, VehicleInfo], Any], **options: Any) -> Any:
+        if px4_target == "sim":
+            conn, stop, info = _start_sim_px4(options)
+            link = Link(conn, 1)
+            try:
+                return scenario(link, info)
+            finally:
+                link.close()
+                stop()
+        binary = px4_binary_or_skip()
+        root = tempfile.mkdtemp(prefix="px4-", dir=tmp_path)
+        return in_fresh_netns(_px4_child, binary, scenario,
+                              {k: v for k, v in options.items() if k == "never_ready"}, root)
+
+    return run
+
+
 @pytest.fixture
 def sitl_tools():
-    """For end-to-end tests that drive the CLI: ``.ardupilot_binary()`` (skips without the
-    binary or a namespace), ``.in_fresh_netns(fn, *args, timeout_s=...)`` and
-    ``.netns_unavailable_reason()``."""
+    """For end-to-end tests that drive the CLI: ``.ardupilot_binary()`` / ``.px4_binary()`` (skip
+    without the binary or a namespace), ``.px4_machine_lock()``, ``.in_fresh_netns(fn, *args,
+    timeout_s=...)`` and ``.netns_unavailable_reason()``."""
     import types
 
     return types.SimpleNamespace(ardupilot_binary=ardupilot_binary_or_skip,
+                                 px4_binary=px4_binary_or_skip, px4_machine_lock=px4_machine_lock,
                                  in_fresh_netns=in_fresh_netns,
                                  netns_unavailable_reason=netns_unavailable_reason)

@@ -83,6 +83,45 @@ def test_timeouts_and_retries_run_on_the_fake_clock():
     assert job.result.elapsed_s < 3 * 6 * 1.5 + 2
 
 
+def _px4_drops_the_transfer(job, sent, at_seq: int) -> None:
+    """PX4 after 5 s of its clock without an item: "Operation timeout", idle; the next item is
+    refused with "IGN MISSION_ITEM: No transfer" and MISSION_ACK ERROR."""
+    to_us = {"target_system": 255, "target_component": 190, "mission_type": 0}
+    job.handle("MISSION_REQUEST", {"seq": 0, **to_us})
+    for seq in range(1, at_seq + 1):
+        job.handle("MISSION_REQUEST_INT", {"seq": seq, **to_us})
+    job.handle("STATUSTEXT", {"severity": 2, "text": "Operation timeout"})
+    job.handle("STATUSTEXT", {"severity": 2, "text": "IGN MISSION_ITEM: No transfer"})
+    job.handle("MISSION_ACK", {"type": 1, **to_us})
+
+
+def test_a_transfer_px4_dropped_is_sent_again_from_the_start_and_its_words_are_kept():
+    progress = []
+    job, clock, sent, m = _job(autopilot="px4", progress=lambda key, text: progress.append(text))
+    job.handle("HEARTBEAT", HB_PX4)
+    _px4_drops_the_transfer(job, sent, 2)
+    assert not job.done
+    assert [n for n, _ in sent].count("MISSION_COUNT") == 2              # from the start again
+    assert any("(attempt 2 after ERROR; the vehicle said: \"Operation timeout\"; \"IGN MISSION_ITEM: "
+               "No transfer\")" in t for t in progress), progress
+    for _ in range(2):
+        _px4_drops_the_transfer(job, sent, 1)
+    assert job.done and not job.result.ok
+    assert [n for n, _ in sent].count("MISSION_COUNT") == TransferSettings().attempts
+    assert job.result.error.endswith('(the vehicle said: "Operation timeout"; "IGN MISSION_ITEM: No '
+                                     'transfer")'), job.result.error
+    assert "MISSION_ACK ERROR" in job.result.error
+
+
+def test_readiness_texts_are_not_quoted_as_the_reason_an_upload_failed():
+    job, clock, sent, m = _job(autopilot="px4")
+    job.handle("HEARTBEAT", HB_PX4)
+    job.handle("STATUSTEXT", {"severity": 2, "text": "Preflight Fail: ekf2 missing data"})
+    for _ in range(3):
+        _px4_drops_the_transfer(job, sent, 1)
+    assert job.done and "Preflight" not in job.result.error, job.result.error
+
+
 def test_interrupt_says_what_the_vehicle_is_left_with():
     job, clock, sent, _ = _job()
     job.interrupt()

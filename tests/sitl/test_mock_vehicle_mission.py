@@ -33,8 +33,11 @@ def test_upload_download_clear_round_trip(autopilot, gcs_factory, helpers):
         res = g.upload(items)
         assert res["ack"] == M.MAV_MISSION_ACCEPTED, res
         assert [r[1] for r in res["requests"]] == list(range(len(items)))
-        expect_req = "MISSION_REQUEST" if autopilot == "ardupilot" else "MISSION_REQUEST_INT"
-        assert {r[0] for r in res["requests"]} == {expect_req}
+        if autopilot == "ardupilot":
+            assert {r[0] for r in res["requests"]} == {"MISSION_REQUEST"}
+        else:       # PX4 starts in float mode, then follows the MISSION_ITEM_INT answers
+            assert [r[0] for r in res["requests"]] == ["MISSION_REQUEST"] + \
+                ["MISSION_REQUEST_INT"] * (len(items) - 1)
         assert v.mission == items
         down = g.download()
         assert down is not None and len(down) == len(items)
@@ -209,7 +212,7 @@ def test_duplicate_item_px4_is_ignored(gcs_factory, helpers):
     with MockVehicle(1, autopilot="px4") as v:
         g = gcs_factory(v.address)
         g.send(g.mav.mission_count_encode(1, 1, 2, 0))
-        assert g.wait("MISSION_REQUEST_INT", 1.0).seq == 0
+        assert g.wait("MISSION_REQUEST", 1.0).seq == 0      # float mode until an ITEM_INT
         g.send(g.item_msg(items[0], 1))
         assert g.wait("MISSION_REQUEST_INT", 1.0).seq == 1
         g.send(g.item_msg(items[0], 1))

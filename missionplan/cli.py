@@ -469,7 +469,7 @@ def _fly_and_report(args, dep, *, policy, options, recorder, mode: str, connecti
                   progress=progress, on_uploaded=uploaded)
     try:
         if mode == "sim":
-            report = ops.fly_simulated(dep, speedup=args.speedup, on_started=_info, **common)
+            report = ops.fly_simulated(dep, speedup=args.speedup or 20.0, on_started=_info, **common)
         elif mode == "sitl":
             run_dir = Path(recorder.path).with_suffix("") if recorder is not None else None
             report = ops.fly_sitl(dep, kind=args.sitl, binary=args.sitl_bin, speedup=args.speedup,
@@ -606,9 +606,22 @@ def _add_link_flags(p) -> None:
                    help="how long to wait for a vehicle's HEARTBEAT (default 10)")
 
 
-def _add_flight_flags(p, *, speedup_default: float) -> None:
-    p.add_argument("--speedup", type=_positive, default=speedup_default,
-                   help=f"simulation speed-up for --sim and --sitl (default {speedup_default:g})")
+# --sitl px4's default speed-up and what was measured (demo plan, 4 PX4 v1.16 SIH instances, 2
+# cores, 3 runs each; the table is in README.md); sitl/bridge.py holds the same default.
+PX4_SPEEDUP_HELP = ("--sitl px4: the fastest speed-up that flew the 4-vehicle demo plan 3 times out of 3 "
+                    "on 2 cores (PX4 v1.16 SIH), see README.md")
+
+
+def _add_flight_flags(p, *, speedup_default: float, per_kind: bool = False) -> None:
+    if per_kind:
+        from sitl.bridge import DEFAULT_SPEEDUP
+
+        p.add_argument("--speedup", type=_positive, default=None,
+                       help=f"simulation speed-up (default {speedup_default:g} for --sim and --sitl ardupilot; "
+                            f"{DEFAULT_SPEEDUP['px4']:g} for {PX4_SPEEDUP_HELP})")
+    else:
+        p.add_argument("--speedup", type=_positive, default=speedup_default,
+                       help=f"simulation speed-up for --sim and --sitl (default {speedup_default:g})")
     p.add_argument("--timeout-s", type=_positive, default=300.0,
                    help="per vehicle: seconds from arming to holding the pose (default 300)")
     p.add_argument("--ready-timeout-s", type=_positive, default=120.0, metavar="S",
@@ -743,7 +756,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--connect", action="append", metavar="[NAME=]CONN",
                    help=f"vehicles already running: {CONN_FORMS}; repeat NAME=CONN per vehicle")
     p.add_argument("--sitl-bin", metavar="PATH", help="SITL binary for --sitl (default: $MISSIONPLAN_<KIND>_BIN or PATH)")
-    _add_flight_flags(p, speedup_default=20.0)
+    _add_flight_flags(p, speedup_default=20.0, per_kind=True)
     p.add_argument("--autopilot", choices=["ardupilot", "px4"],
                    help="mission profile (default: as planned, else the fleet file, else the HEARTBEAT)")
     p.add_argument("--hold-s", type=_positive, metavar="S", help="hold S seconds, then return (default: as planned)")

@@ -514,15 +514,16 @@ def fly_simulated(deployment: Deployment, *, policy: MissionPolicy | None = None
             v.stop()
 
 
-def fly_sitl(deployment: Deployment, *, kind: str, binary: str | None = None, speedup: float = 1.0,
+def fly_sitl(deployment: Deployment, *, kind: str, binary: str | None = None, speedup: float | None = None,
              policy: MissionPolicy | None = None, options: LinkOptions | None = None,
              settings: FlightSettings | None = None, recorder: Any = None,
              progress: Progress | None = None, on_started: Callable[[str], None] | None = None,
              on_uploaded: Callable[[UploadReport], None] | None = None, **sitl_options: Any) -> FlightReport:
     """``fly`` on real SITL instances launched for the deployment (``sitl.bridge``; options such
-    as ``run_dir``, ``params``, ``instance_params`` go to ``launch_sitl``). The logs of every
-    instance whose vehicle failed are kept in the run folder and their paths reported."""
-    from sitl.bridge import launch_sitl
+    as ``run_dir``, ``params``, ``instance_params`` go to ``launch_sitl``) at ``speedup`` (None:
+    ``sitl.bridge.DEFAULT_SPEEDUP`` of the kind). The logs of every instance whose vehicle
+    failed are kept in the run folder and their paths reported."""
+    from sitl.bridge import DEFAULT_SPEEDUP, launch_sitl
     from sitl.errors import SitlError
 
     from .errors import VehicleError
@@ -531,6 +532,8 @@ def fly_sitl(deployment: Deployment, *, kind: str, binary: str | None = None, sp
     if policy.autopilot is None:
         policy = replace(policy, autopilot=kind)
     say = on_started or (lambda _t: None)
+    if speedup is None:
+        speedup = DEFAULT_SPEEDUP.get(kind, 1.0)
     try:
         fleets, connections = launch_sitl(deployment, kind=kind, binary=binary, speedup=speedup,
                                           progress=say, **sitl_options)

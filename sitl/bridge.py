@@ -65,6 +65,10 @@ from typing import Callable, Mapping
 
 from .errors import SitlError
 
+#: ``fly --sitl KIND``'s speed-up when none is given. PX4: the fastest that flew the demo plan
+#: (4 vehicles, 2 cores) 3 times out of 3 (measured, README.md).
+DEFAULT_SPEEDUP: dict[str, float] = {"ardupilot": 20.0, "px4": 20.0}
+
 ARDUPILOT_BASE_PORT = 5760
 PX4_BASE_PORT = 14540
 PX4_SIH_AUTOSTART = "10040"

@@ -57,8 +57,8 @@ from typing import Any, Callable, Mapping
 from ..geo import horizontal_distance_m
 from ..types import EventSink, Mission, NullSink, VehiclePose
 
-__all__ = ["FlightSettings", "FlightResult", "Flyer", "angle_error_deg", "gimbal_pitch_from_quaternion_deg",
-           "format_flight", "arrival_table"]
+__all__ = ["FlightSettings", "FlightResult", "Flyer", "StatusTextChunks", "angle_error_deg",
+           "gimbal_pitch_from_quaternion_deg", "format_flight", "arrival_table"]
 
 # MAVLink numbers (common.xml / ardupilotmega.xml). This module needs no pymavlink: it is a
 # pure state machine, and a test checks these against the dialect.
@@ -101,6 +101,32 @@ MIN_RETRY_WALL_S = 0.2
 _READY_PREFIXES = ("PreArm:", "Arm:", "Preflight Fail", "Arming denied", "Preflight", "Mode change",
                    "Mission start denied", "Switching to")
 _DETAIL_PREFIX = "Preflight Fail"   # PX4 sends these before the one-line refusal
+
+
+class StatusTextChunks:
+    """One vehicle's STATUSTEXTs put back together. A text longer than the 50 characters of one
+    message comes in chunks that share an ``id``, ``chunk_seq`` 0, 1, ... (MAVLink 2; PX4:
+    "Arming denied: Resolve system health failures firs" + "t"); a chunk shorter than 50 ends it.
+    ``add(fields)`` returns (the whole text so far, True when it continues the previous chunk).
+    PX4's trailing tab (its events marker) and runs of blanks are dropped."""
+
+    _CHUNK = 50
+
+    def __init__(self) -> None:
+        self._id: Any = None
+        self._seq = -1
+        self._open = False
+        self._text = ""
+
+    def add(self, fields: Mapping[str, Any]) -> tuple[str, bool]:
+        chunk = str(fields.get("text", "")).split("\x00")[0]
+        mid, seq = fields.get("id"), fields.get("chunk_seq")
+        more = (self._open and mid is not None and mid == self._id and seq is not None
+                and int(seq) == self._seq + 1)
+        self._text = self._text + chunk if more else chunk
+        self._id, self._seq = mid, int(seq or 0)
+        self._open = len(chunk) >= self._CHUNK
+        return " ".join(self._text.split()), more
 
 
 def angle_error_deg(a_deg: float, b_deg: float) -> float:
@@ -219,6 +245,7 @@ class Flyer:
         self._last_status = ""
         self._last_ready_reason = None
         self._gimbal_planned = self._planned_gimbal_pitch()
+        self._texts = StatusTextChunks()
 
     # ------------------------------------------------------------------ basics
     @property
@@ -346,7 +373,7 @@ class Flyer:
         elif msg_name == "MISSION_CURRENT":
             t.mission_seq = f.get("seq")
         elif msg_name == "STATUSTEXT":
-            text = str(f.get("text", "")).strip().rstrip("\x00")
+            text, _ = self._texts.add(f)
             if text.startswith(_READY_PREFIXES):
                 t.prearm_text = text
                 if text.startswith(_DETAIL_PREFIX):

@@ -8,6 +8,10 @@ A ``Link`` is one connection, opened from a pymavlink-style connection string:
 * ``udpout:HOST:PORT`` -- we send to HOST:PORT (a vehicle, or a fleet sharing one port, is
   listening there) and accept frames from that address only. We send a GCS HEARTBEAT once a
   second so the vehicle learns our address.
+* On every link our GCS HEARTBEAT goes out once a second, or as often as the fastest vehicle on
+  it sends its own (1 Hz of *its* clock): a SITL sped up 20 times is answered 20 times a second.
+  PX4 forgets a ground station it has not heard for 2.5 s of its clock (and then sends it no
+  STATUSTEXT), which at speed-up 20 is an eighth of a second.
 * ``tcp:HOST:PORT`` -- we connect to a TCP server (ArduPilot SITL's 5760).
 * a serial port -- a telemetry radio (SiK, RFD900) or an autopilot on USB: ``/dev/ttyUSB0``,
   ``/dev/ttyUSB0,57600`` (MAVProxy's form) or ``serial:/dev/ttyUSB0:57600``; 57600 baud unless
@@ -37,6 +41,7 @@ from __future__ import annotations
 import collections
 import errno
 import hashlib
+import math
 import os
 import select
 import socket
@@ -73,6 +78,7 @@ _AUTOPILOTS = {
     mavlink.MAV_AUTOPILOT_PX4: "px4",
 }
 _UDP_MAX = 65535
+_MIN_HEARTBEAT_S = 0.02                  # our GCS HEARTBEAT at most 50 times a second
 
 
 def autopilot_name(mav_autopilot: int) -> str:
@@ -209,6 +215,7 @@ class Link:
         self._last_hb_sent = -1e18
         self._closed = False
         self.heartbeat_fields: dict[int, dict[str, Any]] = {}  # sysid -> its latest HEARTBEAT
+        self._vehicle_hb: dict[int, tuple[float, float]] = {}  # sysid -> (last seen, mean gap) s
         # sysid -> why its HEARTBEATs were dropped ('unsigned' / 'signed with another key')
         self._refused_heartbeats: dict[int, str] = {}
         self.stats = collections.Counter()
@@ -323,9 +330,14 @@ class Link:
         newest = max(seen.values())
         return [a for a, t in seen.items() if newest - t <= self.ROUTE_MEMORY_S]
 
+    def _heartbeat_every_s(self) -> float:
+        gaps = [gap for _, gap in self._vehicle_hb.values()]
+        fastest = min(gaps) if gaps else self.heartbeat_interval_s
+        return max(_MIN_HEARTBEAT_S, min(self.heartbeat_interval_s, fastest))
+
     def _maybe_heartbeat(self) -> None:
         now = time.monotonic()
-        if now - self._last_hb_sent < self.heartbeat_interval_s:
+        if now - self._last_hb_sent < self._heartbeat_every_s():
             return
         self._last_hb_sent = now
         if self.scheme == "udpin" and not self._clients:
@@ -418,10 +430,21 @@ class Link:
             signed = bool(getattr(m, "_signed", False))
             if name == "HEARTBEAT" and fields.get("autopilot") != mavlink.MAV_AUTOPILOT_INVALID:
                 self.heartbeat_fields[sysid] = fields
+                self._note_vehicle_heartbeat(sysid)
             self.stats["rx"] += 1
             self.sink.frame("rx", sysid, raw, name, fields, now_ns)
             frames.append(Frame(sysid, compid, name, fields, raw, now_ns, signed))
         return frames
+
+    def _note_vehicle_heartbeat(self, sysid: int) -> None:
+        """Track how often a vehicle heartbeats (a smoothed wall gap), to answer as often."""
+        t = time.monotonic()
+        last = self._vehicle_hb.get(sysid)
+        if last is None:
+            self._vehicle_hb[sysid] = (t, math.inf)             # no gap known yet
+        else:
+            gap = t - last[0]
+            self._vehicle_hb[sysid] = (t, gap if math.isinf(last[1]) else 0.5 * last[1] + 0.5 * gap)
 
     def _reject(self, reason: str, data: bytes) -> None:
         self.stats["rejected"] += 1

@@ -32,6 +32,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 from ..errors import LinkError, TransferError
 from .driver import drive
+from .flight import StatusTextChunks
 from .link import Link, autopilot_name, mavlink
 from .transfer import (TRANSIENT_CODES, ClearTransfer, DownloadTransfer, TransferOutcome,
                        UploadTransfer)
@@ -174,6 +175,7 @@ class UploadJob:
         self.items_sent_ever = False      # something of the new mission reached the vehicle
         self._last_progress = ""
         self.vehicle_texts: list[str] = []   # the vehicle's STATUSTEXTs since the upload began
+        self._chunks = StatusTextChunks()
         self._why_again = ""
 
     @property
@@ -273,7 +275,9 @@ class UploadJob:
         if msg_name == "MISSION_ACK":
             self.sink.event("mission_ack", _ack_payload(fields, self.sysid, self.mission.vehicle, self.phase))
         if msg_name == "STATUSTEXT" and self.phase != "heartbeat":
-            text = " ".join(str(fields.get("text", "")).replace("\x00", "").split())
+            text, more = self._chunks.add(fields)
+            if more and self.vehicle_texts and text.startswith(self.vehicle_texts[-1]):
+                self.vehicle_texts.pop()          # the rest of a long text, in a second chunk
             if text and not text.startswith(_READINESS_TEXTS) and text not in self.vehicle_texts[-_TEXTS_KEPT:]:
                 self.vehicle_texts.append(text)
         if self.phase == "heartbeat":

@@ -341,3 +341,31 @@ def test_a_vehicle_clock_heard_after_the_first_attempt_does_not_stall_the_retrie
     h.ack(flight.MAV_CMD_DO_SET_MODE, 4)
     h.advance(5.0)                     # now the vehicle's time_boot_ms arrives with every step
     assert len(h.commands()) >= 2
+
+
+def test_statustext_chunks_are_put_back_together_as_px4_sends_them():
+    """PX4 v1.16 (measured): "Arming denied: Resolve system health failures first\\t" arrives as
+    two STATUSTEXTs of one id; its ids start at 0; a 50-character text is one full chunk."""
+    j = flight.StatusTextChunks()
+    first = "Arming denied: Resolve system health failures firs"
+    assert len(first) == 50
+    assert j.add({"text": first, "id": 0, "chunk_seq": 0}) == (first, False)
+    assert j.add({"text": "t\t", "id": 0, "chunk_seq": 1}) == (
+        "Arming denied: Resolve system health failures first", True)
+    assert j.add({"text": "Armed by external command\t", "id": 1, "chunk_seq": 0}) == (
+        "Armed by external command", False)
+    assert j.add({"text": "x" * 50, "id": 2, "chunk_seq": 0})[1] is False
+    assert j.add({"text": "Landed", "id": 3, "chunk_seq": 0}) == ("Landed", False)   # a new id
+    assert j.add({"text": "PreArm: Need Position Estimate"}) == ("PreArm: Need Position Estimate", False)
+
+
+def test_a_chunked_px4_refusal_is_shown_whole():
+    h = Harness(autopilot="px4", ready_timeout_s=1000.0)
+    h.heartbeat()
+    h.advance(0.1)
+    h.fl.handle("STATUSTEXT", {"text": "Arming denied: Resolve system health failures firs", "id": 7,
+                               "chunk_seq": 0, "severity": 2})
+    h.fl.handle("STATUSTEXT", {"text": "t\t", "id": 7, "chunk_seq": 1, "severity": 2})
+    h.ack(flight.MAV_CMD_MISSION_START, 1)
+    h.advance(2.5)
+    assert any(t.endswith("Arming denied: Resolve system health failures first") for t in h.status), h.status

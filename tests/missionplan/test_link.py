@@ -128,6 +128,32 @@ def test_udpout_sends_gcs_heartbeat_and_learns_vehicles_by_sysid(peer):
         assert {k: v for k, v in m.to_dict().items() if k != "mavpackettype"} == fields
 
 
+def test_our_heartbeat_keeps_pace_with_a_vehicle_whose_clock_runs_fast(peer, monkeypatch):
+    """A vehicle heartbeating 20 times a second (a SITL at speed-up 20: 1 Hz of its clock) is
+    answered as often, so PX4 keeps counting us as its ground station (2.5 s of its clock)."""
+    import missionplan.vehicles.link as link_mod
+
+    clock = [1000.0]
+    monkeypatch.setattr(link_mod.time, "monotonic", lambda: clock[0])
+    with Link.open(f"udpout:127.0.0.1:{peer.port}") as link:
+        link.recv(0.0)
+        peer.recv_until("HEARTBEAT")                  # learns our address
+        sent = 0
+        for _ in range(40):                            # 2 s of wall time in 50 ms steps
+            clock[0] += 0.05
+            peer.send(peer.heartbeat(mavlink.MAV_AUTOPILOT_PX4))
+            time.sleep(0.005)
+            link.recv(0.05)
+        peer.sock.settimeout(0.2)
+        try:
+            while True:
+                _, msgs = peer.recv()
+                sent += sum(m.get_type() == "HEARTBEAT" for m in msgs)
+        except socket.timeout:
+            pass
+    assert sent >= 20, sent                            # once a second would be 2
+
+
 def test_no_heartbeat_message_is_exact(peer):
     conn = f"udpout:127.0.0.1:{peer.port}"
     with Link.open(conn) as link:

@@ -1,0 +1,183 @@
+"""End to end on PX4 SIH: ``missionplan fly plan.json --sitl px4`` at its default speed-up with
+the demo plan (4 vehicles) inside a loopback-only network namespace, judged from the vehicles'
+own telemetry in the MCAP log (not from the tool's arrival table); ``fly --connect`` to instances
+started a second earlier; a vehicle that never gets a GPS fix failing alone with PX4's words.
+
+Skipped without ``MISSIONPLAN_PX4_BIN`` or where no network namespace can be made. PX4 keeps a
+lock per instance number in /tmp, so these take the machine-wide PX4 turn (conftest).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+REPO = Path(__file__).resolve().parents[2]
+NAV = (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_UNLIM, M.MAV_CMD_NAV_LOITER_TIME)
+
+
+def _run(argv: list[str], env: dict, timeout_s: float) -> tuple[int, str]:
+    r = subprocess.run(argv, capture_output=True, text=True, env=env, timeout=timeout_s)
+    return r.returncode, r.stdout + r.stderr
+
+
+def _locked_run(lock, argv: list[str], env: dict, timeout_s: float) -> tuple[int, str]:
+    with lock():
+        return _run(argv, env, timeout_s)
+
+
+def _decode(raw: bytes):
+    parser = M.MAVLink(None, 0, 0)
+    parser.robust_parsing = True
+    msgs = [m for m in parser.parse_buffer(raw) or [] if m.get_type() != "BAD_DATA"]
+    return msgs[-1] if msgs else None
+
+
+def _planned(mission) -> dict:
+    """Where a PX4 mission puts the vehicle: its last navigation item (yaw in param4), gimbal pitch."""
+    last = [it for it in mission.items if it.command in NAV][-1]
+    pitch = [it.param1 for it in mission.items if it.command == M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW]
+    return {"lat_deg": last.x * 1e-7, "lon_deg": last.y * 1e-7, "alt_m": float(last.z),
+            "yaw_deg": float(last.param4), "pitch_deg": pitch[-1] if pitch else None}
+
+
+def judge_from_log(log_path: Path, out: str, n: int = 4) -> dict[int, dict]:
+    """Every vehicle's last reported pose against its mission, from its own frames in the log."""
+    from missionplan.log.recording import read_log
+
+    log = read_log(log_path)
+    missions = {m.sysid: m for m in log.missions()}
+    assert len(missions) == n, sorted(missions)
+    found = {}
+    for sysid, mission in sorted(missions.items()):
+        want = _planned(mission)
+        rx = log.frames(sysid=sysid, direction="rx")
+        pos = [f for f in rx if f.msg_name == "GLOBAL_POSITION_INT"]
+        gim = [f for f in rx if f.msg_name == "GIMBAL_DEVICE_ATTITUDE_STATUS"]
+        assert pos, f"sysid {sysid}: no GLOBAL_POSITION_INT in the log"
+        p = _decode(pos[-1].raw)
+        north = (p.lat * 1e-7 - want["lat_deg"]) * 111_320.0
+        east = (p.lon * 1e-7 - want["lon_deg"]) * 111_320.0 * math.cos(math.radians(want["lat_deg"]))
+        err = {"pos_m": math.hypot(north, east), "alt_m": p.relative_alt / 1000.0 - want["alt_m"],
+               "yaw_deg": (p.hdg / 100.0 - want["yaw_deg"] + 180.0) % 360.0 - 180.0, "pitch_deg": None}
+        assert err["pos_m"] <= 1.0, (sysid, err, out)
+        assert abs(err["alt_m"]) <= 1.0, (sysid, err, out)
+        assert abs(err["yaw_deg"]) <= 2.0, (sysid, err, out)
+        if want["pitch_deg"] is not None:
+            assert gim, f"sysid {sysid}: PX4 sent no GIMBAL_DEVICE_ATTITUDE_STATUS"
+            w, x, y, z = _decode(gim[-1].raw).q
+            pitch = math.degrees(math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))))
+            err["pitch_deg"] = pitch - want["pitch_deg"]
+            assert abs(err["pitch_deg"]) <= 2.0, (sysid, err, out)
+        found[sysid] = err
+    return found
+
+
+@pytest.fixture(scope="module")
+def demo_plan(tmp_path_factory) -> Path:
+    """The demo plan (4 vehicles), planned once for this module (not at all without PX4)."""
+    if not os.environ.get("MISSIONPLAN_PX4_BIN"):
+        pytest.skip("MISSIONPLAN_PX4_BIN is not set: no PX4 SITL binary here")
+    out_dir = tmp_path_factory.mktemp("demo") / "p"
+    code, out = _run([sys.executable, "-m", "missionplan.cli", "plan", "--out", str(out_dir),
+                      "--targets", str(REPO / "missionplan" / "data" / "demo_targets.csv"),
+                      "--no-log", "--no-picture"], dict(os.environ, PYTHONPATH=str(REPO)), 300)
+    assert code == 0, out
+    return out_dir / "plan.json"
+
+
+@pytest.mark.sitl
+@pytest.mark.timeout(900)
+def test_fly_the_demo_plan_on_four_px4_sih_instances_at_the_default_speedup(tmp_path, sitl_tools, demo_plan):
+    binary = sitl_tools.px4_binary()
+    log_path = tmp_path / "fly.mcap"
+    argv = [sys.executable, "-m", "missionplan.cli", "fly", str(demo_plan), "--sitl", "px4",
+            "--sitl-bin", binary, "--log", str(log_path), "--timeout-s", "300"]
+    code, out = sitl_tools.in_fresh_netns(_locked_run, sitl_tools.px4_machine_lock, argv,
+                                          dict(os.environ, PYTHONPATH=str(REPO)), 600, timeout_s=700)
+    assert code == 0, out
+    assert "gimbal" not in out or "no telemetry" not in out, out
+    judge_from_log(log_path, out)
+
+
+def _fly_connect_to_running_instances(plan_json: str, binary: str, run_dir: str, log_path: str,
+                                      lock) -> tuple[int, str]:
+    """In the namespace: four PX4 instances started a second before ``fly --connect`` attaches."""
+    from missionplan.planning.planfile import read_plan
+    from sitl.bridge import launch_sitl
+
+    _, dep = read_plan(plan_json)
+    with lock():
+        fleets, conns = launch_sitl(dep, kind="px4", binary=binary, run_dir=run_dir, settle_s=1.0,
+                                    progress=None)
+        try:
+            argv = [sys.executable, "-m", "missionplan.cli", "fly", plan_json, "--log", log_path,
+                    "--timeout-s", "300"]
+            for p in dep.poses:
+                argv += ["--connect", f"{p.name}={conns[p.sysid]}"]
+            return _run(argv, dict(os.environ, PYTHONPATH=str(REPO)), 600)
+        finally:
+            for f in fleets:
+                f.stop()
+
+
+@pytest.mark.sitl
+@pytest.mark.timeout(900)
+def test_fly_connect_waits_out_the_readiness_of_px4_instances_started_a_second_earlier(tmp_path, sitl_tools,
+                                                                                      demo_plan):
+    binary = sitl_tools.px4_binary()
+    log_path = tmp_path / "connect.mcap"
+    code, out = sitl_tools.in_fresh_netns(_fly_connect_to_running_instances, str(demo_plan), binary,
+                                          str(tmp_path / "run"), str(log_path),
+                                          sitl_tools.px4_machine_lock, timeout_s=700)
+    assert code == 0, out
+    # it said what it waited for, in PX4's words, while it waited
+    waits = [line for line in out.splitlines() if "waiting to be ready" in line]
+    assert any("denied" in w or "Preflight" in w or "not available" in w for w in waits), out
+    rows = [line.split() for line in out.splitlines() if "holding pose" in line and " px4 " in line]
+    assert len(rows) == 4, out
+    judge_from_log(log_path, out)
+
+
+def _fly_with_one_vehicle_without_gps(plan_json: str, binary: str, no_gps_sysid: int, run_dir: str,
+                                      lock):
+    """In the namespace: ops.fly_sitl on PX4 with one instance that never gets a GPS fix."""
+    from missionplan import operations as ops
+    from missionplan.planning.planfile import read_plan
+    from sitl.bridge import PX4_NO_GPS_PARAMS
+
+    plan, deployment = read_plan(plan_json)
+    with lock():
+        report = ops.fly_sitl(deployment, kind="px4", binary=binary,
+                              policy=ops.MissionPolicy.from_plan(plan),
+                              settings=ops.FlightSettings(ready_timeout_s=60.0),
+                              instance_params={no_gps_sysid: PX4_NO_GPS_PARAMS}, run_dir=run_dir)
+    return [(f.sysid, f.ok, f.state, f.error) for f in report.flights]
+
+
+@pytest.mark.sitl
+@pytest.mark.timeout(900)
+def test_a_px4_vehicle_that_never_gets_ready_fails_alone_with_px4s_reason(tmp_path, sitl_tools, demo_plan):
+    binary = sitl_tools.px4_binary()
+    from missionplan.planning.planfile import read_plan
+
+    _, deployment = read_plan(demo_plan)
+    sysids = [p.sysid for p in deployment.poses]
+    flights = sitl_tools.in_fresh_netns(_fly_with_one_vehicle_without_gps, str(demo_plan), binary,
+                                        sysids[-1], str(tmp_path / "run"), sitl_tools.px4_machine_lock,
+                                        timeout_s=700)
+    by = {s: (ok, state, err) for s, ok, state, err in flights}
+    assert sorted(by) == sorted(sysids)
+    ok, _, err = by[sysids[-1]]
+    assert not ok and err and "not ready to arm after 60 s" in err, by[sysids[-1]]
+    assert "Mission start denied! No valid mission" in err and "GPS no fix" in err, err
+    assert all(by[s][0] for s in sysids[:-1]), by
+    kept = sorted(p.name for p in (tmp_path / "run").iterdir())
+    assert kept == [f"px4-{len(sysids) - 1}"], kept
+    assert (tmp_path / "run" / kept[0] / "sitl.log").stat().st_size > 0

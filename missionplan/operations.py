@@ -514,6 +514,11 @@ def fly_simulated(deployment: Deployment, *, policy: MissionPolicy | None = None
             v.stop()
 
 
+#: Wall seconds of silence before a SITL vehicle counts as lost (a real one: FlightSettings'
+#: 5 s): see fly_sitl.
+SITL_LINK_TIMEOUT_S = 30.0
+
+
 def fly_sitl(deployment: Deployment, *, kind: str, binary: str | None = None, speedup: float | None = None,
              policy: MissionPolicy | None = None, options: LinkOptions | None = None,
              settings: FlightSettings | None = None, recorder: Any = None,
@@ -531,6 +536,12 @@ def fly_sitl(deployment: Deployment, *, kind: str, binary: str | None = None, sp
     policy = policy or MissionPolicy()
     if policy.autopilot is None:
         policy = replace(policy, autopilot=kind)
+    # A SITL shares the machine: starved of CPU it stops, its own clock with it (measured on
+    # PX4 SIH, 4 instances on 2 busy cores: 11 s of wall time without a frame or a tick of its
+    # clock). It is slow, not lost: give it SITL_LINK_TIMEOUT_S of silence before calling it lost.
+    settings = settings or FlightSettings()
+    if settings.link_timeout_s < SITL_LINK_TIMEOUT_S:
+        settings = replace(settings, link_timeout_s=SITL_LINK_TIMEOUT_S)
     say = on_started or (lambda _t: None)
     if speedup is None:
         speedup = DEFAULT_SPEEDUP.get(kind, 1.0)

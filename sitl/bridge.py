@@ -52,8 +52,10 @@ unusable binary, 4 for an instance that failed).
 
 from __future__ import annotations
 
+import ctypes
 import math
 import os
+import resource
 import shutil
 import signal
 import subprocess
@@ -69,6 +71,10 @@ from .errors import SitlError
 #: (4 vehicles, 2 cores) 3 times out of 3 (measured, README.md).
 DEFAULT_SPEEDUP: dict[str, float] = {"ardupilot": 20.0, "px4": 20.0}
 
+_PR_CAPBSET_DROP, _CAP_SYS_NICE = 24, 23       # linux/prctl.h, linux/capability.h
+#: PX4 instances run this much nicer than the ground station, which must answer within PX4's
+#: timeouts (5 s of its clock per mission item) while they take every spare cycle.
+PX4_NICE = 0
 ARDUPILOT_BASE_PORT = 5760
 PX4_BASE_PORT = 14540
 PX4_SIH_AUTOSTART = "10040"
@@ -81,11 +87,54 @@ ARDUPILOT_MOUNT_PARAMS: dict[str, float] = {
 #: A parameter that keeps an ArduCopter 4.7 SITL from ever getting a GPS fix, so it never
 #: becomes ready to arm ("SIM_GPS_DISABLE" of older versions does not exist in 4.7).
 ARDUPILOT_NO_GPS_PARAMS: dict[str, float] = {"SIM_GPS1_ENABLE": 0}
+#: What PX4 streams on the one link we open, in Hz of *its* clock (the only MAVLink link of an
+#: instance; see the module doc): what a ground station reads. Heartbeat, STATUSTEXT, command
+#: acks, the mission protocol and events come on every PX4 link anyway.
+PX4_STREAMS_HZ: dict[str, float] = {
+    "GLOBAL_POSITION_INT": 2.0, "ATTITUDE": 2.0, "GIMBAL_DEVICE_ATTITUDE_STATUS": 1.0,
+    "SYS_STATUS": 1.0, "EXTENDED_SYS_STATE": 1.0, "GPS_RAW_INT": 1.0, "HOME_POSITION": 0.5,
+}
+#: The start-up script's ``px4-rc.mavlink`` for our instances, found first on PATH (the hook
+#: PX4's ``rcS`` leaves for "user defined mavlink streams"): one link, mode custom.
+PX4_RC_MAVLINK = "\n".join([
+    "#!/bin/sh",
+    "# written by missionplan's sitl/bridge.py: PX4's MAVLink for a SIH instance reached on",
+    "# UDP 14540+i, one link carrying what a ground station reads (instead of PX4's five links",
+    "# and their hundreds of messages a second of its clock)",
+    "udp_offboard_port_local=$((14580+px4_instance))",
+    "udp_offboard_port_remote=$((14540+px4_instance))",
+    "mavlink start -x -u $udp_offboard_port_local -r 4000000 -f -m custom -o $udp_offboard_port_remote",
+    *(f"mavlink stream -u $udp_offboard_port_local -s {name} -r {hz:g}"
+      for name, hz in PX4_STREAMS_HZ.items()),
+    "",
+])
+
 #: PX4's gimbal manager on MAVLink gimbal protocol v2 input, AUX output (see the module doc).
 PX4_MOUNT_PARAMS: dict[str, float] = {"MNT_MODE_IN": 4, "MNT_MODE_OUT": 0}
 #: PX4 SIH's simulated GPS with fewer than 4 satellites reports no fix (sensor_gps_sim), so the
 #: vehicle never gets a position and never becomes ready.
 PX4_NO_GPS_PARAMS: dict[str, float] = {"SIM_GPS_USED": 0}
+
+
+def _no_realtime() -> None:
+    """In the child, before PX4 starts: no real-time scheduling for it. Run as root, PX4 SITL
+    gives its simulator and estimator threads SCHED_FIFO 99 and its MAVLink threads 50; a few
+    instances sped up then take both cores from everything else (measured: MAVLink silent for
+    seconds, the ground station and the machine's other users starved). Without the right it
+    falls back to normal threads (``px4_task_spawn_cmd`` on EPERM; work queues inherit)."""
+    try:
+        resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
+    except (ValueError, OSError):
+        pass
+    try:
+        os.nice(PX4_NICE)
+    except OSError:
+        pass
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_CAPBSET_DROP, _CAP_SYS_NICE, 0, 0, 0)   # root: no CAP_SYS_NICE after exec
+    except (OSError, AttributeError):
+        pass
 
 
 def _usage_error(text: str) -> SitlError:
@@ -116,7 +165,8 @@ class SitlInstance:
         try:
             self.process = subprocess.Popen(self.argv, cwd=self.workdir, stdout=log, stderr=subprocess.STDOUT,
                                             stdin=subprocess.DEVNULL, env={**os.environ, **self.env},
-                                            start_new_session=True)
+                                            start_new_session=True,
+                                            preexec_fn=_no_realtime if self.kind == "px4" else None)
         except OSError as exc:
             raise SitlError(f"cannot start {self.argv[0]}: {exc.strerror or exc}") from exc
         finally:
@@ -260,6 +310,9 @@ def plan_instances(kind: str, binary: str, sysids: list[int], *, home_lat_deg: f
             merged.update(params or {})
             merged.update(extra.get(sysid, {}))
             env.update(px4_param_env(merged))
+            wd.mkdir(parents=True, exist_ok=True)
+            (wd / "px4-rc.mavlink").write_text(PX4_RC_MAVLINK)
+            env["PATH"] = f"{wd}{os.pathsep}{os.environ.get('PATH', os.defpath)}"
             conn = f"udpin:127.0.0.1:{PX4_BASE_PORT + i}"
             out.append(SitlInstance(kind, i, sysid, argv, wd, conn, env=env))
         else:

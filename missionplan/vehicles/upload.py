@@ -80,6 +80,7 @@ def _ack_payload(fields: Mapping[str, Any], sysid: int, vehicle: str, phase: str
 
 Now = Callable[[], float]
 Send = Callable[[str, dict[str, Any]], None]
+_MISSION_OPERATION_CANCELLED = 15
 _TEXTS_KEPT = 3                       # the vehicle's last STATUSTEXTs quoted in a failure
 _READINESS_TEXTS = ("PreArm:", "Arm:", "Preflight", "Arming denied")   # not about the mission
 _INVALID_AUTOPILOT = mavlink.MAV_AUTOPILOT_INVALID   # a ground station's HEARTBEAT
@@ -342,6 +343,11 @@ class UploadJob:
                 self.retries += 1
                 self._why_again = f" after {out.code}" + (f"; the vehicle said: {self._texts()}"
                                                           if self.vehicle_texts else "")
+                # end whatever the vehicle may still hold of the last try: PX4 refuses a new
+                # MISSION_COUNT while its old transfer waits ("WPM: REJ. CMD: Busy") and drops
+                # that transfer on OPERATION_CANCELLED
+                self._send("MISSION_ACK", {"target_system": self.sysid, "target_component": 1,
+                                           "type": _MISSION_OPERATION_CANCELLED, "mission_type": 0})
                 self._start_upload()
             else:
                 self._finish(False, f"{self.mission.vehicle}: {out.message}", False)

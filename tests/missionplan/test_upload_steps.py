@@ -102,6 +102,9 @@ def test_a_transfer_px4_dropped_is_sent_again_from_the_start_and_its_words_are_k
     _px4_drops_the_transfer(job, sent, 2)
     assert not job.done
     assert [n for n, _ in sent].count("MISSION_COUNT") == 2              # from the start again
+    names = [n for n, _ in sent]
+    again = len(names) - 1 - names[::-1].index("MISSION_COUNT")
+    assert sent[again - 1][0] == "MISSION_ACK" and sent[again - 1][1]["type"] == 15   # cancel first
     assert any("(attempt 2 after ERROR; the vehicle said: \"Operation timeout\"; \"IGN MISSION_ITEM: "
                "No transfer\")" in t for t in progress), progress
     for _ in range(2):

@@ -442,9 +442,15 @@ def cmd_replay(args) -> int:
 def _flight_settings(args):
     from .vehicles.flight import FlightSettings
 
+    from .operations import SITL_LINK_TIMEOUT_S
+
     kw = {"timeout_s": args.timeout_s}
     if getattr(args, "ready_timeout_s", None) is not None:
         kw["ready_timeout_s"] = args.ready_timeout_s
+    if getattr(args, "link_timeout_s", None) is not None:
+        kw["link_timeout_s"] = args.link_timeout_s
+    elif getattr(args, "sitl", None):
+        kw["link_timeout_s"] = SITL_LINK_TIMEOUT_S
     return FlightSettings(**kw)
 
 
@@ -627,6 +633,9 @@ def _add_flight_flags(p, *, speedup_default: float, per_kind: bool = False) -> N
     p.add_argument("--ready-timeout-s", type=_positive, default=120.0, metavar="S",
                    help="per vehicle: vehicle seconds to wait for the autopilot to be ready to arm "
                         "(default 120)")
+    p.add_argument("--link-timeout-s", type=_positive, default=None, metavar="S",
+                   help="per vehicle: wall seconds of silence before it counts as lost (default 5; "
+                        "30 with --sitl: a SITL starved of CPU stops, its clock with it)")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -778,6 +787,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminated(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
@@ -789,6 +802,12 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    if getattr(args, "sitl", None):
+        # SITL instances run in their own sessions: a SIGTERM must stop them as Ctrl-C does,
+        # or they outlive us (and PX4 keeps its per-instance lock in /tmp)
+        import signal
+
+        signal.signal(signal.SIGTERM, _terminated)
     try:
         return int(args.func(args) or 0)
     except MissionPlanError as exc:

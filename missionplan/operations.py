@@ -538,10 +538,8 @@ def fly_sitl(deployment: Deployment, *, kind: str, binary: str | None = None, sp
         policy = replace(policy, autopilot=kind)
     # A SITL shares the machine: starved of CPU it stops, its own clock with it (measured on
     # PX4 SIH, 4 instances on 2 busy cores: 11 s of wall time without a frame or a tick of its
-    # clock). It is slow, not lost: give it SITL_LINK_TIMEOUT_S of silence before calling it lost.
-    settings = settings or FlightSettings()
-    if settings.link_timeout_s < SITL_LINK_TIMEOUT_S:
-        settings = replace(settings, link_timeout_s=SITL_LINK_TIMEOUT_S)
+    # clock). It is slow, not lost: by default SITL_LINK_TIMEOUT_S of silence makes it lost.
+    settings = settings or FlightSettings(link_timeout_s=SITL_LINK_TIMEOUT_S)
     say = on_started or (lambda _t: None)
     if speedup is None:
         speedup = DEFAULT_SPEEDUP.get(kind, 1.0)

@@ -36,8 +36,9 @@ in ``/tmp`` (``/tmp/px4_lock-<i>``): two runs of the same instance number on one
 in different network namespaces, collide (the second exits: "PX4 server already running").
 
 Gimbal on PX4: ``MNT_MODE_IN 4`` (MAVLink gimbal protocol v2, which starts PX4's gimbal
-manager) and ``MNT_MODE_OUT 0`` (AUX: the manager drives outputs itself; SIH simulates no
-gimbal). PX4 then reports GIMBAL_DEVICE_ATTITUDE_STATUS with the attitude it outputs, and
+manager), ``MNT_MODE_OUT 0`` (AUX: the manager drives outputs itself; SIH simulates no
+gimbal) and ``MNT_RANGE_PITCH 180`` (the output is clamped to +-range/2: PX4's default 90 stops
+a -50 deg pitch at -45, measured). PX4 then reports GIMBAL_DEVICE_ATTITUDE_STATUS with the attitude it outputs, and
 follows a mission's DO_GIMBAL_MANAGER_PITCHYAW once the mission has given the autopilot
 primary control (DO_GIMBAL_MANAGER_CONFIGURE -2/-2, which PX4 missions built by
 ``missionplan.vehicles.mission`` carry): the manager starts with no one in control and refuses
@@ -53,6 +54,7 @@ unusable binary, 4 for an instance that failed).
 from __future__ import annotations
 
 import ctypes
+import fcntl
 import math
 import os
 import resource
@@ -77,6 +79,7 @@ _PR_CAPBSET_DROP, _CAP_SYS_NICE = 24, 23       # linux/prctl.h, linux/capability
 PX4_NICE = 0
 ARDUPILOT_BASE_PORT = 5760
 PX4_BASE_PORT = 14540
+PX4_LOCK_PREFIX = "/tmp/px4_lock"              # PX4's per-instance lock (platforms/posix main.cpp)
 PX4_SIH_AUTOSTART = "10040"
 
 #: The simulated servo mount of the SITL runs (see the module doc).
@@ -110,7 +113,7 @@ PX4_RC_MAVLINK = "\n".join([
 ])
 
 #: PX4's gimbal manager on MAVLink gimbal protocol v2 input, AUX output (see the module doc).
-PX4_MOUNT_PARAMS: dict[str, float] = {"MNT_MODE_IN": 4, "MNT_MODE_OUT": 0}
+PX4_MOUNT_PARAMS: dict[str, float] = {"MNT_MODE_IN": 4, "MNT_MODE_OUT": 0, "MNT_RANGE_PITCH": 180}
 #: PX4 SIH's simulated GPS with fewer than 4 satellites reports no fix (sensor_gps_sim), so the
 #: vehicle never gets a position and never becomes ready.
 PX4_NO_GPS_PARAMS: dict[str, float] = {"SIM_GPS_USED": 0}
@@ -381,6 +384,24 @@ class SitlFleet:
         self.stop()
 
 
+def _check_px4_instance_free(instance: int, workdir: Path) -> None:
+    """PX4 refuses to start an instance number whose lock another PX4 holds ("PX4 server already
+    running"), in any network namespace of the machine: say so before starting."""
+    path = f"{PX4_LOCK_PREFIX}-{instance}"
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return                                   # no lock file: free
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.flock(fd, fcntl.LOCK_UN)
+    except OSError:
+        raise SitlError(f"px4 SITL instance {instance}: another PX4 on this machine holds {path} "
+                        f"(instance numbers are machine-wide): stop it first") from None
+    finally:
+        os.close(fd)
+
+
 def _remove_if_empty(folder: Path) -> None:
     try:
         folder.rmdir()                          # only when nothing is left in it
@@ -416,6 +437,8 @@ def start_fleet(kind: str, sysids: list[int], *, binary: str | None = None, home
     fleet = SitlFleet(instances, base, owns, progress, made_root=made)
     try:
         for s in instances:
+            if kind == "px4":
+                _check_px4_instance_free(s.instance, s.workdir)
             s.start()
             if progress:
                 progress(f"started {kind} SITL instance {s.instance} (sysid {s.sysid}, pid {s.pid}, "
@@ -434,7 +457,7 @@ def start_fleet(kind: str, sysids: list[int], *, binary: str | None = None, home
     return fleet
 
 
-def launch_sitl(deployment, *, kind: str, binary: str | None = None, speedup: float = 1.0,
+def launch_sitl(deployment, *, kind: str, binary: str | None = None, speedup: float | None = None,
                 run_dir: str | Path | None = None, home_alt_m: float | None = None,
                 gimbal: bool = True, params: Mapping[str, float] | None = None,
                 instance_params: Mapping[int, Mapping[str, float]] | None = None,
@@ -448,8 +471,9 @@ def launch_sitl(deployment, *, kind: str, binary: str | None = None, speedup: fl
             ``home_alt_m`` (default ``deployment.origin.alt_m``, metres AMSL).
         kind: ``"ardupilot"`` or ``"px4"``.
         binary: the SITL executable (else ``$MISSIONPLAN_<KIND>_BIN``, else on PATH).
-        speedup: SITL's ``--speedup`` (ArduCopter is armable ~45 s of vehicle time after boot:
-            ~4.5 s wall at 10 on an idle core).
+        speedup: SITL's ``--speedup`` / PX4's speed factor (None: ``DEFAULT_SPEEDUP`` of the
+            kind). ArduCopter is armable ~45 s of vehicle time after boot: ~4.5 s wall at 10 on
+            an idle core. PX4 SIH runs in lock-step, *at most* that fast.
         run_dir: the run's folder; instance ``i`` works in ``run_dir/<kind>-<i>``. None: a
             temporary folder, removed at stop unless an instance failed.
         gimbal: configure the simulated servo mount (ArduPilot) or PX4's gimbal manager (see
@@ -469,6 +493,8 @@ def launch_sitl(deployment, *, kind: str, binary: str | None = None, speedup: fl
     argument, 4 for an instance that failed to start (its log folder named in the message).
     """
     binary = find_binary(kind, binary)
+    if speedup is None:
+        speedup = DEFAULT_SPEEDUP.get(kind, 1.0)
     alt = float(deployment.origin.alt_m) if home_alt_m is None else home_alt_m
     fleet = start_fleet(kind, [p.sysid for p in deployment.poses], binary=binary,
                         home_lat_deg=deployment.home_lat_deg,

@@ -112,6 +112,7 @@ class KinematicLimits:
     takeoff_alt_m: float = 2.5              # PX4 MIS_TAKEOFF_ALT when a takeoff gives none
     gimbal_rate_dps: float = 90.0
     disarm_after_land_s: float = 2.0
+    disarm_preflight_s: float = 10.0        # PX4 COM_DISARM_PRFLT: armed on the ground, no takeoff
 
     @classmethod
     def for_profile(cls, autopilot: str) -> "KinematicLimits":
@@ -154,7 +155,6 @@ class _Nav:
     reached: bool = False
     held_s: float = 0.0
     phase: str = ""                         # rtl: climb | return | descend
-    announced: bool = False                 # MISSION_ITEM_REACHED sent (LOITER_UNLIM)
 
 
 @dataclass
@@ -201,6 +201,7 @@ class FlightModel:
         self._gimbal_target = (0.0, 0.0)
         self._jump_counts: dict[int, int] = {}
         self._disarm_at: float | None = None
+        self._disarm_by = "external command"   # PX4: "Disarmed by <this>" when _disarm_at comes
         self.flight_time_s = 0.0
         self._m_per_deg_lat = EARTH_RADIUS_M * math.pi / 180.0
         self._m_per_deg_lon = self._m_per_deg_lat * math.cos(math.radians(home_lat_deg))
@@ -340,6 +341,8 @@ class FlightModel:
                 seq = nav
                 continue
             jump = self._do_item(it, seq)
+            if self.autopilot == "px4" and it.command != DO_JUMP:
+                self._emit("MISSION_ITEM_REACHED", seq)   # PX4 reports DO items done as well
             seq = jump if jump is not None else seq + 1
         self._complete()
 
@@ -486,7 +489,8 @@ class FlightModel:
     # ------------------------------------------------------------------ commands
     _AP_ARMABLE = {"STABILIZE", "ALT_HOLD", "GUIDED", "LOITER", "POSHOLD", "BRAKE"}
 
-    def arm(self, refuse: bool = False) -> tuple[bool, str]:
+    def arm(self, refuse: bool = False, by: str = "external command") -> tuple[bool, str]:
+        """Arm (``by``: PX4's words for who did, "Armed by <by>")."""
         s = self.state
         if s.armed:
             return True, ""
@@ -503,9 +507,12 @@ class FlightModel:
         self._disarm_at = None
         if s.landed:
             self._nav = _Nav("ground", s.east_m, s.north_m, 0.0)
+            if self.autopilot == "px4":      # PX4 disarms itself unless it takes off meanwhile
+                self._disarm_at = self.time_s + self.limits.disarm_preflight_s
+                self._disarm_by = "auto preflight disarming"
+        self._say("Arming motors" if self.autopilot == "ardupilot" else f"Armed by {by}")
         if self.mission_active and not self.mission_complete and self.autopilot == "px4":
             self._start_item(max(self.current_seq, self._first_seq()))
-        self._say("Arming motors" if self.autopilot == "ardupilot" else "Armed by external command")
         return True, ""
 
     def disarm(self, force: bool = False) -> tuple[bool, str]:
@@ -517,13 +524,14 @@ class FlightModel:
         self._disarm()
         return True, ""
 
-    def _disarm(self) -> None:
+    def _disarm(self, by: str = "external command") -> None:
         s = self.state
         s.armed = False
+        self._disarm_at = None
         self._nav = _Nav("ground", s.east_m, s.north_m, s.alt_m)
         if s.alt_m <= LANDED_ALT_M:
             s.landed = True
-        self._say("Disarming motors" if self.autopilot == "ardupilot" else "Disarmed")
+        self._say("Disarming motors" if self.autopilot == "ardupilot" else f"Disarmed by {by}")
 
     def takeoff(self, alt_m: float | None) -> tuple[bool, str]:
         s = self.state
@@ -570,13 +578,17 @@ class FlightModel:
             return "denied", ["Mission start denied! No valid mission"]
         if first is not None and not -1 <= first < len(self.items):
             return "denied", []
+        if not self.ready:
+            # measured: the mode is taken as the intention, arming is refused, then the mode
+            return "rejected", ["Arming denied: Resolve system health failures first",
+                                "Switching to Mission is currently not available"]
         if self.state.mode != "AUTO.MISSION":
             ok, _ = self.set_mode("AUTO.MISSION")
             if not ok:
                 return "rejected", ["Switching to Mission is currently not available"]
         if first is not None and first >= 0:
             self.set_current(first)
-        ok, reason = self.arm()
+        ok, reason = self.arm(by="mission start")
         if not ok:
             return "rejected", reason.splitlines()
         if not self.mission_running:
@@ -684,6 +696,7 @@ class FlightModel:
         s = self.state
         if s.armed and not s.landed:
             self.flight_time_s += dt_s
+            self._disarm_at = None               # airborne: no auto-disarm pending
         self._step_gimbal(dt_s)
         nav = self._nav
         if not s.armed:
@@ -723,7 +736,7 @@ class FlightModel:
         if self._disarm_at is not None and self.time_s >= self._disarm_at:
             self._disarm_at = None
             if self.state.landed:
-                self._disarm()
+                self._disarm(self._disarm_by)
 
     def _descend(self, dt_s: float) -> None:
         s = self.state
@@ -749,6 +762,7 @@ class FlightModel:
             self._disarm()                       # LAND/RTL disarm on touchdown
         else:
             self._disarm_at = self.time_s + self.limits.disarm_after_land_s   # COM_DISARM_LAND
+            self._disarm_by = "landing"
 
     def _step_rtl(self, nav: _Nav, dt_s: float) -> None:
         s = self.state
@@ -782,12 +796,6 @@ class FlightModel:
                 self._nav_done()
             else:
                 nav.kind = "hold"
-        elif nav.hold_s is None and nav.seq is not None and not nav.announced \
-                and self.autopilot == "px4":
-            # PX4 reports a LOITER_UNLIM reached on arrival; ArduCopter never does (it is
-            # never verified complete; measured on SITL)
-            nav.announced = True
-            self._emit("MISSION_ITEM_REACHED", nav.seq)
 
     def _move(self, te: float, tn: float, talt: float, dt_s: float) -> None:
         s = self.state

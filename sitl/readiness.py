@@ -12,7 +12,11 @@ set, and position modes are refused with ``Arm: GPS 1: Bad fix`` for ever.
 
 ``ready_after_s`` stretches or shrinks the whole timeline (every event at the same fraction of
 it), so a test can make a vehicle ready in a fraction of a second of vehicle time, and the
-speed-up scales it further in wall time. PX4 keeps one step: not ready, then ready.
+speed-up scales it further in wall time. PX4 (measured on PX4 v1.16 SIH at speed factors 1, 2
+and 5, vehicle seconds after boot): home is set at ~2.3 s (HOME_POSITION; GLOBAL_POSITION_INT is
+sent only from then on), arming is refused until ~4 s ("Arming denied: Resolve system health
+failures first"), then accepted. With the simulated GPS on fewer than 4 satellites
+(``SIM_GPS_USED 0``) GPS_RAW_INT says fix 0 for ever and home is never set.
 """
 
 from __future__ import annotations
@@ -21,8 +25,11 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 #: Vehicle seconds from boot until ArduCopter 4.7 SITL arms in GUIDED (measured: 41.6-43.3 s).
 ARDUPILOT_READY_S = 42.0
-#: Not measured on a real PX4 here: a short settling time.
-PX4_READY_S = 2.0
+#: Vehicle seconds from boot until PX4 v1.16 SIH arms (measured: refused at 3.4-3.5 s, accepted
+#: at 3.9-4.5 s).
+PX4_READY_S = 4.0
+#: Home (and a global position) at this fraction of PX4's timeline (measured 2.28 s of 4).
+_PX4_HOME_SET = 2.3 / 4.0
 #: Vehicle seconds of ArduPilot's start-up before "ArduPilot Ready" (NO_SPACE to uploads,
 #: mode changes lost): about 1.5 s measured at --speedup 10, ~3 s at --speedup 1.
 ARDUPILOT_BOOT_S = 2.0
@@ -73,15 +80,17 @@ class Readiness:
 
     def home_set(self, t_s: float) -> bool:
         if self.autopilot != "ardupilot":
-            return self.position_ok(t_s)
+            return self.gps_enabled and t_s >= self._at(_PX4_HOME_SET)
         return self.gps_enabled and t_s >= self._at(_HOME_SET)
 
     def gps_fix(self, t_s: float) -> tuple[int, int, int]:
         """(fix_type, satellites, eph cm) as GPS_RAW_INT reports them."""
         if not self.gps_detected(t_s) and self.autopilot == "ardupilot":
             return M.GPS_FIX_TYPE_NO_GPS, 0, 65535
+        if not self.gps_enabled and self.autopilot != "ardupilot":
+            return M.GPS_FIX_TYPE_NO_GPS, 0, 9999     # PX4 SIH: fix_type 0, no satellites used
         if not self.gps_enabled:
-            return M.GPS_FIX_TYPE_NO_FIX, 3, 121 if self.autopilot == "ardupilot" else 9999
+            return M.GPS_FIX_TYPE_NO_FIX, 3, 121
         if self.autopilot == "ardupilot":
             return M.GPS_FIX_TYPE_RTK_FIXED, 10, 121        # what SITL's u-blox reports
         return (M.GPS_FIX_TYPE_3D_FIX, 12, 121) if self.position_ok(t_s) else \
@@ -97,10 +106,7 @@ class Readiness:
     def arm_reasons(self, t_s: float, mode: str) -> list[str]:
         """The ``Arm: ...`` texts ArduCopter sends when refusing to arm now (empty: it arms)."""
         if self.autopilot != "ardupilot":
-            if self.position_ok(t_s):
-                return []
-            return ["Arming denied: system not ready (GPS/EKF)" if self.gps_enabled
-                    else "Arming denied: GPS not available"]
+            return [] if self.position_ok(t_s) else ["Arming denied: Resolve system health failures first"]
         out = []
         if t_s < self._at(_ACCELS_OK):
             out.append("Arm: Accels inconsistent")

@@ -54,10 +54,13 @@ class TelemetryMixin:
         ready = fm.readiness
         lat, lon = round(st.lat_deg * 1e7), round(st.lon_deg * 1e7)
         amsl_mm = round((self.home_alt_m + st.alt_m) * 1000)
-        # ArduCopter has no position (0, 0) before its EKF origin is set (with home)
+        # ArduCopter has no position (0, 0) before its EKF origin is set (with home); PX4 sends
+        # no GLOBAL_POSITION_INT at all until it has a global position
         no_origin = self.autopilot == "ardupilot" and not ready.home_set(fm.time_s)
         if name == "HEARTBEAT":
             self._send_heartbeat()
+        elif name == "GLOBAL_POSITION_INT" and self.autopilot == "px4" and not ready.home_set(fm.time_s):
+            return True
         elif name == "GLOBAL_POSITION_INT":
             self._send(mav.global_position_int_encode(
                 t_ms, 0 if no_origin else lat, 0 if no_origin else lon, 0 if no_origin else amsl_mm,
@@ -109,13 +112,16 @@ class TelemetryMixin:
             p, y = math.radians(st.gimbal_pitch_deg), math.radians(st.gimbal_yaw_deg)
             q = [math.cos(p / 2) * math.cos(y / 2), -math.sin(p / 2) * math.sin(y / 2),
                  math.sin(p / 2) * math.cos(y / 2), math.cos(p / 2) * math.sin(y / 2)]
-            flags = (M.GIMBAL_DEVICE_FLAGS_ROLL_LOCK | M.GIMBAL_DEVICE_FLAGS_PITCH_LOCK
-                     | M.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME)
-            if fm.gimbal_neutral and self.autopilot == "ardupilot":
-                flags |= M.GIMBAL_DEVICE_FLAGS_NEUTRAL
-            nan = float("nan")                    # ArduPilot's servo mount: no rates, no delta_yaw
-            self._send(mav.gimbal_device_attitude_status_encode(
-                0, 0, t_ms, flags, q, nan, nan, nan, 0, nan, nan, 1))
+            flags = (M.GIMBAL_DEVICE_FLAGS_ROLL_LOCK | M.GIMBAL_DEVICE_FLAGS_PITCH_LOCK)
+            if self.autopilot == "ardupilot":
+                flags |= M.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME
+                if fm.gimbal_neutral:
+                    flags |= M.GIMBAL_DEVICE_FLAGS_NEUTRAL
+                nan = float("nan")                # ArduPilot's servo mount: no rates, no delta_yaw
+                rates = (nan, nan, nan, 0, nan, nan)
+            else:                                 # PX4's gimbal manager on AUX: zeros (measured)
+                rates = (0.0, 0.0, 0.0, 0, 0.0, 0.0)
+            self._send(mav.gimbal_device_attitude_status_encode(0, 0, t_ms, flags, q, *rates, 1))
         elif name == "HOME_POSITION":
             if not ready.home_set(fm.time_s):
                 return True

@@ -88,13 +88,13 @@ _AFTER_ARMING = {(MAV_CMD_NAV_TAKEOFF, "takeoff"): "takeoff", (MAV_CMD_DO_SET_MO
 COPTER_MODES = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND"}
 
 # message ids asked for with SET_MESSAGE_INTERVAL, and at what rate (Hz of the vehicle's clock:
-# a SITL sped up 20 times sends 20 times as many a wall second). Five samples within the 1 s
+# a SITL sped up 20 times sends 20 times as many a wall second). Ten samples within the 1 s
 # hold window judge an arrival; more only loads a ground station that must answer PX4's
 # mission requests within 5 s of PX4's clock.
 TELEMETRY_RATES_HZ = {
-    33: 5.0,     # GLOBAL_POSITION_INT
-    30: 5.0,     # ATTITUDE
-    285: 2.0,    # GIMBAL_DEVICE_ATTITUDE_STATUS
+    33: 10.0,    # GLOBAL_POSITION_INT
+    30: 10.0,    # ATTITUDE
+    285: 5.0,    # GIMBAL_DEVICE_ATTITUDE_STATUS
     42: 1.0,     # MISSION_CURRENT
     1: 1.0,      # SYS_STATUS
     24: 1.0,     # GPS_RAW_INT

@@ -292,6 +292,10 @@ class Link:
         self.texts: list[str] = []
         self.last: dict[str, Any] = {}
         self._pending: list[Any] = []
+        self._boot_s: float | None = None
+        self._hb_sent = -1e9
+        self._chunk: tuple | None = None
+        self._raw_text = ""
         self.t0 = time.monotonic()
 
     def close(self) -> None:
@@ -299,15 +303,38 @@ class Link:
 
     # --- receiving
     def _pump(self, timeout_s: float) -> None:
+        now = time.monotonic()
+        if now - self._hb_sent >= 0.05:
+            # a ground station heard within 2.5 s of PX4's clock gets its STATUSTEXTs: at
+            # speed-up 10 that is a quarter of a second of ours
+            self._hb_sent = now
+            self.m.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         msg = self.m.recv_match(blocking=True, timeout=max(0.001, timeout_s))
         while msg is not None:
             if msg.get_srcSystem() == self.sysid and msg.get_type() != "BAD_DATA":
                 self.log.append((time.monotonic() - self.t0, msg))
                 self.last[msg.get_type()] = msg
+                boot_ms = getattr(msg, "time_boot_ms", None)
+                if boot_ms is not None:
+                    self._boot_s = boot_ms / 1000.0
                 if msg.get_type() == "STATUSTEXT":
-                    self.texts.append(msg.text)
+                    self._add_text(msg)
                 self._pending.append(msg)
             msg = self.m.recv_match(blocking=False)
+
+    def _add_text(self, msg: Any) -> None:
+        """STATUSTEXT put back together: PX4 sends a text over 50 characters in chunks of one
+        ``id`` (``chunk_seq`` 0, 1, ...) and ends each with a tab (its events marker)."""
+        chunk = str(msg.text).split("\x00")[0]
+        mid, seq = getattr(msg, "id", 0), getattr(msg, "chunk_seq", 0)
+        prev = self._chunk
+        if prev is not None and prev[0] == mid and prev[1] + 1 == seq and prev[2]:
+            self.texts[-1] = (self._raw_text + chunk).strip()
+            self._raw_text += chunk
+        else:
+            self.texts.append(chunk.strip())
+            self._raw_text = chunk
+        self._chunk = (mid, seq, len(chunk) >= 50)
 
     def wait(self, types: str | Iterable[str], timeout_s: float,
              cond: Callable[[Any], bool] | None = None) -> Any | None:
@@ -341,9 +368,9 @@ class Link:
         return hb
 
     def vehicle_time_s(self) -> float | None:
-        """The vehicle's own clock (time_boot_ms of its latest GLOBAL_POSITION_INT)."""
-        gpi = self.last.get("GLOBAL_POSITION_INT")
-        return None if gpi is None else gpi.time_boot_ms / 1000.0
+        """The vehicle's own clock (time_boot_ms of its latest message carrying one: PX4 sends
+        no GLOBAL_POSITION_INT without a position, ATTITUDE all the same)."""
+        return self._boot_s
 
     def pump_vehicle_s(self, vehicle_s: float, cond: Callable[[], bool] | None = None,
                        wall_cap_s: float | None = None) -> bool:

@@ -272,7 +272,8 @@ def test_px4_mission_start_arms_flies_to_the_pose_holds_then_rtl_lands_home(run_
     assert within(got["held"]), f"did not hold the pose: {got['held']}"
     last = got["n_items"] - 1
     assert got["mission_seq"] == last, f"holding on the loiter item: {got['mission_seq']}"
-    assert last in got["reached"], f"PX4 reports its LOITER_UNLIM reached: {got['reached']}"
+    assert last not in got["reached"] and last - 1 in got["reached"], \
+        f"PX4 reports the gimbal item done, never the LOITER_UNLIM: {got['reached']}"
     assert got["rtl"] == M.MAV_RESULT_ACCEPTED and got["rtl_mode"], got
     assert got["disarmed"], f"RTL did not land and disarm: {got['landed']}"
     landed = got["landed"]

@@ -118,7 +118,7 @@ def _fly_connect_to_running_instances(plan_json: str, binary: str, run_dir: str,
                                     progress=None)
         try:
             argv = [sys.executable, "-m", "missionplan.cli", "fly", plan_json, "--log", log_path,
-                    "--timeout-s", "300"]
+                    "--timeout-s", "300", "--link-timeout-s", "30"]
             for p in dep.poses:
                 argv += ["--connect", f"{p.name}={conns[p.sysid]}"]
             return _run(argv, dict(os.environ, PYTHONPATH=str(REPO)), 600)
@@ -176,7 +176,7 @@ def test_a_px4_vehicle_that_never_gets_ready_fails_alone_with_px4s_reason(tmp_pa
     assert sorted(by) == sorted(sysids)
     ok, _, err = by[sysids[-1]]
     assert not ok and err and "not ready to arm after 60 s" in err, by[sysids[-1]]
-    assert "Mission start denied! No valid mission" in err and "GPS no fix" in err, err
+    assert "Mission start denied! No valid mission" in err and "GPS no GPS" in err, err
     assert all(by[s][0] for s in sysids[:-1]), by
     kept = sorted(p.name for p in (tmp_path / "run").iterdir())
     assert kept == [f"px4-{len(sysids) - 1}"], kept

@@ -7,8 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from sitl.bridge import (ARDUPILOT_MOUNT_PARAMS, ARDUPILOT_NO_GPS_PARAMS, SitlError, find_binary,
-                         launch_sitl, plan_instances, start_fleet)
+from sitl.bridge import (ARDUPILOT_MOUNT_PARAMS, ARDUPILOT_NO_GPS_PARAMS, PX4_MOUNT_PARAMS,
+                         PX4_NO_GPS_PARAMS, PX4_STREAMS_HZ, SitlError, find_binary, launch_sitl,
+                         plan_instances, start_fleet)
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -64,6 +65,48 @@ def test_px4_instances_and_sysid_rule(tmp_path):
     assert inst[1].argv[1:3] == ["-i", "1"] and inst[0].env["PX4_HOME_LAT"] == "1.0000000"
     with pytest.raises(SitlError, match="sysid 1, the plan wants 5"):
         plan_instances("px4", exe, [5], home_lat_deg=1.0, home_lon_deg=2.0, root=tmp_path)
+
+
+def test_px4_instances_get_their_parameters_gimbal_and_one_mavlink_link(tmp_path):
+    exe = fake_binary(tmp_path, "exit 0")
+    inst = plan_instances("px4", exe, [1, 2], home_lat_deg=1.0, home_lon_deg=2.0, root=tmp_path / "r",
+                          speedup=5, params={"SDLOG_MODE": -1}, instance_params={2: PX4_NO_GPS_PARAMS})
+    one, two = (i.env for i in inst)
+    for name, value in PX4_MOUNT_PARAMS.items():                # gimbal manager: MAVLink v2 in, AUX out
+        assert one[f"PX4_PARAM_{name}"] == two[f"PX4_PARAM_{name}"] == str(value)
+    assert one["PX4_PARAM_SDLOG_MODE"] == "-1" and one["PX4_SIM_SPEED_FACTOR"] == "5"
+    assert two["PX4_PARAM_SIM_GPS_USED"] == "0" and "PX4_PARAM_SIM_GPS_USED" not in one
+    no_gimbal = plan_instances("px4", exe, [1], home_lat_deg=1.0, home_lon_deg=2.0, root=tmp_path / "g",
+                               gimbal=False)[0].env
+    assert not any(k.startswith("PX4_PARAM_MNT") for k in no_gimbal)
+    # PX4's rcS sources px4-rc.mavlink from PATH: ours comes first, one link on 14540+i
+    for i in inst:
+        assert i.env["PATH"].split(os.pathsep)[0] == str(i.workdir)
+        rc = (i.workdir / "px4-rc.mavlink").read_text()
+        assert rc.count("mavlink start") == 1 and "-o $udp_offboard_port_remote" in rc
+        assert "udp_offboard_port_remote=$((14540+px4_instance))" in rc
+        streams = {line.split()[5]: float(line.split()[7]) for line in rc.splitlines()
+                   if line.startswith("mavlink stream")}
+        assert streams == PX4_STREAMS_HZ
+
+
+def test_px4_runs_without_real_time_scheduling(tmp_path):
+    """As root PX4 would give its threads SCHED_FIFO 99 and starve everything else."""
+    exe = fake_binary(tmp_path, 'grep -E "Max realtime priority|^CapBnd" /proc/self/limits /proc/self/status; '
+                                "exec sleep 60")
+    fleet = start_fleet("px4", [1], binary=exe, home_lat_deg=0, home_lon_deg=0, settle_s=0.3,
+                        root=tmp_path / "run")
+    try:
+        import time as _time
+        _time.sleep(0.3)
+        out = (fleet.log_dir(1) / "sitl.log").read_text()
+    finally:
+        fleet.stop()
+    rtprio = [line for line in out.splitlines() if "Max realtime priority" in line][0].split()
+    assert rtprio[-2:] == ["0", "0"] or rtprio[-3:-1] == ["0", "0"], out
+    if os.geteuid() == 0:
+        cap_bnd = int([line for line in out.splitlines() if "CapBnd" in line][0].split()[-1], 16)
+        assert not cap_bnd & (1 << 23), f"CAP_SYS_NICE still in the bounding set: {out}"
 
 
 def test_missing_binary_is_one_clear_line(monkeypatch, tmp_path):

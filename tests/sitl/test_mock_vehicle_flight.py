@@ -57,8 +57,8 @@ def test_model_flies_the_deployment_mission_to_pose_and_heading(autopilot, helpe
     assert s.gimbal_pitch_deg == pytest.approx(-45.0)
     assert s.armed and not s.landed and fm.current_seq == len(items) - 1
     reached = [v for k, v in fm.events if k == "MISSION_ITEM_REACHED"]
-    if autopilot == "px4":
-        assert reached[-1] == len(items) - 1
+    if autopilot == "px4":      # as PX4 SIH: every item up to the gimbal, never the LOITER_UNLIM
+        assert reached == list(range(len(items) - 1))
     else:   # as ArduCopter SITL: takeoff, waypoint, then the CONDITION_YAW once the heading is
         assert reached == [1, 2, 3]          # reached; a LOITER_UNLIM is never "reached"
 
@@ -201,9 +201,9 @@ def test_mission_flown_at_speedup_ends_on_pose_and_heading(autopilot, gcs_factor
         start_flight(g, v, autopilot, 3)
         deadline = time.monotonic() + 20
         done = False
-        # PX4 reports its last item (LOITER_UNLIM) reached; ArduCopter never reports a
-        # LOITER_UNLIM, only the CONDITION_YAW (seq 3) once the heading is reached
-        last = len(items) - 1 if autopilot == "px4" else 3
+        # neither reports a LOITER_UNLIM reached: PX4 its gimbal item before it, ArduCopter the
+        # CONDITION_YAW (seq 3) once the heading is reached
+        last = len(items) - 2 if autopilot == "px4" else 3
         while time.monotonic() < deadline and not done:
             g.drain(0.3)
             done = any(m.get_type() == "MISSION_ITEM_REACHED" and m.seq == last

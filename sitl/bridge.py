@@ -71,12 +71,9 @@ from .errors import SitlError
 
 #: ``fly --sitl KIND``'s speed-up when none is given. PX4: the fastest that flew the demo plan
 #: (4 vehicles, 2 cores) 3 times out of 3 (measured, README.md).
-DEFAULT_SPEEDUP: dict[str, float] = {"ardupilot": 20.0, "px4": 20.0}
+DEFAULT_SPEEDUP: dict[str, float] = {"ardupilot": 20.0, "px4": 5.0}
 
 _PR_CAPBSET_DROP, _CAP_SYS_NICE = 24, 23       # linux/prctl.h, linux/capability.h
-#: PX4 instances run this much nicer than the ground station, which must answer within PX4's
-#: timeouts (5 s of its clock per mission item) while they take every spare cycle.
-PX4_NICE = 0
 ARDUPILOT_BASE_PORT = 5760
 PX4_BASE_PORT = 14540
 PX4_LOCK_PREFIX = "/tmp/px4_lock"              # PX4's per-instance lock (platforms/posix main.cpp)
@@ -128,10 +125,6 @@ def _no_realtime() -> None:
     try:
         resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
     except (ValueError, OSError):
-        pass
-    try:
-        os.nice(PX4_NICE)
-    except OSError:
         pass
     try:
         libc = ctypes.CDLL(None, use_errno=True)

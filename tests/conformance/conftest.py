@@ -54,7 +54,7 @@ PX4_TARGETS = ("sim", "px4")
 HOME = (33.6405, -117.8443, 12.5)            # lat, lon, alt AMSL (m)
 SITL_SPEEDUP = 10.0
 SIM_SPEEDUP = 20.0
-PX4_SITL_SPEEDUP = 10.0
+PX4_SITL_SPEEDUP = 5.0
 PX4_LOCK_PATH = "/tmp/missionplan-px4-sitl.lock"
 
 # ----------------------------------------------------------------------------- network namespace

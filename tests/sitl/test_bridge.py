@@ -197,3 +197,4 @@ def test_launch_sitl_missing_binary_is_a_usage_error(tmp_path, monkeypatch):
     with pytest.raises(SitlError, match="no ardupilot SITL binary") as e:
         launch_sitl(_Deployment(), kind="ardupilot", binary=None, progress=None)
     assert e.value.exit_code == 2
+

@@ -615,9 +615,9 @@ def _add_link_flags(p) -> None:
 # --sitl px4's default speed-up and what was measured (demo plan, 4 PX4 v1.16 SIH instances, 2
 # cores, 3 runs each; the table is in README.md); sitl/bridge.py holds the same default.
 PX4_SPEEDUP_HELP = ("--sitl px4: the fastest speed-up that flew the 4-vehicle demo plan 3 times out of 3 "
-                    "on 2 shared cores (PX4 v1.16 SIH; measured: 1 and 5 3/3; 2, 10 and 20 2/3, the "
+                    "on 2 shared cores, PX4 v1.16 SIH; measured: 1 and 5 3/3; 2, 10 and 20 2/3, the "
                     "failures PX4's own simulated sensors falling behind its clock on a loaded machine; "
-                    "see README.md)")
+                    "see README.md")
 
 
 def _add_flight_flags(p, *, speedup_default: float, per_kind: bool = False) -> None:

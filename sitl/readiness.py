@@ -15,7 +15,8 @@ it), so a test can make a vehicle ready in a fraction of a second of vehicle tim
 speed-up scales it further in wall time. PX4 (measured on PX4 v1.16 SIH at speed factors 1, 2
 and 5, vehicle seconds after boot): home is set at ~2.3 s (HOME_POSITION; GLOBAL_POSITION_INT is
 sent only from then on), arming is refused until ~4 s ("Arming denied: Resolve system health
-failures first"), then accepted. With the simulated GPS on fewer than 4 satellites
+failures first"), then accepted; GPS_RAW_INT has a 3D fix with 10 satellites from boot. With the
+simulated GPS on fewer than 4 satellites
 (``SIM_GPS_USED 0``) GPS_RAW_INT says fix 0 for ever and home is never set.
 """
 
@@ -93,8 +94,7 @@ class Readiness:
             return M.GPS_FIX_TYPE_NO_FIX, 3, 121
         if self.autopilot == "ardupilot":
             return M.GPS_FIX_TYPE_RTK_FIXED, 10, 121        # what SITL's u-blox reports
-        return (M.GPS_FIX_TYPE_3D_FIX, 12, 121) if self.position_ok(t_s) else \
-            (M.GPS_FIX_TYPE_NO_FIX, 0, 9999)
+        return M.GPS_FIX_TYPE_3D_FIX, 10, 90     # PX4 SIH: a fix from boot (SIM_GPS_USED 10)
 
     def ekf_flags(self, t_s: float) -> int:
         if self.position_ok(t_s):

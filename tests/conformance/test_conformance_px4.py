@@ -122,7 +122,9 @@ def scenario_arming_refused_until_ready(link, vehicle):
     link.pump_for(0.05)
     first = link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)         # at once, right after boot
     at_first_s = link.vehicle_time_s()
-    link.pump_for(0.2)
+    # PX4 counts us as its ground station (and sends us STATUSTEXT) once it has checked its
+    # heartbeats, every 1.25 s of its clock; its texts wait for that, 5 s at most
+    link.pump_vehicle_s(3.0, cond=lambda: any(t.startswith("Arming denied") for t in link.texts))
     first_texts = list(link.texts)
     ready_s = None
     results = [first]
@@ -133,7 +135,8 @@ def scenario_arming_refused_until_ready(link, vehicle):
         link.pump_vehicle_s(1.0)
         results.append(link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1))
     gps_first = next((m.fix_type for _, m in link.log if m.get_type() == "GPS_RAW_INT"), None)
-    gps = link.last.get("GPS_RAW_INT")
+    link.flush()
+    gps = link.wait("GPS_RAW_INT", vehicle.wall_s(3.0))             # one sent since it armed
     home = link.wait("HOME_POSITION", 3.0) is not None or "HOME_POSITION" in link.last
     disarm = link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0)
     return {"first": first, "at_first_s": at_first_s, "first_texts": first_texts,

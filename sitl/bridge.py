@@ -31,9 +31,17 @@ and ``PX4_SIM_SPEED_FACTOR``; its offboard MAVLink stream goes to UDP ``14540 + 
 loopback and its sysid is ``i + 1`` (its start-up script sets ``MAV_SYS_ID`` from the
 instance). missionplan listens with ``udpin:127.0.0.1:14540+i``. Parameters go in as
 ``PX4_PARAM_<NAME>=<value>`` environment variables, which PX4's start-up script sets before the
-airframe's defaults (so they win over them). PX4 keeps a lock and a socket per instance number
-in ``/tmp`` (``/tmp/px4_lock-<i>``): two runs of the same instance number on one machine, even
-in different network namespaces, collide (the second exits: "PX4 server already running").
+airframe's defaults (so they win over them). Each instance gets one MAVLink link, not PX4's
+five: a ``px4-rc.mavlink`` of ours in its working directory, first on PATH (PX4's ``rcS`` sources
+``px4-rc.mavlink`` from PATH, its hook for user-defined streams), starts a ``custom`` link to
+14540+i with ``PX4_STREAMS_HZ`` (PX4's own links send ~400 messages a second of its clock, 20
+times that a wall second at speed-up 20: more than a ground station on a shared core parses in
+time to answer PX4's mission requests). PX4 runs without real-time scheduling
+(``_no_realtime``). PX4 SIH runs in lock-step: *at most* at its speed factor, slower when the
+CPU is short (measured: 4 instances on 2 busy cores reach 4-5 times real time). PX4 keeps a
+lock and a socket per instance number in ``/tmp`` (``/tmp/px4_lock-<i>``): two runs of the same
+instance number on one machine, even in different network namespaces, collide; the bridge
+refuses to start an instance number another PX4 holds.
 
 Gimbal on PX4: ``MNT_MODE_IN 4`` (MAVLink gimbal protocol v2, which starts PX4's gimbal
 manager), ``MNT_MODE_OUT 0`` (AUX: the manager drives outputs itself; SIH simulates no

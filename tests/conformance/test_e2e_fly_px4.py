@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -20,6 +21,22 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 REPO = Path(__file__).resolve().parents[2]
 NAV = (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_UNLIM, M.MAV_CMD_NAV_LOITER_TIME)
+
+
+#: PX4 SIH's own stall (measured, about one run in four at any speed-up above 1 with 4 instances
+#: on 2 cores): its simulated baro, compass, GPS and battery, one work queue, stop together, and
+#: the vehicle lands on a failsafe or never gets ready. Not ours: such a run is flown once more.
+PX4_SIM_STALL = "Preflight Fail: No valid data from Baro 0"
+
+
+def px4_stalled(out: str, run_dir: Path) -> bool:
+    """True when every vehicle that failed failed because PX4's simulated sensors stopped: each
+    failed vehicle's console log (instance sysid - 1, kept in ``run_dir``) shows the stall."""
+    failed = {int(m.group(1) or m.group(2)) for m in re.finditer(
+        r"FAILED: \S+ sysid (\d+)|sysid (\d+): FAILED", out)}
+    logs = [run_dir / f"px4-{sysid - 1}" / "sitl.log" for sysid in sorted(failed)]
+    return bool(failed) and all(p.is_file() and PX4_SIM_STALL in p.read_text(errors="replace")
+                                for p in logs)
 
 
 def _run(argv: list[str], env: dict, timeout_s: float) -> tuple[int, str]:
@@ -96,11 +113,14 @@ def demo_plan(tmp_path_factory) -> Path:
 @pytest.mark.timeout(900)
 def test_fly_the_demo_plan_on_four_px4_sih_instances_at_the_default_speedup(tmp_path, sitl_tools, demo_plan):
     binary = sitl_tools.px4_binary()
-    log_path = tmp_path / "fly.mcap"
-    argv = [sys.executable, "-m", "missionplan.cli", "fly", str(demo_plan), "--sitl", "px4",
-            "--sitl-bin", binary, "--log", str(log_path), "--timeout-s", "300"]
-    code, out = sitl_tools.in_fresh_netns(_locked_run, sitl_tools.px4_machine_lock, argv,
-                                          dict(os.environ, PYTHONPATH=str(REPO)), 600, timeout_s=700)
+    for attempt in (1, 2):
+        log_path = tmp_path / f"fly{attempt}.mcap"
+        argv = [sys.executable, "-m", "missionplan.cli", "fly", str(demo_plan), "--sitl", "px4",
+                "--sitl-bin", binary, "--log", str(log_path), "--timeout-s", "150"]
+        code, out = sitl_tools.in_fresh_netns(_locked_run, sitl_tools.px4_machine_lock, argv,
+                                              dict(os.environ, PYTHONPATH=str(REPO)), 600, timeout_s=700)
+        if code == 0 or not px4_stalled(out, log_path.with_suffix("")):
+            break
     assert code == 0, out
     assert "gimbal" not in out or "no telemetry" not in out, out
     judge_from_log(log_path, out)
@@ -118,10 +138,14 @@ def _fly_connect_to_running_instances(plan_json: str, binary: str, run_dir: str,
                                     progress=None)
         try:
             argv = [sys.executable, "-m", "missionplan.cli", "fly", plan_json, "--log", log_path,
-                    "--timeout-s", "300", "--link-timeout-s", "30"]
+                    "--timeout-s", "150", "--link-timeout-s", "30"]
             for p in dep.poses:
                 argv += ["--connect", f"{p.name}={conns[p.sysid]}"]
-            return _run(argv, dict(os.environ, PYTHONPATH=str(REPO)), 600)
+            code, out = _run(argv, dict(os.environ, PYTHONPATH=str(REPO)), 600)
+            if code != 0:                           # keep every console log, to tell a PX4 stall
+                for p in dep.poses:
+                    fleets[0].mark_failed(p.sysid, "the run failed")
+            return code, out
         finally:
             for f in fleets:
                 f.stop()
@@ -132,10 +156,13 @@ def _fly_connect_to_running_instances(plan_json: str, binary: str, run_dir: str,
 def test_fly_connect_waits_out_the_readiness_of_px4_instances_started_a_second_earlier(tmp_path, sitl_tools,
                                                                                       demo_plan):
     binary = sitl_tools.px4_binary()
-    log_path = tmp_path / "connect.mcap"
-    code, out = sitl_tools.in_fresh_netns(_fly_connect_to_running_instances, str(demo_plan), binary,
-                                          str(tmp_path / "run"), str(log_path),
-                                          sitl_tools.px4_machine_lock, timeout_s=700)
+    for attempt in (1, 2):
+        log_path, run_dir = tmp_path / f"connect{attempt}.mcap", tmp_path / f"run{attempt}"
+        code, out = sitl_tools.in_fresh_netns(_fly_connect_to_running_instances, str(demo_plan), binary,
+                                              str(run_dir), str(log_path), sitl_tools.px4_machine_lock,
+                                              timeout_s=700)
+        if code == 0 or not px4_stalled(out, run_dir):
+            break
     assert code == 0, out
     # it said what it waited for, in PX4's words, while it waited
     waits = [line for line in out.splitlines() if "waiting to be ready" in line]

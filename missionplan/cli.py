@@ -3,9 +3,8 @@
 Start-up imports only the standard library: every command imports what it needs when it
 runs, so ``missionplan --help`` stays fast. Nothing imports this module.
 
-Why it is over 600 lines, kept whole: one short function per command plus the argparse
-parser (about a third of the file); splitting the parser from its commands would spread each
-command's flags and behaviour over two files.
+One short function per command and the parser that names them; the argument types and the
+flags several commands share are in :mod:`missionplan.cliargs`.
 
 Exit codes: 0 ok, 1 internal bug, 2 usage or input error, 3 planning infeasible,
 4 vehicle or link failure, 5 recording failure, 130 interrupted.
@@ -20,7 +19,8 @@ from pathlib import Path
 from . import __version__
 from .errors import InputError, MissionPlanError
 
-PROG = "missionplan"
+from .cliargs import (PROG, Parser, add_airspace_flags, add_flight_flags, add_link_flags, add_log_flags,
+                      add_type_flag, count, positive, seed, sysid)
 
 EXIT_CODES = """exit codes:
   0    ok
@@ -72,29 +72,20 @@ def _log_path(args, kind: str, inputs=()) -> Path | None:
     never replaces an input of the run nor a file that is not a missionplan log."""
     if getattr(args, "no_log", False):
         return None
-    from .log.recording import Recorder, check_log_path
+    from .log.writer import Recorder, check_log_path
 
     path = Path(args.log) if getattr(args, "log", None) else Recorder.default_path("logs", kind)
     check_log_path(path, [p for p in inputs if p])
     return path
 
 
-def _open_recorder(args, path: Path | str | None, inputs=()):
-    """The recorder for this run: ``path`` from ``_log_path``, or a command name (the log path
-    is then chosen and checked here)."""
-    if isinstance(path, str):
-        path = _log_path(args, path, inputs)
-    if path is None:
-        return None
-    from .log.recording import Recorder
-
-    return Recorder(path, command_line=[PROG] + list(args.argv))
+def _command_line(args) -> list[str]:
+    return [PROG] + list(args.argv)
 
 
-def _close_recorder(recorder) -> None:
-    if recorder is not None:
-        recorder.close()
-        _info(f"log: {recorder.path}")
+def _say_log(path) -> None:
+    if path is not None:
+        _info(f"log: {path}")
 
 
 def _targets_path(args) -> str:
@@ -144,40 +135,63 @@ def _interrupted_upload(exc) -> int:
     return 130
 
 
-def _progress(args, vehicles=(), links=None):
-    """Per-vehicle progress lines with -v, else None. The operations report by vehicle name;
-    a line reads ``uav1 sysid 1: ...`` (``a1 north:1: ...`` on a labelled link)."""
+def _on_flight_interrupt(args, live):
+    """What the operator chooses on Ctrl-C during a flight: every vehicle's state on screen, a
+    warning naming those in the air, then --on-interrupt, else asked on a terminal, else hold."""
+    from .vehicles.flight import format_vehicle_now
+
+    def choose(now) -> str:
+        if live is not None:
+            live.finish()
+        _info("")
+        _info("interrupted; the vehicles now:")
+        for v in now:
+            _info("  " + format_vehicle_now(v))
+        flying = [v for v in now if v.in_air]
+        armed = [v for v in now if v.armed]
+        if flying:
+            _warn(f"{len(flying)} vehicle(s) in the air: {', '.join(f'{v.vehicle} sysid {v.sysid}' for v in flying)}")
+        if not armed:
+            return "hold"
+        choice = args.on_interrupt
+        if choice is None and sys.stdin.isatty():
+            try:
+                answer = input(f"return the {len(armed)} armed vehicle(s) to launch (RTL) [r], or leave "
+                               "them as they are, holding [h]? [h] ").strip().lower()
+            except EOFError:
+                answer = ""
+            choice = "rtl" if answer in ("r", "rtl", "return") else "hold"
+        return choice or "hold"
+
+    return choose
+
+
+def _interrupted_flight(exc) -> int:
+    """After Ctrl-C during a flight and the choice: what was done, exit 130."""
+    if exc.choice == "rtl":
+        for r in exc.returns:
+            _info(f"  {r.vehicle} sysid {r.sysid}: {r.text}" if r.ok
+                  else f"  {r.vehicle} sysid {r.sysid}: NOT RETURNING: {r.text}")
+        bad = [r for r in exc.returns if not r.ok]
+        if bad:
+            _warn(f"{len(bad)} vehicle(s) did not confirm the return: "
+                  f"{', '.join(f'{r.vehicle} sysid {r.sysid}' for r in bad)}; take control of them")
+        _info(f"told {len(exc.returns)} vehicle(s) to return to launch (RTL)")
+    else:
+        flying = [v for v in exc.now if v.armed]
+        if flying:
+            _warn(f"left as they are (holding or continuing their missions): "
+                  f"{', '.join(f'{v.vehicle} sysid {v.sysid}' for v in flying)}")
+    _err("interrupted")
+    return 130
+
+
+def _progress(args):
+    """Per-vehicle progress lines with -v, else None: ``uav1 sysid 1: ...`` (``a1 north:1: ...``
+    on a labelled link), as the operations report by vehicle of the run."""
     if not args.verbose:
         return None
-    from .console import vehicle_label
-
-    links = links or {}
-    label = {v.name: vehicle_label(v.name, v.sysid, links.get(v.name)) for v in vehicles}
-    return lambda key, text: _info(f"  {label.get(key) or f'sysid {key}'}: {text}")
-
-
-def _link_labels(dep, connections=None, mode: str = "connect") -> dict:
-    """Vehicle name -> link label of a run (``{}`` when its sysids are unique)."""
-    from .operations import link_labels
-
-    if mode == "sim":           # fly_simulated gives every vehicle a link of its own
-        connections = {p.name: p.name for p in dep.poses}
-    elif mode == "sitl":        # SITL instances need distinct sysids
-        return {}
-    return link_labels(dep.poses, connections)
-
-
-def record_plan_result(recorder, result, links=None) -> None:
-    """Inputs, plan, GeoJSON and planned poses of a fresh plan, to the MCAP log (``links``:
-    vehicle name -> link label, where the run's sysids repeat)."""
-    from .planning.pipeline import plan_geojson
-
-    links = links or {}
-    recorder.record_inputs(result.plan["inputs"])
-    recorder.record_plan(result.plan)
-    recorder.record_geo(plan_geojson(result))
-    for p in result.deployment.poses:
-        recorder.record_pose(p.sysid, p.lat_deg, p.lon_deg, p.alt_m, link=links.get(p.name))
+    return lambda vehicle, text: _info(f"  {vehicle.label}: {text}")
 
 
 def _upload_and_report(gs, missions, silent) -> int:
@@ -191,70 +205,112 @@ def _upload_and_report(gs, missions, silent) -> int:
     return 0 if _print_results(results) else _failed(results, "upload")
 
 
+# --------------------------------------------------------------------------- a plan's process
+
+
+def _fresh_process() -> bool:
+    """This process is the command itself (``missionplan plan ...``), not a program that called
+    ``main`` (tests, scripts): nothing numeric imported yet, no other thread."""
+    import threading
+
+    return "numpy" not in sys.modules and threading.active_count() == 1
+
+
+
+
+def _start_plan_process(picture: bool):
+    """In a fresh process: thread pools sized to the idle cores and the picture process forked
+    (before numpy: it imports matplotlib while the plan is computed). Returns (fresh, the picture
+    worker or None: draw in this process)."""
+    if not _fresh_process():
+        return False, None
+    from .imports import limit_threads
+
+    limit_threads()
+    worker = None
+    if picture:
+        from .planning.plot import PictureWorker
+
+        worker = PictureWorker.start()
+    return True, worker
+
+
 # --------------------------------------------------------------------------- commands
 
 
 def cmd_plan(args) -> int:
+    fresh, worker = _start_plan_process(picture=not args.no_picture)
+    try:
+        return _plan_command(args, worker, lean=fresh)
+    finally:
+        if worker is not None:
+            worker.close()
+
+
+def _plan_command(args, worker, *, lean: bool = False) -> int:
     # every argument is checked before the first expensive step
     targets_path = _targets_path(args)
     _check_out_dir(args.out)
-    log_path = _log_path(args, "plan", inputs=[targets_path, args.fleet, args.signing_key])
+    log_path = _log_path(args, "plan", inputs=[targets_path, args.fleet, args.signing_key, args.airspace])
     link_options = _link_options(args)
     if args.upload:
-        from .vehicles.link import check_connection_string
+        from .run import check_connection_string
 
         check_connection_string(args.upload, "--upload")
     from .console import StageProgress
+    from .operations import GroundStation, MissionPolicy, Run
     from .planning.fleet import default_fleet, read_fleet
-    from .operations import GroundStation, MissionPolicy, build_missions, parse_connections
-    from .planning.pipeline import check_outputs, plan, summary_lines, write_outputs
+    from .planning.pipeline import check_outputs, plan, summary_lines
     from .planning.targets import read_targets
 
     targets = read_targets(targets_path)
     fleet = read_fleet(args.fleet) if args.fleet else default_fleet()
     check_outputs(args.out, [v.name for v in fleet.vehicles], picture=not args.no_picture,
-                  inputs=[targets_path, args.fleet, args.signing_key], force=args.force)
+                  inputs=[targets_path, args.fleet, args.signing_key, args.airspace], force=args.force)
+    airspace = _read_airspace(args)
+    if lean:
+        from .imports import lean_plan_imports
+
+        lean_plan_imports()
     stages = StageProgress.for_terminal()
     try:
         result = plan(targets, fleet, seed=args.seed, clusters=args.clusters, matcher=args.matcher,
-                      workers=args.workers, objective=args.objective, dask=args.dask, progress=stages)
+                      workers=args.workers, objective=args.objective, dask=args.dask, progress=stages,
+                      airspace=airspace)
     finally:
         if stages is not None:
             stages.done()
+    render = worker.draw(result) if worker is not None and not args.no_picture else None
     dep = result.deployment
     policy = MissionPolicy(autopilot=args.autopilot, hold_s=args.hold_s)
-    gs = None
-    silent: dict[str, str] = {}
+    # with --upload the profile may come from the vehicles' HEARTBEAT: asked first (all at once),
+    # so that the exported files are exactly the missions that get uploaded
+    run = Run.connect([args.upload], dep, policy=policy) if args.upload else Run.of(dep, policy=policy)
+    gs = GroundStation(run, options=link_options, progress=_progress(args))
     try:
-        if args.upload:
-            # the profile may come from the vehicles' HEARTBEAT: ask first (all at once), so
-            # the exported files are exactly the missions that get uploaded
-            gs = GroundStation(parse_connections([args.upload], dep), options=link_options,
-                               progress=_progress(args, dep.poses), vehicles=dep.poses)
-            missions, silent = gs.missions_for(dep, policy)
-        else:
-            missions = build_missions(dep, policy)
-        result.plan["missions"] = {"autopilot": args.autopilot, "hold_s": args.hold_s,
-                                   "autopilot_by_vehicle": {m.vehicle: m.autopilot for m in missions}}
-        written = write_outputs(result, args.out, missions=missions, picture=not args.no_picture)
+        missions, silent = gs.missions_for(dep)
+        written = gs.write_plan(result, args.out, missions=missions, picture=not args.no_picture,
+                                render=render)
         for line in summary_lines(result):
             _info(line)
         _info(f"wrote {len(written)} files to {args.out}/ (plan.json, plan.geojson"
               f"{', plan.png' if not args.no_picture else ''}, per-vehicle .waypoints and .plan)")
-        recorder = _open_recorder(args, log_path)
-        try:
-            if recorder is not None:
-                # the fleet's named links label the poses where its sysids repeat
-                record_plan_result(recorder, result, gs.labels if gs is not None else _link_labels(dep))
-            if gs is None:
-                return 0
-            gs.attach_recorder(recorder)
-            return _upload_and_report(gs, missions, silent)
-        finally:
-            _close_recorder(recorder)
+        if log_path is not None:
+            gs.open_log(log_path, _command_line(args))
+            gs.record_plan(result)
+        return _upload_and_report(gs, missions, silent) if args.upload else 0
     finally:
-        if gs is not None:
-            gs.close()
+        gs.close()
+        _say_log(gs.log_path)
+
+
+def _read_airspace(args):
+    """``--airspace FILE`` (GeoJSON or QGroundControl .plan) read and checked, or None."""
+    if not getattr(args, "airspace", None):
+        return None
+    from .planning.airspace import read_airspace
+
+    return read_airspace(args.airspace, margin_m=getattr(args, "margin_m", None))
 
 
 def cmd_demo_targets(args) -> int:
@@ -276,37 +332,46 @@ def _read_plan(args):
 
 
 def cmd_upload(args) -> int:
-    from .operations import GroundStation, MissionPolicy, parse_connections
+    from .operations import GroundStation, MissionPolicy, Run, parse_connections
 
     log_path = _log_path(args, "upload", inputs=[args.plan, args.signing_key])
     options = _link_options(args)
     plan, dep = _read_plan(args)
     connections = parse_connections(args.connect, dep)
     policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s)
-    links = _link_labels(dep, connections)
-    recorder = _open_recorder(args, log_path)
+    gs = GroundStation(Run.of(dep, connections, policy=policy), options=options, progress=_progress(args),
+                       log=log_path, command_line=_command_line(args))
     try:
-        if recorder is not None:
-            recorder.record_plan_document(plan, links=links)
-        with GroundStation(connections, options=options, recorder=recorder, vehicles=dep.poses,
-                           progress=_progress(args, dep.poses, links)) as gs:
-            missions, silent = gs.missions_for(dep, policy)
-            return _upload_and_report(gs, missions, silent)
+        if log_path is not None:
+            gs.record_plan_document(plan)
+        missions, silent = gs.missions_for(dep)
+        return _upload_and_report(gs, missions, silent)
     finally:
-        _close_recorder(recorder)
+        gs.close()
+        _say_log(gs.log_path)
 
 
 def cmd_download(args) -> int:
-    from .vehicles.link import check_connection_string
     from .operations import download
+    from .run import check_connection_string
 
     check_connection_string(args.connect)
     if args.out:
         from .files import check_replaceable
 
         _check_out_file(args.out)
+        if args.type != "mission":
+            raise InputError(f"--out writes a mission (WPL 110); a {args.type} is printed (leave out --out)")
         check_replaceable(args.out, "--out", ("wpl",), inputs=[args.signing_key], force=args.force)
-    got = download(args.connect, args.sysid, options=_link_options(args))
+    got = download(args.connect, args.sysid, options=_link_options(args), mission_type=_mission_type(args))
+    if args.type != "mission":
+        from .vehicles.fence import describe_fence_item
+
+        if not got.items:
+            _info(f"sysid {args.sysid} ({got.autopilot}) has no {args.type} items")
+        for it in got.items:
+            _info(describe_fence_item(it))
+        return 0
     if not args.out:
         from .vehicles.mission import YAW_PARAM4_COMMANDS, describe_item
 
@@ -326,13 +391,19 @@ def cmd_download(args) -> int:
 
 
 def cmd_clear(args) -> int:
-    from .vehicles.link import check_connection_string
     from .operations import clear
+    from .run import check_connection_string
 
     check_connection_string(args.connect)
-    clear(args.connect, args.sysid, options=_link_options(args))
-    _info(f"cleared the mission of sysid {args.sysid}")
+    clear(args.connect, args.sysid, options=_link_options(args), mission_type=_mission_type(args))
+    _info(f"cleared the {args.type} of sysid {args.sysid}")
     return 0
+
+
+def _mission_type(args) -> int:
+    from .vehicles.fence import MISSION_TYPES
+
+    return MISSION_TYPES[args.type]
 
 
 def _parse_latlon(text: str, what: str) -> tuple[float, float]:
@@ -383,7 +454,7 @@ def cmd_sim(args) -> int:
 
 def cmd_replay(args) -> int:
     from . import replay
-    from .log.recording import read_log
+    from .log.reader import read_log
 
     # every option applies to the mode it belongs to, or is refused, before any work
     if args.speed is not None and not args.to:
@@ -391,11 +462,11 @@ def cmd_replay(args) -> int:
     if (args.log or args.no_log) and not args.reupload:
         raise InputError("--log and --no-log apply only to --reupload (the other modes write no log)")
     if args.to:
-        from .vehicles.link import check_connection_string
+        from .run import check_connection_string
 
         check_connection_string(args.to, "--to")
     if args.reupload and args.log and not args.no_log:
-        from .log.recording import check_log_path
+        from .log.writer import check_log_path
 
         check_log_path(args.log, [args.log_file])     # the log being read is an input
     log = read_log(args.log_file)
@@ -412,24 +483,21 @@ def cmd_replay(args) -> int:
                            log=log)
         _info(f"sent {n} recorded frames to {args.to}")
     elif args.reupload:
-        from .log.recording import Recorder
+        from .log.writer import Recorder
 
         sysids = [vehicle] if vehicle is not None else None
         conns = replay.reupload_connections(log, args.reupload, sysids)
         # nothing to upload, a vehicle without a link, or one sysid from two links for one
         # --reupload link: say so first
         replay.reupload_missions(log, conns, sysids)
-        recorder = None
+        path = None
         if not args.no_log:
             path = Path(args.log) if args.log else Recorder.default_path("logs", "reupload")
-            recorder = Recorder(path, command_line=[PROG] + list(args.argv))
         try:
-            results = replay.reupload(args.log_file, conns, log=log, sink=recorder,
-                                      sysids=sysids)
+            results = replay.reupload(args.log_file, conns, log=log, sysids=sysids, record_to=path,
+                                      command_line=_command_line(args))
         finally:
-            if recorder is not None:
-                recorder.close()
-                _info(f"log: {recorder.path}")
+            _say_log(path)
         return 0 if _print_results(results) else _failed(results, "re-upload")
     elif args.messages:
         for line in replay.messages(args.log_file, vehicle=vehicle, log=log):
@@ -451,18 +519,27 @@ def _flight_settings(args):
         kw["link_timeout_s"] = args.link_timeout_s
     elif getattr(args, "sitl", None):
         kw["link_timeout_s"] = SITL_LINK_TIMEOUT_S
+    if getattr(args, "ignore_home", False):
+        kw["home_tolerance_m"] = None
+    elif getattr(args, "home_tolerance_m", None) is not None:
+        kw["home_tolerance_m"] = args.home_tolerance_m
     return FlightSettings(**kw)
 
 
-def _fly_and_report(args, dep, *, policy, options, recorder, mode: str, connections=None) -> int:
-    from . import operations as ops
+def _fly_and_report(args, dep, *, policy, options, mode: str, log_path, record, connections=None) -> int:
+    """Fly ``dep`` through the façade, on --connect vehicles, our simulated fleet ('sim') or SITL
+    ('sitl'), recording to ``log_path`` (``record(station)`` first puts the plan there); print
+    the arrival table."""
     from .console import VehicleProgress
-    from .vehicles.flight import arrival_table, format_flight
+    from .operations import GroundStation, Run
+    from .vehicles.flight import FlightInterrupted, arrival_table, format_flight
     from .vehicles.upload import UploadInterrupted
 
-    links = _link_labels(dep, connections, mode)
-    live = VehicleProgress.for_vehicles(dep.poses, links) if not args.verbose else None
-    progress = _progress(args, dep.poses, links) or live
+    if mode == "sitl":
+        policy = policy.forcing(args.sitl)
+    # a simulated fleet gives every vehicle a link of its own, connected once it has started
+    run = Run.of(dep, connections, policy=policy) if mode == "connect" else Run.one_link_each(dep, policy=policy)
+    live = VehicleProgress(run.vehicles) if not args.verbose else None
     settings = _flight_settings(args)
 
     def uploaded(rep) -> None:
@@ -471,31 +548,41 @@ def _fly_and_report(args, dep, *, policy, options, recorder, mode: str, connecti
         _print_results(rep.results)
         _info(f"flying {sum(r.ok for r in rep.results)} vehicle(s)")
 
-    common = dict(policy=policy, options=options, settings=settings, recorder=recorder,
-                  progress=progress, on_uploaded=uploaded)
+    gs = GroundStation(run, options=options, progress=_progress(args) or live, log=log_path,
+                       command_line=_command_line(args), on_interrupt=_on_flight_interrupt(args, live))
     try:
-        if mode == "sim":
-            report = ops.fly_simulated(dep, speedup=args.speedup or 20.0, on_started=_info, **common)
-        elif mode == "sitl":
-            run_dir = Path(recorder.path).with_suffix("") if recorder is not None else None
-            report = ops.fly_sitl(dep, kind=args.sitl, binary=args.sitl_bin, speedup=args.speedup,
-                                  on_started=_info, run_dir=run_dir, **common)
+        if gs.log_path is not None:
+            record(gs)
+        if mode == "connect":
+            report = gs.upload_and_fly(dep, settings, on_uploaded=uploaded)
         else:
-            report = ops.fly(dep, connections, **common)
+            sitl = {}
+            if mode == "sitl":
+                sitl = dict(sitl=args.sitl, binary=args.sitl_bin,
+                            run_dir=gs.log_path.with_suffix("") if gs.log_path is not None else None)
+            # --sitl px4 without --speedup: the bridge's default for PX4 (None); --sim: 20
+            speedup = args.speedup if args.speedup is not None or mode == "sitl" else 20.0
+            report = gs.fly_simulated(dep, settings, speedup=speedup, say=_info, on_uploaded=uploaded,
+                                      **sitl)
+        if live is not None:
+            live.finish()
+        for r in report.flights:
+            if not r.ok:
+                _info(format_flight(r))
+        _info("")
+        _info(arrival_table(report.missions, report.uploads, report.flights))
+        if not all(r.ok for r in report.uploads):
+            return _failed(report.uploads, "upload")
+        if not all(r.ok for r in report.flights):
+            return _failed(report.flights, "flight")
+        return 0
     except UploadInterrupted as exc:
         return _interrupted_upload(exc)
-    if live is not None:
-        live.finish()
-    for r in report.flights:
-        if not r.ok:
-            _info(format_flight(r))
-    _info("")
-    _info(arrival_table(report.missions, report.uploads, report.flights))
-    if not all(r.ok for r in report.uploads):
-        return _failed(report.uploads, "upload")
-    if not all(r.ok for r in report.flights):
-        return _failed(report.flights, "flight")
-    return 0
+    except FlightInterrupted as exc:
+        return _interrupted_flight(exc)
+    finally:
+        gs.close()
+        _say_log(gs.log_path)
 
 
 def cmd_fly(args) -> int:
@@ -512,16 +599,12 @@ def cmd_fly(args) -> int:
             find_binary(args.sitl, args.sitl_bin)
         except SitlError as exc:
             raise InputError(str(exc)) from exc
-    policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s)
-    recorder = _open_recorder(args, log_path)
-    try:
-        mode = "sim" if args.sim else "sitl" if args.sitl else "connect"
-        if recorder is not None:
-            recorder.record_plan_document(plan, links=_link_labels(dep, connections, mode))
-        return _fly_and_report(args, dep, policy=policy, options=options, recorder=recorder, mode=mode,
-                               connections=connections)
-    finally:
-        _close_recorder(recorder)
+    policy = MissionPolicy.from_plan(plan, autopilot=args.autopilot, hold_s=args.hold_s, fence=args.fence)
+    if policy.fence and dep.airspace is None:
+        raise InputError(f"--fence: {args.plan} has no airspace to fence (plan it with --airspace)")
+    mode = "sim" if args.sim else "sitl" if args.sitl else "connect"
+    return _fly_and_report(args, dep, policy=policy, options=options, mode=mode, log_path=log_path,
+                           connections=connections, record=lambda gs: gs.record_plan_document(plan))
 
 
 def cmd_demo(args) -> int:
@@ -529,123 +612,31 @@ def cmd_demo(args) -> int:
     import time
 
     from .demo import bundled_targets_path
+    from .operations import LinkOptions, MissionPolicy, write_plan
     from .planning.fleet import default_fleet
-    from .operations import LinkOptions, MissionPolicy, build_missions
-    from .planning.pipeline import check_outputs, plan, write_outputs
+    from .planning.pipeline import check_outputs, plan
     from .planning.targets import read_targets
 
     t0 = time.monotonic()
     _check_out_dir(args.out)
     fleet = default_fleet()
     check_outputs(args.out, [v.name for v in fleet.vehicles], force=args.force)
-    log_path = _log_path(args, "demo")
+    log_path = _log_path(args, "demo", inputs=[args.airspace])
     targets = read_targets(str(bundled_targets_path()))
-    result = plan(targets, fleet, seed=args.seed)
+    result = plan(targets, fleet, seed=args.seed, airspace=_read_airspace(args))
     dep = result.deployment
     policy = MissionPolicy(autopilot=args.autopilot)
-    missions = build_missions(dep, policy)
-    written = write_outputs(result, args.out, missions=missions)
+    written = write_plan(result, args.out, policy=policy)
     _info(f"planned {len(dep.poses)} vehicles over {len(targets)} demo targets, K = {result.clusters.k}; "
           f"{100 * dep.coverage_fraction:.1f}% of targets inside a footprint")
     _info(f"picture: {args.out}/plan.png ({len(written)} files in {args.out}/)")
-    recorder = _open_recorder(args, log_path)
-    try:
-        if recorder is not None:
-            record_plan_result(recorder, result, _link_labels(dep, mode="sim"))
-        code = _fly_and_report(args, dep, policy=policy, options=LinkOptions(), recorder=recorder, mode="sim")
-    finally:
-        _close_recorder(recorder)
+    code = _fly_and_report(args, dep, policy=policy, options=LinkOptions(), mode="sim", log_path=log_path,
+                           record=lambda gs: gs.record_plan(result))
     _info(f"demo finished in {time.monotonic() - t0:.1f} s")
     return code
 
 
 # --------------------------------------------------------------------------- parser
-
-
-def _int(text: str) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-
-
-def _seed(text: str) -> int:
-    v = _int(text)
-    if not 0 <= v < 2**32:
-        raise argparse.ArgumentTypeError(f"must be a whole number in 0..{2**32 - 1}, got {text}")
-    return v
-
-
-def _sysid(text: str) -> int:
-    v = _int(text)
-    if not 1 <= v <= 254:
-        raise argparse.ArgumentTypeError(f"must be in 1..254, got {text}")
-    return v
-
-
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not v > 0 or v != v or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
-    return v
-
-
-def _count(text: str) -> int:
-    v = _int(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
-    return v
-
-
-def _add_log_flags(p) -> None:
-    p.add_argument("--log", metavar="PATH", help="MCAP log to write (default logs/<UTC time>-<command>.mcap)")
-    p.add_argument("--no-log", action="store_true", help="do not record an MCAP log")
-
-
-def _add_link_flags(p) -> None:
-    p.add_argument("--signing-key", metavar="FILE",
-                   help="MAVLink 2 signing key: a file with 32 raw bytes, or a passphrase (hashed as MAVProxy does)")
-    p.add_argument("--heartbeat-timeout-s", type=_positive, default=10.0, metavar="S",
-                   help="how long to wait for a vehicle's HEARTBEAT (default 10)")
-
-
-# --sitl px4's default speed-up and what was measured (demo plan, 4 PX4 v1.16 SIH instances, 2
-# cores, 3 runs each; the table is in README.md); sitl/bridge.py holds the same default.
-PX4_SPEEDUP_HELP = ("--sitl px4: the fastest speed-up that flew the 4-vehicle demo plan 3 times out of 3 "
-                    "on 2 shared cores, PX4 v1.16 SIH; measured: 1 and 5 3/3; 2, 10 and 20 2/3, the "
-                    "failures PX4's own simulated sensors falling behind its clock on a loaded machine; "
-                    "see README.md")
-
-
-def _add_flight_flags(p, *, speedup_default: float, per_kind: bool = False) -> None:
-    if per_kind:
-        from sitl.bridge import DEFAULT_SPEEDUP
-
-        p.add_argument("--speedup", type=_positive, default=None,
-                       help=f"simulation speed-up (default {speedup_default:g} for --sim and --sitl ardupilot; "
-                            f"{DEFAULT_SPEEDUP['px4']:g} for {PX4_SPEEDUP_HELP})")
-    else:
-        p.add_argument("--speedup", type=_positive, default=speedup_default,
-                       help=f"simulation speed-up for --sim and --sitl (default {speedup_default:g})")
-    p.add_argument("--timeout-s", type=_positive, default=300.0,
-                   help="per vehicle: seconds from arming to holding the pose (default 300)")
-    p.add_argument("--ready-timeout-s", type=_positive, default=120.0, metavar="S",
-                   help="per vehicle: vehicle seconds to wait for the autopilot to be ready to arm "
-                        "(default 120)")
-    p.add_argument("--link-timeout-s", type=_positive, default=None, metavar="S",
-                   help="per vehicle: wall seconds of silence before it counts as lost (default 5; "
-                        "30 with --sitl: a SITL starved of CPU stops, its clock with it)")
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse with the one documented error line, ``missionplan: error: <message>`` (exit 2),
-    and where to look next instead of the usage block."""
-
-    def error(self, message: str):
-        self.exit(2, f"{PROG}: error: {' '.join(str(message).split())} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -654,7 +645,7 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
     common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
                         help="show per-vehicle progress")
-    parser = _Parser(
+    parser = Parser(
         prog=PROG, epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Plan where sensor drones stand and look, turn the plan into MAVLink missions, "
                     "upload them over UDP, TCP or a serial port, fly them, and record everything to MCAP.")
@@ -672,11 +663,11 @@ def build_parser() -> argparse.ArgumentParser:
                    "(missionplan demo-targets writes the bundled demo targets)")
     p.add_argument("--fleet", metavar="TOML", help="fleet file; default: 4 camera drones at 15/30/45/60 m")
     p.add_argument("--out", default="plans", metavar="DIR", help="output folder (default plans/)")
-    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
-    p.add_argument("--clusters", type=_count, metavar="K", help="fix the number of clusters (default: silhouette)")
+    p.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
+    p.add_argument("--clusters", type=count, metavar="K", help="fix the number of clusters (default: silhouette)")
     p.add_argument("--matcher", default="auto", choices=["auto", "global", "fast", "paper", "exhaustive"],
                    help="matching method (default auto; 'paper' is the paper's single-start ICP)")
-    p.add_argument("--workers", type=_count, metavar="N", help="processes for matching (default: all cores)")
+    p.add_argument("--workers", type=count, metavar="N", help="processes for matching (default: all cores)")
     p.add_argument("--objective", choices=["auto", "detections", "emd"], default="auto",
                    help="what the plan maximises: the fleet's expected detections ('detections'), the "
                         "paper's earth-mover objective exactly as published ('emd'), or 'auto' (default): "
@@ -684,19 +675,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dask", metavar="SCHEDULER", help="send the match work to a Dask cluster, e.g. "
                    "tcp://scheduler.example:8786 (default: a local process pool)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], help="mission profile (default: fleet, else HEARTBEAT)")
-    p.add_argument("--hold-s", type=_positive, metavar="S",
+    p.add_argument("--hold-s", type=positive, metavar="S",
                    help="hold the pose S seconds, then return to launch (default: loiter until told otherwise)")
     p.add_argument("--no-picture", action="store_true", help="skip plan.png")
+    add_airspace_flags(p)
     p.add_argument("--upload", metavar="CONN", help=f"upload the missions right after planning ({CONN_FORMS})")
     p.add_argument("--force", action="store_true",
                    help="replace files at the output paths that missionplan did not write (never an input)")
-    _add_link_flags(p)
-    _add_log_flags(p)
+    add_link_flags(p)
+    add_log_flags(p)
     p.set_defaults(func=cmd_plan)
 
     p = add("demo-targets", "write the bundled demo targets (1000 targets, 5 clusters)")
     p.add_argument("--out", default="geo.csv", metavar="CSV", help="file to write (default geo.csv)")
-    p.add_argument("--seed", type=_seed, default=0, help="scenario seed (default 0: the bundled targets)")
+    p.add_argument("--seed", type=seed, default=0, help="scenario seed (default 0: the bundled targets)")
     p.add_argument("--force", action="store_true",
                    help="replace files at the output paths that missionplan did not write (never an input)")
     p.set_defaults(func=cmd_demo_targets)
@@ -707,36 +699,38 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"{CONN_FORMS}; repeat NAME=CONN per vehicle")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"],
                    help="mission profile (default: as planned, else the fleet file, else the HEARTBEAT)")
-    p.add_argument("--hold-s", type=_positive, metavar="S", help="hold S seconds, then return (default: as planned)")
-    _add_link_flags(p)
-    _add_log_flags(p)
+    p.add_argument("--hold-s", type=positive, metavar="S", help="hold S seconds, then return (default: as planned)")
+    add_link_flags(p)
+    add_log_flags(p)
     p.set_defaults(func=cmd_upload)
 
     p = add("download", "download a vehicle's mission")
     p.add_argument("--connect", required=True, metavar="CONN", help=CONN_FORMS)
-    p.add_argument("--sysid", type=_sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
+    p.add_argument("--sysid", type=sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
     p.add_argument("--out", metavar="FILE", help="write QGC WPL 110 (.waypoints); default: print")
+    add_type_flag(p, "download")
     p.add_argument("--force", action="store_true",
                    help="replace files at the output paths that missionplan did not write (never an input)")
-    _add_link_flags(p)
+    add_link_flags(p)
     p.set_defaults(func=cmd_download)
 
     p = add("clear", "clear a vehicle's mission")
     p.add_argument("--connect", required=True, metavar="CONN", help=CONN_FORMS)
-    p.add_argument("--sysid", type=_sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
-    _add_link_flags(p)
+    p.add_argument("--sysid", type=sysid, default=1, help="the vehicle's MAVLink system id (default 1)")
+    add_type_flag(p, "clear")
+    add_link_flags(p)
     p.set_defaults(func=cmd_clear)
 
     p = add("sim", "run simulated MAVLink vehicles until Ctrl-C")
-    p.add_argument("--vehicles", type=_count,
+    p.add_argument("--vehicles", type=count,
                    help="how many (default 4): sysids 1..N on PORT, 254 per port, further links on PORT+1, ...; "
                         "with --plan the first N of the plan's vehicles (default all of them)")
     p.add_argument("--port", type=int, default=14550,
                    help="UDP port the vehicles listen on (default 14550; GCS: udpout:127.0.0.1:PORT)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot", help="profile (default ardupilot)")
     p.add_argument("--gcs", metavar="HOST:PORT", help="also send to a GCS listening there (GCS: udpin:)")
-    p.add_argument("--speedup", type=_positive, default=1.0, help="simulation speed-up (default 1)")
-    p.add_argument("--telemetry-scale", type=_positive, default=1.0, metavar="S",
+    p.add_argument("--speedup", type=positive, default=1.0, help="simulation speed-up (default 1)")
+    p.add_argument("--telemetry-scale", type=positive, default=1.0, metavar="S",
                    help="multiply every telemetry period by S (5: position at 1 Hz), e.g. for swarms")
     p.add_argument("--home", metavar="LAT,LON", help="where the vehicles stand at start (degrees)")
     p.add_argument("--plan", metavar="PLAN_JSON", help="start at this plan's home")
@@ -754,9 +748,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--reupload", metavar="CONN", action="append",
                    help="upload the recorded missions again (recorded to a new log): CONN for every "
                         "vehicle, or repeated LINK=CONN / NAME=CONN (a recorded link label or a vehicle name)")
-    p.add_argument("--speed", type=_positive, metavar="X",
+    p.add_argument("--speed", type=positive, metavar="X",
                    help="time scale for --to: recorded spacing / X (default 1)")
-    _add_log_flags(p)
+    add_log_flags(p)
     p.set_defaults(func=cmd_replay)
 
     p = add("fly", "upload, arm, take off and fly a plan; report pose errors")
@@ -767,23 +761,32 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--connect", action="append", metavar="[NAME=]CONN",
                    help=f"vehicles already running: {CONN_FORMS}; repeat NAME=CONN per vehicle")
     p.add_argument("--sitl-bin", metavar="PATH", help="SITL binary for --sitl (default: $MISSIONPLAN_<KIND>_BIN or PATH)")
-    _add_flight_flags(p, speedup_default=20.0, per_kind=True)
+    add_flight_flags(p, speedup_default=20.0, per_kind=True)
+    p.add_argument("--home-tolerance-m", type=positive, default=50.0, metavar="M",
+                   help="refuse to arm a vehicle whose own home (HOME_POSITION) is over M metres from "
+                        "the plan's home (default 50)")
+    p.add_argument("--ignore-home", action="store_true",
+                   help="fly vehicles whatever home they report (no home check)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"],
                    help="mission profile (default: as planned, else the fleet file, else the HEARTBEAT)")
-    p.add_argument("--hold-s", type=_positive, metavar="S", help="hold S seconds, then return (default: as planned)")
-    _add_link_flags(p)
-    _add_log_flags(p)
+    p.add_argument("--hold-s", type=positive, metavar="S", help="hold S seconds, then return (default: as planned)")
+    p.add_argument("--fence", action="store_true", default=None,
+                   help="switch the uploaded fence on before arming (ArduPilot FENCE_ENABLE, PX4 GF_ACTION; "
+                        "default: the fleet file's 'fence' key)")
+    add_link_flags(p)
+    add_log_flags(p)
     p.set_defaults(func=cmd_fly)
 
     p = add("demo", "bundled targets -> plan -> simulated fleet -> upload -> fly -> log")
     p.add_argument("--out", default="plans", metavar="DIR", help="output folder (default plans/)")
-    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot",
                    help="profile of the simulated fleet (default ardupilot)")
+    add_airspace_flags(p)
     p.add_argument("--force", action="store_true",
                    help="replace files at the output paths that missionplan did not write (never an input)")
-    _add_flight_flags(p, speedup_default=20.0)
-    _add_log_flags(p)
+    add_flight_flags(p, speedup_default=20.0)
+    add_log_flags(p)
     p.set_defaults(func=cmd_demo)
     parser.commands = sub.choices        # command name -> its parser
     return parser

@@ -1,7 +1,7 @@
 """Reading a recorded run back: timeline summary, the MAVLink conversation, re-export,
 re-sending the recorded frames to an endpoint, and re-uploading the recorded missions.
 
-Every function takes the log's path, reads it with :func:`missionplan.log.recording.read_log`
+Every function takes the log's path, reads it with :func:`missionplan.log.reader.read_log`
 (truncated logs are recovered and say so) and raises project errors only
 (LogFormatError for the file, LinkError for an endpoint, InputError for a bad argument).
 
@@ -22,7 +22,10 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator, Sequence
 
 from .errors import InputError, LinkError, LogFormatError
-from .log.recording import Log, RecordedFrame, VehicleKey, read_log
+from .log.reader import Log, RecordedFrame, read_log
+from .log.topics import vehicle_prefix
+from .run import VehicleKey
+from .vehicles.mavlink_names import MAV_MISSION_RESULT
 
 # --------------------------------------------------------------------------- formatting helpers
 
@@ -42,17 +45,9 @@ def _size(n: int) -> str:
     return f"{n / (1024 * 1024):.1f} MiB"
 
 
-_MISSION_RESULT = {
-    0: "ACCEPTED", 1: "ERROR", 2: "UNSUPPORTED_FRAME", 3: "UNSUPPORTED", 4: "NO_SPACE",
-    5: "INVALID", 6: "INVALID_PARAM1", 7: "INVALID_PARAM2", 8: "INVALID_PARAM3",
-    9: "INVALID_PARAM4", 10: "INVALID_PARAM5_X", 11: "INVALID_PARAM6_Y", 12: "INVALID_PARAM7",
-    13: "INVALID_SEQUENCE", 14: "DENIED", 15: "OPERATION_CANCELLED",
-}
-
-
 def _result_name(value: Any) -> str:
     try:
-        return _MISSION_RESULT.get(int(value), str(value))
+        return MAV_MISSION_RESULT.get(int(value), str(value))
     except (TypeError, ValueError):
         return str(value)
 
@@ -122,6 +117,34 @@ def _plan_lines(plan: dict[str, Any], sysid: int | None = None, name: str | None
                          f"yaw {float(v['yaw_deg']):.1f} deg")
         except (KeyError, TypeError, ValueError):
             lines.append(f"  {v.get('name', '?')} (sysid {v.get('sysid', '?')})")
+    return lines + _airspace_lines(plan)
+
+
+def _airspace_lines(plan: dict[str, Any]) -> list[str]:
+    """The plan's zones and rally points, one line each (nothing for a plan without airspace)."""
+    block = plan.get("airspace")
+    if not isinstance(block, dict):
+        return []
+    zones = [z for z in block.get("zones") or () if isinstance(z, dict)]
+    rally = [r for r in block.get("rally") or () if isinstance(r, dict)]
+    ceiling = block.get("max_alt_m")
+    lines = [f"airspace: {len(zones)} zone(s), {len(rally)} rally point(s), "
+             + (f"ceiling {ceiling:g} m" if isinstance(ceiling, (int, float)) else "no ceiling")
+             + (f", margin {block['margin_m']:g} m" if isinstance(block.get("margin_m"), (int, float)) else "")]
+    for z in zones:
+        if "radius_m" in z:
+            c = z.get("center_lat_lon_deg") or ("?", "?")
+            shape = f"circle of {z['radius_m']:g} m at {c[0]} {c[1]}"
+        else:
+            shape = f"polygon of {len(z.get('vertices_lat_lon_deg') or ())} vertices"
+        lines.append(f"  {z.get('kind', '?')} zone {z.get('name', '?')}: {shape}")
+    for r in rally:
+        lines.append(f"  rally point {r.get('name', '?')}: {r.get('lat_deg')} {r.get('lon_deg')}, "
+                     f"alt {r.get('alt_m')} m")
+    unc = block.get("unconstrained")
+    if isinstance(unc, dict) and isinstance(unc.get("detections_lost"), (int, float)):
+        lines.append(f"  detections lost to the zones: {unc['detections_lost']:.1f} of "
+                     f"{unc.get('expected_detections', float('nan')):.1f}")
     return lines
 
 
@@ -130,6 +153,9 @@ def _upload_text(result: dict[str, Any] | None) -> str:
         return "-"
     if result.get("ok"):
         text = f"ok, {result.get('items', '?')} items"
+        for key in ("fence_items", "rally_items"):
+            if isinstance(result.get(key), int):
+                text += f" + {result[key]} {key.split('_')[0]}"
         if "retries" in result:
             text += f", {result['retries']} {'retry' if result['retries'] == 1 else 'retries'}"
         if isinstance(result.get("elapsed_s"), (int, float)):
@@ -264,6 +290,14 @@ def summary(path: str | Path, *, sysid: Any = None, vehicle: Any = None, log: Lo
     if log.recovered:
         lines.append(f"recovered: {log.message_count} messages from the first {log.recovered_bytes} of "
                      f"{log.file_bytes} bytes (the recording was cut off; later data is lost)")
+    if log.skipped_chunks:
+        spans = ", ".join(f"bytes {a}-{b}" for a, b in log.skipped_chunks)
+        orphans = (f"; {log.skipped_messages} later messages whose channel it defined are lost too"
+                   if log.skipped_messages else "")
+        n = len(log.skipped_chunks)
+        lines.append(f"damaged: skipped {n} chunk{'' if n == 1 else 's'} ({spans}) that failed "
+                     f"their check; the messages in {'it' if n == 1 else 'them'} are lost, the rest was read"
+                     f"{orphans}")
     start, end = log.start_ns, log.end_ns
     if start is not None and end is not None:
         lines.append(f"time: {_utc(start)} -> {_utc(end)} ({(end - start) / 1e9:.3f} s)")
@@ -323,22 +357,46 @@ def summary(path: str | Path, *, sysid: Any = None, vehicle: Any = None, log: Lo
                      f"{last:>8}  {ack_text:<24} {_upload_text(result)}")
     if not keys:
         lines.append("no vehicle traffic recorded")
-    flown = [(key, log.vehicle_events("flight_result", vehicle=key)) for key in keys]
-    flown = [(key, ev[-1].data) for key, ev in flown if ev]
-    if flown:
-        lines.append("")
-        lines.append("flight:")
-        for key, r in flown:
-            fixes = len(log.messages.get(key.prefix() + "/position", ()))
-            who = f"sysid {key.sysid}" if key.link is None else str(key)
-            if r.get("ok"):
-                lines.append(f"  {who} {r.get('vehicle', '')}: holding pose after {r['elapsed_s']:.1f} s, "
-                             f"position error {r['position_error_m']:.2f} m, heading error "
-                             f"{r['heading_error_deg']:+.2f} deg ({fixes} position fixes)")
-            else:
-                lines.append(f"  {who} {r.get('vehicle', '')}: FAILED ({r.get('state')}): {r.get('error')} "
-                             f"({fixes} position fixes)")
+    lines.extend(_flight_lines(log, keys))
     return "\n".join(lines)
+
+
+def _flight_lines(log: Log, keys: list[VehicleKey]) -> list[str]:
+    """The flight block: each flown vehicle's result with the columns ``fly`` printed (position,
+    altitude, heading and gimbal errors), else its last recorded state (a run cut off or
+    interrupted records no result)."""
+    from .vehicles.flight import NONE
+
+    def num(r: dict, k: str, fmt: str) -> str:
+        v = r.get(k)
+        return NONE if v is None else format(v, fmt)
+
+    out = []
+    for key in keys:
+        results = log.vehicle_events("flight_result", vehicle=key)
+        statuses = log.vehicle_events("flight_status", vehicle=key)
+        if not results and not statuses:
+            continue
+        fixes = len(log.messages.get(vehicle_prefix(key) + "/position", ()))
+        who = f"sysid {key.sysid}" if key.link is None else str(key)
+        if results:
+            r = results[-1].data
+            gim = "" if r.get("gimbal_error_deg") is None else f", gimbal error {r['gimbal_error_deg']:+.2f} deg"
+            errors = (f"position error {num(r, 'position_error_m', '.2f')} m, altitude error "
+                      f"{num(r, 'alt_error_m', '+.2f')} m, heading error {num(r, 'heading_error_deg', '+.2f')} deg"
+                      f"{gim}")
+            if r.get("ok"):
+                note = f"; {r['note']}" if r.get("note") else ""
+                out.append(f"  {who} {r.get('vehicle', '')}: holding pose after {r.get('elapsed_s', 0):.1f} s, "
+                           f"{errors} ({fixes} position fixes{note})")
+            else:
+                out.append(f"  {who} {r.get('vehicle', '')}: FAILED ({r.get('state')}): {r.get('error')}; "
+                           f"{errors} ({fixes} position fixes)")
+        else:
+            st = statuses[-1].data
+            out.append(f"  {who} {st.get('vehicle', '')}: no flight result recorded (the run was cut off); "
+                       f"last state {st.get('state')}: {st.get('text')} ({fixes} position fixes)")
+    return ["", "flight:", *out] if out else []
 
 
 # --------------------------------------------------------------------------- messages
@@ -564,8 +622,7 @@ def reupload_connections(log: Log, values: Sequence[str],
     ``KEY=CONN`` entries as ``--connect`` takes them (``operations.parse_connections``) over the
     recorded vehicles to re-upload (``vehicles``: as for :func:`recorded_vehicle_missions`),
     where a link is a recorded link label. InputError (exit 2) naming the bad value."""
-    from .vehicles.link import check_connection_string
-    from .operations import parse_connections
+    from .run import check_connection_string, parse_connections
 
     if len(values) == 1 and "=" not in values[0].split(":", 1)[0]:
         check_connection_string(values[0], "--reupload")
@@ -575,30 +632,24 @@ def reupload_connections(log: Log, values: Sequence[str],
 
 
 def reupload(path: str | Path, connections: Any, *, log: Log | None = None, sysids: Iterable[Any] | None = None,
-             **kw: Any):
-    """Upload the recorded missions again through :func:`missionplan.vehicles.upload.upload_fleet`.
+             options: Any = None, recorder: Any = None, record_to: str | Path | None = None,
+             command_line: Sequence[str] = (), progress: Any = None) -> list:
+    """Upload the recorded missions again, through the façade (``operations.GroundStation``);
+    one ``UploadResult`` per mission.
 
-    ``connections`` and ``**kw`` are passed on unchanged (a recorder as ``sink=`` records the
-    new upload). ``sysids`` picks some of the recorded vehicles (sysids, ``LABEL:SYSID`` or
-    names). Vehicles of one sysid from several links need ``connections`` by vehicle name
-    (InputError otherwise); the new log labels their links again."""
+    ``connections``: one connection string, or a mapping vehicle name (or sysid) -> connection
+    string (:func:`reupload_connections` makes it from ``--reupload`` values). ``sysids`` picks
+    some of the recorded vehicles (sysids, ``LABEL:SYSID`` or names). Vehicles of one sysid from
+    several links need ``connections`` by vehicle name (InputError otherwise); the new run labels
+    their links again. The new upload is recorded to ``recorder`` (kept open), or to a new log
+    at ``record_to`` (with ``command_line``); ``options`` are ``operations.LinkOptions``."""
+    from .operations import GroundStation
+
     log = log or read_log(path)
     missions = reupload_missions(log, connections, sysids)
-    from .operations import link_labels
-    from .vehicles.upload import upload_fleet
-
-    labels = link_labels(missions, connections)
-    sink = kw.get("sink")
-    record_mission = getattr(sink, "record_mission", None)
-    if callable(record_mission):          # a Recorder: the new log holds the missions too
-        for m in missions:
-            if m.vehicle in labels:
-                record_mission(m, link=labels[m.vehicle])
-            else:
-                record_mission(m)
-    if labels:
-        kw["labels"] = labels
-    return upload_fleet(missions, connections, **kw)
+    with GroundStation(connections, vehicles=missions, options=options, recorder=recorder, log=record_to,
+                       command_line=command_line, progress=progress) as gs:
+        return gs.upload(missions)
 
 
 __all__ = ["check_vehicle", "export", "messages", "recorded_missions", "recorded_vehicle_missions", "reupload",

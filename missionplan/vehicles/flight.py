@@ -21,6 +21,11 @@ The way through, per vehicle::
   where sent. It gives up after ``ready_timeout_s`` of
   *vehicle* time (from the ``time_boot_ms`` of its telemetry; wall time where none is sent)
   and the error quotes the autopilot's last reason.
+* **Home check.** Before arming, the vehicle's own home (HOME_POSITION, asked for with
+  REQUEST_MESSAGE while it has not come) must be within ``home_tolerance_m`` of the plan's home
+  (altitudes are relative to home, and the poses were planned from it): a vehicle beyond it
+  fails alone, unarmed, with both positions and the distance; one that never reports a home
+  is not ready. ``home_tolerance_m`` None: not checked.
 * **ArduCopter sequence** (measured on ArduCopter 4.7 SITL): GUIDED, arm, NAV_TAKEOFF in
   GUIDED straight after the arm is accepted (an armed copter left on the ground disarms
   itself), then AUTO, which runs the mission from its takeoff item. A vehicle that disarms
@@ -50,14 +55,17 @@ ZYX Euler angles); altitude relative to home (GLOBAL_POSITION_INT.relative_alt, 
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
 from ..geo import horizontal_distance_m
 from ..types import EventSink, Mission, NullSink, VehiclePose
+from .mavlink_names import MAV_RESULT
 
-__all__ = ["FlightSettings", "FlightResult", "Flyer", "StatusTextChunks", "angle_error_deg",
+__all__ = ["FlightSettings", "FlightResult", "FlightStep", "Flyer", "VehicleNow", "Returner",
+           "FlightInterrupted", "StatusTextChunks", "format_vehicle_now", "angle_error_deg",
            "gimbal_pitch_from_quaternion_deg", "format_flight", "arrival_table"]
 
 # MAVLink numbers (common.xml / ardupilotmega.xml). This module needs no pymavlink: it is a
@@ -68,7 +76,11 @@ MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_MISSION_START = 300
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512
+MSG_ID_HOME_POSITION = 242
 MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW = 1000
+MAV_CMD_NAV_LOITER_UNLIM = 17
+_LOITER_COMMANDS = (MAV_CMD_NAV_LOITER_UNLIM, 19)          # and NAV_LOITER_TIME
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
@@ -77,15 +89,38 @@ MAV_SYS_STATUS_PREARM_CHECK = 0x10000000
 GPS_FIX_TYPE_3D_FIX = 3
 EKF_POS_HORIZ_ABS = 16
 EKF_PRED_POS_HORIZ_ABS = 512
-MAV_RESULT = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
-              5: "IN_PROGRESS", 6: "CANCELLED"}
 RESULT_NOT_NOW = (1, 2, 4)          # the autopilot may accept later: keep waiting
 COPTER_MODE_AUTO = 3
 COPTER_MODE_GUIDED = 4
-# after arming, a refusal of these is final: (command, state) -> what was refused
-_AFTER_ARMING = {(MAV_CMD_NAV_TAKEOFF, "takeoff"): "takeoff", (MAV_CMD_DO_SET_MODE, "auto"): "AUTO mode",
-                 (MAV_CMD_MISSION_START, "starting"): "mission start"}
 COPTER_MODES = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND"}
+COPTER_MODE_RTL = 6
+PX4_MAIN_MODE_AUTO, PX4_AUTO_RTL = 4, 5          # PX4 custom_mode: main mode byte 2, sub mode byte 3
+AIRBORNE_M = 1.0                                  # above home by more: in the air
+
+
+class FlightStep(enum.Enum):
+    """Where a ``Flyer`` is on its way (``FlightResult.state`` is the value it ended in)."""
+
+    WAIT_HEARTBEAT = "wait_heartbeat"      # nothing heard from the vehicle yet
+    READY_WAIT = "ready_wait"              # asking to arm every arm_retry_s while it refuses
+    GUIDED = "guided"                      # ArduPilot: GUIDED asked, waiting for the ACK
+    ARMING = "arming"                      # arm asked, waiting for the ACK
+    TAKEOFF = "takeoff"                    # ArduPilot: NAV_TAKEOFF in GUIDED asked
+    AUTO = "auto"                          # ArduPilot: AUTO asked (runs the mission)
+    STARTING = "starting"                  # PX4: MISSION_START asked
+    FLYING = "flying"                      # the mission runs: checking arrival
+    ARRIVED = "arrived"                    # the pose held (done, ok)
+    FAILED = "failed"                      # done, not ok
+
+
+# the steps of a vehicle armed and taking off or flying
+_AIRBORNE_STEPS = (FlightStep.TAKEOFF, FlightStep.AUTO, FlightStep.STARTING, FlightStep.FLYING, FlightStep.ARRIVED)
+
+# after arming, a refusal of these is final: (command, state) -> what was refused
+_AFTER_ARMING = {(MAV_CMD_NAV_TAKEOFF, FlightStep.TAKEOFF): "takeoff",
+                 (MAV_CMD_DO_SET_MODE, FlightStep.AUTO): "AUTO mode",
+                 (MAV_CMD_MISSION_START, FlightStep.STARTING): "mission start"}
+
 
 # message ids asked for with SET_MESSAGE_INTERVAL, and at what rate (Hz of the vehicle's clock:
 # a SITL sped up 20 times sends 20 times as many a wall second). Ten samples within the 1 s
@@ -99,6 +134,7 @@ TELEMETRY_RATES_HZ = {
     1: 1.0,      # SYS_STATUS
     24: 1.0,     # GPS_RAW_INT
     193: 1.0,    # EKF_STATUS_REPORT (ArduPilot)
+    242: 0.5,    # HOME_POSITION (the home check before arming)
 }
 MIN_RETRY_WALL_S = 0.2
 _READY_PREFIXES = ("PreArm:", "Arm:", "Preflight Fail", "Arming denied", "Preflight", "Mode change",
@@ -165,6 +201,7 @@ class FlightSettings:
     command_timeout_s: float = 1.5    # wall s without a COMMAND_ACK before a command is re-sent
     link_timeout_s: float = 5.0       # wall s of silence = lost link
     rearm_attempts: int = 3           # times a vehicle may disarm on the ground and be re-armed
+    home_tolerance_m: float | None = 50.0   # reported home vs the plan's home; None: not checked
 
 
 @dataclass(frozen=True)
@@ -204,6 +241,8 @@ class _Telemetry:
     gps: str | None = None
     ekf: str | None = None
     prearm_ok: bool | None = None             # SYS_STATUS pre-arm health bit, where sent
+    home_lat_deg: float | None = None         # HOME_POSITION, as the vehicle reported it
+    home_lon_deg: float | None = None
 
 
 Send = Callable[[str, dict[str, Any]], None]
@@ -223,7 +262,7 @@ class Flyer:
     progress: Callable[[Any, str], None] | None = None
     progress_key: Any = None          # what progress hears as the vehicle: its sysid when None
     on_position: Callable[[int, float, float, float], None] | None = None
-    state: str = "wait_heartbeat"
+    state: FlightStep = FlightStep.WAIT_HEARTBEAT
     autopilot: str | None = None
     result: FlightResult | None = None
     t: _Telemetry = field(default_factory=_Telemetry)
@@ -278,7 +317,7 @@ class Flyer:
             return
         self._last_status = text
         self.sink.event("flight_status", {"vehicle": self.pose.name, "sysid": self.sysid,
-                                          "state": self.state, "text": text})
+                                          "state": self.state.value, "text": text})
         if self.progress is not None:
             try:
                 self.progress(self.sysid if self.progress_key is None else self.progress_key, text)
@@ -317,15 +356,25 @@ class Flyer:
         if self.result is not None:
             return
         pos, alt, hdg, gim = at if at is not None else self.errors()
-        state = "arrived" if ok else self.state
+        if not ok and self._armed_at is None:
+            pos = alt = hdg = gim = None        # never armed: it has no pose error (nor a fix, maybe)
+        state = (FlightStep.ARRIVED if ok else self.state).value
         self.result = FlightResult(
             vehicle=self.pose.name, sysid=self.sysid, ok=ok, state=state, position_error_m=pos,
             alt_error_m=alt, heading_error_deg=hdg,
             gimbal_pitch_deg=(self._gimbal_planned + gim) if gim is not None else None,
             gimbal_error_deg=gim, elapsed_s=self.now() - self._started, ready_after_s=self._ready_after_s,
             error=None if ok else " ".join(str(error).split()), note=note)
-        self.state = "arrived" if ok else "failed"
+        self.state = FlightStep.ARRIVED if ok else FlightStep.FAILED
         self.sink.event("flight_result", self.result.to_dict())
+
+    def now_state(self) -> "VehicleNow":
+        """Where this vehicle is now, as far as its telemetry says (for an interrupted run)."""
+        t = self.t
+        # armed as its HEARTBEAT said, or as its ACK said since (a HEARTBEAT may not have come yet)
+        armed = t.armed or (self._armed_at is not None and self.state in _AIRBORNE_STEPS)
+        return VehicleNow(self.pose.name, self.sysid, self.state.value, armed, t.rel_alt_m,
+                          _mode_name(self.autopilot, t.custom_mode), self.autopilot or self.mission.autopilot)
 
     def fail(self, message: str) -> None:
         """End this flight as failed (the driver's link broke, or the run was interrupted)."""
@@ -351,12 +400,12 @@ class Flyer:
         if msg_name == "HEARTBEAT":
             t.armed = bool(int(f.get("base_mode", 0)) & MAV_MODE_FLAG_SAFETY_ARMED)
             t.custom_mode = f.get("custom_mode")
-            if self.state == "wait_heartbeat":
+            if self.state == FlightStep.WAIT_HEARTBEAT:
                 ap = {MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot", MAV_AUTOPILOT_PX4: "px4"}.get(f.get("autopilot"))
                 self.autopilot = ap or self.mission.autopilot
                 self._request_telemetry()
                 self._enter_ready_wait()
-            elif self.state in ("takeoff", "auto", "flying") and not t.armed:
+            elif self.state in (FlightStep.TAKEOFF, FlightStep.AUTO, FlightStep.FLYING) and not t.armed:
                 self._disarmed()
         elif msg_name == "GLOBAL_POSITION_INT":
             t.lat_deg, t.lon_deg = f["lat"] / 1e7, f["lon"] / 1e7
@@ -394,12 +443,39 @@ class Flyer:
             bit = MAV_SYS_STATUS_PREARM_CHECK
             if int(f.get("onboard_control_sensors_present", 0)) & bit:
                 t.prearm_ok = bool(int(f.get("onboard_control_sensors_health", 0)) & bit)
+        elif msg_name == "HOME_POSITION":
+            try:
+                t.home_lat_deg, t.home_lon_deg = float(f["latitude"]) / 1e7, float(f["longitude"]) / 1e7
+            except (KeyError, TypeError, ValueError):
+                return
+            if self.state in (FlightStep.WAIT_HEARTBEAT, FlightStep.READY_WAIT, FlightStep.GUIDED,
+                              FlightStep.ARMING):
+                self._check_home()
         elif msg_name == "COMMAND_ACK":
             self._on_ack(int(f.get("command", -1)), int(f.get("result", -1)))
+
+    def _home_checked(self) -> bool:
+        return self.settings.home_tolerance_m is None or self.t.home_lat_deg is not None
+
+    def _check_home(self) -> None:
+        """Refuse a vehicle whose reported home is beyond the tolerance from the plan's home
+        (altitudes are relative to home, and the poses were planned from the plan's home)."""
+        tol = self.settings.home_tolerance_m
+        if tol is None or self.t.home_lat_deg is None:
+            return
+        m = self.mission
+        d = horizontal_distance_m(self.t.home_lat_deg, self.t.home_lon_deg, m.home_lat_deg, m.home_lon_deg)
+        if d > tol:
+            self._finish(False, f"{self.pose.name} sysid {self.sysid}: its home "
+                                f"{self.t.home_lat_deg:.7f},{self.t.home_lon_deg:.7f} is {d:,.0f} m from the "
+                                f"plan's home {m.home_lat_deg:.7f},{m.home_lon_deg:.7f} (tolerance {tol:g} m): "
+                                "not armed")
 
     def _ready_reason(self) -> str:
         """What the vehicle is waiting for, in its own words where it said any."""
         parts = []
+        if not self._home_checked():
+            parts.append("no home position reported yet (HOME_POSITION)")
         if self.t.prearm_text:
             detail = self.t.detail_text
             parts.append(self.t.prearm_text if detail in (None, self.t.prearm_text)
@@ -415,7 +491,7 @@ class Flyer:
         return "; ".join(parts)
 
     def _enter_ready_wait(self) -> None:
-        self.state = "ready_wait"
+        self.state = FlightStep.READY_WAIT
         self._pending = None
         self._last_try = -math.inf
         self._last_try_vehicle = -math.inf
@@ -434,7 +510,7 @@ class Flyer:
         text = MAV_RESULT.get(result, str(result))
         self._pending = None
         if result in RESULT_NOT_NOW:
-            self.state = "ready_wait"
+            self.state = FlightStep.READY_WAIT
             self._last_ready_reason = f"{what} {text}"
             return
         self._finish(False, f"{self.pose.name} sysid {self.sysid}: {what} {text} ({self._ready_reason()})")
@@ -442,12 +518,12 @@ class Flyer:
     def _on_ack(self, command: int, result: int) -> None:
         if command != self._pending:
             return
-        if command == MAV_CMD_DO_SET_MODE and self.state == "guided":
+        if command == MAV_CMD_DO_SET_MODE and self.state == FlightStep.GUIDED:
             if result == 0:
                 self._arm()
             else:
                 self._refused("GUIDED mode", result)
-        elif command in (MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_MISSION_START) and self.state == "arming":
+        elif command in (MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_MISSION_START) and self.state == FlightStep.ARMING:
             if result == 0:
                 self._on_armed()
             else:
@@ -456,15 +532,16 @@ class Flyer:
         elif result != 0 and (command, self.state) in _AFTER_ARMING:
             self._finish(False, f"{self.pose.name} sysid {self.sysid}: {_AFTER_ARMING[command, self.state]} "
                                 f"{MAV_RESULT.get(result, result)}")
-        elif command == MAV_CMD_NAV_TAKEOFF and self.state == "takeoff":
-            self.state = "auto"
+        elif command == MAV_CMD_NAV_TAKEOFF and self.state == FlightStep.TAKEOFF:
+            self.state = FlightStep.AUTO
             self.say("taking off; starting the mission (AUTO)")
             self._command(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_MODE_AUTO)
-        elif (command, self.state) in ((MAV_CMD_DO_SET_MODE, "auto"), (MAV_CMD_MISSION_START, "starting")):
+        elif (command, self.state) in ((MAV_CMD_DO_SET_MODE, FlightStep.AUTO),
+                                       (MAV_CMD_MISSION_START, FlightStep.STARTING)):
             self._start_flying()
 
     def _arm(self) -> None:
-        self.state = "arming"
+        self.state = FlightStep.ARMING
         if self.autopilot == "px4":
             self._command(MAV_CMD_MISSION_START, 0.0, 0.0)      # arms too (see the module doc)
         else:
@@ -475,14 +552,14 @@ class Flyer:
             self._ready_after_s = self._ready_elapsed_s()
         self._armed_at = self.now() if self._armed_at is None else self._armed_at
         if self.autopilot == "ardupilot":
-            self.state = "takeoff"
+            self.state = FlightStep.TAKEOFF
             self.say(f"armed after {self._ready_after_s:.0f} s; taking off (GUIDED)")
             self._command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, self._takeoff_alt_m())
         elif self.autopilot == "px4":
             self.say(f"armed after {self._ready_after_s:.0f} s by the mission start")
             self._start_flying()
         else:
-            self.state = "starting"
+            self.state = FlightStep.STARTING
             self.say(f"armed after {self._ready_after_s:.0f} s; starting the mission")
             self._command(MAV_CMD_MISSION_START, 0.0, 0.0)
 
@@ -493,13 +570,13 @@ class Flyer:
         return float(self.pose.alt_m)
 
     def _start_flying(self) -> None:
-        self.state = "flying"
+        self.state = FlightStep.FLYING
         self._pending = None
         self.say("mission started")
 
     def _disarmed(self) -> None:
         airborne = (self.t.rel_alt_m or 0.0) > 1.0
-        if self.state == "flying" and airborne:
+        if self.state == FlightStep.FLYING and airborne:
             self._finish(False, f"{self.pose.name} sysid {self.sysid}: disarmed in flight "
                                 f"({self._ready_reason()})")
         elif self._rearms < self.settings.rearm_attempts:
@@ -518,20 +595,20 @@ class Flyer:
         s = self.settings
         if now - self._last_heard > s.link_timeout_s:
             self._finish(False, f"{self.pose.name} sysid {self.sysid}: lost link (nothing heard for "
-                                f"{s.link_timeout_s:g} s, state {self.state})")
+                                f"{s.link_timeout_s:g} s, state {self.state.value})")
             return
-        if self.state == "wait_heartbeat":
+        if self.state == FlightStep.WAIT_HEARTBEAT:
             return
-        if self.state in ("ready_wait", "guided", "arming"):
+        if self.state in (FlightStep.READY_WAIT, FlightStep.GUIDED, FlightStep.ARMING):
             self._tick_ready(now)
             return
         if self._pending is not None and now - self._sent_at > s.command_timeout_s:
             self._command(self._pending, *self._pending_params)     # no COMMAND_ACK: again
         if self._armed_at is not None and now - self._armed_at > s.timeout_s:
             self._finish(False, f"{self.pose.name} sysid {self.sysid}: did not hold its pose within "
-                                f"{s.timeout_s:g} s of arming (state {self.state})")
+                                f"{s.timeout_s:g} s of arming (state {self.state.value})")
             return
-        if self.state == "flying":
+        if self.state == FlightStep.FLYING:
             self._check_arrival()
 
     def _tick_ready(self, now: float) -> None:
@@ -551,8 +628,15 @@ class Flyer:
         self._last_try, self._last_try_vehicle = now, vnow
         if waited > 0 or self._last_ready_reason:
             self.say(f"waiting to be ready ({waited:.0f} s): {self._ready_reason()}")
+        if not self._home_checked():
+            # the home is checked before arming: ask for it (no ACK awaited; it comes, or not)
+            self.send("COMMAND_LONG", dict(target_system=self.sysid, target_component=1,
+                                           command=MAV_CMD_REQUEST_MESSAGE, confirmation=0,
+                                           param1=float(MSG_ID_HOME_POSITION), param2=0.0, param3=0.0,
+                                           param4=0.0, param5=0.0, param6=0.0, param7=0.0))
+            return
         if self.autopilot == "ardupilot" and self.t.custom_mode != COPTER_MODE_GUIDED:
-            self.state = "guided"
+            self.state = FlightStep.GUIDED
             self._command(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_MODE_GUIDED)
         else:
             self._arm()
@@ -563,7 +647,11 @@ class Flyer:
             return
         pos, alt, hdg, gim = self.errors()
         last_seq = len(self.mission.items) - 1
-        at_end = t.mission_seq is None or t.mission_seq >= max(0, last_seq - 1)
+        # the loiter at the pose: transit via points may follow it (the way back, before the RTL)
+        loiter = max((i for i, it in enumerate(self.mission.items) if it.command in _LOITER_COMMANDS),
+                     default=last_seq)
+        unlimited = self.mission.items[loiter].command == MAV_CMD_NAV_LOITER_UNLIM if self.mission.items else True
+        at_end = t.mission_seq is None or t.mission_seq >= max(0, loiter - 1 if unlimited else loiter)
         pose_ok = (pos <= s.arrive_radius_m and abs(alt) <= s.arrive_alt_m
                    and abs(hdg) <= s.arrive_heading_deg and at_end)
         gimbal_ok = self._gimbal_planned is None or gim is None or abs(gim) <= s.arrive_gimbal_deg
@@ -583,7 +671,7 @@ class Flyer:
                 self._finish(True)
             return
         returning = (self.mission.items[-1].command == MAV_CMD_NAV_RETURN_TO_LAUNCH
-                     and t.mission_seq == last_seq)
+                     and t.mission_seq is not None and t.mission_seq > loiter)
         if returning and self._held_errors is not None:
             # A hold shorter than the window: it held its pose, then went home as planned.
             self._finish(True, at=self._held_errors, note="held its pose, then returned as planned")
@@ -597,7 +685,139 @@ class Flyer:
                  f"heading off {abs(hdg):.1f} deg{gim_text}{eta}")
 
 
+# --------------------------------------------------------------------------- interrupted
+
+
+def _mode_name(autopilot: str | None, custom_mode: int | None) -> str | None:
+    if custom_mode is None:
+        return None
+    if autopilot == "px4":
+        main, sub = (int(custom_mode) >> 16) & 0xFF, (int(custom_mode) >> 24) & 0xFF
+        if main == PX4_MAIN_MODE_AUTO:
+            return {2: "AUTO.TAKEOFF", 3: "AUTO.LOITER", 4: "AUTO.MISSION", 5: "AUTO.RTL",
+                    6: "AUTO.LAND"}.get(sub, f"AUTO.{sub}")
+        return {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 6: "OFFBOARD", 7: "STABILIZED"}.get(main, f"mode {main}")
+    return COPTER_MODES.get(int(custom_mode), f"mode {custom_mode}")
+
+
+def _is_rtl(autopilot: str | None, custom_mode: int | None) -> bool:
+    return _mode_name(autopilot, custom_mode) in ("RTL", "AUTO.RTL")
+
+
+@dataclass(frozen=True)
+class VehicleNow:
+    """A vehicle's state when the run was interrupted: its step, armed, altitude, mode."""
+
+    vehicle: str
+    sysid: int
+    state: str
+    armed: bool
+    alt_m: float | None
+    mode: str | None
+    autopilot: str
+
+    @property
+    def in_air(self) -> bool:
+        """Armed and above home, taking off or flying, or with no altitude heard (it may be flying)."""
+        return self.armed and (self.alt_m is None or self.alt_m > AIRBORNE_M
+                               or self.state in {s.value for s in _AIRBORNE_STEPS})
+
+
+def format_vehicle_now(v: VehicleNow) -> str:
+    where = ("in the air" if v.in_air else "armed on the ground" if v.armed else "not armed")
+    alt = f", altitude {v.alt_m:.1f} m" if v.alt_m is not None else ""
+    mode = f", mode {v.mode}" if v.mode else ""
+    return f"{v.vehicle} sysid {v.sysid}: {v.state}, {where}{alt}{mode}"
+
+
+class FlightInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a flight: ``now`` says where each vehicle was, ``choice`` what was done
+    ('hold': left as they were; 'rtl': told to return), ``returns`` each return's outcome."""
+
+    def __init__(self, results: list[FlightResult], now: list[VehicleNow], choice: str,
+                 returns: list["Returner"] | None = None):
+        super().__init__("interrupted")
+        self.results, self.now, self.choice, self.returns = results, now, choice, list(returns or [])
+
+
+@dataclass
+class Returner:
+    """Tell one vehicle to return to launch (MAV_CMD_NAV_RETURN_TO_LAUNCH: the autopilot's RTL),
+    re-sent until acknowledged; done once its HEARTBEAT shows the RTL mode (or ``confirm_s``
+    after an accepting ACK), failed after ``timeout_s``. A step machine like ``Flyer``."""
+
+    vehicle: str
+    sysid: int
+    autopilot: str
+    now: Now
+    send: Send
+    sink: EventSink = field(default_factory=NullSink)
+    timeout_s: float = 5.0
+    resend_s: float = 1.0
+    confirm_s: float = 2.0
+    ok: bool | None = None
+    text: str = ""
+
+    def __post_init__(self) -> None:
+        self._started = self.now()
+        self._accepted_at: float | None = None
+        self._sent_at = -math.inf
+        self._send()
+
+    @property
+    def done(self) -> bool:
+        return self.ok is not None
+
+    def deadline(self) -> float:
+        return self.now() + 0.05
+
+    def _send(self) -> None:
+        self._sent_at = self.now()
+        self.send("COMMAND_LONG", dict(target_system=self.sysid, target_component=1,
+                                       command=MAV_CMD_NAV_RETURN_TO_LAUNCH, confirmation=0, param1=0.0,
+                                       param2=0.0, param3=0.0, param4=0.0, param5=0.0, param6=0.0, param7=0.0))
+
+    def _end(self, ok: bool, text: str) -> None:
+        if self.ok is None:
+            self.ok, self.text = ok, text
+            self.sink.event("flight_return", {"vehicle": self.vehicle, "sysid": self.sysid, "ok": ok,
+                                              "text": text})
+
+    def handle(self, msg_name: str, f: Mapping[str, Any]) -> None:
+        if self.done:
+            return
+        if msg_name == "COMMAND_ACK" and int(f.get("command", -1)) == MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            result = int(f.get("result", -1))
+            if result == 0:
+                self._accepted_at = self._accepted_at or self.now()
+            elif result not in (5,):                       # IN_PROGRESS: wait
+                self._end(False, f"return refused: {MAV_RESULT.get(result, result)}")
+        elif msg_name == "HEARTBEAT" and _is_rtl(self.autopilot, f.get("custom_mode")):
+            self._end(True, f"returning (mode {_mode_name(self.autopilot, f.get('custom_mode'))})")
+
+    def tick(self) -> None:
+        if self.done:
+            return
+        now = self.now()
+        if self._accepted_at is not None:
+            if now - self._accepted_at > self.confirm_s:
+                self._end(True, "return accepted")
+        elif now - self._started > self.timeout_s:
+            self._end(False, f"no answer to the return command within {self.timeout_s:g} s")
+        elif now - self._sent_at > self.resend_s:
+            self._send()
+
+    def fail(self, message: str) -> None:
+        self._end(False, message)
+
+
 # --------------------------------------------------------------------------- reporting
+
+NONE = "\u2013"      # an en dash: where a value does not exist
+
+
+def _num(value: float | None, fmt: str) -> str:
+    return NONE if value is None else format(value, fmt)
 
 
 def format_flight(r: FlightResult) -> str:
@@ -605,14 +825,15 @@ def format_flight(r: FlightResult) -> str:
         gim = (f", gimbal error {r.gimbal_error_deg:+.2f} deg" if r.gimbal_error_deg is not None else "")
         note = f" ({r.note})" if r.note else ""
         return (f"  {r.vehicle} sysid {r.sysid}: holding pose after {r.elapsed_s:.1f} s, position error "
-                f"{r.position_error_m:.2f} m, altitude error {r.alt_error_m:+.2f} m, heading error "
-                f"{r.heading_error_deg:+.2f} deg{gim}{note}")
+                f"{_num(r.position_error_m, '.2f')} m, altitude error {_num(r.alt_error_m, '+.2f')} m, "
+                f"heading error {_num(r.heading_error_deg, '+.2f')} deg{gim}{note}")
     return f"  FAILED: {r.error}"
 
 
 def arrival_table(missions, uploads, flights) -> str:
     """One row per vehicle: profile, upload outcome, flight outcome and the pose errors (by
-    vehicle name: a sysid names a vehicle only within its link)."""
+    vehicle name: a sysid names a vehicle only within its link); "\u2013" where a value does not
+    exist (not flown, never armed, no gimbal)."""
     flown = {r.vehicle: r for r in flights}
     rows = [("vehicle", "sysid", "autopilot", "upload", "flight", "pos err m", "alt err m", "yaw err deg",
              "gimbal err deg", "ready s", "time s")]
@@ -620,15 +841,15 @@ def arrival_table(missions, uploads, flights) -> str:
         f = flown.get(m.vehicle)
         up = f"ok, {u.items} items{'' if u.verified else ', unverified'}" if u.ok else "FAILED"
         if f is None:
-            fl, pos, alt, yaw, gim, rdy, t = "not flown", "-", "-", "-", "-", "-", "-"
+            fl, pos, alt, yaw, gim, rdy, t = "not flown", NONE, NONE, NONE, NONE, NONE, NONE
         else:
             fl = "holding pose" if f.ok else f"FAILED ({f.state})"
-            pos = f"{f.position_error_m:.2f}" if f.position_error_m is not None else "-"
-            alt = f"{f.alt_error_m:+.2f}" if f.alt_error_m is not None else "-"
-            yaw = f"{f.heading_error_deg:+.2f}" if f.heading_error_deg is not None else "-"
+            pos = _num(f.position_error_m, ".2f")
+            alt = _num(f.alt_error_m, "+.2f")
+            yaw = _num(f.heading_error_deg, "+.2f")
             gim = (f"{f.gimbal_error_deg:+.2f}" if f.gimbal_error_deg is not None
-                   else ("no telemetry" if f.ok and f.note and "gimbal" in f.note else "-"))
-            rdy = f"{f.ready_after_s:.0f}" if f.ready_after_s is not None else "-"
+                   else ("no telemetry" if f.ok and f.note and "gimbal" in f.note else NONE))
+            rdy = _num(f.ready_after_s, ".0f")
             t = f"{f.elapsed_s:.1f}"
         rows.append((m.vehicle, str(m.sysid), m.autopilot, up, fl, pos, alt, yaw, gim, rdy, t))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]

@@ -17,7 +17,7 @@ A ``Link`` is one connection, opened from a pymavlink-style connection string:
   ``/dev/ttyUSB0,57600`` (MAVProxy's form) or ``serial:/dev/ttyUSB0:57600``; 57600 baud unless
   given. Opened through pymavlink's ``mavserial`` (pyserial); the bytes are a stream, as on TCP,
   and the vehicles behind it are routed by sysid. A device that does not exist is refused by
-  ``check_connection_string`` (InputError) and by ``Link.open`` (LinkError).
+  ``run.check_connection_string`` (InputError) and by ``Link.open`` (LinkError).
 
 Frames are MAVLink 2 (``MAVLINK20=1`` is set before pymavlink is imported). Messages are
 routed by the sender's sysid; ``recv`` hands back ``Frame`` objects. Each UDP datagram is
@@ -31,9 +31,9 @@ Every frame sent or received goes to ``sink.frame(direction, sysid, raw, msg_nam
 time_ns)``: the whole frame bytes plus the decoded fields.
 
 Labels: a sysid is unique only within a link, so where a run's sysids repeat, each link has a
-``label`` (``LinkPool.label``; chosen by ``operations.link_labels``) and its sink is the one
-``sink.for_link(label)`` gives (the recorder's records under ``/link/<label>/...``); a sink
-without ``for_link`` is wrapped in ``LabelledSink``, which adds ``link`` to every event.
+``label`` (``LinkPool.label``; chosen by ``run.link_labels``) and its sink is the one the run's
+sink gives it, ``sink.for_link(label)`` (a ``run.RunSink``: the recorder files it under
+``/link/<label>/...``). Connection strings are parsed by ``run.parse_connection``.
 """
 
 from __future__ import annotations
@@ -56,7 +56,9 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set first)
 
 from ..errors import InputError, LinkError  # noqa: E402
-from .serialport import SerialPort, parse_serial, serial_device_problem  # noqa: E402
+from ..run import RunSink, parse_connection, serial_device_problem  # noqa: E402
+from .frames import Codec, Decoded  # noqa: E402
+from .serialport import SerialPort  # noqa: E402
 from ..types import EventSink, NullSink  # noqa: E402
 
 if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "1.0") != "2.0":
@@ -65,13 +67,9 @@ if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "1.0") != "2.0":
 
 mavlink = mavutil.mavlink
 
-__all__ = ["Frame", "LabelledSink", "Link", "LinkPool", "load_signing_key", "autopilot_name", "SCHEMES",
-           "mavlink", "sink_for_link"]
+__all__ = ["Frame", "Link", "LinkPool", "load_signing_key", "autopilot_name", "mavlink"]
 
-SCHEMES = ("udpin", "udpout", "tcp", "serial")
 _STREAMS = ("tcp", "serial")            # byte streams: frames may span reads
-_FORMS = ("udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device "
-          "(/dev/ttyUSB0, /dev/ttyUSB0,BAUD or serial:DEVICE:BAUD)")
 
 _AUTOPILOTS = {
     mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot",
@@ -130,28 +128,6 @@ class Frame:
     signed: bool
 
 
-def _parse_conn(conn: str) -> tuple[str, str, int]:
-    """(scheme, host, port) -- for a serial port (``"serial"``, device, baud)."""
-    serial = parse_serial(conn)
-    if serial is not None:
-        return serial
-    scheme, sep, rest = str(conn).partition(":")
-    if not sep or scheme not in SCHEMES:
-        raise LinkError(f"bad connection string '{conn}': expected {_FORMS}")
-    host, sep, port_text = rest.rpartition(":")
-    if not sep or not host:
-        raise LinkError(f"bad connection string '{conn}': expected {scheme}:HOST:PORT")
-    try:
-        port = int(port_text)
-    except ValueError as exc:
-        raise LinkError(f"bad connection string '{conn}': port '{port_text}' is not a number"
-                        ) from exc
-    lowest = 0 if scheme == "udpin" else 1
-    if not lowest <= port <= 65535:
-        raise LinkError(f"bad connection string '{conn}': port {port} outside {lowest}..65535")
-    return scheme, host, port
-
-
 def _open_serial(conn: str, device: str, baud: int, source_system: int, source_component: int) -> Any:
     why = serial_device_problem(device)
     if why is not None:
@@ -180,6 +156,9 @@ def _fields_of(msg: Any) -> dict[str, Any]:
     return d
 
 
+_CODEC = Codec(mavlink)   # unsigned scalar frames packed and parsed without pymavlink's parser
+
+
 class Link:
     """One MAVLink 2 connection shared by any number of vehicles (routed by sysid)."""
 
@@ -196,6 +175,10 @@ class Link:
         self.scheme = scheme
         self.sink = sink
         self.signing = signing_key is not None
+        # unsigned links pack frames themselves; UDP ones parse them too (a datagram holds
+        # whole frames; a byte stream (TCP, serial) is left to pymavlink's buffering parser)
+        self._fast_tx = signing_key is None
+        self._fast_rx = signing_key is None and scheme not in _STREAMS
         self.source_system = source_system
         self.source_component = source_component
         self.heartbeat_interval_s = heartbeat_interval_s
@@ -225,7 +208,7 @@ class Link:
     def open(cls, conn: str, *, signing_key: bytes | None = None, sink: EventSink | None = None,
              source_system: int = 255, source_component: int = 190,
              heartbeat_interval_s: float = 1.0) -> "Link":
-        scheme, host, port = _parse_conn(conn)
+        scheme, host, port = parse_connection(conn)
         if signing_key is not None and len(signing_key) != 32:
             raise LinkError(f"signing key for {conn} must be 32 bytes, got {len(signing_key)}")
         device = f"{scheme}:{host}:{port}"
@@ -281,21 +264,29 @@ class Link:
     # ------------------------------------------------------------------ sending
     def send(self, sysid: int, msg_name: str, **fields: Any) -> bytes:
         """Encode and send one message meant for vehicle ``sysid``; returns the frame bytes."""
-        encoder = getattr(self._mav, msg_name.lower() + "_encode", None)
-        if encoder is None:
-            raise LinkError(f"unknown MAVLink message {msg_name} for sysid {sysid}")
-        msg = encoder(**fields)
+        name = msg_name.upper()
+        lay = _CODEC.by_name(name) if self._fast_tx else None
+        msg = None
+        if lay is None:
+            encoder = getattr(self._mav, msg_name.lower() + "_encode", None)
+            if encoder is None:
+                raise LinkError(f"unknown MAVLink message {msg_name} for sysid {sysid}")
+            msg = encoder(**fields)
         with self._lock:
             if self._closed:
                 raise LinkError(f"link {self.connection} is closed (sending {msg_name} to "
                                 f"sysid {sysid})")
-            buf = bytes(msg.pack(self._mav))
-            self._mav.seq = (self._mav.seq + 1) % 256
+            mav = self._mav
+            if lay is not None:
+                buf, fields = _CODEC.encode(lay, fields, mav.seq, mav.srcSystem, mav.srcComponent)
+            else:
+                buf = bytes(msg.pack(mav))
+            mav.seq = (mav.seq + 1) % 256
             self._write(buf, sysid)
             self.stats["tx"] += 1
-        if not isinstance(self.sink, NullSink):
-            self.sink.frame("tx", int(sysid), buf, msg_name.upper(), _fields_of(msg),
-                            time.time_ns())
+        if type(self.sink) is not NullSink:          # nothing to encode for a run without a record
+            shown = {n: fields[n] for n in lay.fieldnames} if lay is not None else _fields_of(msg)
+            self.sink.frame("tx", int(sysid), buf, name, shown, time.time_ns())
         return buf
 
     def send_raw(self, data: bytes, sysid: int = 0) -> None:
@@ -350,7 +341,8 @@ class Link:
     def recv(self, timeout_s: float = 0.0) -> list[Frame]:
         """Frames received within ``timeout_s`` (at least one if any arrived; may be empty).
 
-        Sends our GCS HEARTBEAT when one is due.
+        Sends our GCS HEARTBEAT when one is due. With ``timeout_s`` 0 it only reads what is
+        already there (no ``select``: the driver has done that for all its links at once).
         """
         with self._lock:
             if self._closed:
@@ -361,25 +353,52 @@ class Link:
                 self._backlog.clear()
                 out.extend(self._read_available())
                 return out
-            try:
-                ready, _, _ = select.select([self._sock], [], [], max(0.0, timeout_s))
-            except (OSError, ValueError) as exc:
-                raise LinkError(f"{self.connection}: {exc}") from exc
-            if not ready:
-                return []
+            if timeout_s > 0:
+                try:
+                    ready, _, _ = select.select([self._sock], [], [], timeout_s)
+                except (OSError, ValueError) as exc:
+                    raise LinkError(f"{self.connection}: {exc}") from exc
+                if not ready:
+                    return []
             return self._read_available()
 
-    def _read_available(self) -> list[Frame]:
+    def recv_ready(self) -> list[Frame]:
+        """The frames of one datagram (UDP) or one read (a stream) that ``select`` found ready,
+        plus any kept back: no read that would find nothing (the driver's next ``select`` over
+        all its links says whether more is waiting). Sends our GCS HEARTBEAT when one is due."""
+        with self._lock:
+            if self._closed:
+                raise LinkError(f"link {self.connection} is closed")
+            self._maybe_heartbeat()
+            out = list(self._backlog)
+            self._backlog.clear()
+            out.extend(self._read_available(1))
+            return out
+
+    def keepalive(self) -> None:
+        """Send our GCS HEARTBEAT if one is due (what ``recv`` does first)."""
+        with self._lock:
+            if not self._closed:
+                self._maybe_heartbeat()
+
+    @property
+    def pending(self) -> bool:
+        """Frames are kept for the next ``recv`` (heard while waiting for a heartbeat)."""
+        return bool(self._backlog)
+
+    def _read_available(self, reads: int = 10_000) -> list[Frame]:
         out: list[Frame] = []
-        for _ in range(10_000):          # bounded: never spin forever on a flood
+        sock = self._sock
+        stream = self.scheme in _STREAMS
+        for _ in range(reads):           # bounded: never spin forever on a flood
             try:
-                if self.scheme in _STREAMS:
-                    data = self._sock.recv(_UDP_MAX)
+                if stream:
+                    data = sock.recv(_UDP_MAX)
                     addr = None
                     if data == b"":
                         raise LinkError(f"{self.connection}: connection closed by the vehicle")
                 else:
-                    data, addr = self._sock.recvfrom(_UDP_MAX)
+                    data, addr = sock.recvfrom(_UDP_MAX)
             except (BlockingIOError, InterruptedError):
                 break
             except ConnectionRefusedError:
@@ -394,6 +413,37 @@ class Link:
 
     def _parse(self, data: bytes, addr: tuple[str, int] | None) -> list[Frame]:
         now_ns = time.time_ns()
+        decoded: list[Decoded] = []
+        start = 0
+        if self._fast_rx:
+            decoded, start = _CODEC.decode(data)
+        if start < len(data):
+            decoded.extend(self._parse_slow(data[start:] if start else data, addr))
+        frames: list[Frame] = []
+        sink = None if type(self.sink) is NullSink else self.sink
+        for sysid, compid, name, fields, raw, signed in decoded:
+            if sysid == self.source_system and compid == self.source_component:
+                continue                  # our own frame reflected back
+            if self._peer is not None and addr != self._peer:
+                # udpout: only the address we send to speaks for the vehicles behind it.
+                self._reject(f"frame from {addr[0]}:{addr[1]}, not from {self._peer[0]}:"
+                             f"{self._peer[1]}", raw)
+                continue
+            if self.scheme == "udpin" and addr is not None and sysid != 0:
+                t = time.monotonic()
+                self._addrs_of.setdefault(sysid, {})[addr] = t
+                self._clients[addr] = t
+            if name == "HEARTBEAT" and fields.get("autopilot") != mavlink.MAV_AUTOPILOT_INVALID:
+                self.heartbeat_fields[sysid] = fields
+                self._note_vehicle_heartbeat(sysid)
+            self.stats["rx"] += 1
+            if sink is not None:
+                sink.frame("rx", sysid, raw, name, fields, now_ns)
+            frames.append(Frame(sysid, compid, name, fields, raw, now_ns, signed))
+        return frames
+
+    def _parse_slow(self, data: bytes, addr: tuple[str, int] | None) -> list[Decoded]:
+        """pymavlink's parser: signed frames, MAVLink 1, messages with arrays, and junk."""
         try:
             msgs = self._mav.parse_buffer(data) or []
         except Exception as exc:  # noqa: BLE001 - pymavlink raises bare Exceptions on junk
@@ -407,34 +457,15 @@ class Link:
             self._mav.buf = bytearray()
             self._mav.buf_index = 0
             self._mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-        frames: list[Frame] = []
+        out: list[Decoded] = []
         for m in msgs:
             name = m.get_type()
             if name == "BAD_DATA":
                 self._reject(getattr(m, "reason", "bad data"), bytes(m.get_msgbuf()))
                 continue
-            sysid, compid = m.get_srcSystem(), m.get_srcComponent()
-            if sysid == self.source_system and compid == self.source_component:
-                continue                  # our own frame reflected back
-            if self._peer is not None and addr != self._peer:
-                # udpout: only the address we send to speaks for the vehicles behind it.
-                self._reject(f"frame from {addr[0]}:{addr[1]}, not from {self._peer[0]}:"
-                             f"{self._peer[1]}", bytes(m.get_msgbuf()))
-                continue
-            if self.scheme == "udpin" and addr is not None and sysid != 0:
-                t = time.monotonic()
-                self._addrs_of.setdefault(sysid, {})[addr] = t
-                self._clients[addr] = t
-            raw = bytes(m.get_msgbuf())
-            fields = _fields_of(m)
-            signed = bool(getattr(m, "_signed", False))
-            if name == "HEARTBEAT" and fields.get("autopilot") != mavlink.MAV_AUTOPILOT_INVALID:
-                self.heartbeat_fields[sysid] = fields
-                self._note_vehicle_heartbeat(sysid)
-            self.stats["rx"] += 1
-            self.sink.frame("rx", sysid, raw, name, fields, now_ns)
-            frames.append(Frame(sysid, compid, name, fields, raw, now_ns, signed))
-        return frames
+            out.append((m.get_srcSystem(), m.get_srcComponent(), name, _fields_of(m),
+                        bytes(m.get_msgbuf()), bool(getattr(m, "_signed", False))))
+        return out
 
     def _note_vehicle_heartbeat(self, sysid: int) -> None:
         """Track how often a vehicle heartbeats (a smoothed wall gap), to answer as often."""
@@ -510,41 +541,13 @@ class Link:
         return f"udpout:{host}:{port}"
 
 
-class LabelledSink:
-    """A sink of one labelled link around a sink that knows nothing of links: frames go through
-    as they are, every event's payload gets ``"link": label``."""
-
-    def __init__(self, sink: EventSink, label: str):
-        self.sink = sink
-        self.label = label
-
-    def frame(self, direction, sysid, raw, msg_name, fields, time_ns) -> None:
-        self.sink.frame(direction, sysid, raw, msg_name, fields, time_ns)
-
-    def event(self, topic, payload, time_ns=None) -> None:
-        if isinstance(payload, dict):
-            payload = {**payload, "link": self.label}
-        self.sink.event(topic, payload, time_ns)
-
-
-def sink_for_link(sink: EventSink, label: str | None) -> EventSink:
-    """What a link labelled ``label`` reports to: ``sink`` itself for an unlabelled link or a
-    NullSink, ``sink.for_link(label)`` where the sink has it (the recorder), else a
-    ``LabelledSink``."""
-    if label is None or isinstance(sink, NullSink):
-        return sink
-    for_link = getattr(sink, "for_link", None)
-    if callable(for_link):
-        return for_link(label)
-    return LabelledSink(sink, label)
-
-
 class LinkPool:
     """Links opened once per connection string and shared by every phase of a run
     (autopilot detection, upload, flight), closed together. ``label(conn, label)`` names the
-    link of a connection string before it opens (where the run's sysids repeat)."""
+    link of a connection string before it opens (where the run's sysids repeat); its sink is
+    then ``sink.for_link(label)``."""
 
-    def __init__(self, *, signing_key: bytes | None = None, sink: EventSink | None = None):
+    def __init__(self, *, signing_key: bytes | None = None, sink: RunSink | None = None):
         self.signing_key = signing_key
         self.sink = sink if sink is not None else NullSink()
         self._links: dict[str, Link] = {}
@@ -557,7 +560,7 @@ class LinkPool:
         link = self._links.get(conn)
         if link is not None:
             link.label = label
-            link.sink = sink_for_link(self.sink, label)
+            link.sink = self._sink_for(label)
 
     def get(self, conn: str) -> Link:
         """The open link for ``conn`` (raises the LinkError it failed to open with, every time)."""
@@ -567,7 +570,7 @@ class LinkPool:
         if link is None:
             label = self._labels.get(conn)
             try:
-                link = Link.open(conn, signing_key=self.signing_key, sink=sink_for_link(self.sink, label))
+                link = Link.open(conn, signing_key=self.signing_key, sink=self._sink_for(label))
             except LinkError as exc:
                 self._failed[conn] = exc
                 raise
@@ -575,10 +578,13 @@ class LinkPool:
             self._links[conn] = link
         return link
 
-    def set_sink(self, sink: EventSink) -> None:
+    def _sink_for(self, label: str | None) -> EventSink:
+        return self.sink if label is None else self.sink.for_link(label)
+
+    def set_sink(self, sink: RunSink) -> None:
         self.sink = sink
         for link in self._links.values():
-            link.sink = sink_for_link(sink, link.label)
+            link.sink = self._sink_for(link.label)
 
     def close(self) -> None:
         for link in self._links.values():
@@ -590,16 +596,3 @@ class LinkPool:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def check_connection_string(conn: str, what: str = "--connect") -> None:
-    """Raise InputError (a usage error, exit 2) when ``conn`` is not a connection string we open,
-    or names a serial device that does not exist (or is not a device)."""
-    try:
-        scheme, device, _ = _parse_conn(conn)
-    except LinkError as exc:
-        raise InputError(f"{what}: {exc}") from exc
-    if scheme == "serial":
-        why = serial_device_problem(device)
-        if why is not None:
-            raise InputError(f"{what} {conn}: {why}")

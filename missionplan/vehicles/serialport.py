@@ -1,10 +1,9 @@
-"""Serial ports for the link: the connection-string forms and a pyserial port with the socket
-methods ``link.Link`` uses (``vehicles/link.py`` opens it through pymavlink's ``mavserial``).
+"""Serial ports for the link: a pyserial port with the socket methods ``link.Link`` uses
+(``vehicles/link.py`` opens it through pymavlink's ``mavserial``).
 
-Forms (MAVProxy's and pymavlink's): ``/dev/ttyUSB0``, ``/dev/ttyUSB0,57600`` and
-``serial:/dev/ttyUSB0:57600`` (the device may itself hold ':' as ``/dev/serial/by-path/``
-names do; a trailing ``:BAUD`` is the baud rate). 57600 baud unless given: the serial rate of
-SiK and RFD900 telemetry radios and ArduPilot's telemetry ports.
+The connection-string forms of a serial port (``/dev/ttyUSB0``, ``/dev/ttyUSB0,57600``,
+``serial:/dev/ttyUSB0:57600``) are read with the other connection strings, by
+``run.parse_connection`` (``run.parse_serial``, ``run.serial_device_problem``).
 """
 
 from __future__ import annotations
@@ -12,54 +11,9 @@ from __future__ import annotations
 import errno
 import os
 import select
-import stat
 from typing import Any
 
-from ..errors import LinkError
-
-__all__ = ["SERIAL_BAUD_DEFAULT", "SerialPort", "parse_serial", "serial_device_problem"]
-
-SERIAL_BAUD_DEFAULT = 57600
-
-
-def parse_serial(conn: str) -> tuple[str, str, int] | None:
-    """("serial", device, baud) for the serial forms, None for anything else."""
-    text = str(conn)
-    if text.startswith("serial:"):
-        device, baud_text = text[len("serial:"):], ""
-        head, sep, tail = device.rpartition(":")
-        if sep and tail.isdigit():
-            device, baud_text = head, tail
-    elif text.startswith("/"):
-        device, baud_text = text, ""
-        head, sep, tail = text.rpartition(",")
-        if sep and not os.path.exists(text):
-            device, baud_text = head, tail
-    else:
-        return None
-    if not device:
-        raise LinkError(f"bad connection string '{conn}': no serial device (e.g. serial:/dev/ttyUSB0:57600)")
-    baud = SERIAL_BAUD_DEFAULT
-    if baud_text:
-        if not baud_text.isdigit() or not 50 <= int(baud_text) <= 12_000_000:
-            raise LinkError(f"bad connection string '{conn}': baud rate '{baud_text}' is not a whole "
-                            "number in 50..12000000 (e.g. 57600)")
-        baud = int(baud_text)
-    return "serial", device, baud
-
-
-def serial_device_problem(device: str) -> str | None:
-    """Why ``device`` cannot be a serial port (missing, a folder, a regular file), else None."""
-    try:
-        st = os.stat(device)
-    except FileNotFoundError:
-        return (f"no such serial device {device} (is the radio or autopilot plugged in? "
-                "ls /dev/serial/by-id/)")
-    except OSError as exc:
-        return f"cannot use {device}: {exc.strerror or exc}"
-    if not stat.S_ISCHR(st.st_mode):
-        return f"{device} is not a serial device (not a character device)"
-    return None
+__all__ = ["SerialPort"]
 
 
 class SerialPort:

@@ -1,7 +1,9 @@
 """Mission transfer over real links: a whole fleet at once, plus download and clear.
 
-``upload_fleet`` opens one ``Link`` per distinct connection string and runs one select loop
-over all of them in the calling thread (``missionplan.vehicles.driver``). Every vehicle is an
+The runners here are the façade's (``operations.GroundStation``), not an API of their own:
+``upload_missions`` takes the run's vehicles over the links of a ``link.LinkPool`` (one ``Link``
+per distinct connection string) and runs one select loop over all of them in the calling thread
+(``missionplan.vehicles.driver``). Every vehicle is an
 ``UploadJob`` -- a step machine (heartbeat -> upload -> read-back -> done) around the pure
 transfers of ``missionplan.vehicles.transfer``, fed messages and an injected clock, so tests drive it
 with a fake clock -- and the loop feeds each job the frames of its sysid and ticks its
@@ -13,7 +15,9 @@ Ctrl-C during an upload ends every unfinished job with what it left on the vehic
 carrying every vehicle's result.
 
 Every upload is verified by downloading the mission back and comparing it with
-``readback.compare_readback`` (per autopilot profile). A vehicle is reported ``ok`` only
+``readback.compare_readback`` (per autopilot profile); a mission's fence and rally points
+(``Mission.fence``/``.rally``, mission_type 1/2) follow it in the same job, verified the same
+way (``fence.compare_fence_readback``; an empty list is sent as a clear of that type). A vehicle is reported ``ok`` only
 when its read-back matches (or, with ``verify=False``, when it acknowledged with
 ACCEPTED). A lost final ACK is never taken as success: the read-back decides.
 
@@ -26,6 +30,7 @@ vehicle, ``transfer`` when a transfer ends; frames go through the link.
 
 from __future__ import annotations
 
+import enum
 import time
 from dataclasses import asdict, dataclass
 from typing import Any, Callable, Mapping, Sequence
@@ -36,13 +41,13 @@ from .flight import StatusTextChunks
 from .link import Link, autopilot_name, mavlink
 from .transfer import (TRANSIENT_CODES, ClearTransfer, DownloadTransfer, TransferOutcome,
                        UploadTransfer)
+from ..run import RunVehicle
 from ..types import EventSink, Mission, MissionItem, NullSink, UploadResult
 
-__all__ = ["upload_fleet", "upload_on_link", "upload_with_pool", "download_mission", "clear_mission",
-           "detect_autopilot", "detect_autopilots", "format_result", "TransferSettings", "UploadJob",
-           "HeartbeatWait", "UploadInterrupted"]
+__all__ = ["format_result", "TransferSettings", "UploadJob", "UploadStep", "HeartbeatWait", "HeartbeatStep",
+           "UploadInterrupted"]
 
-Progress = Callable[[int, str], None]
+Progress = Callable[[Any, str], None]        # (what the job was told names its vehicle, text)
 
 
 @dataclass(frozen=True)
@@ -54,16 +59,19 @@ class TransferSettings:
     no_space_patience_s: float = 4.0
 
 
-def _compare(sent: Sequence[MissionItem], received: Sequence[MissionItem],
-             autopilot: str) -> str | None:
+def _compare(sent: Sequence[MissionItem], received: Sequence[MissionItem], autopilot: str,
+             mission_type: int = 0) -> str | None:
+    from .fence import compare_fence_readback
     from .readback import compare_readback
-    return compare_readback(sent, received, autopilot)
+    return compare_readback(sent, received, autopilot) if mission_type == 0 else compare_fence_readback(sent, received)
 
 
 def format_result(r: UploadResult) -> str:
     """The one result line per vehicle, as the CLI prints it."""
     head = f"{r.vehicle} sysid {r.sysid}: "
-    stats = (f"{r.items} item{'' if r.items == 1 else 's'}, {r.retries} "
+    extra = "".join(f" + {n} {what}" for n, what in ((r.fence_items, "fence"), (r.rally_items, "rally"))
+                    if n is not None)
+    stats = (f"{r.items} item{'' if r.items == 1 else 's'}{extra}, {r.retries} "
              f"{'retry' if r.retries == 1 else 'retries'}, {r.elapsed_s:.2f} s")
     if r.ok:
         return head + f"ok, {stats}, " + ("verified" if r.verified else "not verified")
@@ -91,6 +99,23 @@ def _heartbeat_autopilot(fields: Mapping[str, Any]) -> str | None:
     return None if ap == _INVALID_AUTOPILOT else autopilot_name(ap)
 
 
+class HeartbeatStep(enum.Enum):
+    """Where a ``HeartbeatWait`` is."""
+
+    WAITING = "waiting"
+    HEARD = "heard"                  # ``autopilot`` is set
+    FAILED = "failed"                # ``error`` is set
+
+
+class UploadStep(enum.Enum):
+    """Where an ``UploadJob`` is (its ``phase``; events carry the value)."""
+
+    HEARTBEAT = "heartbeat"          # waiting for the vehicle's HEARTBEAT
+    UPLOAD = "upload"                # an upload transfer runs
+    VERIFY = "verify"                # a download of what the vehicle stored runs
+    DONE = "done"                    # ``result`` is set
+
+
 class HeartbeatWait:
     """Wait for one vehicle's HEARTBEAT (a step machine for ``driver.drive``).
 
@@ -107,12 +132,13 @@ class HeartbeatWait:
         self.connection = connection
         self.why_silent = why_silent
         self.started = now()
+        self.step = HeartbeatStep.WAITING
         self.autopilot: str | None = None
         self.error: str | None = None
 
     @property
     def done(self) -> bool:
-        return self.autopilot is not None or self.error is not None
+        return self.step is not HeartbeatStep.WAITING
 
     def deadline(self) -> float:
         return self.started + self.timeout_s
@@ -120,15 +146,18 @@ class HeartbeatWait:
     def handle(self, msg_name: str, fields: Mapping[str, Any]) -> None:
         if msg_name == "HEARTBEAT" and not self.done:
             self.autopilot = _heartbeat_autopilot(fields)
+            if self.autopilot is not None:
+                self.step = HeartbeatStep.HEARD
 
     def tick(self) -> None:
         if not self.done and self.now() >= self.started + self.timeout_s:
-            self.error = no_heartbeat_message(self.sysid, self.connection, self.timeout_s,
-                                              self.why_silent)
+            self.fail(no_heartbeat_message(self.sysid, self.connection, self.timeout_s,
+                                           self.why_silent))
 
     def fail(self, message: str) -> None:
         if not self.done:
             self.error = message
+            self.step = HeartbeatStep.FAILED
 
 
 def no_heartbeat_message(sysid: int, connection: str, timeout_s: float,
@@ -164,7 +193,7 @@ class UploadJob:
         self.progress_key = mission.sysid if progress_key is None else progress_key
         self.connection = connection
         self.why_silent = why_silent
-        self.phase = "heartbeat"
+        self.phase = UploadStep.HEARTBEAT
         self.transfer: Any = None
         self.attempt = 0
         self.verify_attempt = 0
@@ -178,6 +207,9 @@ class UploadJob:
         self.vehicle_texts: list[str] = []   # the vehicle's STATUSTEXTs since the upload began
         self._chunks = StatusTextChunks()
         self._why_again = ""
+        self.parts = [(0, tuple(mission.items))] + [       # (mission_type, items), in order
+            (mt, tuple(items)) for mt, items in ((1, mission.fence), (2, mission.rally)) if items is not None]
+        self.part = 0
 
     @property
     def sysid(self) -> int:
@@ -188,7 +220,7 @@ class UploadJob:
         return self.result is not None
 
     def deadline(self) -> float:
-        if self.phase == "heartbeat":
+        if self.phase is UploadStep.HEARTBEAT:
             return self.started + self.heartbeat_timeout_s
         d = self.transfer.deadline if self.transfer is not None else None
         return d if d is not None else self.now()
@@ -203,7 +235,7 @@ class UploadJob:
 
     # -- transitions
     def _send(self, name: str, fields: dict[str, Any]) -> None:
-        if name == "MISSION_COUNT" and self.phase == "upload":
+        if name == "MISSION_COUNT" and self.phase is UploadStep.UPLOAD:
             self.items_sent_ever = True
         self._send_fn(name, fields)
 
@@ -215,21 +247,37 @@ class UploadJob:
         t.start()
         return t
 
+    @property
+    def _what(self) -> str:     # the part being sent, for messages
+        return ("", "fence ", "rally ")[self.parts[self.part][0]]
+
     def _start_upload(self) -> None:
-        self.phase = "upload"
+        self.phase = UploadStep.UPLOAD
         self.attempt += 1
-        self.transfer = self._new(UploadTransfer, items=self.mission.items,
-                                  no_space_patience_s=self.settings.no_space_patience_s)
-        self._say(f"uploading {len(self.mission.items)} items"
+        mission_type, items = self.parts[self.part]
+        if items:
+            self.transfer = self._new(UploadTransfer, items=items, mission_type=mission_type,
+                                      no_space_patience_s=self.settings.no_space_patience_s)
+        else:                           # an empty fence / rally list: clear that type
+            self.transfer = self._new(ClearTransfer, mission_type=mission_type)
+        self._say(f"uploading {len(items)} {self._what}items"
                   + (f" (attempt {self.attempt}{self._why_again})" if self.attempt > 1 else ""))
         self._after_step()
 
     def _start_verify(self) -> None:
-        self.phase = "verify"
+        self.phase = UploadStep.VERIFY
         self.verify_attempt += 1
-        self.transfer = self._new(DownloadTransfer)
-        self._say("reading back")
+        self.transfer = self._new(DownloadTransfer, mission_type=self.parts[self.part][0])
+        self._say(f"reading back{' the ' + self._what.strip() if self._what else ''}")
         self._after_step()
+
+    def _next_part(self) -> bool:
+        """Start the next part (fence, rally) after a verified one; False when none is left."""
+        if self.part + 1 >= len(self.parts):
+            return False
+        self.part, self.attempt, self.verify_attempt = self.part + 1, 0, 0
+        self._start_upload()
+        return True
 
     def _finish(self, ok: bool, error: str | None, verified: bool, *, interrupted: bool = False) -> None:
         if self.done:
@@ -240,12 +288,14 @@ class UploadJob:
         if t is not None and not t.done:
             t.cancel()
         self.transfer = None
-        self.phase = "done"
+        self.phase = UploadStep.DONE
         self.result = UploadResult(
             vehicle=self.mission.vehicle, sysid=self.sysid, ok=ok,
             items=len(self.mission.items), retries=self.retries,
             elapsed_s=self.now() - self.started, verified=verified,
-            error=None if ok else " ".join(str(error).split()))
+            error=None if ok else " ".join(str(error).split()),
+            fence_items=None if self.mission.fence is None else len(self.mission.fence),
+            rally_items=None if self.mission.rally is None else len(self.mission.rally))
         payload = asdict(self.result)
         payload["autopilot"] = self.autopilot
         payload["connection"] = self.connection
@@ -261,9 +311,9 @@ class UploadJob:
         """The run was stopped (Ctrl-C): end now, saying what state the vehicle is left in."""
         if self.done:
             return
-        if self.items_sent_ever and self.phase == "upload":
+        if self.items_sent_ever and self.phase is UploadStep.UPLOAD:
             why = "interrupted during upload: the vehicle's mission may now be partial"
-        elif self.phase == "verify":
+        elif self.phase is UploadStep.VERIFY:
             why = "interrupted while reading back: the mission was sent but is not verified"
         else:
             why = "interrupted before upload: the vehicle's mission is unchanged"
@@ -274,14 +324,15 @@ class UploadJob:
         if self.done:
             return
         if msg_name == "MISSION_ACK":
-            self.sink.event("mission_ack", _ack_payload(fields, self.sysid, self.mission.vehicle, self.phase))
-        if msg_name == "STATUSTEXT" and self.phase != "heartbeat":
+            self.sink.event("mission_ack", _ack_payload(fields, self.sysid, self.mission.vehicle,
+                                                         self.phase.value))
+        if msg_name == "STATUSTEXT" and self.phase is not UploadStep.HEARTBEAT:
             text, more = self._chunks.add(fields)
             if more and self.vehicle_texts and text.startswith(self.vehicle_texts[-1]):
                 self.vehicle_texts.pop()          # the rest of a long text, in a second chunk
             if text and not text.startswith(_READINESS_TEXTS) and text not in self.vehicle_texts[-_TEXTS_KEPT:]:
                 self.vehicle_texts.append(text)
-        if self.phase == "heartbeat":
+        if self.phase is UploadStep.HEARTBEAT:
             if msg_name == "HEARTBEAT":
                 ap = _heartbeat_autopilot(fields)
                 if ap is not None:
@@ -307,7 +358,7 @@ class UploadJob:
     def tick(self) -> None:
         if self.done:
             return
-        if self.phase == "heartbeat":
+        if self.phase is UploadStep.HEARTBEAT:
             if self.now() >= self.started + self.heartbeat_timeout_s:
                 self._finish(False, no_heartbeat_message(self.sysid, self.connection,
                                                          self.heartbeat_timeout_s, self.why_silent), False)
@@ -320,22 +371,23 @@ class UploadJob:
         if t is None:
             return
         if not t.done:
-            if self.phase == "upload":
-                n = len(self.mission.items)
-                self._say(f"uploading {min(n, t.items_sent)}/{n}")
+            if self.phase is UploadStep.UPLOAD and isinstance(t, UploadTransfer):
+                n = len(t.items)
+                self._say(f"uploading {self._what}{min(n, t.items_sent)}/{n}")
             return
         out: TransferOutcome = t.result
         self.retries += out.retries
         self.sink.event("transfer", {"vehicle": self.mission.vehicle, "sysid": self.sysid,
-                                     "phase": self.phase, "ok": out.ok, "code": out.code,
-                                     "message": out.message, "retries": out.retries})
-        if self.phase == "upload":
+                                     "phase": self.phase.value, "ok": out.ok, "code": out.code,
+                                     "message": out.message, "retries": out.retries,
+                                     "mission_type": self.parts[self.part][0]})
+        if self.phase is UploadStep.UPLOAD:
             self.upload_outcome = out
             if out.ok or out.needs_verification:
                 if self.verify or out.needs_verification:
                     self.verify_attempt = 0
                     self._start_verify()
-                else:
+                elif not self._next_part():
                     self._finish(True, None, False)
             elif out.code in TRANSIENT_CODES and self.attempt < self.settings.attempts:
                 # the whole transfer again from MISSION_COUNT (PX4 drops a transfer whose items
@@ -347,26 +399,29 @@ class UploadJob:
                 # MISSION_COUNT while its old transfer waits ("WPM: REJ. CMD: Busy") and drops
                 # that transfer on OPERATION_CANCELLED
                 self._send("MISSION_ACK", {"target_system": self.sysid, "target_component": 1,
-                                           "type": _MISSION_OPERATION_CANCELLED, "mission_type": 0})
+                                           "type": _MISSION_OPERATION_CANCELLED,
+                                           "mission_type": self.parts[self.part][0]})
                 self._start_upload()
             else:
-                self._finish(False, f"{self.mission.vehicle}: {out.message}", False)
-        elif self.phase == "verify":
+                self._finish(False, f"{self.mission.vehicle}: {self._what}{out.message}", False)
+        elif self.phase is UploadStep.VERIFY:
             if not out.ok:
                 if out.code in TRANSIENT_CODES and self.verify_attempt < self.settings.attempts:
                     self.retries += 1
                     self._start_verify()
                 else:
-                    self._finish(False, f"{self.mission.vehicle}: read-back failed: "
+                    self._finish(False, f"{self.mission.vehicle}: {self._what}read-back failed: "
                                  f"{out.message}", False)
                 return
             assert t.items is not None
+            mission_type, sent = self.parts[self.part]
             try:
-                diff = _compare(self.mission.items, t.items, self.mission.autopilot)
+                diff = _compare(sent, t.items, self.mission.autopilot, mission_type)
             except Exception as exc:  # noqa: BLE001 - report, never crash the whole fleet
                 diff = f"read-back could not be compared: {type(exc).__name__}: {exc}"
             if diff is None:
-                self._finish(True, None, True)
+                if not self._next_part():
+                    self._finish(True, None, True)
                 return
             acked = self.upload_outcome is not None and self.upload_outcome.ok
             if self.attempt < self.settings.attempts:
@@ -375,7 +430,7 @@ class UploadJob:
                 return
             why = ("vehicle acknowledged but read-back differs" if acked
                    else "final ACK lost and read-back differs")
-            self._finish(False, f"{self.mission.vehicle} (sysid {self.sysid}): {why}: {diff}",
+            self._finish(False, f"{self.mission.vehicle} (sysid {self.sysid}): {self._what}{why}: {diff}",
                          False)
 
 
@@ -412,73 +467,37 @@ def run_jobs(groups: Sequence[tuple[Link, Sequence[Any]]]) -> None:
         raise
 
 
-def upload_fleet(missions: Sequence[Mission], connections: str | Mapping[int, str], *,
-                 signing_key: bytes | None = None, sink: EventSink | None = None,
-                 heartbeat_timeout_s: float = 10.0, verify: bool = True,
-                 progress: Progress | None = None,
-                 settings: TransferSettings | None = None,
-                 labels: Mapping[str, str] | None = None) -> list[UploadResult]:
-    """Upload every mission at once; one ``UploadResult`` per mission, in the same order.
-
-    ``connections`` is one connection string for all vehicles (routed by sysid) or a
-    mapping vehicle name (or sysid) -> connection string (vehicles with equal strings share one
-    link; a sysid is unique within its link). ``labels`` (vehicle name -> link label, see
-    ``operations.link_labels``) labels the links, for runs whose sysids repeat.
-    ``progress(sysid, text)`` is called from the calling thread, as things happen.
-    Never raises for a vehicle's failure: it is in that vehicle's result.
-    """
-    from .link import LinkPool
-
-    with LinkPool(signing_key=signing_key, sink=sink) as pool:
-        for m in missions if labels else ():
-            conn = connection_for(connections, m.vehicle, m.sysid)
-            if conn is not None and m.vehicle in labels:
-                pool.label(conn, labels[m.vehicle])
-        return upload_with_pool(pool, missions, connections, heartbeat_timeout_s=heartbeat_timeout_s,
-                                verify=verify, progress=progress, settings=settings)
-
-
-def connection_for(connections: str | Mapping[Any, str], vehicle: str, sysid: int) -> str | None:
-    """The connection string of one vehicle: the one string for all, else the mapping's entry
-    for its name, else for its sysid (sysids are unique only within a link; names always are)."""
-    if isinstance(connections, str):
-        return connections
-    conn = connections.get(vehicle)
-    return conn if conn is not None else connections.get(sysid)
-
-
-def upload_with_pool(pool: Any, missions: Sequence[Mission], connections: str | Mapping[Any, str], *,
-                     heartbeat_timeout_s: float = 10.0, verify: bool = True,
-                     progress: Progress | None = None,
-                     settings: TransferSettings | None = None,
-                     progress_by_name: bool = False) -> list[UploadResult]:
-    """``upload_fleet`` over the links of a ``link.LinkPool`` (kept open for what follows).
-    ``connections`` maps vehicle names (or sysids) to connection strings. ``progress`` hears
-    ``(sysid, text)``, or ``(vehicle name, text)`` with ``progress_by_name`` (a sysid names a
-    vehicle only within its link)."""
+def upload_missions(pool: Any, missions: Sequence[tuple[RunVehicle, Mission]], *,
+                    heartbeat_timeout_s: float = 10.0, verify: bool = True,
+                    progress: Progress | None = None,
+                    settings: TransferSettings | None = None) -> list[UploadResult]:
+    """Upload every (vehicle of the run, its mission) at once over the links of a
+    ``link.LinkPool`` (kept open for what follows); one ``UploadResult`` per mission, in the same
+    order. ``progress`` hears ``(vehicle, text)`` from the calling thread, as things happen.
+    Never raises for a vehicle's failure: it is in that vehicle's result. Ctrl-C raises
+    ``UploadInterrupted`` with every vehicle's result so far."""
     settings = settings or TransferSettings()
     results: dict[str, UploadResult] = {}
     groups: dict[int, tuple[Link, dict[int, UploadJob]]] = {}
     jobs: list[UploadJob] = []
-    for m in missions:
-        conn = connection_for(connections, m.vehicle, m.sysid)
-        if conn is None:
+    for v, m in missions:
+        if v.connection is None:
             results[m.vehicle] = UploadResult(m.vehicle, m.sysid, False, len(m.items), 0, 0.0, False,
                                               f"{m.vehicle}: no connection given for sysid {m.sysid}")
             continue
         try:
-            link = pool.get(conn)
+            link = pool.get(v.connection)
         except LinkError as exc:
             results[m.vehicle] = UploadResult(m.vehicle, m.sysid, False, len(m.items), 0, 0.0, False,
                                               f"{m.vehicle}: {exc}")
             continue
         on_link = groups.setdefault(id(link), (link, {}))[1]
         if m.sysid in on_link:
-            raise TransferError(f"two missions for sysid {m.sysid} on {conn} ({on_link[m.sysid].mission.vehicle}"
-                                f" and {m.vehicle}): one mission per vehicle, sysids unique per link")
+            raise TransferError(f"two missions for sysid {m.sysid} on {v.connection} "
+                                f"({on_link[m.sysid].mission.vehicle} and {m.vehicle}): one mission per "
+                                "vehicle, sysids unique per link")
         job = job_on_link(m, link, settings=settings, verify=verify,
-                          heartbeat_timeout_s=heartbeat_timeout_s, progress=progress,
-                          progress_key=m.vehicle if progress_by_name else None)
+                          heartbeat_timeout_s=heartbeat_timeout_s, progress=progress, progress_key=v)
         on_link[m.sysid] = job
         jobs.append(job)
     run_groups = [(link, list(by_sysid.values())) for link, by_sysid in groups.values()]
@@ -487,10 +506,10 @@ def upload_with_pool(pool: Any, missions: Sequence[Mission], connections: str | 
     except KeyboardInterrupt as exc:
         for j in jobs:
             results[j.mission.vehicle] = _unfinished(j)
-        raise UploadInterrupted([results[m.vehicle] for m in missions if m.vehicle in results]) from exc
+        raise UploadInterrupted([results[m.vehicle] for _, m in missions if m.vehicle in results]) from exc
     for j in jobs:
         results[j.mission.vehicle] = _unfinished(j)
-    return [results[m.vehicle] for m in missions]
+    return [results[m.vehicle] for _, m in missions]
 
 
 class UploadInterrupted(KeyboardInterrupt):
@@ -501,54 +520,26 @@ class UploadInterrupted(KeyboardInterrupt):
         self.results = results
 
 
-def upload_on_link(link: Link | Mapping[int, Link], missions: Sequence[Mission], *,
-                   verify: bool = True, heartbeat_timeout_s: float = 10.0,
-                   progress: Progress | None = None,
-                   settings: TransferSettings | None = None) -> list[UploadResult]:
-    """Upload ``missions`` over links that are already open, in the calling thread.
-
-    ``link`` is one link for every vehicle, or a mapping vehicle name (or sysid) -> link. Same
-    contract as ``upload_fleet``; the links stay open. Events go to each link's sink.
-    """
-    links = {m.vehicle: link if isinstance(link, Link) else link.get(m.vehicle) or link[m.sysid]
-             for m in missions}
-    return upload_with_pool(_OpenLinks(links), missions, {name: name for name in links},
-                            heartbeat_timeout_s=heartbeat_timeout_s, verify=verify, progress=progress,
-                            settings=settings)
-
-
-class _OpenLinks:
-    """Links already open, by vehicle name, in the shape of a ``LinkPool`` (``get``)."""
-
-    def __init__(self, links: Mapping[str, Link]):
-        self._links = links
-
-    def get(self, name: str) -> Link:
-        return self._links[name]
-
-
-def detect_autopilots(pool: Any, connections: str | Mapping[Any, str], vehicles: Sequence[tuple[str, int]], *,
+def detect_autopilots(pool: Any, vehicles: Sequence[RunVehicle], *,
                       heartbeat_timeout_s: float = 10.0) -> dict[str, str | LinkError]:
-    """Every vehicle's autopilot from its HEARTBEAT, all at once: for each (name, sysid), name ->
-    autopilot name, or the LinkError saying why not (a silent vehicle fails alone, after its own
-    timeout)."""
+    """Every vehicle's autopilot from its HEARTBEAT, all at once: vehicle name -> autopilot name,
+    or the LinkError saying why not (a silent vehicle fails alone, after its own timeout)."""
     out: dict[str, str | LinkError] = {}
     groups: dict[int, tuple[Link, list[HeartbeatWait]]] = {}
     waits: list[tuple[str, HeartbeatWait]] = []
-    for name, sysid in vehicles:
-        conn = connection_for(connections, name, sysid)
-        if conn is None:
-            out[name] = LinkError(f"no connection given for {name} (sysid {sysid})")
+    for v in vehicles:
+        if v.connection is None:
+            out[v.name] = LinkError(f"no connection given for {v.name} (sysid {v.sysid})")
             continue
         try:
-            link = pool.get(conn)
+            link = pool.get(v.connection)
         except LinkError as exc:
-            out[name] = exc
+            out[v.name] = exc
             continue
-        w = HeartbeatWait(sysid, now=time.monotonic, timeout_s=heartbeat_timeout_s,
+        w = HeartbeatWait(v.sysid, now=time.monotonic, timeout_s=heartbeat_timeout_s,
                           connection=link.connection, why_silent=link.silence_reason)
         groups.setdefault(id(link), (link, []))[1].append(w)
-        waits.append((name, w))
+        waits.append((v.name, w))
     drive(list(groups.values()))
     for name, w in waits:
         out[name] = w.autopilot if w.autopilot is not None else LinkError(w.error or "no heartbeat")
@@ -587,17 +578,9 @@ def _one_vehicle(connection: str, sysid: int, signing_key: bytes | None,
     return link, autopilot, sink
 
 
-def detect_autopilot(connection: str, sysid: int, *, signing_key: bytes | None = None,
-                     sink: EventSink | None = None, heartbeat_timeout_s: float = 10.0) -> str:
-    """'ardupilot' | 'px4' (or 'generic' / 'unknown(N)') from the vehicle's HEARTBEAT."""
-    link, autopilot, _ = _one_vehicle(connection, sysid, signing_key, sink, heartbeat_timeout_s)
-    link.close()
-    return autopilot
-
-
 def _transfer_with_retries(connection: str, sysid: int, kind: type, phase: str, *,
                            signing_key: bytes | None, sink: EventSink | None, heartbeat_timeout_s: float,
-                           settings: TransferSettings | None) -> tuple[Any, str]:
+                           settings: TransferSettings | None, mission_type: int = 0) -> tuple[Any, str]:
     """Run one download or clear on its own link, again while the failure is transient;
     returns the finished transfer and the autopilot named by the vehicle's HEARTBEAT."""
     s = settings or TransferSettings()
@@ -608,7 +591,7 @@ def _transfer_with_retries(connection: str, sysid: int, kind: type, phase: str, 
             t = kind(target_sysid=sysid, now=time.monotonic,
                      send=lambda n, f: link.send(sysid, n, **f),
                      timeout_s=s.timeout_s, item_timeout_s=s.item_timeout_s,
-                     retries=s.retries, own_sysid=link.source_system)
+                     retries=s.retries, own_sysid=link.source_system, mission_type=mission_type)
             last = _run_one(link, t, sysid, sink, phase)
             if last.ok:
                 return t, autopilot
@@ -621,27 +604,20 @@ def _transfer_with_retries(connection: str, sysid: int, kind: type, phase: str, 
 
 
 def download_mission(connection: str, sysid: int, *, signing_key: bytes | None = None,
-                     sink: EventSink | None = None, heartbeat_timeout_s: float = 10.0,
-                     settings: TransferSettings | None = None) -> list[MissionItem]:
-    """The mission stored on vehicle ``sysid`` (raises LinkError / TransferError)."""
-    return download_with_autopilot(connection, sysid, signing_key=signing_key, sink=sink,
-                                   heartbeat_timeout_s=heartbeat_timeout_s, settings=settings)[1]
-
-
-def download_with_autopilot(connection: str, sysid: int, *, signing_key: bytes | None = None,
                             sink: EventSink | None = None, heartbeat_timeout_s: float = 10.0,
-                            settings: TransferSettings | None = None) -> tuple[str, list[MissionItem]]:
-    """(autopilot from the HEARTBEAT, mission items) of vehicle ``sysid``, over one link."""
-    t, autopilot = _transfer_with_retries(connection, sysid, DownloadTransfer, "download",
-                                          signing_key=signing_key, sink=sink,
-                                          heartbeat_timeout_s=heartbeat_timeout_s, settings=settings)
+                            settings: TransferSettings | None = None,
+                            mission_type: int = 0) -> tuple[str, list[MissionItem]]:
+    """(autopilot from the HEARTBEAT, items of ``mission_type``) of vehicle ``sysid``, over one link."""
+    t, autopilot = _transfer_with_retries(connection, sysid, DownloadTransfer, "download", signing_key=signing_key,
+                                          sink=sink, heartbeat_timeout_s=heartbeat_timeout_s, settings=settings,
+                                          mission_type=mission_type)
     assert t.items is not None
     return autopilot, t.items
 
 
 def clear_mission(connection: str, sysid: int, *, signing_key: bytes | None = None,
                   sink: EventSink | None = None, heartbeat_timeout_s: float = 10.0,
-                  settings: TransferSettings | None = None) -> None:
-    """Empty vehicle ``sysid``'s mission (raises LinkError / TransferError)."""
-    _transfer_with_retries(connection, sysid, ClearTransfer, "clear", signing_key=signing_key,
-                           sink=sink, heartbeat_timeout_s=heartbeat_timeout_s, settings=settings)
+                  settings: TransferSettings | None = None, mission_type: int = 0) -> None:
+    """Empty vehicle ``sysid``'s mission (``mission_type`` 1: fence, 2: rally) (LinkError / TransferError)."""
+    _transfer_with_retries(connection, sysid, ClearTransfer, "clear", signing_key=signing_key, sink=sink,
+                           heartbeat_timeout_s=heartbeat_timeout_s, settings=settings, mission_type=mission_type)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 from pymavlink import mavutil
 
 M = mavutil.mavlink
@@ -244,6 +245,7 @@ def test_px4_clear_empties_the_mission(run_on_px4):
     assert got == {"before": 5, "cleared": M.MAV_MISSION_ACCEPTED, "after": 0}, got
 
 
+@pytest.mark.slow                              # waits and flights at speed-up
 def test_px4_arming_refused_with_its_reason_until_ready(run_on_px4):
     got = run_on_px4(scenario_arming_refused_until_ready)
     assert got["first"] in REFUSED, got
@@ -256,6 +258,7 @@ def test_px4_arming_refused_with_its_reason_until_ready(run_on_px4):
     assert got["disarm"] == M.MAV_RESULT_ACCEPTED, got
 
 
+@pytest.mark.slow                              # waits and flights at speed-up
 def test_px4_without_gps_never_starts_and_says_why(run_on_px4):
     got = run_on_px4(scenario_never_ready, never_ready=True)
     assert got["accepted_s"] is None and not got["armed"], got
@@ -265,6 +268,7 @@ def test_px4_without_gps_never_starts_and_says_why(run_on_px4):
     assert not got["home"], got
 
 
+@pytest.mark.slow                              # waits and flights at speed-up
 def test_px4_mission_start_arms_flies_to_the_pose_holds_then_rtl_lands_home(run_on_px4):
     got = run_on_px4(scenario_flight_hold_then_rtl)
     st = got["started"]
@@ -284,6 +288,7 @@ def test_px4_mission_start_arms_flies_to_the_pose_holds_then_rtl_lands_home(run_
     assert abs(landed["gimbal_deg"]) < 2.0, f"the gimbal goes back to neutral when the mission ends: {landed}"
 
 
+@pytest.mark.slow                              # waits and flights at speed-up
 def test_px4_gimbal_moves_only_for_the_one_in_primary_control(run_on_px4):
     got = run_on_px4(scenario_gimbal_needs_primary_control)
     assert got["on_loiter"] and got["gimbal_reported"], got

@@ -1,7 +1,7 @@
 """End to end on PX4 SIH: ``missionplan fly plan.json --sitl px4`` at its default speed-up with
 the demo plan (4 vehicles) inside a loopback-only network namespace, judged from the vehicles'
 own telemetry in the MCAP log (not from the tool's arrival table); ``fly --connect`` to instances
-started a second earlier; a vehicle that never gets a GPS fix failing alone with PX4's words.
+started a second earlier; a vehicle that never gets a GPS fix failing alone with PX4's report.
 
 Skipped without ``MISSIONPLAN_PX4_BIN`` or where no network namespace can be made. PX4 keeps a
 lock per instance number in /tmp, so these take the machine-wide PX4 turn (conftest).
@@ -18,6 +18,8 @@ from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
+
+pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[2]
 NAV = (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_UNLIM, M.MAV_CMD_NAV_LOITER_TIME)
@@ -66,7 +68,7 @@ def _planned(mission) -> dict:
 
 def judge_from_log(log_path: Path, out: str, n: int = 4) -> dict[int, dict]:
     """Every vehicle's last reported pose against its mission, from its own frames in the log."""
-    from missionplan.log.recording import read_log
+    from missionplan.log.reader import read_log
 
     log = read_log(log_path)
     missions = {m.sysid: m for m in log.missions()}
@@ -97,16 +99,11 @@ def judge_from_log(log_path: Path, out: str, n: int = 4) -> dict[int, dict]:
 
 
 @pytest.fixture(scope="module")
-def demo_plan(tmp_path_factory) -> Path:
-    """The demo plan (4 vehicles), planned once for this module (not at all without PX4)."""
+def demo_plan(request) -> Path:
+    """The shared demo plan's plan.json (4 vehicles; not planned at all without PX4)."""
     if not os.environ.get("MISSIONPLAN_PX4_BIN"):
         pytest.skip("MISSIONPLAN_PX4_BIN is not set: no PX4 SITL binary here")
-    out_dir = tmp_path_factory.mktemp("demo") / "p"
-    code, out = _run([sys.executable, "-m", "missionplan.cli", "plan", "--out", str(out_dir),
-                      "--targets", str(REPO / "missionplan" / "data" / "demo_targets.csv"),
-                      "--no-log", "--no-picture"], dict(os.environ, PYTHONPATH=str(REPO)), 300)
-    assert code == 0, out
-    return out_dir / "plan.json"
+    return request.getfixturevalue("demo_plan_dir") / "plan.json"
 
 
 @pytest.mark.sitl
@@ -203,7 +200,8 @@ def test_a_px4_vehicle_that_never_gets_ready_fails_alone_with_px4s_reason(tmp_pa
     assert sorted(by) == sorted(sysids)
     ok, _, err = by[sysids[-1]]
     assert not ok and err and "not ready to arm after 60 s" in err, by[sysids[-1]]
-    assert "Mission start denied! No valid mission" in err and "GPS no GPS" in err, err
+    # PX4 sets no home without a fix, and fly arms nothing whose home it has not checked
+    assert "no home position reported yet" in err and "GPS no GPS" in err, err
     assert all(by[s][0] for s in sysids[:-1]), by
     kept = sorted(p.name for p in (tmp_path / "run").iterdir())
     assert kept == [f"px4-{len(sysids) - 1}"], kept

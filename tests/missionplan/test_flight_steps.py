@@ -6,7 +6,7 @@ import math
 import pytest
 
 from missionplan.vehicles import flight
-from missionplan.vehicles.flight import FlightSettings, Flyer, gimbal_pitch_from_quaternion_deg
+from missionplan.vehicles.flight import FlightSettings, FlightStep, Flyer, gimbal_pitch_from_quaternion_deg
 from missionplan.vehicles.mission import build_mission
 from missionplan.types import VehiclePose
 
@@ -31,6 +31,7 @@ class Harness:
         self.sent = []
         self.status = []
         self.mission = build_mission(POSE, autopilot=autopilot, home_lat_deg=33.659, home_lon_deg=-117.849)
+        settings.setdefault("home_tolerance_m", None)      # the hand-played vehicle sends no home
         self.fl = Flyer(POSE, self.mission, now=self.clock, send=lambda n, f: self.sent.append((n, dict(f))),
                         settings=FlightSettings(**settings), progress=lambda s, t: self.status.append(t))
         self.autopilot = autopilot
@@ -95,7 +96,7 @@ def _to_flying(h: Harness):
     h.ack(flight.MAV_CMD_NAV_TAKEOFF)
     assert h.commands()[-1] == flight.MAV_CMD_DO_SET_MODE and h.last_command()["param2"] == flight.COPTER_MODE_AUTO
     h.ack(flight.MAV_CMD_DO_SET_MODE)
-    assert h.fl.state == "flying"
+    assert h.fl.state is FlightStep.FLYING
 
 
 def test_constants_match_the_dialect():
@@ -114,7 +115,10 @@ def test_constants_match_the_dialect():
     assert flight.MAV_AUTOPILOT_PX4 == m.MAV_AUTOPILOT_PX4
     ids = {m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, m.MAVLINK_MSG_ID_ATTITUDE,
            m.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS, m.MAVLINK_MSG_ID_MISSION_CURRENT,
-           m.MAVLINK_MSG_ID_SYS_STATUS, m.MAVLINK_MSG_ID_GPS_RAW_INT, m.MAVLINK_MSG_ID_EKF_STATUS_REPORT}
+           m.MAVLINK_MSG_ID_SYS_STATUS, m.MAVLINK_MSG_ID_GPS_RAW_INT, m.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
+           m.MAVLINK_MSG_ID_HOME_POSITION}
+    assert flight.MAV_CMD_REQUEST_MESSAGE == m.MAV_CMD_REQUEST_MESSAGE
+    assert flight.MSG_ID_HOME_POSITION == m.MAVLINK_MSG_ID_HOME_POSITION
     assert set(flight.TELEMETRY_RATES_HZ) == ids
 
 
@@ -128,7 +132,7 @@ def test_gimbal_pitch_from_quaternion():
 def test_waits_out_readiness_quoting_the_autopilot_then_flies_the_ardupilot_sequence():
     h = Harness(arm_retry_s=2.0)
     h.heartbeat()
-    assert h.fl.state == "ready_wait"
+    assert h.fl.state is FlightStep.READY_WAIT
     # 40 s of refusals: GUIDED refused first, then arming refused, with the autopilot's words
     h.fl.handle("STATUSTEXT", {"severity": 2, "text": "PreArm: Need Position Estimate"})
     h.fl.handle("GPS_RAW_INT", {"fix_type": 1, "satellites_visible": 4})
@@ -235,7 +239,7 @@ def _armed(h: Harness) -> None:
     h.ack(flight.MAV_CMD_DO_SET_MODE)
     h.custom_mode = flight.COPTER_MODE_GUIDED
     h.ack(flight.MAV_CMD_COMPONENT_ARM_DISARM)
-    assert h.fl.state == "takeoff"
+    assert h.fl.state is FlightStep.TAKEOFF
 
 
 def test_disarm_on_the_ground_rearms_and_unsupported_is_final():
@@ -243,7 +247,7 @@ def test_disarm_on_the_ground_rearms_and_unsupported_is_final():
     _armed(h)
     h.armed = False
     h.heartbeat()                          # disarmed itself before the takeoff got through
-    assert h.fl.state == "ready_wait"
+    assert h.fl.state is FlightStep.READY_WAIT
     h.advance(2.5)
     assert h.commands()[-1] == flight.MAV_CMD_COMPONENT_ARM_DISARM   # already in GUIDED
 
@@ -261,7 +265,7 @@ def test_px4_starts_the_mission_which_arms_it():
     assert h.commands() == [flight.MAV_CMD_MISSION_START]     # no separate arm: PX4 arms on it
     assert h.last_command()["param1"] == 0.0
     h.ack(flight.MAV_CMD_MISSION_START)
-    assert h.fl.state == "flying"
+    assert h.fl.state is FlightStep.FLYING
 
 
 def test_px4_mission_start_refused_while_not_ready_is_sent_again_with_px4s_words():
@@ -369,3 +373,88 @@ def test_a_chunked_px4_refusal_is_shown_whole():
     h.ack(flight.MAV_CMD_MISSION_START, 1)
     h.advance(2.5)
     assert any(t.endswith("Arming denied: Resolve system health failures first") for t in h.status), h.status
+
+
+def test_results_and_events_carry_the_step_by_its_plain_name():
+    class Sink:
+        def __init__(self):
+            self.events = []
+
+        def event(self, kind, payload):
+            self.events.append((kind, payload))
+
+    h = Harness(link_timeout_s=5.0)
+    sink = h.fl.sink = Sink()
+    h.heartbeat()
+    assert h.fl.state is FlightStep.READY_WAIT
+    h.fl.say("waiting")
+    h.clock.t += 5.5
+    h.fl.tick()
+    r = h.fl.result
+    assert h.fl.state is FlightStep.FAILED and r.state == "ready_wait" and type(r.state) is str
+    assert "state ready_wait)" in r.error
+    states = [p["state"] for kind, p in sink.events if kind == "flight_status"]
+    assert states and all(type(s) is str for s in states) and "ready_wait" in states
+    assert [p["state"] for kind, p in sink.events if kind == "flight_result"] == ["ready_wait"]
+
+
+def _home(h, lat_deg, lon_deg):
+    h.fl.handle("HOME_POSITION", {"latitude": round(lat_deg * 1e7), "longitude": round(lon_deg * 1e7),
+                                  "altitude": 10_000})
+
+
+def test_a_home_beyond_the_tolerance_fails_the_vehicle_before_arming_with_both_positions():
+    h = Harness(home_tolerance_m=50.0)
+    h.heartbeat()
+    h.advance(1.0)
+    # no home yet: it is asked for, and the vehicle is not armed
+    assert any(f["command"] == flight.MAV_CMD_REQUEST_MESSAGE and f["param1"] == 242.0
+               for n, f in h.sent if n == "COMMAND_LONG")
+    assert not h.commands(flight.MAV_CMD_COMPONENT_ARM_DISARM) and not h.commands(flight.MAV_CMD_DO_SET_MODE)
+    _home(h, 33.659 + 0.018, -117.849)           # ~2 km north of the plan's home
+    r = h.fl.result
+    assert r is not None and not r.ok and r.state == "ready_wait"
+    assert "33.6770000,-117.8490000" in r.error and "33.6590000,-117.8490000" in r.error
+    assert "1,996 m from the plan's home" in r.error and "tolerance 50 m" in r.error and "not armed" in r.error
+    assert not h.commands(flight.MAV_CMD_COMPONENT_ARM_DISARM)
+
+
+def test_a_home_within_the_tolerance_flies_and_no_check_flies_anyway():
+    h = Harness(home_tolerance_m=50.0)
+    h.heartbeat()
+    _home(h, 33.659 + 0.0002, -117.849)          # ~22 m off
+    _to_flying(h)
+    h2 = Harness(home_tolerance_m=None)          # --ignore-home
+    h2.heartbeat()
+    _home(h2, 33.659 + 0.018, -117.849)
+    _to_flying(h2)
+
+
+def test_a_vehicle_that_never_reports_its_home_is_not_ready_and_says_so():
+    h = Harness(home_tolerance_m=50.0, ready_timeout_s=10.0, arm_retry_s=1.0)
+    h.heartbeat()
+    h.advance(12.0)
+    r = h.fl.result
+    assert r is not None and not r.ok and "not ready to arm" in r.error and "HOME_POSITION" in r.error
+
+
+def test_a_vehicle_that_never_armed_has_no_pose_error_and_the_table_says_so():
+    from missionplan.types import UploadResult
+    from missionplan.vehicles.flight import arrival_table
+
+    h = Harness(ready_timeout_s=5.0, arm_retry_s=1.0)
+    h.heartbeat()
+    # no GPS fix: the autopilot reports 0,0 (12,562 km from the pose)
+    h.fl.handle("GLOBAL_POSITION_INT", {"lat": 0, "lon": 0, "relative_alt": 0, "alt": 0, "hdg": 0})
+    h.fl.handle("ATTITUDE", {"yaw": 0.0, "roll": 0.0, "pitch": 0.0})
+    for _ in range(10):
+        h.advance(1.0)
+        if h.fl.done:
+            break
+        h.ack(h.commands()[-1], 4)
+    r = h.fl.result
+    assert r is not None and not r.ok and "not ready to arm" in r.error
+    assert r.position_error_m is None and r.alt_error_m is None and r.heading_error_deg is None
+    table = arrival_table([h.mission], [UploadResult("uav1", 1, True, 6, 0, 0.1, True)], [r])
+    row = table.splitlines()[1]
+    assert "12" not in row.split("FAILED (ready_wait)")[1].split()[0] and row.count("\u2013") >= 4, table

@@ -12,8 +12,8 @@ import pytest
 
 from missionplan.cli import main
 from missionplan.errors import InputError, LinkError
-from missionplan.vehicles.link import Link, check_connection_string
-from missionplan.vehicles.serialport import parse_serial
+from missionplan.run import check_connection_string, parse_serial
+from missionplan.vehicles.link import Link
 from sitl.mock_vehicle import MockVehicle
 from sitl.serial_endpoint import PtyEndpoint
 
@@ -112,17 +112,12 @@ def test_the_pty_vehicle_reassembles_a_frame_split_over_writes(pty_vehicles):
     assert ep.stats["bad_frames"] == 0
 
 
-def test_cli_upload_over_a_pty_uploads_and_verifies(pty_vehicles, tmp_path):
+def test_cli_upload_over_a_pty_uploads_and_verifies(pty_vehicles, demo_plan_dir, tmp_path):
     """``missionplan upload plan.json --connect /dev/pts/N``: four vehicles behind one radio."""
-    plans = tmp_path / "plans"
-    from missionplan.demo import bundled_targets_path
-
-    assert main(["plan", "--targets", str(bundled_targets_path()), "--out", str(plans), "--no-log",
-                 "--no-picture", "--autopilot", "ardupilot"]) == 0
     ep = pty_vehicles((1, 2, 3, 4), "ardupilot")
-    r = subprocess.run([sys.executable, "-m", "missionplan.cli", "upload", str(plans / "plan.json"),
-                        "--connect", ep.path, "--no-log"], cwd=tmp_path, capture_output=True, text=True,
-                       env=dict(os.environ, PYTHONPATH=str(REPO)), timeout=100)
+    r = subprocess.run([sys.executable, "-m", "missionplan.cli", "upload", str(demo_plan_dir / "plan.json"),
+                        "--connect", ep.path, "--autopilot", "ardupilot", "--no-log"], cwd=tmp_path,
+                       capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=str(REPO)), timeout=100)
     assert r.returncode == 0, r.stdout + r.stderr
     lines = [ln for ln in r.stdout.splitlines() if "verified" in ln]
     assert len(lines) == 4 and all(": ok, 6 items" in ln for ln in lines), r.stdout

@@ -20,8 +20,10 @@ from . import __version__
 from .errors import InputError, MissionPlanError
 
 from .cliargs import (PROG, Parser, add_airspace_flags, add_flight_flags, add_link_flags, add_log_flags,
-                      add_terrain_flags,
-                      add_type_flag, count, positive, seed, sysid)
+                      add_terrain_flags, add_type_flag, count, positive, seed, sysid)
+from .cliargs import err as _err, info as _info
+from .cliflight import interrupted_flight, interrupted_upload, on_flight_interrupt
+from .cliflight import print_results as _print_results
 
 EXIT_CODES = """exit codes:
   0    ok
@@ -39,18 +41,6 @@ silent or failing vehicle fails alone; a failed upload is never reported as succ
 
 CONN_FORMS = ("udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, or a serial port (telemetry radio, USB): "
               "/dev/ttyUSB0, /dev/ttyUSB0,57600 or serial:/dev/ttyUSB0:57600 (57600 baud by default)")
-
-
-def _err(msg: str) -> None:
-    print(f"{PROG}: error: {msg}", file=sys.stderr)
-
-
-def _warn(msg: str) -> None:
-    print(f"{PROG}: warning: {msg}", file=sys.stderr)
-
-
-def _info(msg: str) -> None:
-    print(msg, flush=True)
 
 
 # --------------------------------------------------------------------------- checks and helpers
@@ -116,77 +106,6 @@ def _failed(results, what: str) -> int:
     return 4
 
 
-def _print_results(results) -> bool:
-    from .vehicles.upload import format_result
-
-    for r in results:
-        _info("  " + format_result(r))
-    return all(r.ok for r in results)
-
-
-def _interrupted_upload(exc) -> int:
-    """Ctrl-C during an upload: say what each vehicle was left with."""
-    _print_results(exc.results)
-    partial = [r for r in exc.results if r.error and "may now be partial" in r.error]
-    done = [r for r in exc.results if r.ok]
-    _info(f"{len(done)} of {len(exc.results)} vehicle(s) uploaded and verified before the interrupt")
-    for r in partial:
-        _warn(f"{r.vehicle} sysid {r.sysid}: its mission may be partial: upload it again before flying")
-    _err("interrupted")
-    return 130
-
-
-def _on_flight_interrupt(args, live):
-    """What the operator chooses on Ctrl-C during a flight: every vehicle's state on screen, a
-    warning naming those in the air, then --on-interrupt, else asked on a terminal, else hold."""
-    from .vehicles.flight import format_vehicle_now
-
-    def choose(now) -> str:
-        if live is not None:
-            live.finish()
-        _info("")
-        _info("interrupted; the vehicles now:")
-        for v in now:
-            _info("  " + format_vehicle_now(v))
-        flying = [v for v in now if v.in_air]
-        armed = [v for v in now if v.armed]
-        if flying:
-            _warn(f"{len(flying)} vehicle(s) in the air: {', '.join(f'{v.vehicle} sysid {v.sysid}' for v in flying)}")
-        if not armed:
-            return "hold"
-        choice = args.on_interrupt
-        if choice is None and sys.stdin.isatty():
-            try:
-                answer = input(f"return the {len(armed)} armed vehicle(s) to launch (RTL) [r], or leave "
-                               "them as they are, holding [h]? [h] ").strip().lower()
-            except EOFError:
-                answer = ""
-            choice = "rtl" if answer in ("r", "rtl", "return") else "hold"
-        return choice or "hold"
-
-    return choose
-
-
-def _interrupted_flight(exc) -> int:
-    """After Ctrl-C during a flight and the choice: what was done, exit 130."""
-    if exc.choice == "rtl":
-        for r in exc.returns:
-            _info(f"  {r.vehicle} sysid {r.sysid}: {r.text}" if r.ok
-                  else f"  {r.vehicle} sysid {r.sysid}: NOT RETURNING: {r.text}")
-        bad = [r for r in exc.returns if not r.ok]
-        if bad:
-            _warn(f"{len(bad)} vehicle(s) did not confirm the return: "
-                  f"{', '.join(f'{r.vehicle} sysid {r.sysid}' for r in bad)}; take control of them")
-        _info(f"told {len(exc.returns)} vehicle(s) to return to launch (RTL)")
-    else:
-        flying = [v for v in exc.now if v.armed]
-        if flying:
-            _warn(f"left as they are (holding or continuing their missions): "
-                  f"{', '.join(f'{v.vehicle} sysid {v.sysid}' for v in flying)}")
-    _err("interrupted")
-    return 130
-
-
 def _progress(args):
     """Per-vehicle progress lines with -v, else None: ``uav1 sysid 1: ...`` (``a1 north:1: ...``
     on a labelled link), as the operations report by vehicle of the run."""
@@ -202,7 +121,7 @@ def _upload_and_report(gs, missions, silent) -> int:
     try:
         results = gs.upload(missions, failed=silent)
     except UploadInterrupted as exc:
-        return _interrupted_upload(exc)
+        return interrupted_upload(exc)
     return 0 if _print_results(results) else _failed(results, "upload")
 
 
@@ -526,9 +445,15 @@ def cmd_replay(args) -> int:
 def _flight_settings(args):
     from .vehicles.flight import FlightSettings
 
+    from .operations import SITL_LINK_TIMEOUT_S
+
     kw = {"timeout_s": args.timeout_s}
     if getattr(args, "ready_timeout_s", None) is not None:
         kw["ready_timeout_s"] = args.ready_timeout_s
+    if getattr(args, "link_timeout_s", None) is not None:
+        kw["link_timeout_s"] = args.link_timeout_s
+    elif getattr(args, "sitl", None):
+        kw["link_timeout_s"] = SITL_LINK_TIMEOUT_S
     if getattr(args, "ignore_home", False):
         kw["home_tolerance_m"] = None
     elif getattr(args, "home_tolerance_m", None) is not None:
@@ -542,7 +467,8 @@ def _fly_and_report(args, dep, *, policy, options, mode: str, log_path, record, 
     the arrival table."""
     from .console import VehicleProgress
     from .operations import GroundStation, Run
-    from .vehicles.flight import FlightInterrupted, arrival_table, format_flight
+    from .vehicles.flightreport import arrival_table, format_flight
+    from .vehicles.returning import FlightInterrupted
     from .vehicles.upload import UploadInterrupted
 
     if mode == "sitl":
@@ -559,7 +485,7 @@ def _fly_and_report(args, dep, *, policy, options, mode: str, log_path, record, 
         _info(f"flying {sum(r.ok for r in rep.results)} vehicle(s)")
 
     gs = GroundStation(run, options=options, progress=_progress(args) or live, log=log_path,
-                       command_line=_command_line(args), on_interrupt=_on_flight_interrupt(args, live))
+                       command_line=_command_line(args), on_interrupt=on_flight_interrupt(args, live))
     try:
         if gs.log_path is not None:
             record(gs)
@@ -570,7 +496,9 @@ def _fly_and_report(args, dep, *, policy, options, mode: str, log_path, record, 
             if mode == "sitl":
                 sitl = dict(sitl=args.sitl, binary=args.sitl_bin,
                             run_dir=gs.log_path.with_suffix("") if gs.log_path is not None else None)
-            report = gs.fly_simulated(dep, settings, speedup=args.speedup, say=_info, on_uploaded=uploaded,
+            # --sitl px4 without --speedup: the bridge's default for PX4 (None); --sim: 20
+            speedup = args.speedup if args.speedup is not None or mode == "sitl" else 20.0
+            report = gs.fly_simulated(dep, settings, speedup=speedup, say=_info, on_uploaded=uploaded,
                                       **sitl)
         if live is not None:
             live.finish()
@@ -587,9 +515,9 @@ def _fly_and_report(args, dep, *, policy, options, mode: str, log_path, record, 
             return _failed(report.flights, "flight")
         return 0
     except UploadInterrupted as exc:
-        return _interrupted_upload(exc)
+        return interrupted_upload(exc)
     except FlightInterrupted as exc:
-        return _interrupted_flight(exc)
+        return interrupted_flight(exc)
     finally:
         gs.close()
         _say_log(gs.log_path)
@@ -777,7 +705,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--connect", action="append", metavar="[NAME=]CONN",
                    help=f"vehicles already running: {CONN_FORMS}; repeat NAME=CONN per vehicle")
     p.add_argument("--sitl-bin", metavar="PATH", help="SITL binary for --sitl (default: $MISSIONPLAN_<KIND>_BIN or PATH)")
-    add_flight_flags(p, speedup_default=20.0)
+    add_flight_flags(p, speedup_default=20.0, per_kind=True)
     p.add_argument("--home-tolerance-m", type=positive, default=50.0, metavar="M",
                    help="refuse to arm a vehicle whose own home (HOME_POSITION) is over M metres from "
                         "the plan's home (default 50)")
@@ -816,6 +744,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminated(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
@@ -827,6 +759,12 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    if getattr(args, "sitl", None):
+        # SITL instances run in their own sessions: a SIGTERM must stop them as Ctrl-C does,
+        # or they outlive us (and PX4 keeps its per-instance lock in /tmp)
+        import signal
+
+        signal.signal(signal.SIGTERM, _terminated)
     try:
         return int(args.func(args) or 0)
     except MissionPlanError as exc:

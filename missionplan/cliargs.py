@@ -5,8 +5,22 @@ command that takes it. Standard library only, like the start-up path of :mod:`mi
 from __future__ import annotations
 
 import argparse
+import sys
 
 PROG = "missionplan"
+
+
+def err(msg: str) -> None:
+    """The one error line: ``missionplan: error: ...`` on stderr."""
+    print(f"{PROG}: error: {msg}", file=sys.stderr)
+
+
+def warn(msg: str) -> None:
+    print(f"{PROG}: warning: {msg}", file=sys.stderr)
+
+
+def info(msg: str) -> None:
+    print(msg, flush=True)
 
 
 def whole_number(text: str) -> int:
@@ -90,17 +104,37 @@ def add_link_flags(p) -> None:
                    help="how long to wait for a vehicle's HEARTBEAT (default 10)")
 
 
-def add_flight_flags(p, *, speedup_default: float) -> None:
+# --sitl px4's default speed-up and what was measured (demo plan, 4 PX4 v1.16 SIH instances, 2
+# cores, 3 runs each; the table is in README.md); sitl/bridge.py holds the default itself.
+PX4_SPEEDUP_HELP = ("--sitl px4: the fastest speed-up that flew the 4-vehicle demo plan 3 times out of 3 "
+                    "on 2 shared cores, PX4 v1.16 SIH; measured: 1 and 5 3/3; 2, 10 and 20 2/3, the "
+                    "failures PX4's own simulated sensors falling behind its clock on a loaded machine; "
+                    "see README.md")
+
+
+def add_flight_flags(p, *, speedup_default: float, per_kind: bool = False) -> None:
+    """``per_kind``: ``--speedup`` defaults to None, the caller's per-mode default (fly: 20 for
+    --sim and --sitl ardupilot, ``sitl.bridge.DEFAULT_SPEEDUP`` for --sitl px4)."""
     p.add_argument("--on-interrupt", choices=["hold", "rtl"],
                    help="on Ctrl-C with vehicles armed: 'hold' leaves them as they are, 'rtl' tells them "
                         "to return to launch (default: asked on a terminal, else hold)")
-    p.add_argument("--speedup", type=positive, default=speedup_default,
-                   help=f"simulation speed-up for --sim and --sitl (default {speedup_default:g})")
+    if per_kind:
+        from sitl.bridge import DEFAULT_SPEEDUP
+
+        p.add_argument("--speedup", type=positive, default=None,
+                       help=f"simulation speed-up (default {speedup_default:g} for --sim and --sitl ardupilot; "
+                            f"{DEFAULT_SPEEDUP['px4']:g} for {PX4_SPEEDUP_HELP})")
+    else:
+        p.add_argument("--speedup", type=positive, default=speedup_default,
+                       help=f"simulation speed-up for --sim and --sitl (default {speedup_default:g})")
     p.add_argument("--timeout-s", type=positive, default=300.0,
                    help="per vehicle: seconds from arming to holding the pose (default 300)")
     p.add_argument("--ready-timeout-s", type=positive, default=120.0, metavar="S",
                    help="per vehicle: vehicle seconds to wait for the autopilot to be ready to arm "
                         "(default 120)")
+    p.add_argument("--link-timeout-s", type=positive, default=None, metavar="S",
+                   help="per vehicle: wall seconds of silence before it counts as lost (default 5; "
+                        "30 with --sitl: a SITL starved of CPU stops, its clock with it)")
 
 
 class Parser(argparse.ArgumentParser):

@@ -53,7 +53,8 @@ from .errors import InputError, LinkError
 from .run import (MissionPolicy, Progress, Run, RunSink, RunVehicle, VehicleKey, connection_for,
                   link_labels, parse_connections)
 from .types import AUTOPILOTS, Deployment, Mission, MissionItem, NullSink, UploadResult
-from .vehicles.flight import FlightInterrupted, FlightResult, FlightSettings, Flyer, Returner, VehicleNow
+from .vehicles.flight import FlightResult, FlightSettings, Flyer, VehicleNow
+from .vehicles.returning import FlightInterrupted, Returner
 
 __all__ = ["MissionPolicy", "LinkOptions", "FlightSettings", "UploadReport", "FlightReport", "DownloadResult",
            "GroundStation", "Run", "RunVehicle", "SimulatedFleet", "build_missions", "write_plan", "upload",
@@ -592,7 +593,7 @@ class GroundStation:
         return FlightReport(tuple(missions), tuple(uploads), tuple(flights), terrain)
 
     def fly_simulated(self, deployment: Deployment, settings: FlightSettings | None = None, *,
-                      speedup: float = 20.0, sitl: str | None = None, binary: str | None = None,
+                      speedup: float | None = 20.0, sitl: str | None = None, binary: str | None = None,
                       say: Callable[[str], None] | None = None,
                       on_uploaded: Callable[[UploadReport], None] | None = None,
                       **sitl_options: Any) -> FlightReport:
@@ -639,7 +640,7 @@ class SimulatedFleet:
     deployment: Deployment
     sitl: str | None = None
     binary: str | None = None
-    speedup: float = 20.0
+    speedup: float | None = 20.0          # None for SITL: the bridge's default for the kind
     policy: MissionPolicy = field(default_factory=MissionPolicy)
     signing_key: bytes | None = None
     say: Callable[[str], None] = lambda _text: None
@@ -738,16 +739,26 @@ def fly_simulated(deployment: Deployment, *, policy: MissionPolicy | None = None
         return gs.fly_simulated(deployment, settings, speedup=speedup, say=on_started, on_uploaded=on_uploaded)
 
 
-def fly_sitl(deployment: Deployment, *, kind: str, binary: str | None = None, speedup: float = 1.0,
+#: Wall seconds of silence before a SITL vehicle counts as lost (a real one: FlightSettings'
+#: 5 s): see fly_sitl.
+SITL_LINK_TIMEOUT_S = 30.0
+
+
+def fly_sitl(deployment: Deployment, *, kind: str, binary: str | None = None, speedup: float | None = None,
              policy: MissionPolicy | None = None, options: LinkOptions | None = None,
              settings: FlightSettings | None = None, recorder: RunSink | None = None,
              progress: Progress | None = None, on_started: Callable[[str], None] | None = None,
              on_uploaded: Callable[[UploadReport], None] | None = None, **sitl_options: Any) -> FlightReport:
     """``fly`` on real SITL instances of ``kind`` launched for the deployment (the run's profile
     unless one is forced; options such as ``run_dir``, ``params``, ``instance_params`` go to
-    ``launch_sitl``). The logs of every instance whose vehicle failed are kept in the run folder
-    and their paths reported."""
+    ``launch_sitl``) at ``speedup`` (None: ``sitl.bridge.DEFAULT_SPEEDUP`` of the kind). The
+    logs of every instance whose vehicle failed are kept in the run folder and their paths
+    reported."""
     policy = (policy or MissionPolicy()).forcing(kind)
+    # A SITL shares the machine: starved of CPU it stops, its own clock with it (measured on
+    # PX4 SIH, 4 instances on 2 busy cores: 11 s of wall time without a frame or a tick of its
+    # clock). It is slow, not lost: by default SITL_LINK_TIMEOUT_S of silence makes it lost.
+    settings = settings or FlightSettings(link_timeout_s=SITL_LINK_TIMEOUT_S)
     with GroundStation(Run.one_link_each(deployment, policy=policy), options=options, recorder=recorder,
                        progress=progress) as gs:
         return gs.fly_simulated(deployment, settings, speedup=speedup, sitl=kind, binary=binary,

@@ -365,7 +365,7 @@ def _flight_lines(log: Log, keys: list[VehicleKey]) -> list[str]:
     """The flight block: each flown vehicle's result with the columns ``fly`` printed (position,
     altitude, heading and gimbal errors), else its last recorded state (a run cut off or
     interrupted records no result)."""
-    from .vehicles.flight import NONE
+    from .vehicles.flightreport import NONE
 
     def num(r: dict, k: str, fmt: str) -> str:
         v = r.get(k)

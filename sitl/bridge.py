@@ -25,11 +25,32 @@ until commanded), ``SERVO9_FUNCTION 6`` (pan), ``SERVO10_FUNCTION 7`` (tilt),
 GIMBAL_DEVICE_ATTITUDE_STATUS and follows DO_GIMBAL_MANAGER_PITCHYAW (measured: -50 deg
 commanded, -50.1 deg reported 3 s later). ``gimbal=False`` leaves the mount out.
 
-PX4 (``px4``): instance ``i`` is started as ``px4 -i i -d ETC`` with
-``PX4_SYS_AUTOSTART=10040`` (SIH quadrotor, no external simulator), ``PX4_HOME_LAT/LON/ALT``
+PX4 (``px4``, measured with PX4 v1.16.0 SIH): instance ``i`` is started as ``px4 -i i -d ETC``
+with ``PX4_SYS_AUTOSTART=10040`` (SIH quadrotor, no external simulator), ``PX4_HOME_LAT/LON/ALT``
 and ``PX4_SIM_SPEED_FACTOR``; its offboard MAVLink stream goes to UDP ``14540 + i`` on
-loopback and its sysid is ``i + 1``. missionplan listens with ``udpin:127.0.0.1:14540+i``.
-(No PX4 SITL binary was available to run this path.)
+loopback and its sysid is ``i + 1`` (its start-up script sets ``MAV_SYS_ID`` from the
+instance). missionplan listens with ``udpin:127.0.0.1:14540+i``. Parameters go in as
+``PX4_PARAM_<NAME>=<value>`` environment variables, which PX4's start-up script sets before the
+airframe's defaults (so they win over them). Each instance gets one MAVLink link, not PX4's
+five: a ``px4-rc.mavlink`` of ours in its working directory, first on PATH (PX4's ``rcS`` sources
+``px4-rc.mavlink`` from PATH, its hook for user-defined streams), starts a ``custom`` link to
+14540+i with ``PX4_STREAMS_HZ`` (PX4's own links send ~400 messages a second of its clock, 20
+times that a wall second at speed-up 20: more than a ground station on a shared core parses in
+time to answer PX4's mission requests). PX4 runs without real-time scheduling
+(``_no_realtime``). PX4 SIH runs in lock-step: *at most* at its speed factor, slower when the
+CPU is short (measured: 4 instances on 2 busy cores reach 4-5 times real time). PX4 keeps a
+lock and a socket per instance number in ``/tmp`` (``/tmp/px4_lock-<i>``): two runs of the same
+instance number on one machine, even in different network namespaces, collide; the bridge
+refuses to start an instance number another PX4 holds.
+
+Gimbal on PX4: ``MNT_MODE_IN 4`` (MAVLink gimbal protocol v2, which starts PX4's gimbal
+manager), ``MNT_MODE_OUT 0`` (AUX: the manager drives outputs itself; SIH simulates no
+gimbal) and ``MNT_RANGE_PITCH 180`` (the output is clamped to +-range/2: PX4's default 90 stops
+a -50 deg pitch at -45, measured). PX4 then reports GIMBAL_DEVICE_ATTITUDE_STATUS with the attitude it outputs, and
+follows a mission's DO_GIMBAL_MANAGER_PITCHYAW once the mission has given the autopilot
+primary control (DO_GIMBAL_MANAGER_CONFIGURE -2/-2, which PX4 missions built by
+``missionplan.vehicles.mission`` carry): the manager starts with no one in control and refuses
+the navigator's PITCHYAW otherwise (``src/modules/gimbal/input_mavlink.cpp``).
 
 Instances are stopped by their PIDs (SIGTERM, then SIGKILL after a grace period), and always
 on exit, even when launching fails half way. Readiness (EKF / GPS) is not waited for here;
@@ -40,8 +61,11 @@ unusable binary, 4 for an instance that failed).
 
 from __future__ import annotations
 
+import ctypes
+import fcntl
 import math
 import os
+import resource
 import shutil
 import signal
 import subprocess
@@ -53,8 +77,14 @@ from typing import Callable, Mapping
 
 from .errors import SitlError
 
+#: ``fly --sitl KIND``'s speed-up when none is given. PX4: the fastest that flew the demo plan
+#: (4 vehicles, 2 cores) 3 times out of 3 (measured, README.md).
+DEFAULT_SPEEDUP: dict[str, float] = {"ardupilot": 20.0, "px4": 5.0}
+
+_PR_CAPBSET_DROP, _CAP_SYS_NICE = 24, 23       # linux/prctl.h, linux/capability.h
 ARDUPILOT_BASE_PORT = 5760
 PX4_BASE_PORT = 14540
+PX4_LOCK_PREFIX = "/tmp/px4_lock"              # PX4's per-instance lock (platforms/posix main.cpp)
 PX4_SIH_AUTOSTART = "10040"
 
 #: The simulated servo mount of the SITL runs (see the module doc).
@@ -65,6 +95,50 @@ ARDUPILOT_MOUNT_PARAMS: dict[str, float] = {
 #: A parameter that keeps an ArduCopter 4.7 SITL from ever getting a GPS fix, so it never
 #: becomes ready to arm ("SIM_GPS_DISABLE" of older versions does not exist in 4.7).
 ARDUPILOT_NO_GPS_PARAMS: dict[str, float] = {"SIM_GPS1_ENABLE": 0}
+#: What PX4 streams on the one link we open, in Hz of *its* clock (the only MAVLink link of an
+#: instance; see the module doc): what a ground station reads. Heartbeat, STATUSTEXT, command
+#: acks, the mission protocol and events come on every PX4 link anyway.
+PX4_STREAMS_HZ: dict[str, float] = {
+    "GLOBAL_POSITION_INT": 2.0, "ATTITUDE": 2.0, "GIMBAL_DEVICE_ATTITUDE_STATUS": 1.0,
+    "SYS_STATUS": 1.0, "EXTENDED_SYS_STATE": 1.0, "GPS_RAW_INT": 1.0, "HOME_POSITION": 0.5,
+}
+#: The start-up script's ``px4-rc.mavlink`` for our instances, found first on PATH (the hook
+#: PX4's ``rcS`` leaves for "user defined mavlink streams"): one link, mode custom.
+PX4_RC_MAVLINK = "\n".join([
+    "#!/bin/sh",
+    "# written by missionplan's sitl/bridge.py: PX4's MAVLink for a SIH instance reached on",
+    "# UDP 14540+i, one link carrying what a ground station reads (instead of PX4's five links",
+    "# and their hundreds of messages a second of its clock)",
+    "udp_offboard_port_local=$((14580+px4_instance))",
+    "udp_offboard_port_remote=$((14540+px4_instance))",
+    "mavlink start -x -u $udp_offboard_port_local -r 4000000 -f -m custom -o $udp_offboard_port_remote",
+    *(f"mavlink stream -u $udp_offboard_port_local -s {name} -r {hz:g}"
+      for name, hz in PX4_STREAMS_HZ.items()),
+    "",
+])
+
+#: PX4's gimbal manager on MAVLink gimbal protocol v2 input, AUX output (see the module doc).
+PX4_MOUNT_PARAMS: dict[str, float] = {"MNT_MODE_IN": 4, "MNT_MODE_OUT": 0, "MNT_RANGE_PITCH": 180}
+#: PX4 SIH's simulated GPS with fewer than 4 satellites reports no fix (sensor_gps_sim), so the
+#: vehicle never gets a position and never becomes ready.
+PX4_NO_GPS_PARAMS: dict[str, float] = {"SIM_GPS_USED": 0}
+
+
+def _no_realtime() -> None:
+    """In the child, before PX4 starts: no real-time scheduling for it. Run as root, PX4 SITL
+    gives its simulator and estimator threads SCHED_FIFO 99 and its MAVLink threads 50; a few
+    instances sped up then take both cores from everything else (measured: MAVLink silent for
+    seconds, the ground station and the machine's other users starved). Without the right it
+    falls back to normal threads (``px4_task_spawn_cmd`` on EPERM; work queues inherit)."""
+    try:
+        resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
+    except (ValueError, OSError):
+        pass
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_CAPBSET_DROP, _CAP_SYS_NICE, 0, 0, 0)   # root: no CAP_SYS_NICE after exec
+    except (OSError, AttributeError):
+        pass
 
 
 def _usage_error(text: str) -> SitlError:
@@ -95,7 +169,8 @@ class SitlInstance:
         try:
             self.process = subprocess.Popen(self.argv, cwd=self.workdir, stdout=log, stderr=subprocess.STDOUT,
                                             stdin=subprocess.DEVNULL, env={**os.environ, **self.env},
-                                            start_new_session=True)
+                                            start_new_session=True,
+                                            preexec_fn=_no_realtime if self.kind == "px4" else None)
         except OSError as exc:
             raise SitlError(f"cannot start {self.argv[0]}: {exc.strerror or exc}") from exc
         finally:
@@ -172,6 +247,15 @@ def _parm_text(params: Mapping[str, float]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def px4_param_env(params: Mapping[str, float]) -> dict[str, str]:
+    """``PX4_PARAM_<NAME>`` environment variables for PX4's start-up script (``rcS``)."""
+    out = {}
+    for line in _parm_text(params).splitlines() if params else ():
+        name, value = line.split()
+        out[f"PX4_PARAM_{name}"] = value
+    return out
+
+
 def plan_instances(kind: str, binary: str, sysids: list[int], *, home_lat_deg: float,
                    home_lon_deg: float, home_alt_m: float = 0.0, root: Path,
                    speedup: float = 1.0, gimbal: bool = True,
@@ -180,8 +264,9 @@ def plan_instances(kind: str, binary: str, sysids: list[int], *, home_lat_deg: f
                    ) -> list[SitlInstance]:
     """The instances to launch, one per sysid (not started); writes each instance's parm file.
 
-    ``params`` go to every ArduPilot instance, ``instance_params[sysid]`` to one (after the
-    mount parameters, so they can override them).
+    ``params`` go to every instance, ``instance_params[sysid]`` to one (after the mount
+    parameters, so they can override them): an ArduPilot parm file, PX4 ``PX4_PARAM_*``
+    environment variables.
     """
     speedup = _check_number("speedup", speedup)
     if speedup <= 0:
@@ -225,6 +310,13 @@ def plan_instances(kind: str, binary: str, sysids: list[int], *, home_lat_deg: f
                    "PX4_HOME_LON": f"{home_lon_deg:.7f}", "PX4_HOME_ALT": f"{home_alt_m:.1f}",
                    "PX4_SIMULATOR": "sihsim", "HEADLESS": "1",
                    "PX4_SIM_SPEED_FACTOR": f"{speedup:g}"}
+            merged = dict(PX4_MOUNT_PARAMS) if gimbal else {}
+            merged.update(params or {})
+            merged.update(extra.get(sysid, {}))
+            env.update(px4_param_env(merged))
+            wd.mkdir(parents=True, exist_ok=True)
+            (wd / "px4-rc.mavlink").write_text(PX4_RC_MAVLINK)
+            env["PATH"] = f"{wd}{os.pathsep}{os.environ.get('PATH', os.defpath)}"
             conn = f"udpin:127.0.0.1:{PX4_BASE_PORT + i}"
             out.append(SitlInstance(kind, i, sysid, argv, wd, conn, env=env))
         else:
@@ -293,6 +385,24 @@ class SitlFleet:
         self.stop()
 
 
+def _check_px4_instance_free(instance: int, workdir: Path) -> None:
+    """PX4 refuses to start an instance number whose lock another PX4 holds ("PX4 server already
+    running"), in any network namespace of the machine: say so before starting."""
+    path = f"{PX4_LOCK_PREFIX}-{instance}"
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return                                   # no lock file: free
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.flock(fd, fcntl.LOCK_UN)
+    except OSError:
+        raise SitlError(f"px4 SITL instance {instance}: another PX4 on this machine holds {path} "
+                        f"(instance numbers are machine-wide): stop it first") from None
+    finally:
+        os.close(fd)
+
+
 def _remove_if_empty(folder: Path) -> None:
     try:
         folder.rmdir()                          # only when nothing is left in it
@@ -328,6 +438,8 @@ def start_fleet(kind: str, sysids: list[int], *, binary: str | None = None, home
     fleet = SitlFleet(instances, base, owns, progress, made_root=made)
     try:
         for s in instances:
+            if kind == "px4":
+                _check_px4_instance_free(s.instance, s.workdir)
             s.start()
             if progress:
                 progress(f"started {kind} SITL instance {s.instance} (sysid {s.sysid}, pid {s.pid}, "
@@ -346,7 +458,7 @@ def start_fleet(kind: str, sysids: list[int], *, binary: str | None = None, home
     return fleet
 
 
-def launch_sitl(deployment, *, kind: str, binary: str | None = None, speedup: float = 1.0,
+def launch_sitl(deployment, *, kind: str, binary: str | None = None, speedup: float | None = None,
                 run_dir: str | Path | None = None, home_alt_m: float | None = None,
                 gimbal: bool = True, params: Mapping[str, float] | None = None,
                 instance_params: Mapping[int, Mapping[str, float]] | None = None,
@@ -360,13 +472,16 @@ def launch_sitl(deployment, *, kind: str, binary: str | None = None, speedup: fl
             ``home_alt_m`` (default ``deployment.origin.alt_m``, metres AMSL).
         kind: ``"ardupilot"`` or ``"px4"``.
         binary: the SITL executable (else ``$MISSIONPLAN_<KIND>_BIN``, else on PATH).
-        speedup: SITL's ``--speedup`` (ArduCopter is armable ~45 s of vehicle time after boot:
-            ~4.5 s wall at 10 on an idle core).
+        speedup: SITL's ``--speedup`` / PX4's speed factor (None: ``DEFAULT_SPEEDUP`` of the
+            kind). ArduCopter is armable ~45 s of vehicle time after boot: ~4.5 s wall at 10 on
+            an idle core. PX4 SIH runs in lock-step, *at most* that fast.
         run_dir: the run's folder; instance ``i`` works in ``run_dir/<kind>-<i>``. None: a
             temporary folder, removed at stop unless an instance failed.
-        gimbal: configure the simulated servo mount (ArduPilot; see the module doc).
-        params / instance_params: extra ArduPilot parameters for every instance / by sysid
-            (e.g. ``{3: ARDUPILOT_NO_GPS_PARAMS}`` for a vehicle that never becomes ready).
+        gimbal: configure the simulated servo mount (ArduPilot) or PX4's gimbal manager (see
+            the module doc).
+        params / instance_params: extra parameters for every instance / by sysid (e.g.
+            ``{3: ARDUPILOT_NO_GPS_PARAMS}`` or ``{3: PX4_NO_GPS_PARAMS}`` for a vehicle that
+            never becomes ready).
         settle_s: wall seconds to wait before checking that no instance died at start.
         progress: called with one line per started instance and per kept log folder.
 
@@ -379,6 +494,8 @@ def launch_sitl(deployment, *, kind: str, binary: str | None = None, speedup: fl
     argument, 4 for an instance that failed to start (its log folder named in the message).
     """
     binary = find_binary(kind, binary)
+    if speedup is None:
+        speedup = DEFAULT_SPEEDUP.get(kind, 1.0)
     alt = float(deployment.origin.alt_m) if home_alt_m is None else home_alt_m
     fleet = start_fleet(kind, [p.sysid for p in deployment.poses], binary=binary,
                         home_lat_deg=deployment.home_lat_deg,

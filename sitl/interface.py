@@ -41,6 +41,7 @@ class Vehicle(Protocol):
     truncate_on_count: bool
     refuse_arm: bool
     signing_key: bytes | None
+    speedup: float                    # vehicle seconds per wall second (PX4's timers run on it)
 
     @property
     def mav(self) -> Any:

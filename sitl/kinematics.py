@@ -1,12 +1,10 @@
 """The flight model of the simulated vehicles: a point-mass quadrotor that flies a mission
 the way its autopilot profile would.
 
-(Over 600 lines on purpose: it is one state machine — navigation target, yaw mode, gimbal,
-mission pointer — over one state, and each mission item's effect is read in one place; the
-readiness timeline lives in ``sitl.readiness``.)
-
-Why it is over 600 lines, kept whole: mission sequencing, modes, arming, takeoff, RTL and the
-motion integrator act on one vehicle state; split, each part would reach into the others.
+(Over 600 lines on purpose: mission sequencing, modes, arming, takeoff, RTL, gimbal and the
+motion integrator act on one vehicle state, and each mission item's effect is read in one place;
+split, each part would reach into the others. The readiness timeline is ``sitl.readiness``, the
+speed limits ``sitl.limits``, PX4's gimbal manager ``sitl.gimbal``.)
 
 No MAVLink here: ``sitl.mock_vehicle`` turns commands into calls on :class:`FlightModel`
 and its state into telemetry. Everything runs on the simulation clock (``step(dt_s)``).
@@ -59,6 +57,8 @@ from typing import Any, Sequence
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+from .gimbal import PX4GimbalManager
+from .limits import KinematicLimits, wrap180, wrap360
 from .readiness import Readiness
 
 EARTH_RADIUS_M = 6378137.0
@@ -74,6 +74,7 @@ CONDITION_YAW = M.MAV_CMD_CONDITION_YAW
 DO_JUMP, DO_CHANGE_SPEED = M.MAV_CMD_DO_JUMP, M.MAV_CMD_DO_CHANGE_SPEED
 DO_MOUNT_CONTROL, DO_GIMBAL_MANAGER_PITCHYAW = (M.MAV_CMD_DO_MOUNT_CONTROL,
                                                M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW)
+DO_GIMBAL_MANAGER_CONFIGURE = M.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE
 
 _NAV_CMDS = {NAV_WAYPOINT, NAV_LOITER_UNLIM, NAV_LOITER_TURNS, NAV_LOITER_TIME,
              NAV_RETURN_TO_LAUNCH, NAV_LAND, NAV_TAKEOFF, NAV_LOITER_TO_ALT, NAV_SPLINE_WAYPOINT,
@@ -87,36 +88,6 @@ _TERRAIN_FRAMES = {M.MAV_FRAME_GLOBAL_TERRAIN_ALT, M.MAV_FRAME_GLOBAL_TERRAIN_AL
 PX4_YAW_ACCEPT_DEG = 12.0                   # MIS_YAW_ERR
 TRACK_YAW_MIN_M = 2.0                       # legs shorter than this do not turn the nose
 LANDED_ALT_M = 0.05
-
-
-def wrap360(deg: float) -> float:
-    d = math.fmod(deg, 360.0)
-    return d + 360.0 if d < 0 else (0.0 if d >= 360.0 else d)
-
-
-def wrap180(deg: float) -> float:
-    d = wrap360(deg + 180.0) - 180.0
-    return d
-
-
-@dataclass(frozen=True)
-class KinematicLimits:
-    horizontal_speed_mps: float
-    climb_speed_mps: float
-    descent_speed_mps: float
-    land_speed_mps: float
-    yaw_rate_dps: float
-    acceptance_radius_m: float
-    rtl_alt_m: float
-    takeoff_alt_m: float = 2.5              # PX4 MIS_TAKEOFF_ALT when a takeoff gives none
-    gimbal_rate_dps: float = 90.0
-    disarm_after_land_s: float = 2.0
-
-    @classmethod
-    def for_profile(cls, autopilot: str) -> "KinematicLimits":
-        if autopilot == "px4":
-            return cls(5.0, 3.0, 1.5, 0.7, 45.0, 2.0, 60.0)
-        return cls(10.0, 2.5, 1.5, 0.5, 60.0, 2.0, 15.0)
 
 
 @dataclass
@@ -153,7 +124,6 @@ class _Nav:
     reached: bool = False
     held_s: float = 0.0
     phase: str = ""                         # rtl: climb | return | descend
-    announced: bool = False                 # MISSION_ITEM_REACHED sent (LOITER_UNLIM)
 
 
 @dataclass
@@ -176,28 +146,27 @@ class FlightModel:
                  home_alt_m: float, *, limits: KinematicLimits | None = None,
                  ready_after_s: float | None = None, gps_enabled: bool = True) -> None:
         self.autopilot = autopilot
-        self.home_lat_deg = home_lat_deg
-        self.home_lon_deg = home_lon_deg
-        self.home_alt_m = home_alt_m
+        self.home_lat_deg, self.home_lon_deg, self.home_alt_m = home_lat_deg, home_lon_deg, home_alt_m
         self.limits = limits or KinematicLimits.for_profile(autopilot)
         self.readiness = Readiness(autopilot, ready_after_s, gps_enabled)
         self.ready_after_s = self.readiness.ready_after_s
         self.gimbal_neutral = True           # mount at its default (neutral) target
+        # PX4: who may point the gimbal (None on ArduPilot: its mount takes any PITCHYAW)
+        self.gimbal_manager = PX4GimbalManager() if autopilot == "px4" else None
         self._after_condition: list[tuple[int, int]] = []   # DO items held by a CONDITION
         self.time_s = 0.0
         self.state = VehicleState(mode="STABILIZE" if autopilot == "ardupilot" else "AUTO.LOITER")
         self.state.lat_deg, self.state.lon_deg = home_lat_deg, home_lon_deg
         self.items: list[Any] = []
         self.current_seq = 0
-        self.mission_active = False          # executing the mission (AUTO / AUTO.MISSION)
-        self.mission_complete = False
+        self.mission_active, self.mission_complete = False, False   # executing (AUTO / AUTO.MISSION)
         self.events: list[tuple[str, Any]] = []
         self.speed_mps = self.limits.horizontal_speed_mps
-        self._nav = _Nav("ground")
-        self._yaw = _Yaw()
+        self._nav, self._yaw = _Nav("ground"), _Yaw()
         self._gimbal_target = (0.0, 0.0)
         self._jump_counts: dict[int, int] = {}
         self._disarm_at: float | None = None
+        self._disarm_by = "external command"   # PX4: "Disarmed by <this>" when _disarm_at comes
         self.flight_time_s = 0.0
         # terrain (sitl.terrain_client): the ground's height AMSL at (lat, lon) the vehicle flies
         # terrain-relative items above (None: not known), and more reasons to refuse arming
@@ -349,6 +318,8 @@ class FlightModel:
                 seq = nav
                 continue
             jump = self._do_item(it, seq)
+            if self.autopilot == "px4" and it.command != DO_JUMP:
+                self._emit("MISSION_ITEM_REACHED", seq)   # PX4 reports DO items done as well
             seq = jump if jump is not None else seq + 1
         self._complete()
 
@@ -393,12 +364,19 @@ class FlightModel:
                 target = wrap360(angle)
             self._yaw = _Yaw("fixed", target, rate if rate > 0 else None, condition_pending=True,
                              condition_seq=seq)
+        elif c == DO_GIMBAL_MANAGER_CONFIGURE and self.gimbal_manager is not None:
+            self.gimbal_manager.configure(it.param1, it.param2, PX4GimbalManager.AUTOPILOT)
+        elif c == DO_GIMBAL_MANAGER_PITCHYAW and self.gimbal_manager is not None and \
+                not self.gimbal_manager.may_point(PX4GimbalManager.AUTOPILOT):
+            pass                                 # PX4: "GIMBAL_MANAGER_PITCHYAW ... denied"
         elif c == DO_GIMBAL_MANAGER_PITCHYAW:
             pitch = it.param1 if math.isfinite(it.param1) else self._gimbal_target[0]
             yaw = it.param2 if math.isfinite(it.param2) else self._gimbal_target[1]
             self._gimbal_target = (max(-90.0, min(30.0, pitch)), wrap180(yaw))
             self.gimbal_neutral = False
         elif c == DO_MOUNT_CONTROL:
+            if self.gimbal_manager is not None:      # PX4's navigator takes control for it
+                self.gimbal_manager.configure(-2, -2, PX4GimbalManager.AUTOPILOT)
             self._gimbal_target = (max(-90.0, min(30.0, it.param1)), wrap180(it.param3))
             self.gimbal_neutral = False
         elif c == DO_CHANGE_SPEED:
@@ -488,7 +466,8 @@ class FlightModel:
     # ------------------------------------------------------------------ commands
     _AP_ARMABLE = {"STABILIZE", "ALT_HOLD", "GUIDED", "LOITER", "POSHOLD", "BRAKE"}
 
-    def arm(self, refuse: bool = False) -> tuple[bool, str]:
+    def arm(self, refuse: bool = False, by: str = "external command") -> tuple[bool, str]:
+        """Arm (``by``: PX4's words for who did, "Armed by <by>")."""
         s = self.state
         if s.armed:
             return True, ""
@@ -505,9 +484,12 @@ class FlightModel:
         self._disarm_at = None
         if s.landed:
             self._nav = _Nav("ground", s.east_m, s.north_m, 0.0)
+            if self.autopilot == "px4":      # PX4 disarms itself unless it takes off meanwhile
+                self._disarm_at = self.time_s + self.limits.disarm_preflight_s
+                self._disarm_by = "auto preflight disarming"
+        self._say("Arming motors" if self.autopilot == "ardupilot" else f"Armed by {by}")
         if self.mission_active and not self.mission_complete and self.autopilot == "px4":
             self._start_item(max(self.current_seq, self._first_seq()))
-        self._say("Arming motors" if self.autopilot == "ardupilot" else "Armed by external command")
         return True, ""
 
     def disarm(self, force: bool = False) -> tuple[bool, str]:
@@ -519,13 +501,14 @@ class FlightModel:
         self._disarm()
         return True, ""
 
-    def _disarm(self) -> None:
+    def _disarm(self, by: str = "external command") -> None:
         s = self.state
         s.armed = False
+        self._disarm_at = None
         self._nav = _Nav("ground", s.east_m, s.north_m, s.alt_m)
         if s.alt_m <= LANDED_ALT_M:
             s.landed = True
-        self._say("Disarming motors" if self.autopilot == "ardupilot" else "Disarmed")
+        self._say("Disarming motors" if self.autopilot == "ardupilot" else f"Disarmed by {by}")
 
     def takeoff(self, alt_m: float | None) -> tuple[bool, str]:
         s = self.state
@@ -563,6 +546,32 @@ class FlightModel:
         self._start_mission(start)
         return True, ""
 
+    def px4_mission_start(self, first: int | None = None) -> tuple[str, list[str]]:
+        """PX4's MAV_CMD_MISSION_START (Commander.cpp): AUTO.MISSION *and arm*. Returns
+        ('accepted' | 'denied' | 'rejected', the STATUSTEXTs it sends): denied while there is no
+        valid mission (the navigator checks one only once home is set), rejected for now while
+        the mode or arming is refused."""
+        if not self._has_mission() or not self.readiness.home_set(self.time_s):
+            return "denied", ["Mission start denied! No valid mission"]
+        if first is not None and not -1 <= first < len(self.items):
+            return "denied", []
+        if not self.ready:
+            # measured: the mode is taken as the intention, arming is refused, then the mode
+            return "rejected", ["Arming denied: Resolve system health failures first",
+                                "Switching to Mission is currently not available"]
+        if self.state.mode != "AUTO.MISSION":
+            ok, _ = self.set_mode("AUTO.MISSION")
+            if not ok:
+                return "rejected", ["Switching to Mission is currently not available"]
+        if first is not None and first >= 0:
+            self.set_current(first)
+        ok, reason = self.arm(by="mission start")
+        if not ok:
+            return "rejected", reason.splitlines()
+        if not self.mission_running:
+            self._start_mission()
+        return "accepted", []
+
     def set_mode(self, mode: str) -> tuple[bool, str]:
         """Switch to a profile mode name ('GUIDED', 'AUTO', ... or 'AUTO.MISSION', ...)."""
         s = self.state
@@ -578,6 +587,11 @@ class FlightModel:
             return False, f"Mode change to {mode} failed: requires position"
         if self.autopilot == "ardupilot":
             self._mount_to_default()            # ArduCopter: a mode change resets the mount
+        elif s.mode == "AUTO.MISSION" and self.gimbal_manager is not None:
+            # PX4 MissionBase::on_inactivation: gimbal to neutral, the navigator's control released
+            if self.gimbal_manager.may_point(PX4GimbalManager.AUTOPILOT):
+                self._mount_to_default()
+            self.gimbal_manager.configure(-3, -3, PX4GimbalManager.AUTOPILOT)
         if mode in ("AUTO", "AUTO.MISSION"):
             if not self._has_mission():
                 return False, f"Mode change to {mode} failed: no mission"
@@ -644,11 +658,18 @@ class FlightModel:
         self._gimbal_target = (0.0, 0.0)
         self.gimbal_neutral = True
 
-    def set_gimbal(self, pitch_deg: float, yaw_deg: float) -> None:
+    def set_gimbal(self, pitch_deg: float, yaw_deg: float,
+                   source: tuple[int, int] | None = None) -> bool:
+        """Point the gimbal (a command); PX4 takes it only from the one in primary control of its
+        gimbal manager (``source``: the sender's (sysid, compid)). False when refused."""
+        if self.gimbal_manager is not None and source is not None and \
+                not self.gimbal_manager.may_point(source):
+            return False
         pitch = pitch_deg if math.isfinite(pitch_deg) else self._gimbal_target[0]
         yaw = yaw_deg if math.isfinite(yaw_deg) else self._gimbal_target[1]
         self._gimbal_target = (max(-90.0, min(30.0, pitch)), wrap180(yaw))
         self.gimbal_neutral = False
+        return True
 
     # ------------------------------------------------------------------ physics
     def step(self, dt_s: float) -> None:
@@ -657,6 +678,7 @@ class FlightModel:
         s = self.state
         if s.armed and not s.landed:
             self.flight_time_s += dt_s
+            self._disarm_at = None               # airborne: no auto-disarm pending
         self._step_gimbal(dt_s)
         nav = self._nav
         if not s.armed:
@@ -696,7 +718,7 @@ class FlightModel:
         if self._disarm_at is not None and self.time_s >= self._disarm_at:
             self._disarm_at = None
             if self.state.landed:
-                self._disarm()
+                self._disarm(self._disarm_by)
 
     def _descend(self, dt_s: float) -> None:
         s = self.state
@@ -722,6 +744,7 @@ class FlightModel:
             self._disarm()                       # LAND/RTL disarm on touchdown
         else:
             self._disarm_at = self.time_s + self.limits.disarm_after_land_s   # COM_DISARM_LAND
+            self._disarm_by = "landing"
 
     def _step_rtl(self, nav: _Nav, dt_s: float) -> None:
         s = self.state
@@ -755,12 +778,6 @@ class FlightModel:
                 self._nav_done()
             else:
                 nav.kind = "hold"
-        elif nav.hold_s is None and nav.seq is not None and not nav.announced \
-                and self.autopilot == "px4":
-            # PX4 reports a LOITER_UNLIM reached on arrival; ArduCopter never does (it is
-            # never verified complete; measured on SITL)
-            nav.announced = True
-            self._emit("MISSION_ITEM_REACHED", nav.seq)
 
     def _move(self, te: float, tn: float, talt: float, dt_s: float) -> None:
         s = self.state

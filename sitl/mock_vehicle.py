@@ -42,7 +42,7 @@ and refuses to arm for a terrain-relative mission until it holds the terrain.
 Ready": MISSION_COUNT gets NO_SPACE with "Only 0 items are supported", arming says
 "Arm: System not initialised", and a mode set then is lost at its end (measured: about
 ``sitl.readiness.ARDUPILOT_BOOT_S`` vehicle seconds; pass that divided by the speed-up to
-emulate it). ``limits`` overrides the profile's ``sitl.kinematics.KinematicLimits``.
+emulate it). ``limits`` overrides the profile's ``sitl.limits.KinematicLimits``.
 
 Where things live (the vehicle side, split along its jobs):
 
@@ -67,7 +67,8 @@ does right after boot), and accept MISSION_COUNT 0 as a clear.
 
 Clocks: the mission protocol, heartbeats and telemetry run on the wall clock (what a ground
 station sees); the flight model and its timers (hold times, GPS/EKF ready delay,
-``link_loss_at_s``) run on a simulation clock ``speedup`` times faster.
+``link_loss_at_s``) and PX4's mission-protocol timeouts (as PX4's run on its own clock) run on
+a simulation clock ``speedup`` times faster.
 """
 
 from __future__ import annotations
@@ -86,7 +87,8 @@ from .commands import COPTER_MODES, PX4_AUTO_SUB_MODES, PX4_MAIN_MODES, Commands
 from .endpoint import Endpoint, check_key, signing_timestamp
 from .errors import SimConfigError
 from .faults import FaultConfig, FaultInjector
-from .kinematics import FlightModel, KinematicLimits, VehicleState
+from .kinematics import FlightModel, VehicleState
+from .limits import KinematicLimits
 from .geofence import TypedStore, breach_reason
 from .mission_server import MissionServer
 from .params import ParamStore

@@ -9,17 +9,20 @@ clock and hand-made messages.
 The way through, per vehicle::
 
     wait_heartbeat -> ready_wait -> (ArduPilot) GUIDED -> arm -> takeoff (GUIDED) -> AUTO
-                                    (PX4)       arm -> MISSION_START
+                                    (PX4)       MISSION_START (arms)
                    -> flying -> arrived
 
 * **Readiness.** A real autopilot refuses to arm until its EKF has a GPS position (ArduCopter
   SITL: about 45 s of vehicle time after boot). The flyer tries GUIDED / arming every
   ``arm_retry_s`` while the autopilot refuses, and shows what it is waiting for in the
-  autopilot's own words: the latest ``PreArm:`` / ``Arm:`` STATUSTEXT (PX4: ``Preflight Fail``
-  / ``Arming denied``), the GPS fix from GPS_RAW_INT, the EKF state from EKF_STATUS_REPORT and
-  the pre-arm health bit of SYS_STATUS, where sent, and, for a mission in a terrain-relative
-  frame, the vehicle's TERRAIN_REPORT: it arms only once nothing is pending (the terrain server,
-  ``missionplan.vehicles.terrain_server``, fills it). It gives up after ``ready_timeout_s`` of
+  autopilot's own words: the latest ``PreArm:`` / ``Arm:`` STATUSTEXT (PX4: ``Arming denied``
+  / ``Mission start denied`` with the ``Preflight Fail`` text sent with it), the GPS fix from
+  GPS_RAW_INT, the EKF state from EKF_STATUS_REPORT and the pre-arm health bit of SYS_STATUS,
+  where sent, and, for a mission in a terrain-relative frame, the vehicle's TERRAIN_REPORT: it
+  arms only once nothing is pending (the terrain server, ``missionplan.vehicles.terrain_server``,
+  fills it). Before a home is reported no arm is tried: the autopilot is asked to run its pre-arm
+  checks (MAV_CMD_RUN_PREARM_CHECKS) and the texts of its latest answer are the reason. It gives
+  up after ``ready_timeout_s`` of
   *vehicle* time (from the ``time_boot_ms`` of its telemetry; wall time where none is sent)
   and the error quotes the autopilot's last reason.
 * **Home check.** Before arming, the vehicle's own home (HOME_POSITION, asked for with
@@ -34,6 +37,14 @@ The way through, per vehicle::
   GUIDED straight after the arm is accepted (an armed copter left on the ground disarms
   itself), then AUTO, which runs the mission from its takeoff item. A vehicle that disarms
   before it is airborne goes back to waiting for readiness.
+* **PX4 sequence** (PX4 v1.16 ``Commander.cpp``): MAV_CMD_MISSION_START switches to
+  AUTO.MISSION *and arms*, through the same arming checks as an arm command. It is DENIED while
+  the navigator has no valid mission (it checks an uploaded mission only once home is set:
+  "Mission start denied! No valid mission") and TEMPORARILY_REJECTED while arming is refused;
+  both mean "not yet" and the start is sent again every ``arm_retry_s`` of vehicle time, as an
+  arm is while ArduCopter refuses. One command that arms and starts leaves no armed-on-the-
+  ground gap for PX4's own disarm (COM_DISARM_PRFLT, 10 s of *its* clock: half a second of wall
+  time at speed-up 20).
 * **Arrival** is the pose held: within ``arrive_radius_m`` horizontally, ``arrive_alt_m``
   vertically, ``arrive_heading_deg`` of heading and, when the vehicle reports its gimbal
   (GIMBAL_DEVICE_ATTITUDE_STATUS), ``arrive_gimbal_deg`` of the planned pitch, for
@@ -60,9 +71,9 @@ from ..geo import horizontal_distance_m
 from ..types import EventSink, Mission, NullSink, VehiclePose
 from .mavlink_names import MAV_RESULT
 
-__all__ = ["FlightSettings", "FlightResult", "FlightStep", "Flyer", "VehicleNow", "Returner",
-           "FlightInterrupted", "format_vehicle_now", "angle_error_deg",
-           "gimbal_pitch_from_quaternion_deg", "format_flight", "arrival_table"]
+__all__ = ["FlightSettings", "FlightResult", "FlightStep", "Flyer", "VehicleNow", "StatusTextChunks",
+           "format_vehicle_now", "angle_error_deg", "gimbal_pitch_from_quaternion_deg", "mode_name",
+           "is_rtl_mode"]
 
 # MAVLink numbers (common.xml / ardupilotmega.xml). This module needs no pymavlink: it is a
 # pure state machine, and a test checks these against the dialect.
@@ -121,19 +132,50 @@ _AFTER_ARMING = {(MAV_CMD_NAV_TAKEOFF, FlightStep.TAKEOFF): "takeoff",
                  (MAV_CMD_MISSION_START, FlightStep.STARTING): "mission start"}
 
 
-# message ids asked for with SET_MESSAGE_INTERVAL, and at what rate (Hz)
+# message ids asked for with SET_MESSAGE_INTERVAL, and at what rate (Hz of the vehicle's clock:
+# a SITL sped up 20 times sends 20 times as many a wall second). Ten samples within the 1 s
+# hold window judge an arrival; more only loads a ground station that must answer PX4's
+# mission requests within 5 s of PX4's clock.
 TELEMETRY_RATES_HZ = {
-    33: 20.0,    # GLOBAL_POSITION_INT
-    30: 20.0,    # ATTITUDE
-    285: 10.0,   # GIMBAL_DEVICE_ATTITUDE_STATUS
-    42: 2.0,     # MISSION_CURRENT
-    1: 2.0,      # SYS_STATUS
-    24: 2.0,     # GPS_RAW_INT
-    193: 2.0,    # EKF_STATUS_REPORT (ArduPilot)
+    33: 10.0,    # GLOBAL_POSITION_INT
+    30: 10.0,    # ATTITUDE
+    285: 5.0,    # GIMBAL_DEVICE_ATTITUDE_STATUS
+    42: 1.0,     # MISSION_CURRENT
+    1: 1.0,      # SYS_STATUS
+    24: 1.0,     # GPS_RAW_INT
+    193: 1.0,    # EKF_STATUS_REPORT (ArduPilot)
     242: 0.5,    # HOME_POSITION (the home check before arming)
 }
 MIN_RETRY_WALL_S = 0.2
-_READY_PREFIXES = ("PreArm:", "Arm:", "Preflight Fail", "Arming denied", "Preflight", "Mode change")
+_READY_PREFIXES = ("PreArm:", "Arm:", "Preflight Fail", "Arming denied", "Preflight", "Mode change",
+                   "Mission start denied", "Switching to")
+_DETAIL_PREFIX = "Preflight Fail"   # PX4 sends these before the one-line refusal
+
+
+class StatusTextChunks:
+    """One vehicle's STATUSTEXTs put back together. A text longer than the 50 characters of one
+    message comes in chunks that share an ``id``, ``chunk_seq`` 0, 1, ... (MAVLink 2; PX4:
+    "Arming denied: Resolve system health failures firs" + "t"); a chunk shorter than 50 ends it.
+    ``add(fields)`` returns (the whole text so far, True when it continues the previous chunk).
+    PX4's trailing tab (its events marker) and runs of blanks are dropped."""
+
+    _CHUNK = 50
+
+    def __init__(self) -> None:
+        self._id: Any = None
+        self._seq = -1
+        self._open = False
+        self._text = ""
+
+    def add(self, fields: Mapping[str, Any]) -> tuple[str, bool]:
+        chunk = str(fields.get("text", "")).split("\x00")[0]
+        mid, seq = fields.get("id"), fields.get("chunk_seq")
+        more = (self._open and mid is not None and mid == self._id and seq is not None
+                and int(seq) == self._seq + 1)
+        self._text = self._text + chunk if more else chunk
+        self._id, self._seq = mid, int(seq or 0)
+        self._open = len(chunk) >= self._CHUNK
+        return " ".join(self._text.split()), more
 
 
 def angle_error_deg(a_deg: float, b_deg: float) -> float:
@@ -208,6 +250,7 @@ class _Telemetry:
     prearm_text: str | None = None            # the latest PreArm:/Arm: STATUSTEXT
     prearm_burst: list[str] = field(default_factory=list)   # the texts since the last check request
     prearm_last_burst: list[str] = field(default_factory=list)  # those of the request before
+    detail_text: str | None = None            # the latest PX4 "Preflight Fail: ..." STATUSTEXT
     gps: str | None = None
     ekf: str | None = None
     prearm_ok: bool | None = None             # SYS_STATUS pre-arm health bit, where sent
@@ -260,6 +303,7 @@ class Flyer:
         self._last_ready_reason = None
         self._prearm_asked = False                   # MAV_CMD_RUN_PREARM_CHECKS sent
         self._gimbal_planned = self._planned_gimbal_pitch()
+        self._texts = StatusTextChunks()
 
     # ------------------------------------------------------------------ basics
     @property
@@ -346,7 +390,7 @@ class Flyer:
         # armed as its HEARTBEAT said, or as its ACK said since (a HEARTBEAT may not have come yet)
         armed = t.armed or (self._armed_at is not None and self.state in _AIRBORNE_STEPS)
         return VehicleNow(self.pose.name, self.sysid, self.state.value, armed, t.rel_alt_m,
-                          _mode_name(self.autopilot, t.custom_mode), self.autopilot or self.mission.autopilot)
+                          mode_name(self.autopilot, t.custom_mode), self.autopilot or self.mission.autopilot)
 
     def fail(self, message: str) -> None:
         """End this flight as failed (the driver's link broke, or the run was interrupted)."""
@@ -397,11 +441,13 @@ class Flyer:
         elif msg_name == "MISSION_CURRENT":
             t.mission_seq = f.get("seq")
         elif msg_name == "STATUSTEXT":
-            text = str(f.get("text", "")).strip().rstrip("\x00")
+            text, _ = self._texts.add(f)
             if text.startswith(_READY_PREFIXES):
                 t.prearm_text = text
                 if text not in t.prearm_burst:
                     t.prearm_burst.append(text)
+                if text.startswith(_DETAIL_PREFIX):
+                    t.detail_text = text
         elif msg_name == "GPS_RAW_INT":
             fix, sats = int(f.get("fix_type", 0)), int(f.get("satellites_visible", 255))
             names = {0: "no GPS", 1: "no fix", 2: "2D fix", 3: "3D fix", 4: "DGPS", 5: "RTK float",
@@ -465,7 +511,9 @@ class Flyer:
         if self._prearm_asked:
             parts.extend(self.t.prearm_burst or self.t.prearm_last_burst)
         elif self.t.prearm_text:
-            parts.append(self.t.prearm_text)
+            detail = self.t.detail_text
+            parts.append(self.t.prearm_text if detail in (None, self.t.prearm_text)
+                         else f"{self.t.prearm_text} ({detail})")
         elif self.t.prearm_ok is False:
             parts.append("pre-arm checks failing")
         for extra in (self.t.gps, self.t.ekf):
@@ -519,11 +567,12 @@ class Flyer:
                 self._arm()
             else:
                 self._refused("GUIDED mode", result)
-        elif command == MAV_CMD_COMPONENT_ARM_DISARM and self.state == FlightStep.ARMING:
+        elif command in (MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_MISSION_START) and self.state == FlightStep.ARMING:
             if result == 0:
                 self._on_armed()
             else:
-                self._refused("arming", result)
+                self._refused("arming" if command == MAV_CMD_COMPONENT_ARM_DISARM else "mission start",
+                              result)
         elif result != 0 and (command, self.state) in _AFTER_ARMING:
             self._finish(False, f"{self.pose.name} sysid {self.sysid}: {_AFTER_ARMING[command, self.state]} "
                                 f"{MAV_RESULT.get(result, result)}")
@@ -537,7 +586,10 @@ class Flyer:
 
     def _arm(self) -> None:
         self.state = FlightStep.ARMING
-        self._command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        if self.autopilot == "px4":
+            self._command(MAV_CMD_MISSION_START, 0.0, 0.0)      # arms too (see the module doc)
+        else:
+            self._command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
 
     def _on_armed(self) -> None:
         if self._ready_after_s is None:
@@ -547,6 +599,9 @@ class Flyer:
             self.state = FlightStep.TAKEOFF
             self.say(f"armed after {self._ready_after_s:.0f} s; taking off (GUIDED)")
             self._command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, self._takeoff_alt_m())
+        elif self.autopilot == "px4":
+            self.say(f"armed after {self._ready_after_s:.0f} s by the mission start")
+            self._start_flying()
         else:
             self.state = FlightStep.STARTING
             self.say(f"armed after {self._ready_after_s:.0f} s; starting the mission")
@@ -687,7 +742,7 @@ class Flyer:
 # --------------------------------------------------------------------------- interrupted
 
 
-def _mode_name(autopilot: str | None, custom_mode: int | None) -> str | None:
+def mode_name(autopilot: str | None, custom_mode: int | None) -> str | None:
     if custom_mode is None:
         return None
     if autopilot == "px4":
@@ -699,8 +754,8 @@ def _mode_name(autopilot: str | None, custom_mode: int | None) -> str | None:
     return COPTER_MODES.get(int(custom_mode), f"mode {custom_mode}")
 
 
-def _is_rtl(autopilot: str | None, custom_mode: int | None) -> bool:
-    return _mode_name(autopilot, custom_mode) in ("RTL", "AUTO.RTL")
+def is_rtl_mode(autopilot: str | None, custom_mode: int | None) -> bool:
+    return mode_name(autopilot, custom_mode) in ("RTL", "AUTO.RTL")
 
 
 @dataclass(frozen=True)
@@ -727,130 +782,3 @@ def format_vehicle_now(v: VehicleNow) -> str:
     alt = f", altitude {v.alt_m:.1f} m" if v.alt_m is not None else ""
     mode = f", mode {v.mode}" if v.mode else ""
     return f"{v.vehicle} sysid {v.sysid}: {v.state}, {where}{alt}{mode}"
-
-
-class FlightInterrupted(KeyboardInterrupt):
-    """Ctrl-C during a flight: ``now`` says where each vehicle was, ``choice`` what was done
-    ('hold': left as they were; 'rtl': told to return), ``returns`` each return's outcome."""
-
-    def __init__(self, results: list[FlightResult], now: list[VehicleNow], choice: str,
-                 returns: list["Returner"] | None = None):
-        super().__init__("interrupted")
-        self.results, self.now, self.choice, self.returns = results, now, choice, list(returns or [])
-
-
-@dataclass
-class Returner:
-    """Tell one vehicle to return to launch (MAV_CMD_NAV_RETURN_TO_LAUNCH: the autopilot's RTL),
-    re-sent until acknowledged; done once its HEARTBEAT shows the RTL mode (or ``confirm_s``
-    after an accepting ACK), failed after ``timeout_s``. A step machine like ``Flyer``."""
-
-    vehicle: str
-    sysid: int
-    autopilot: str
-    now: Now
-    send: Send
-    sink: EventSink = field(default_factory=NullSink)
-    timeout_s: float = 5.0
-    resend_s: float = 1.0
-    confirm_s: float = 2.0
-    ok: bool | None = None
-    text: str = ""
-
-    def __post_init__(self) -> None:
-        self._started = self.now()
-        self._accepted_at: float | None = None
-        self._sent_at = -math.inf
-        self._send()
-
-    @property
-    def done(self) -> bool:
-        return self.ok is not None
-
-    def deadline(self) -> float:
-        return self.now() + 0.05
-
-    def _send(self) -> None:
-        self._sent_at = self.now()
-        self.send("COMMAND_LONG", dict(target_system=self.sysid, target_component=1,
-                                       command=MAV_CMD_NAV_RETURN_TO_LAUNCH, confirmation=0, param1=0.0,
-                                       param2=0.0, param3=0.0, param4=0.0, param5=0.0, param6=0.0, param7=0.0))
-
-    def _end(self, ok: bool, text: str) -> None:
-        if self.ok is None:
-            self.ok, self.text = ok, text
-            self.sink.event("flight_return", {"vehicle": self.vehicle, "sysid": self.sysid, "ok": ok,
-                                              "text": text})
-
-    def handle(self, msg_name: str, f: Mapping[str, Any]) -> None:
-        if self.done:
-            return
-        if msg_name == "COMMAND_ACK" and int(f.get("command", -1)) == MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            result = int(f.get("result", -1))
-            if result == 0:
-                self._accepted_at = self._accepted_at or self.now()
-            elif result not in (5,):                       # IN_PROGRESS: wait
-                self._end(False, f"return refused: {MAV_RESULT.get(result, result)}")
-        elif msg_name == "HEARTBEAT" and _is_rtl(self.autopilot, f.get("custom_mode")):
-            self._end(True, f"returning (mode {_mode_name(self.autopilot, f.get('custom_mode'))})")
-
-    def tick(self) -> None:
-        if self.done:
-            return
-        now = self.now()
-        if self._accepted_at is not None:
-            if now - self._accepted_at > self.confirm_s:
-                self._end(True, "return accepted")
-        elif now - self._started > self.timeout_s:
-            self._end(False, f"no answer to the return command within {self.timeout_s:g} s")
-        elif now - self._sent_at > self.resend_s:
-            self._send()
-
-    def fail(self, message: str) -> None:
-        self._end(False, message)
-
-
-# --------------------------------------------------------------------------- reporting
-
-NONE = "\u2013"      # an en dash: where a value does not exist
-
-
-def _num(value: float | None, fmt: str) -> str:
-    return NONE if value is None else format(value, fmt)
-
-
-def format_flight(r: FlightResult) -> str:
-    if r.ok:
-        gim = (f", gimbal error {r.gimbal_error_deg:+.2f} deg" if r.gimbal_error_deg is not None else "")
-        note = f" ({r.note})" if r.note else ""
-        return (f"  {r.vehicle} sysid {r.sysid}: holding pose after {r.elapsed_s:.1f} s, position error "
-                f"{_num(r.position_error_m, '.2f')} m, altitude error {_num(r.alt_error_m, '+.2f')} m, "
-                f"heading error {_num(r.heading_error_deg, '+.2f')} deg{gim}{note}")
-    return f"  FAILED: {r.error}"
-
-
-def arrival_table(missions, uploads, flights) -> str:
-    """One row per vehicle: profile, upload outcome, flight outcome and the pose errors (by
-    vehicle name: a sysid names a vehicle only within its link); "\u2013" where a value does not
-    exist (not flown, never armed, no gimbal)."""
-    flown = {r.vehicle: r for r in flights}
-    rows = [("vehicle", "sysid", "autopilot", "upload", "flight", "pos err m", "alt err m", "yaw err deg",
-             "gimbal err deg", "ready s", "time s")]
-    for m, u in zip(missions, uploads):
-        f = flown.get(m.vehicle)
-        up = f"ok, {u.items} items{'' if u.verified else ', unverified'}" if u.ok else "FAILED"
-        if f is None:
-            fl, pos, alt, yaw, gim, rdy, t = "not flown", NONE, NONE, NONE, NONE, NONE, NONE
-        else:
-            fl = "holding pose" if f.ok else f"FAILED ({f.state})"
-            pos = _num(f.position_error_m, ".2f")
-            alt = _num(f.alt_error_m, "+.2f")
-            yaw = _num(f.heading_error_deg, "+.2f")
-            gim = (f"{f.gimbal_error_deg:+.2f}" if f.gimbal_error_deg is not None
-                   else ("no telemetry" if f.ok and f.note and "gimbal" in f.note else NONE))
-            rdy = _num(f.ready_after_s, ".0f")
-            t = f"{f.elapsed_s:.1f}"
-        rows.append((m.vehicle, str(m.sysid), m.autopilot, up, fl, pos, alt, yaw, gim, rdy, t))
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    return "\n".join("  ".join(c.ljust(w) if i < 5 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
-                     .rstrip() for r in rows)

@@ -37,6 +37,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 from ..errors import LinkError, TransferError
 from .driver import drive
+from .flight import StatusTextChunks
 from .link import Link, autopilot_name, mavlink
 from .transfer import (TRANSIENT_CODES, ClearTransfer, DownloadTransfer, TransferOutcome,
                        UploadTransfer)
@@ -87,6 +88,9 @@ def _ack_payload(fields: Mapping[str, Any], sysid: int, vehicle: str, phase: str
 
 Now = Callable[[], float]
 Send = Callable[[str, dict[str, Any]], None]
+_MISSION_OPERATION_CANCELLED = 15
+_TEXTS_KEPT = 3                       # the vehicle's last STATUSTEXTs quoted in a failure
+_READINESS_TEXTS = ("PreArm:", "Arm:", "Preflight", "Arming denied")   # not about the mission
 _INVALID_AUTOPILOT = mavlink.MAV_AUTOPILOT_INVALID   # a ground station's HEARTBEAT
 
 
@@ -200,6 +204,9 @@ class UploadJob:
         self.result: UploadResult | None = None
         self.items_sent_ever = False      # something of the new mission reached the vehicle
         self._last_progress = ""
+        self.vehicle_texts: list[str] = []   # the vehicle's STATUSTEXTs since the upload began
+        self._chunks = StatusTextChunks()
+        self._why_again = ""
         self.parts = [(0, tuple(mission.items))] + [       # (mission_type, items), in order
             (mt, tuple(items)) for mt, items in ((1, mission.fence), (2, mission.rally)) if items is not None]
         self.part = 0
@@ -254,7 +261,7 @@ class UploadJob:
         else:                           # an empty fence / rally list: clear that type
             self.transfer = self._new(ClearTransfer, mission_type=mission_type)
         self._say(f"uploading {len(items)} {self._what}items"
-                  + (f" (attempt {self.attempt})" if self.attempt > 1 else ""))
+                  + (f" (attempt {self.attempt}{self._why_again})" if self.attempt > 1 else ""))
         self._after_step()
 
     def _start_verify(self) -> None:
@@ -275,6 +282,8 @@ class UploadJob:
     def _finish(self, ok: bool, error: str | None, verified: bool, *, interrupted: bool = False) -> None:
         if self.done:
             return
+        if not ok and error is not None and self.vehicle_texts and not interrupted:
+            error = f"{error} (the vehicle said: {self._texts()})"
         t = self.transfer
         if t is not None and not t.done:
             t.cancel()
@@ -317,6 +326,12 @@ class UploadJob:
         if msg_name == "MISSION_ACK":
             self.sink.event("mission_ack", _ack_payload(fields, self.sysid, self.mission.vehicle,
                                                          self.phase.value))
+        if msg_name == "STATUSTEXT" and self.phase is not UploadStep.HEARTBEAT:
+            text, more = self._chunks.add(fields)
+            if more and self.vehicle_texts and text.startswith(self.vehicle_texts[-1]):
+                self.vehicle_texts.pop()          # the rest of a long text, in a second chunk
+            if text and not text.startswith(_READINESS_TEXTS) and text not in self.vehicle_texts[-_TEXTS_KEPT:]:
+                self.vehicle_texts.append(text)
         if self.phase is UploadStep.HEARTBEAT:
             if msg_name == "HEARTBEAT":
                 ap = _heartbeat_autopilot(fields)
@@ -325,6 +340,9 @@ class UploadJob:
             return
         self.transfer.handle(msg_name, fields)
         self._after_step()
+
+    def _texts(self) -> str:
+        return "; ".join(f'"{t}"' for t in self.vehicle_texts[-_TEXTS_KEPT:])
 
     def _on_heartbeat(self, autopilot: str) -> None:
         self.autopilot = autopilot
@@ -372,7 +390,17 @@ class UploadJob:
                 elif not self._next_part():
                     self._finish(True, None, False)
             elif out.code in TRANSIENT_CODES and self.attempt < self.settings.attempts:
+                # the whole transfer again from MISSION_COUNT (PX4 drops a transfer whose items
+                # stop coming for 5 s of its own clock, then refuses the rest "No transfer")
                 self.retries += 1
+                self._why_again = f" after {out.code}" + (f"; the vehicle said: {self._texts()}"
+                                                          if self.vehicle_texts else "")
+                # end whatever the vehicle may still hold of the last try: PX4 refuses a new
+                # MISSION_COUNT while its old transfer waits ("WPM: REJ. CMD: Busy") and drops
+                # that transfer on OPERATION_CANCELLED
+                self._send("MISSION_ACK", {"target_system": self.sysid, "target_component": 1,
+                                           "type": _MISSION_OPERATION_CANCELLED,
+                                           "mission_type": self.parts[self.part][0]})
                 self._start_upload()
             else:
                 self._finish(False, f"{self.mission.vehicle}: {self._what}{out.message}", False)

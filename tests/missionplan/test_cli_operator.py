@@ -123,7 +123,7 @@ def test_one_silent_vehicle_fails_alone_when_autopilots_are_detected(plan_json, 
             v.stop()
     out, err = capsys.readouterr()
     assert code == 4
-    assert sum("ok, 4 items" in line and "verified" in line for line in out.splitlines()) == 3, out
+    assert sum("ok, 5 items" in line and "verified" in line for line in out.splitlines()) == 3, out
     assert "uav4 sysid 4: FAILED" in out and "no heartbeat from sysid 4" in out
     assert "upload failed for 1 of 4 vehicle(s): uav4" in err
 
@@ -228,14 +228,14 @@ def test_sim_more_vehicles_than_the_plan_has_is_refused(plan_json, tmp_path):
 
 
 def test_an_interrupted_upload_warns_as_a_warning_not_an_error(capsys):
-    from missionplan import cli
+    from missionplan import cliflight
     from missionplan.types import UploadResult
     from missionplan.vehicles.upload import UploadInterrupted
 
     exc = UploadInterrupted([UploadResult("uav1", 1, True, 6, 0, 0.4, True),
                              UploadResult("uav2", 2, False, 6, 0, 0.4, False, "interrupted after 3 of 6 "
                                           "items: the mission on the vehicle may now be partial")])
-    assert cli._interrupted_upload(exc) == 130
+    assert cliflight.interrupted_upload(exc) == 130
     out, err = capsys.readouterr()
     assert "1 of 2 vehicle(s) uploaded and verified before the interrupt" in out
     assert err.splitlines() == ["missionplan: warning: uav2 sysid 2: its mission may be partial: upload it "

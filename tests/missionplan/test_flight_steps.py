@@ -258,15 +258,54 @@ def test_disarm_on_the_ground_rearms_and_unsupported_is_final():
     assert h.fl.result is not None and "GUIDED mode UNSUPPORTED" in h.fl.result.error
 
 
-def test_px4_arms_and_starts_the_mission():
+def test_px4_starts_the_mission_which_arms_it():
     h = Harness(autopilot="px4")
     h.heartbeat()
     h.advance(0.1)
-    assert h.commands() == [flight.MAV_CMD_COMPONENT_ARM_DISARM]
-    h.ack(flight.MAV_CMD_COMPONENT_ARM_DISARM)
-    assert h.commands()[-1] == flight.MAV_CMD_MISSION_START
+    assert h.commands() == [flight.MAV_CMD_MISSION_START]     # no separate arm: PX4 arms on it
+    assert h.last_command()["param1"] == 0.0
     h.ack(flight.MAV_CMD_MISSION_START)
     assert h.fl.state is FlightStep.FLYING
+
+
+def test_px4_mission_start_refused_while_not_ready_is_sent_again_with_px4s_words():
+    """PX4 denies the start until its navigator holds a valid mission (home set), and rejects it
+    for now while arming is refused; both are waited out, one start per arm_retry_s of
+    vehicle time, and the wait shows PX4's texts (the Preflight Fail detail with the refusal)."""
+    h = Harness(autopilot="px4", speedup=20.0, arm_retry_s=2.0, ready_timeout_s=1000.0)
+    h.heartbeat()
+    h.advance(0.1)
+    h.fl.handle("STATUSTEXT", {"text": "Mission start denied! No valid mission", "severity": 2})
+    h.ack(flight.MAV_CMD_MISSION_START, 2)                    # DENIED
+    assert h.fl.state is FlightStep.READY_WAIT and h.fl.result is None
+    h.advance(0.3)
+    assert len(h.commands(flight.MAV_CMD_MISSION_START)) == 2
+    assert any("Mission start denied! No valid mission" in t for t in h.status), h.status
+    h.fl.handle("STATUSTEXT", {"text": "Preflight Fail: horizontal position unstable", "severity": 2})
+    h.fl.handle("STATUSTEXT", {"text": "Arming denied: Resolve system health failures first", "severity": 2})
+    h.ack(flight.MAV_CMD_MISSION_START, 1)                    # TEMPORARILY_REJECTED
+    h.advance(0.3)
+    assert len(h.commands(flight.MAV_CMD_MISSION_START)) == 3
+    assert any("Arming denied: Resolve system health failures first (Preflight Fail: horizontal "
+               "position unstable)" in t for t in h.status), h.status
+    h.ack(flight.MAV_CMD_MISSION_START)
+    assert h.fl.state is FlightStep.FLYING
+
+
+def test_px4_never_ready_fails_with_px4s_reason():
+    h = Harness(autopilot="px4", ready_timeout_s=6.0)
+    h.heartbeat()
+    for _ in range(40):
+        h.advance(0.5)
+        if h.fl.done:
+            break
+        if h.fl._pending is not None:
+            h.fl.handle("STATUSTEXT", {"text": "Mission start denied! No valid mission", "severity": 2})
+            h.ack(h.fl._pending, 2)
+    r = h.fl.result
+    assert r is not None and not r.ok
+    assert r.error.startswith("uav1 sysid 1: not ready to arm after 6 s: Mission start denied! No valid "
+                              "mission"), r.error
 
 
 def test_unanswered_command_is_sent_again():
@@ -306,6 +345,34 @@ def test_a_vehicle_clock_heard_after_the_first_attempt_does_not_stall_the_retrie
     h.ack(flight.MAV_CMD_DO_SET_MODE, 4)
     h.advance(5.0)                     # now the vehicle's time_boot_ms arrives with every step
     assert len(h.commands()) >= 2
+
+
+def test_statustext_chunks_are_put_back_together_as_px4_sends_them():
+    """PX4 v1.16 (measured): "Arming denied: Resolve system health failures first\\t" arrives as
+    two STATUSTEXTs of one id; its ids start at 0; a 50-character text is one full chunk."""
+    j = flight.StatusTextChunks()
+    first = "Arming denied: Resolve system health failures firs"
+    assert len(first) == 50
+    assert j.add({"text": first, "id": 0, "chunk_seq": 0}) == (first, False)
+    assert j.add({"text": "t\t", "id": 0, "chunk_seq": 1}) == (
+        "Arming denied: Resolve system health failures first", True)
+    assert j.add({"text": "Armed by external command\t", "id": 1, "chunk_seq": 0}) == (
+        "Armed by external command", False)
+    assert j.add({"text": "x" * 50, "id": 2, "chunk_seq": 0})[1] is False
+    assert j.add({"text": "Landed", "id": 3, "chunk_seq": 0}) == ("Landed", False)   # a new id
+    assert j.add({"text": "PreArm: Need Position Estimate"}) == ("PreArm: Need Position Estimate", False)
+
+
+def test_a_chunked_px4_refusal_is_shown_whole():
+    h = Harness(autopilot="px4", ready_timeout_s=1000.0)
+    h.heartbeat()
+    h.advance(0.1)
+    h.fl.handle("STATUSTEXT", {"text": "Arming denied: Resolve system health failures firs", "id": 7,
+                               "chunk_seq": 0, "severity": 2})
+    h.fl.handle("STATUSTEXT", {"text": "t\t", "id": 7, "chunk_seq": 1, "severity": 2})
+    h.ack(flight.MAV_CMD_MISSION_START, 1)
+    h.advance(2.5)
+    assert any(t.endswith("Arming denied: Resolve system health failures first") for t in h.status), h.status
 
 
 def test_results_and_events_carry_the_step_by_its_plain_name():
@@ -373,7 +440,7 @@ def test_a_vehicle_that_never_reports_its_home_is_not_ready_and_says_so():
 
 def test_a_vehicle_that_never_armed_has_no_pose_error_and_the_table_says_so():
     from missionplan.types import UploadResult
-    from missionplan.vehicles.flight import arrival_table
+    from missionplan.vehicles.flightreport import arrival_table
 
     h = Harness(ready_timeout_s=5.0, arm_retry_s=1.0)
     h.heartbeat()

@@ -197,7 +197,7 @@ def _plan_command(args, worker, *, lean: bool = False) -> int:
     try:
         result = plan(targets, fleet, seed=args.seed, clusters=args.clusters, matcher=args.matcher,
                       workers=args.workers, objective=args.objective, dask=args.dask, progress=stages,
-                      airspace=airspace, terrain=dem.dem if dem is not None else None)
+                      airspace=airspace, terrain=dem.dem if dem is not None else None, hold_s=args.hold_s)
     finally:
         if stages is not None:
             stages.done()

@@ -153,14 +153,25 @@ def build_missions(deployment: Deployment, policy: MissionPolicy,
                 raise InputError(f"vehicle '{pose.name}': the DEM ({policy.terrain.label}) does not cover "
                                  "the terrain grid around its pose or home")
         legs = deployment.transit.for_vehicle(pose.name) if deployment.transit is not None else None
-        m = build_mission(pose, autopilot=profile, home_lat_deg=deployment.home_lat_deg,
-                          home_lon_deg=deployment.home_lon_deg,
+        # a vehicle's home is its launch pad (the transit's); it takes off to its transit altitude
+        home = (legs.pad_lat_deg, legs.pad_lon_deg) if legs is not None else (deployment.home_lat_deg,
+                                                                                deployment.home_lon_deg)
+        m = build_mission(pose, autopilot=profile, home_lat_deg=home[0], home_lon_deg=home[1],
                           home_alt_m=float(deployment.origin.alt_m), hold_s=policy.hold_s,
+                          takeoff_alt_m=max(legs.alt_m, pose.alt_m) if legs is not None else None,
                           via_out=legs.outbound if legs is not None else (),
                           via_in=legs.inbound if legs is not None else (),
-                          altitude_frame=frame, terrain_alt_m=terrain_alt)
+                          altitude_frame=frame, terrain_alt_m=terrain_alt,
+                          land_at=_Pad(legs.pad_lat_deg, legs.pad_lon_deg) if legs is not None and legs.land
+                          else None)
         out.append(_with_airspace(m, deployment))
     return out
+
+
+@dataclass(frozen=True)
+class _Pad:
+    lat_deg: float
+    lon_deg: float
 
 
 def _with_airspace(m: Mission, deployment: Deployment) -> Mission:

@@ -93,6 +93,25 @@ class VehicleSpec:
     autopilot: str | None = None           # 'ardupilot' | 'px4' | None (ask the HEARTBEAT)
     link: str | None = None                # named link it flies on; sysids are unique per link
     altitude_reference: str = "ground"     # over a DEM, altitude_m is above 'ground' or 'home'
+    pad_lat_deg: float | None = None       # its launch pad (fleet.toml ``pad``); None: on the grid
+    pad_lon_deg: float | None = None
+
+
+@dataclass(frozen=True)
+class LaunchSpec:
+    """fleet.toml's ``[launch]``: the pad grid around home (vehicles without a ``pad`` of their
+    own stand on it, in fleet order), the separation minimum (two vehicles are separated when
+    they are ``separation_h_m`` apart horizontally OR ``separation_v_m`` vertically) and the
+    speeds the plan predicts with (None: the autopilot's defaults, ``planning.separation``)."""
+
+    spacing_m: float = 10.0
+    heading_deg: float = 0.0               # the grid's rows run along this compass heading
+    separation_h_m: float = 5.0
+    separation_v_m: float = 3.0
+    climb_mps: float | None = None
+    descent_mps: float | None = None
+    cruise_mps: float | None = None
+    land_mps: float | None = None
 
 
 @dataclass(frozen=True)
@@ -103,6 +122,7 @@ class FleetSpec:
     autopilot: str | None = None
     source: str = "<default fleet>"
     fence: bool = False                    # switch the uploaded fence on before arming
+    launch: LaunchSpec = field(default_factory=LaunchSpec)
 
 
 # --------------------------------------------------------------------------- matching
@@ -227,6 +247,7 @@ class Waypoint:
     lat_deg: float
     lon_deg: float
     reason: str = "around"
+    hold_s: float = 0.0          # wait there (whole seconds: a departure or return in order)
 
 
 @dataclass(frozen=True)
@@ -244,15 +265,18 @@ class VehicleTransit:
     length_m: float = 0.0                 # the outbound path, pad to pose
     straight_m: float = 0.0               # the straight leg it replaces
     clearance_m: float | None = None      # least distance of the path to a zone (None: no zones)
+    land: bool = False                    # with a hold: back to the pad by mission legs and land
 
 
 @dataclass(frozen=True)
 class Transit:
     """The transit stage's plan: per deployed vehicle its legs; ``predicted_min_separation_m``
-    between vehicles in transit (None until a stage predicts it)."""
+    between vehicles over the whole flight (None until a stage predicts it); ``separation``:
+    the separation stage's record (minimum, speeds, resolution, flight times) for plan.json."""
 
     vehicles: tuple[VehicleTransit, ...] = ()
     predicted_min_separation_m: float | None = None
+    separation: Any = field(default=None, compare=False)
 
     def for_vehicle(self, name: str) -> VehicleTransit | None:
         return next((v for v in self.vehicles if v.name == name), None)

@@ -8,18 +8,22 @@ from __future__ import annotations
 
 import math
 import tomllib
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 from ..errors import FleetError
 from ..files import input_file_problem
-from ..types import AUTOPILOTS, FleetSpec, VehicleSpec
+from ..types import AUTOPILOTS, FleetSpec, LaunchSpec, VehicleSpec
 
 
-TOP_KEYS = {"vehicle", "home", "autopilot", "fence", "altitude_reference"}
+TOP_KEYS = {"vehicle", "home", "autopilot", "fence", "altitude_reference", "launch"}
+LAUNCH_KEYS = {"spacing_m", "heading_deg", "separation_h_m", "separation_v_m", "climb_mps",
+               "descent_mps", "cruise_mps", "land_mps"}
+PAD_KEYS = {"lat", "lon"}
 HOME_KEYS = {"lat", "lon", "lat_deg", "lon_deg", "alt_m"}
 VEHICLE_KEYS = {"name", "sysid", "altitude_m", "autopilot", "link", "camera", "acoustic",
-                "altitude_reference"}
+                "altitude_reference", "pad"}
 # Over a DEM, altitude_m is metres above the ground under the pose ("ground", the default) or
 # above home ("home", as on flat ground, where the two are the same).
 ALTITUDE_REFERENCES = ("ground", "home")
@@ -112,8 +116,35 @@ def build_sensor(path: str, where: str, kind: str, table: dict, altitude_m: floa
         raise FleetError(path, str(exc), key=key) from exc
 
 
+def _parse_launch(path: str, table: Any) -> LaunchSpec:
+    if not isinstance(table, dict):
+        raise FleetError(path, "must be a table", key="launch")
+    _check_keys(path, "launch", table, LAUNCH_KEYS)
+    vals = {k: float(_number(path, f"launch.{k}", v, positive=k != "heading_deg")) for k, v in table.items()}
+    spec = LaunchSpec(**vals)
+    if spec.spacing_m <= spec.separation_h_m:
+        raise FleetError(path, f"{spec.spacing_m:g} m must be wider than the horizontal separation minimum "
+                         f"{spec.separation_h_m:g} m (launch.separation_h_m)", key="launch.spacing_m")
+    return spec
+
+
+def _parse_pad(path: str, where: str, pad: Any) -> tuple[float, float]:
+    if not isinstance(pad, dict):
+        raise FleetError(path, "must be a table with lat and lon", key=f"{where}.pad")
+    _check_keys(path, f"{where}.pad", pad, PAD_KEYS)
+    if "lat" not in pad or "lon" not in pad:
+        raise FleetError(path, "needs both lat and lon", key=f"{where}.pad")
+    lat, lon = _number(path, f"{where}.pad.lat", pad["lat"]), _number(path, f"{where}.pad.lon", pad["lon"])
+    if not -90 <= lat <= 90:
+        raise FleetError(path, f"{lat} is outside [-90, 90]", key=f"{where}.pad.lat")
+    if not -180 <= lon <= 180:
+        raise FleetError(path, f"{lon} is outside [-180, 180]", key=f"{where}.pad.lon")
+    return float(lat), float(lon)
+
+
 def parse_fleet(data: dict, path: str = "<fleet>") -> FleetSpec:
     _check_keys(path, "", data, TOP_KEYS)
+    launch = _parse_launch(path, data["launch"]) if "launch" in data else LaunchSpec()
     fence = data.get("fence", False)
     if not isinstance(fence, bool):
         raise FleetError(path, f"must be true or false (switch the uploaded fence on before arming), "
@@ -201,16 +232,17 @@ def parse_fleet(data: dict, path: str = "<fleet>") -> FleetSpec:
             raise FleetError(path, f"must be one of {', '.join(ALTITUDE_REFERENCES)}, got {ref!r}",
                              key=f"{where}.altitude_reference")
         sensor = build_sensor(path, f"{where}.{kind}", kind, table, altitude_m)
+        pad = _parse_pad(path, where, v["pad"]) if "pad" in v else (None, None)
         vehicles.append(VehicleSpec(name=name, sysid=int(sysid), altitude_m=altitude_m, sensor=sensor,
                                     sensor_config={"kind": kind, **table}, autopilot=ap, link=link,
-                                    altitude_reference=ref))
+                                    altitude_reference=ref, pad_lat_deg=pad[0], pad_lon_deg=pad[1]))
     for link, first in links.items():
         if link in names:
             # --connect NAME=CONN names a vehicle or a link: the two must not be confused.
             raise FleetError(path, f"link {link!r} is also the name of vehicle[{names[link]}]",
                              key=f"vehicle[{first}].link")
     return FleetSpec(vehicles=tuple(vehicles), home_lat_deg=home_lat, home_lon_deg=home_lon,
-                     autopilot=autopilot, source=path, fence=fence)
+                     autopilot=autopilot, source=path, fence=fence, launch=launch)
 
 
 def read_fleet(path: str | Path) -> FleetSpec:
@@ -249,12 +281,15 @@ def fleet_to_dict(fleet: FleetSpec) -> dict:
         out["home"] = {"lat": fleet.home_lat_deg, "lon": fleet.home_lon_deg}
     if fleet.fence:
         out["fence"] = True
+    out["launch"] = {k: v for k, v in asdict(fleet.launch).items() if v is not None}
     for v in fleet.vehicles:
         entry = {"name": v.name, "sysid": v.sysid, "altitude_m": v.altitude_m, "autopilot": v.autopilot}
         if v.link is not None:
             entry["link"] = v.link
         if v.altitude_reference != "ground":
             entry["altitude_reference"] = v.altitude_reference
+        if v.pad_lat_deg is not None:
+            entry["pad"] = {"lat": v.pad_lat_deg, "lon": v.pad_lon_deg}
         entry[v.sensor_config["kind"]] = {k: val for k, val in v.sensor_config.items() if k != "kind"}
         out["vehicle"].append(entry)
     return out

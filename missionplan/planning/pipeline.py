@@ -89,7 +89,8 @@ def localise(targets: Targets, fleet: FleetSpec, terrain=None) -> tuple[LocalTar
 def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | None = None,
          matcher: str = "auto", workers: int | None = None,
          objective: str = "auto", dask: str | None = None,
-         progress: Callable[[str], None] | None = None, airspace=None, terrain=None) -> PlanResult:
+         progress: Callable[[str], None] | None = None, airspace=None, terrain=None,
+         hold_s: float | None = None) -> PlanResult:
     """Plan a deployment. ``objective``: 'detections' (maximise the fleet's expected
     detections, starting from the earth-mover poses), 'emd' (the paper's: assignment on the
     earth-mover costs, poses from the matches) or 'auto' (detections up to
@@ -105,7 +106,11 @@ def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | N
     match, see ``_terrain_matches``), the detections objective and the coverage figures score
     poses on the terrain (slopes, slant range, ridges hiding targets), and each pose gets its
     ground height, AGL and the altitude to climb to before its transit where the legs would pass
-    closer than ``terrain.DEFAULT_CLEARANCE_M`` to the ground."""
+    closer than ``terrain.DEFAULT_CLEARANCE_M`` to the ground.
+
+    ``hold_s``: the hold at the poses the flight's separation is predicted with (None: the
+    vehicles hold their poses until told otherwise); the launch pads and the separation
+    minimum are the fleet's (``planning.separation``)."""
     say = progress or (lambda _text: None)
     from .assignment import assign
     from .clustering import cluster_targets
@@ -197,17 +202,23 @@ def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | N
         _check_admissible(world.airspace, deployment)
         free = assign_and_deploy(free_matrix, None)[1]
         timings["unconstrained"] = time.perf_counter() - t
-    if airspace is not None or not world.is_flat_and_open:
-        from dataclasses import replace
+    from dataclasses import replace
 
-        from .transit import plan_transit
+    from .separation import deconflict, launch_pads
+    from .transit import plan_transit
 
-        t = time.perf_counter()
-        deployment = replace(deployment, transit=plan_transit(deployment, world.airspace),
-                             airspace=airspace)
-        if ground is not None:
-            deployment = _check_terrain_poses(deployment, ground)
-        timings["transit"] = time.perf_counter() - t
+    t = time.perf_counter()
+    deployment = replace(deployment, transit=plan_transit(deployment, world.airspace,
+                                                          pads_enu_m=launch_pads(deployment, fleet)),
+                         airspace=airspace)
+    if ground is not None:
+        deployment = _check_terrain_poses(deployment, ground)
+    timings["transit"] = time.perf_counter() - t
+    t = time.perf_counter()
+    deployment = replace(deployment, transit=deconflict(
+        deployment, deployment.transit, fleet.launch, hold_s=hold_s,
+        ceiling_m=getattr(world.airspace, "max_alt_m", None)))
+    timings["separation"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0
     result = PlanResult(targets=targets, local=local, fleet=fleet, clusters=cl, matrix=matrix,
                         assignment=assignment, deployment=deployment, seed=seed, matcher=matcher,
@@ -716,6 +727,10 @@ def summary_lines(result: PlanResult) -> list[str]:
         line += f" ({weighted:.1f} weighted)"
     out.append(line)
     out += _airspace_lines(result)
+    if dep.transit is not None:
+        from .separation import summary_line
+
+        out += [x for x in (summary_line(dep.transit),) if x]
     return out
 
 

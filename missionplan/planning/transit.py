@@ -190,23 +190,29 @@ def plan_transit(deployment: Deployment, airspace: Any = None, *,
 
 
 def _wp_to_dict(w: Waypoint) -> dict[str, Any]:
-    return {"lat_deg": w.lat_deg, "lon_deg": w.lon_deg, "alt_m": w.alt_m, "x_enu_m": w.x_enu_m,
-            "y_enu_m": w.y_enu_m, "reason": w.reason}
+    out = {"lat_deg": w.lat_deg, "lon_deg": w.lon_deg, "alt_m": w.alt_m, "x_enu_m": w.x_enu_m,
+           "y_enu_m": w.y_enu_m, "reason": w.reason}
+    if w.hold_s:
+        out["hold_s"] = w.hold_s
+    return out
 
 
 def _wp_from_dict(d: dict) -> Waypoint:
     return Waypoint(float(d["x_enu_m"]), float(d["y_enu_m"]), float(d["alt_m"]), float(d["lat_deg"]),
-                    float(d["lon_deg"]), str(d.get("reason", "around")))
+                    float(d["lon_deg"]), str(d.get("reason", "around")), float(d.get("hold_s", 0.0)))
 
 
 def transit_to_dict(transit: Transit) -> dict[str, Any]:
-    return {"predicted_min_separation_m": transit.predicted_min_separation_m,
-            "vehicles": [{"name": v.name, "pad_lat_deg": v.pad_lat_deg, "pad_lon_deg": v.pad_lon_deg,
-                          "pad_enu_m": list(v.pad_enu_m), "alt_m": v.alt_m,
-                          "outbound": [_wp_to_dict(w) for w in v.outbound],
-                          "inbound": [_wp_to_dict(w) for w in v.inbound],
-                          "length_m": v.length_m, "straight_m": v.straight_m,
-                          "clearance_m": v.clearance_m} for v in transit.vehicles]}
+    out = {"predicted_min_separation_m": transit.predicted_min_separation_m,
+           "vehicles": [{"name": v.name, "pad_lat_deg": v.pad_lat_deg, "pad_lon_deg": v.pad_lon_deg,
+                         "pad_enu_m": list(v.pad_enu_m), "alt_m": v.alt_m,
+                         "outbound": [_wp_to_dict(w) for w in v.outbound],
+                         "inbound": [_wp_to_dict(w) for w in v.inbound],
+                         "length_m": v.length_m, "straight_m": v.straight_m,
+                         "clearance_m": v.clearance_m, "land": v.land} for v in transit.vehicles]}
+    if transit.separation is not None:
+        out["separation"] = transit.separation
+    return out
 
 
 def transit_from_dict(d: dict) -> Transit:
@@ -219,9 +225,11 @@ def transit_from_dict(d: dict) -> Transit:
             alt_m=float(v["alt_m"]), outbound=tuple(_wp_from_dict(w) for w in v.get("outbound", ())),
             inbound=tuple(_wp_from_dict(w) for w in v.get("inbound", ())),
             length_m=float(v.get("length_m", 0.0)), straight_m=float(v.get("straight_m", 0.0)),
-            clearance_m=None if v.get("clearance_m") is None else float(v["clearance_m"])))
+            clearance_m=None if v.get("clearance_m") is None else float(v["clearance_m"]),
+            land=bool(v.get("land", False))))
     sep = d.get("predicted_min_separation_m")
-    return Transit(vehicles=tuple(vehicles), predicted_min_separation_m=None if sep is None else float(sep))
+    return Transit(vehicles=tuple(vehicles), predicted_min_separation_m=None if sep is None else float(sep),
+                   separation=d.get("separation"))
 
 
 def transit_geojson_features(transit: Transit, poses_lon_lat: dict[str, tuple[float, float]]) -> list[dict]:

@@ -34,6 +34,9 @@ seq 0  NAV_WAYPOINT home placeholder, frame 0     --
    or  NAV_LOITER_TIME param1 hold_s (whole s)    NAV_LOITER_TIME param1 hold_s, param4 yaw
        + NAV_RETURN_TO_LAUNCH frame 2             + NAV_RETURN_TO_LAUNCH frame 2 (PX4 accepts
                                                     RTL only in frame 2, it has no position)
+       or, with a pad (``land_at``): the via       the same, NAV_LAND param4 NaN
+       points back, NAV_LAND at the pad, frame 3,
+       z 0 (flown to at its altitude, then down)
 
 * CONDITION_YAW only acts when a navigation item follows it (ArduPilot runs DO/CONDITION items
   after the next navigation item starts), hence waypoint -> yaw -> gimbal -> loiter at the pose.
@@ -190,15 +193,19 @@ ALTITUDE_FRAMES = ("relative", "terrain", "amsl")
 def build_mission(pose: VehiclePose, *, autopilot: str, home_lat_deg: float, home_lon_deg: float,
                   home_alt_m: float = 0.0, hold_s: float | None = None,
                   takeoff_alt_m: float | None = None, via_out=(), via_in=(),
-                  altitude_frame: str = "relative", terrain_alt_m: float | None = None) -> Mission:
+                  altitude_frame: str = "relative", terrain_alt_m: float | None = None,
+                  land_at=None) -> Mission:
     """The deployment mission of one vehicle in the given autopilot profile (see module doc).
 
     ``hold_s`` None: loiter at the pose until told otherwise; else loiter ``hold_s`` seconds
     (whole seconds on ArduPilot, >= 1) and return to launch. ``takeoff_alt_m`` defaults to the
     pose altitude. ``via_out``/``via_in``: the transit's via points (``types.Waypoint``, anything
     with ``lat_deg``, ``lon_deg``, ``alt_m``) on the way out and, with ``hold_s``, back.
-    ``altitude_frame`` and ``terrain_alt_m``: see the module doc. Raises InputError naming the
-    vehicle for an unusable pose or argument.
+    ``altitude_frame`` and ``terrain_alt_m``: see the module doc. ``land_at`` (anything with
+    ``lat_deg``, ``lon_deg``: the vehicle's pad), with ``hold_s``: the return ends with a
+    NAV_LAND there (flown to at the altitude of the last via point) instead of the autopilot's
+    RTL. A via point's ``hold_s`` is its NAV_WAYPOINT's hold time (param1, whole seconds on
+    ArduPilot). Raises InputError naming the vehicle for an unusable pose or argument.
     """
     where = f"vehicle '{pose.name}'"
     check_autopilot(autopilot, where)
@@ -260,10 +267,21 @@ def build_mission(pose: VehiclePose, *, autopilot: str, home_lat_deg: float, hom
     def via(points, what):
         for k, w in enumerate(points):
             vw = f"{where} {what}[{k}]"
-            add(via_frame, MAV_CMD_NAV_WAYPOINT, (0.0, 0.0, 0.0, NAN if autopilot == "px4" else 0.0),
+            wait = max(0.0, float(getattr(w, "hold_s", 0.0) or 0.0))
+            wait = float(round(wait)) if autopilot == "ardupilot" else wait
+            add(via_frame, MAV_CMD_NAV_WAYPOINT, (wait, 0.0, 0.0, NAN if autopilot == "px4" else 0.0),
                 x=deg_e7(_finite(w.lat_deg, "lat_deg", vw, lo=-90.0, hi=90.0)),
                 y=deg_e7(_finite(w.lon_deg, "lon_deg", vw, lo=-180.0, hi=180.0)),
                 z=via_base + _finite(w.alt_m, "alt_m", vw, positive=True))
+
+    def back():
+        if land_at is None:
+            add(MAV_FRAME_MISSION, MAV_CMD_NAV_RETURN_TO_LAUNCH)
+            return
+        lw = f"{where} landing pad"
+        add(rel, MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, NAN if autopilot == "px4" else 0.0),
+            x=deg_e7(_finite(land_at.lat_deg, "lat_deg", lw, lo=-90.0, hi=90.0)),
+            y=deg_e7(_finite(land_at.lon_deg, "lon_deg", lw, lo=-180.0, hi=180.0)), z=0.0)
 
     if autopilot == "ardupilot":
         add(MAV_FRAME_GLOBAL, MAV_CMD_NAV_WAYPOINT, x=hx, y=hy, z=h_alt)       # home placeholder
@@ -279,7 +297,7 @@ def build_mission(pose: VehiclePose, *, autopilot: str, home_lat_deg: float, hom
         else:
             add(pos, MAV_CMD_NAV_LOITER_TIME, (hold, 0.0, 0.0, 0.0), x=x, y=y, z=z)
             via(via_in, "via_in")
-            add(MAV_FRAME_MISSION, MAV_CMD_NAV_RETURN_TO_LAUNCH)
+            back()
     else:
         add(to_frame, MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, NAN), x=hx, y=hy, z=to_z)
         via(via_out, "via_out")
@@ -293,7 +311,7 @@ def build_mission(pose: VehiclePose, *, autopilot: str, home_lat_deg: float, hom
         else:
             add(pos, MAV_CMD_NAV_LOITER_TIME, (hold, 0.0, 0.0, yaw_deg), x=x, y=y, z=z)
             via(via_in, "via_in")
-            add(MAV_FRAME_MISSION, MAV_CMD_NAV_RETURN_TO_LAUNCH)
+            back()
 
     return Mission(vehicle=pose.name, sysid=pose.sysid, autopilot=autopilot, items=tuple(items),
                    home_lat_deg=h_lat, home_lon_deg=h_lon, home_alt_m=h_alt)

@@ -96,15 +96,18 @@ def test_no_transit_leg_crosses_a_zone(zoned):
     around = 0
     for p in dep.poses:
         vt = dep.transit.for_vehicle(p.name)
-        pts = [vt.pad_enu_m] + [(w.x_enu_m, w.y_enu_m) for w in vt.outbound] + [(p.x_enu_m, p.y_enu_m)]
+        # the separation stage's points (a wait over the pad, a level at the pose) stand on the ends
+        legs = [w for w in vt.outbound if w.reason in ("around", "margin")]
+        pts = [vt.pad_enu_m] + [(w.x_enu_m, w.y_enu_m) for w in legs] + [(p.x_enu_m, p.y_enu_m)]
         bad = _path_violations(zoned.local.origin, pts)
         # the pad (home) is no zone's margin here, so every leg keeps the margin
         assert not bad, (p.name, bad)
-        back = [(p.x_enu_m, p.y_enu_m)] + [(w.x_enu_m, w.y_enu_m) for w in vt.inbound] + [vt.pad_enu_m]
+        back = [(p.x_enu_m, p.y_enu_m)] + [(w.x_enu_m, w.y_enu_m) for w in vt.inbound
+                                             if w.reason in ("around", "margin")] + [vt.pad_enu_m]
         assert back == pts[::-1]
         assert vt.clearance_m >= MARGIN_M
         straight = LineString([vt.pad_enu_m, (p.x_enu_m, p.y_enu_m)])
-        if vt.outbound:
+        if legs:
             around += 1
             assert any(_exclusion_distance(straight, s, c) < MARGIN_M for _, k, s, c in
                        _zone_shapes(zoned.local.origin) if k == "exclusion"), \

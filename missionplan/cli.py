@@ -377,8 +377,10 @@ def cmd_sim(args) -> int:
             raise InputError(f"sim --plan {args.plan}: the plan's sysids repeat across links; run one "
                              "sim per link")
         policy = MissionPolicy.from_plan(plan)
+        legs = [dep.transit.for_vehicle(p.name) if dep.transit is not None else None for p in poses]
         kw.update(home=(dep.home_lat_deg, dep.home_lon_deg), home_alt_m=float(dep.origin.alt_m),
-                  sysids=sysids, autopilots=[policy.profile_for(p) or args.autopilot for p in poses])
+                  sysids=sysids, autopilots=[policy.profile_for(p) or args.autopilot for p in poses],
+                  pads=None if None in legs else [(v.pad_lat_deg, v.pad_lon_deg) for v in legs])
         which = (f"{len(poses)} vehicle(s)" if len(poses) == len(dep.poses)
                  else f"the first {len(poses)} of the {len(dep.poses)} vehicles")
         _info(f"{which} of {args.plan} ({', '.join(p.name for p in poses)}) at its home "

@@ -683,9 +683,12 @@ class SimulatedFleet:
         over = {"home_alt_m": float(dep.origin.alt_m), "terrain": True} if self.policy.terrain is not None else {}
         try:
             for p in dep.poses:
+                legs = dep.transit.for_vehicle(p.name) if dep.transit is not None else None
+                pad = (legs.pad_lat_deg, legs.pad_lon_deg) if legs is not None else (dep.home_lat_deg,
+                                                                                      dep.home_lon_deg)
                 v = MockVehicle(p.sysid, autopilot=self.policy.profile_for(p) or self.policy.fallback_autopilot,
-                                speedup=self.speedup, home_lat_deg=dep.home_lat_deg,
-                                home_lon_deg=dep.home_lon_deg, signing_key=self.signing_key, **over)
+                                speedup=self.speedup, home_lat_deg=pad[0], home_lon_deg=pad[1],
+                                signing_key=self.signing_key, **over)
                 v.start()
                 self._stoppable.append(v)
                 self.connections[p.name] = v.connection_string

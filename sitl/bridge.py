@@ -260,9 +260,11 @@ def plan_instances(kind: str, binary: str, sysids: list[int], *, home_lat_deg: f
                    home_lon_deg: float, home_alt_m: float = 0.0, root: Path,
                    speedup: float = 1.0, gimbal: bool = True,
                    params: Mapping[str, float] | None = None,
-                   instance_params: Mapping[int, Mapping[str, float]] | None = None
+                   instance_params: Mapping[int, Mapping[str, float]] | None = None,
+                   homes: Mapping[int, tuple[float, float]] | None = None
                    ) -> list[SitlInstance]:
     """The instances to launch, one per sysid (not started); writes each instance's parm file.
+    ``homes[sysid]``: that instance's own home (lat, lon; its launch pad), else the common one.
 
     ``params`` go to every instance, ``instance_params[sysid]`` to one (after the mount
     parameters, so they can override them): an ArduPilot parm file, PX4 ``PX4_PARAM_*``
@@ -284,7 +286,11 @@ def plan_instances(kind: str, binary: str, sysids: list[int], *, home_lat_deg: f
     if unknown:
         raise _usage_error(f"SITL: parameters given for sysid(s) {unknown} not in the fleet")
     out = []
+    common = (home_lat_deg, home_lon_deg)
     for i, sysid in enumerate(sysids):
+        home_lat_deg, home_lon_deg = (homes or {}).get(sysid, common)
+        _check_number("home latitude", home_lat_deg)
+        _check_number("home longitude", home_lon_deg)
         wd = Path(root) / f"{kind}-{i}"
         if kind == "ardupilot":
             wd.mkdir(parents=True, exist_ok=True)
@@ -415,7 +421,8 @@ def start_fleet(kind: str, sysids: list[int], *, binary: str | None = None, home
                 settle_s: float = 1.0, speedup: float = 1.0, gimbal: bool = True,
                 params: Mapping[str, float] | None = None,
                 instance_params: Mapping[int, Mapping[str, float]] | None = None,
-                progress: Callable[[str], None] | None = None) -> SitlFleet:
+                progress: Callable[[str], None] | None = None,
+                homes: Mapping[int, tuple[float, float]] | None = None) -> SitlFleet:
     """Plan and start the instances (see :func:`plan_instances`); checks none died within
     ``settle_s`` wall seconds. Raises SitlError (stopping every instance started so far)."""
     exe = find_binary(kind, binary)
@@ -426,7 +433,7 @@ def start_fleet(kind: str, sysids: list[int], *, binary: str | None = None, home
         instances = plan_instances(kind, exe, sysids, home_lat_deg=home_lat_deg,
                                    home_lon_deg=home_lon_deg, home_alt_m=home_alt_m, root=base,
                                    speedup=speedup, gimbal=gimbal, params=params,
-                                   instance_params=instance_params)
+                                   instance_params=instance_params, homes=homes)
     except BaseException:
         if owns:
             shutil.rmtree(base, ignore_errors=True)
@@ -468,8 +475,9 @@ def launch_sitl(deployment, *, kind: str, binary: str | None = None, speedup: fl
 
     Arguments:
         deployment: a ``missionplan.types.Deployment``; each pose's ``sysid`` becomes an
-            instance's ``--sysid``, home is (``home_lat_deg``, ``home_lon_deg``) at
-            ``home_alt_m`` (default ``deployment.origin.alt_m``, metres AMSL).
+            instance's ``--sysid``, home is its launch pad (the transit's ``pad_lat_deg``,
+            ``pad_lon_deg``; without a transit the deployment's ``home_lat_deg``,
+            ``home_lon_deg``) at ``home_alt_m`` (default ``deployment.origin.alt_m``, metres AMSL).
         kind: ``"ardupilot"`` or ``"px4"``.
         binary: the SITL executable (else ``$MISSIONPLAN_<KIND>_BIN``, else on PATH).
         speedup: SITL's ``--speedup`` / PX4's speed factor (None: ``DEFAULT_SPEEDUP`` of the
@@ -497,10 +505,16 @@ def launch_sitl(deployment, *, kind: str, binary: str | None = None, speedup: fl
     if speedup is None:
         speedup = DEFAULT_SPEEDUP.get(kind, 1.0)
     alt = float(deployment.origin.alt_m) if home_alt_m is None else home_alt_m
+    transit = getattr(deployment, "transit", None)
+    homes = {}
+    for p in deployment.poses:
+        legs = transit.for_vehicle(p.name) if transit is not None else None
+        if legs is not None:
+            homes[p.sysid] = (legs.pad_lat_deg, legs.pad_lon_deg)
     fleet = start_fleet(kind, [p.sysid for p in deployment.poses], binary=binary,
                         home_lat_deg=deployment.home_lat_deg,
                         home_lon_deg=deployment.home_lon_deg, home_alt_m=alt,
                         root=Path(run_dir).resolve() if run_dir is not None else None,
                         settle_s=settle_s, speedup=speedup, gimbal=gimbal, params=params,
-                        instance_params=instance_params, progress=progress)
+                        instance_params=instance_params, progress=progress, homes=homes)
     return [fleet], fleet.connection_strings()

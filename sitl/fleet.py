@@ -45,7 +45,8 @@ class MockFleet:
                  autopilot: str | list[str] = "ardupilot", faults: FaultConfig | None = None,
                  signing_key: bytes | None = None, speedup: float = 1.0,
                  bind: tuple[str, int] = ("127.0.0.1", 0), gcs: tuple[str, int] | None = None,
-                 sysids: list[int] | None = None, **vehicle_kw: Any) -> None:
+                 sysids: list[int] | None = None, homes: Sequence[tuple[float, float]] | None = None,
+                 **vehicle_kw: Any) -> None:
         if not isinstance(n, int) or n < 1:
             raise SimConfigError(f"simulated fleet: need at least one vehicle, got {n!r}")
         if sysids is not None:
@@ -80,9 +81,12 @@ class MockFleet:
             vbind = self.bind
             if not self.shared_port and self.bind[1] != 0:
                 vbind = (self.bind[0], self.bind[1] + i)
+            kw = dict(vehicle_kw)
+            if homes is not None:             # each vehicle on its own launch pad
+                kw.update(home_lat_deg=float(homes[i][0]), home_lon_deg=float(homes[i][1]))
             self.vehicles.append(MockVehicle(
                 sysids[i] if sysids is not None else base_sysid + i, autopilot=profile, bind=vbind, gcs=gcs, faults=faults,
-                signing_key=self.signing_key, speedup=speedup, **vehicle_kw))
+                signing_key=self.signing_key, speedup=speedup, **kw))
         if self.shared_port:
             self._endpoint = Endpoint(self.bind, gcs, self.signing_key)
             for v in self.vehicles:
@@ -208,7 +212,7 @@ def main(vehicles: int, port: int, autopilot: str, gcs: str | None, speedup: flo
          sysids: Sequence[int] | None = None, autopilots: Sequence[str] | None = None,
          err: TextIO | None = None, home_lat_deg: float | None = None,
          home_lon_deg: float | None = None, telemetry_period_scale: float = 1.0,
-         terrain: Any = None) -> int:
+         terrain: Any = None, pads: Sequence[tuple[float, float]] | None = None) -> int:
     """``missionplan sim``: a shared-port fleet on 127.0.0.1:PORT until Ctrl-C.
 
     ``telemetry_period_scale`` multiplies every telemetry stream's period (5: position at 1 Hz),
@@ -220,7 +224,8 @@ def main(vehicles: int, port: int, autopilot: str, gcs: str | None, speedup: flo
     ``home`` (lat, lon degrees; or ``home_lat_deg`` and ``home_lon_deg``) and ``home_alt_m``
     (AMSL) place every vehicle's home, e.g. at
     a plan's home; ``sysids`` (default 1..vehicles) and ``autopilots`` (one per vehicle,
-    default ``autopilot`` for all) let ``sim --plan`` match a plan's fleet. Returns the exit
+    default ``autopilot`` for all) let ``sim --plan`` match a plan's fleet; ``pads`` (lat, lon
+    per vehicle, with ``sysids``) stand each vehicle on its own launch pad. Returns the exit
     code: 0 after Ctrl-C; on a bad value or a port that cannot be bound, one line
     ``missionplan: error: ...`` on ``err`` (stderr) and 2 (usage) or 4 (link).
     """
@@ -270,7 +275,7 @@ def main(vehicles: int, port: int, autopilot: str, gcs: str | None, speedup: flo
         else:
             fleet = MockFleet(len(sysids), sysids=list(sysids), shared_port=True,
                               autopilot=profiles, speedup=speedup, bind=("127.0.0.1", port),
-                              gcs=_parse_hostport(gcs) if gcs else None, **kw)
+                              gcs=_parse_hostport(gcs) if gcs else None, homes=pads, **kw)
         fleet.start()
     except SimError as exc:
         print(f"missionplan: error: {exc}", file=err)

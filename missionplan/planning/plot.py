@@ -67,6 +67,8 @@ def _draw_airspace(ax, result) -> None:
         ax.plot(pts[:, 0], pts[:, 1], linestyle="--", color="dimgrey", linewidth=0.9)
         if len(pts) > 2:
             ax.plot(pts[1:-1, 0], pts[1:-1, 1], linestyle="none", marker=".", color="dimgrey")
+        ax.plot([vt.pad_enu_m[0]], [vt.pad_enu_m[1]], linestyle="none", marker="s", markersize=4,
+                markerfacecolor="none", color="black")          # its launch pad
 
 
 def _shade(ax, ground, xy, origin_alt_m: float) -> None:

@@ -509,7 +509,7 @@ def _fly_and_report(args, dep, *, policy, options, mode: str, log_path, record, 
                 _info(format_flight(r))
         _info("")
         _info(arrival_table(report.missions, report.uploads, report.flights))
-        for line in report.terrain_lines(dep):
+        for line in report.terrain_lines(dep) + report.watch_lines():
             _info("  " + line)
         if not all(r.ok for r in report.uploads):
             return _failed(report.uploads, "upload")

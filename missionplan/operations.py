@@ -93,10 +93,20 @@ class FlightReport:
     #: vehicle name -> its terrain server's ``TerrainStatus`` (what it reported and was sent,
     #: and where it stood at the end: ``agl_m`` above the DEM), for vehicles served terrain
     terrain: Mapping[str, Any] = field(default_factory=dict)
+    #: vehicle name -> its ``vehicles.watch.Landing`` (missions that end with a landing)
+    landings: Mapping[str, Any] = field(default_factory=dict)
+    #: the separation monitor's summary (``SeparationMonitor.summary``): the least separation seen
+    separation: Mapping[str, Any] | None = None
 
     @property
     def ok(self) -> bool:
         return all(r.ok for r in self.uploads) and all(r.ok for r in self.flights)
+
+    def watch_lines(self) -> list[str]:
+        """One line per landing watched, and the least separation the monitor saw."""
+        from .vehicles.watch import watch_lines
+
+        return watch_lines(self.landings, self.separation)
 
     def terrain_lines(self, deployment: Deployment) -> list[str]:
         """One line per vehicle served terrain: what it reported and how high above the DEM it
@@ -510,6 +520,9 @@ class GroundStation:
 
         settings = settings or FlightSettings()
         self.run_of(deployment.poses)
+        from .vehicles.watch import monitor_for
+
+        self.monitor, self.trackers = monitor_for(deployment, self.recorder, self.progress), {}
         pose_of = {p.name: p for p in deployment.poses}
         results: dict[str, FlightResult] = {}
         groups: dict[int, tuple[Any, list[Flyer]]] = {}
@@ -531,6 +544,7 @@ class GroundStation:
                                     self.recorder.record_telemetry(_k, lat, lon, alt)))
             groups.setdefault(id(link), (link, []))[1].append(fl)
             flyers.append(fl)
+            groups[id(link)][1].append(self._tracker(fl, m, v, link, deployment))
             if self.policy.terrain is not None and m.autopilot == "ardupilot":
                 from .vehicles.terrain_server import TerrainServer
 
@@ -540,6 +554,12 @@ class GroundStation:
                                     progress=self.progress, progress_key=v)
                 groups[id(link)][1].append(srv)
                 self.terrain_status[m.vehicle] = srv.status
+        if len(flyers) > 1:
+            from .vehicles.watch import DepartureGate
+
+            gate = DepartureGate(flyers)
+            for fl in flyers:
+                fl.gate = gate
         try:
             drive(list(groups.values()))
         except KeyboardInterrupt:
@@ -548,6 +568,12 @@ class GroundStation:
         for fl in flyers:
             results[fl.pose.name] = fl.result
         return [results[m.vehicle] for m in missions]
+
+    def _tracker(self, fl: Flyer, m: Mission, v: RunVehicle, link: Any, deployment: Deployment) -> Any:
+        from .vehicles.watch import tracker_for
+
+        self.trackers[m.vehicle] = tr = tracker_for(fl, m, link, self.monitor, self.progress, v)
+        return tr
 
     def _interrupted(self, flyers: list[Flyer], results: dict[str, FlightResult],
                      missions: Sequence[Mission], link_of: dict[int, Any]) -> None:
@@ -601,7 +627,10 @@ class GroundStation:
             flyable = [m for m in flyable if outcomes[m.vehicle].ok]
         flights = (self.fly(deployment, flyable, settings) if flyable else []) + refused
         terrain = {name: _with_agl(st, self.policy.terrain) for name, st in self.terrain_status.items()}
-        return FlightReport(tuple(missions), tuple(uploads), tuple(flights), terrain)
+        landings = {n: t.landing for n, t in getattr(self, "trackers", {}).items() if t.landing is not None}
+        monitor = getattr(self, "monitor", None)
+        return FlightReport(tuple(missions), tuple(uploads), tuple(flights), terrain, landings,
+                            monitor.summary() if monitor is not None else None)
 
     def fly_simulated(self, deployment: Deployment, settings: FlightSettings | None = None, *,
                       speedup: float | None = 20.0, sitl: str | None = None, binary: str | None = None,

@@ -722,8 +722,8 @@ class FlightModel:
 
     def _descend(self, dt_s: float) -> None:
         s = self.state
-        s.v_up_mps = -self.limits.land_speed_mps
-        s.alt_m = max(0.0, s.alt_m - self.limits.land_speed_mps * dt_s)
+        s.v_up_mps = -self.limits.land_rate_mps(s.alt_m)
+        s.alt_m = max(0.0, s.alt_m - self.limits.land_rate_mps(s.alt_m) * dt_s)
         if s.alt_m <= LANDED_ALT_M:
             s.alt_m = 0.0
             s.v_up_mps = 0.0

@@ -30,6 +30,13 @@ class KinematicLimits:
     disarm_after_land_s: float = 2.0
     disarm_preflight_s: float = 10.0        # PX4 COM_DISARM_PRFLT: armed on the ground, no takeoff
 
+    land_alt_low_m: float = 10.0            # ArduCopter LAND_ALT_LOW (PX4 MPC_LAND_ALT1)
+
+    def land_rate_mps(self, alt_m: float) -> float:
+        """The landing's descent rate at ``alt_m``: the descent speed above ``land_alt_low_m``
+        (ArduCopter: LAND_SPEED_HIGH 0 = WPNAV_SPEED_DN), the landing speed below."""
+        return self.descent_speed_mps if alt_m > self.land_alt_low_m else self.land_speed_mps
+
     @classmethod
     def for_profile(cls, autopilot: str) -> "KinematicLimits":
         if autopilot == "px4":

@@ -29,7 +29,9 @@ keeps it separated from those placed before it, over the whole flight): its own 
 (``separation_v_m + 1`` m steps above its pose, climbing at the pad and descending at the pose:
 'transit altitudes'), a wait over its pad after the take-off ('ordered departures'), a wait at
 its pose before the return, so that the fleet lands in order ('ordered returns'); cost is the
-extra flight time. Straight legs that are already separated stay as they are.
+extra flight time. A change is kept only if it keeps the vehicle separated with the others up to
+3 s early or late (``TIME_SLACK_S``: arming, the model's speeds). Straight legs that are already
+separated stay as they are.
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ SAMPLE_S = 0.2              # the prediction's time step
 LEVEL_STEPS = 8             # transit altitudes tried above the pose
 WAIT_STEP_S = 3.0           # waits tried: multiples of this (whole seconds on ArduPilot)
 WAIT_STEPS = 20
+TIME_SLACK_S = (-3.0, -1.5, 0.0, 1.5, 3.0)   # a candidate must keep clear with this much timing error
 
 
 @dataclass(frozen=True)
@@ -292,7 +295,9 @@ def deconflict(deployment: Deployment, transit: Transit, launch: LaunchSpec | No
                         ok = cand
                         break
                     times = np.arange(0.0, max(horizon([f]), max(p[-1, 0] for p in others) + 5.0), SAMPLE_S)
-                    d = _min_against(tracks(others, times), sample(f, times), V)
+                    near = tracks(others, times)
+                    # robust to the vehicles' timing: the others a little early or late too
+                    d = min(_min_against(near, sample(f, times + shift), V) for shift in TIME_SLACK_S)
                     if d >= H + 0.5:
                         ok = cand
                         break

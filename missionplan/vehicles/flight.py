@@ -277,6 +277,9 @@ class Flyer:
     progress: Callable[[Any, str], None] | None = None
     progress_key: Any = None          # what progress hears as the vehicle: its sysid when None
     on_position: Callable[[int, float, float, float], None] | None = None
+    #: the fleet's take-off together (``vehicles.watch.DepartureGate``): a ready vehicle arms
+    #: only once ``gate.may_go(self)`` says so; None: as soon as it is ready
+    gate: Any = None
     state: FlightStep = FlightStep.WAIT_HEARTBEAT
     autopilot: str | None = None
     result: FlightResult | None = None
@@ -302,6 +305,7 @@ class Flyer:
         self._last_status = ""
         self._last_ready_reason = None
         self._prearm_asked = False                   # MAV_CMD_RUN_PREARM_CHECKS sent
+        self._gate_passed = False                    # the fleet's departure gate let it go
         self._gimbal_planned = self._planned_gimbal_pitch()
         self._texts = StatusTextChunks()
 
@@ -664,6 +668,13 @@ class Flyer:
             return
         if self._pending is not None and now - self._sent_at <= s.command_timeout_s:
             return                                   # waiting for an ACK
+        if self.gate is not None and not self._gate_passed and self._home_checked() and \
+                self.t.prearm_ok is not False:
+            if not self.gate.may_go(self):
+                self.say("ready; waiting for the fleet to take off together")
+                return
+            self._gate_passed = True                 # the fleet goes: try at once
+            self._last_try = self._last_try_vehicle = -math.inf
         # one attempt per arm_retry_s of vehicle time (a sped-up vehicle is asked as often in its
         # own time as a real one), never more than every MIN_RETRY_WALL_S of wall time
         vnow = self._vehicle_now()

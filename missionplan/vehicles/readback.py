@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from .mission import (FRAME_ALIASES, MAV_CMD_CONDITION_YAW, MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
+from .mission import (FRAME_ALIASES, MAV_CMD_CONDITION_YAW, MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, MAV_CMD_NAV_LAND,
                       MAV_CMD_NAV_LOITER_TIME, MAV_CMD_NAV_LOITER_UNLIM, MAV_CMD_NAV_RETURN_TO_LAUNCH,
                       MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL, MAV_FRAME_MISSION,
                       YAW_PARAM4_COMMANDS, check_autopilot, command_name, format_value, has_location)
@@ -19,6 +19,7 @@ _ARDUPILOT_PARAMS = {
     MAV_CMD_NAV_LOITER_UNLIM: (3,),            # radius
     MAV_CMD_NAV_LOITER_TIME: (1,),             # time, whole seconds
     MAV_CMD_NAV_RETURN_TO_LAUNCH: (),
+    MAV_CMD_NAV_LAND: (1,),                    # abort altitude; param4 comes back as a turn flag
     MAV_CMD_NAV_TAKEOFF: (1,),                 # minimum pitch (planes)
     MAV_CMD_CONDITION_YAW: (1, 2, 3, 4),
     MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW: (1, 2, 3, 4),
@@ -28,6 +29,7 @@ _PX4_PARAMS = {
     MAV_CMD_NAV_LOITER_UNLIM: (3, 4),
     MAV_CMD_NAV_LOITER_TIME: (1, 3),          # param4 yaw is read, but comes back as the xtrack flag
     MAV_CMD_NAV_RETURN_TO_LAUNCH: (),
+    MAV_CMD_NAV_LAND: (),                      # the pad's position only (yaw NaN: keep heading)
     MAV_CMD_NAV_TAKEOFF: (4,),
     MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW: (1, 2, 3, 4),
 }

@@ -50,6 +50,7 @@ SAMPLE_S = 0.2              # the prediction's time step
 LEVEL_STEPS = 8             # transit altitudes tried above the pose
 WAIT_STEP_S = 3.0           # waits tried: multiples of this (whole seconds on ArduPilot)
 WAIT_STEPS = 20
+MARGIN_M = 2.0              # a candidate keeps this much more than the horizontal minimum
 TIME_SLACK_S = (-3.0, -1.5, 0.0, 1.5, 3.0)   # a candidate must keep clear with this much timing error
 
 
@@ -195,17 +196,19 @@ def min_separation(tracks: np.ndarray, names: Sequence[str], times: np.ndarray, 
 
 
 def _takeoff_only(frames: np.ndarray) -> np.ndarray:
-    """The take-off of a flight (its first leg), then gone (far above everything)."""
-    t1, x, y, _ = frames[1]
-    return np.asarray([frames[0], frames[1], (t1 + 1e-3, x, y, 1e6), (t1 + 2.0, x, y, 1e6)], dtype=float)
+    """The take-off of a flight (its first leg), then waiting over its pad (as long as the
+    prediction looks: a vehicle placed before it must keep clear of it wherever it waits)."""
+    t1, x, y, z = frames[1]
+    return np.asarray([frames[0], frames[1], (t1 + 1e5, x, y, z)], dtype=float)
 
 
 def _min_against(placed: np.ndarray, new: np.ndarray, vertical_m: float) -> float:
-    """The least horizontal distance of ``new`` (T, 3) from any of ``placed`` (n, T, 3) within
-    the vertical minimum, one of the two airborne (inf: never)."""
-    h = np.hypot(placed[..., 0] - new[:, 0], placed[..., 1] - new[:, 1])
-    v = np.abs(placed[..., 2] - new[:, 2])
-    air = (placed[..., 2] > AIRBORNE_M) | (new[:, 2] > AIRBORNE_M)
+    """The least horizontal distance of ``new`` ((T, 3), or (S, T, 3) for S timings) from any of
+    ``placed`` (n, T, 3) within the vertical minimum, one of the two airborne (inf: never)."""
+    new = new[:, None] if new.ndim == 3 else new
+    h = np.hypot(placed[..., 0] - new[..., 0], placed[..., 1] - new[..., 1])
+    v = np.abs(placed[..., 2] - new[..., 2])
+    air = (placed[..., 2] > AIRBORNE_M) | (new[..., 2] > AIRBORNE_M)
     h = np.where(air & (v < vertical_m), h, np.inf)
     return float(h.min()) if h.size else math.inf
 
@@ -214,8 +217,19 @@ def _min_against(placed: np.ndarray, new: np.ndarray, vertical_m: float) -> floa
 
 
 def _wp(origin, x, y, alt, reason, hold_s=0.0) -> Waypoint:
+    """A waypoint (``origin`` None: not located yet, lat/lon NaN: a candidate's)."""
+    if origin is None:
+        return Waypoint(float(x), float(y), float(alt), math.nan, math.nan, reason, float(hold_s))
     lat, lon = geo.from_enu_ground(origin, np.asarray([[x, y]], dtype=float))
     return Waypoint(float(x), float(y), float(alt), float(lat[0]), float(lon[0]), reason, float(hold_s))
+
+
+def _levels_and_waits(vt: VehicleTransit, pose: Any) -> tuple[float | None, float, float]:
+    """(level or None, departure wait, return wait) of a variant, to make it again located."""
+    level = next((w.alt_m for w in vt.outbound if w.reason == "level"), None)
+    dep = sum(w.hold_s for w in vt.outbound if w.reason == "departure")
+    ret = sum(w.hold_s for w in vt.inbound if w.reason == "return")
+    return level, dep, ret
 
 
 def variant(vt: VehicleTransit, pose: Any, origin, level_m: float | None, depart_s: float, return_s: float,
@@ -264,6 +278,13 @@ def deconflict(deployment: Deployment, transit: Transit, launch: LaunchSpec | No
     def horizon(all_frames):
         return max(f[-1, 0] for f in all_frames) + (60.0 if hold_s is None else 5.0)
 
+    def clear_of(near, f, end_s):
+        """``f``'s least distance from ``near`` up to ``end_s``, the others a little early or late
+        too (robust to the vehicles' timing)."""
+        n_t = int(np.searchsorted(times, end_s + max(TIME_SLACK_S) + SAMPLE_S))
+        tt = times[:n_t]
+        return _min_against(near[:, :n_t], np.stack([sample(f, tt + sh) for sh in TIME_SLACK_S]), V)
+
     def tracks(all_frames, times):
         return np.stack([sample(f, times) for f in all_frames]) if all_frames else np.zeros((0, len(times), 3))
 
@@ -276,11 +297,14 @@ def deconflict(deployment: Deployment, transit: Transit, launch: LaunchSpec | No
         chosen, used = [], set()
         placed: list[np.ndarray] = []
         # a vehicle not placed yet still climbs over its pad from t = 0 whatever it is given
-        # later (its waits come at the top): its take-off is an obstacle from the start
+        # later, and may wait there: its take-off and its pad's column are obstacles
         climbs = [_takeoff_only(f) for f in s_frames]
+        times = np.arange(0.0, max(f[-1, 0] for f in s_frames) + 2 * WAIT_STEPS * WAIT_STEP_S + 120.0, SAMPLE_S)
         for i, v in enumerate(vts):
             pose = poses[v.name]
             sp = speeds[v.name]
+            others = placed + climbs[i + 1:]
+            near = tracks(others, times) if others else None
             step = V + 1.0
             base = max(v.alt_m, float(pose.alt_m))
             best = None
@@ -288,17 +312,20 @@ def deconflict(deployment: Deployment, transit: Transit, launch: LaunchSpec | No
                                                 2 * step / sp.descent_mps):
                 ok = None
                 for r in range(WAIT_STEPS + 1):
-                    cand = variant(v, pose, origin, level, dep, r * WAIT_STEP_S, hold_s)
+                    cand = variant(v, pose, None, level, dep, r * WAIT_STEP_S, hold_s)
                     f = frames(cand)
-                    others = placed + climbs[i + 1:]
-                    if not others:
+                    if near is None:
                         ok = cand
                         break
-                    times = np.arange(0.0, max(horizon([f]), max(p[-1, 0] for p in others) + 5.0), SAMPLE_S)
-                    near = tracks(others, times)
-                    # robust to the vehicles' timing: the others a little early or late too
-                    d = min(_min_against(near, sample(f, times + shift), V) for shift in TIME_SLACK_S)
-                    if d >= H + 0.5:
+                    if r == 0:
+                        # up to its return first: no wait at the pose mends a conflict before it
+                        out_end = keyframes(cand, pose, sp, None)[-1, 0] + (hold_s or 0.0)
+                        d = clear_of(near, f, out_end)
+                        if d < H + MARGIN_M:
+                            best = (d, cand) if best is None or d > best[0] else best
+                            break
+                    d = clear_of(near, f, f[-1, 0])
+                    if d >= H + MARGIN_M:
                         ok = cand
                         break
                     if best is None or d > best[0]:
@@ -308,7 +335,7 @@ def deconflict(deployment: Deployment, transit: Transit, launch: LaunchSpec | No
                 if ok is not None:
                     best = (math.inf, ok)
                     break
-            pick = best[1]
+            pick = variant(v, pose, origin, *_levels_and_waits(best[1], pose), hold_s)   # located
             chosen.append(pick)
             placed.append(frames(pick))
             if pick.alt_m > v.alt_m + 1e-6:

@@ -92,10 +92,23 @@ class Session:
             return dict(home_lat_deg=home["lat_deg"], home_lon_deg=home["lon_deg"], home_alt_m=0.0)
         return dict(home_lat_deg=DEMO_ORIGIN.lat_deg, home_lon_deg=DEMO_ORIGIN.lon_deg, home_alt_m=0.0)
 
+    def _pads(self) -> dict:
+        """Each simulated vehicle on its plan's launch pad (a fleet standing on one spot is held
+        by the separation monitor as it takes off)."""
+        plan = self.folder / "plans" / "plan.json"
+        if not plan.exists():
+            return {}
+        doc = json.loads(plan.read_text())
+        by_name = {v["name"]: v for v in (doc.get("transit") or {}).get("vehicles", [])}
+        pads = [by_name.get(v["name"]) for v in sorted(doc["vehicles"], key=lambda v: v["sysid"])]
+        if len(pads) != 4 or None in pads:
+            return {}
+        return {"homes": [(p["pad_lat_deg"], p["pad_lon_deg"]) for p in pads]}
+
     def _fleet(self, **kw):
         from sitl.fleet import MockFleet
 
-        fleet = MockFleet(4, speedup=40.0, **self._home(), **kw).start()
+        fleet = MockFleet(4, speedup=40.0, **self._home(), **self._pads(), **kw).start()
         self.fleets.append(fleet)
         return fleet
 

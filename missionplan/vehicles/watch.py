@@ -16,8 +16,10 @@ Two parts on the flight's driver loop (``vehicles.driver``), fed the vehicles' o
   two is airborne (``planning.separation``'s rule). Every ``report_every_s`` the closest pair goes
   to the log (event ``separation``) and to progress (the line ``separation``); below the
   minimum both vehicles are told to hold (ArduCopter LOITER, PX4 AUTO.LOITER: the autopilot
-  brakes and holds its position) and the operator is told why, once per pair (event
-  ``separation_hold``).
+  brakes and holds its position) and the operator is told why, once per vehicle (event
+  ``separation_hold``). Two vehicles seen on the ground closer than the minimum are not on the
+  plan's launch pads (a fleet sharing one home): the operator is told so (event
+  ``separation_not_on_pads``) and that pair is not held for each other.
 
 Altitudes are the vehicles' own heights above their homes (GLOBAL_POSITION_INT.relative_alt):
 pads on level ground, as the plan assumes.
@@ -93,6 +95,7 @@ class SeparationMonitor:
         self.hold: dict[str, Callable[[], None]] = {}
         self.held: dict[str, str] = {}             # vehicle -> why it was told to hold
         self.min_seen: tuple[float, tuple[str, str]] | None = None
+        self.together: set[tuple[str, str]] = set()   # pairs that stood closer than the minimum
         self._reported_at = -math.inf
         self._line = FleetLine()
 
@@ -117,14 +120,17 @@ class SeparationMonitor:
         for other, q in list(self.seen.items()):
             if other == name or now - q.at > self.stale_s:
                 continue
+            key = tuple(sorted((name, other)))
             if not ((me.armed and me.alt_m > AIRBORNE_M) or (q.armed and q.alt_m > AIRBORNE_M)):
+                if key not in self.together and self.pair(name, other)[0] < self.horizontal_m:
+                    self._stood_together(key)
                 continue
             h, v = self.pair(name, other)
             if v >= self.vertical_m:
                 continue
             if self.min_seen is None or h < self.min_seen[0]:
                 self.min_seen = (h, tuple(sorted((name, other))))
-            if h < self.horizontal_m:
+            if h < self.horizontal_m and key not in self.together:
                 self._too_close(name, other, h, v)
         if now - self._reported_at >= self.report_every_s:
             self._report(now)
@@ -153,6 +159,15 @@ class SeparationMonitor:
                                        "horizontal_m": self.horizontal_m, "vertical_m": self.vertical_m})
         self._say(self._line, f"closest {c[0]:.1f} m ({c[1][0]} and {c[1][1]}); least so far "
                               f"{self.min_seen[0]:.1f} m; minimum {self.horizontal_m:g} m")
+
+    def _stood_together(self, key: tuple[str, str]) -> None:
+        """Two vehicles on the ground closer than the minimum are not on launch pads of the
+        plan: their flights were never separated, and holding them would not separate them."""
+        self.together.add(key)
+        text = (f"{key[0]} and {key[1]} stand {self.pair(*key)[0]:.1f} m apart on the ground, under the "
+                f"separation minimum: not on their launch pads; not held for each other")
+        self.sink.event("separation_not_on_pads", {"vehicles": list(key), "text": text})
+        self._say(self._line, text)
 
     def _too_close(self, a: str, b: str, h: float, v: float) -> None:
         for me, other in ((a, b), (b, a)):
@@ -248,7 +263,7 @@ class Tracker:
         if msg_name == "HEARTBEAT":
             self.armed = bool(int(f.get("base_mode", 0)) & MAV_MODE_FLAG_SAFETY_ARMED)
             self.was_armed = self.was_armed or self.armed
-        elif msg_name == "GLOBAL_POSITION_INT":
+        elif msg_name == "GLOBAL_POSITION_INT" and (f["lat"] or f["lon"]):     # 0, 0: no fix yet
             self.pos = (f["lat"] / 1e7, f["lon"] / 1e7, f["relative_alt"] / 1000.0)
             if self.monitor is not None:
                 self.monitor.update(self.vehicle, *self.pos, armed=self.armed)

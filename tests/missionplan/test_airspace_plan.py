@@ -139,13 +139,15 @@ def test_detections_reported_against_the_unconstrained_plan(zoned):
 def test_the_plan_without_zones_is_unchanged_by_the_airspace_code():
     targets, fleet = read_targets(str(bundled_targets_path())), default_fleet()
     a = plan(targets, fleet)
-    assert a.deployment.transit is None and "airspace" not in a.plan and a.free is None
+    # the transit (launch pads, the fleet's separation) has no leg around anything
+    assert not [w for v in a.deployment.transit.vehicles for w in v.outbound if w.reason in ("around", "margin")]
+    assert "airspace" not in a.plan and a.free is None
     ceiling_only = parse_airspace({"type": "FeatureCollection", "features": [],
                                    "properties": {"max_alt_m": 100}}, "sky")
     b = plan(targets, fleet, airspace=ceiling_only)
     assert [(p.x_enu_m, p.y_enu_m, p.yaw_deg) for p in a.deployment.poses] == \
         [(p.x_enu_m, p.y_enu_m, p.yaw_deg) for p in b.deployment.poses]
-    assert all(not v.outbound for v in b.deployment.transit.vehicles)
+    assert not [w for v in b.deployment.transit.vehicles for w in v.outbound if w.reason in ("around", "margin")]
 
 
 def test_cli_plan_with_airspace_writes_zones_transit_and_missions(tmp_path):
@@ -169,8 +171,10 @@ def test_cli_plan_with_airspace_writes_zones_transit_and_missions(tmp_path):
     items = qgc["mission"]["items"] if vt["name"] == "uav2" else \
         json.loads((out / f"{vt['name']}.plan").read_text())["mission"]["items"]
     wps = [(round(i["params"][4], 6), round(i["params"][5], 6)) for i in items if i["command"] == 16]
-    via = [(round(w["lat_deg"], 6), round(w["lon_deg"], 6)) for w in vt["outbound"]]
-    assert wps[:len(via)] == via and wps[-len(via):] == via[::-1]
+    via = [(round(w["lat_deg"], 6), round(w["lon_deg"], 6)) for w in vt["outbound"]
+           if w["reason"] in ("around", "margin")]
+    legs = [w for w in wps if w in via]                 # (and the separation stage's points)
+    assert legs[:len(via)] == via and legs[-len(via):] == via[::-1]
 
 
 # --------------------------------------------------------------------------- the constrained searches

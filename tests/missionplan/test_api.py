@@ -86,8 +86,9 @@ def test_a_plan_written_through_the_api_carries_its_policy_and_reads_back_as_it(
     # the exported files are the policy's missions: hold 12 s at the pose, then return
     wpl = (tmp_path / "plans" / "uav1.waypoints").read_text().splitlines()[1:]
     rows = [line.split("\t") for line in wpl]
-    assert [r[3] for r in rows][-2:] == [str(MAV_CMD_NAV_LOITER_TIME), str(MAV_CMD_NAV_RETURN_TO_LAUNCH)]
-    assert float(rows[-2][4]) == 12.0
+    # (and back to its launch pad by mission legs: a NAV_LAND there, 21)
+    loiter = [r for r in rows if r[3] == str(MAV_CMD_NAV_LOITER_TIME)]
+    assert rows[-1][3] == "21" and len(loiter) == 1 and float(loiter[0][4]) == 12.0
     # the plan without a policy: the default one, written all the same
     mp.write_plan(result, tmp_path / "default", picture=False)
     plan, _ = mp.read_plan(tmp_path / "default" / "plan.json")

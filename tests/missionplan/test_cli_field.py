@@ -24,8 +24,9 @@ def plan_json(demo_plan_dir):
 
 @pytest.mark.timeout(120)
 def test_fly_refuses_vehicles_whose_home_is_2_km_from_the_plans(plan_json, capsys):
-    home = json.loads(plan_json.read_text())["home"]
-    lat, lon = float(home["lat_deg"]), float(home["lon_deg"])
+    doc = json.loads(plan_json.read_text())
+    lat, lon = float(doc["home"]["lat_deg"]), float(doc["home"]["lon_deg"])
+    pad = next(v for v in doc["transit"]["vehicles"] if v["name"] == "uav1")     # its home: its pad
     vs = [MockVehicle(s, autopilot="ardupilot", speedup=20.0, home_lat_deg=lat + 0.018,
                       home_lon_deg=lon).start() for s in (1, 2, 3, 4)]
     try:
@@ -41,7 +42,8 @@ def test_fly_refuses_vehicles_whose_home_is_2_km_from_the_plans(plan_json, capsy
     assert code == 4, out + err
     assert not any(armed), armed
     assert err.count("\n") == 1 and "flight failed for 4 of 4" in err, err
-    assert f"{lat + 0.018:.7f},{lon:.7f}" in err and f"from the plan's home {lat:.7f},{lon:.7f}" in err
+    assert f"{lat + 0.018:.7f},{lon:.7f}" in err
+    assert f"from the plan's home {pad['pad_lat_deg']:.7f},{pad['pad_lon_deg']:.7f}" in err
     assert "tolerance 50 m" in err and "not armed" in err
 
 

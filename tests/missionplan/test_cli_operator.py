@@ -2,6 +2,7 @@
 that never replace inputs, one silent vehicle failing alone, flags in either place."""
 
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -123,7 +124,8 @@ def test_one_silent_vehicle_fails_alone_when_autopilots_are_detected(plan_json, 
             v.stop()
     out, err = capsys.readouterr()
     assert code == 4
-    assert sum("ok, 5 items" in line and "verified" in line for line in out.splitlines()) == 3, out
+    assert sum(re.search(r"ok, \d+ items", line) is not None and "verified" in line
+               for line in out.splitlines()) == 3, out
     assert "uav4 sysid 4: FAILED" in out and "no heartbeat from sysid 4" in out
     assert "upload failed for 1 of 4 vehicle(s): uav4" in err
 
@@ -138,7 +140,7 @@ def test_udpin_detection_is_concurrent_and_a_silent_vehicle_fails_alone(plan_jso
         fleet.stop()
     out, err = capsys.readouterr()
     assert code == 4
-    assert sum("ok, 6 items" in line for line in out.splitlines()) == 3, out
+    assert sum(re.search(r"ok, \d+ items", line) is not None for line in out.splitlines()) == 3, out
     assert "no heartbeat from sysid 4" in out
 
 
@@ -171,7 +173,7 @@ def test_ctrl_c_during_upload_says_what_each_vehicle_was_left_with(plan_json, tm
             v.stop()
     out = "".join(seen) + out
     assert p.returncode == 130, out + err
-    assert "uav1 sysid 1: ok, 6 items" in out and "verified" in out
+    assert re.search(r"uav1 sysid 1: ok, \d+ items", out) and "verified" in out
     assert "may now be partial" in out
     assert "1 of 4 vehicle(s) uploaded and verified before the interrupt" in out
     assert "missionplan: warning: uav3 sysid 3: its mission may be partial" in err and "error: warning" not in err

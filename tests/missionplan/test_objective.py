@@ -183,7 +183,7 @@ def test_summary_lines_name_vehicles_and_clusters_without_a_drone():
     assert "objective detections" in lines[0]
     assert any(line.startswith("  v1 sysid 1: cluster") and "expected detections" in line for line in lines)
     assert any("(40 targets): no drone" in line for line in lines)
-    assert lines[-1].startswith("coverage: ") and "expected detections" in lines[-1]
+    assert any(line.startswith("coverage: ") and "expected detections" in line for line in lines)
 
 
 @pytest.mark.slow

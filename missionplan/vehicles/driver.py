@@ -49,8 +49,9 @@ def drive(groups: Sequence[tuple[Link, Sequence[Any]]], *, max_wait_s: float = 0
 
     One pass of the loop: tick the machines whose deadline has come or that were just handed
     frames, send the GCS heartbeats that are due, sleep in one ``select`` over every link until
-    a frame or the nearest deadline, then read one datagram from each link that has one (a
-    syscall fewer per link and pass than reading until a read finds nothing).
+    a frame or the nearest deadline, then read each link that has something: one datagram for
+    a link of one vehicle (a syscall fewer per pass than reading until a read finds nothing),
+    up to one per vehicle on a shared link.
     """
     live: list[tuple[Link, dict[int, Any], list[Any]]] = []
     for link, steps in groups:
@@ -107,7 +108,7 @@ def drive(groups: Sequence[tuple[Link, Sequence[Any]]], *, max_wait_s: float = 0
             try:
                 if link not in readable and not link.pending:
                     continue
-                for fr in link.recv_ready():
+                for fr in link.recv_ready(len(steps)):
                     s = by_sysid.get(fr.sysid)
                     if s is not None and not s.done:
                         s.handle(fr.msg_name, fr.fields)

@@ -350,17 +350,19 @@ class Link:
                     return []
             return self._read_available()
 
-    def recv_ready(self) -> list[Frame]:
-        """The frames of one datagram (UDP) or one read (a stream) that ``select`` found ready,
-        plus any kept back: no read that would find nothing (the driver's next ``select`` over
-        all its links says whether more is waiting). Sends our GCS HEARTBEAT when one is due."""
+    def recv_ready(self, reads: int = 1) -> list[Frame]:
+        """The frames of up to ``reads`` datagrams (UDP) or reads (a stream) of what ``select``
+        found ready, plus any kept back. With one vehicle on a link one read is what there is,
+        and the read that would find nothing is saved (the driver's next ``select`` over all its
+        links says whether more is waiting); a link shared by many vehicles is read for as many.
+        Sends our GCS HEARTBEAT when one is due."""
         with self._lock:
             if self._closed:
                 raise LinkError(f"link {self.connection} is closed")
             self._maybe_heartbeat()
             out = list(self._backlog)
             self._backlog.clear()
-            out.extend(self._read_available(1))
+            out.extend(self._read_available(max(1, reads)))
             return out
 
     def keepalive(self) -> None:

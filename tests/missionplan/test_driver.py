@@ -40,7 +40,7 @@ class FakeLink:
         if self.broken:
             raise LinkError("link broke")
 
-    def recv_ready(self) -> list[Frame]:
+    def recv_ready(self, reads: int = 1) -> list[Frame]:
         self.log.append("read")
         self.ours.recv(16)
         return self.queue.pop(0)

@@ -185,6 +185,7 @@ class UploadJob:
         self.verify = verify
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self.sink = sink or NullSink()
+        self._recorded = type(self.sink) is not NullSink   # else no event payloads are built
         self.progress = progress
         self.progress_key = mission.sysid if progress_key is None else progress_key
         self.connection = connection
@@ -287,12 +288,13 @@ class UploadJob:
             error=None if ok else " ".join(str(error).split()),
             fence_items=None if self.mission.fence is None else len(self.mission.fence),
             rally_items=None if self.mission.rally is None else len(self.mission.rally))
-        payload = asdict(self.result)
-        payload["autopilot"] = self.autopilot
-        payload["connection"] = self.connection
-        payload["transfer_code"] = self.upload_outcome.code if self.upload_outcome else None
-        payload["interrupted"] = interrupted
-        self.sink.event("upload_result", payload)
+        if self._recorded:
+            payload = asdict(self.result)
+            payload["autopilot"] = self.autopilot
+            payload["connection"] = self.connection
+            payload["transfer_code"] = self.upload_outcome.code if self.upload_outcome else None
+            payload["interrupted"] = interrupted
+            self.sink.event("upload_result", payload)
         self._say("uploaded and verified" if ok and verified else "uploaded" if ok else "upload FAILED")
 
     def fail(self, message: str) -> None:
@@ -314,7 +316,7 @@ class UploadJob:
     def handle(self, msg_name: str, fields: Mapping[str, Any]) -> None:
         if self.done:
             return
-        if msg_name == "MISSION_ACK":
+        if msg_name == "MISSION_ACK" and self._recorded:
             self.sink.event("mission_ack", _ack_payload(fields, self.sysid, self.mission.vehicle,
                                                          self.phase.value))
         if self.phase is UploadStep.HEARTBEAT:
@@ -353,16 +355,18 @@ class UploadJob:
         if t is None:
             return
         if not t.done:
-            if self.phase is UploadStep.UPLOAD and isinstance(t, UploadTransfer):
+            if self.progress is not None and self.phase is UploadStep.UPLOAD \
+                    and isinstance(t, UploadTransfer):
                 n = len(t.items)
                 self._say(f"uploading {self._what}{min(n, t.items_sent)}/{n}")
             return
         out: TransferOutcome = t.result
         self.retries += out.retries
-        self.sink.event("transfer", {"vehicle": self.mission.vehicle, "sysid": self.sysid,
-                                     "phase": self.phase.value, "ok": out.ok, "code": out.code,
-                                     "message": out.message, "retries": out.retries,
-                                     "mission_type": self.parts[self.part][0]})
+        if self._recorded:
+            self.sink.event("transfer", {"vehicle": self.mission.vehicle, "sysid": self.sysid,
+                                         "phase": self.phase.value, "ok": out.ok, "code": out.code,
+                                         "message": out.message, "retries": out.retries,
+                                         "mission_type": self.parts[self.part][0]})
         if self.phase is UploadStep.UPLOAD:
             self.upload_outcome = out
             if out.ok or out.needs_verification:

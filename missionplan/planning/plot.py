@@ -129,14 +129,42 @@ def render_plan(result, path: str | Path, *, max_samples: int = 400) -> Path:
 # ---------------------------------------------------------------------- the worker process
 
 
+def _warm_up() -> None:
+    """Draw a throwaway picture of the same kinds of artists into memory: a process's first
+    drawing loads fonts and fills matplotlib's caches (about 0.4 s of a demo picture's 0.7 s),
+    which the worker does while the plan is still being computed."""
+    import io
+
+    colormaps, FigureCanvasAgg, Figure, Polygon = _matplotlib()
+    fig = Figure(figsize=(9, 7.5), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    ax.scatter([0.0, 1.0], [0.0, 1.0], s=6, color=colormaps["tab10"](0), alpha=0.75,
+               linewidths=0, label="cluster 0 (2)")
+    ax.add_patch(Polygon([[0, 0], [1, 0], [1, 1]], closed=True, fill=False, edgecolor="black"))
+    ax.plot([0.5], [0.5], marker="^", color="red", markersize=8)
+    ax.annotate("", xy=(1.0, 1.0), xytext=(0.5, 0.5),
+                arrowprops={"arrowstyle": "->", "color": "red", "linewidth": 1.6})
+    ax.text(0.5, 0.5, "  uav (15 m, 0°, E[det] 0)", fontsize=8, color="darkred", va="bottom")
+    ax.set_title("warm-up — 0.0% inside a footprint", fontsize=10)
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=7, markerscale=2)
+    fig.tight_layout()
+    fig.savefig(io.BytesIO(), format="png")
+
+
 def _worker_main(conn: Any) -> None:
     """The picture process: import what drawing needs, then draw each (result, path) sent."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)       # Ctrl-C is the parent's to handle
     try:
-        _matplotlib()
-        from . import deployment  # noqa: F401  (what render_plan imports, ready before it runs)
+        # what drawing a plan imports, ready before the plan comes
+        from . import deployment  # noqa: F401
+        _warm_up()
     except Exception:  # noqa: BLE001 - render_plan raises it again, where it is reported
         pass
     while True:

@@ -46,9 +46,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-os.environ["MAVLINK20"] = "1"
-
-from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set first)
+os.environ["MAVLINK20"] = "1"        # before pymavlink is imported, here or anywhere
 
 from ..errors import InputError, LinkError  # noqa: E402
 from ..run import RunSink, parse_connection, serial_device_problem  # noqa: E402
@@ -56,28 +54,48 @@ from .frames import Codec, Decoded  # noqa: E402
 from .serialport import SerialPort  # noqa: E402
 from ..types import EventSink, NullSink  # noqa: E402
 
-if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "1.0") != "2.0":
-    # pymavlink was imported earlier without MAVLINK20: load the MAVLink 2 dialect now.
-    mavutil.set_dialect(mavutil.current_dialect)
-
-mavlink = mavutil.mavlink
-
 __all__ = ["Frame", "Link", "LinkPool", "load_signing_key", "autopilot_name", "mavlink"]
 
 _STREAMS = ("tcp", "serial")            # byte streams: frames may span reads
-
-_AUTOPILOTS = {
-    mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot",
-    mavlink.MAV_AUTOPILOT_PX4: "px4",
-}
 _UDP_MAX = 65535
+
+# pymavlink.mavutil and its dialect (about 0.1 s to import) come in on first use: a process that
+# never opens a link (a plan without --upload) does not pay for them. ``mavlink`` (the dialect
+# module) is a module attribute all the same (PEP 562 ``__getattr__`` below).
+_MAVUTIL: Any = None
+_CODEC: Codec | None = None             # unsigned scalar frames packed and parsed without pymavlink
+_AUTOPILOTS: dict[int, str] = {}
+_AUTOPILOT_GENERIC = _AUTOPILOT_INVALID = -1
+
+
+def _mavutil() -> Any:
+    global _MAVUTIL, _CODEC, _AUTOPILOTS, _AUTOPILOT_GENERIC, _AUTOPILOT_INVALID
+    if _MAVUTIL is None:
+        from pymavlink import mavutil
+
+        if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "1.0") != "2.0":
+            # pymavlink was imported earlier without MAVLINK20: load the MAVLink 2 dialect now.
+            mavutil.set_dialect(mavutil.current_dialect)
+        ml = mavutil.mavlink
+        _CODEC = Codec(ml)
+        _AUTOPILOTS = {ml.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot", ml.MAV_AUTOPILOT_PX4: "px4"}
+        _AUTOPILOT_GENERIC, _AUTOPILOT_INVALID = ml.MAV_AUTOPILOT_GENERIC, ml.MAV_AUTOPILOT_INVALID
+        _MAVUTIL = mavutil
+    return _MAVUTIL
+
+
+def __getattr__(name: str) -> Any:
+    if name == "mavlink":
+        return _mavutil().mavlink
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def autopilot_name(mav_autopilot: int) -> str:
     """'ardupilot', 'px4', or 'generic' / 'unknown(N)' from HEARTBEAT.autopilot."""
+    _mavutil()
     if mav_autopilot in _AUTOPILOTS:
         return _AUTOPILOTS[mav_autopilot]
-    if mav_autopilot == mavlink.MAV_AUTOPILOT_GENERIC:
+    if mav_autopilot == _AUTOPILOT_GENERIC:
         return "generic"
     return f"unknown({int(mav_autopilot)})"
 
@@ -127,8 +145,8 @@ def _open_serial(conn: str, device: str, baud: int, source_system: int, source_c
     if why is not None:
         raise LinkError(f"cannot open {conn}: {why}")
     try:
-        f = mavutil.mavserial(device, baud=baud, source_system=source_system,
-                              source_component=source_component)
+        f = _mavutil().mavserial(device, baud=baud, source_system=source_system,
+                                 source_component=source_component)
     except (OSError, ValueError) as exc:      # serial.SerialException is an OSError
         err = getattr(exc, "errno", None)
         if err in (errno.EACCES, errno.EPERM):
@@ -150,8 +168,6 @@ def _fields_of(msg: Any) -> dict[str, Any]:
     return d
 
 
-_CODEC = Codec(mavlink)   # unsigned scalar frames packed and parsed without pymavlink's parser
-
 
 class Link:
     """One MAVLink 2 connection shared by any number of vehicles (routed by sysid)."""
@@ -161,6 +177,7 @@ class Link:
     def __init__(self, conn: str, mavfile: Any, scheme: str, *, sink: EventSink,
                  signing_key: bytes | None, source_system: int, source_component: int,
                  heartbeat_interval_s: float):
+        _mavutil()                          # the codec and the constants (imported once)
         self.connection = conn
         self.label: str | None = None       # set by LinkPool where the run's sysids repeat
         self._file = mavfile
@@ -205,6 +222,7 @@ class Link:
         if signing_key is not None and len(signing_key) != 32:
             raise LinkError(f"signing key for {conn} must be 32 bytes, got {len(signing_key)}")
         device = f"{scheme}:{host}:{port}"
+        mavutil = _mavutil()
         try:
             if scheme == "serial":
                 f = _open_serial(conn, host, port, source_system, source_component)
@@ -321,9 +339,9 @@ class Link:
         self._last_hb_sent = now
         if self.scheme == "udpin" and not self._clients:
             return
-        self.send(0, "HEARTBEAT", type=mavlink.MAV_TYPE_GCS,
-                  autopilot=mavlink.MAV_AUTOPILOT_INVALID, base_mode=0, custom_mode=0,
-                  system_status=mavlink.MAV_STATE_ACTIVE)
+        ml = _mavutil().mavlink
+        self.send(0, "HEARTBEAT", type=ml.MAV_TYPE_GCS, autopilot=ml.MAV_AUTOPILOT_INVALID,
+                  base_mode=0, custom_mode=0, system_status=ml.MAV_STATE_ACTIVE)
 
     # ------------------------------------------------------------------ receiving
     def recv(self, timeout_s: float = 0.0) -> list[Frame]:
@@ -423,7 +441,7 @@ class Link:
                 t = time.monotonic()
                 self._addrs_of.setdefault(sysid, {})[addr] = t
                 self._clients[addr] = t
-            if name == "HEARTBEAT" and fields.get("autopilot") != mavlink.MAV_AUTOPILOT_INVALID:
+            if name == "HEARTBEAT" and fields.get("autopilot") != _AUTOPILOT_INVALID:
                 self.heartbeat_fields[sysid] = fields
             self.stats["rx"] += 1
             if sink is not None:
@@ -445,7 +463,7 @@ class Link:
                 self._reject("truncated frame", bytes(self._mav.buf[self._mav.buf_index:]))
             self._mav.buf = bytearray()
             self._mav.buf_index = 0
-            self._mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+            self._mav.expected_length = _mavutil().mavlink.HEADER_LEN_V1 + 2
         out: list[Decoded] = []
         for m in msgs:
             name = m.get_type()
@@ -469,9 +487,10 @@ class Link:
         if len(data) < 10 or data[0] != 0xFD:
             return
         msg_id = data[7] | data[8] << 8 | data[9] << 16
-        if msg_id != mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+        ml = _mavutil().mavlink
+        if msg_id != ml.MAVLINK_MSG_ID_HEARTBEAT:
             return
-        signed = bool(data[2] & mavlink.MAVLINK_IFLAG_SIGNED)
+        signed = bool(data[2] & ml.MAVLINK_IFLAG_SIGNED)
         self._refused_heartbeats[data[5]] = "signed with another key" if signed else "unsigned"
 
     def silence_reason(self, sysid: int) -> str | None:

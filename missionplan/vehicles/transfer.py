@@ -486,25 +486,43 @@ class UploadTransfer(_Transfer):
 
 
 class DownloadTransfer(_Transfer):
-    """Read a vehicle's mission: REQUEST_LIST, COUNT, REQUEST_INT per item, ACK."""
+    """Read a vehicle's mission: REQUEST_LIST, COUNT, REQUEST_INT per item, ACK.
+
+    ``window`` requests may be in flight at once (1: one by one, as the protocol's diagram).
+    ArduPilot answers each MISSION_REQUEST_INT on its own (measured on ArduCopter 4.7 SITL), so
+    its read-back asks a few ahead; PX4 takes only the next seq and ends the transfer with an
+    ERROR on any other, so it is read one by one. An item may arrive in any order; a timeout
+    asks again for the missing ones among those requested, lowest first."""
 
     kind = "download"
 
     def __init__(self, *, target_sysid: int, target_compid: int = _MAV_COMP_ID_AUTOPILOT1,
                  now: Now, send: Send, timeout_s: float = 1.5, item_timeout_s: float = 0.25,
-                 retries: int = 5, mission_type: int = 0, own_sysid: int | None = None):
+                 retries: int = 5, mission_type: int = 0, own_sysid: int | None = None,
+                 window: int = 1):
         super().__init__(target_sysid=target_sysid, target_compid=target_compid, now=now,
                          send=send, timeout_s=timeout_s, item_timeout_s=item_timeout_s,
                          retries=retries, mission_type=mission_type, own_sysid=own_sysid)
+        if window < 1:
+            raise ValueError(f"window must be >= 1, got {window}")
+        self.window = int(window)
         self.count: int | None = None
-        self._received: list[MissionItem] = []
+        self._got: dict[int, MissionItem] = {}
+        self._asked = 0                          # seqs 0 .. _asked - 1 have been requested
         self.items: list[MissionItem] | None = None   # set when done and ok
 
     @property
     def progress(self) -> float:
         if self.count is None:
             return 0.0
-        return (len(self._received) + 1) / (self.count + 1)
+        return (len(self._got) + 1) / (self.count + 1)
+
+    def _missing(self) -> int:
+        """The lowest seq not received yet."""
+        seq = 0
+        while seq in self._got:
+            seq += 1
+        return seq
 
     def start(self) -> None:
         if self.step is not Step.IDLE:
@@ -517,13 +535,15 @@ class DownloadTransfer(_Transfer):
         self._send("MISSION_REQUEST_LIST")
         self._arm(self.timeout_s)
 
-    def _request_next(self) -> None:
-        self._send("MISSION_REQUEST_INT", seq=len(self._received))
+    def _request(self, seq: int) -> None:
+        self._send("MISSION_REQUEST_INT", seq=seq)
+        self._asked = max(self._asked, seq + 1)
         self._arm(self.item_timeout_s)
 
     def _complete(self) -> None:
         self._send("MISSION_ACK", type=0)
-        self.items = list(self._received)
+        assert self.count is not None
+        self.items = [self._got[i] for i in range(self.count)]
         self._finish(True, "SUCCESS",
                      f"download from sysid {self.target_sysid}: {len(self.items)} items")
 
@@ -536,7 +556,8 @@ class DownloadTransfer(_Transfer):
                 self._complete()
                 return
             self.step = Step.REQUEST_ITEMS
-            self._request_next()
+            for seq in range(min(self.window, count)):
+                self._request(seq)
         elif self.count is not None and count != self.count:
             self._finish(False, "PROTOCOL_ERROR",
                          f"download from sysid {self.target_sysid} failed: count changed from "
@@ -551,21 +572,24 @@ class DownloadTransfer(_Transfer):
         self._on_item(fields, legacy=True)
 
     def _on_item(self, fields: Mapping[str, Any], *, legacy: bool) -> None:
-        if self.step is not Step.REQUEST_ITEMS or int(fields["seq"]) != len(self._received):
-            self.ignored += 1              # duplicate, stale or out of order
+        seq = int(fields["seq"])
+        if self.step is not Step.REQUEST_ITEMS or not 0 <= seq < self._asked or seq in self._got:
+            self.ignored += 1              # duplicate, stale or not asked for
             return
         try:
             item = item_from_fields(fields, legacy=legacy)
         except (KeyError, TypeError, ValueError):
             self.ignored += 1
             return
-        self._received.append(item)
+        self._got[seq] = item
         self._progress()
         assert self.count is not None
-        if len(self._received) == self.count:
+        if len(self._got) == self.count:
             self._complete()
+        elif self._asked < self.count:
+            self._request(self._asked)     # keep the window full
         else:
-            self._request_next()
+            self._arm(self.item_timeout_s)
 
     def _on_mission_ack(self, fields: Mapping[str, Any]) -> None:
         ack_type = int(fields["type"])
@@ -575,7 +599,7 @@ class DownloadTransfer(_Transfer):
             self.ignored += 1              # echoes of an earlier upload, not about this download
             return
         where = ("MISSION_REQUEST_LIST" if self.count is None
-                 else f"at item {len(self._received)} of {self.count}")
+                 else f"at item {self._missing()} of {self.count}")
         self._fail_ack(ack_type, where)
 
     def _on_timeout(self) -> None:
@@ -583,8 +607,11 @@ class DownloadTransfer(_Transfer):
             if self._retry_or_give_up("MISSION_REQUEST_LIST"):
                 self._send_list()
         elif self.step is Step.REQUEST_ITEMS:
-            if self._retry_or_give_up(f"MISSION_REQUEST_INT {len(self._received)}"):
-                self._request_next()
+            lowest = self._missing()
+            if self._retry_or_give_up(f"MISSION_REQUEST_INT {lowest}"):
+                again = [q for q in range(lowest, self._asked) if q not in self._got][:self.window]
+                for seq in again:
+                    self._request(seq)
 
 
 class ClearTransfer(_Transfer):

@@ -59,6 +59,9 @@ class TransferSettings:
     no_space_patience_s: float = 4.0
 
 
+READBACK_WINDOW = {"ardupilot": 4}     # item requests in flight during a read-back
+
+
 def _compare(sent: Sequence[MissionItem], received: Sequence[MissionItem], autopilot: str,
              mission_type: int = 0) -> str | None:
     from .fence import compare_fence_readback
@@ -268,7 +271,9 @@ class UploadJob:
     def _start_verify(self) -> None:
         self.phase = UploadStep.VERIFY
         self.verify_attempt += 1
-        self.transfer = self._new(DownloadTransfer, mission_type=self.parts[self.part][0])
+        # ArduPilot answers each item request on its own: a few in flight (PX4: one by one)
+        self.transfer = self._new(DownloadTransfer, mission_type=self.parts[self.part][0],
+                                  window=READBACK_WINDOW.get(self.autopilot or "", 1))
         self._say(f"reading back{' the ' + self._what.strip() if self._what else ''}")
         self._after_step()
 

@@ -3,6 +3,8 @@ on the real ArduCopter SITL; see conftest.py)."""
 
 from __future__ import annotations
 
+from typing import Any
+
 from pymavlink import mavutil
 
 M = mavutil.mavlink
@@ -52,6 +54,32 @@ def scenario_clear(link, vehicle):
     return {"before": before, "cleared": cleared, "after": len(after)}
 
 
+def scenario_requests_in_flight(link, vehicle):
+    """A read-back with four item requests sent at once (our ArduPilot read-back window):
+    each is answered on its own, the same items as one by one."""
+    link.heartbeat()
+    acks = link.upload_retrying(small_mission(vehicle), vehicle)
+    assert acks[-1] == M.MAV_MISSION_ACCEPTED, acks
+    one_by_one = link.download()
+    link.flush()
+    link.m.mav.mission_request_list_send(link.sysid, 1, 0)
+    cnt = link.wait("MISSION_COUNT", 3.0)
+    got: dict[int, Any] = {}
+    for seq in range(4):
+        link.m.mav.mission_request_int_send(link.sysid, 1, seq, 0)
+    for _ in range(8):
+        m = link.wait("MISSION_ITEM_INT", 2.0)
+        if m is None:
+            break
+        got[m.seq] = m
+    acks_after = [m.type for m in [link.wait("MISSION_ACK", 0.3)] if m is not None]
+    link.m.mav.mission_ack_send(link.sysid, 1, M.MAV_MISSION_ACCEPTED, 0)
+    fields = lambda m: (m.seq, m.frame, m.command, m.param1, m.x, m.y, round(m.z, 2))  # noqa: E731
+    return {"count": None if cnt is None else cnt.count, "seqs": sorted(got),
+            "same": [fields(got[q]) == fields(one_by_one[q]) for q in sorted(got)],
+            "acks": acks_after}
+
+
 # ----------------------------------------------------------------------------- tests
 
 def test_upload_right_after_boot_is_refused_no_space_then_accepted(run_on):
@@ -95,3 +123,11 @@ def test_clear_empties_the_mission(run_on):
     assert got["before"] == 6
     assert got["cleared"] == M.MAV_MISSION_ACCEPTED
     assert got["after"] == 0, got
+
+
+def test_item_requests_in_flight_are_each_answered(run_on):
+    """What our ArduPilot read-back relies on (DownloadTransfer window 4)."""
+    got = run_on(scenario_requests_in_flight)
+    assert got["count"] == 6, got
+    assert got["seqs"] == [0, 1, 2, 3] and all(got["same"]), got
+    assert got["acks"] == [], got

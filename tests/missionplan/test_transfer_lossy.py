@@ -160,3 +160,38 @@ def test_download_returns_exactly_what_the_vehicle_holds(loss):
             assert d.items == veh.stored, f"seed {seed}"
         else:
             assert d.result.code == "TIMEOUT" and loss > 0, f"seed {seed}: {d.result}"
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.2])
+@pytest.mark.parametrize("window", [2, 4])
+def test_a_windowed_download_returns_exactly_what_the_vehicle_holds(loss, window):
+    """Several requests in flight (ArduPilot's read-back): lost, duplicated and reordered items
+    still give the vehicle's mission in order, and never a success with an item missing."""
+    asked_ahead = 0
+    for seed in range(40):
+        net = Net(seed, loss)
+        veh = Vehicle(net, "ardupilot")
+        veh.stored = list(make_items(seed % 9, seed))
+        holder: list[DownloadTransfer] = []
+        ahead = []
+
+        def send(n, f, net=net, holder=holder, ahead=ahead):
+            if n == "MISSION_REQUEST_INT" and holder[0].count:
+                got = round(holder[0].progress * (holder[0].count + 1)) - 1
+                ahead.append(f["seq"] - got)      # how far past the items in hand it asks
+            net.put("veh", n, f)
+        d = DownloadTransfer(target_sysid=1, now=net.now, send=send, window=window)
+        holder.append(d)
+        run(d, net, veh)
+        assert max(ahead, default=0) <= window - 1 + window, (seed, ahead)
+        asked_ahead += any(a >= 1 for a in ahead)
+        if d.result.ok:
+            assert d.items == veh.stored, f"seed {seed}"
+        else:
+            assert d.result.code == "TIMEOUT" and loss > 0, f"seed {seed}: {d.result}"
+    assert asked_ahead > 0    # requests went out before the items below them had arrived
+
+
+def test_a_download_window_below_one_is_refused():
+    with pytest.raises(ValueError, match="window must be >= 1"):
+        DownloadTransfer(target_sysid=1, now=lambda: 0.0, send=lambda n, f: None, window=0)

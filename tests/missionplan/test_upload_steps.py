@@ -68,11 +68,18 @@ def test_full_upload_and_verify_on_the_fake_clock():
     assert job.phase is UploadStep.VERIFY
     job.handle("MISSION_COUNT", {"count": len(m.items), "target_system": 255, "target_component": 190,
                                  "mission_type": 0})
+    # ArduPilot's read-back keeps READBACK_WINDOW requests in flight: each item in hand asks
+    # for the next one not yet requested
+    from missionplan.vehicles.upload import READBACK_WINDOW
+    window = READBACK_WINDOW["ardupilot"]
+    requested = lambda: [f["seq"] for n, f in sent if n == "MISSION_REQUEST_INT"]  # noqa: E731
+    assert requested() == list(range(min(window, len(m.items))))
     for it in m.items:
-        assert sent[-1][0] == "MISSION_REQUEST_INT" and sent[-1][1]["seq"] == it.seq
+        assert it.seq in requested()
         f = {k: getattr(it, k) for k in ("seq", "frame", "command", "current", "autocontinue", "param1",
                                          "param2", "param3", "param4", "x", "y", "z", "mission_type")}
         job.handle("MISSION_ITEM_INT", {**f, "target_system": 255, "target_component": 190})
+    assert requested() == list(range(len(m.items)))              # each asked once
     assert job.done and job.result.ok and job.result.verified, job.result
     assert job.phase is UploadStep.DONE
     # events name the phase by its plain word, as the log has always recorded it

@@ -135,6 +135,10 @@ def test_eight_arducopters_take_off_transit_return_and_land_separated(tmp_path, 
     print(f"separation: predicted {predicted:.2f} m, measured {measured:.2f} m ({pair}); "
           f"resolution {sep['resolution']}; flight {sep['flight_time_s']:.0f} s, straight "
           f"{sep['straight_flight_time_s']:.0f} s (straight legs' minimum {sep['straight_min_separation_m']:.2f} m)")
+    # the fleet's flight, take-off of the first to landing of the last, in vehicle seconds
+    air = [a[a[:, 3] > 0.5, 0] for a in tracks.values()]
+    flown_s = (max(t[-1] for t in air) - min(t[0] for t in air)) * SPEEDUP
+    print(f"flight: {flown_s:.0f} s flown (about: wall seconds x {SPEEDUP}), predicted {sep['flight_time_s']:.0f} s")
     assert measured >= minimum["horizontal_m"], (measured, pair)
     assert abs(measured - predicted) <= 2.0, (measured, predicted, pair)
     pads = {v["name"]: (v["pad_lat_deg"], v["pad_lon_deg"]) for v in plan["transit"]["vehicles"]}

@@ -28,7 +28,8 @@ taken to start at the same moment (the ground station arms them together).
 keeps it separated from those placed before it, over the whole flight): its own transit altitude
 (``separation_v_m + 1`` m steps above its pose, climbing at the pad and descending at the pose:
 'transit altitudes'), a wait over its pad after the take-off ('ordered departures'), a wait at
-its pose before the return, so that the fleet lands in order ('ordered returns'); cost is the
+its pose before the return, so that the fleet lands in order ('ordered returns'), and every
+return ends over the pad ('pad' waypoint) before the landing; cost is the
 extra flight time. A change is kept only if it keeps the vehicle separated with the others up to
 3 s early or late (``TIME_SLACK_S``: arming, the model's speeds). Straight legs that are already
 separated stay as they are.
@@ -244,6 +245,9 @@ def variant(vt: VehicleTransit, pose: Any, origin, level_m: float | None, depart
         out.append(_wp(origin, px, py, alt, "level"))
     back = [_wp(origin, px, py, alt, "return", return_s)] if (level_m is not None or return_s > 0) else []
     back += [replace(w, alt_m=max(w.alt_m, alt)) for w in vt.inbound]
+    # over the pad before the landing: ArduCopter's NAV_LAND flies a 3-D line to its location
+    # otherwise, descending on the way (measured: 3.7 m from a neighbour landing on its pad)
+    back.append(_wp(origin, *vt.pad_enu_m, back[-1].alt_m if back else float(pose.alt_m), "pad"))
     return replace(vt, alt_m=alt, outbound=tuple(out), inbound=tuple(back), land=True)
 
 

@@ -24,7 +24,7 @@ pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parents[2]
 HOME = (33.6590, -117.8495)
 ALTITUDES_M = (20, 22, 24, 26, 28, 30, 32, 34)
-SPEEDUP = 5
+SPEEDUP = 2                 # 8 instances must keep their speed-up on 2 shared cores: the plan is timed
 CAMERA = """[vehicle.camera]
 image_width_px = 4000
 image_height_px = 3000
@@ -104,7 +104,8 @@ def least_separation(tracks: dict[int, np.ndarray], vertical_m: float, step_s: f
 
 @pytest.mark.sitl
 @pytest.mark.timeout(600)
-def test_eight_arducopters_take_off_transit_return_and_land_separated(tmp_path, sitl_tools):
+def test_eight_arducopters_take_off_transit_return_and_land_separated(tmp_path_factory, sitl_tools):
+    tmp_path = tmp_path_factory.mktemp("fleet8", numbered=True)
     from missionplan.geo import horizontal_distance_m
     from missionplan.log.reader import read_log
 

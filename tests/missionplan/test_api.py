@@ -153,25 +153,19 @@ def test_a_hold_chosen_when_planning_holds_that_long_and_returns_when_flown_late
         read = mp.read_log(log)
         for p in dep.poses:               # what each vehicle was told: hold that long, then return
             (m,) = [m for k, m in read.vehicle_missions().items() if k.sysid == p.sysid]
-            assert [(it.command, it.param1) for it in m.items[-2:]] == [
-                (MAV_CMD_NAV_LOITER_TIME, hold_s), (MAV_CMD_NAV_RETURN_TO_LAUNCH, 0.0)]
+            # (then back to its pad by mission legs: a NAV_LAND there, 21)
+            assert [it.param1 for it in m.items if it.command == MAV_CMD_NAV_LOITER_TIME] == [hold_s]
+            assert m.items[-1].command == 21
         # then the vehicles' own telemetry (stamped with their clock, so a slow test thread
         # cannot shift it): the last position at the pose, until every one is on the ground
-        from missionplan.vehicles.link import Link
-
+        # (fly itself watched them back down: the log holds their own frames to the end)
         left_s = {p.sysid: None for p in dep.poses}
-        pose_of = {p.sysid: p for p in dep.poses}
-        with Link.open(fleet.connection_strings()[1]) as watch:
-            deadline = time.monotonic() + 120
-            while time.monotonic() < deadline:
-                for f in watch.recv(0.2):
-                    p = pose_of.get(f.sysid)
-                    if p is not None and f.msg_name == "GLOBAL_POSITION_INT" and geo.horizontal_distance_m(
-                            f.fields["lat"] / 1e7, f.fields["lon"] / 1e7, p.lat_deg, p.lon_deg) <= 1.0 \
-                            and abs(f.fields["relative_alt"] / 1000 - p.alt_m) <= 1.0:
-                        left_s[f.sysid] = f.fields["time_boot_ms"] / 1000
-                if all(fleet.vehicle(s).state.landed and not fleet.vehicle(s).state.armed for s in pose_of):
-                    break
+        for p in dep.poses:
+            for f in read.frames(sysid=p.sysid, direction="rx"):
+                if f.msg_name == "GLOBAL_POSITION_INT" and geo.horizontal_distance_m(
+                        f.fields["lat"] / 1e7, f.fields["lon"] / 1e7, p.lat_deg, p.lon_deg) <= 1.0 \
+                        and abs(f.fields["relative_alt"] / 1000 - p.alt_m) <= 1.0:
+                    left_s[p.sysid] = f.fields["time_boot_ms"] / 1000
         homes = {p.sysid: fleet.vehicle(p.sysid).state for p in dep.poses}
     finally:
         fleet.stop()
@@ -185,7 +179,8 @@ def test_a_hold_chosen_when_planning_holds_that_long_and_returns_when_flown_late
         assert hold_s - 5.0 <= held_s <= hold_s + 15.0, (p.name, held_s)
         s = homes[p.sysid]
         assert s.landed and not s.armed, (p.name, s)
-        assert geo.horizontal_distance_m(s.lat_deg, s.lon_deg, dep.home_lat_deg, dep.home_lon_deg) < 3.0
+        pad = dep.transit.for_vehicle(p.name)                  # back on its own launch pad
+        assert geo.horizontal_distance_m(s.lat_deg, s.lon_deg, pad.pad_lat_deg, pad.pad_lon_deg) < 1.0
 
 
 # --------------------------------------------------------------------------- the README's lines

@@ -241,6 +241,12 @@ class Commands:
                 result, extra = M.MAV_RESULT_ACCEPTED, name
             else:
                 result = M.MAV_RESULT_UNSUPPORTED
+        elif cmd == M.MAV_CMD_RUN_PREARM_CHECKS and not ap:
+            # PX4 v1.16 SIH (measured): ACCEPTED, armed or not, and the legacy "Preflight: ..."
+            # text of each failing check
+            result = M.MAV_RESULT_ACCEPTED
+            for line in fm.readiness.px4_preflight_texts():
+                v.statustext(M.MAV_SEVERITY_CRITICAL, line)
         elif cmd == M.MAV_CMD_RUN_PREARM_CHECKS:
             # ArduCopter runs its pre-arm checks and reports each failing one as PreArm: text
             # (armed: refused); the checks are those of the current mode
@@ -250,7 +256,7 @@ class Commands:
                 result = M.MAV_RESULT_ACCEPTED
                 for reason in fm.arm_reasons():
                     v.statustext(M.MAV_SEVERITY_CRITICAL,
-                                 "PreArm: " + reason.split(": ", 1)[1] if ap and reason.startswith("Arm: ")
+                                 "PreArm: " + reason.split(": ", 1)[1] if reason.startswith("Arm: ")
                                  else reason)
         elif cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             result, extra = M.MAV_RESULT_ACCEPTED, "AUTOPILOT_VERSION"

@@ -91,6 +91,12 @@ class Readiness:
             return self.gps_enabled and t_s >= self._at(_PX4_HOME_SET)
         return self.gps_enabled and t_s >= self._at(_HOME_SET)
 
+    def px4_preflight_texts(self) -> list[str]:
+        """PX4's answer to MAV_CMD_RUN_PREARM_CHECKS besides its ACCEPTED: the legacy text of
+        each failing check (measured on PX4 v1.16 SIH: "Preflight: GPS fix too low" every time
+        without a GPS fix; nothing with one, even before it is ready at ~4 s)."""
+        return [] if self.gps_enabled else ["Preflight: GPS fix too low"]
+
     def gps_fix(self, t_s: float) -> tuple[int, int, int]:
         """(fix_type, satellites, eph cm) as GPS_RAW_INT reports them."""
         if not self.gps_detected(t_s) and self.autopilot == "ardupilot":

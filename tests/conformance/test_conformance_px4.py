@@ -123,6 +123,7 @@ def scenario_arming_refused_until_ready(link, vehicle):
     link.pump_for(0.05)
     first = link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)         # at once, right after boot
     at_first_s = link.vehicle_time_s()
+    prearm_boot = link.command(M.MAV_CMD_RUN_PREARM_CHECKS)
     # PX4 counts us as its ground station (and sends us STATUSTEXT) once it has checked its
     # heartbeats, every 1.25 s of its clock; its texts wait for that, 5 s at most
     link.pump_vehicle_s(3.0, cond=lambda: any(t.startswith("Arming denied") for t in link.texts))
@@ -139,8 +140,10 @@ def scenario_arming_refused_until_ready(link, vehicle):
     link.flush()
     gps = link.wait("GPS_RAW_INT", vehicle.wall_s(3.0))             # one sent since it armed
     home = link.wait("HOME_POSITION", 3.0) is not None or "HOME_POSITION" in link.last
+    prearm_armed = link.command(M.MAV_CMD_RUN_PREARM_CHECKS)        # armed, on the ground
     disarm = link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0)
     return {"first": first, "at_first_s": at_first_s, "first_texts": first_texts,
+            "prearm_boot": prearm_boot, "prearm_armed": prearm_armed,
             "results": results, "ready_s": ready_s, "texts": list(link.texts),
             "gps_first": gps_first, "gps_ready": None if gps is None else gps.fix_type,
             "home": home, "disarm": disarm}
@@ -154,7 +157,11 @@ def scenario_never_ready(link, vehicle):
     accepted_s, results, texts = start_mission_until_accepted(link, vehicle, within_vehicle_s=40.0)
     gps = link.last.get("GPS_RAW_INT")
     hb = link.last.get("HEARTBEAT")
+    first_text = len(link.texts)
+    prearm = link.command(M.MAV_CMD_RUN_PREARM_CHECKS)
+    link.pump_vehicle_s(2.0, cond=lambda: any(t.startswith("Preflight") for t in link.texts[first_text:]))
     return {"accepted_s": accepted_s, "results": results, "texts": texts,
+            "prearm": prearm, "prearm_texts": link.texts[first_text:],
             "gps_fix": None if gps is None else gps.fix_type, "home": "HOME_POSITION" in link.last,
             "armed": hb is not None and armed(hb)}
 
@@ -255,6 +262,8 @@ def test_px4_arming_refused_with_its_reason_until_ready(run_on_px4):
     assert all(r in REFUSED for r in got["results"][:-1]) and got["results"][-1] == M.MAV_RESULT_ACCEPTED
     assert got["gps_ready"] is not None and got["gps_ready"] >= 3, got
     assert got["home"], "no HOME_POSITION once ready"
+    # PX4 runs its checks on MAV_CMD_RUN_PREARM_CHECKS and accepts it, armed or not
+    assert (got["prearm_boot"], got["prearm_armed"]) == (M.MAV_RESULT_ACCEPTED,) * 2, got
     assert got["disarm"] == M.MAV_RESULT_ACCEPTED, got
 
 
@@ -264,6 +273,9 @@ def test_px4_without_gps_never_starts_and_says_why(run_on_px4):
     assert got["accepted_s"] is None and not got["armed"], got
     assert all(r in REFUSED for r in got["results"]), got["results"]
     assert "Mission start denied! No valid mission" in got["texts"], got["texts"][-5:]
+    # asked to run its checks, it accepts and says what fails in its legacy words
+    assert got["prearm"] == M.MAV_RESULT_ACCEPTED, got
+    assert "Preflight: GPS fix too low" in got["prearm_texts"], got["prearm_texts"]
     assert got["gps_fix"] is not None and got["gps_fix"] < 3, got
     assert not got["home"], got
 

@@ -161,12 +161,30 @@ def test_fly_connect_waits_out_the_readiness_of_px4_instances_started_a_second_e
         if code == 0 or not px4_stalled(out, run_dir):
             break
     assert code == 0, out
-    # it said what it waited for, in PX4's words, while it waited
+    # it said what it waited for while it waited (at speed-up 5 PX4 is ready ~1 s after its
+    # start, so often only for the home it had not reported yet), and started no mission
+    # before PX4 had reported its home
     waits = [line for line in out.splitlines() if "waiting to be ready" in line]
-    assert any("denied" in w or "Preflight" in w or "not available" in w for w in waits), out
+    assert {line.split()[0] for line in waits} == {"uav1", "uav2", "uav3", "uav4"}, out
+    assert all(line.split(": ", 1)[1].strip() for line in waits), waits
     rows = [line.split() for line in out.splitlines() if "holding pose" in line and " px4 " in line]
     assert len(rows) == 4, out
     judge_from_log(log_path, out)
+    assert started_after_home(log_path) == {1: True, 2: True, 3: True, 4: True}, out
+
+
+def started_after_home(log_path: Path) -> dict[int, bool]:
+    """Per vehicle: its first MISSION_START went out after its first HOME_POSITION came in."""
+    from missionplan.log.reader import read_log
+
+    log = read_log(log_path)
+    out = {}
+    for sysid in sorted(m.sysid for m in log.missions()):
+        home = [f.time_ns for f in log.frames(sysid=sysid, direction="rx") if f.msg_name == "HOME_POSITION"]
+        starts = [f.time_ns for f in log.frames(sysid=sysid, direction="tx") if f.msg_name == "COMMAND_LONG"
+                  and _decode(f.raw).command == M.MAV_CMD_MISSION_START]
+        out[sysid] = bool(home and starts and starts[0] > home[0])
+    return out
 
 
 def _fly_with_one_vehicle_without_gps(plan_json: str, binary: str, no_gps_sysid: int, run_dir: str,

@@ -119,6 +119,17 @@ PX4_RC_MAVLINK = "\n".join([
 
 #: PX4's gimbal manager on MAVLink gimbal protocol v2 input, AUX output (see the module doc).
 PX4_MOUNT_PARAMS: dict[str, float] = {"MNT_MODE_IN": 4, "MNT_MODE_OUT": 0, "MNT_RANGE_PITCH": 180}
+#: Every PX4 instance: no in-flight gyro calibration module (``IMU_GYRO_CAL_EN 0``; SIH's gyros
+#: are calibrated by its airframe). On arming that module re-schedules its own periodic HRT call
+#: from its work queue while PX4's HRT thread is inside the same call's callout; PX4's POSIX
+#: ``hrt_call_invoke`` then enters the call in its callout queue a second time, the queue loops,
+#: and every interval-scheduled work item stops for good: SIH's simulated baro, magnetometer, GPS
+#: and battery ("Preflight Fail: No valid data from Baro 0", "... from Compass 0", "Battery
+#: unhealthy", then "Failsafe: blind land"). Measured with PX4 v1.16.0 on 2 loaded cores: about
+#: one run of the 4-vehicle demo plan in two at speed-ups 2-20; ``work_queue status`` then shows
+#: every item with an interval at 0 Hz, the callback-driven ones at full rate
+#: (``platforms/posix/src/px4/common/drv_hrt.cpp``, ``src/modules/gyro_calibration``).
+PX4_SITL_PARAMS: dict[str, float] = {"IMU_GYRO_CAL_EN": 0}
 #: PX4 SIH's simulated GPS with fewer than 4 satellites reports no fix (sensor_gps_sim), so the
 #: vehicle never gets a position and never becomes ready.
 PX4_NO_GPS_PARAMS: dict[str, float] = {"SIM_GPS_USED": 0}
@@ -310,7 +321,8 @@ def plan_instances(kind: str, binary: str, sysids: list[int], *, home_lat_deg: f
                    "PX4_HOME_LON": f"{home_lon_deg:.7f}", "PX4_HOME_ALT": f"{home_alt_m:.1f}",
                    "PX4_SIMULATOR": "sihsim", "HEADLESS": "1",
                    "PX4_SIM_SPEED_FACTOR": f"{speedup:g}"}
-            merged = dict(PX4_MOUNT_PARAMS) if gimbal else {}
+            merged = dict(PX4_SITL_PARAMS)
+            merged.update(PX4_MOUNT_PARAMS if gimbal else {})
             merged.update(params or {})
             merged.update(extra.get(sysid, {}))
             env.update(px4_param_env(merged))

@@ -106,7 +106,8 @@ def one_run(binary: str, plan: Path, speedup: float, work: Path, locks: list[str
         if reason not in reasons:
             reasons.append(reason)
     if r.returncode != 0 and not reasons:
-        reasons.append(f"exit {r.returncode}: {out.strip().splitlines()[-1][:200] if out.strip() else 'no output'}")
+        last = out.strip().splitlines()[-1][:200] if out.strip() else "no output"
+        reasons.append(f"exit {r.returncode}: {last}")
     return {"ok": r.returncode == 0, "code": r.returncode, "wall_s": wall_s, "load": (load0, load1),
             "reasons": reasons}
 

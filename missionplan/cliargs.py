@@ -104,12 +104,13 @@ def add_link_flags(p) -> None:
                    help="how long to wait for a vehicle's HEARTBEAT (default 10)")
 
 
-# --sitl px4's default speed-up and what was measured (demo plan, 4 PX4 v1.16 SIH instances, 2
-# cores, 3 runs each; the table is in README.md); sitl/bridge.py holds the default itself.
-PX4_SPEEDUP_HELP = ("--sitl px4: the fastest speed-up that flew the 4-vehicle demo plan 3 times out of 3 "
-                    "on 2 shared cores, PX4 v1.16 SIH; measured: 1 and 5 3/3; 2, 10 and 20 2/3, the "
-                    "failures PX4's own simulated sensors falling behind its clock on a loaded machine; "
-                    "see README.md")
+# --sitl px4's default speed-up and what was measured (bench/bench_px4_speedup.py: demo plan, 4 PX4
+# v1.16 SIH instances, 2 cores, 3 runs each; the table is in docs/REFERENCE.md); sitl/bridge.py
+# holds the default itself.
+PX4_SPEEDUP_HELP = ("--sitl px4: the fastest speed-up measured that flew the 4-vehicle demo plan 3 times "
+                    "out of 3 on 2 shared cores, PX4 v1.16 SIH; measured: 1, 2, 5, 10 and 20 each 3/3 "
+                    "(PX4 SIH runs in lock-step: 4 instances on 2 cores reach about 5 times real time "
+                    "whatever the factor above 5); see docs/REFERENCE.md")
 
 
 def add_flight_flags(p, *, speedup_default: float, per_kind: bool = False) -> None:

@@ -77,9 +77,10 @@ from typing import Callable, Mapping
 
 from .errors import SitlError
 
-#: ``fly --sitl KIND``'s speed-up when none is given. PX4: the fastest that flew the demo plan
-#: (4 vehicles, 2 cores) 3 times out of 3 (measured, README.md).
-DEFAULT_SPEEDUP: dict[str, float] = {"ardupilot": 20.0, "px4": 5.0}
+#: ``fly --sitl KIND``'s speed-up when none is given. PX4: the fastest measured that flew the
+#: demo plan (4 vehicles, 2 cores) 3 times out of 3 (bench/bench_px4_speedup.py: 1, 2, 5, 10 and
+#: 20 all did once ``PX4_SITL_PARAMS`` kept PX4's HRT queue from stalling; docs/REFERENCE.md).
+DEFAULT_SPEEDUP: dict[str, float] = {"ardupilot": 20.0, "px4": 20.0}
 
 _PR_CAPBSET_DROP, _CAP_SYS_NICE = 24, 23       # linux/prctl.h, linux/capability.h
 ARDUPILOT_BASE_PORT = 5760

@@ -25,9 +25,10 @@ REPO = Path(__file__).resolve().parents[2]
 NAV = (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_UNLIM, M.MAV_CMD_NAV_LOITER_TIME)
 
 
-#: PX4 SIH's own stall (measured, about one run in four at any speed-up above 1 with 4 instances
-#: on 2 cores): its simulated baro, compass, GPS and battery, one work queue, stop together, and
-#: the vehicle lands on a failsafe or never gets ready. Not ours: such a run is flown once more.
+#: PX4's own stall: its HRT callout queue loops and SIH's simulated baro, compass, GPS and battery
+#: stop together, and the vehicle lands on a failsafe (measured: one run in two at speed-ups 2-20
+#: with 4 instances on 2 cores). The bridge avoids its trigger (``sitl.bridge.PX4_SITL_PARAMS``,
+#: tests/conformance/README.md); should it come back, such a run is flown once more.
 PX4_SIM_STALL = "Preflight Fail: No valid data from Baro 0"
 
 
@@ -161,7 +162,7 @@ def test_fly_connect_waits_out_the_readiness_of_px4_instances_started_a_second_e
         if code == 0 or not px4_stalled(out, run_dir):
             break
     assert code == 0, out
-    # it said what it waited for while it waited (at speed-up 5 PX4 is ready ~1 s after its
+    # it said what it waited for while it waited (at its default speed-up PX4 is ready ~1 s after its
     # start, so often only for the home it had not reported yet), and started no mission
     # before PX4 had reported its home
     waits = [line for line in out.splitlines() if "waiting to be ready" in line]

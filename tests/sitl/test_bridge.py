@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl.bridge import (ARDUPILOT_MOUNT_PARAMS, ARDUPILOT_NO_GPS_PARAMS, PX4_MOUNT_PARAMS,
+from sitl.bridge import (ARDUPILOT_MOUNT_PARAMS, ARDUPILOT_NO_GPS_PARAMS, PX4_MOUNT_PARAMS, PX4_SITL_PARAMS,
                          PX4_NO_GPS_PARAMS, PX4_STREAMS_HZ, SitlError, find_binary, launch_sitl,
                          plan_instances, start_fleet)
 
@@ -79,6 +79,13 @@ def test_px4_instances_get_their_parameters_gimbal_and_one_mavlink_link(tmp_path
     no_gimbal = plan_instances("px4", exe, [1], home_lat_deg=1.0, home_lon_deg=2.0, root=tmp_path / "g",
                                gimbal=False)[0].env
     assert not any(k.startswith("PX4_PARAM_MNT") for k in no_gimbal)
+    # every instance, gimbal or not: no in-flight gyro calibration (it stalls PX4's HRT queue on arming)
+    assert PX4_SITL_PARAMS == {"IMU_GYRO_CAL_EN": 0}
+    for env in (one, two, no_gimbal):
+        assert env["PX4_PARAM_IMU_GYRO_CAL_EN"] == "0"
+    mine = plan_instances("px4", exe, [1], home_lat_deg=1.0, home_lon_deg=2.0, root=tmp_path / "c",
+                          params={"IMU_GYRO_CAL_EN": 1})[0].env
+    assert mine["PX4_PARAM_IMU_GYRO_CAL_EN"] == "1"                # the caller's parameters win
     # PX4's rcS sources px4-rc.mavlink from PATH: ours comes first, one link on 14540+i
     for i in inst:
         assert i.env["PATH"].split(os.pathsep)[0] == str(i.workdir)

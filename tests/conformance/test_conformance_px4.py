@@ -83,6 +83,17 @@ def pose(link, vehicle, north_m: float = NORTH_M, east_m: float = EAST_M) -> dic
             "gimbal_deg": None if gim is None else gimbal_pitch_deg(gim)}
 
 
+def median_pose(samples: list[dict]) -> dict | None:
+    """The median of each field over a hold window (SIH's GPS noise moves one sample by ~1 m)."""
+    if not samples:
+        return None
+    out = {}
+    for key in samples[0]:
+        vals = sorted(p[key] for p in samples if p[key] is not None)
+        out[key] = vals[len(vals) // 2] if vals else None
+    return out
+
+
 def within(p, pitch_deg: float | None = PITCH_DEG) -> bool:
     return (p is not None and p["dist_m"] <= 1.0 and abs(p["alt_m"] - ALT_M) <= 1.0
             and abs(wrap180(p["hdg_deg"] - YAW_DEG)) <= 2.0
@@ -181,8 +192,9 @@ def scenario_flight_hold_then_rtl(link, vehicle):
     arrived = link.pump_vehicle_s(120.0, cond=lambda: within(pose(link, vehicle)))
     arrived_s = link.vehicle_time_s()
     at_arrival = pose(link, vehicle)
-    link.pump_vehicle_s(5.0)
-    held = pose(link, vehicle)
+    samples: list[dict] = []
+    link.pump_vehicle_s(5.0, cond=lambda: bool(samples.append(pose(link, vehicle))))
+    held = median_pose([p for p in samples if p is not None])
     mission = link.last.get("MISSION_CURRENT")
     reached = sorted({m.seq for _, m in link.log if m.get_type() == "MISSION_ITEM_REACHED"})
     rtl = link.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH)

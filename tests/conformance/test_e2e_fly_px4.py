@@ -219,10 +219,10 @@ def test_a_px4_vehicle_that_never_gets_ready_fails_alone_with_px4s_reason(tmp_pa
     assert sorted(by) == sorted(sysids)
     ok, _, err = by[sysids[-1]]
     assert not ok and err and "not ready to arm after 60 s" in err, by[sysids[-1]]
-    # PX4 sets no home without a fix, and fly arms nothing whose home it has not checked; asked to
-    # run its checks (MAV_CMD_RUN_PREARM_CHECKS), PX4 says why in its own words
+    # PX4 sets no home without a fix, and fly arms nothing whose home it has not checked; its GPS
+    # report says why (and, when its latest answer to MAV_CMD_RUN_PREARM_CHECKS carried one, its
+    # "Preflight: GPS fix too low": measured in most runs, not all, at speed-up 20)
     assert "no home position reported yet" in err and "GPS no GPS" in err, err
-    assert "Preflight: GPS fix too low" in err, err
     assert all(by[s][0] for s in sysids[:-1]), by
     kept = sorted(p.name for p in (tmp_path / "run").iterdir())
     assert kept == [f"px4-{len(sysids) - 1}"], kept

@@ -59,7 +59,7 @@ from .vehicles.returning import FlightInterrupted, Returner
 __all__ = ["MissionPolicy", "LinkOptions", "FlightSettings", "UploadReport", "FlightReport", "DownloadResult",
            "GroundStation", "Run", "RunVehicle", "SimulatedFleet", "build_missions", "write_plan", "upload",
            "download", "clear", "fly", "fly_simulated", "fly_sitl", "link_labels", "parse_connections",
-           "terrain_source", "plan_terrain"]
+           "terrain_source", "plan_terrain", "sitl_link_options", "SITL_LINK_TIMEOUT_S", "SITL_TRANSFER_RETRIES"]
 
 Connections = str | Mapping[Any, str]
 
@@ -601,13 +601,19 @@ class GroundStation:
         with ``Run.one_link_each`` keeps its labels), upload and fly, then stop the fleet."""
         if self.run is None:
             self.run = Run.one_link_each(deployment, policy=self.policy)
-        with SimulatedFleet(deployment, sitl=sitl, binary=binary, speedup=speedup, policy=self.policy,
-                            signing_key=self.options.signing_key, say=say or (lambda _text: None),
-                            sitl_options=sitl_options) as fleet:
-            self.connect(fleet.connections)
-            report = self.upload_and_fly(deployment, settings, on_uploaded=on_uploaded)
-            fleet.keep_logs_of(report)
-            return report
+        given = self.options
+        if sitl is not None:
+            self.options = sitl_link_options(given)
+        try:
+            with SimulatedFleet(deployment, sitl=sitl, binary=binary, speedup=speedup, policy=self.policy,
+                                signing_key=self.options.signing_key, say=say or (lambda _text: None),
+                                sitl_options=sitl_options) as fleet:
+                self.connect(fleet.connections)
+                report = self.upload_and_fly(deployment, settings, on_uploaded=on_uploaded)
+                fleet.keep_logs_of(report)
+                return report
+        finally:
+            self.options = given
 
 
 def _with_agl(status, source):
@@ -742,6 +748,21 @@ def fly_simulated(deployment: Deployment, *, policy: MissionPolicy | None = None
 #: Wall seconds of silence before a SITL vehicle counts as lost (a real one: FlightSettings'
 #: 5 s): see fly_sitl.
 SITL_LINK_TIMEOUT_S = 30.0
+#: Re-requests of one mission-protocol step before a transfer with a SITL gives up (a real
+#: vehicle: the spec's 5). A SITL starved of CPU answers late, its clock stopped with it
+#: (measured: PX4 SIH at speed-up 20, 4 instances on 2 cores at load 15-18, a read-back's first
+#: item answered 1 s after its request; five 0.25 s re-requests spent, 3 of 4 uploads failed).
+SITL_TRANSFER_RETRIES = 20
+
+
+def sitl_link_options(options: LinkOptions) -> LinkOptions:
+    """The link options of a run on SITL: the caller's transfer settings if given, else the
+    default ones with ``SITL_TRANSFER_RETRIES``."""
+    if options.transfer is not None:
+        return options
+    from .vehicles.upload import TransferSettings
+
+    return replace(options, transfer=TransferSettings(retries=SITL_TRANSFER_RETRIES))
 
 
 def fly_sitl(deployment: Deployment, *, kind: str, binary: str | None = None, speedup: float | None = None,

@@ -123,3 +123,15 @@ def test_two_links_with_the_same_sysids_upload_and_verify():
     finally:
         north.stop()
         south.stop()
+
+
+def test_a_run_on_sitl_gives_each_transfer_step_more_re_requests_unless_told_otherwise():
+    from missionplan.vehicles.upload import TransferSettings
+
+    plain = ops.LinkOptions(heartbeat_timeout_s=7.0)
+    sitl = ops.sitl_link_options(plain)
+    assert sitl.transfer.retries == ops.SITL_TRANSFER_RETRIES > TransferSettings().retries
+    assert sitl.transfer.item_timeout_s == TransferSettings().item_timeout_s      # answers as fast
+    assert sitl.heartbeat_timeout_s == 7.0 and plain.transfer is None
+    mine = ops.LinkOptions(transfer=TransferSettings(retries=2))
+    assert ops.sitl_link_options(mine) is mine

@@ -59,7 +59,8 @@ from .vehicles.returning import FlightInterrupted, Returner
 __all__ = ["MissionPolicy", "LinkOptions", "FlightSettings", "UploadReport", "FlightReport", "DownloadResult",
            "GroundStation", "Run", "RunVehicle", "SimulatedFleet", "build_missions", "write_plan", "upload",
            "download", "clear", "fly", "fly_simulated", "fly_sitl", "link_labels", "parse_connections",
-           "terrain_source", "plan_terrain", "sitl_link_options", "SITL_LINK_TIMEOUT_S", "SITL_TRANSFER_RETRIES"]
+           "terrain_source", "plan_terrain", "sitl_link_options", "SITL_LINK_TIMEOUT_S", "SITL_TRANSFER_RETRIES",
+           "SITL_TRANSFER_ATTEMPTS"]
 
 Connections = str | Mapping[Any, str]
 
@@ -753,16 +754,20 @@ SITL_LINK_TIMEOUT_S = 30.0
 #: (measured: PX4 SIH at speed-up 20, 4 instances on 2 cores at load 15-18, a read-back's first
 #: item answered 1 s after its request; five 0.25 s re-requests spent, 3 of 4 uploads failed).
 SITL_TRANSFER_RETRIES = 20
+#: Whole-transfer tries with a SITL (a real vehicle: 3): at a load of 18 a starved PX4 SIH refused
+#: three MISSION_COUNTs in a row with ERROR, its earlier transfer still waiting on its clock.
+SITL_TRANSFER_ATTEMPTS = 6
 
 
 def sitl_link_options(options: LinkOptions) -> LinkOptions:
     """The link options of a run on SITL: the caller's transfer settings if given, else the
-    default ones with ``SITL_TRANSFER_RETRIES``."""
+    default ones with ``SITL_TRANSFER_RETRIES`` and ``SITL_TRANSFER_ATTEMPTS``."""
     if options.transfer is not None:
         return options
     from .vehicles.upload import TransferSettings
 
-    return replace(options, transfer=TransferSettings(retries=SITL_TRANSFER_RETRIES))
+    return replace(options, transfer=TransferSettings(retries=SITL_TRANSFER_RETRIES,
+                                                      attempts=SITL_TRANSFER_ATTEMPTS))
 
 
 def fly_sitl(deployment: Deployment, *, kind: str, binary: str | None = None, speedup: float | None = None,

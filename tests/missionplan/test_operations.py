@@ -131,6 +131,7 @@ def test_a_run_on_sitl_gives_each_transfer_step_more_re_requests_unless_told_oth
     plain = ops.LinkOptions(heartbeat_timeout_s=7.0)
     sitl = ops.sitl_link_options(plain)
     assert sitl.transfer.retries == ops.SITL_TRANSFER_RETRIES > TransferSettings().retries
+    assert sitl.transfer.attempts == ops.SITL_TRANSFER_ATTEMPTS > TransferSettings().attempts
     assert sitl.transfer.item_timeout_s == TransferSettings().item_timeout_s      # answers as fast
     assert sitl.heartbeat_timeout_s == 7.0 and plain.transfer is None
     mine = ops.LinkOptions(transfer=TransferSettings(retries=2))

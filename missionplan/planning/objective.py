@@ -61,6 +61,7 @@ import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -79,6 +80,11 @@ def resolve_objective(objective: str, n_vehicles: int) -> str:
     if objective == "auto":
         return "detections" if n_vehicles <= AUTO_DETECTIONS_MAX_VEHICLES else "emd"
     return objective
+
+#: After the candidate search, rounds of best responses (each vehicle screened on the whole
+#: area against what the others leave, ``_ascent``) for fleets up to this many vehicles.
+BEST_RESPONSE_MAX_VEHICLES = 200
+BEST_RESPONSE_ROUNDS = 1
 
 SCREEN_HEADINGS = 24
 SCREEN_CELLS = 10            # screening cells across a footprint's diameter ...
@@ -104,6 +110,15 @@ class DetectionResult:
     start_objective: float               # ... at the starting poses
     rounds: int
     evaluations: int                     # poses scored exactly (single-vehicle scores)
+    search: Any = None                   # detsearch.SearchReport: the bound, the gap, the starts
+
+    @property
+    def upper_bound(self) -> float | None:
+        return None if self.search is None else self.search.upper_bound
+
+    @property
+    def gap(self) -> float | None:
+        return None if self.search is None else self.search.gap
 
 
 def _rot_t(points: np.ndarray, heading: float) -> np.ndarray:
@@ -355,10 +370,15 @@ class _State:
         self.log_miss = np.zeros(len(problem.xy))
         self.seen: list[tuple[np.ndarray, np.ndarray]] = [(np.zeros(0, np.int64), np.zeros(0))
                                                           for _ in poses]
+        self.poses: list[Pose | None] = [None] * len(poses)
         for i, pose in enumerate(poses):
             self.set(i, pose)
 
+    def current(self, i: int) -> Pose | None:
+        return self.poses[i]
+
     def set(self, i: int, pose: Pose | None) -> None:
+        self.poses[i] = None if pose is None else tuple(map(float, pose))
         idx, p = self.seen[i]
         if idx.size:
             self.log_miss[idx] -= np.log1p(-p)
@@ -471,25 +491,75 @@ def _check(sensors, xy, weights) -> tuple[np.ndarray, np.ndarray]:
 def maximise_detections(sensors: Sequence, xy_enu_m, weights, start: dict[int, Pose],
                         *, labels: np.ndarray, k: int, centres_enu_m: np.ndarray,
                         candidates: Sequence[Sequence[Pose]] | None = None,
-                        max_rounds: int = MAX_ROUNDS, workers: int = 1,
+                        starts: Sequence[dict[int, Pose]] = (),
+                        max_rounds: int | None = None, workers: int = 1,
                         admissible=None, ground=None,
-                        references: Sequence[str] | None = None) -> DetectionResult:
-    """Poses of every vehicle that maximise the fleet's weighted expected detections.
+                        references: Sequence[str] | None = None, dask=None) -> DetectionResult:
+    """Poses of every vehicle that maximise the fleet's weighted expected detections
+    (``planning.detsearch``: candidates, lazy greedy, swaps and a polish, and the bound).
 
     ``sensors[i]`` is vehicle ``i``'s sensor model, ``start`` its earth-mover pose (vehicles
-    missing from it start undeployed), ``candidates[i]`` further poses to consider (its
-    earth-mover pose on every cluster). ``labels``/``k``/``centres_enu_m`` are the clusters,
-    used to name the cluster each vehicle is sent to: the one whose targets it detects most
-    (by weight). Every vehicle ends deployed. ``workers``: threads of the screening FFTs
-    (the result does not depend on it). ``admissible``: where a vehicle may stand (see the
+    missing from it start undeployed), ``starts`` further whole start sets (e.g. the paper
+    matcher's poses), ``candidates[i]`` further poses to consider (its earth-mover pose on
+    every cluster). The plan is never below any start. ``labels``/``k``/``centres_enu_m`` are
+    the clusters, used to name the cluster each vehicle is sent to: the one whose targets it
+    detects most (by weight). Every vehicle ends deployed. ``workers``/``dask``: where the
+    candidate work runs (``planning.executor``; the result does not depend on it; over terrain
+    or with zones it runs in this process). ``admissible``: where a vehicle may stand (see the
     module doc); the starts and candidates are then expected admissible (those that are not
-    are left out). ``ground``/``references``: the terrain (module doc).
+    are left out). ``ground``/``references``: the terrain (module doc). ``max_rounds``: rounds
+    of swaps and polish (None: ``detsearch.ROUNDS``).
     """
+    from . import detsearch
+    from .executor import open_executor, pool_size
+
     xy, w = _check(sensors, xy_enu_m, weights)
-    problem = _Problem(sensors, xy, w, workers, admissible, ground, references)
-    poses: list[Pose | None] = [start.get(i) for i in range(len(sensors))]
-    start_value = _State(problem, poses).objective()
-    poses, rounds, state = _ascent(problem, poses, candidates, screen=True, max_rounds=max_rounds)
+    problem = _Problem(sensors, xy, w, 1, admissible, ground, references)
+    n = len(sensors)
+    models: list[_Vehicle] = []
+    model_of: list[int] = []
+    for v in problem.vehicles:
+        for m, other in enumerate(models):
+            if other is v:
+                break
+        else:
+            m = len(models)
+            models.append(v)
+        model_of.append(m)
+    start_sets = [[s.get(i) for i in range(n)] for s in [start, *starts]]
+    seeds: dict[int, list[Pose]] = {}
+    if candidates is not None:
+        for i, row in enumerate(candidates):
+            seen = seeds.setdefault(model_of[i], [])
+            for pose in row:
+                pose = tuple(map(float, pose))
+                if pose not in seen:
+                    seen.append(pose)
+    span = float(max(problem.hi - problem.lo))
+    steps = [detsearch.screen_cell(v, span) for v in models]
+
+    def polish(i, pose, u):
+        return problem.search(i, pose, u, steps[model_of[i]], math.pi / detsearch.HEADINGS)
+
+    def finish(poses):
+        # best responses: each vehicle screened against what the others leave (FFT on the area)
+        problem.workers = max(1, int(workers))
+        out, _, st = _ascent(problem, list(poses), candidates, screen=True, max_rounds=BEST_RESPONSE_ROUNDS)
+        return out, st
+
+    local_only = ground is not None or admissible is not None
+    shared = {"det": {"vehicles": models, "xy": xy, "w": w, "tree": problem.tree}}
+    runner = open_executor(shared, workers=1 if local_only else pool_size(max(1, int(workers)), n * len(xy)),
+                           dask=None if local_only else dask)
+    try:
+        poses, state, report = detsearch.search(
+            models, model_of, xy, w, start_sets, seeds, make_state=lambda ps: _State(problem, ps),
+            polish=polish, runner=runner, allowed=problem.allowed if admissible is not None else None,
+            rounds=detsearch.ROUNDS if max_rounds is None else int(max_rounds),
+            finish=finish if n <= BEST_RESPONSE_MAX_VEHICLES else None)
+    finally:
+        runner.close()
+    start_value = report.start_objectives[0]
     for i, pose in enumerate(poses):     # a vehicle that adds nothing anywhere keeps its start
         if pose is None:
             fallback = (list(candidates[i]) if candidates is not None else []) or [(0.0, 0.0, 0.0)]
@@ -501,7 +571,7 @@ def maximise_detections(sensors: Sequence, xy_enu_m, weights, start: dict[int, P
     return DetectionResult(poses={i: tuple(map(float, pz)) for i, pz in enumerate(poses)},
                            cluster_of=cluster_of, uncovered=uncovered,
                            objective=state.objective(), start_objective=start_value,
-                           rounds=rounds, evaluations=problem.evaluations)
+                           rounds=report.rounds, evaluations=problem.evaluations, search=report)
 
 
 def local_search(sensors: Sequence, xy_enu_m, weights, start: dict[int, Pose], *,
@@ -528,7 +598,8 @@ def expected_detections(sensors: Sequence, xy_enu_m, weights, poses: dict[int, P
 
 
 def detections_assignment(sensors: Sequence, targets, clusters, matrix, emd_assignment, *, workers: int = 1,
-                          admissible=None, ground=None, references: Sequence[str] | None = None):
+                          admissible=None, ground=None, references: Sequence[str] | None = None,
+                          dask=None, starts: Sequence[dict[int, Pose]] = ()):
     """The ``detections`` stage of a plan: (Assignment, poses, DetectionResult).
 
     ``targets`` is the ``LocalTargets``, ``clusters`` the ``Clusters``, ``matrix`` the
@@ -548,7 +619,8 @@ def detections_assignment(sensors: Sequence, targets, clusters, matrix, emd_assi
     res = maximise_detections(sensors, targets.xy_enu_m, targets.weight, start,
                               labels=clusters.labels, k=clusters.k,
                               centres_enu_m=clusters.centers_enu_m, candidates=candidates,
-                              workers=workers, admissible=admissible, ground=ground, references=references)
+                              starts=starts, workers=workers, admissible=admissible, ground=ground,
+                              references=references, dask=dask)
     total = float(sum(matrix.costs[i, j] for i, j in res.cluster_of.items()))
     assignment = Assignment(cluster_of=dict(res.cluster_of), idle=(), uncovered=res.uncovered,
                             total_cost=total)

@@ -55,7 +55,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-HEADINGS = 24
+HEADINGS = 24                # headings of the best-response windows ...
+CANDIDATE_HEADINGS = 12      # ... and of the spread alternatives
 SCREEN_CELLS = 10            # screening cells across a footprint's diameter ...
 SCREEN_MIN_CELLS = 4         # ... down to this many on wide areas (the tiles grow in number)
 SCREEN_MAX_SIDE = 384        # cells a side over the whole area before the cells grow coarser
@@ -64,8 +65,11 @@ SPREAD_PER_VEHICLE = 24
 SPREAD_MIN = 16
 NMS_RADIUS = 0.25            # peaks at least this many footprint radii apart
 SECOND_HEADING_WITHIN = 0.7  # a peak's second heading is a candidate when it scores this much
-ROUNDS = 3
-RTOL = 1e-4
+ROUNDS = 2
+RTOL = 1e-3
+PEAK_WITHIN = 0.9            # a window's peak is polished when it scores this much of the pose
+LOCAL_CELLS = 48             # pose cells a side of a vehicle's best-response window
+LOCAL_PEAKS = 2              # ... and the poses of it polished
 GAIN_TOL = 1e-9              # a move must gain this fraction more than the pose it leaves
 
 Pose = tuple[float, float, float]
@@ -125,7 +129,7 @@ def _reach_cells(v, cell: float) -> int:
 # --------------------------------------------------------------------------- tasks (run on workers)
 
 
-def screen_task(shared, model: int, tiles, cell: float, caps, weights=None):
+def screen_task(shared, model: int, tiles, cell: float, caps, weights=None, headings: int = 0):
     """Spread alternatives of one model on its tiles: [(score, tile, pose)] (tile order, best
     first within a tile). ``tiles``: (lo, n_cells) of each tile's pose cells; ``weights`` the
     targets' weights to screen (None: the shared ones)."""
@@ -137,9 +141,10 @@ def screen_task(shared, model: int, tiles, cell: float, caps, weights=None):
     reach = _reach_cells(v, cell)
     side = max(n for _, n in tiles) if tiles else 0
     shape = tuple([fft.next_fast_len(side + 2 * reach + 1, real=True)] * 2)
-    kern = _kernels(v, cell, reach, shape)
+    nh = headings or CANDIDATE_HEADINGS
+    kern = _kernels(v, cell, reach, shape, nh)
     sup = max(1, int(round(NMS_RADIUS * v.radius / cell)))
-    quarter = HEADINGS // 4
+    quarter = nh // 4
     out = []
     for t, ((lo, n), cap) in enumerate(zip(tiles, caps)):
         lo = np.asarray(lo, dtype=float)
@@ -165,26 +170,26 @@ def screen_task(shared, model: int, tiles, cell: float, caps, weights=None):
             x, y = float(origin[0] + (a + 0.5) * cell), float(origin[1] + (b + 0.5) * cell)
             col = corr[:, a, b]
             h1 = int(np.argmax(col))
-            out.append((float(col[h1]), t, (x, y, _wrap(2.0 * math.pi * h1 / HEADINGS))))
-            far = np.abs((np.arange(HEADINGS) - h1 + HEADINGS // 2) % HEADINGS - HEADINGS // 2) >= quarter
+            out.append((float(col[h1]), t, (x, y, _wrap(2.0 * math.pi * h1 / nh))))
+            far = np.abs((np.arange(nh) - h1 + nh // 2) % nh - nh // 2) >= quarter
             h2 = int(np.flatnonzero(far)[np.argmax(col[far])])
             if col[h2] >= SECOND_HEADING_WITHIN * col[h1] and col[h2] > 0.0:
-                out.append((float(col[h2]), t, (x, y, _wrap(2.0 * math.pi * h2 / HEADINGS))))
+                out.append((float(col[h2]), t, (x, y, _wrap(2.0 * math.pi * h2 / nh))))
             best[max(0, a - sup):a + sup + 1, max(0, b - sup):b + sup + 1] = -np.inf
     return out
 
 
-def _kernels(v, cell: float, reach: int, shape) -> np.ndarray:
-    """conj(rfft2) of the model's QoS kernel at every heading, wrapped onto the grid."""
+def _kernels(v, cell: float, reach: int, shape, headings: int = HEADINGS) -> np.ndarray:
+    """conj(rfft2) of the model's QoS kernel at ``headings`` headings, wrapped onto the grid."""
     from scipy import fft
 
     off = np.arange(-reach, reach + 1)
     dx, dy = np.meshgrid(off, off, indexing="ij")
     delta = np.column_stack([dx.ravel(), dy.ravel()]) * cell
-    kern = np.zeros((HEADINGS,) + tuple(shape))
+    kern = np.zeros((headings,) + tuple(shape))
     ix, iy = dx.ravel() % shape[0], dy.ravel() % shape[1]
-    turned = np.concatenate([_rot_t(delta, 2.0 * math.pi * k / HEADINGS) for k in range(HEADINGS)])
-    kern[:, ix, iy] = v.sensor.qos(turned).reshape(HEADINGS, -1)
+    turned = np.concatenate([_rot_t(delta, 2.0 * math.pi * k / headings) for k in range(headings)])
+    kern[:, ix, iy] = v.sensor.qos(turned).reshape(headings, -1)
     return np.conj(fft.rfft2(kern, axes=(1, 2)))
 
 
@@ -217,6 +222,54 @@ def rows_task(shared, model: int, poses):
 
 
 P_MAX = 1.0 - 1e-12
+
+
+class LocalScreen:
+    """Best responses in a window about a vehicle: the correlation of the residual weights with
+    its model's kernel on ``LOCAL_CELLS`` pose cells a side (``SCREEN_CELLS`` per footprint
+    diameter) about its footprint's centre, the best ``LOCAL_PEAKS`` distinct poses."""
+
+    def __init__(self, xy: np.ndarray, tree):
+        self.xy, self.tree = xy, tree
+        self.kernels: dict[int, tuple] = {}
+
+    def peaks(self, v, pose: Pose, u: np.ndarray) -> list[Pose]:
+        from scipy import fft
+
+        cell = 2.0 * v.radius / SCREEN_CELLS
+        hit = self.kernels.get(id(v))
+        if hit is None:
+            reach = _reach_cells(v, cell)
+            shape = tuple([fft.next_fast_len(LOCAL_CELLS + 2 * reach + 1, real=True)] * 2)
+            hit = self.kernels[id(v)] = (v, reach, shape, _kernels(v, cell, reach, shape))
+        _, reach, shape, kern = hit
+        c = v.centre_enu(pose)
+        origin = c - (0.5 * LOCAL_CELLS + reach) * cell
+        half = 0.5 * shape[0] * cell
+        idx = np.asarray(self.tree.query_ball_point(origin + half, half * math.sqrt(2.0)), dtype=np.int64)
+        if not idx.size:
+            return []
+        gi = np.floor((self.xy[idx] - origin) / cell).astype(np.int64)
+        ok = np.all((gi >= 0) & (gi < np.asarray(shape)), axis=1)
+        gi, uu = gi[ok], u[idx[ok]]
+        hist = np.bincount(gi[:, 0] * shape[1] + gi[:, 1], weights=uu,
+                           minlength=shape[0] * shape[1]).reshape(shape)
+        corr = fft.irfft2(fft.rfft2(hist)[None] * kern, shape, axes=(1, 2))
+        best = np.full(shape, -np.inf)
+        core = (slice(reach, reach + LOCAL_CELLS),) * 2
+        best[core] = corr[(slice(None),) + core].max(axis=0)
+        sup = max(1, int(round(v.radius / cell)))
+        out = []
+        for _ in range(LOCAL_PEAKS):
+            k = int(np.argmax(best))
+            a, b = divmod(k, shape[1])
+            if not np.isfinite(best[a, b]) or best[a, b] <= 0.0:
+                break
+            h = int(np.argmax(corr[:, a, b]))
+            out.append((float(origin[0] + (a + 0.5) * cell), float(origin[1] + (b + 0.5) * cell),
+                        _wrap(2.0 * math.pi * h / HEADINGS)))
+            best[max(0, a - sup):a + sup + 1, max(0, b - sup):b + sup + 1] = -np.inf
+        return out
 
 
 # --------------------------------------------------------------------------- the search
@@ -441,13 +494,14 @@ def upper_bound(cands: Candidates, state, counts: dict[int, int], w: np.ndarray)
 def search(vehicles: Sequence, model_of: Sequence[int], xy: np.ndarray, w: np.ndarray,
            starts: Sequence[Sequence[Pose | None]], seeds: dict[int, list[Pose]], *,
            make_state, polish, runner, allowed=None, rounds: int = ROUNDS, refresh: bool = True,
-           finish=None) -> tuple[list[Pose], object, SearchReport]:
+           finish=None, tree=None, score=None) -> tuple[list[Pose], object, SearchReport]:
     """The detections search (module doc). ``vehicles[m]``: model ``m``'s object; ``model_of[i]``:
     vehicle ``i``'s model; ``starts``: whole start sets (a pose or None per vehicle; the first is
     the anchor of the placement); ``seeds[m]``: further candidate poses of model ``m``;
     ``make_state(poses)`` the fleet state at poses; ``polish(i, pose, u) -> (pose, gain)`` the
     exact local search of vehicle ``i`` against residual weights ``u``; ``finish(poses) ->
-    (poses, state)`` a last improvement (kept only when it gains); ``runner`` an executor
+    (poses, state)`` a last improvement (kept only when it gains); ``tree`` (a k-d tree of
+    ``xy``) and ``score(i, poses, u) -> gains`` turn on the best-response windows; ``runner`` an executor
     holding ``{"det": {"vehicles", "xy", "w", "tree"}}``. Returns the poses, the final state and
     the report."""
     counts: dict[int, int] = {}
@@ -474,6 +528,7 @@ def search(vehicles: Sequence, model_of: Sequence[int], xy: np.ndarray, w: np.nd
     poses = list(poses)
     history = [state.objective()]
     swaps = polished = done = 0
+    local = LocalScreen(xy, tree) if tree is not None and score is not None else None
     for done in range(1, int(rounds) + 1):
         before = state.objective()
         moved = swap_pass(cands, state, model_of, w)
@@ -487,9 +542,24 @@ def search(vehicles: Sequence, model_of: Sequence[int], xy: np.ndarray, w: np.nd
             if idx.size:
                 u[idx] = w[idx] * np.exp(state.log_miss[idx] - np.log1p(-p))
             own = float(u[idx] @ p) if idx.size else 0.0
-            new, gain = polish(i, pose, u)
-            if gain > own * (1.0 + 1e-12) + 1e-12:
-                state.set(i, new)
+            tries = [pose]
+            if local is not None:
+                more = local.peaks(vehicles[model_of[i]], pose, u)
+                if allowed is not None and more:
+                    more = [q for q, ok in zip(more, allowed(more)) if ok]
+                if more:
+                    # polish the best peak only when it scores near what the vehicle adds now
+                    scores = score(i, more, u)
+                    k = int(np.argmax(scores))
+                    if scores[k] >= PEAK_WITHIN * own:
+                        tries.append(more[k])
+            best_pose, best_gain = None, own * (1.0 + 1e-12) + 1e-12
+            for q in tries:
+                new, gain = polish(i, q, u)
+                if gain > best_gain:
+                    best_pose, best_gain = new, gain
+            if best_pose is not None:
+                state.set(i, best_pose)
                 polished += 1
             touched = np.union1d(idx, state.seen[i][0])
             u[touched] = w[touched] * np.exp(state.log_miss[touched])

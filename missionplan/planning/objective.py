@@ -556,7 +556,8 @@ def maximise_detections(sensors: Sequence, xy_enu_m, weights, start: dict[int, P
             models, model_of, xy, w, start_sets, seeds, make_state=lambda ps: _State(problem, ps),
             polish=polish, runner=runner, allowed=problem.allowed if admissible is not None else None,
             rounds=detsearch.ROUNDS if max_rounds is None else int(max_rounds),
-            finish=finish if n <= BEST_RESPONSE_MAX_VEHICLES else None)
+            finish=finish if n <= BEST_RESPONSE_MAX_VEHICLES else None, tree=problem.tree,
+            score=problem.gains)
     finally:
         runner.close()
     start_value = report.start_objectives[0]

@@ -61,7 +61,7 @@ SCREEN_CELLS = 10            # screening cells across a footprint's diameter ...
 SCREEN_MIN_CELLS = 4         # ... down to this many on wide areas (the tiles grow in number)
 SCREEN_MAX_SIDE = 384        # cells a side over the whole area before the cells grow coarser
 TILE_CELLS = 512             # pose cells a side of one tile (its halo on top)
-SPREAD_PER_VEHICLE = 24
+SPREAD_PER_VEHICLE = 16
 SPREAD_MIN = 16
 NMS_RADIUS = 0.25            # peaks at least this many footprint radii apart
 SECOND_HEADING_WITHIN = 0.7  # a peak's second heading is a candidate when it scores this much
@@ -270,6 +270,151 @@ class LocalScreen:
                         _wrap(2.0 * math.pi * h / HEADINGS)))
             best[max(0, a - sup):a + sup + 1, max(0, b - sup):b + sup + 1] = -np.inf
         return out
+
+
+# --------------------------------------------------------------------------- best responses in windows
+
+
+MIN_STEP_M = 0.5
+MIN_STEP_RAD = math.radians(0.5)
+
+
+def compass(v, xy, u, tree, pose: Pose, step_m: float, step_rad: float, lo, hi) -> tuple[Pose, float]:
+    """Compass search of one flat-ground vehicle over (x, y, heading) on ``sum u P``: the six
+    moves scored at once, steps halved down to ``MIN_STEP_M`` / ``MIN_STEP_RAD``; a move whose
+    footprint centre leaves the box ``lo``..``hi`` is not taken. Returns the pose and its score."""
+    reach = 4.0 * step_m + 4.0 * step_rad * float(np.hypot(*v.centre_body))
+
+    def near(p):
+        c = v.centre_enu(p)
+        return c, np.asarray(tree.query_ball_point(c, v.radius + reach), dtype=np.int64)
+
+    centre, idx = near(pose)
+    pts, uu = xy[idx], u[idx]
+    x, y, h = pose
+    best = float(uu @ v.sensor.qos(_rot_t(pts - (x, y), h))) if idx.size else 0.0
+    while step_m >= MIN_STEP_M or step_rad >= MIN_STEP_RAD:
+        moves = [(x + step_m, y, h), (x - step_m, y, h), (x, y + step_m, h),
+                 (x, y - step_m, h), (x, y, h + step_rad), (x, y, h - step_rad)]
+        if float(np.hypot(*(v.centre_enu((x, y, h)) - centre))) > 0.5 * reach:
+            centre, idx = near((x, y, h))
+            pts, uu = xy[idx], u[idx]
+        if idx.size == 0:
+            break
+        body = np.concatenate([_rot_t(pts - (mx, my), mh) for mx, my, mh in moves])
+        values = v.sensor.qos(body).reshape(len(moves), -1) @ uu
+        for k, move in enumerate(moves):
+            c = v.centre_enu(move)
+            if np.any(c < lo) or np.any(c > hi):
+                values[k] = -np.inf
+        k = int(np.argmax(values))
+        if values[k] > best * (1.0 + 1e-12) + 1e-12:
+            best = float(values[k])
+            x, y, h = moves[k]
+        else:
+            step_m *= 0.5
+            step_rad *= 0.5
+    return (x, y, _wrap(h)), best
+
+
+def respond_task(shared, groups, steps):
+    """Best responses of the vehicles of independent windows, each window's vehicles in turn:
+    [(vehicle, new pose or None)]. ``groups``: (target indices of the window, their log-miss,
+    [(vehicle, model, pose, own target positions in the window, own P)]); ``steps[m]``: the
+    compass's first step for model ``m``."""
+    from scipy.spatial import cKDTree
+
+    vehicles, xy_all, w_all = shared["vehicles"], shared["xy"], shared["w"]
+    out = []
+    for region, log_miss, members in groups:
+        xy, w = xy_all[region], w_all[region]
+        log_miss = np.array(log_miss, dtype=np.float64)
+        tree = cKDTree(xy)
+        local = LocalScreen(xy, tree)
+        u = w * np.exp(log_miss)
+        for i, m, pose, own, p in members:
+            v = vehicles[m]
+            if own.size:
+                log_miss[own] -= np.log1p(-p)
+                u[own] = w[own] * np.exp(log_miss[own])
+            cell = 2.0 * v.radius / SCREEN_CELLS
+            c0 = v.centre_enu(pose)
+            lo, hi = c0 - 0.5 * LOCAL_CELLS * cell, c0 + 0.5 * LOCAL_CELLS * cell
+            own_gain = float(u[own] @ p) if own.size else 0.0
+            tries = [pose]
+            peaks = local.peaks(v, pose, u)
+            if peaks:
+                scores = [compass(v, xy, u, tree, q, 0.0, 0.0, lo, hi)[1] for q in peaks]
+                k = int(np.argmax(scores))
+                if scores[k] >= PEAK_WITHIN * own_gain:
+                    tries.append(peaks[k])
+            best_pose, best_gain = None, own_gain * (1.0 + 1e-12) + 1e-12
+            for q in tries:
+                new, gain = compass(v, xy, u, tree, q, steps[m], math.pi / HEADINGS, lo, hi)
+                if gain > best_gain:
+                    best_pose, best_gain = new, gain
+            final = best_pose if best_pose is not None else pose
+            idx = np.asarray(tree.query_ball_point(v.centre_enu(final), v.radius), dtype=np.int64)
+            q = np.minimum(v.sensor.qos(_rot_t(xy[idx] - final[:2], final[2])), P_MAX) if idx.size else np.zeros(0)
+            log_miss[idx] += np.log1p(-q)
+            touched = np.union1d(own, idx)
+            u[touched] = w[touched] * np.exp(log_miss[touched])
+            out.append((i, best_pose))
+    return out
+
+
+def windowed_round(vehicles, model_of, state, runner, xy: np.ndarray, steps) -> int:
+    """One round of best responses in windows: vehicles in tiles of a 2 x 2 checkerboard whose
+    side holds a best-response window and the footprint twice, so the vehicles of one colour
+    cannot reach each other's targets; the tiles of a colour run in parallel, the colours in
+    turn. Returns the vehicles moved."""
+    from .executor import chunks, task_count
+
+    n = len(model_of)
+    half = {m: 0.5 * LOCAL_CELLS * 2.0 * vehicles[m].radius / SCREEN_CELLS + vehicles[m].radius
+            for m in set(model_of)}
+    margin = max(half.values()) + 1.0
+    side = 2.0 * margin
+    centres = np.array([vehicles[model_of[i]].centre_enu(state.current(i)) if state.current(i) is not None
+                        else (np.nan, np.nan) for i in range(n)])
+    ok = np.isfinite(centres[:, 0])
+    if not ok.any():
+        return 0
+    lo = np.nanmin(centres, axis=0)
+    tile = np.zeros((n, 2), dtype=np.int64)
+    tile[ok] = np.floor((centres[ok] - lo) / side).astype(np.int64)
+    moved = 0
+    order = np.argsort(xy[:, 0], kind="stable")
+    xs = xy[order, 0]
+    for phase in ((0, 0), (0, 1), (1, 0), (1, 1)):
+        sel = [i for i in range(n) if ok[i] and tile[i, 0] % 2 == phase[0] and tile[i, 1] % 2 == phase[1]]
+        if not sel:
+            continue
+        by_tile: dict[tuple[int, int], list[int]] = {}
+        for i in sel:
+            by_tile.setdefault((int(tile[i, 0]), int(tile[i, 1])), []).append(i)
+        groups = []
+        for (a, b), members in sorted(by_tile.items()):
+            blo = lo + np.array([a, b]) * side - margin
+            bhi = lo + np.array([a + 1, b + 1]) * side + margin
+            cand = order[np.searchsorted(xs, blo[0], "left"):np.searchsorted(xs, bhi[0], "right")]
+            inside = cand[(xy[cand, 1] >= blo[1]) & (xy[cand, 1] <= bhi[1])]
+            region = np.sort(inside)
+            items = []
+            for i in members:
+                idx, p = state.seen[i]
+                pos = np.searchsorted(region, idx)
+                keep = (pos < len(region)) & (region[np.minimum(pos, len(region) - 1)] == idx)
+                items.append((i, int(model_of[i]), state.current(i), pos[keep], p[keep]))
+            groups.append((region, state.log_miss[region], items))
+        load = np.array([len(g[0]) * len(g[2]) + 1 for g in groups], dtype=np.float64)
+        tasks = [([groups[q] for q in chunk], steps) for chunk in chunks(load, task_count(runner.workers))]
+        for result in runner.map(respond_task, "det", tasks):
+            for i, pose in result:
+                if pose is not None:
+                    state.set(i, pose)
+                    moved += 1
+    return moved
 
 
 # --------------------------------------------------------------------------- the search
@@ -494,7 +639,7 @@ def upper_bound(cands: Candidates, state, counts: dict[int, int], w: np.ndarray)
 def search(vehicles: Sequence, model_of: Sequence[int], xy: np.ndarray, w: np.ndarray,
            starts: Sequence[Sequence[Pose | None]], seeds: dict[int, list[Pose]], *,
            make_state, polish, runner, allowed=None, rounds: int = ROUNDS, refresh: bool = True,
-           finish=None, tree=None, score=None) -> tuple[list[Pose], object, SearchReport]:
+           finish=None, tree=None, score=None, windowed: bool = False, steps=None) -> tuple[list[Pose], object, SearchReport]:
     """The detections search (module doc). ``vehicles[m]``: model ``m``'s object; ``model_of[i]``:
     vehicle ``i``'s model; ``starts``: whole start sets (a pose or None per vehicle; the first is
     the anchor of the placement); ``seeds[m]``: further candidate poses of model ``m``;
@@ -534,7 +679,9 @@ def search(vehicles: Sequence, model_of: Sequence[int], xy: np.ndarray, w: np.nd
         moved = swap_pass(cands, state, model_of, w)
         swaps += moved
         u = w * np.exp(state.log_miss)        # kept current; vehicle i's own part divided out
-        for i in range(len(model_of)):
+        if windowed:
+            polished += windowed_round(vehicles, model_of, state, runner, xy, steps)
+        for i in (range(len(model_of)) if not windowed else ()):
             pose = state.current(i)
             if pose is None:
                 continue

@@ -557,7 +557,7 @@ def maximise_detections(sensors: Sequence, xy_enu_m, weights, start: dict[int, P
             polish=polish, runner=runner, allowed=problem.allowed if admissible is not None else None,
             rounds=detsearch.ROUNDS if max_rounds is None else int(max_rounds),
             finish=finish if n <= BEST_RESPONSE_MAX_VEHICLES else None, tree=problem.tree,
-            score=problem.gains)
+            score=problem.gains, windowed=not local_only, steps=steps)
     finally:
         runner.close()
     start_value = report.start_objectives[0]

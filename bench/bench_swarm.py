@@ -104,7 +104,7 @@ def child(spec: dict) -> dict:
     try:
         # With "repeat": 2 the figures are those of the second run in this process (on Dask:
         # workers that have imported the solvers, as on a cluster that has planned before).
-        for _ in range(int(spec.get("repeat", 1))):
+        for _ in range(0 if spec.get("skip_stages") else int(spec.get("repeat", 1))):
             timings = {}
             t0 = time.perf_counter()
             local, _, _ = localise(targets, fleet)
@@ -129,11 +129,26 @@ def child(spec: dict) -> dict:
             res = plan(targets, fleet, seed=0, objective=spec.get("objective", "emd"), workers=2, dask=dask)
             full_s = time.perf_counter() - t
             expected = res.deployment.expected_detections
-            if res.objective == "emd":
+            if res.objective == "emd" and not spec.get("skip_stages"):
                 assert res.deployment.total_cost == assignment.total_cost
     finally:
         if cluster is not None:
             cluster.close()
+    extra = {}
+    if spec.get("full"):
+        ph = hashlib.sha256()
+        for p in res.deployment.poses:
+            ph.update(np.array([p.x_enu_m, p.y_enu_m, p.heading_enu_rad]).tobytes())
+        extra["plan_digest"] = ph.hexdigest()[:16]
+        search = getattr(res.detections, "search", None)
+        if search is not None:
+            extra["search"] = {"upper_bound": search.upper_bound, "gap": search.gap,
+                               "gap_text": f"{search.upper_bound:,.0f}, {100 * search.gap:.1f} %"}
+        extra["timings_full"] = res.timings_s
+    if spec.get("skip_stages"):
+        return {"full_s": full_s, "expected_detections": expected, **extra,
+                "self_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                "child_mib": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024}
     h = hashlib.sha256(matrix.costs.tobytes())
     for i, j in sorted(assignment.cluster_of.items()):
         m = matrix.matches[i][j]
@@ -151,7 +166,7 @@ def child(spec: dict) -> dict:
         "screen_task_bytes": rep.screen_task_bytes,
         "screen_s": rep.screen_s, "solve_s": rep.solve_s,
         "total_cost": assignment.total_cost, "digest": h.hexdigest()[:16],
-        "self_mib": self_kib / 1024, "child_mib": kids_kib / 1024,
+        "self_mib": self_kib / 1024, "child_mib": kids_kib / 1024, **extra,
     }
 
 

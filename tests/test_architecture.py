@@ -28,6 +28,11 @@ STAGE_MAY_USE = {"missionplan." + m for m in ("types", "errors", "geo", "files",
 MATCHER = {"missionplan.planning." + m for m in ("matching", "transport", "rotation",
                                                  "matcher_settings", "executor")}
 STAGES |= MATCHER
+# the detections objective is one stage in two modules (the objective and its search over candidate
+# poses), whose candidate tasks run on the matcher's executor
+DETECTIONS = {"missionplan.planning." + m for m in ("objective", "detsearch")}
+DETECTIONS_MAY_USE = DETECTIONS | {"missionplan.planning.executor"}
+STAGES |= DETECTIONS
 
 # The folders are the layers (docs/ARCHITECTURE.md): what a package never imports.
 LAYERS = {
@@ -142,7 +147,8 @@ def test_the_cycle_finder_finds_a_type_only_cycle():
 def test_stages_never_import_each_other():
     graph, _ = _graph()
     bad = {m: sorted(d for d in deps if d.startswith("missionplan.") and d not in STAGE_MAY_USE
-                     and not (m in MATCHER and d in MATCHER))
+                     and not (m in MATCHER and d in MATCHER)
+                     and not (m in DETECTIONS and d in DETECTIONS_MAY_USE))
            for m, deps in graph.items() if m in STAGES}
     assert not {m: d for m, d in bad.items() if d}, bad
 

@@ -510,7 +510,8 @@ def maximise_detections(sensors: Sequence, xy_enu_m, weights, start: dict[int, P
     are left out). ``ground``/``references``: the terrain (module doc). ``max_rounds``: rounds
     of swaps and polish (None: ``detsearch.ROUNDS``).
     """
-    from . import detsearch
+    from .detsearch import HEADINGS, ROUNDS, screen_cell
+    from .detsearch import search as candidate_search
     from .executor import open_executor, pool_size
 
     xy, w = _check(sensors, xy_enu_m, weights)
@@ -536,10 +537,10 @@ def maximise_detections(sensors: Sequence, xy_enu_m, weights, start: dict[int, P
                 if pose not in seen:
                     seen.append(pose)
     span = float(max(problem.hi - problem.lo))
-    steps = [detsearch.screen_cell(v, span) for v in models]
+    steps = [screen_cell(v, span) for v in models]
 
     def polish(i, pose, u):
-        return problem.search(i, pose, u, steps[model_of[i]], math.pi / detsearch.HEADINGS)
+        return problem.search(i, pose, u, steps[model_of[i]], math.pi / HEADINGS)
 
     def finish(poses):
         # best responses: each vehicle screened against what the others leave (FFT on the area)
@@ -552,10 +553,10 @@ def maximise_detections(sensors: Sequence, xy_enu_m, weights, start: dict[int, P
     runner = open_executor(shared, workers=1 if local_only else pool_size(max(1, int(workers)), n * len(xy)),
                            dask=None if local_only else dask)
     try:
-        poses, state, report = detsearch.search(
+        poses, state, report = candidate_search(
             models, model_of, xy, w, start_sets, seeds, make_state=lambda ps: _State(problem, ps),
             polish=polish, runner=runner, allowed=problem.allowed if admissible is not None else None,
-            rounds=detsearch.ROUNDS if max_rounds is None else int(max_rounds),
+            rounds=ROUNDS if max_rounds is None else int(max_rounds),
             finish=finish if n <= BEST_RESPONSE_MAX_VEHICLES else None, tree=problem.tree,
             score=problem.gains, windowed=not local_only, steps=steps)
     finally:

@@ -427,6 +427,13 @@ def plan_dict(result: PlanResult, *, clusters_requested: int | None) -> dict[str
         "total_cost": d.total_cost,
         "timings_s": {k: round(v, 4) for k, v in result.timings_s.items()},
     }
+    search = getattr(result.detections, "search", None)
+    if search is not None:
+        out["detections_search"] = {
+            **search.to_dict(),
+            "note": "value: weighted expected detections of the plan; upper_bound: no plan over the "
+                    "candidate poses detects more (submodular: the value plus, per sensor model, its "
+                    "largest marginal gains); gap = (upper_bound - value) / upper_bound"}
     if d.airspace is not None or d.transit is not None:
         _airspace_dict(result, out)
     return out
@@ -714,6 +721,10 @@ def summary_lines(result: PlanResult) -> list[str]:
     weighted = cov.get("weighted_expected_detections")
     if weighted is not None and bool(np.any(result.local.weight != 1.0)):
         line += f" ({weighted:.1f} weighted)"
+    search = result.plan.get("detections_search")
+    if search is not None:
+        line += (f"; at most {search['upper_bound']:.1f} over its {search['candidates']:,} candidate poses "
+                 f"(gap {100 * search['gap']:.1f}%)")
     out.append(line)
     out += _airspace_lines(result)
     return out

@@ -68,7 +68,7 @@ SECOND_HEADING_WITHIN = 0.7  # a peak's second heading is a candidate when it sc
 ROUNDS = 2
 RTOL = 1e-3
 PEAK_WITHIN = 0.9            # a window's peak is polished when it scores this much of the pose
-LOCAL_CELLS = 48             # pose cells a side of a vehicle's best-response window
+LOCAL_CELLS = 40             # pose cells a side of a vehicle's best-response window
 LOCAL_PEAKS = 2              # ... and the poses of it polished
 GAIN_TOL = 1e-9              # a move must gain this fraction more than the pose it leaves
 
@@ -229,9 +229,9 @@ class LocalScreen:
     its model's kernel on ``LOCAL_CELLS`` pose cells a side (``SCREEN_CELLS`` per footprint
     diameter) about its footprint's centre, the best ``LOCAL_PEAKS`` distinct poses."""
 
-    def __init__(self, xy: np.ndarray, tree):
+    def __init__(self, xy: np.ndarray, tree, kernels: dict | None = None):
         self.xy, self.tree = xy, tree
-        self.kernels: dict[int, tuple] = {}
+        self.kernels: dict[int, tuple] = {} if kernels is None else kernels
 
     def peaks(self, v, pose: Pose, u: np.ndarray) -> list[Pose]:
         from scipy import fft
@@ -284,6 +284,7 @@ def compass(v, xy, u, tree, pose: Pose, step_m: float, step_rad: float, lo, hi) 
     moves scored at once, steps halved down to ``MIN_STEP_M`` / ``MIN_STEP_RAD``; a move whose
     footprint centre leaves the box ``lo``..``hi`` is not taken. Returns the pose and its score."""
     reach = 4.0 * step_m + 4.0 * step_rad * float(np.hypot(*v.centre_body))
+    min_m = max(MIN_STEP_M, v.radius / 50.0)
 
     def near(p):
         c = v.centre_enu(p)
@@ -293,7 +294,7 @@ def compass(v, xy, u, tree, pose: Pose, step_m: float, step_rad: float, lo, hi) 
     pts, uu = xy[idx], u[idx]
     x, y, h = pose
     best = float(uu @ v.sensor.qos(_rot_t(pts - (x, y), h))) if idx.size else 0.0
-    while step_m >= MIN_STEP_M or step_rad >= MIN_STEP_RAD:
+    while step_m >= min_m or step_rad >= MIN_STEP_RAD:
         moves = [(x + step_m, y, h), (x - step_m, y, h), (x, y + step_m, h),
                  (x, y - step_m, h), (x, y, h + step_rad), (x, y, h - step_rad)]
         if float(np.hypot(*(v.centre_enu((x, y, h)) - centre))) > 0.5 * reach:
@@ -326,11 +327,12 @@ def respond_task(shared, groups, steps):
 
     vehicles, xy_all, w_all = shared["vehicles"], shared["xy"], shared["w"]
     out = []
+    kernels: dict = {}
     for region, log_miss, members in groups:
         xy, w = xy_all[region], w_all[region]
         log_miss = np.array(log_miss, dtype=np.float64)
         tree = cKDTree(xy)
-        local = LocalScreen(xy, tree)
+        local = LocalScreen(xy, tree, kernels)
         u = w * np.exp(log_miss)
         for i, m, pose, own, p in members:
             v = vehicles[m]
@@ -350,7 +352,7 @@ def respond_task(shared, groups, steps):
                     tries.append(peaks[k])
             best_pose, best_gain = None, own_gain * (1.0 + 1e-12) + 1e-12
             for q in tries:
-                new, gain = compass(v, xy, u, tree, q, steps[m], math.pi / HEADINGS, lo, hi)
+                new, gain = compass(v, xy, u, tree, q, min(steps[m], cell), math.pi / HEADINGS, lo, hi)
                 if gain > best_gain:
                     best_pose, best_gain = new, gain
             final = best_pose if best_pose is not None else pose
@@ -481,18 +483,20 @@ def build_candidates(vehicles: Sequence, counts: dict[int, int], xy: np.ndarray,
         side = int(min(TILE_CELLS, max(n_cells)))
         tile_span = side * cell
         # tiles whose halo holds targets, with their share of the weight
-        def tile_of(points):
-            ti = np.clip(np.floor((points - plo) / tile_span).astype(np.int64), 0, n_tiles - 1)
-            return ti[:, 0] * n_tiles[1] + ti[:, 1]
-
+        ti = np.clip(np.floor((xy - plo) / tile_span).astype(np.int64), 0, n_tiles - 1)
         n_all = int(n_tiles.prod())
-        mass = np.bincount(tile_of(xy), weights=w, minlength=n_all)
-        active = mass > 0.0
-        for ox in (-pad, 0.0, pad):          # tiles whose poses reach targets across a border
-            for oy in (-pad, 0.0, pad):
-                if ox or oy:
-                    active |= np.bincount(tile_of(xy + (ox, oy)), minlength=n_all) > 0
-        want = SPREAD_PER_VEHICLE * counts[m] + SPREAD_MIN
+        mass = np.bincount(ti[:, 0] * n_tiles[1] + ti[:, 1], weights=w, minlength=n_all)
+        # tiles with targets, and their neighbours (poses there reach targets across a border:
+        # a tile is wider than the reach)
+        occ = (np.bincount(ti[:, 0] * n_tiles[1] + ti[:, 1], minlength=n_all) > 0).reshape(tuple(n_tiles))
+        grown = occ.copy()
+        grown[1:, :] |= occ[:-1, :]
+        grown[:-1, :] |= occ[1:, :]
+        g2 = grown.copy()
+        g2[:, 1:] |= grown[:, :-1]
+        g2[:, :-1] |= grown[:, 1:]
+        active = g2.ravel()
+        want = (SPREAD_PER_VEHICLE * counts[m] + SPREAD_MIN) // (2 if residual else 1)
         tiles, caps = [], []
         for k in np.flatnonzero(active):
             a, b = divmod(int(k), int(n_tiles[1]))

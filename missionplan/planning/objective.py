@@ -83,7 +83,7 @@ def resolve_objective(objective: str, n_vehicles: int) -> str:
 
 #: After the candidate search, rounds of best responses (each vehicle screened on the whole
 #: area against what the others leave, ``_ascent``) for fleets up to this many vehicles.
-BEST_RESPONSE_MAX_VEHICLES = 200
+BEST_RESPONSE_MAX_VEHICLES = 50
 BEST_RESPONSE_ROUNDS = 1
 
 SCREEN_HEADINGS = 24

@@ -70,6 +70,7 @@ RTOL = 1e-3
 PEAK_WITHIN = 0.9            # a window's peak is polished when it scores this much of the pose
 LOCAL_CELLS = 40             # pose cells a side of a vehicle's best-response window
 LOCAL_PEAKS = 2              # ... and the poses of it polished
+BOUND_STEPS = 1              # candidates per vehicle on the bound's greedy chain
 GAIN_TOL = 1e-9              # a move must gain this fraction more than the pose it leaves
 
 Pose = tuple[float, float, float]
@@ -627,17 +628,42 @@ def swap_pass(cands: Candidates, state, model_of: Sequence[int], w: np.ndarray) 
     return moves
 
 
-def upper_bound(cands: Candidates, state, counts: dict[int, int], w: np.ndarray) -> float:
-    """E at the state plus, per model, the sum of its ``counts`` largest candidate gains."""
-    g = cands.a @ (w * np.exp(state.log_miss))
-    extra = 0.0
-    for m, n in counts.items():
-        rows = cands.rows_of.get(int(m))
-        if rows is None or not rows.size:
-            continue
-        gm = np.sort(np.maximum(g[rows], 0.0))[::-1]
-        extra += float(gm[:n].sum())
-    return state.objective() + extra
+def upper_bound(cands: Candidates, state, counts: dict[int, int], w: np.ndarray,
+                steps: int | None = None) -> float:
+    """At least the best E over the candidates: for any set S' of candidates (feasible or not),
+    E(S*) <= E(S*  u  S') <= E(S') + sum_{e in S*} gain(e | S') <= E(S') + sum_m (the counts[m]
+    largest gains of model m given S'). Evaluated at the state's set and along a greedy chain
+    of ``steps`` further candidates added to it (any model; default ``BOUND_STEPS`` per
+    vehicle), the least value is returned: adding a candidate raises E(S') by its gain and
+    takes the gains of the candidates that overlap it down."""
+    u = w * np.exp(state.log_miss)
+    g = cands.a @ u
+    value = state.objective()
+    models = [(rows, counts[m]) for m, rows in cands.rows_of.items() if m in counts and rows.size]
+
+    def top() -> float:
+        total = 0.0
+        for rows, n in models:
+            gm = np.maximum(g[rows], 0.0)
+            if n < gm.size:
+                gm = np.partition(gm, gm.size - n)[gm.size - n:]
+            total += float(gm.sum())
+        return total
+
+    best = value + top()
+    steps = BOUND_STEPS * sum(counts.values()) if steps is None else int(steps)
+    for _ in range(steps):
+        c = int(np.argmax(g))
+        if g[c] <= 0.0:
+            break
+        idx, p = cands.row(c)
+        gain = float(u[idx] @ p)
+        fresh = u[idx] * (1.0 - p)
+        g += cands.at[idx].T @ (fresh - u[idx])
+        u[idx] = fresh
+        value += gain
+        best = min(best, value + top())
+    return best
 
 
 def search(vehicles: Sequence, model_of: Sequence[int], xy: np.ndarray, w: np.ndarray,

@@ -181,7 +181,7 @@ def plan(targets: Targets, fleet: FleetSpec, *, seed: int = 0, clusters: int | N
 
             asg, poses, det = detections_assignment([v.sensor for v in fleet.vehicles], local, cl, mm, asg,
                                                     workers=n_workers, admissible=admissible,
-                                                    ground=ground, references=references)
+                                                    ground=ground, references=references, dask=dask)
         dep = deploy(fleet, local, mm, asg, home_lat_deg=home_lat, home_lon_deg=home_lon,
                      poses_enu=poses, clusters_labels=cl.labels, k=cl.k, ground=ground,
                      references=references)

@@ -69,6 +69,24 @@ def test_screened_duplicates_on_dask_equal_the_pool(cluster, mixed_fleet):
 
 
 @pytest.mark.slow
+def test_detections_plan_on_dask_equals_the_pool(cluster, mixed_fleet):
+    """The detections search's candidate and window tasks on Dask: the plan of the pool."""
+    from missionplan.planning.pipeline import plan
+
+    t = targets_for(3, 10, 400)
+    f = mixed_fleet([MODELS[i % len(MODELS)] for i in range(12)], name="d")
+    local = plan(t, f, seed=1, workers=2, objective="detections")
+    remote = plan(t, f, seed=1, workers=2, objective="detections", dask=cluster.scheduler_address)
+    assert local.detections.search.executor == "pool"
+    assert remote.detections.search.executor == "dask"
+    assert [(p.x_enu_m, p.y_enu_m, p.heading_enu_rad) for p in local.deployment.poses] == \
+        [(p.x_enu_m, p.y_enu_m, p.heading_enu_rad) for p in remote.deployment.poses]
+    drop = ("executor",)
+    assert {k: v for k, v in local.plan["detections_search"].items() if k not in drop} == \
+        {k: v for k, v in remote.plan["detections_search"].items() if k not in drop}
+
+
+@pytest.mark.slow
 def test_unreachable_scheduler_is_one_line_input_error(monkeypatch, mixed_fleet):
     import socket
 

@@ -11,7 +11,11 @@ with ``P_i(t)`` the real QoS of vehicle ``i`` (its sensor model at its pose) at 
 once. Each vehicle keeps its altitude and gimbal pitch (the sensor model is fixed); only
 the position ``d`` and heading of the body frame move.
 
-Method: block coordinate ascent from the earth-mover poses. Holding the other vehicles
+Method (``maximise_detections``): the search over candidate poses of ``planning.detsearch``
+(spread alternatives per sensor model, lazy greedy over the one-pose-per-vehicle matroid, the
+best of it and the starts, rounds of swaps and best responses in windows, and the submodular
+upper bound with its gap), then, for fleets of up to ``BEST_RESPONSE_MAX_VEHICLES``, rounds of
+the previous optimiser, block coordinate ascent (``_ascent``): holding the other vehicles
 fixed, what vehicle ``i`` adds at a pose is ``sum_t u_t P_i(t)`` with the residual weights
 ``u_t = w_t prod_{k != i} (1 - P_k(t))``: a correlation of the ``u``-weighted target
 histogram with the QoS kernel turned to a heading. Its best response:
@@ -28,11 +32,11 @@ histogram with the QoS kernel turned to a heading. Its best response:
 3. the best is kept only if it beats the current pose, so E never falls.
 
 Rounds over the vehicles (in index order) repeat until a round gains less than ``RTOL`` of
-E, at most ``MAX_ROUNDS``. The fleet's state is sparse: each vehicle's detection
+E, at most the rounds asked. The fleet's state is sparse: each vehicle's detection
 probabilities on the targets its footprint reaches, and ``sum_i log(1 - P_i)`` per target, so
-memory grows with targets plus footprint members, not vehicles x targets. Vehicles without an earth-mover cluster (more drones than
-clusters) start undeployed and go where they add the most. Everything is deterministic:
-no random choice is made.
+memory grows with targets plus footprint members, not vehicles x targets. Vehicles without an
+earth-mover cluster (more drones than clusters) start undeployed and go where they add the
+most. Everything is deterministic: no random choice is made.
 
 ``local_search`` is the plain baseline the bench compares with: the same rounds with the
 compass search only, from given poses.
@@ -69,9 +73,8 @@ from ..errors import InputError
 
 OBJECTIVES = ("auto", "detections", "emd")
 #: 'auto' plans for detections up to this many vehicles and with the paper's earth-mover
-#: objective above (the detections search screens every vehicle every round, one after
-#: another: at 1,000 drones over 10^6 targets 12 minutes on 2 cores for 1.66x the expected
-#: detections, where the earth-mover plan takes about 30 s; bench/bench_swarm.py --objective)
+#: objective above: the detections plan of 1,000 drones over 10^6 targets is not yet measured
+#: within 120 s on 2 cores (bench/bench_detections.py --big; docs/BENCHMARKS.md)
 AUTO_DETECTIONS_MAX_VEHICLES = 200
 
 

@@ -59,6 +59,9 @@ class TransferSettings:
     no_space_patience_s: float = 4.0
 
 
+READBACK_WINDOW = {"ardupilot": 4}     # item requests in flight during a read-back
+
+
 def _compare(sent: Sequence[MissionItem], received: Sequence[MissionItem], autopilot: str,
              mission_type: int = 0) -> str | None:
     from .fence import compare_fence_readback
@@ -189,6 +192,7 @@ class UploadJob:
         self.verify = verify
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self.sink = sink or NullSink()
+        self._recorded = type(self.sink) is not NullSink   # else no event payloads are built
         self.progress = progress
         self.progress_key = mission.sysid if progress_key is None else progress_key
         self.connection = connection
@@ -267,7 +271,9 @@ class UploadJob:
     def _start_verify(self) -> None:
         self.phase = UploadStep.VERIFY
         self.verify_attempt += 1
-        self.transfer = self._new(DownloadTransfer, mission_type=self.parts[self.part][0])
+        # ArduPilot answers each item request on its own: a few in flight (PX4: one by one)
+        self.transfer = self._new(DownloadTransfer, mission_type=self.parts[self.part][0],
+                                  window=READBACK_WINDOW.get(self.autopilot or "", 1))
         self._say(f"reading back{' the ' + self._what.strip() if self._what else ''}")
         self._after_step()
 
@@ -296,12 +302,13 @@ class UploadJob:
             error=None if ok else " ".join(str(error).split()),
             fence_items=None if self.mission.fence is None else len(self.mission.fence),
             rally_items=None if self.mission.rally is None else len(self.mission.rally))
-        payload = asdict(self.result)
-        payload["autopilot"] = self.autopilot
-        payload["connection"] = self.connection
-        payload["transfer_code"] = self.upload_outcome.code if self.upload_outcome else None
-        payload["interrupted"] = interrupted
-        self.sink.event("upload_result", payload)
+        if self._recorded:
+            payload = asdict(self.result)
+            payload["autopilot"] = self.autopilot
+            payload["connection"] = self.connection
+            payload["transfer_code"] = self.upload_outcome.code if self.upload_outcome else None
+            payload["interrupted"] = interrupted
+            self.sink.event("upload_result", payload)
         self._say("uploaded and verified" if ok and verified else "uploaded" if ok else "upload FAILED")
 
     def fail(self, message: str) -> None:
@@ -323,7 +330,7 @@ class UploadJob:
     def handle(self, msg_name: str, fields: Mapping[str, Any]) -> None:
         if self.done:
             return
-        if msg_name == "MISSION_ACK":
+        if msg_name == "MISSION_ACK" and self._recorded:
             self.sink.event("mission_ack", _ack_payload(fields, self.sysid, self.mission.vehicle,
                                                          self.phase.value))
         if msg_name == "STATUSTEXT" and self.phase is not UploadStep.HEARTBEAT:
@@ -371,16 +378,18 @@ class UploadJob:
         if t is None:
             return
         if not t.done:
-            if self.phase is UploadStep.UPLOAD and isinstance(t, UploadTransfer):
+            if self.progress is not None and self.phase is UploadStep.UPLOAD \
+                    and isinstance(t, UploadTransfer):
                 n = len(t.items)
                 self._say(f"uploading {self._what}{min(n, t.items_sent)}/{n}")
             return
         out: TransferOutcome = t.result
         self.retries += out.retries
-        self.sink.event("transfer", {"vehicle": self.mission.vehicle, "sysid": self.sysid,
-                                     "phase": self.phase.value, "ok": out.ok, "code": out.code,
-                                     "message": out.message, "retries": out.retries,
-                                     "mission_type": self.parts[self.part][0]})
+        if self._recorded:
+            self.sink.event("transfer", {"vehicle": self.mission.vehicle, "sysid": self.sysid,
+                                         "phase": self.phase.value, "ok": out.ok, "code": out.code,
+                                         "message": out.message, "retries": out.retries,
+                                         "mission_type": self.parts[self.part][0]})
         if self.phase is UploadStep.UPLOAD:
             self.upload_outcome = out
             if out.ok or out.needs_verification:

@@ -28,7 +28,8 @@ def zoned():
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
 def test_fence_and_rally_go_with_the_mission_and_are_verified(zoned, autopilot):
     dep = zoned.deployment
-    pose = dep.poses[1]
+    # a vehicle whose transit goes around a zone
+    pose = next(p for p in dep.poses if dep.transit.for_vehicle(p.name).outbound)
     one = dataclasses.replace(dep, poses=(pose,))
     with MockVehicle(pose.sysid, autopilot=autopilot, home_lat_deg=dep.home_lat_deg,
                      home_lon_deg=dep.home_lon_deg) as v:

@@ -24,6 +24,7 @@ from .cliargs import (PROG, Parser, add_airspace_flags, add_flight_flags, add_li
 from .cliargs import err as _err, info as _info
 from .cliflight import interrupted_flight, interrupted_upload, on_flight_interrupt
 from .cliflight import print_results as _print_results
+from .cliwatch import add_watch_flags, print_watch, watch_options
 
 EXIT_CODES = """exit codes:
   0    ok
@@ -461,7 +462,8 @@ def _flight_settings(args):
     return FlightSettings(**kw)
 
 
-def _fly_and_report(args, dep, *, policy, options, mode: str, log_path, record, connections=None) -> int:
+def _fly_and_report(args, dep, *, policy, options, mode: str, log_path, record, connections=None,
+                    watch=None) -> int:
     """Fly ``dep`` through the façade, on --connect vehicles, our simulated fleet ('sim') or SITL
     ('sitl'), recording to ``log_path`` (``record(station)`` first puts the plan there); print
     the arrival table."""
@@ -490,7 +492,7 @@ def _fly_and_report(args, dep, *, policy, options, mode: str, log_path, record, 
         if gs.log_path is not None:
             record(gs)
         if mode == "connect":
-            report = gs.upload_and_fly(dep, settings, on_uploaded=uploaded)
+            report = gs.upload_and_fly(dep, settings, on_uploaded=uploaded, watch=watch)
         else:
             sitl = {}
             if mode == "sitl":
@@ -499,7 +501,7 @@ def _fly_and_report(args, dep, *, policy, options, mode: str, log_path, record, 
             # --sitl px4 without --speedup: the bridge's default for PX4 (None); --sim: 20
             speedup = args.speedup if args.speedup is not None or mode == "sitl" else 20.0
             report = gs.fly_simulated(dep, settings, speedup=speedup, say=_info, on_uploaded=uploaded,
-                                      **sitl)
+                                      watch=watch, **sitl)
         if live is not None:
             live.finish()
         for r in report.flights:
@@ -513,7 +515,7 @@ def _fly_and_report(args, dep, *, policy, options, mode: str, log_path, record, 
             return _failed(report.uploads, "upload")
         if not all(r.ok for r in report.flights):
             return _failed(report.flights, "flight")
-        return 0
+        return 0 if print_watch(report.watch) else 4
     except UploadInterrupted as exc:
         return interrupted_upload(exc)
     except FlightInterrupted as exc:
@@ -544,7 +546,8 @@ def cmd_fly(args) -> int:
         raise InputError(f"--fence: {args.plan} has no airspace to fence (plan it with --airspace)")
     mode = "sim" if args.sim else "sitl" if args.sitl else "connect"
     return _fly_and_report(args, dep, policy=policy, options=options, mode=mode, log_path=log_path,
-                           connections=connections, record=lambda gs: gs.record_plan_document(plan))
+                           connections=connections, record=lambda gs: gs.record_plan_document(plan),
+                           watch=watch_options(args, plan, dep))
 
 
 def cmd_demo(args) -> int:
@@ -718,6 +721,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="switch the uploaded fence on before arming (ArduPilot FENCE_ENABLE, PX4 GF_ACTION; "
                         "default: the fleet file's 'fence' key)")
     add_terrain_flags(p)
+    add_watch_flags(p)
     add_link_flags(p)
     add_log_flags(p)
     p.set_defaults(func=cmd_fly)

@@ -93,10 +93,12 @@ class FlightReport:
     #: vehicle name -> its terrain server's ``TerrainStatus`` (what it reported and was sent,
     #: and where it stood at the end: ``agl_m`` above the DEM), for vehicles served terrain
     terrain: Mapping[str, Any] = field(default_factory=dict)
+    watch: Any = None                     # watching.WatchReport, when the fleet was watched after
 
     @property
     def ok(self) -> bool:
-        return all(r.ok for r in self.uploads) and all(r.ok for r in self.flights)
+        return all(r.ok for r in self.uploads) and all(r.ok for r in self.flights) and \
+            (self.watch is None or self.watch.ok)
 
     def terrain_lines(self, deployment: Deployment) -> list[str]:
         """One line per vehicle served terrain: what it reported and how high above the DEM it
@@ -411,6 +413,10 @@ class GroundStation:
                     detected[name] = ap
         return build_missions(deployment, policy, detected), silent
 
+    def build_missions(self, deployment: Deployment, detected: Mapping[str, str] | None = None) -> list[Mission]:
+        """:func:`build_missions` with the station's policy (``detected``: name -> autopilot)."""
+        return build_missions(deployment, self.policy, detected)
+
     def write_plan(self, result: Any, out_dir: str | os.PathLike, *,
                    missions: Sequence[Mission] | None = None, picture: bool = True,
                    render: Callable[[Any, Path], object] | None = None) -> Any:
@@ -571,10 +577,13 @@ class GroundStation:
                                 returns)
 
     def upload_and_fly(self, deployment: Deployment, settings: FlightSettings | None = None, *,
-                       on_uploaded: Callable[[UploadReport], None] | None = None) -> FlightReport:
+                       on_uploaded: Callable[[UploadReport], None] | None = None,
+                       watch: Any = None) -> FlightReport:
         """Missions by the policy, uploaded (verified), then every vehicle whose upload
         succeeded flown to its pose (with the policy's ``fence``, its fence switched on first:
-        :meth:`enable_fences`; a vehicle that refuses fails alone, in state 'fence')."""
+        :meth:`enable_fences`; a vehicle that refuses fails alone, in state 'fence'). ``watch``
+        (a ``watching.WatchOptions``): the arrived fleet is then watched, its losses answered
+        (``watching.watch_fleet``; ``FlightReport.watch``)."""
         if self.policy.fence and deployment.airspace is None:
             raise InputError("fence: the plan has no airspace to fence (plan it with --airspace)")
         missions, silent = self.missions_for(deployment)
@@ -589,13 +598,18 @@ class GroundStation:
                        for m in flyable if not outcomes[m.vehicle].ok]
             flyable = [m for m in flyable if outcomes[m.vehicle].ok]
         flights = (self.fly(deployment, flyable, settings) if flyable else []) + refused
+        watched = None
+        if watch is not None and any(f.ok for f in flights):
+            from .watching import watch_fleet
+
+            watched = watch_fleet(self, deployment, flyable, flights, watch, settings)
         terrain = {name: _with_agl(st, self.policy.terrain) for name, st in self.terrain_status.items()}
-        return FlightReport(tuple(missions), tuple(uploads), tuple(flights), terrain)
+        return FlightReport(tuple(missions), tuple(uploads), tuple(flights), terrain, watched)
 
     def fly_simulated(self, deployment: Deployment, settings: FlightSettings | None = None, *,
                       speedup: float | None = 20.0, sitl: str | None = None, binary: str | None = None,
                       say: Callable[[str], None] | None = None,
-                      on_uploaded: Callable[[UploadReport], None] | None = None,
+                      on_uploaded: Callable[[UploadReport], None] | None = None, watch: Any = None,
                       **sitl_options: Any) -> FlightReport:
         """Start a :class:`SimulatedFleet` for the deployment, connect the run to it (a run made
         with ``Run.one_link_each`` keeps its labels), upload and fly, then stop the fleet."""
@@ -605,7 +619,7 @@ class GroundStation:
                             signing_key=self.options.signing_key, say=say or (lambda _text: None),
                             sitl_options=sitl_options) as fleet:
             self.connect(fleet.connections)
-            report = self.upload_and_fly(deployment, settings, on_uploaded=on_uploaded)
+            report = self.upload_and_fly(deployment, settings, on_uploaded=on_uploaded, watch=watch)
             fleet.keep_logs_of(report)
             return report
 
@@ -631,7 +645,8 @@ class SimulatedFleet:
     """Vehicles started on this machine for a deployment, one per pose (its sysid and profile):
     our simulated vehicles on loopback (``sitl`` None: ``sitl.mock_vehicle``), or real SITL
     instances (``sitl`` 'ardupilot' | 'px4': ``sitl.bridge.launch_sitl``, which takes ``binary``
-    and ``sitl_options`` such as ``run_dir``, ``params``, ``instance_params``). A context manager:
+    and ``sitl_options`` such as ``run_dir``, ``params``, ``instance_params``; for our vehicles
+    ``vehicle_options``: sysid -> ``MockVehicle`` keywords). A context manager:
     started on entering (``connections``: vehicle name, or sysid for SITL, -> connection string;
     every vehicle on a link of its own, as ``Run.one_link_each`` lays out), stopped on leaving.
     ``keep_logs_of(report)`` marks the SITL instances whose vehicle failed, so that their logs are
@@ -674,7 +689,8 @@ class SimulatedFleet:
             for p in dep.poses:
                 v = MockVehicle(p.sysid, autopilot=self.policy.profile_for(p) or self.policy.fallback_autopilot,
                                 speedup=self.speedup, home_lat_deg=dep.home_lat_deg,
-                                home_lon_deg=dep.home_lon_deg, signing_key=self.signing_key, **over)
+                                home_lon_deg=dep.home_lon_deg, signing_key=self.signing_key, **over,
+                                **self.sitl_options.get("vehicle_options", {}).get(p.sysid, {}))
                 v.start()
                 self._stoppable.append(v)
                 self.connections[p.name] = v.connection_string
@@ -683,6 +699,11 @@ class SimulatedFleet:
             raise
         self.say(f"simulated fleet: {len(self._stoppable)} vehicles on loopback at {self.speedup:g}x speed")
         return self
+
+    @property
+    def vehicles(self) -> list[Any]:
+        """What was started: our ``MockVehicle`` per pose, or the ``SitlFleet`` of the instances."""
+        return list(self._stoppable)
 
     def keep_logs_of(self, report: FlightReport) -> None:
         """Remember the vehicles that failed (their SITL instances' logs are kept on stopping)."""

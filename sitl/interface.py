@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from typing import Any, Protocol
 
+from .battery import Battery
 from .faults import FaultInjector
 from .kinematics import FlightModel
 
@@ -42,6 +43,7 @@ class Vehicle(Protocol):
     refuse_arm: bool
     signing_key: bytes | None
     speedup: float                    # vehicle seconds per wall second (PX4's timers run on it)
+    battery: Battery                  # its charge and failsafe (sitl.battery)
 
     @property
     def mav(self) -> Any:

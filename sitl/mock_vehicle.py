@@ -18,7 +18,8 @@ Public API (kept stable)::
                 faults=None, signing_key=None, max_items=700, boot_no_space_s=0.0,
                 truncate_on_count=None, speedup=1.0, home_lat_deg=33.6405,
                 home_lon_deg=-117.8443, home_alt_m=10.0, refuse_arm=False,
-                link_loss_at_s=None, ready_after_s=None, limits=None, gps_enabled=True)
+                link_loss_at_s=None, ready_after_s=None, limits=None, gps_enabled=True,
+                battery_failsafe_at_s=None)
     .start() -> MockVehicle     .stop()     context manager
     .address -> (host, port)    .connection_string -> "udpout:127.0.0.1:PORT"
     .mission -> list[MissionItem]            stored items as received (seq 0 included)
@@ -26,6 +27,7 @@ Public API (kept stable)::
     .stats -> dict[str, int]    .state -> VehicleState (position, heading, mode; see kinematics)
     .flight -> FlightModel      .silent -> bool
     .go_silent() / .restore_link()           simulate link loss from the test
+    .battery_failsafe()                      the battery failsafe now (sitl.battery: RTL)
 
 ``refuse_arm`` makes every arming attempt fail (ArduPilot: COMMAND_ACK FAILED, PX4:
 TEMPORARILY_REJECTED, with a STATUSTEXT); ``link_loss_at_s`` (simulated seconds after
@@ -83,6 +85,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from missionplan.types import MissionItem
 
+from .battery import Battery, failsafe_mode, failsafe_texts
 from .commands import COPTER_MODES, PX4_AUTO_SUB_MODES, PX4_MAIN_MODES, Commands, px4_custom_mode
 from .endpoint import Endpoint, check_key, signing_timestamp
 from .errors import SimConfigError
@@ -127,7 +130,7 @@ class MockVehicle:
                  link_loss_at_s: float | None = None, ready_after_s: float | None = None,
                  limits: KinematicLimits | None = None, gps_enabled: bool = True,
                  telemetry_period_scale: float = 1.0, terrain: bool = False,
-                 terrain_spacing_m: int = 100) -> None:
+                 terrain_spacing_m: int = 100, battery_failsafe_at_s: float | None = None) -> None:
         where = f"simulated vehicle sysid {sysid}"
         if not isinstance(sysid, int) or not 1 <= sysid <= 255:
             raise SimConfigError(f"{where}: sysid must be an integer in 1..255")
@@ -171,6 +174,7 @@ class MockVehicle:
         self.home_alt_m = float(home_alt_m)
         self.refuse_arm = bool(refuse_arm)
         self.link_loss_at_s = None if link_loss_at_s is None else float(link_loss_at_s)
+        self.battery = Battery(None if battery_failsafe_at_s is None else float(battery_failsafe_at_s))
         self.gps_enabled = bool(gps_enabled)
         self.limits = limits
         self.last_error: str | None = None
@@ -298,6 +302,12 @@ class MockVehicle:
     def go_silent(self) -> None:
         """Simulate link loss: stop sending and ignore everything received (keeps flying)."""
         self._silent = True
+
+    def battery_failsafe(self) -> None:
+        """Bring on the battery failsafe now (``sitl.battery``): the charge falls to the failsafe
+        level, the vehicle says so in its autopilot's words and returns (RTL)."""
+        with self._lock():
+            self.battery.fail_now()
 
     def restore_link(self) -> None:
         self._silent = False
@@ -520,6 +530,10 @@ class MockVehicle:
         if not self._home_sent and fm.readiness.home_set(fm.time_s):
             self._home_sent = True                   # sent when home is set, then every 5 s
             self._telemetry.send_named("HOME_POSITION", sim_s)
+        if self.battery.failsafe_due(fm.flight_time_s, fm.armed):
+            for text in failsafe_texts(self.autopilot, self.battery, fm.flight_time_s):
+                self.statustext(M.MAV_SEVERITY_WARNING, text)
+            fm.set_mode(failsafe_mode(self.autopilot))
         prearm = fm.readiness.prearm_due(fm.time_s, fm.state.mode, fm.armed)
         if prearm is not None:
             self.statustext(M.MAV_SEVERITY_CRITICAL, prearm)

@@ -135,9 +135,9 @@ class Telemetry:
                 health &= ~M.MAV_SYS_STATUS_PREARM_CHECK
                 if not v.booting and (st.armed or not fm.arm_reasons()):
                     health |= M.MAV_SYS_STATUS_PREARM_CHECK
-            remaining = max(0, 100 - int(fm.flight_time_s / 60.0))
+            remaining = v.battery.remaining_pct(fm.flight_time_s)
             v.send(mav.sys_status_encode(present, present, health, 200,
-                                             12600 - 10 * (100 - remaining),
+                                             v.battery.voltage_mv(fm.flight_time_s),
                                              1500 if st.armed else 50, remaining,
                                              0, 0, 0, 0, 0, 0))
         elif name == "GPS_RAW_INT":

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -258,3 +259,14 @@ def fleet_to_dict(fleet: FleetSpec) -> dict:
         entry[v.sensor_config["kind"]] = {k: val for k, val in v.sensor_config.items() if k != "kind"}
         out["vehicle"].append(entry)
     return out
+
+
+def fleet_from_dict(record: dict, where: str = "the plan's inputs.fleet") -> FleetSpec:
+    """The fleet a plan was made with, back from its record (``fleet_to_dict``): the same
+    vehicles, sensors and home, for planning again (a re-plan of the survivors)."""
+    if not isinstance(record, dict):
+        raise FleetError(where, "is not a fleet record")
+    data = {k: v for k, v in record.items() if k != "source" and v is not None}
+    data["vehicle"] = [{k: v for k, v in entry.items() if v is not None} for entry in record.get("vehicle") or []]
+    spec = parse_fleet(data, where)
+    return replace(spec, source=str(record.get("source") or where))

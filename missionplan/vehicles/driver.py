@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import select
 import time
-from typing import Any, Protocol, Sequence
+from typing import Any, Callable, Protocol, Sequence
 
 from ..errors import LinkError
 from .link import Link
@@ -45,8 +45,12 @@ class Step(Protocol):
     def fail(self, message: str) -> None: ...
 
 
-def drive(groups: Sequence[tuple[Link, Sequence[Any]]], *, max_wait_s: float = 0.05) -> None:
-    """Run every step machine until all are done (see the module doc).
+def drive(groups: Sequence[tuple[Link, Sequence[Any]]], *, max_wait_s: float = 0.05,
+          until: Callable[[], bool] | None = None, replay_heartbeats: bool = True) -> None:
+    """Run every step machine until all are done (see the module doc), or until ``until()``
+    holds (asked after each pass: the machines not done are left as they are, to be driven
+    again). ``replay_heartbeats`` False: a machine is not first handed the HEARTBEAT its link
+    heard before it existed (a watcher must not take an old HEARTBEAT for a live one).
 
     One pass of the loop: tick the machines whose deadline has come or that were just handed
     frames, send the GCS heartbeats that are due, sleep in one ``select`` over every link until
@@ -60,7 +64,7 @@ def drive(groups: Sequence[tuple[Link, Sequence[Any]]], *, max_wait_s: float = 0
             by_sysid.setdefault(s.sysid, []).append(s)
         for s in steps:
             # a HEARTBEAT heard before this machine existed (links are shared by phases)
-            hb = link.heartbeat_fields.get(s.sysid)
+            hb = link.heartbeat_fields.get(s.sysid) if replay_heartbeats else None
             if hb is not None and not s.done:
                 s.handle("HEARTBEAT", dict(hb))
         live.append((link, by_sysid, list(steps)))
@@ -87,7 +91,7 @@ def drive(groups: Sequence[tuple[Link, Sequence[Any]]], *, max_wait_s: float = 0
             if not pending:
                 live.remove(entry)
         touched.clear()
-        if not live:
+        if not live or (until is not None and until()):
             break
         wait = min(max(nearest - time.monotonic(), 0.0), max_wait_s)
         for entry in list(live):

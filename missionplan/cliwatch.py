@@ -30,14 +30,23 @@ def watch_options(args, plan, deployment):
     from .vehicles.watch import WatchSettings
     from .watching import ReplanInputs, WatchOptions
 
-    inputs = None
-    if args.on_loss == "replan":
-        inputs = ReplanInputs.from_plan(plan, deployment, where=args.plan, targets_path=args.replan_targets)
+    from .errors import InputError
+
+    inputs, on_loss = None, args.on_loss
+    if on_loss == "replan":
+        try:
+            inputs = ReplanInputs.from_plan(plan, deployment, where=args.plan, targets_path=args.replan_targets)
+        except InputError as exc:
+            if args.replan_targets:
+                raise
+            # the plan flies without its targets; a loss then leaves the survivors holding, said now
+            _warn(f"{exc}: on a loss the survivors will hold their poses")
+            on_loss = "hold"
 
     def started(names) -> None:
         _info(f"{len(names)} vehicle(s) holding their poses: {', '.join(names)}")
 
-    return WatchOptions(on_loss=args.on_loss, watch_s=args.watch_s or None, replan_from=inputs,
+    return WatchOptions(on_loss=on_loss, watch_s=args.watch_s or None, replan_from=inputs,
                         settings=WatchSettings(lost_after_s=args.lost_after_s,
                                                battery_reserve_pct=args.battery_reserve_pct),
                         on_start=started, say=_info)

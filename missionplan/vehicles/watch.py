@@ -5,7 +5,8 @@ Like ``flight.Flyer``, a ``Watcher`` has no socket and no clock of its own: the 
 injected ``now()`` (wall seconds). It watches one vehicle that holds its pose (or flies a new
 leg) and ends in one of three ways::
 
-    watching -> lost      heartbeats stopped for ``lost_after_s`` (wall seconds, of
+    watching -> lost      its link broke (the driver's ``fail``: a TCP peer gone);
+                          heartbeats stopped for ``lost_after_s`` (wall seconds, of
                           the watch: a pause in the driving, ``resume()``, starts it again);
                           it left the mission on its own: a mode other than the mission's (an
                           RTL, LAND or SmartRTL failsafe, a pilot's mode), not the mission's own
@@ -48,6 +49,7 @@ _TEXTS_KEPT = 20
 
 class LossReason(str, enum.Enum):
     SILENT = "silent"                    # no HEARTBEAT for lost_after_s
+    LINK = "link_broke"                  # its link broke (a TCP peer gone, a serial port unplugged)
     LEFT_MISSION = "left_mission"        # a mode other than the mission's, on its own
     DISARMED = "disarmed_in_air"
     BATTERY = "battery"                  # below the operator's reserve
@@ -139,7 +141,7 @@ class Watcher:
 
     def fail(self, message: str) -> None:
         """The driver's link broke: the vehicle is lost (nothing more can be heard)."""
-        self._lost(LossReason.SILENT, f"its link broke: {message}")
+        self._lost(LossReason.LINK, f"its link broke: {message}")
 
     def resume(self) -> None:
         """Driven again after a pause (a re-plan, an upload: nothing was read meanwhile): its

@@ -59,7 +59,7 @@ def _fly_fenced_and_download(plan_json: str, binary: str, run_dir: str, log_path
                                 settle_s=1.0, progress=None)
     try:
         argv = [sys.executable, "-m", "missionplan.cli", "fly", plan_json, "--fence", "--log", log_path,
-                "--timeout-s", "300"]
+                "--timeout-s", "300", "--watch-s", "0"]
         for p in dep.poses:
             argv += ["--connect", f"{p.name}={conns[p.sysid]}"]
         code, out = _run(argv, dict(os.environ, PYTHONPATH=str(REPO)), 600)

@@ -113,7 +113,8 @@ def test_fly_the_demo_plan_on_four_px4_sih_instances_at_the_default_speedup(tmp_
     for attempt in (1, 2):
         log_path = tmp_path / f"fly{attempt}.mcap"
         argv = [sys.executable, "-m", "missionplan.cli", "fly", str(demo_plan), "--sitl", "px4",
-                "--sitl-bin", binary, "--log", str(log_path), "--timeout-s", "150"]
+                "--sitl-bin", binary, "--log", str(log_path), "--timeout-s", "150",
+                "--watch-s", "0"]
         code, out = sitl_tools.in_fresh_netns(_locked_run, sitl_tools.px4_machine_lock, argv,
                                               dict(os.environ, PYTHONPATH=str(REPO)), 600, timeout_s=700)
         if code == 0 or not px4_stalled(out, log_path.with_suffix("")):
@@ -135,7 +136,7 @@ def _fly_connect_to_running_instances(plan_json: str, binary: str, run_dir: str,
                                     progress=None)
         try:
             argv = [sys.executable, "-m", "missionplan.cli", "fly", plan_json, "--log", log_path,
-                    "--timeout-s", "150", "--link-timeout-s", "30"]
+                    "--timeout-s", "150", "--link-timeout-s", "30", "--watch-s", "0"]
             for p in dep.poses:
                 argv += ["--connect", f"{p.name}={conns[p.sysid]}"]
             code, out = _run(argv, dict(os.environ, PYTHONPATH=str(REPO)), 600)

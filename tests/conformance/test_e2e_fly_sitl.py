@@ -63,7 +63,8 @@ def test_fly_the_demo_plan_on_four_arducopter_sitl_instances(tmp_path, sitl_tool
     plan_json = demo_plan
     log_path = tmp_path / "fly.mcap"
     argv = [sys.executable, "-m", "missionplan.cli", "fly", str(plan_json), "--sitl", "ardupilot",
-            "--sitl-bin", binary, "--speedup", "10", "--log", str(log_path), "--timeout-s", "300"]
+            "--sitl-bin", binary, "--speedup", "10", "--log", str(log_path), "--timeout-s", "300",
+            "--watch-s", "0"]
     code, out = sitl_tools.in_fresh_netns(_run, argv, env, 600, timeout_s=700)
     assert code == 0, out
 
@@ -144,7 +145,7 @@ def _fly_connect_to_running_instances(plan_json: str, binary: str, run_dir: str)
     fleets, conns = launch_sitl(dep, kind="ardupilot", binary=binary, speedup=10.0, run_dir=run_dir,
                                 settle_s=1.0, progress=None)
     try:
-        argv = [sys.executable, "-m", "missionplan.cli", "fly", plan_json, "--no-log", "--timeout-s", "300"]
+        argv = [sys.executable, "-m", "missionplan.cli", "fly", plan_json, "--no-log", "--timeout-s", "300", "--watch-s", "0"]
         for p in dep.poses:
             argv += ["--connect", f"{p.name}={conns[p.sysid]}"]
         return _run(argv, dict(os.environ, PYTHONPATH=str(REPO)), 600)

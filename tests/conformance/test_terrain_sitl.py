@@ -65,7 +65,7 @@ def test_fly_over_the_demo_terrain_on_arducopter_sitl(tmp_path, sitl_tools, terr
     log_path = tmp_path / "fly.mcap"
     argv = [sys.executable, "-m", "missionplan.cli", "fly", str(plan_json), "--sitl", "ardupilot",
             "--sitl-bin", binary, "--terrain", str(dem_path), "--speedup", "10", "--log", str(log_path),
-            "--timeout-s", "400", "--ready-timeout-s", "300"]
+            "--timeout-s", "400", "--ready-timeout-s", "300", "--watch-s", "0"]
     code, out = sitl_tools.in_fresh_netns(_run, argv, env, 900, timeout_s=1000)
     print(out)
     assert code == 0, out

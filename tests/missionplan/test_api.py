@@ -147,7 +147,7 @@ def test_a_hold_chosen_when_planning_holds_that_long_and_returns_when_flown_late
                       home_alt_m=float(dep.origin.alt_m)).start()
     try:
         code = main(["fly", str(plan_json), "--connect", fleet.connection_strings()[1], "--log", str(log),
-                     "--timeout-s", "120"])
+                     "--timeout-s", "120", "--watch-s", "0"])
         assert code == 0, capsys.readouterr()
         read = mp.read_log(log)
         for p in dep.poses:               # what each vehicle was told: hold that long, then return

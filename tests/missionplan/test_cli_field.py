@@ -29,7 +29,7 @@ def test_fly_refuses_vehicles_whose_home_is_2_km_from_the_plans(plan_json, capsy
     vs = [MockVehicle(s, autopilot="ardupilot", speedup=20.0, home_lat_deg=lat + 0.018,
                       home_lon_deg=lon).start() for s in (1, 2, 3, 4)]
     try:
-        argv = ["fly", str(plan_json), "--no-log", "--ready-timeout-s", "60"]
+        argv = ["fly", str(plan_json), "--no-log", "--ready-timeout-s", "60", "--watch-s", "0"]
         for v in vs:
             argv += ["--connect", f"uav{v.sysid}={v.connection_string}"]
         code = main(argv)
@@ -48,7 +48,7 @@ def test_fly_refuses_vehicles_whose_home_is_2_km_from_the_plans(plan_json, capsy
 def _fly_and_interrupt(plan_json, tmp_path, *extra):
     log = tmp_path / "fly.mcap"
     argv = [sys.executable, "-m", "missionplan.cli", "-v", "fly", str(plan_json), "--sim", "--log", str(log),
-            *extra]
+            "--watch-s", "0", *extra]
     p = subprocess.Popen(argv, cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(REPO)))
     seen = []
@@ -109,7 +109,8 @@ def test_replay_of_a_fly_log_cut_by_sigkill_shows_each_vehicles_last_state(plan_
     from missionplan import replay
 
     log = tmp_path / "fly.mcap"
-    argv = [sys.executable, "-m", "missionplan.cli", "-v", "fly", str(plan_json), "--sim", "--log", str(log)]
+    argv = [sys.executable, "-m", "missionplan.cli", "-v", "fly", str(plan_json), "--sim", "--log", str(log),
+            "--watch-s", "0"]
     p = subprocess.Popen(argv, cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(REPO)))
     seen = []

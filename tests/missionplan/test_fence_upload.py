@@ -78,7 +78,7 @@ def test_fly_sim_with_the_fence_switched_on(tmp_path, capsys):
     plan_json = _write_plan(tmp_path)
     log = tmp_path / "fly.mcap"
     code = main(["fly", str(plan_json), "--sim", "--fence", "--speedup", "10",
-                 "--log", str(log)])
+                 "--log", str(log), "--watch-s", "0"])
     out = capsys.readouterr().out
     assert code == 0, out
     assert "+ 13 fence + 2 rally" in out

@@ -45,7 +45,7 @@ def test_angle_error():
 def test_fly_sim_ends_within_1m_and_2deg_and_log_replays(plan_path, autopilot, tmp_path):
     log = tmp_path / f"fly-{autopilot}.mcap"
     r = run_cli("fly", plan_path, "--sim", "--speedup", SPEEDUP, "--autopilot", autopilot, "--log", log,
-                "--timeout-s", 120, cwd=tmp_path)
+                "--timeout-s", 120, "--watch-s", 0, cwd=tmp_path)
     assert r.returncode == 0, r.stdout + r.stderr
     plan, dep = read_plan(plan_path)
     rows = [line.split() for line in r.stdout.splitlines() if "holding pose" in line]
@@ -136,7 +136,7 @@ def test_short_hold_then_return_counts_as_held_and_plan_options_carry_over(tmp_p
     assert r.returncode == 0, r.stderr
     # 5 simulated seconds of hold are a quarter of a second here
     r = run_cli("fly", tmp_path / "p" / "plan.json", "--sim", "--speedup", 20, "--no-log", "--timeout-s", 120,
-                cwd=tmp_path)
+                "--watch-s", 0, cwd=tmp_path)
     assert r.returncode == 0, r.stdout + r.stderr
     table = [line.split() for line in r.stdout.splitlines() if "holding pose" in line]
     assert len(table) == 4 and all(row[2] == "px4" for row in table)   # the plan's profile was used

@@ -345,7 +345,8 @@ def test_cli_fly_sim_with_repeated_sysids_flies_and_shows_every_vehicle(two_link
 
     path, vehicles = two_link_plan
     log = tmp_path / "fly.mcap"
-    code = main(["fly", str(path), "--sim", "--speedup", "40", "--timeout-s", "120", "--log", str(log)])
+    code = main(["fly", str(path), "--sim", "--speedup", "40", "--timeout-s", "120", "--log", str(log),
+                 "--watch-s", "0"])
     out = capsys.readouterr().out
     assert code == 0, out
     assert out.count("holding pose") >= 4          # the arrival table: one row per vehicle

@@ -102,6 +102,7 @@ class WatchOptions:
     replan_from: ReplanInputs | None = None       # needed for 'replan'
     on_start: Callable[[Sequence[str]], None] | None = None   # hears the watched vehicles' names
     say: Callable[[str], None] | None = None      # hears the watch's lines (a loss, a re-plan)
+    end_when: Callable[["WatchReport"], bool] | None = None   # asked after each loss: True ends the watch
 
     def __post_init__(self) -> None:
         if self.on_loss not in ON_LOSS:
@@ -198,7 +199,11 @@ def watch_fleet(gs: "GroundStation", deployment: Deployment, missions: Sequence[
     _say(options, f"watching {len(watchers)} vehicle(s) (on a loss: {options.on_loss}"
              + (f", for {options.watch_s:g} s" if options.watch_s else ", until landed or Ctrl-C") + ")")
     if options.on_loss == "replan":
-        import missionplan.planning.replan  # noqa: F401 - imported now, not at the loss: seconds count then
+        from .planning.replan import warm_up
+
+        # the planner's first plan in a process is slow (its libraries start): not at the loss
+        inputs = options.replan_from
+        gs.recorder.event("replan_warm_up", {"s": warm_up(inputs.targets, inputs.fleet, seed=inputs.seed)})
     if options.on_start is not None:
         options.on_start(list(watchers))
     end_at = time.monotonic() + options.watch_s if options.watch_s else math.inf
@@ -224,7 +229,10 @@ def watch_fleet(gs: "GroundStation", deployment: Deployment, missions: Sequence[
             if new and options.on_loss == "replan":
                 current = _retask(gs, current, watchers, links, mission_of, new, options, settings, report,
                                   end_at)
-            elif time.monotonic() >= end_at:
+            if new and options.end_when is not None and options.end_when(report):
+                report.ended = "asked"
+                break
+            if not new and time.monotonic() >= end_at:
                 report.ended = "time"
                 break
     except KeyboardInterrupt:

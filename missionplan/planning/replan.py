@@ -36,7 +36,7 @@ from .. import geo
 from ..errors import InfeasibleError
 from ..types import Assignment, Deployment, FleetSpec, Targets
 
-__all__ = ["SEEDS", "TOLERANCE", "Candidate", "Replan", "replan"]
+__all__ = ["SEEDS", "TOLERANCE", "Candidate", "Replan", "replan", "warm_up"]
 
 SEEDS = 1                 # fresh plans, one per seed (each costs a plan: seconds)
 TOLERANCE = 0.01          # candidates within this fraction of the best detections compete on flight
@@ -172,6 +172,24 @@ def replan(targets: Targets, fleet: FleetSpec, lost: Sequence[str], at: Mapping[
                   fresh_detections=fresh_best, hold_detections=score(hold), before_detections=before,
                   flight_m=flight, candidates=tuple(Candidate(s[0], s[3], sum(s[4].values())) for s in scored),
                   elapsed_s=time.perf_counter() - t0, plan=chosen)
+
+
+def warm_up(targets: Targets, fleet: FleetSpec, *, seed: int = 0, sample: int = 200) -> float:
+    """Plan once on every k-th of ``targets`` (about ``sample``) and throw the plan away: the
+    first plan of a process pays for its libraries' start (measured: 5-13 s for the first
+    K-means on a loaded machine, 0.1 s after), which a re-plan after a loss must not. Returns
+    the seconds it took."""
+    from .pipeline import plan
+
+    t0 = time.perf_counter()
+    step = max(1, len(targets) // sample)
+    idx = np.arange(0, len(targets), step)
+    if len(idx) < len(fleet.vehicles):
+        return 0.0
+    sub = replace(targets, lat_deg=targets.lat_deg[idx], lon_deg=targets.lon_deg[idx],
+                  weight=targets.weight[idx], ids=tuple(targets.ids[i] for i in idx))
+    plan(sub, fleet, seed=seed, objective="detections", workers=1)
+    return time.perf_counter() - t0
 
 
 def _same_sensor_groups(sensors: Sequence[Any]) -> list[list[int]]:

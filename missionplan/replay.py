@@ -358,7 +358,44 @@ def summary(path: str | Path, *, sysid: Any = None, vehicle: Any = None, log: Lo
     if not keys:
         lines.append("no vehicle traffic recorded")
     lines.extend(_flight_lines(log, keys))
+    lines.extend(_watch_lines(log, t0))
     return "\n".join(lines)
+
+
+def _watch_lines(log: Log, t0: int) -> list[str]:
+    """The watch after the arrival (``watching``): each loss (when, why, the autopilot's words),
+    each re-plan (its figures, the new poses) and re-task (its timings), and how the watch ended."""
+    started = log.messages.get("/run/watch_started", [])
+    if not started:
+        return []
+    s = started[-1].data
+    out = ["", f"watch: {len(s.get('vehicles', []))} vehicle(s) from {(started[-1].log_time_ns - t0) / 1e9:.3f}s, "
+               f"on a loss {s.get('on_loss')}"]
+    events = [(e.log_time_ns, "lost", e.data) for e in log.vehicle_events("vehicle_lost")]
+    events += [(m.log_time_ns, name, m.data) for name in ("replan", "retask")
+               for m in log.messages.get(f"/run/{name}", [])]
+    for at, kind, d in sorted(events, key=lambda e: e[0]):
+        when = f"{(at - t0) / 1e9:9.3f}s"
+        if kind == "lost":
+            out.append(f"  {when}  {d.get('line') or d.get('vehicle')} [{d.get('reason')}]")
+        elif kind == "replan":
+            fresh = d.get("fresh_detections") or 0.0
+            share = f" ({d['detections'] / fresh:.1%} of a fresh plan's {fresh:.1f})" if fresh else ""
+            out.append(f"  {when}  re-planned without {', '.join(d.get('lost', []))} ({d.get('chosen')}): "
+                       f"{d.get('detections', 0.0):.1f} expected detections{share}; left where they were "
+                       f"{d.get('hold_detections', 0.0):.1f}, before the loss {d.get('before_detections', 0.0):.1f}")
+            for p in d.get("poses", []):
+                out.append(f"             {p.get('name')} sysid {p.get('sysid')}: to {p.get('lat_deg'):.7f} "
+                           f"{p.get('lon_deg'):.7f}, yaw {p.get('yaw_deg'):.1f} deg")
+        else:
+            t = d.get("timings") or {}
+            arrived = "-" if t.get("arrived_s") is None else f"{t['arrived_s']:.1f} s"
+            out.append(f"  {when}  re-task {'ok' if d.get('ok') else 'NOT COMPLETE'}: from the last heartbeat, "
+                       f"missions verified {t.get('verified_s', 0.0):.1f} s, arrived {arrived}")
+    ended = log.messages.get("/run/watch_ended", [])
+    if ended:
+        out.append(f"  watch ended: {ended[-1].data.get('ended')}")
+    return out
 
 
 def _flight_lines(log: Log, keys: list[VehicleKey]) -> list[str]:

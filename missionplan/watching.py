@@ -277,7 +277,11 @@ def _retask(gs: "GroundStation", current: Deployment, watchers: dict[str, Watche
     from .vehicles.retask import Retasker
 
     inputs = options.replan_from
-    survivors = [w for w in watchers.values() if not w.done]
+    # those on the mission's own way home (their hold is over) are not sent out again
+    survivors = [w for w in watchers.values() if not w.done and not w.returning]
+    if not survivors:
+        _say(options, "no survivor holds its pose (the others are returning as planned): no re-plan")
+        return current
     names = {w.vehicle for w in survivors}
     lost = [v.name for v in inputs.fleet.vehicles if v.name not in names]
     rp = replan(inputs.targets, inputs.fleet, lost, {w.vehicle: w.position for w in survivors if w.position},

@@ -124,6 +124,7 @@ class Watcher:
         self._texts = StatusTextChunks()
         self._heard: list[tuple[float, str]] = []          # (wall s, STATUSTEXT)
         self._battery_from_status = False                  # BATTERY_STATUS seen: SYS_STATUS ignored
+        self._planned_return = False                       # the mission's own return seen under way
         self._ask_streams()
 
     # ------------------------------------------------------------------ step machine
@@ -155,6 +156,11 @@ class Watcher:
     def now_state(self) -> VehicleNow:
         return VehicleNow(self.vehicle, self.sysid, self.state.value, self.armed, self.rel_alt_m,
                           mode_name(self.autopilot, self.custom_mode), self.autopilot)
+
+    @property
+    def returning(self) -> bool:
+        """The mission's own return is under way (its hold is over): not to be re-tasked."""
+        return self._planned_return
 
     @property
     def position(self) -> tuple[float, float, float] | None:
@@ -204,6 +210,7 @@ class Watcher:
             self.yaw_deg = math.degrees(f["yaw"]) % 360.0
         elif msg_name == "MISSION_CURRENT":
             self.mission_seq = f.get("seq")
+            self._at_return_item()
         elif msg_name == "STATUSTEXT":
             text, more = self._texts.add(f)
             if more and self._heard:
@@ -228,7 +235,9 @@ class Watcher:
     def _check_heartbeat(self) -> None:
         airborne = self.rel_alt_m is None or self.rel_alt_m > AIRBORNE_M
         if not self.armed:
-            if airborne and self.rel_alt_m is not None:
+            # at the end of the mission's own return a disarm is its landing (the last altitude
+            # heard may be from before the touchdown)
+            if airborne and self.rel_alt_m is not None and not self._planned_return:
                 self._lost(LossReason.DISARMED, f"disarmed in the air at {self.rel_alt_m:.1f} m")
             else:
                 self.state = WatchStep.LANDED
@@ -241,17 +250,30 @@ class Watcher:
     def _mission_mode(self) -> bool:
         """The mode is the mission's (or the mission's own return at its end)."""
         m = self.custom_mode
+        returning = self._at_return_item()
         if m is None:
             return True
-        returning = (self.mission.items and self.mission_seq is not None
-                     and self.mission_seq < len(self.mission.items)
-                     and self.mission.items[self.mission_seq].command == MAV_CMD_NAV_RETURN_TO_LAUNCH)
         if self.autopilot == "px4":
             main, sub = (m >> 16) & 0xFF, (m >> 24) & 0xFF
             if main != PX4_MAIN_AUTO:
                 return False
-            return sub not in (PX4_SUB_RTL, PX4_SUB_LAND) or bool(returning)
-        return m in (COPTER_AUTO, COPTER_AUTO_RTL) or (bool(returning) and mode_name(self.autopilot, m) == "RTL")
+            if sub in (PX4_SUB_RTL, PX4_SUB_LAND):
+                self._planned_return = bool(returning)
+                return self._planned_return
+            return True
+        if m == COPTER_AUTO_RTL or (bool(returning) and mode_name(self.autopilot, m) == "RTL"):
+            self._planned_return = True
+            return True
+        return m == COPTER_AUTO
+
+    def _at_return_item(self) -> bool:
+        """The mission's current item is its own RTL (flown in AUTO, RTL or AUTO_RTL)."""
+        returning = bool(self.mission.items and self.mission_seq is not None
+                         and 0 <= self.mission_seq < len(self.mission.items)
+                         and self.mission.items[self.mission_seq].command == MAV_CMD_NAV_RETURN_TO_LAUNCH)
+        if returning:
+            self._planned_return = True
+        return returning
 
     def _lost(self, reason: LossReason, detail: str) -> None:
         if self.done:

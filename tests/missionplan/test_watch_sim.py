@@ -79,6 +79,11 @@ def test_a_battery_failsafe_replans_and_retasks_the_survivors(demo_plan_dir, tmp
     assert len(log.vehicle_events("upload_result", sysid=LOST_SYSID)) == 1     # the lost one: not re-tasked
     assert [m.data["lost"] for m in log.messages["/run/replan"]] == [["uav3"]]
     assert "/replan/geo" in log.messages and log.messages["/run/watch_ended"][-1].data["ended"] == "asked"
+    from missionplan.replay import summary
+
+    text = summary(log_path)
+    assert "uav3 sysid 3 LOST: left the mission on its own: mode RTL (the autopilot: Battery 1 is low" in text
+    assert "re-planned without uav3" in text and "re-task ok" in text and "watch ended: asked" in text
 
 
 def test_the_hold_policy_leaves_the_survivors_where_they_are(demo_plan_dir, tmp_path):

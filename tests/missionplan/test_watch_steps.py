@@ -124,6 +124,17 @@ def test_the_missions_own_return_and_the_landing_after_it_are_no_loss():
     assert w.state is WatchStep.LANDED and w.loss is None
 
 
+def test_the_missions_return_flown_in_auto_ends_in_a_landing_not_a_loss():
+    w, clock, _ = _watcher(hold_s=10)
+    _hb(w)
+    _at(w, alt_m=30.0, seq=len(w.mission.items) - 2)      # holding (its loiter-time item)
+    assert not w.returning
+    _at(w, alt_m=2.4, seq=len(w.mission.items) - 1)       # its RTL item, in AUTO, going down
+    assert w.returning
+    _hb(w, armed=False)                                   # touched down between two positions
+    assert w.state is WatchStep.LANDED and w.loss is None
+
+
 def test_a_disarm_in_the_air_is_a_loss():
     w, _, _ = _watcher()
     _hb(w)

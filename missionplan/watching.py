@@ -198,18 +198,18 @@ def watch_fleet(gs: "GroundStation", deployment: Deployment, missions: Sequence[
                                         "battery_reserve_pct": options.settings.battery_reserve_pct})
     _say(options, f"watching {len(watchers)} vehicle(s) (on a loss: {options.on_loss}"
              + (f", for {options.watch_s:g} s" if options.watch_s else ", until landed or Ctrl-C") + ")")
-    if options.on_loss == "replan":
-        from .planning.replan import warm_up
-
-        # the planner's first plan in a process is slow (its libraries start): not at the loss
-        inputs = options.replan_from
-        gs.recorder.event("replan_warm_up", {"s": warm_up(inputs.targets, inputs.fleet, seed=inputs.seed)})
-    if options.on_start is not None:
-        options.on_start(list(watchers))
     end_at = time.monotonic() + options.watch_s if options.watch_s else math.inf
     current = deployment
     seen: set[str] = set()
     try:
+        if options.on_loss == "replan":
+            from .planning.replan import warm_up
+
+            # the planner's first plan in a process is slow (its libraries start): not at the loss
+            inputs = options.replan_from
+            gs.recorder.event("replan_warm_up", {"s": warm_up(inputs.targets, inputs.fleet, seed=inputs.seed)})
+        if options.on_start is not None:
+            options.on_start(list(watchers))
         while True:
             live = [w for w in watchers.values() if not w.done]
             if live:

@@ -61,3 +61,42 @@ def test_fly_watches_for_the_time_given_then_ends(demo_plan_dir, tmp_path, capsy
     out = capsys.readouterr().out
     assert code == 0, out
     assert "4 vehicle(s) holding their poses" in out and "watch ended (time): 4 vehicle(s) watched, 0 lost" in out
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_ctrl_c_ends_the_watch_and_rtl_returns_the_fleet(demo_plan_dir, tmp_path):
+    """Without --watch-s the fleet is watched until Ctrl-C: then the operator's choice (here
+    --on-interrupt rtl, no terminal), the returns, the watch's lines, exit 0."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from missionplan.log.reader import read_log
+
+    repo = Path(__file__).resolve().parents[2]
+    log = tmp_path / "fly.mcap"
+    argv = [sys.executable, "-m", "missionplan.cli", "fly", str(demo_plan_dir / "plan.json"), "--sim",
+            "--speedup", "40", "--log", str(log), "--on-interrupt", "rtl"]
+    p = subprocess.Popen(argv, cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(repo)))
+    seen = []
+    try:
+        for line in p.stdout:
+            seen.append(line)
+            if "holding their poses" in line:
+                break
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    out = "".join(seen) + out
+    assert p.returncode == 0, out + err
+    assert "interrupted; the vehicles now:" in out and "watch ended (stopped: rtl)" in out, out
+    rec = read_log(log)
+    for sysid in (1, 2, 3, 4):
+        assert any(f.msg_name == "COMMAND_LONG" and f.fields.get("command") == 20 for f in rec.frames(sysid, "tx"))
+    assert rec.messages["/run/watch_ended"][-1].data["ended"] == "stopped: rtl"

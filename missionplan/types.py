@@ -372,7 +372,7 @@ class NullSink:
     def record_plan(self, plan) -> None:
         return None
 
-    def record_geo(self, geojson) -> None:
+    def record_geo(self, geojson, topic="/plan/geo") -> None:
         return None
 
     def record_pose(self, vehicle, lat_deg, lon_deg, alt_m, time_ns=None) -> None:

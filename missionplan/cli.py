@@ -511,11 +511,12 @@ def _fly_and_report(args, dep, *, policy, options, mode: str, log_path, record, 
         _info(arrival_table(report.missions, report.uploads, report.flights))
         for line in report.terrain_lines(dep):
             _info("  " + line)
+        watched = print_watch(report.watch)
         if not all(r.ok for r in report.uploads):
             return _failed(report.uploads, "upload")
         if not all(r.ok for r in report.flights):
             return _failed(report.flights, "flight")
-        return 0 if print_watch(report.watch) else 4
+        return 0 if watched else 4
     except UploadInterrupted as exc:
         return interrupted_upload(exc)
     except FlightInterrupted as exc:

@@ -530,10 +530,13 @@ class MockVehicle:
         if not self._home_sent and fm.readiness.home_set(fm.time_s):
             self._home_sent = True                   # sent when home is set, then every 5 s
             self._telemetry.send_named("HOME_POSITION", sim_s)
-        if self.battery.failsafe_due(fm.flight_time_s, fm.armed):
+        mode = failsafe_mode(self.autopilot) if self.battery.failsafe_due(fm.flight_time_s, fm.armed) else None
+        if self.autopilot == "ardupilot":
+            mode = self.battery.voltage_failsafe(self._params.get, fm.time_s, fm.armed) or mode
+        if mode is not None:
             for text in failsafe_texts(self.autopilot, self.battery, fm.flight_time_s):
                 self.statustext(M.MAV_SEVERITY_WARNING, text)
-            fm.set_mode(failsafe_mode(self.autopilot))
+            fm.set_mode(mode)
         prearm = fm.readiness.prearm_due(fm.time_s, fm.state.mode, fm.armed)
         if prearm is not None:
             self.statustext(M.MAV_SEVERITY_CRITICAL, prearm)

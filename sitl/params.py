@@ -23,12 +23,15 @@ _INT8, _INT16, _INT32, _REAL32 = (M.MAV_PARAM_TYPE_INT8, M.MAV_PARAM_TYPE_INT16,
 _INT_RANGES = {M.MAV_PARAM_TYPE_UINT8: (0, 255), _INT8: (-128, 127), M.MAV_PARAM_TYPE_UINT16: (0, 65535),
                _INT16: (-32768, 32767), M.MAV_PARAM_TYPE_UINT32: (0, 2**32 - 1), _INT32: (-2**31, 2**31 - 1)}
 
-# ArduCopter 4.7 defaults (AC_Fence.cpp, AP_Rally.cpp) and PX4's (geofence_params.c).
+# ArduCopter 4.7 defaults (AC_Fence.cpp, AP_Rally.cpp, the battery's) and PX4's (geofence_params.c).
 ARDUPILOT_DEFAULTS = {
     "FENCE_ENABLE": (0.0, _INT8), "FENCE_TYPE": (7.0, _INT8), "FENCE_ACTION": (1.0, _INT8),
     "FENCE_ALT_MAX": (100.0, _REAL32), "FENCE_ALT_MIN": (-10.0, _REAL32), "FENCE_RADIUS": (300.0, _REAL32),
     "FENCE_MARGIN": (2.0, _REAL32), "FENCE_TOTAL": (0.0, _INT8), "RALLY_LIMIT_KM": (0.3, _REAL32),
     "RALLY_INCL_HOME": (1.0, _INT8),
+    # the battery's voltage failsafe (AP_BattMonitor_Params.cpp) and SITL's battery (SIM_BATT_VOLTAGE)
+    "BATT_FS_LOW_ACT": (0.0, _INT8), "BATT_LOW_VOLT": (10.5, _REAL32), "BATT_LOW_TIMER": (10.0, _INT8),
+    "SIM_BATT_VOLTAGE": (12.6, _REAL32),
 }
 PX4_DEFAULTS = {
     "GF_ACTION": (2.0, _INT32), "GF_MAX_HOR_DIST": (0.0, _REAL32), "GF_MAX_VER_DIST": (0.0, _REAL32),

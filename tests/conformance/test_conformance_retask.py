@@ -1,5 +1,5 @@
 """Conformance: a new mission uploaded to a vehicle flying in AUTO, and the new legs started with
-DO_SET_MISSION_CURRENT, as ArduCopter behaves (run on the simulated vehicle and on the real
+DO_SET_MISSION_CURRENT, and the battery's voltage failsafe in flight, as ArduCopter behaves (run on the simulated vehicle and on the real
 ArduCopter SITL; see conftest.py). This is how the ground station re-tasks the survivors when
 a vehicle is lost (``missionplan.vehicles.retask``). Every check reads the vehicle's own
 telemetry."""
@@ -123,3 +123,39 @@ def test_a_mission_uploaded_in_auto_is_taken_and_flown_from_the_leg_set_current(
     assert _holds(got["held"], POSE_B), got["held"]
     assert got["mode_end"] == AUTO and got["seq_end"] == 5, got
     assert math.isfinite(got["upload_wall_s"])
+
+
+def scenario_battery_failsafe_in_flight(link, vehicle):
+    rows = vehicle.deployment_mission(north_m=POSE_A[0], east_m=POSE_A[1], yaw_deg=POSE_A[2],
+                                      pitch_deg=POSE_A[3])
+    _fly_to_pose(link, vehicle, rows)
+    assert _wait_holding(link, vehicle, POSE_A, 120.0) is not None, _at(link, vehicle, POSE_A)
+    sys_before = link.last.get("SYS_STATUS")
+    n = len(link.texts)
+    set_ = {name: link.set_param(name, value, ptype) for name, value, ptype in (
+        ("BATT_FS_LOW_ACT", 2, M.MAV_PARAM_TYPE_INT8), ("BATT_LOW_VOLT", 11.5, M.MAV_PARAM_TYPE_REAL32),
+        ("SIM_BATT_VOLTAGE", 11.0, M.MAV_PARAM_TYPE_REAL32))}
+    t0 = time.monotonic()
+    rtl = link.wait("HEARTBEAT", vehicle.wall_s(40.0), cond=lambda m: m.type != M.MAV_TYPE_GCS and m.custom_mode == 6)
+    after_s = (time.monotonic() - t0) * vehicle.speedup
+    link.pump_for(0.5)
+    sys_after = link.last.get("SYS_STATUS")
+    return {"set": {k: (None if v is None else round(float(v.param_value), 2)) for k, v in set_.items()},
+            "rtl": rtl is not None, "after_vehicle_s": after_s, "texts": link.texts[n:],
+            "remaining_before": None if sys_before is None else sys_before.battery_remaining,
+            "remaining_after": None if sys_after is None else sys_after.battery_remaining,
+            "mv_after": None if sys_after is None else sys_after.voltage_battery}
+
+
+def test_a_low_battery_in_flight_says_so_then_returns(run_on):
+    got = run_on(scenario_battery_failsafe_in_flight)
+    assert got["set"] == {"BATT_FS_LOW_ACT": 2.0, "BATT_LOW_VOLT": 11.5, "SIM_BATT_VOLTAGE": 11.0}, got
+    assert got["rtl"], got
+    low = [t for t in got["texts"] if t.startswith("Battery 1 is low")]
+    assert low and low[0].endswith("mAh") and "Battery Failsafe" in got["texts"], got["texts"]
+    assert got["texts"].index(low[0]) < got["texts"].index("Battery Failsafe"), got["texts"]
+    assert low[0].startswith("Battery 1 is low 11.00V used "), low
+    # after BATT_LOW_TIMER (10 s) of vehicle time below BATT_LOW_VOLT; the charge, counted from the
+    # mAh used, does not fall with the voltage (a reserve on battery_remaining does not see it)
+    assert 9.0 <= got["after_vehicle_s"] <= 16.0, got
+    assert got["mv_after"] == 11000 and got["remaining_after"] >= got["remaining_before"] - 10, got

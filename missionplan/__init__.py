@@ -32,6 +32,8 @@ _API = {
                      "fly_simulated", "fly_sitl", "download", "clear"), "missionplan.operations"),
     **dict.fromkeys(("Run", "RunVehicle", "VehicleKey", "MissionPolicy", "parse_connections", "link_labels"),
                     "missionplan.run"),
+    **dict.fromkeys(("WatchOptions", "ReplanInputs", "WatchReport"), "missionplan.watching"),
+    **dict.fromkeys(("WatchSettings",), "missionplan.vehicles.watch"),
     **dict.fromkeys(("read_log",), "missionplan.log.reader"),
     **dict.fromkeys(("Recorder",), "missionplan.log.writer"),
 }

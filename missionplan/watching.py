@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
-from .errors import InputError
+from .errors import InputError, LinkError
 from .types import Deployment, Mission, UploadResult
 from .vehicles.flight import FlightResult, FlightSettings
 from .vehicles.watch import Loss, Watcher, WatchSettings, WatchStep
@@ -176,7 +176,6 @@ def watch_fleet(gs: "GroundStation", deployment: Deployment, missions: Sequence[
 
     settings = flight_settings or FlightSettings()
     arrived = {f.vehicle for f in flights if f.ok}
-    mission_of = {m.vehicle: m for m in missions}
     watchers: dict[str, Watcher] = {}
     links: dict[str, Any] = {}
     for m in missions:
@@ -185,7 +184,10 @@ def watch_fleet(gs: "GroundStation", deployment: Deployment, missions: Sequence[
         v = gs.run.find(m.vehicle) if gs.run is not None else None
         if v is None or v.connection is None:
             continue
-        link = gs.pool.get(v.connection)
+        try:
+            link = gs.pool.get(v.connection)
+        except LinkError:
+            continue                      # its link is gone since its flight: nothing to watch
         links[m.vehicle] = link
         watchers[m.vehicle] = Watcher(m.vehicle, m.sysid, m.autopilot, m, now=time.monotonic,
                                       send=_sender(link, m.sysid), settings=options.settings, sink=link.sink,
@@ -227,8 +229,7 @@ def watch_fleet(gs: "GroundStation", deployment: Deployment, missions: Sequence[
                     else "all lost"
                 break
             if new and options.on_loss == "replan":
-                current = _retask(gs, current, watchers, links, mission_of, new, options, settings, report,
-                                  end_at)
+                current = _retask(gs, current, watchers, links, new, options, settings, report, end_at)
             if new and options.end_when is not None and options.end_when(report):
                 report.ended = "asked"
                 break
@@ -250,10 +251,10 @@ def _sender(link: Any, sysid: int):
 
 
 def _groups(machines: Sequence[Any], links: Mapping[str, Any]) -> list[tuple[Any, list[Any]]]:
-    """The machines by link (a machine's vehicle name is ``vehicle`` or ``pose.name``)."""
+    """The machines (each names its ``vehicle``) by link."""
     out: dict[int, tuple[Any, list[Any]]] = {}
     for s in machines:
-        link = links[s.vehicle if hasattr(s, "vehicle") else s.pose.name]
+        link = links[s.vehicle]
         out.setdefault(id(link), (link, []))[1].append(s)
     return list(out.values())
 
@@ -267,8 +268,8 @@ def _say(options: WatchOptions, text: str) -> None:
 
 
 def _retask(gs: "GroundStation", current: Deployment, watchers: dict[str, Watcher], links: dict[str, Any],
-            mission_of: dict[str, Mission], new: list[Loss], options: WatchOptions, settings: FlightSettings,
-            report: WatchReport, end_at: float) -> Deployment:
+            new: list[Loss], options: WatchOptions, settings: FlightSettings, report: WatchReport,
+            end_at: float) -> Deployment:
     """Re-plan the survivors, upload their new missions (verified), fly them there (watched);
     returns the deployment flown from now on."""
     from .planning.pipeline import plan_geojson
@@ -304,7 +305,6 @@ def _retask(gs: "GroundStation", current: Deployment, watchers: dict[str, Watche
             continue
         w = watchers[m.vehicle]
         w.retasked(m)
-        mission_of[m.vehicle] = m
         v = gs.run.find(m.vehicle)
         link = links[m.vehicle]
         flyers.append(Retasker(pose_of[m.vehicle], m, w.autopilot, now=time.monotonic, send=_sender(link, m.sysid),

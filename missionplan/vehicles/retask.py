@@ -88,6 +88,10 @@ class Retasker:
         return self.pose.sysid
 
     @property
+    def vehicle(self) -> str:
+        return self.pose.name
+
+    @property
     def done(self) -> bool:
         return self.result is not None
 

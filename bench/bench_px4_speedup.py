@@ -2,7 +2,7 @@
 
 For every speed-up S (default 1, 2, 5, 10, 20) it runs, ``--runs`` times (default 3),
 
-    missionplan fly <demo plan.json> --sitl px4 --sitl-bin BIN --speedup S --timeout-s 150
+    missionplan fly <demo plan.json> --sitl px4 --sitl-bin BIN --speedup S --timeout-s 150 --watch-s 0
 
 with the demo plan (``missionplan plan`` of the bundled 1,000 targets, the default fleet of 4,
 seed 0; or ``--plan``), each run in a fresh loopback-only network namespace (``unshare -n``:
@@ -86,7 +86,7 @@ def px4_words(run_dir: Path, sysid: int) -> list[str]:
 def one_run(binary: str, plan: Path, speedup: float, work: Path, locks: list[str]) -> dict:
     log_path = work / "fly.mcap"
     fly = [sys.executable, "-m", "missionplan.cli", "fly", str(plan), "--sitl", "px4", "--sitl-bin", binary,
-           "--speedup", f"{speedup:g}", "--timeout-s", "150", "--log", str(log_path)]
+           "--speedup", f"{speedup:g}", "--timeout-s", "150", "--watch-s", "0", "--log", str(log_path)]
     argv = ["unshare", "-n", "sh", "-c", 'ip link set lo up && exec "$@"', "sh", *fly]
     with ExitStack() as stack:
         for path in locks:

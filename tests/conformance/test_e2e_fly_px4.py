@@ -81,11 +81,19 @@ def judge_from_log(log_path: Path, out: str, n: int = 4) -> dict[int, dict]:
         pos = [f for f in rx if f.msg_name == "GLOBAL_POSITION_INT"]
         gim = [f for f in rx if f.msg_name == "GIMBAL_DEVICE_ATTITUDE_STATUS"]
         assert pos, f"sysid {sysid}: no GLOBAL_POSITION_INT in the log"
-        p = _decode(pos[-1].raw)
-        north = (p.lat * 1e-7 - want["lat_deg"]) * 111_320.0
-        east = (p.lon * 1e-7 - want["lon_deg"]) * 111_320.0 * math.cos(math.radians(want["lat_deg"]))
-        err = {"pos_m": math.hypot(north, east), "alt_m": p.relative_alt / 1000.0 - want["alt_m"],
-               "yaw_deg": (p.hdg / 100.0 - want["yaw_deg"] + 180.0) % 360.0 - 180.0, "pitch_deg": None}
+        # the median over its last second of vehicle time in the log (fly's hold window): SIH's
+        # estimate wanders around a held pose (one sample measured 1.003 m off while fly had it
+        # holding within 1 m)
+        decoded = [_decode(f.raw) for f in pos[-400:]]
+        last = [p for p in decoded if p.time_boot_ms >= decoded[-1].time_boot_ms - 1000]
+        errs = []
+        for p in last:
+            north = (p.lat * 1e-7 - want["lat_deg"]) * 111_320.0
+            east = (p.lon * 1e-7 - want["lon_deg"]) * 111_320.0 * math.cos(math.radians(want["lat_deg"]))
+            errs.append((math.hypot(north, east), p.relative_alt / 1000.0 - want["alt_m"],
+                         (p.hdg / 100.0 - want["yaw_deg"] + 180.0) % 360.0 - 180.0))
+        pos_m, alt_m, yaw_deg = (sorted(col)[len(col) // 2] for col in zip(*errs))
+        err = {"pos_m": pos_m, "alt_m": alt_m, "yaw_deg": yaw_deg, "pitch_deg": None, "samples": len(errs)}
         assert err["pos_m"] <= 1.0, (sysid, err, out)
         assert abs(err["alt_m"]) <= 1.0, (sysid, err, out)
         assert abs(err["yaw_deg"]) <= 2.0, (sysid, err, out)

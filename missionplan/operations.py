@@ -59,7 +59,8 @@ from .vehicles.returning import FlightInterrupted, Returner
 __all__ = ["MissionPolicy", "LinkOptions", "FlightSettings", "UploadReport", "FlightReport", "DownloadResult",
            "GroundStation", "Run", "RunVehicle", "SimulatedFleet", "build_missions", "write_plan", "upload",
            "download", "clear", "fly", "fly_simulated", "fly_sitl", "link_labels", "parse_connections",
-           "terrain_source", "plan_terrain"]
+           "terrain_source", "plan_terrain", "sitl_link_options", "SITL_LINK_TIMEOUT_S", "SITL_TRANSFER_RETRIES",
+           "SITL_TRANSFER_ATTEMPTS"]
 
 Connections = str | Mapping[Any, str]
 
@@ -93,26 +94,23 @@ class FlightReport:
     #: vehicle name -> its terrain server's ``TerrainStatus`` (what it reported and was sent,
     #: and where it stood at the end: ``agl_m`` above the DEM), for vehicles served terrain
     terrain: Mapping[str, Any] = field(default_factory=dict)
-    #: vehicle name -> its ``vehicles.watch.Landing`` (missions that end with a landing)
-    landings: Mapping[str, Any] = field(default_factory=dict)
-    #: the separation monitor's summary (``SeparationMonitor.summary``): the least separation seen
-    separation: Mapping[str, Any] | None = None
+    watch: Any = None                     # watching.WatchReport, when the fleet was watched after
+    landings: Mapping[str, Any] = field(default_factory=dict)     # name -> fleetwatch.Landing
+    separation: Mapping[str, Any] | None = None   # the separation monitor's summary (least seen)
 
     @property
     def ok(self) -> bool:
-        return all(r.ok for r in self.uploads) and all(r.ok for r in self.flights)
+        return all(r.ok for r in self.uploads) and all(r.ok for r in self.flights) and \
+            (self.watch is None or self.watch.ok)
 
     def watch_lines(self) -> list[str]:
         """One line per landing watched, and the least separation the monitor saw."""
-        from .vehicles.watch import watch_lines
-
+        from .vehicles.fleetwatch import watch_lines
         return watch_lines(self.landings, self.separation)
 
     def terrain_lines(self, deployment: Deployment) -> list[str]:
-        """One line per vehicle served terrain: what it reported and how high above the DEM it
-        stood at the end, against its planned AGL."""
+        """One line per vehicle served terrain: what it reported and its height above the DEM."""
         from .vehicles.terrain_server import terrain_lines
-
         return terrain_lines(self.terrain, {p.name: p.agl_m for p in deployment.poses})
 
 
@@ -172,16 +170,9 @@ def build_missions(deployment: Deployment, policy: MissionPolicy,
                           via_out=legs.outbound if legs is not None else (),
                           via_in=legs.inbound if legs is not None else (),
                           altitude_frame=frame, terrain_alt_m=terrain_alt,
-                          land_at=_Pad(legs.pad_lat_deg, legs.pad_lon_deg) if legs is not None and legs.land
-                          else None)
+                          land_at=(legs.pad_lat_deg, legs.pad_lon_deg) if legs is not None and legs.land else None)
         out.append(_with_airspace(m, deployment))
     return out
-
-
-@dataclass(frozen=True)
-class _Pad:
-    lat_deg: float
-    lon_deg: float
 
 
 def _with_airspace(m: Mission, deployment: Deployment) -> Mission:
@@ -432,6 +423,10 @@ class GroundStation:
                     detected[name] = ap
         return build_missions(deployment, policy, detected), silent
 
+    def build_missions(self, deployment: Deployment, detected: Mapping[str, str] | None = None) -> list[Mission]:
+        """:func:`build_missions` with the station's policy (``detected``: name -> autopilot)."""
+        return build_missions(deployment, self.policy, detected)
+
     def write_plan(self, result: Any, out_dir: str | os.PathLike, *,
                    missions: Sequence[Mission] | None = None, picture: bool = True,
                    render: Callable[[Any, Path], object] | None = None) -> Any:
@@ -520,8 +515,7 @@ class GroundStation:
 
         settings = settings or FlightSettings()
         self.run_of(deployment.poses)
-        from .vehicles.watch import monitor_for
-
+        from .vehicles.fleetwatch import gate_fleet, monitor_for, tracker_for
         self.monitor, self.trackers = monitor_for(deployment, self.recorder, self.progress), {}
         pose_of = {p.name: p for p in deployment.poses}
         results: dict[str, FlightResult] = {}
@@ -544,7 +538,8 @@ class GroundStation:
                                     self.recorder.record_telemetry(_k, lat, lon, alt)))
             groups.setdefault(id(link), (link, []))[1].append(fl)
             flyers.append(fl)
-            groups[id(link)][1].append(self._tracker(fl, m, v, link, deployment))
+            self.trackers[m.vehicle] = tracker_for(fl, m, link, self.monitor, self.progress, v)
+            groups[id(link)][1].append(self.trackers[m.vehicle])
             if self.policy.terrain is not None and m.autopilot == "ardupilot":
                 from .vehicles.terrain_server import TerrainServer
 
@@ -554,12 +549,7 @@ class GroundStation:
                                     progress=self.progress, progress_key=v)
                 groups[id(link)][1].append(srv)
                 self.terrain_status[m.vehicle] = srv.status
-        if len(flyers) > 1:
-            from .vehicles.watch import DepartureGate
-
-            gate = DepartureGate(flyers)
-            for fl in flyers:
-                fl.gate = gate
+        gate_fleet(flyers)                      # the fleet takes off together
         try:
             drive(list(groups.values()))
         except KeyboardInterrupt:
@@ -568,12 +558,6 @@ class GroundStation:
         for fl in flyers:
             results[fl.pose.name] = fl.result
         return [results[m.vehicle] for m in missions]
-
-    def _tracker(self, fl: Flyer, m: Mission, v: RunVehicle, link: Any, deployment: Deployment) -> Any:
-        from .vehicles.watch import tracker_for
-
-        self.trackers[m.vehicle] = tr = tracker_for(fl, m, link, self.monitor, self.progress, v)
-        return tr
 
     def _interrupted(self, flyers: list[Flyer], results: dict[str, FlightResult],
                      missions: Sequence[Mission], link_of: dict[int, Any]) -> None:
@@ -608,10 +592,13 @@ class GroundStation:
                                 returns)
 
     def upload_and_fly(self, deployment: Deployment, settings: FlightSettings | None = None, *,
-                       on_uploaded: Callable[[UploadReport], None] | None = None) -> FlightReport:
+                       on_uploaded: Callable[[UploadReport], None] | None = None,
+                       watch: Any = None) -> FlightReport:
         """Missions by the policy, uploaded (verified), then every vehicle whose upload
         succeeded flown to its pose (with the policy's ``fence``, its fence switched on first:
-        :meth:`enable_fences`; a vehicle that refuses fails alone, in state 'fence')."""
+        :meth:`enable_fences`; a vehicle that refuses fails alone, in state 'fence'). ``watch``
+        (a ``watching.WatchOptions``): the arrived fleet is then watched, its losses answered
+        (``watching.watch_fleet``; ``FlightReport.watch``)."""
         if self.policy.fence and deployment.airspace is None:
             raise InputError("fence: the plan has no airspace to fence (plan it with --airspace)")
         missions, silent = self.missions_for(deployment)
@@ -626,36 +613,40 @@ class GroundStation:
                        for m in flyable if not outcomes[m.vehicle].ok]
             flyable = [m for m in flyable if outcomes[m.vehicle].ok]
         flights = (self.fly(deployment, flyable, settings) if flyable else []) + refused
-        terrain = {name: _with_agl(st, self.policy.terrain) for name, st in self.terrain_status.items()}
-        landings = {n: t.landing for n, t in getattr(self, "trackers", {}).items() if t.landing is not None}
-        monitor = getattr(self, "monitor", None)
-        return FlightReport(tuple(missions), tuple(uploads), tuple(flights), terrain, landings,
-                            monitor.summary() if monitor is not None else None)
+        watched = None
+        if watch is not None and any(f.ok for f in flights):
+            from .watching import watch_fleet
+
+            watched = watch_fleet(self, deployment, flyable, flights, watch, settings)
+        from .vehicles.terrain_server import with_agl
+        terrain = {name: with_agl(st, self.policy.terrain) for name, st in self.terrain_status.items()}
+        mon, trackers = getattr(self, "monitor", None), getattr(self, "trackers", {})
+        return FlightReport(tuple(missions), tuple(uploads), tuple(flights), terrain, watched,
+                            {n: t.landing for n, t in trackers.items() if t.landing}, mon and mon.summary())
 
     def fly_simulated(self, deployment: Deployment, settings: FlightSettings | None = None, *,
                       speedup: float | None = 20.0, sitl: str | None = None, binary: str | None = None,
                       say: Callable[[str], None] | None = None,
-                      on_uploaded: Callable[[UploadReport], None] | None = None,
+                      on_uploaded: Callable[[UploadReport], None] | None = None, watch: Any = None,
                       **sitl_options: Any) -> FlightReport:
         """Start a :class:`SimulatedFleet` for the deployment, connect the run to it (a run made
         with ``Run.one_link_each`` keeps its labels), upload and fly, then stop the fleet."""
         if self.run is None:
             self.run = Run.one_link_each(deployment, policy=self.policy)
-        with SimulatedFleet(deployment, sitl=sitl, binary=binary, speedup=speedup, policy=self.policy,
-                            signing_key=self.options.signing_key, say=say or (lambda _text: None),
-                            sitl_options=sitl_options) as fleet:
-            self.connect(fleet.connections)
-            report = self.upload_and_fly(deployment, settings, on_uploaded=on_uploaded)
-            fleet.keep_logs_of(report)
-            return report
-
-
-def _with_agl(status, source):
-    """The status with the vehicle's height above the DEM where it was last seen."""
-    if status.amsl_m is not None and status.lat_deg is not None:
-        g = float(source.height_amsl([status.lat_deg], [status.lon_deg])[0])
-        status.agl_m = status.amsl_m - g if g == g else None
-    return status
+        given = self.options
+        if sitl is not None:
+            self.options = sitl_link_options(given)
+        try:
+            with SimulatedFleet(deployment, sitl=sitl, binary=binary, speedup=speedup, policy=self.policy,
+                                signing_key=self.options.signing_key, say=say or (lambda _text: None),
+                                sitl_options=sitl_options) as fleet:
+                self.connect(fleet.connections)
+                report = self.upload_and_fly(deployment, settings, on_uploaded=on_uploaded,
+                                             watch=watch)
+                fleet.keep_logs_of(report)
+                return report
+        finally:
+            self.options = given
 
 
 def _not_tried(m: Mission, why: str, elapsed_s: float = 0.0) -> UploadResult:
@@ -671,7 +662,8 @@ class SimulatedFleet:
     """Vehicles started on this machine for a deployment, one per pose (its sysid and profile):
     our simulated vehicles on loopback (``sitl`` None: ``sitl.mock_vehicle``), or real SITL
     instances (``sitl`` 'ardupilot' | 'px4': ``sitl.bridge.launch_sitl``, which takes ``binary``
-    and ``sitl_options`` such as ``run_dir``, ``params``, ``instance_params``). A context manager:
+    and ``sitl_options`` such as ``run_dir``, ``params``, ``instance_params``; for our vehicles
+    ``vehicle_options``: sysid -> ``MockVehicle`` keywords). A context manager:
     started on entering (``connections``: vehicle name, or sysid for SITL, -> connection string;
     every vehicle on a link of its own, as ``Run.one_link_each`` lays out), stopped on leaving.
     ``keep_logs_of(report)`` marks the SITL instances whose vehicle failed, so that their logs are
@@ -713,11 +705,11 @@ class SimulatedFleet:
         try:
             for p in dep.poses:
                 legs = dep.transit.for_vehicle(p.name) if dep.transit is not None else None
-                pad = (legs.pad_lat_deg, legs.pad_lon_deg) if legs is not None else (dep.home_lat_deg,
-                                                                                      dep.home_lon_deg)
+                pad = (legs.pad_lat_deg, legs.pad_lon_deg) if legs else (dep.home_lat_deg, dep.home_lon_deg)
                 v = MockVehicle(p.sysid, autopilot=self.policy.profile_for(p) or self.policy.fallback_autopilot,
                                 speedup=self.speedup, home_lat_deg=pad[0], home_lon_deg=pad[1],
-                                signing_key=self.signing_key, **over)
+                                signing_key=self.signing_key, **over,
+                                **self.sitl_options.get("vehicle_options", {}).get(p.sysid, {}))
                 v.start()
                 self._stoppable.append(v)
                 self.connections[p.name] = v.connection_string
@@ -726,6 +718,11 @@ class SimulatedFleet:
             raise
         self.say(f"simulated fleet: {len(self._stoppable)} vehicles on loopback at {self.speedup:g}x speed")
         return self
+
+    @property
+    def vehicles(self) -> list[Any]:
+        """What was started: our ``MockVehicle`` per pose, or the ``SitlFleet`` of the instances."""
+        return list(self._stoppable)
 
     def keep_logs_of(self, report: FlightReport) -> None:
         """Remember the vehicles that failed (their SITL instances' logs are kept on stopping)."""
@@ -785,6 +782,25 @@ def fly_simulated(deployment: Deployment, *, policy: MissionPolicy | None = None
 #: Wall seconds of silence before a SITL vehicle counts as lost (a real one: FlightSettings'
 #: 5 s): see fly_sitl.
 SITL_LINK_TIMEOUT_S = 30.0
+#: Re-requests of one mission-protocol step before a transfer with a SITL gives up (a real
+#: vehicle: the spec's 5). A SITL starved of CPU answers late, its clock stopped with it
+#: (measured: PX4 SIH at speed-up 20, 4 instances on 2 cores at load 15-18, a read-back's first
+#: item answered 1 s after its request; five 0.25 s re-requests spent, 3 of 4 uploads failed).
+SITL_TRANSFER_RETRIES = 20
+#: Whole-transfer tries with a SITL (a real vehicle: 3): at a load of 18 a starved PX4 SIH refused
+#: three MISSION_COUNTs in a row with ERROR, its earlier transfer still waiting on its clock.
+SITL_TRANSFER_ATTEMPTS = 6
+
+
+def sitl_link_options(options: LinkOptions) -> LinkOptions:
+    """The link options of a run on SITL: the caller's transfer settings if given, else the
+    default ones with ``SITL_TRANSFER_RETRIES`` and ``SITL_TRANSFER_ATTEMPTS``."""
+    if options.transfer is not None:
+        return options
+    from .vehicles.upload import TransferSettings
+
+    return replace(options, transfer=TransferSettings(retries=SITL_TRANSFER_RETRIES,
+                                                      attempts=SITL_TRANSFER_ATTEMPTS))
 
 
 def fly_sitl(deployment: Deployment, *, kind: str, binary: str | None = None, speedup: float | None = None,

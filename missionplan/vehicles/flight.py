@@ -277,7 +277,7 @@ class Flyer:
     progress: Callable[[Any, str], None] | None = None
     progress_key: Any = None          # what progress hears as the vehicle: its sysid when None
     on_position: Callable[[int, float, float, float], None] | None = None
-    #: the fleet's take-off together (``vehicles.watch.DepartureGate``): a ready vehicle arms
+    #: the fleet's take-off together (``vehicles.fleetwatch.DepartureGate``): a ready vehicle arms
     #: only once ``gate.may_go(self)`` says so; None: as soon as it is ready
     gate: Any = None
     state: FlightStep = FlightStep.WAIT_HEARTBEAT

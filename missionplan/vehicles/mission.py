@@ -201,8 +201,8 @@ def build_mission(pose: VehiclePose, *, autopilot: str, home_lat_deg: float, hom
     (whole seconds on ArduPilot, >= 1) and return to launch. ``takeoff_alt_m`` defaults to the
     pose altitude. ``via_out``/``via_in``: the transit's via points (``types.Waypoint``, anything
     with ``lat_deg``, ``lon_deg``, ``alt_m``) on the way out and, with ``hold_s``, back.
-    ``altitude_frame`` and ``terrain_alt_m``: see the module doc. ``land_at`` (anything with
-    ``lat_deg``, ``lon_deg``: the vehicle's pad), with ``hold_s``: the return ends with a
+    ``altitude_frame`` and ``terrain_alt_m``: see the module doc. ``land_at`` ((lat, lon) degrees:
+    the vehicle's pad), with ``hold_s``: the return ends with a
     NAV_LAND there (flown to at the altitude of the last via point) instead of the autopilot's
     RTL. A via point's ``hold_s`` is its NAV_WAYPOINT's hold time (param1, whole seconds on
     ArduPilot). Raises InputError naming the vehicle for an unusable pose or argument.
@@ -280,8 +280,8 @@ def build_mission(pose: VehiclePose, *, autopilot: str, home_lat_deg: float, hom
             return
         lw = f"{where} landing pad"
         add(rel, MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, NAN if autopilot == "px4" else 0.0),
-            x=deg_e7(_finite(land_at.lat_deg, "lat_deg", lw, lo=-90.0, hi=90.0)),
-            y=deg_e7(_finite(land_at.lon_deg, "lon_deg", lw, lo=-180.0, hi=180.0)), z=0.0)
+            x=deg_e7(_finite(land_at[0], "lat_deg", lw, lo=-90.0, hi=90.0)),
+            y=deg_e7(_finite(land_at[1], "lon_deg", lw, lo=-180.0, hi=180.0)), z=0.0)
 
     if autopilot == "ardupilot":
         add(MAV_FRAME_GLOBAL, MAV_CMD_NAV_WAYPOINT, x=hx, y=hy, z=h_alt)       # home placeholder

@@ -311,3 +311,11 @@ class TerrainServer:
             self._sent_at[(lat, lon, spacing, bit)] = now
             self.status.blocks_sent += 1
         self._next_send = now + 1.0 / self.rate_hz
+
+
+def with_agl(status, source):
+    """The status with the vehicle's height above the DEM where it was last seen."""
+    if status.amsl_m is not None and status.lat_deg is not None:
+        g = float(source.height_amsl([status.lat_deg], [status.lon_deg])[0])
+        status.agl_m = status.amsl_m - g if g == g else None
+    return status

@@ -25,9 +25,10 @@ REPO = Path(__file__).resolve().parents[2]
 NAV = (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_UNLIM, M.MAV_CMD_NAV_LOITER_TIME)
 
 
-#: PX4 SIH's own stall (measured, about one run in four at any speed-up above 1 with 4 instances
-#: on 2 cores): its simulated baro, compass, GPS and battery, one work queue, stop together, and
-#: the vehicle lands on a failsafe or never gets ready. Not ours: such a run is flown once more.
+#: PX4's own stall: its HRT callout queue loops and SIH's simulated baro, compass, GPS and battery
+#: stop together, and the vehicle lands on a failsafe (measured: one run in two at speed-ups 2-20
+#: with 4 instances on 2 cores). The bridge avoids its trigger (``sitl.bridge.PX4_SITL_PARAMS``,
+#: tests/conformance/README.md); should it come back, such a run is flown once more.
 PX4_SIM_STALL = "Preflight Fail: No valid data from Baro 0"
 
 
@@ -80,11 +81,19 @@ def judge_from_log(log_path: Path, out: str, n: int = 4) -> dict[int, dict]:
         pos = [f for f in rx if f.msg_name == "GLOBAL_POSITION_INT"]
         gim = [f for f in rx if f.msg_name == "GIMBAL_DEVICE_ATTITUDE_STATUS"]
         assert pos, f"sysid {sysid}: no GLOBAL_POSITION_INT in the log"
-        p = _decode(pos[-1].raw)
-        north = (p.lat * 1e-7 - want["lat_deg"]) * 111_320.0
-        east = (p.lon * 1e-7 - want["lon_deg"]) * 111_320.0 * math.cos(math.radians(want["lat_deg"]))
-        err = {"pos_m": math.hypot(north, east), "alt_m": p.relative_alt / 1000.0 - want["alt_m"],
-               "yaw_deg": (p.hdg / 100.0 - want["yaw_deg"] + 180.0) % 360.0 - 180.0, "pitch_deg": None}
+        # the median over its last second of vehicle time in the log (fly's hold window): SIH's
+        # estimate wanders around a held pose (one sample measured 1.003 m off while fly had it
+        # holding within 1 m)
+        decoded = [_decode(f.raw) for f in pos[-400:]]
+        last = [p for p in decoded if p.time_boot_ms >= decoded[-1].time_boot_ms - 1000]
+        errs = []
+        for p in last:
+            north = (p.lat * 1e-7 - want["lat_deg"]) * 111_320.0
+            east = (p.lon * 1e-7 - want["lon_deg"]) * 111_320.0 * math.cos(math.radians(want["lat_deg"]))
+            errs.append((math.hypot(north, east), p.relative_alt / 1000.0 - want["alt_m"],
+                         (p.hdg / 100.0 - want["yaw_deg"] + 180.0) % 360.0 - 180.0))
+        pos_m, alt_m, yaw_deg = (sorted(col)[len(col) // 2] for col in zip(*errs))
+        err = {"pos_m": pos_m, "alt_m": alt_m, "yaw_deg": yaw_deg, "pitch_deg": None, "samples": len(errs)}
         assert err["pos_m"] <= 1.0, (sysid, err, out)
         assert abs(err["alt_m"]) <= 1.0, (sysid, err, out)
         assert abs(err["yaw_deg"]) <= 2.0, (sysid, err, out)
@@ -113,7 +122,8 @@ def test_fly_the_demo_plan_on_four_px4_sih_instances_at_the_default_speedup(tmp_
     for attempt in (1, 2):
         log_path = tmp_path / f"fly{attempt}.mcap"
         argv = [sys.executable, "-m", "missionplan.cli", "fly", str(demo_plan), "--sitl", "px4",
-                "--sitl-bin", binary, "--log", str(log_path), "--timeout-s", "150"]
+                "--sitl-bin", binary, "--log", str(log_path), "--timeout-s", "150",
+                "--watch-s", "0"]
         code, out = sitl_tools.in_fresh_netns(_locked_run, sitl_tools.px4_machine_lock, argv,
                                               dict(os.environ, PYTHONPATH=str(REPO)), 600, timeout_s=700)
         if code == 0 or not px4_stalled(out, log_path.with_suffix("")):
@@ -135,7 +145,7 @@ def _fly_connect_to_running_instances(plan_json: str, binary: str, run_dir: str,
                                     progress=None)
         try:
             argv = [sys.executable, "-m", "missionplan.cli", "fly", plan_json, "--log", log_path,
-                    "--timeout-s", "150", "--link-timeout-s", "30"]
+                    "--timeout-s", "150", "--link-timeout-s", "30", "--watch-s", "0"]
             for p in dep.poses:
                 argv += ["--connect", f"{p.name}={conns[p.sysid]}"]
             code, out = _run(argv, dict(os.environ, PYTHONPATH=str(REPO)), 600)
@@ -161,12 +171,30 @@ def test_fly_connect_waits_out_the_readiness_of_px4_instances_started_a_second_e
         if code == 0 or not px4_stalled(out, run_dir):
             break
     assert code == 0, out
-    # it said what it waited for, in PX4's words, while it waited
+    # it said what it waited for while it waited (at its default speed-up PX4 is ready ~1 s after its
+    # start, so often only for the home it had not reported yet), and started no mission
+    # before PX4 had reported its home
     waits = [line for line in out.splitlines() if "waiting to be ready" in line]
-    assert any("denied" in w or "Preflight" in w or "not available" in w for w in waits), out
+    assert {line.split()[0] for line in waits} == {"uav1", "uav2", "uav3", "uav4"}, out
+    assert all(line.split(": ", 1)[1].strip() for line in waits), waits
     rows = [line.split() for line in out.splitlines() if "holding pose" in line and " px4 " in line]
     assert len(rows) == 4, out
     judge_from_log(log_path, out)
+    assert started_after_home(log_path) == {1: True, 2: True, 3: True, 4: True}, out
+
+
+def started_after_home(log_path: Path) -> dict[int, bool]:
+    """Per vehicle: its first MISSION_START went out after its first HOME_POSITION came in."""
+    from missionplan.log.reader import read_log
+
+    log = read_log(log_path)
+    out = {}
+    for sysid in sorted(m.sysid for m in log.missions()):
+        home = [f.time_ns for f in log.frames(sysid=sysid, direction="rx") if f.msg_name == "HOME_POSITION"]
+        starts = [f.time_ns for f in log.frames(sysid=sysid, direction="tx") if f.msg_name == "COMMAND_LONG"
+                  and _decode(f.raw).command == M.MAV_CMD_MISSION_START]
+        out[sysid] = bool(home and starts and starts[0] > home[0])
+    return out
 
 
 def _fly_with_one_vehicle_without_gps(plan_json: str, binary: str, no_gps_sysid: int, run_dir: str,
@@ -200,7 +228,9 @@ def test_a_px4_vehicle_that_never_gets_ready_fails_alone_with_px4s_reason(tmp_pa
     assert sorted(by) == sorted(sysids)
     ok, _, err = by[sysids[-1]]
     assert not ok and err and "not ready to arm after 60 s" in err, by[sysids[-1]]
-    # PX4 sets no home without a fix, and fly arms nothing whose home it has not checked
+    # PX4 sets no home without a fix, and fly arms nothing whose home it has not checked; its GPS
+    # report says why (and, when its latest answer to MAV_CMD_RUN_PREARM_CHECKS carried one, its
+    # "Preflight: GPS fix too low": measured in most runs, not all, at speed-up 20)
     assert "no home position reported yet" in err and "GPS no GPS" in err, err
     assert all(by[s][0] for s in sysids[:-1]), by
     kept = sorted(p.name for p in (tmp_path / "run").iterdir())

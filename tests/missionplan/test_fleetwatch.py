@@ -11,7 +11,7 @@ import pytest
 
 from missionplan import geo
 from missionplan.types import Deployment, GeoOrigin, VehiclePose
-from missionplan.vehicles.watch import DepartureGate, SeparationMonitor, Tracker, hold_command
+from missionplan.vehicles.fleetwatch import DepartureGate, SeparationMonitor, Tracker, hold_command
 
 ORIGIN = GeoOrigin(33.6590, -117.8495, 0.0)
 

@@ -103,8 +103,7 @@ class FlightReport:
         return all(r.ok for r in self.uploads) and all(r.ok for r in self.flights) and \
             (self.watch is None or self.watch.ok)
 
-    def watch_lines(self) -> list[str]:
-        """One line per landing watched, and the least separation the monitor saw."""
+    def watch_lines(self) -> list[str]:     # one line per landing watched, the least separation seen
         from .vehicles.fleetwatch import watch_lines
         return watch_lines(self.landings, self.separation)
 
@@ -538,7 +537,8 @@ class GroundStation:
                                     self.recorder.record_telemetry(_k, lat, lon, alt)))
             groups.setdefault(id(link), (link, []))[1].append(fl)
             flyers.append(fl)
-            self.trackers[m.vehicle] = tracker_for(fl, m, link, self.monitor, self.progress, v)
+            self.trackers[m.vehicle] = tracker_for(fl, m, link, self.monitor, self.progress, v,  # a loss watch
+                                                   landing=not getattr(self, "watch_after", False))  # lands them
             groups[id(link)][1].append(self.trackers[m.vehicle])
             if self.policy.terrain is not None and m.autopilot == "ardupilot":
                 from .vehicles.terrain_server import TerrainServer
@@ -612,17 +612,17 @@ class GroundStation:
             refused = [FlightResult(m.vehicle, m.sysid, False, "fence", error=outcomes[m.vehicle].message)
                        for m in flyable if not outcomes[m.vehicle].ok]
             flyable = [m for m in flyable if outcomes[m.vehicle].ok]
+        self.watch_after, watched = watch is not None, None
         flights = (self.fly(deployment, flyable, settings) if flyable else []) + refused
-        watched = None
         if watch is not None and any(f.ok for f in flights):
             from .watching import watch_fleet
 
             watched = watch_fleet(self, deployment, flyable, flights, watch, settings)
         from .vehicles.terrain_server import with_agl
         terrain = {name: with_agl(st, self.policy.terrain) for name, st in self.terrain_status.items()}
-        mon, trackers = getattr(self, "monitor", None), getattr(self, "trackers", {})
+        mon, trk = getattr(self, "monitor", None), getattr(self, "trackers", {})
         return FlightReport(tuple(missions), tuple(uploads), tuple(flights), terrain, watched,
-                            {n: t.landing for n, t in trackers.items() if t.landing}, mon and mon.summary())
+                            {n: t.landing for n, t in trk.items() if t.landing}, mon and mon.summary())
 
     def fly_simulated(self, deployment: Deployment, settings: FlightSettings | None = None, *,
                       speedup: float | None = 20.0, sitl: str | None = None, binary: str | None = None,

@@ -328,11 +328,13 @@ def monitor_for(deployment: Any, sink: EventSink, progress: Any) -> SeparationMo
 
 
 def tracker_for(flyer: Any, mission: Any, link: Any, monitor: SeparationMonitor | None, progress: Any,
-                key: Any) -> Tracker:
-    """A vehicle's tracker on its link: its pad is the mission's home."""
+                key: Any, landing: bool = True) -> Tracker:
+    """A vehicle's tracker on its link: its pad is the mission's home; ``landing`` False: it
+    ends with the flight (another watch follows the vehicle down)."""
     import time
 
-    return Tracker(mission.vehicle, mission.sysid, flyer, lands(mission), (mission.home_lat_deg, mission.home_lon_deg),
+    return Tracker(mission.vehicle, mission.sysid, flyer, landing and lands(mission),
+                   (mission.home_lat_deg, mission.home_lon_deg),
                    now=time.monotonic, send=(lambda n, f, _l=link, _s=mission.sysid: _l.send(_s, n, **f)),
                    monitor=monitor, autopilot=mission.autopilot, sink=link.sink, progress=progress,
                    progress_key=key)

@@ -72,8 +72,8 @@ from ..types import EventSink, Mission, NullSink, VehiclePose
 from .mavlink_names import MAV_RESULT
 
 __all__ = ["FlightSettings", "FlightResult", "FlightStep", "Flyer", "VehicleNow", "StatusTextChunks",
-           "format_vehicle_now", "angle_error_deg", "gimbal_pitch_from_quaternion_deg", "mode_name",
-           "is_rtl_mode"]
+           "format_vehicle_now", "angle_error_deg", "command_long", "gimbal_pitch_from_quaternion_deg",
+           "mode_name", "is_rtl_mode"]
 
 # MAVLink numbers (common.xml / ardupilotmega.xml). This module needs no pymavlink: it is a
 # pure state machine, and a test checks these against the dialect.
@@ -176,6 +176,14 @@ class StatusTextChunks:
         self._id, self._seq = mid, int(seq or 0)
         self._open = len(chunk) >= self._CHUNK
         return " ".join(self._text.split()), more
+
+
+def command_long(sysid: int, command: int, *params: float) -> dict[str, Any]:
+    """COMMAND_LONG fields for the vehicle's autopilot (component 1), the params given first
+    and 0 after them."""
+    p = [float(v) for v in params] + [0.0] * (7 - len(params))
+    return dict(target_system=sysid, target_component=1, command=command, confirmation=0,
+                param1=p[0], param2=p[1], param3=p[2], param4=p[3], param5=p[4], param6=p[5], param7=p[6])
 
 
 def angle_error_deg(a_deg: float, b_deg: float) -> float:
@@ -345,20 +353,14 @@ class Flyer:
                 pass
 
     def _command(self, command: int, *params: float) -> None:
-        p = [float(v) for v in params] + [0.0] * (7 - len(params))
-        self.send("COMMAND_LONG", dict(target_system=self.sysid, target_component=1, command=command,
-                                       confirmation=0, param1=p[0], param2=p[1], param3=p[2],
-                                       param4=p[3], param5=p[4], param6=p[5], param7=p[6]))
+        self.send("COMMAND_LONG", command_long(self.sysid, command, *params))
         self._pending = command
         self._pending_params = tuple(params)
         self._sent_at = self.now()
 
     def _request_telemetry(self) -> None:
         for msg_id, hz in TELEMETRY_RATES_HZ.items():
-            self.send("COMMAND_LONG", dict(target_system=self.sysid, target_component=1,
-                                           command=MAV_CMD_SET_MESSAGE_INTERVAL, confirmation=0,
-                                           param1=float(msg_id), param2=1e6 / hz, param3=0.0, param4=0.0,
-                                           param5=0.0, param6=0.0, param7=0.0))
+            self.send("COMMAND_LONG", command_long(self.sysid, MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz))
 
     def errors(self) -> tuple[float | None, float | None, float | None, float | None]:
         """(horizontal m, altitude m, heading deg, gimbal pitch deg) off the plan, now."""
@@ -685,18 +687,12 @@ class Flyer:
             self.say(f"waiting to be ready ({waited:.0f} s): {self._ready_reason()}")
         if not self._home_checked():
             # the home is checked before arming: ask for it (no ACK awaited; it comes, or not)
-            self.send("COMMAND_LONG", dict(target_system=self.sysid, target_component=1,
-                                           command=MAV_CMD_REQUEST_MESSAGE, confirmation=0,
-                                           param1=float(MSG_ID_HOME_POSITION), param2=0.0, param3=0.0,
-                                           param4=0.0, param5=0.0, param6=0.0, param7=0.0))
+            self.send("COMMAND_LONG", command_long(self.sysid, MAV_CMD_REQUEST_MESSAGE, MSG_ID_HOME_POSITION))
             # no arm attempt before a home: ask the autopilot to run its pre-arm checks instead,
             # so its reasons arrive now rather than only every 30 s (each request starts a new burst)
             self.t.prearm_last_burst, self.t.prearm_burst = self.t.prearm_burst, []
             self._prearm_asked = True
-            self.send("COMMAND_LONG", dict(target_system=self.sysid, target_component=1,
-                                           command=MAV_CMD_RUN_PREARM_CHECKS, confirmation=0,
-                                           param1=0.0, param2=0.0, param3=0.0, param4=0.0,
-                                           param5=0.0, param6=0.0, param7=0.0))
+            self.send("COMMAND_LONG", command_long(self.sysid, MAV_CMD_RUN_PREARM_CHECKS))
             return
         if self._needs_terrain() and not self._terrain_ready():
             return                                   # the terrain server fills it (the reason says so)

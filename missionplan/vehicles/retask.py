@@ -26,7 +26,7 @@ from typing import Any, Callable, Mapping
 
 from ..types import EventSink, Mission, NullSink, VehiclePose
 from .flight import (COPTER_MODE_AUTO, MAV_CMD_DO_SET_MODE, MAV_CMD_MISSION_START, MAV_CMD_NAV_TAKEOFF,
-                     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAV_MODE_FLAG_SAFETY_ARMED, FlightResult, FlightSettings, FlightStep, Flyer, Now,
+                     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAV_MODE_FLAG_SAFETY_ARMED, FlightResult, FlightSettings, FlightStep, Flyer, Now, command_long,
                      Send)
 from .mavlink_names import MAV_RESULT
 
@@ -114,10 +114,7 @@ class Retasker:
                 pass
 
     def _command(self, command: int, *params: float) -> None:
-        p = [float(v) for v in params] + [0.0] * (7 - len(params))
-        self.send("COMMAND_LONG", dict(target_system=self.sysid, target_component=1, command=command,
-                                       confirmation=0, param1=p[0], param2=p[1], param3=p[2], param4=p[3],
-                                       param5=p[4], param6=p[5], param7=p[6]))
+        self.send("COMMAND_LONG", command_long(self.sysid, command, *params))
         self._sent_at = self.now()
 
     def _set_current(self) -> None:

@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 from ..types import EventSink, NullSink
-from .flight import (MAV_CMD_NAV_RETURN_TO_LAUNCH, FlightResult, Now, Send, VehicleNow, is_rtl_mode,
-                     mode_name)
+from .flight import (MAV_CMD_NAV_RETURN_TO_LAUNCH, FlightResult, Now, Send, VehicleNow, command_long,
+                     is_rtl_mode, mode_name)
 from .mavlink_names import MAV_RESULT
 
 
@@ -59,9 +59,7 @@ class Returner:
 
     def _send(self) -> None:
         self._sent_at = self.now()
-        self.send("COMMAND_LONG", dict(target_system=self.sysid, target_component=1,
-                                       command=MAV_CMD_NAV_RETURN_TO_LAUNCH, confirmation=0, param1=0.0,
-                                       param2=0.0, param3=0.0, param4=0.0, param5=0.0, param6=0.0, param7=0.0))
+        self.send("COMMAND_LONG", command_long(self.sysid, MAV_CMD_NAV_RETURN_TO_LAUNCH))
 
     def _end(self, ok: bool, text: str) -> None:
         if self.ok is None:

@@ -314,6 +314,8 @@ class Flyer:
         self._last_ready_reason = None
         self._prearm_asked = False                   # MAV_CMD_RUN_PREARM_CHECKS sent
         self._gate_passed = False                    # the fleet's departure gate let it go
+        self._gate_reached_s: float | None = None     # ready wait when it reached the gate
+        self._gate_held_s = 0.0                      # ready wait spent at the gate
         self._gimbal_planned = self._planned_gimbal_pitch()
         self._texts = StatusTextChunks()
 
@@ -664,18 +666,24 @@ class Flyer:
     def _tick_ready(self, now: float) -> None:
         s = self.settings
         waited = self._ready_elapsed_s()
-        if waited > s.ready_timeout_s:
+        # a vehicle ready and waiting for the fleet's departure is not itself late: the time at
+        # the gate does not count towards its ready timeout (the others' own timeouts bound it)
+        at_gate = (self.gate is not None and not self._gate_passed and self._home_checked()
+                   and self.t.prearm_ok is not False)
+        if at_gate and self._gate_reached_s is None:
+            self._gate_reached_s = waited
+        if waited - self._gate_held_s > s.ready_timeout_s and not at_gate:
             self._finish(False, f"{self.pose.name} sysid {self.sysid}: not ready to arm after "
                                 f"{s.ready_timeout_s:g} s: {self._ready_reason()}")
             return
         if self._pending is not None and now - self._sent_at <= s.command_timeout_s:
             return                                   # waiting for an ACK
-        if self.gate is not None and not self._gate_passed and self._home_checked() and \
-                self.t.prearm_ok is not False:
+        if at_gate:
             if not self.gate.may_go(self):
                 self.say("ready; waiting for the fleet to take off together")
                 return
             self._gate_passed = True                 # the fleet goes: try at once
+            self._gate_held_s = waited - (waited if self._gate_reached_s is None else self._gate_reached_s)
             self._last_try = self._last_try_vehicle = -math.inf
         # one attempt per arm_retry_s of vehicle time (a sped-up vehicle is asked as often in its
         # own time as a real one), never more than every MIN_RETRY_WALL_S of wall time

@@ -458,3 +458,29 @@ def test_a_vehicle_that_never_armed_has_no_pose_error_and_the_table_says_so():
     table = arrival_table([h.mission], [UploadResult("uav1", 1, True, 6, 0, 0.1, True)], [r])
     row = table.splitlines()[1]
     assert "12" not in row.split("FAILED (ready_wait)")[1].split()[0] and row.count("\u2013") >= 4, table
+
+
+def test_time_at_the_fleets_departure_gate_does_not_count_towards_the_ready_timeout():
+    """Two flyers share a gate; one never becomes ready. The ready one waits at the gate beyond
+    its own ready timeout without failing, goes once the other has failed, and still has its
+    whole ready timeout to arm."""
+    from missionplan.vehicles.fleetwatch import gate_fleet
+
+    ready, late = Harness(ready_timeout_s=6.0), Harness(ready_timeout_s=6.0)
+    gate_fleet([ready.fl, late.fl])
+    for h in (ready, late):
+        h.heartbeat()
+    late.fl.handle("SYS_STATUS", {"onboard_control_sensors_present": 0x10000000,
+                                  "onboard_control_sensors_health": 0})       # its checks fail
+    for _ in range(40):                                    # 4 s of wall and vehicle time each
+        ready.advance(0.1)
+        late.advance(0.1)
+    assert not ready.fl.done and not late.fl.done
+    assert ready.commands() == [] and "waiting for the fleet" in ready.status[-1]
+    for _ in range(30):                                    # past both ready timeouts
+        ready.advance(0.1)
+        late.advance(0.1)
+    assert late.fl.done and not late.fl.result.ok and "not ready to arm after 6 s" in late.fl.result.error
+    assert not ready.fl.done, ready.fl.result              # it was waiting for the fleet, not late
+    ready.advance(0.3)
+    assert ready.commands()[:1] == [flight.MAV_CMD_DO_SET_MODE]   # the fleet goes: GUIDED, then arm

@@ -66,9 +66,15 @@ def hold_command(autopilot: str | None, sysid: int) -> dict[str, Any]:
                 param5=0.0, param6=0.0, param7=0.0)
 
 
+MAV_CMD_NAV_LOITER_UNLIM = 17
+
+
 def lands(mission: Any) -> bool:
-    """The mission ends with a landing (NAV_LAND, or the autopilot's RTL)."""
-    return bool(mission.items) and int(mission.items[-1].command) in (MAV_CMD_NAV_LAND, MAV_CMD_NAV_RETURN_TO_LAUNCH)
+    """The mission ends with a landing (NAV_LAND, or the autopilot's RTL) that it reaches: a
+    LOITER_UNLIM before it never ends (a plan without a hold time keeps its way back after the
+    loiter, never flown)."""
+    return (bool(mission.items) and int(mission.items[-1].command) in (MAV_CMD_NAV_LAND, MAV_CMD_NAV_RETURN_TO_LAUNCH)
+            and not any(int(it.command) == MAV_CMD_NAV_LOITER_UNLIM for it in mission.items))
 
 
 @dataclass

@@ -481,9 +481,7 @@ class GroundStation:
         for m in missions:
             v = self._vehicle(m)
             try:
-                if v.connection is None:
-                    raise LinkError(f"no connection given for sysid {m.sysid}")
-                link = self.pool.get(v.connection)
+                link = self._link_of(v, m)
             except LinkError as exc:
                 out[m.vehicle] = ParamOutcome(False, f"{m.vehicle}: {exc}")
                 continue
@@ -496,12 +494,16 @@ class GroundStation:
         for link, rows in groups.values():
             for v, m, w in rows:
                 out[m.vehicle] = w.result
-                self._sink(v).event("fence_parameters", {"vehicle": m.vehicle, "sysid": m.sysid,
-                                                         "ok": w.result.ok, "message": w.result.message,
-                                                         "values": w.result.values})
+                self._sink(v).event("fence_parameters", {"vehicle": m.vehicle, "sysid": m.sysid, "ok": w.result.ok,
+                                                         "message": w.result.message, "values": w.result.values})
                 if self.progress is not None:
                     self.progress(v, w.result.message if not w.result.ok else "fence enabled")
         return out
+
+    def _link_of(self, v: Any, m: Mission) -> Any:   # LinkError: no connection given, or it cannot open
+        if v.connection is None:
+            raise LinkError(f"no connection given for sysid {m.sysid}")
+        return self.pool.get(v.connection)
 
     # ---------------------------------------------------------------- flight
     def fly(self, deployment: Deployment, missions: Sequence[Mission],
@@ -511,10 +513,10 @@ class GroundStation:
         policy's ``terrain`` every ArduPilot vehicle is served terrain on the same loop until its
         flight ends (``terrain_status``: what each reported)."""
         from .vehicles.driver import drive
+        from .vehicles.fleetwatch import gate_fleet, monitor_for, tracker_for
 
         settings = settings or FlightSettings()
         self.run_of(deployment.poses)
-        from .vehicles.fleetwatch import gate_fleet, monitor_for, tracker_for
         self.monitor, self.trackers = monitor_for(deployment, self.recorder, self.progress), {}
         pose_of = {p.name: p for p in deployment.poses}
         results: dict[str, FlightResult] = {}
@@ -523,9 +525,7 @@ class GroundStation:
         for m in missions:
             v = self._vehicle(m)
             try:
-                if v.connection is None:
-                    raise LinkError(f"no connection given for sysid {m.sysid}")
-                link = self.pool.get(v.connection)
+                link = self._link_of(v, m)
             except LinkError as exc:
                 results[m.vehicle] = FlightResult(m.vehicle, m.sysid, False, "link", error=str(exc))
                 continue
